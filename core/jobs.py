@@ -1,0 +1,48 @@
+"""Long work as generators that yield progress, driven by any front end.
+
+A job is a generator that yields :class:`Progress` and ``return``s its result. The CLI and
+headless scripts drive it with :func:`run`; the add-on's modal operator advances it one step
+per timer tick and can stop it (``gen.close()``), which runs the job's ``finally`` blocks so
+nothing half-written stays behind. Jobs compose with ``yield from``.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable, Generator
+
+from .errors import Cancelled
+
+
+@dataclass(frozen=True)
+class Progress:
+    fraction: float  # 0..1 of this job
+    message: str = ""
+
+
+def run(job: Generator, on_progress: Callable | None = None,
+        should_cancel: Callable | None = None):
+    """Drive ``job`` to completion synchronously and return its result.
+
+    ``should_cancel()`` is polled after each step; when true the job is closed and
+    :class:`Cancelled` raised.
+    """
+    try:
+        while True:
+            p = next(job)
+            if on_progress is not None:
+                on_progress(p)
+            if should_cancel is not None and should_cancel():
+                job.close()
+                raise Cancelled("cancelled")
+    except StopIteration as stop:
+        return stop.value
+
+
+def scaled(job: Generator, lo: float, hi: float):
+    """Re-map a sub-job's progress fractions into [lo, hi] of the caller's; returns its result."""
+    try:
+        while True:
+            p = next(job)
+            yield Progress(lo + (hi - lo) * p.fraction, p.message)
+    except StopIteration as stop:
+        return stop.value

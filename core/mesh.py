@@ -1,0 +1,178 @@
+"""The mesh container every front end fills and the clipper reads.
+
+A ``Mesh`` is triangles in world space with per-face materials and optional per-corner UVs.
+Quads and n-gons are fan-triangulated on the way in (by the loaders in ``core.meshio`` and by
+the add-on's gatherer), so a parent "face" below is always a triangle.
+
+Shapes and dtypes:
+    vertices : (V, 3) float64   world positions
+    faces    : (F, 3) int64     vertex indices per triangle
+    material : (F,)   int32     index into ``materials``
+    uvs      : (F, 3, 2) float64 or None   UV per triangle corner (seams need per-corner UVs)
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .errors import InputError
+
+
+@dataclass
+class Material:
+    """Phong parameters of one material, linear colour.
+
+    ``kd_back`` is the colour of the back side of a two-sided face (leaves with a pale
+    underside); None means the same as ``kd``. ``image`` is an optional base-colour texture,
+    (H, W, 4) float32 linear RGBA, top row first, sampled at UV (u, v) with v = 0 at the
+    bottom as in Blender and OBJ. The effective diffuse colour is ``kd * image.rgb`` (Blender
+    multiplies a colour into the texture the same way) and ``image.a`` scales the area.
+    """
+
+    name: str = "default"
+    kd: tuple = (0.8, 0.8, 0.8)
+    ks: float = 0.0
+    n: float = 1.0
+    two_sided: bool = True
+    kd_back: tuple | None = None
+    image: np.ndarray | None = None
+
+    def back_color(self) -> tuple:
+        return self.kd if self.kd_back is None else self.kd_back
+
+
+@dataclass
+class Mesh:
+    vertices: np.ndarray
+    faces: np.ndarray
+    material: np.ndarray | None = None
+    uvs: np.ndarray | None = None
+    materials: list = field(default_factory=lambda: [Material()])
+
+    def __post_init__(self):
+        self.vertices = np.ascontiguousarray(self.vertices, dtype=np.float64)
+        self.faces = np.ascontiguousarray(self.faces, dtype=np.int64)
+        if self.material is None:
+            self.material = np.zeros(len(self.faces), dtype=np.int32)
+        self.material = np.ascontiguousarray(self.material, dtype=np.int32)
+        if self.uvs is not None:
+            self.uvs = np.ascontiguousarray(self.uvs, dtype=np.float64)
+        if not self.materials:
+            self.materials = [Material()]
+
+    @property
+    def n_faces(self) -> int:
+        return int(len(self.faces))
+
+    def triangles(self) -> np.ndarray:
+        """(F, 3, 3) float64 corner positions."""
+        return self.vertices[self.faces]
+
+    def face_areas(self) -> np.ndarray:
+        t = self.triangles()
+        return 0.5 * np.linalg.norm(np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]), axis=1)
+
+    def total_area(self) -> float:
+        return float(self.face_areas().sum())
+
+    def bounds(self) -> tuple:
+        """(lo, hi) of the vertices that faces use."""
+        used = self.vertices[np.unique(self.faces)] if self.n_faces else self.vertices
+        return used.min(axis=0), used.max(axis=0)
+
+    def validate(self) -> "Mesh":
+        """Raise InputError naming the problem; return self when the mesh can be clipped."""
+        v, f = self.vertices, self.faces
+        if v.ndim != 2 or v.shape[1] != 3:
+            raise InputError(f"vertices must be an (N, 3) array, got shape {v.shape}")
+        if f.ndim != 2 or f.shape[1] != 3:
+            raise InputError(f"faces must be an (F, 3) array of triangles, got shape {f.shape}")
+        if len(f) == 0:
+            raise InputError("the mesh is empty: it has no faces")
+        bad = ~np.all(np.isfinite(v), axis=1)
+        if bad.any():
+            used_bad = np.isin(f, np.flatnonzero(bad)).any(axis=1).sum()
+            raise InputError(
+                f"the mesh has NaN or infinite coordinates in {int(bad.sum())} vertices "
+                f"(used by {int(used_bad)} faces)")
+        out = (f < 0) | (f >= len(v))
+        if out.any():
+            raise InputError(
+                f"{int(out.any(axis=1).sum())} faces have vertex indices outside 0..{len(v) - 1}")
+        m = self.material
+        if m.shape != (len(f),):
+            raise InputError(f"material must have one entry per face ({len(f)}), got shape {m.shape}")
+        if len(m) and (m.min() < 0 or m.max() >= len(self.materials)):
+            raise InputError(
+                f"{int(((m < 0) | (m >= len(self.materials))).sum())} faces have material indices "
+                f"outside 0..{len(self.materials) - 1}")
+        if self.uvs is not None:
+            if self.uvs.shape != (len(f), 3, 2):
+                raise InputError(f"uvs must be (F, 3, 2) = ({len(f)}, 3, 2), got {self.uvs.shape}")
+            if not np.all(np.isfinite(self.uvs)):
+                raise InputError(f"{int((~np.isfinite(self.uvs)).any(axis=(1, 2)).sum())} faces have NaN or infinite UVs")
+        return self
+
+    @staticmethod
+    def concatenate(meshes: list) -> "Mesh":
+        """One container from several (a scene with several objects), materials appended."""
+        if not meshes:
+            raise InputError("nothing to join: no meshes")
+        verts, faces, mats, uvs, table = [], [], [], [], []
+        offset = 0
+        any_uv = any(m.uvs is not None for m in meshes)
+        for m in meshes:
+            verts.append(m.vertices)
+            faces.append(m.faces + offset)
+            mats.append(m.material + len(table))
+            table.extend(m.materials)
+            offset += len(m.vertices)
+            if any_uv:
+                uvs.append(m.uvs if m.uvs is not None else np.zeros((len(m.faces), 3, 2)))
+        return Mesh(np.concatenate(verts), np.concatenate(faces), np.concatenate(mats),
+                    np.concatenate(uvs) if any_uv else None, table)
+
+
+def triangulate(polygons: list | np.ndarray) -> tuple:
+    """Fan-triangulate polygons given as (P, k) index arrays or a list of index sequences.
+
+    Returns ``(triangles (T, 3) int64, parent (T,) int64)``; ``parent`` maps each triangle to
+    its polygon so per-polygon data can follow.
+    """
+    if isinstance(polygons, np.ndarray) and polygons.ndim == 2:
+        p = polygons.astype(np.int64)
+        k = p.shape[1]
+        if k < 3:
+            raise InputError(f"polygons need at least 3 vertices, got {k}")
+        idx = np.arange(1, k - 1)
+        tris = np.stack([np.repeat(p[:, :1], k - 2, axis=1), p[:, idx], p[:, idx + 1]], axis=-1)
+        parent = np.repeat(np.arange(len(p)), k - 2)
+        return tris.reshape(-1, 3), parent
+    counts = np.fromiter((len(q) for q in polygons), dtype=np.int64, count=len(polygons))
+    if len(counts) and counts.min() < 3:
+        raise InputError(f"{int((counts < 3).sum())} polygons have fewer than 3 vertices")
+    flat = np.fromiter((i for q in polygons for i in q), dtype=np.int64, count=int(counts.sum()))
+    return triangulate_flat(flat, counts)
+
+
+def triangulate_flat(flat: np.ndarray, counts: np.ndarray) -> tuple:
+    """Fan-triangulate polygons stored flat (Blender's loop layout): ``flat`` (L,) indices,
+    ``counts`` (P,) corners per polygon. Returns ``(triangles (T, 3), parent (T,))`` where the
+    triangle corners are positions in ``flat`` mapped through it (so loop data can follow via
+    :func:`fan_corners`)."""
+    corners, parent = fan_corners(counts)
+    return np.asarray(flat, dtype=np.int64)[corners], parent
+
+
+def fan_corners(counts: np.ndarray) -> tuple:
+    """Loop positions (T, 3) of the fan triangles of polygons with ``counts`` corners."""
+    counts = np.asarray(counts, dtype=np.int64)
+    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    ntri = counts - 2
+    parent = np.repeat(np.arange(len(counts)), ntri)
+    # position of each triangle within its polygon's fan
+    local = np.arange(int(ntri.sum())) - np.repeat(np.cumsum(ntri) - ntri, ntri)
+    base = starts[parent]
+    corners = np.stack([base, base + local + 1, base + local + 2], axis=1)
+    return corners, parent
