@@ -1,0 +1,247 @@
+"""The command line, thin: ``python -m core <command> ...``.
+
+Each subcommand is a pair ``add_<name>(subparsers)`` (declares its arguments and sets
+``func``) and ``cmd_<name>(args) -> int`` (does the work); :data:`COMMANDS` lists the
+``add_`` functions, so a new command (bake, info, render) is two functions and one entry.
+
+Errors a user can cause (bad arguments, bad input files: ``InputError``, ``OSError``) print
+one line ``aniso3dtex: error: ...`` on stderr and exit 2; anything else is a bug and prints
+one line too (exit 1), with the traceback only when ``ANISO3DTEX_DEBUG=1``. With ``--json``
+a command prints exactly one JSON object on stdout; everything else goes to stderr.
+
+Wherever a MESH is read, ``sample:NAME`` names a built-in sample instead of a file
+(``sample:tree``, ``sample:flakes-random``, ``sample:flakes-horizontal``).
+"""
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import os
+import sys
+import time
+
+from .errors import Cancelled, InputError
+
+PROG = "aniso3dtex"
+
+#: Built-in samples: name -> (what ``--polygons`` counts, default count).
+SAMPLES = {
+    "tree": ("quads", 100_000),
+    "flakes-random": ("flakes", 20_000),
+    "flakes-horizontal": ("flakes", 20_000),
+}
+SAMPLE_PREFIX = "sample:"
+
+#: Resolution of the main job's grid (voxels along the longest axis).
+MAIN_RESOLUTION = 50
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with one-line errors (exit 2) instead of usage + message."""
+
+    def error(self, message):
+        self.exit(2, f"{PROG}: error: {message} (see {self.prog} --help)\n")
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 1, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 1, got {text!r}")
+    return value
+
+
+def _int(text: str) -> int:
+    try:
+        return int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be an integer, got {text!r}") from None
+
+
+# -- shared helpers ---------------------------------------------------------------------
+
+def build_sample(name: str, seed: int = 0, size: int | None = None):
+    """The built-in sample ``name`` (a key of :data:`SAMPLES`) as a Mesh."""
+    from . import samples
+
+    if name not in SAMPLES:
+        raise InputError(f"unknown sample {name!r}; choose from {', '.join(SAMPLES)}")
+    size = SAMPLES[name][1] if size is None else size
+    if name == "tree":
+        return samples.make_tree(seed=seed, polygons=size)
+    return samples.make_flakes(size, orientation=name.split("-", 1)[1], seed=seed)
+
+
+def read_mesh(spec: str):
+    """A mesh from a file path or ``sample:NAME``."""
+    if spec.startswith(SAMPLE_PREFIX):
+        return build_sample(spec[len(SAMPLE_PREFIX):])
+    if not os.path.exists(spec):
+        raise InputError(f"mesh file not found: {spec}")
+    if os.path.isdir(spec):
+        raise InputError(f"mesh path is a folder, not a file: {spec}")
+    from .meshio import load_mesh
+
+    return load_mesh(spec)
+
+
+def clip_summary(mesh, resolution: int) -> dict:
+    """Clip ``mesh`` on a grid of ``resolution`` voxels along its longest axis; a flat summary."""
+    from .clip import clip_mesh
+    from .grid import Grid
+
+    grid = Grid.from_bounds(*mesh.bounds(), resolution)
+    t0 = time.perf_counter()
+    sub = clip_mesh(mesh, grid)
+    seconds = time.perf_counter() - t0
+    area_in = getattr(sub, "area_in", None)
+    return {
+        "polygons": int(mesh.n_faces),
+        "dropped_faces": int(sub.dropped_faces),
+        "sub_polygons": int(len(sub.voxel)),
+        "active_voxels": int(sub.active_voxels),
+        "area_in": float(mesh.total_area() if area_in is None else area_in),
+        "area_out": float(sub.area.sum()),
+        "seconds": round(seconds, 4),
+        "resolution": int(resolution),
+        "grid": grid.to_dict(),
+    }
+
+
+def print_summary(title: str, summary: dict, as_json: bool, out) -> None:
+    if as_json:
+        out.write(json.dumps(summary) + "\n")
+        return
+    out.write(f"{title}\n")
+    width = max(len(k) for k in summary)
+    for key, value in summary.items():
+        if isinstance(value, float):
+            value = f"{value:.6g}"
+        elif isinstance(value, dict):
+            value = ", ".join(f"{k}={v}" for k, v in value.items())
+        out.write(f"  {key:<{width}}  {value}\n")
+
+
+@contextlib.contextmanager
+def _stdout_for(as_json: bool):
+    """Yield the real stdout; while inside, stray prints go to stderr when ``as_json``."""
+    real = sys.stdout
+    if not as_json:
+        yield real
+        return
+    with contextlib.redirect_stdout(sys.stderr):
+        yield real
+
+
+# -- sample -------------------------------------------------------------------------------
+
+def add_sample(sub) -> None:
+    p = sub.add_parser("sample", help="write a built-in sample mesh as OBJ + MTL",
+                       description="Write a built-in sample mesh as OBJ + MTL.")
+    p.add_argument("name", choices=list(SAMPLES))
+    p.add_argument("--out", required=True, metavar="FILE.obj", help="OBJ file to write (MTL beside it)")
+    p.add_argument("--seed", type=_int, default=0, help="random seed (default 0)")
+    p.add_argument("--polygons", type=_positive_int, default=None, metavar="N",
+                   help="tree: quads (default 100000); flakes: squares (default 20000)")
+    p.set_defaults(func=cmd_sample)
+
+
+def cmd_sample(args) -> int:
+    if not args.out.lower().endswith(".obj"):
+        raise InputError(f"--out must name an .obj file, got {args.out!r}")
+    from .meshio import write_obj
+
+    mesh = build_sample(args.name, seed=args.seed, size=args.polygons)
+    write_obj(mesh, args.out)
+    print(f"wrote {args.out}: {mesh.n_faces} triangles, {len(mesh.materials)} materials")
+    return 0
+
+
+# -- clip ---------------------------------------------------------------------------------
+
+def add_clip(sub) -> None:
+    p = sub.add_parser("clip", help="clip a mesh to a voxel grid and print a summary",
+                       description="Clip a mesh to a voxel grid and print a summary.")
+    p.add_argument("mesh", metavar="MESH", help="mesh file (OBJ, PLY, ...) or sample:NAME")
+    p.add_argument("--resolution", type=_positive_int, required=True, metavar="N",
+                   help="voxels along the mesh's longest axis")
+    p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    p.set_defaults(func=cmd_clip)
+
+
+def cmd_clip(args) -> int:
+    with _stdout_for(args.json) as out:
+        mesh = read_mesh(args.mesh)
+        summary = clip_summary(mesh, args.resolution)
+        summary = {"mesh": args.mesh, **summary}
+        print_summary(f"clip {args.mesh} at resolution {args.resolution}", summary, args.json, out)
+    return 0
+
+
+# -- main: the main job (scripts/main.sh) ---------------------------------------------------
+
+def add_main(sub) -> None:
+    p = sub.add_parser("main", help="the main job: sample tree, clipped at 50^3, summary",
+                       description="The main job run by scripts/main.sh.")
+    p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    p.set_defaults(func=cmd_main)
+
+
+def cmd_main(args) -> int:
+    with _stdout_for(args.json) as out:
+        t0 = time.perf_counter()
+        mesh = build_sample("tree")
+        build_seconds = time.perf_counter() - t0
+        summary = {"mesh": "sample:tree", "build_seconds": round(build_seconds, 4),
+                   **clip_summary(mesh, MAIN_RESOLUTION)}
+        print_summary(f"main job: sample tree clipped at resolution {MAIN_RESOLUTION}",
+                      summary, args.json, out)
+    return 0
+
+
+#: Subcommands, in --help order: each adds its parser and sets ``func``.
+COMMANDS = (add_sample, add_clip, add_main)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog=PROG, description="aniso3dtex: fine polygons -> anisotropic 3D textures.")
+    from . import __version__
+
+    parser.add_argument("--version", action="version", version=f"{PROG} {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    for add in COMMANDS:
+        add(sub)
+    return parser
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except (InputError, OSError) as exc:
+        _fail(_describe(exc))
+        return 2
+    except Cancelled:
+        _fail("cancelled")
+        return 1
+    except KeyboardInterrupt:
+        _fail("interrupted")
+        return 130
+    except Exception as exc:  # a bug: still one line unless debugging
+        if os.environ.get("ANISO3DTEX_DEBUG") == "1":
+            raise
+        _fail(f"internal error: {type(exc).__name__}: {exc} (set ANISO3DTEX_DEBUG=1 for a traceback)")
+        return 1
+
+
+def _describe(exc: BaseException) -> str:
+    if isinstance(exc, OSError) and exc.strerror:
+        return f"{exc.strerror}: {exc.filename}" if exc.filename else exc.strerror
+    return " ".join(str(exc).split()) or type(exc).__name__
+
+
+def _fail(message: str) -> None:
+    sys.stderr.write(f"{PROG}: error: {' '.join(message.split())}\n")
