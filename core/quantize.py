@@ -1,0 +1,138 @@
+"""Compact encodings for per-voxel payloads, with their measured error.
+
+Octahedral unit-vector encoding (Meyer et al. 2010, "On floating-point normal vectors";
+Cigolle et al. 2014): project the unit sphere onto the octahedron |x|+|y|+|z| = 1, unfold the
+lower half over the upper, and store the two remaining coordinates as unsigned integers.
+
+Measured maximum angular error over 10^6 random unit vectors plus the axes and octant
+diagonals (``tests/test_quantize.py`` re-measures and asserts these bounds):
+
+====================  ===============  =================
+encoding              rounded          precise (4-way)
+====================  ===============  =================
+2 x uint16 (4 bytes)  0.0037 deg       0.0025 deg
+2 x uint8  (2 bytes)  0.95 deg         0.63 deg
+====================  ===============  =================
+
+``precise=True`` tries the four neighbouring lattice points and keeps the one that decodes
+closest to the input (about 3x slower: ~1 s per 10^6 vectors; do it once at bake time).
+
+float16 (``to_float16``) keeps 11 significant bits: relative error <= 2**-11 (0.049 %) for
+normal numbers in [6.1e-5, 65504]; values beyond 65504 are clipped rather than becoming inf.
+``unorm_encode`` stores values in [0, 1] as uint8/uint16 with absolute error <= 0.5 / (2**bits - 1).
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from .errors import InputError
+
+FLOAT16_MAX = float(np.finfo(np.float16).max)
+
+
+def _dtype_for(bits: int):
+    if bits == 16:
+        return np.uint16
+    if bits == 8:
+        return np.uint8
+    raise InputError(f"octahedral encoding supports 8 or 16 bits per component, got {bits}")
+
+
+def _sign(v):
+    return np.where(v >= 0, 1.0, -1.0)
+
+
+def _to_oct(n: np.ndarray) -> np.ndarray:
+    """(..., 3) vectors (any length > 0) -> (..., 2) float64 in [-1, 1]^2."""
+    n = np.asarray(n, dtype=np.float64)
+    s = np.abs(n).sum(axis=-1, keepdims=True)
+    s = np.where(s > 0, s, 1.0)
+    p = n[..., :2] / s
+    z = n[..., 2:3] / s
+    folded = (1.0 - np.abs(p[..., ::-1])) * _sign(p)
+    return np.where(z < 0, folded, p)
+
+
+def _from_oct(p: np.ndarray) -> np.ndarray:
+    """(..., 2) float in [-1, 1]^2 -> (..., 3) unit float64 vectors."""
+    p = np.asarray(p, dtype=np.float64)
+    x, y = p[..., 0], p[..., 1]
+    z = 1.0 - np.abs(x) - np.abs(y)
+    t = np.clip(-z, 0.0, None)
+    x = x - t * _sign(x)
+    y = y - t * _sign(y)
+    v = np.stack([x, y, z], axis=-1)
+    return v / np.linalg.norm(v, axis=-1, keepdims=True)
+
+
+def oct_encode(normals: np.ndarray, bits: int = 16, *, precise: bool = False) -> np.ndarray:
+    """normals : (..., 3) float, non-zero (need not be unit) -> (..., 2) uint16 or uint8.
+
+    A zero vector encodes as +z (no direction to keep)."""
+    dt = _dtype_for(bits)
+    scale = float(2**bits - 1)
+    n = np.asarray(normals, dtype=np.float64)
+    if n.shape[-1:] != (3,):
+        raise InputError(f"normals must have shape (..., 3), got {n.shape}")
+    u = (_to_oct(n) * 0.5 + 0.5) * scale
+    if not precise:
+        return np.clip(np.rint(u), 0, scale).astype(dt)
+    unit = n / np.where(np.linalg.norm(n, axis=-1, keepdims=True) > 0,
+                        np.linalg.norm(n, axis=-1, keepdims=True), 1.0)
+    lo = np.floor(u)
+    best, best_dot = None, None
+    for dx in (0.0, 1.0):
+        for dy in (0.0, 1.0):
+            cand = np.clip(lo + np.array([dx, dy]), 0, scale)
+            dot = np.sum(_from_oct(cand / scale * 2.0 - 1.0) * unit, axis=-1)
+            if best is None:
+                best, best_dot = cand, dot
+            else:
+                better = (dot > best_dot)[..., None]
+                best = np.where(better, cand, best)
+                best_dot = np.maximum(dot, best_dot)
+    return best.astype(dt)
+
+
+def oct_decode(codes: np.ndarray, bits: int | None = None, dtype=np.float32) -> np.ndarray:
+    """codes : (..., 2) uint16 / uint8 -> (..., 3) unit vectors of ``dtype``."""
+    codes = np.asarray(codes)
+    if bits is None:
+        bits = {np.dtype(np.uint16): 16, np.dtype(np.uint8): 8}.get(codes.dtype)
+        if bits is None:
+            raise InputError(f"octahedral codes must be uint8 or uint16, got {codes.dtype}")
+    scale = float(2**bits - 1)
+    return _from_oct(codes.astype(np.float64) / scale * 2.0 - 1.0).astype(dtype)
+
+
+def angular_error_deg(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Angle in degrees between matching rows of two (..., 3) vector arrays (precise for
+    tiny angles: uses atan2(|a x b|, a . b))."""
+    a = np.asarray(a, dtype=np.float64)
+    b = np.asarray(b, dtype=np.float64)
+    cross = np.linalg.norm(np.cross(a, b), axis=-1)
+    return np.degrees(np.arctan2(cross, np.sum(a * b, axis=-1)))
+
+
+def to_float16(values: np.ndarray) -> np.ndarray:
+    """float -> float16, clipping finite values to +-65504 (NaN stays NaN)."""
+    v = np.asarray(values, dtype=np.float64)
+    return np.clip(v, -FLOAT16_MAX, FLOAT16_MAX).astype(np.float16)
+
+
+def from_float16(values: np.ndarray, dtype=np.float32) -> np.ndarray:
+    return np.asarray(values, dtype=np.float16).astype(dtype)
+
+
+def unorm_encode(values: np.ndarray, bits: int = 8) -> np.ndarray:
+    """[0, 1] floats (clipped) -> uint8 / uint16."""
+    dt = _dtype_for(bits)
+    scale = float(2**bits - 1)
+    return np.rint(np.clip(np.asarray(values, dtype=np.float64), 0.0, 1.0) * scale).astype(dt)
+
+
+def unorm_decode(codes: np.ndarray, bits: int | None = None, dtype=np.float32) -> np.ndarray:
+    codes = np.asarray(codes)
+    if bits is None:
+        bits = 16 if codes.dtype == np.uint16 else 8
+    return (codes.astype(np.float64) / float(2**bits - 1)).astype(dtype)

@@ -1,0 +1,49 @@
+"""Octahedral / float16 / unorm encodings: measured error bounds (see core/quantize.py)."""
+import numpy as np
+import pytest
+
+from core import quantize as q
+
+
+def _directions(n=200_000, seed=1):
+    rng = np.random.default_rng(seed)
+    v = rng.normal(size=(n, 3))
+    extra = [[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]]
+    extra += [[a, b, c] for a in (1, -1) for b in (1, -1) for c in (1, -1)]
+    extra += [[1e-9, 0, -1], [0, -1e-9, -1], [1, 1, 0], [-1, 1, 0]]
+    v = np.vstack([v, np.asarray(extra, float)])
+    return v / np.linalg.norm(v, axis=1, keepdims=True)
+
+
+@pytest.mark.parametrize("bits,precise,bound", [
+    (16, False, 0.0045), (16, True, 0.0030), (8, False, 1.0), (8, True, 0.70)])
+def test_octahedral_max_angular_error(bits, precise, bound):
+    n = _directions()
+    codes = q.oct_encode(n, bits, precise=precise)
+    assert codes.dtype == (np.uint16 if bits == 16 else np.uint8) and codes.shape == (len(n), 2)
+    back = q.oct_decode(codes)
+    assert np.allclose(np.linalg.norm(back, axis=1), 1, atol=1e-6)
+    err = q.angular_error_deg(n, back).max()
+    print(f"octahedral {bits}-bit precise={precise}: max angular error {err:.5f} deg")
+    assert err < bound
+
+
+def test_octahedral_axes_exact_enough_and_nonunit_input():
+    axes = np.vstack([np.eye(3), -np.eye(3)]) * 7.5
+    back = q.oct_decode(q.oct_encode(axes))
+    # 2**16 - 1 is odd, so 0 sits between two codes: axes carry a half-step error.
+    assert q.angular_error_deg(axes, back).max() < 2e-3
+
+
+def test_float16_clip_and_relative_error():
+    v = np.geomspace(1e-4, 6e4, 10_000)
+    back = q.from_float16(q.to_float16(v), np.float64)
+    assert np.max(np.abs(back - v) / v) <= 2.0**-11
+    assert q.to_float16([1e6, -1e6]).tolist() == [65504.0, -65504.0]
+
+
+@pytest.mark.parametrize("bits", [8, 16])
+def test_unorm_error(bits):
+    v = np.linspace(0, 1, 100_001)
+    back = q.unorm_decode(q.unorm_encode(v, bits), dtype=np.float64)
+    assert np.max(np.abs(back - v)) <= 0.5 / (2**bits - 1) + 1e-12
