@@ -1,0 +1,424 @@
+"""Mesh files in and out: :func:`load_mesh` (OBJ+MTL, PLY, STL, glTF/GLB) and :func:`write_obj`.
+
+OBJ is read by a small vectorised reader of our own, because trimesh's OBJ loader re-indexes
+vertices on UV/normal seams and, on real assets (``littlePlant.obj``, whose groups carry
+``vn`` blocks shorter than their ``v`` blocks), silently drops the UVs of whole groups. Ours
+keeps the file's vertices as they are and takes UVs per triangle corner straight from the
+``f v/vt/vn`` indices, so seams need no vertex splitting. Quads and n-gons are
+fan-triangulated. Other formats go through trimesh (``process=False``, ``maintain_order=True``)
+as a scene whose graph transforms are applied and whose geometries are joined into one
+:class:`~core.mesh.Mesh`.
+
+Colours: OBJ ``Kd`` and glTF ``baseColorFactor`` are taken as linear (Blender's importers
+do the same); texture images are sRGB files and are converted to linear float32 RGBA.
+"""
+from __future__ import annotations
+
+import io
+import os
+import re
+import tempfile
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+from .errors import InputError
+from .mesh import Material, Mesh, fan_corners
+
+#: Formats read through trimesh, by file suffix.
+TRIMESH_FORMATS = {".ply": "ply", ".stl": "stl", ".glb": "glb", ".gltf": "gltf", ".off": "off"}
+FORMATS = (".obj",) + tuple(TRIMESH_FORMATS)
+
+
+def srgb_to_linear(c: np.ndarray) -> np.ndarray:
+    """sRGB-encoded values in [0, 1] to linear (IEC 61966-2-1)."""
+    c = np.asarray(c, dtype=np.float32)
+    return np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4).astype(np.float32)
+
+
+def linear_to_srgb(c: np.ndarray) -> np.ndarray:
+    c = np.clip(np.asarray(c, dtype=np.float32), 0.0, 1.0)
+    return np.where(c <= 0.0031308, c * 12.92, 1.055 * c ** (1 / 2.4) - 0.055).astype(np.float32)
+
+
+def image_to_linear(img) -> np.ndarray:
+    """A PIL image to (H, W, 4) float32 linear RGBA, top row first (alpha kept linear)."""
+    has_alpha = img.mode in ("RGBA", "LA", "PA") or (img.mode == "P" and "transparency" in img.info)
+    arr = np.asarray(img.convert("RGBA" if has_alpha else "RGB"), dtype=np.float32) / 255.0
+    out = np.ones(arr.shape[:2] + (4,), dtype=np.float32)
+    out[..., :3] = srgb_to_linear(arr[..., :3])
+    if has_alpha:
+        out[..., 3] = arr[..., 3]
+    return out
+
+
+def _read_image(path: Path) -> np.ndarray | None:
+    from PIL import Image
+
+    try:
+        with Image.open(path) as img:
+            return image_to_linear(img)
+    except (OSError, ValueError) as exc:
+        warnings.warn(f"{path.name}: texture image not loaded ({exc})", stacklevel=3)
+        return None
+
+
+def load_mesh(path, *, scale: float = 1.0, y_up: bool = False) -> Mesh:
+    """Read a mesh file into one :class:`~core.mesh.Mesh` of triangles.
+
+    Parameters
+    ----------
+    path : str or Path
+        ``.obj`` (with its ``mtllib``), ``.ply``, ``.stl``, ``.off``, ``.gltf`` or ``.glb``.
+    scale : float
+        Multiplies positions after the axis change (centimetre assets: 0.01).
+    y_up : bool
+        The file is Y-up: map (x, y, z) -> (x, -z, y) as Blender's OBJ importer does.
+
+    Raises :class:`~core.errors.InputError` naming the file when it is missing, of an unknown
+    format, unreadable, or holds no faces.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"{path}: no such file")
+    suffix = path.suffix.lower()
+    if suffix == ".obj":
+        mesh = _load_obj(path)
+    elif suffix in TRIMESH_FORMATS:
+        mesh = _load_trimesh(path, TRIMESH_FORMATS[suffix])
+    else:
+        raise InputError(f"{path.name}: unknown mesh format '{path.suffix}' "
+                         f"(expected one of {', '.join(FORMATS)})")
+    if mesh.n_faces == 0:
+        raise InputError(f"{path.name}: the file holds no faces")
+    v = mesh.vertices
+    if y_up:
+        v = np.stack([v[:, 0], -v[:, 2], v[:, 1]], axis=1)
+    mesh.vertices = np.ascontiguousarray(v * float(scale))
+    try:
+        return mesh.validate()
+    except InputError as exc:
+        raise InputError(f"{path.name}: {exc}") from None
+
+
+# ----------------------------------------------------------------------------------- OBJ
+
+def _parse_mtl(path: Path) -> dict:
+    """Materials of an MTL file by name (missing file: warn and return none)."""
+    try:
+        text = path.read_text(encoding="utf-8", errors="replace")
+    except OSError:
+        warnings.warn(f"{path.name}: material library not found, using default materials",
+                      stacklevel=4)
+        return {}
+    out, cur = {}, None
+    for line in text.splitlines():
+        parts = line.split()
+        if not parts or parts[0].startswith("#"):
+            continue
+        key = parts[0]
+        try:
+            if key == "newmtl":
+                name = line.split(None, 1)[1].strip() if len(parts) > 1 else "default"
+                cur = out[name] = Material(name=name, kd=(0.8, 0.8, 0.8), ks=0.0, n=1.0)
+            elif cur is None:
+                continue
+            elif key == "Kd":
+                cur.kd = tuple(float(x) for x in (parts[1:4] * 3)[:3])
+            elif key == "Ks":
+                ks = [float(x) for x in parts[1:4]]
+                cur.ks = ks[0] if len(set(ks)) == 1 else float(np.mean(ks))
+            elif key == "Ns":
+                cur.n = float(parts[1])
+            elif key == "map_Kd" and len(parts) > 1:
+                cur.image = path.parent / parts[-1].replace("\\", "/")  # resolved below
+        except (ValueError, IndexError):
+            raise InputError(f"{path.name}: cannot parse material line '{line.strip()}'") from None
+    for m in out.values():
+        if isinstance(m.image, Path):
+            img_path = m.image
+            if not img_path.is_file():
+                warnings.warn(f"{path.name}: texture '{img_path.name}' of material "
+                              f"'{m.name}' not found", stacklevel=4)
+                m.image = None
+            else:
+                m.image = _read_image(img_path)
+    return out
+
+
+def _floats(lines: list, width: int, what: str, path: Path) -> np.ndarray:
+    """Rows of ``lines`` (without their keyword) as (N, width) float64, extra columns dropped."""
+    if not lines:
+        return np.zeros((0, width))
+    cols = len(lines[0].split())
+    arr = np.fromstring(" ".join(lines), sep=" ") if cols >= width else np.zeros(0)
+    if arr.size != cols * len(lines):  # ragged rows (e.g. some "v x y z r g b"): slow path
+        try:
+            arr = np.array([[float(x) for x in (ln.split() + ["0"] * width)[:width]] for ln in lines])
+        except ValueError:
+            raise InputError(f"{path.name}: cannot parse the '{what}' lines") from None
+        return arr
+    return arr.reshape(len(lines), cols)[:, :width]
+
+
+def _load_obj(path: Path) -> Mesh:
+    try:
+        text = path.read_text(encoding="utf-8", errors="replace")
+    except OSError as exc:
+        raise InputError(f"{path.name}: cannot read ({exc.strerror})") from None
+    if "\0" in text[:4096]:
+        raise InputError(f"{path.name}: not an OBJ text file")
+    v_lines, vt_lines, f_lines = [], [], []
+    f_mat, f_nv, f_nvt = [], [], []  # per face line: material slot, v/vt counts so far
+    mat_names, mat_slot, cur, libs = [], {}, -1, []
+    unknown = 0
+    for line in text.splitlines():
+        key, _, rest = line.strip().partition(" ")
+        if key == "v":
+            v_lines.append(rest)
+        elif key == "f":
+            f_lines.append(rest)
+            f_mat.append(cur)
+            f_nv.append(len(v_lines))
+            f_nvt.append(len(vt_lines))
+        elif key == "vt":
+            vt_lines.append(rest)
+        elif key == "usemtl":
+            name = rest.strip()
+            if name not in mat_slot:
+                mat_slot[name] = len(mat_names)
+                mat_names.append(name)
+            cur = mat_slot[name]
+        elif key == "mtllib":
+            libs.append(rest.strip())
+        elif key and key[0] not in "#vlgosp" and key not in ("curv", "cstype", "deg", "parm",
+                                                             "end", "surf", "mg", "bevel"):
+            unknown += 1
+    if not f_lines:
+        if unknown and not v_lines:
+            raise InputError(f"{path.name}: not an OBJ file (no 'v' or 'f' lines)")
+        raise InputError(f"{path.name}: the file holds no faces")
+
+    verts = _floats(v_lines, 3, "v", path)
+    uv_table = _floats(vt_lines, 2, "vt", path) if vt_lines else None
+
+    # faces: tokens "v", "v/vt", "v//vn", "v/vt/vn"
+    counts = np.fromiter((ln.count(" ") + 1 for ln in (" ".join(l.split()) for l in f_lines)),
+                         dtype=np.int64, count=len(f_lines))
+    tokens = " ".join(f_lines).split()
+    if len(tokens) != counts.sum():  # trailing spaces etc. handled by split: recount
+        counts = np.fromiter((len(l.split()) for l in f_lines), dtype=np.int64, count=len(f_lines))
+    if counts.min() < 3:
+        raise InputError(f"{path.name}: {int((counts < 3).sum())} faces have fewer than 3 corners")
+    slashes = tokens[0].count("/")
+    if all(t.count("/") == slashes for t in tokens[:: max(1, len(tokens) // 1000)]):
+        joined = " ".join(tokens).replace("//", "/0/").replace("/", " ")
+        idx = np.fromstring(joined, sep=" ", dtype=np.int64)
+    else:
+        idx = np.zeros(0, dtype=np.int64)
+    width = slashes + 1
+    if idx.size != len(tokens) * width:  # mixed token forms: slow path
+        width = 3
+        rows = [(t.split("/") + ["0", "0"])[:3] for t in tokens]
+        try:
+            idx = np.array([[int(x) if x else 0 for x in r] for r in rows], dtype=np.int64).ravel()
+        except ValueError:
+            raise InputError(f"{path.name}: cannot parse the 'f' lines") from None
+    idx = idx.reshape(len(tokens), width)
+
+    line_of = np.repeat(np.arange(len(f_lines)), counts)
+    vi = idx[:, 0]
+    vi = np.where(vi < 0, np.asarray(f_nv)[line_of] + vi, vi - 1)
+    if len(vi) and (vi.min() < 0 or vi.max() >= len(verts)):
+        raise InputError(f"{path.name}: faces refer to vertices outside 1..{len(verts)}")
+    corners, parent = fan_corners(counts)
+    faces = vi[corners]
+    uvs = None
+    if uv_table is not None and width >= 2:
+        ti = idx[:, 1]
+        ti = np.where(ti < 0, np.asarray(f_nvt)[line_of] + ti, ti - 1)  # 0 in file -> -1: none
+        ti = np.where((ti >= 0) & (ti < len(uv_table)), ti, -1)
+        if (ti >= 0).any():
+            table = np.vstack([uv_table, np.zeros((1, 2))])  # index -1 -> (0, 0)
+            uvs = table[ti][corners]
+
+    # materials: only the slots used, default for faces before any usemtl
+    fm = np.asarray(f_mat, dtype=np.int64)[parent]
+    library = {}
+    for lib in libs:
+        library.update(_parse_mtl(path.parent / lib))
+    names = (["default"] if (fm < 0).any() else []) + mat_names
+    shift = 1 if (fm < 0).any() else 0
+    used = np.unique(fm + shift)
+    remap = np.full(len(names), -1, dtype=np.int64)
+    remap[used] = np.arange(len(used))
+    materials = []
+    for slot in used:
+        name = names[slot]
+        materials.append(library.get(name) or Material(name=name))
+    return Mesh(verts, faces, remap[fm + shift], uvs, materials)
+
+
+# ------------------------------------------------------------------------------ trimesh
+
+def _trimesh_material(mat, name: str) -> Material:
+    """A trimesh SimpleMaterial or PBRMaterial as our Phong Material."""
+    out = Material(name=str(getattr(mat, "name", None) or name))
+    if mat is None:
+        return out
+    if hasattr(mat, "baseColorFactor"):  # PBR (glTF): factors are linear
+        f = mat.baseColorFactor
+        if f is not None:
+            out.kd = tuple(float(x) / (255.0 if np.asarray(f).dtype == np.uint8 else 1.0)
+                           for x in np.asarray(f)[:3])
+        r = getattr(mat, "roughnessFactor", None)
+        r = 1.0 if r is None else float(np.clip(r, 0.05, 1.0))
+        out.n = 2.0 / (r * r) - 2.0 if r < 1.0 else 1.0
+        out.ks = 0.04  # a dielectric's F0
+        tex = getattr(mat, "baseColorTexture", None)
+    else:
+        d = getattr(mat, "diffuse", None)
+        if d is not None:
+            out.kd = tuple(float(x) / 255.0 for x in np.asarray(d)[:3])
+        s = getattr(mat, "specular", None)
+        if s is not None:
+            out.ks = float(np.mean(np.asarray(s)[:3]) / 255.0)
+        g = getattr(mat, "glossiness", None)
+        if g is not None:
+            out.n = float(g)
+        tex = getattr(mat, "image", None)
+    if tex is not None:
+        try:
+            out.image = image_to_linear(tex)
+        except (AttributeError, ValueError, OSError):
+            pass
+    return out
+
+
+def _load_trimesh(path: Path, kind: str) -> Mesh:
+    import trimesh
+
+    try:
+        scene = trimesh.load_scene(str(path), file_type=kind, process=False, maintain_order=True)
+    except Exception as exc:  # trimesh raises anything from its parsers
+        msg = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise InputError(f"{path.name}: cannot read {kind.upper()} file ({msg[:160]})") from None
+    parts = []
+    for node in scene.graph.nodes_geometry:
+        transform, geom_name = scene.graph[node]
+        g = scene.geometry.get(geom_name)
+        if g is None or not hasattr(g, "faces") or len(g.faces) == 0:
+            continue
+        v = np.asarray(g.vertices, dtype=np.float64)
+        v = v @ transform[:3, :3].T + transform[:3, 3]
+        f = np.asarray(g.faces, dtype=np.int64)
+        visual = getattr(g, "visual", None)
+        uv = getattr(visual, "uv", None)
+        uvs = np.asarray(uv, dtype=np.float64)[f] if uv is not None and len(uv) == len(v) else None
+        mat = _trimesh_material(getattr(visual, "material", None), str(geom_name))
+        if getattr(visual, "kind", None) == "face" and hasattr(visual, "face_colors"):
+            mat.kd = tuple(float(x) for x in srgb_to_linear(
+                np.asarray(visual.face_colors)[:, :3].mean(axis=0) / 255.0))
+        parts.append(Mesh(v, f, None, uvs, [mat]))
+    if not parts:
+        raise InputError(f"{path.name}: the file holds no faces")
+    return Mesh.concatenate(parts)
+
+
+# -------------------------------------------------------------------------------- write
+
+def _fmt_rows(prefix: str, arr: np.ndarray, fmt: str, per_row: int | None = None) -> str:
+    """``prefix fmt fmt ...\\n`` for every row of ``arr``, in one %-formatting call.
+
+    ``fmt`` is repeated ``per_row`` times (default: the number of columns)."""
+    if len(arr) == 0:
+        return ""
+    row = prefix + " " + " ".join([fmt] * (per_row or arr.shape[1])) + "\n"
+    return (row * len(arr)) % tuple(arr.ravel().tolist())
+
+
+def _safe_names(materials: list) -> list:
+    names, seen = [], set()
+    for i, m in enumerate(materials):
+        base = re.sub(r"\s+", "_", str(m.name).strip()) or f"material_{i}"
+        name, k = base, 1
+        while name in seen:
+            k += 1
+            name = f"{base}.{k:03d}"
+        seen.add(name)
+        names.append(name)
+    return names
+
+
+def _atomic_write(path: Path, data: bytes) -> None:
+    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+        os.chmod(tmp, 0o644)
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except OSError:
+            pass
+        raise
+
+
+def write_obj(mesh: Mesh, path) -> Path:
+    """Write ``mesh`` as OBJ with an MTL beside it (same stem); returns the OBJ path.
+
+    Positions are written with 17 significant digits (exact round trip). Faces are grouped by
+    material (stable, so a mesh already grouped keeps its face order), one ``usemtl`` per
+    group. With UVs each triangle corner gets its own ``vt``. The MTL holds Kd, Ks (grey), Ns;
+    texture images are saved as sRGB PNGs beside it and referenced by ``map_Kd``. ``kd_back``
+    has no MTL field and is written as a comment only. Both files are written atomically.
+    """
+    path = Path(path)
+    mesh.validate()
+    if not path.parent.is_dir():
+        raise InputError(f"{path}: folder does not exist")
+    mtl_path = path.with_suffix(".mtl")
+    names = _safe_names(mesh.materials)
+
+    mtl = ["# aniso3dtex material library"]
+    for name, m in zip(names, mesh.materials):
+        mtl += ["", f"newmtl {name}", "Kd %.9g %.9g %.9g" % tuple(m.kd),
+                "Ks %.9g %.9g %.9g" % ((m.ks,) * 3), f"Ns {m.n:.9g}", "d 1", "illum 2"]
+        if m.kd_back is not None:
+            mtl.append("# kd_back %.9g %.9g %.9g" % tuple(m.kd_back))
+        if m.image is not None:
+            from PIL import Image
+
+            tex = f"{path.stem}_{name}.png"
+            srgb = linear_to_srgb(np.asarray(m.image)[..., :4])
+            buf = io.BytesIO()
+            Image.fromarray(np.round(srgb * 255).astype(np.uint8), "RGBA").save(buf, "PNG")
+            _atomic_write(path.parent / tex, buf.getvalue())
+            mtl.append(f"map_Kd {tex}")
+
+    order = np.argsort(mesh.material, kind="stable")
+    faces = mesh.faces[order] + 1
+    mats = mesh.material[order]
+    starts = np.flatnonzero(np.r_[True, mats[1:] != mats[:-1]])
+    ends = np.r_[starts[1:], len(mats)]
+
+    out = io.StringIO()
+    out.write(f"# aniso3dtex OBJ: {mesh.n_faces} triangles\nmtllib {mtl_path.name}\n")
+    out.write(_fmt_rows("v", mesh.vertices, "%.17g"))
+    if mesh.uvs is not None:
+        out.write(_fmt_rows("vt", mesh.uvs[order].reshape(-1, 2), "%.17g"))
+        vt = np.arange(1, 3 * len(faces) + 1).reshape(-1, 3)
+        fv = np.stack([faces, vt], axis=-1).reshape(len(faces), 6)
+        row_fmt = "%d/%d"
+    else:
+        fv = faces
+        row_fmt = "%d"
+    for s, e in zip(starts, ends):
+        out.write(f"usemtl {names[mats[s]]}\n")
+        out.write(_fmt_rows("f", fv[s:e], row_fmt, 3))
+    text = out.getvalue()
+    _atomic_write(mtl_path, ("\n".join(mtl) + "\n").encode())
+    _atomic_write(path, text.encode())
+    return path
