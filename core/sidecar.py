@@ -1,0 +1,273 @@
+"""The ``.a3t`` sidecar: a texture's full per-voxel payload in a small binary container that
+NumPy and the standard library alone can read (byte layout in ``docs/format.md``).
+
+Layout (all integers little-endian)::
+
+    0    8 bytes   magic  b"\\x89A3T\\r\\n\\x1a\\n"
+    8    uint32    format version (FORMAT_VERSION)
+    12   uint32    reserved, 0
+    16   uint64    H = length of the JSON header in bytes
+    24   H bytes   UTF-8 JSON: {"version", "header", "arrays": [table entries]}
+    ...  payload   the arrays' bytes (zlib or raw), at the offsets named in the table
+    end  32 bytes  SHA-256 of every byte before it
+
+Why SHA-256 rather than crc32 + length: it costs ~0.5 ms per MB (well under zlib's cost, so
+the write is dominated by compression anyway), detects every corruption we could test with
+certainty rather than 1 - 2**-32, and doubles as a content id. The version is read before the
+checksum so that a newer file is reported as newer, not as corrupt.
+
+Writes are atomic: a temp file in the target's directory, fsync, ``os.replace``, then a
+best-effort fsync of the directory. ``prepare_sidecar`` + ``commit`` split this in two so
+``core.store`` can write two files and rename them together.
+"""
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import json
+import os
+import struct
+import tempfile
+import zlib
+
+import numpy as np
+
+from .errors import FormatError, InputError
+
+FORMAT_VERSION = 1
+MAGIC = b"\x89A3T\r\n\x1a\n"
+_PREAMBLE = struct.Struct("<8sIIQ")  # magic, version, reserved, header length
+_DIGEST = 32
+#: Stored dtypes (always little-endian). Anything else is refused on write and on read.
+DTYPES = ("|b1", "|u1", "|i1", "<u2", "<i2", "<u4", "<i4", "<u8", "<i8", "<f2", "<f4", "<f8")
+ENCODINGS = ("raw", "zlib")
+_MAX_HEADER = 64 * 2**20  # a sane bound so a corrupt length cannot make us allocate terabytes
+_MAX_NDIM = 8
+
+
+# -- atomic files -------------------------------------------------------------------------
+@contextlib.contextmanager
+def temp_path(path):
+    """Yield a fresh temp file name next to ``path``; remove it if the block raises."""
+    path = os.fspath(path)
+    directory = os.path.dirname(os.path.abspath(path))
+    fd, tmp = tempfile.mkstemp(prefix="." + os.path.basename(path) + ".", suffix=".tmp", dir=directory)
+    os.close(fd)
+    try:
+        yield tmp
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise
+
+
+def fsync_file(path) -> None:
+    with open(path, "rb") as f:
+        os.fsync(f.fileno())
+
+
+def commit(tmp, path) -> None:
+    """Rename a fully written, fsynced temp file over ``path``; on failure remove the temp."""
+    try:
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise
+    _fsync_dir(os.path.dirname(os.path.abspath(path)))
+
+
+def _fsync_dir(directory) -> None:
+    try:
+        fd = os.open(directory, os.O_RDONLY)
+    except OSError:
+        return  # e.g. Windows: directories cannot be opened; rename durability is the OS's
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
+# -- writing ------------------------------------------------------------------------------
+def write_sidecar(path, header: dict, arrays: dict, *, compress: bool = True) -> int:
+    """Write ``header`` (JSON-able dict) and ``arrays`` (name -> ndarray) to ``path``
+    atomically. Returns the file size in bytes."""
+    tmp = prepare_sidecar(path, header, arrays, compress=compress)
+    size = os.path.getsize(tmp)
+    commit(tmp, path)
+    return size
+
+
+def prepare_sidecar(path, header: dict, arrays: dict, *, compress: bool = True) -> str:
+    """Write the sidecar to a fsynced temp file next to ``path`` and return its name."""
+    blob_parts, table = _encode_arrays(arrays, compress)
+    with temp_path(path) as tmp:
+        _write_file(tmp, header, blob_parts, table)
+        return tmp
+
+
+def _encode_arrays(arrays: dict, compress: bool):
+    if not isinstance(arrays, dict):
+        raise InputError("sidecar arrays must be a dict of name -> numpy array")
+    parts, table = [], []
+    for name, value in arrays.items():
+        if not isinstance(name, str) or not name:
+            raise InputError(f"sidecar array names must be non-empty strings, got {name!r}")
+        a = np.asarray(value)
+        dt = a.dtype.newbyteorder("<") if a.dtype.kind in "biuf" else a.dtype
+        if dt.str not in DTYPES:
+            raise InputError(f"sidecar array {name!r} has dtype {a.dtype}, which is not storable "
+                             f"(allowed: {', '.join(DTYPES)})")
+        raw = np.ascontiguousarray(a, dtype=dt).tobytes()
+        data, encoding = raw, "raw"
+        if compress and raw:
+            packed = zlib.compress(raw, 6)
+            if len(packed) < len(raw):
+                data, encoding = packed, "zlib"
+        parts.append(data)
+        table.append({"name": name, "dtype": dt.str, "shape": [int(s) for s in a.shape],
+                      "encoding": encoding, "offset": 0, "length": len(data), "nbytes": len(raw)})
+    return parts, table
+
+
+def _header_bytes(header, table, payload_start_guess):
+    for entry, off in zip(table, payload_start_guess):
+        entry["offset"] = off
+    doc = {"version": FORMAT_VERSION, "header": header, "arrays": table}
+    try:
+        return json.dumps(doc, allow_nan=False, sort_keys=True, separators=(",", ":")).encode("utf-8")
+    except (TypeError, ValueError) as e:
+        raise InputError(f"sidecar header is not JSON-serialisable: {e}") from None
+
+
+def _write_file(tmp, header, parts, table):
+    if not isinstance(header, dict):
+        raise InputError("sidecar header must be a dict")
+    # Offsets depend on the header length, which depends on the offsets' digits: iterate
+    # until the length is stable (it only grows, so this ends after a few rounds).
+    hb = _header_bytes(header, table, [0] * len(table))
+    while True:
+        offsets, pos = [], _PREAMBLE.size + len(hb)
+        for p in parts:
+            offsets.append(pos)
+            pos += len(p)
+        hb_new = _header_bytes(header, table, offsets)
+        stable = len(hb_new) == len(hb)
+        hb = hb_new
+        if stable:
+            break
+    h = hashlib.sha256()
+    with open(tmp, "wb") as f:
+        for chunk in (_PREAMBLE.pack(MAGIC, FORMAT_VERSION, 0, len(hb)), hb, *parts):
+            f.write(chunk)
+            h.update(chunk)
+        f.write(h.digest())
+        f.flush()
+        os.fsync(f.fileno())
+
+
+# -- reading ------------------------------------------------------------------------------
+def read_sidecar(path):
+    """Read a sidecar -> ``(header, arrays)``. Any problem raises ``FormatError`` naming the
+    file; arrays are returned only after the checksum and every table entry check out."""
+    path = os.fspath(path)
+    try:
+        with open(path, "rb") as f:
+            data = f.read()
+    except FileNotFoundError:
+        raise FormatError(f"{path}: sidecar file not found") from None
+    except OSError as e:
+        raise FormatError(f"{path}: cannot read sidecar: {e.strerror or e}") from None
+    return _decode(path, data)
+
+
+def read_sidecar_header(path) -> dict:
+    """The header alone (still checksum-verified: the whole file is read)."""
+    return read_sidecar(path)[0]
+
+
+def _bad(path, problem):
+    return FormatError(f"{path}: not a valid aniso3dtex sidecar: {problem}")
+
+
+def _decode(path, data: bytes):
+    n = len(data)
+    if n < _PREAMBLE.size:
+        if data[: min(n, 8)] != MAGIC[: min(n, 8)]:
+            raise _bad(path, "wrong magic bytes (not an .a3t file)")
+        raise _bad(path, f"file is truncated ({n} bytes)")
+    magic, version, reserved, hlen = _PREAMBLE.unpack_from(data, 0)
+    if magic != MAGIC:
+        raise _bad(path, "wrong magic bytes (not an .a3t file)")
+    if version > FORMAT_VERSION:
+        raise FormatError(f"{path}: written by a newer version ({version}) of aniso3dtex; "
+                          f"this reader knows up to {FORMAT_VERSION}")
+    if version < 1:
+        raise _bad(path, f"unknown format version {version}")
+    if hlen > _MAX_HEADER or _PREAMBLE.size + hlen + _DIGEST > n:
+        raise _bad(path, f"file is truncated or corrupt (header length {hlen}, file {n} bytes)")
+    body = memoryview(data)[: n - _DIGEST]
+    if hashlib.sha256(body).digest() != data[n - _DIGEST:]:
+        raise _bad(path, "checksum mismatch (file is truncated or corrupt)")
+    try:
+        doc = json.loads(bytes(body[_PREAMBLE.size: _PREAMBLE.size + hlen]).decode("utf-8"))
+    except (UnicodeDecodeError, ValueError) as e:
+        raise _bad(path, f"header is not valid JSON: {e}") from None
+    if not isinstance(doc, dict) or not isinstance(doc.get("header"), dict) \
+            or not isinstance(doc.get("arrays"), list) or doc.get("version") != version:
+        raise _bad(path, "header lacks 'version', 'header' or 'arrays', or they disagree")
+    payload_start, payload_end = _PREAMBLE.size + hlen, n - _DIGEST
+    arrays = {}
+    for i, entry in enumerate(doc["arrays"]):
+        name, dtype, shape, enc, off, length, nbytes = _check_entry(path, i, entry)
+        if name in arrays:
+            raise _bad(path, f"array {name!r} appears twice")
+        if off < payload_start or off + length > payload_end:
+            raise _bad(path, f"array {name!r} lies outside the payload ({off}+{length})")
+        chunk = body[off: off + length]
+        if enc == "zlib":
+            try:
+                d = zlib.decompressobj()
+                raw = d.decompress(chunk, nbytes + 1)
+                if not d.eof or d.unused_data or len(raw) != nbytes:
+                    raise zlib.error("length mismatch")
+            except zlib.error as e:
+                raise _bad(path, f"array {name!r}: compressed data is corrupt ({e})") from None
+        else:
+            if length != nbytes:
+                raise _bad(path, f"array {name!r}: stored length {length} != {nbytes} bytes")
+            raw = chunk
+        arrays[name] = np.frombuffer(bytearray(raw), dtype=dtype).reshape(shape)
+    return doc["header"], arrays
+
+
+def _is_int(v):
+    return isinstance(v, int) and not isinstance(v, bool) and v >= 0
+
+
+def _check_entry(path, i, e):
+    if not isinstance(e, dict):
+        raise _bad(path, f"array table entry {i} is not an object")
+    name = e.get("name")
+    if not isinstance(name, str) or not name:
+        raise _bad(path, f"array table entry {i} has no name")
+    dtype, shape, enc = e.get("dtype"), e.get("shape"), e.get("encoding")
+    off, length, nbytes = e.get("offset"), e.get("length"), e.get("nbytes")
+    if dtype not in DTYPES:
+        raise _bad(path, f"array {name!r} has unsupported dtype {dtype!r}")
+    if enc not in ENCODINGS:
+        raise _bad(path, f"array {name!r} has unknown encoding {enc!r}")
+    if not (isinstance(shape, list) and len(shape) <= _MAX_NDIM and all(_is_int(s) for s in shape)):
+        raise _bad(path, f"array {name!r} has an invalid shape {shape!r}")
+    if not (_is_int(off) and _is_int(length) and _is_int(nbytes)):
+        raise _bad(path, f"array {name!r} has invalid offset/length fields")
+    dt = np.dtype(dtype)
+    expect = dt.itemsize
+    for s in shape:
+        expect *= s
+    if expect != nbytes:
+        raise _bad(path, f"array {name!r}: shape {shape} of {dtype} needs {expect} bytes, "
+                         f"table says {nbytes}")
+    return name, dt, tuple(shape), enc, off, length, nbytes
