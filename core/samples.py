@@ -102,6 +102,11 @@ def _branches(rng: np.random.Generator) -> list:
         ln = plen[parent] * ratio * (1.15 - 0.6 * t) * rng.uniform(0.8, 1.2, nb)
         if len(levels) == 1:
             ln *= 2.3 * (1.0 - 0.55 * (t - 0.42) / 0.5)
+        # keep branch tips inside the crown (shrink until the end is at 0.9 of its radius)
+        for _ in range(4):
+            end = (start + ln[:, None] * nd - _CROWN_CENTRE) / _CROWN_RADII
+            rad = np.linalg.norm(end, axis=1)
+            ln = np.where(rad > 0.9, ln * np.clip(0.9 / rad, 0.5, 1.0), ln)
         rr0 = (pr0[parent] + (pr1[parent] - pr0[parent]) * t) * 0.6
         levels.append((start, nd, ln, rr0, rr0 * 0.3, sides, rings))
     return levels
