@@ -51,10 +51,13 @@ class _CoreAlias(importlib.abc.MetaPathFinder, importlib.abc.Loader):
 
 def load_extension():
     """Import the repo root as the package ``aniso3dtex`` (idempotent); return it."""
-    if EXT_NAME in sys.modules:
-        return sys.modules[EXT_NAME]
     if not any(isinstance(f, _CoreAlias) for f in sys.meta_path):
         sys.meta_path.insert(0, _CoreAlias())
+    existing = sys.modules.get(EXT_NAME)
+    if existing is not None:
+        if str(ROOT) in list(getattr(existing, "__path__", [])):
+            return existing  # ours, or pytest's import of the root when the checkout is named so
+        del sys.modules[EXT_NAME]
     spec = importlib.util.spec_from_file_location(
         EXT_NAME, ROOT / "__init__.py", submodule_search_locations=[str(ROOT)])
     module = importlib.util.module_from_spec(spec)

@@ -40,6 +40,7 @@ def test_core_imports_no_bpy_at_runtime(run_py):
     code = textwrap.dedent("""
         import importlib, pkgutil, sys
         import core
+        import __init__  # the root entry point, as pytest imports it: must stay inert
         names = [m.name for m in pkgutil.walk_packages(core.__path__, "core.")
                  if m.name != "core.__main__"]
         for name in names:
@@ -84,10 +85,11 @@ def test_addon_registers_and_unregisters(extension):
 
     import core
 
-    assert extension.aniso3dtex_addon.core is core  # one copy of the core, however reached
     assert not hasattr(bpy.types, "ANISO3DTEX_PT_main")
     extension.register()
     try:
+        addon = sys.modules[extension.__name__ + ".aniso3dtex_addon"]
+        assert addon.core is core  # one copy of the core, however a test reaches it
         assert hasattr(bpy.types, "ANISO3DTEX_PT_main")
         panel = bpy.types.ANISO3DTEX_PT_main
         assert (panel.bl_space_type, panel.bl_region_type, panel.bl_category) == \
