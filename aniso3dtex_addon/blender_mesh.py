@@ -83,7 +83,7 @@ def _mix_rgb(nodes, blend: str, location):
 def material_to_blender(mat, name: str | None = None) -> "bpy.types.Material":
     """One Principled BSDF material from a Phong material (see the module docstring)."""
     bm = bpy.data.materials.new(name or str(mat.name))
-    if hasattr(bm, "use_nodes") and not bm.use_nodes:
+    if bm.node_tree is None:  # Blender < 5.0: materials start without nodes
         bm.use_nodes = True
     nt = bm.node_tree
     nodes, links = nt.nodes, nt.links
@@ -173,8 +173,9 @@ def mesh_to_object(mesh, name: str, collection=None) -> "bpy.types.Object":
     if uvs is not None:
         layer = me.uv_layers.new(name="UVMap")
         layer.uv.foreach_set("vector", np.ascontiguousarray(uvs, dtype=np.float32).ravel())
+    # no me.validate(): it deletes duplicate polygons, and real assets model two-sided
+    # leaves as back-to-back copies (same corners, reversed) that must survive
     me.update(calc_edges=True)
-    me.validate(clean_customdata=False)
     for i, m in enumerate(mesh.materials):
         me.materials.append(material_to_blender(m, str(getattr(m, "name", f"material_{i}"))))
     obj = bpy.data.objects.new(name, me)
