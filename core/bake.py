@@ -1,0 +1,123 @@
+"""Baking: mesh -> clipped pieces -> surfels -> a texture of the chosen type.
+
+``iter_bake`` is the one implementation; it is a job (core.jobs) so the CLI, the headless
+script and the add-on's modal operator all drive the same code. Before anything large is
+allocated, :func:`estimate_memory` bounds the peak and the bake refuses with the estimate
+when it exceeds the budget (default half the physical memory).
+"""
+from __future__ import annotations
+
+import os
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .clip import BATCH_FACES, iter_clip
+from .errors import InputError
+from .grid import Grid
+from .jobs import Progress, run, scaled
+from .mesh import Mesh
+from .surfels import surfels_from
+from .textures import KINDS, BasicTexture, ImprovedTexture, IsotropicTexture
+from .textures.improved import DEFAULT_MERGE_DEG
+
+
+@dataclass
+class BakeSettings:
+    kind: str = "improved"
+    points: int | None = 24  # K for improved (None = all), N directions for basic
+    m: float | None = None  # basic interpolation exponent (None = measured default)
+    one_sided: bool = False
+    merge_deg: float = DEFAULT_MERGE_DEG
+    memory_budget: int | None = None  # bytes; None = half the physical memory
+
+    def check(self) -> "BakeSettings":
+        if self.kind not in KINDS:
+            raise InputError(f"unknown texture type {self.kind!r}; choose one of {', '.join(KINDS)}")
+        if self.points is not None and (int(self.points) != self.points or self.points < 1):
+            raise InputError(f"points must be an integer >= 1, got {self.points!r}")
+        if self.kind == "basic" and self.points is not None and self.points < 6:
+            raise InputError(f"the basic type needs at least 6 directions, got {self.points}")
+        if self.m is not None and not (np.isfinite(self.m) and self.m > 0):
+            raise InputError(f"m must be a positive number, got {self.m!r}")
+        if not (np.isfinite(self.merge_deg) and 0 <= self.merge_deg < 90):
+            raise InputError(f"merge tolerance must be in [0, 90) degrees, got {self.merge_deg!r}")
+        return self
+
+    def params(self) -> dict:
+        return {"kind": self.kind, "points": self.points, "m": self.m,
+                "one_sided": self.one_sided, "merge_deg": self.merge_deg}
+
+
+@dataclass
+class BakeResult:
+    texture: object
+    stats: dict = field(default_factory=dict)
+
+
+def physical_memory() -> int:
+    try:
+        return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (ValueError, OSError, AttributeError):
+        return 8 << 30
+
+
+def estimate_memory(mesh: Mesh, grid: Grid, settings: BakeSettings) -> tuple:
+    """(estimated sub-polygons, estimated peak bytes) of baking ``mesh`` on ``grid``.
+
+    A triangle of area A and perimeter P in voxels of edge h is cut into about
+    1 + P/h + 2A/h^2 pieces (a crossing grows with length along one axis, a face with its
+    area); each piece costs ~ 400 bytes through clipping and registration; the basic type adds
+    its dense spheres per active voxel.
+    """
+    tri = mesh.triangles()
+    e = np.linalg.norm(tri - np.roll(tri, 1, axis=1), axis=2)
+    area = mesh.face_areas()
+    h = grid.h
+    pieces = float(np.sum(1.0 + e.sum(axis=1) / h + 2.0 * area / h ** 2))
+    voxels = min(pieces, float(grid.size))
+    peak = pieces * 400.0 + min(len(mesh.faces), BATCH_FACES) * 2000.0
+    if settings.kind == "basic":
+        d = settings.points or 24
+        peak += voxels * d * 8 * 9 * 2
+    return pieces, peak
+
+
+def iter_bake(mesh: Mesh, grid: Grid, settings: BakeSettings):
+    """Job: bake ``mesh`` on ``grid``. Returns a :class:`BakeResult`."""
+    settings.check()
+    mesh.validate()
+    pieces, peak = estimate_memory(mesh, grid, settings)
+    budget = settings.memory_budget or physical_memory() // 2
+    if peak > budget:
+        raise InputError(
+            f"this bake would need about {peak / 2**30:.1f} GiB (~{pieces:.3g} sub-polygons on a "
+            f"{'x'.join(map(str, grid.dims))} grid), over the budget of {budget / 2**30:.1f} GiB; "
+            f"lower the resolution or raise the memory budget")
+    t0 = time.perf_counter()
+    sub = yield from scaled(iter_clip(mesh, grid, with_vertices=False), 0.0, 0.8)
+    t1 = time.perf_counter()
+    yield Progress(0.8, "registering micro-surfaces")
+    surfels = surfels_from(sub, mesh, one_sided=settings.one_sided)
+    if len(surfels) == 0:
+        raise InputError("nothing to bake: no face of the mesh has visible area inside the grid")
+    params = dict(settings.params(), grid=grid.to_dict())
+    if settings.kind == "improved":
+        tex = ImprovedTexture.register(surfels, grid, params, points=settings.points,
+                                       merge_deg=settings.merge_deg)
+    elif settings.kind == "basic":
+        tex = BasicTexture.register(surfels, grid, params, n_dirs=settings.points or 24, m=settings.m)
+    else:
+        tex = IsotropicTexture.register(surfels, grid, params)
+    t2 = time.perf_counter()
+    yield Progress(1.0, "baked")
+    stats = dict(sub.summary(), points=tex.n_points,
+                 seconds={"clip": t1 - t0, "register": t2 - t1, "total": t2 - t0})
+    stats["active_voxels"] = tex.n_voxels
+    return BakeResult(tex, stats)
+
+
+def bake(mesh: Mesh, grid: Grid, settings: BakeSettings | None = None, **kw) -> BakeResult:
+    """Synchronous :func:`iter_bake`; keyword arguments build the BakeSettings."""
+    return run(iter_bake(mesh, grid, settings or BakeSettings(**kw)))

@@ -1,0 +1,89 @@
+"""Per-piece shading data: what a texture registers for each clipped sub-polygon.
+
+A *surfel* is one sub-polygon seen as a micro-surface: its voxel, relative area S = A / h^2
+(scaled by the base-colour image's alpha, so cut-out leaf cards count only where opaque),
+unit normal, front and back diffuse colours (material colour times texture, sampled at the
+piece's UV centroid), Ks, Phong n, and whether it is two-sided (a leaf: seen and shading from
+both sides, +N with the front colour and -N with the back colour) or one-sided (a closed
+surface: only +N exists). ``--one-sided`` makes every surfel one-sided.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .clip import SubPolygons
+from .mesh import Mesh
+
+
+@dataclass
+class Surfels:
+    voxel: np.ndarray  # (M,) int64 linear voxel index, sorted
+    S: np.ndarray  # (M,) float64 relative area
+    normal: np.ndarray  # (M, 3) float64
+    kd: np.ndarray  # (M, 3) float64 front colour
+    kd_back: np.ndarray  # (M, 3) float64 back colour (== kd for one-sided)
+    ks: np.ndarray  # (M,) float64
+    n: np.ndarray  # (M,) float64
+    two_sided: np.ndarray  # (M,) bool
+
+    def __len__(self):
+        return int(len(self.voxel))
+
+    def micro_surfaces(self):
+        """Expand to one-sided micro-surfaces (two-sided -> +N front and -N back), voxel order
+        kept. Returns (voxel, S, normal, kd, ks, n)."""
+        reps = np.where(self.two_sided, 2, 1)
+        idx = np.repeat(np.arange(len(self)), reps)
+        back = np.zeros(len(idx), dtype=bool)
+        first = np.cumsum(reps) - reps
+        back[first[self.two_sided] + 1] = True
+        normal = np.where(back[:, None], -self.normal[idx], self.normal[idx])
+        kd = np.where(back[:, None], self.kd_back[idx], self.kd[idx])
+        return self.voxel[idx], self.S[idx], normal, kd, self.ks[idx], self.n[idx]
+
+
+def surfels_from(sub: SubPolygons, mesh: Mesh, one_sided: bool = False) -> Surfels:
+    """Surfels of the clipped pieces ``sub`` of ``mesh``."""
+    mats = mesh.materials
+    face_mat = mesh.material[sub.face]
+    kd_tab = np.array([m.kd for m in mats], dtype=np.float64).reshape(-1, 3)
+    kdb_tab = np.array([m.back_color() for m in mats], dtype=np.float64).reshape(-1, 3)
+    ks_tab = np.array([m.ks for m in mats], dtype=np.float64)
+    n_tab = np.array([m.n for m in mats], dtype=np.float64)
+    two_tab = np.array([bool(m.two_sided) and not one_sided for m in mats])
+    kd, kd_back = kd_tab[face_mat], kdb_tab[face_mat]
+    S = sub.area / sub.grid.h ** 2
+    for mi, mat in enumerate(mats):
+        if mat.image is None or mesh.uvs is None:
+            continue
+        sel = np.flatnonzero(face_mat == mi)
+        if not len(sel):
+            continue
+        uv = np.einsum("pi,pij->pj", sub.centroid_bary[sel], mesh.uvs[sub.face[sel]])
+        texel = sample_image(mat.image, uv)
+        kd[sel] *= texel[:, :3]
+        kd_back[sel] *= texel[:, :3]
+        if texel.shape[1] == 4:
+            S[sel] *= texel[:, 3]
+    keep = S > 0  # fully transparent pieces hold nothing
+    return Surfels(sub.voxel[keep], S[keep], sub.normal[keep], kd[keep], kd_back[keep],
+                   ks_tab[face_mat][keep], n_tab[face_mat][keep], two_tab[face_mat][keep])
+
+
+def sample_image(image: np.ndarray, uv: np.ndarray) -> np.ndarray:
+    """Bilinear lookup of (H, W, C) ``image`` (top row first) at (P, 2) UVs, repeating
+    outside [0, 1] as Blender's Image Texture node does by default."""
+    h, w = image.shape[:2]
+    x = np.mod(uv[:, 0], 1.0) * w - 0.5
+    y = np.mod(1.0 - uv[:, 1], 1.0) * h - 0.5
+    x0, y0 = np.floor(x), np.floor(y)
+    fx, fy = (x - x0)[:, None], (y - y0)[:, None]
+    x0 = x0.astype(np.int64) % w
+    y0 = y0.astype(np.int64) % h
+    x1, y1 = (x0 + 1) % w, (y0 + 1) % h
+    img = np.asarray(image, dtype=np.float64)
+    top = img[y0, x0] * (1 - fx) + img[y0, x1] * fx
+    bottom = img[y1, x0] * (1 - fx) + img[y1, x1] * fx
+    return top * (1 - fy) + bottom * fy

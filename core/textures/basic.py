@@ -1,0 +1,124 @@
+"""The basic type (method §3.1): a density sphere and a shading sphere of fixed directions.
+
+Registration. Two-sided surfels become two one-sided micro-surfaces (+N front colour, -N
+back colour; method notes). Density sphere: rho_p = sum S max(0, N.N_p) for every direction
+p. Shading sphere: each micro-surface goes to the direction nearest its normal, which sums S
+and S-weighted Kd, Ks, n.
+
+Density toward any V interpolates the sphere with normalised weights (method note):
+rho(V) = sum rho_i w_i / sum w_i, w_i = max(0, V.N_i)^m. ``DEFAULT_M`` holds the m measured
+to minimise the mean relative interpolation error against the exact projected area on the
+sample tree at 50^3 (``bench/basic_m.py`` re-measures it; table in the README); other N use
+the rule m ~ c / spacing^2 fitted to that table.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from .. import quantize as q
+from ..directions import direction_set
+from ..shading import facet_emission
+from ..surfels import Surfels
+from .base import Texture, segment_starts, weighted_mean
+
+#: Interpolation exponent m per direction count (measured; see module docstring).
+DEFAULT_M = {6: 2.0, 14: 4.0, 26: 6.0, 42: 10.0, 162: 40.0}
+
+#: Micro-surfaces processed per block when projecting onto the sphere (bounds memory).
+BLOCK = 1 << 17
+
+
+def default_m(n_dirs: int) -> float:
+    if n_dirs in DEFAULT_M:
+        return DEFAULT_M[n_dirs]
+    # m scales with the inverse square of the angular spacing, which goes as 1/sqrt(N)
+    ns = np.array(sorted(DEFAULT_M))
+    c = np.median([DEFAULT_M[k] / k for k in ns])
+    return float(max(1.0, c * n_dirs))
+
+
+class BasicTexture(Texture):
+    kind = "basic"
+
+    def __init__(self, grid, voxels, params, dirs, m, rho, S, kd, ks, n):
+        super().__init__(grid, voxels, params)
+        self.dirs = dirs  # (D, 3)
+        self.m = float(m)
+        self.rho = rho  # (V, D) density sphere
+        self.S, self.kd, self.ks, self.n = S, kd, ks, n  # shading sphere (V, D), (V, D, 3) ...
+
+    @classmethod
+    def register(cls, surfels: Surfels, grid, params, n_dirs: int = 24, m: float | None = None):
+        dirs = direction_set(n_dirs)
+        m = default_m(n_dirs) if m is None else float(m)
+        vox, S, normal, kd, ks, n = surfels.micro_surfaces()
+        starts = segment_starts(vox)
+        voxels = vox[starts]
+        V, D = len(voxels), len(dirs)
+        owner = np.repeat(np.arange(V), np.diff(np.append(starts, len(vox))))
+        rho = np.zeros((V, D))
+        nearest = np.empty(len(vox), dtype=np.int64)
+        for b in range(0, len(vox), BLOCK):
+            sl = slice(b, b + BLOCK)
+            c = normal[sl] @ dirs.T
+            nearest[sl] = np.argmax(c, axis=1)
+            w = S[sl, None] * np.maximum(c, 0.0)
+            own = owner[sl]
+            seg = segment_starts(own)
+            rho[own[seg]] += np.add.reduceat(w, seg, axis=0)
+        key = owner * D + nearest
+        size = V * D
+
+        def acc(weights):
+            return np.bincount(key, weights=weights, minlength=size).reshape(V, D)
+
+        sS = acc(S)
+        skd = np.stack([acc(S * kd[:, c]) for c in range(3)], axis=-1)
+        return cls(grid, voxels, dict(params, m=m), dirs, m, rho, sS,
+                   weighted_mean(sS, skd), weighted_mean(sS, acc(S * ks)), weighted_mean(sS, acc(S * n)))
+
+    @property
+    def n_points(self):
+        return int(self.rho.size)
+
+    def _weights(self, c):
+        return np.power(np.maximum(c, 0.0), self.m)
+
+    def density(self, dirs):
+        w = self._weights(np.asarray(dirs, dtype=np.float64) @ self.dirs.T)  # (Q, D)
+        return (self.rho @ w.T) / w.sum(axis=1)[None, :]
+
+    def density_at(self, dirs):
+        w = self._weights(dirs @ self.dirs.T)  # (V, D)
+        return np.einsum("vd,vd->v", self.rho, w) / w.sum(axis=1)
+
+    def radiance(self, view, light, irradiance):
+        cv = view @ self.dirs.T
+        cl = light @ self.dirs.T
+        ldotv = np.einsum("vk,vk->v", light, view)[:, None]
+        e = facet_emission(self.S, cv, cl, ldotv, self.kd, self.ks, self.n, irradiance[:, None, :])
+        return e.sum(axis=1)
+
+    def ambient(self, view, world):
+        cv = np.maximum(view @ self.dirs.T, 0.0)
+        return np.einsum("vd,vdc->vc", self.S * cv, self.kd) * np.asarray(world, dtype=np.float64)
+
+    def isotropic_density(self):
+        return self.S.sum(axis=1) / 4.0
+
+    def mean_color(self):
+        tot = self.S.sum(axis=1)
+        return weighted_mean(tot, np.einsum("vd,vdc->vc", self.S, self.kd))
+
+    def to_arrays(self):
+        return {"dirs": self.dirs.astype(np.float64), "rho": q.to_float16(self.rho),
+                "S": q.to_float16(self.S), "kd": q.to_float16(self.kd),
+                "ks": q.unorm_encode(np.clip(self.ks, 0, 1), 8), "n": q.to_float16(self.n)}
+
+    @classmethod
+    def from_arrays(cls, grid, voxels, a, params):
+        f64 = np.float64
+        return cls(grid, voxels, params, a["dirs"].astype(f64), params["m"],
+                   q.from_float16(a["rho"], f64), q.from_float16(a["S"], f64),
+                   q.from_float16(a["kd"], f64), q.unorm_decode(a["ks"], 8, f64),
+                   q.from_float16(a["n"], f64))

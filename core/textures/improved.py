@@ -1,0 +1,193 @@
+"""The improved type (method §3.2): one point per distinct micro-surface normal.
+
+Registration. Surfels of a voxel whose normals fall in the same bin of an octahedral lattice
+(and that agree on two-sidedness) merge into one point: S summed, normal the S-weighted mean,
+Kd (front and back), Ks and n S-weighted. The lattice has ``ceil(180 / tol)`` cells per axis
+(``merge_deg`` = tol, default 0.5 deg), so two normals in one bin differ by less than ~tol;
+normals within tol of each other may still land in neighbouring bins and stay apart, which
+costs a point, never accuracy. ``merge_deg = 0`` merges only identical normals. Pieces of one
+face carry its exact normal, so they always merge.
+
+Points and the remainder. A two-sided point stands for both faces of a leaf (+N with the
+front colour, -N with the back), so it costs one point, not two. Each voxel keeps its K points
+of largest S (``points = None``: all). The rest fold into a scalar remainder: its
+one-sided-equivalent area S_r (two-sided counts twice) and S-weighted colour, treated as
+isotropic -- density S_r / 4 in every direction (= sub-polygon area / 2, the method's note)
+and diffuse emission with uniformly spread normals (core.shading).
+
+Density, exact for K = all:  rho(V) = sum_i S_i c_i + S_r / 4, c_i = |N_i.V| for two-sided
+points and max(0, N_i.V) for one-sided ones -- the method's sum S_i |V.N_i| over sub-polygons.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from .. import quantize as q
+from ..shading import facet_emission, isotropic_emission, safe_normalize
+from ..surfels import Surfels
+from .base import Texture, owners, segment_starts, sum_by, weighted_mean
+
+DEFAULT_MERGE_DEG = 0.5
+
+
+class ImprovedTexture(Texture):
+    kind = "improved"
+
+    def __init__(self, grid, voxels, params, offsets, normal, S, kd, kd_back, ks, n, two_sided,
+                 rS, r_kd, r_ks, r_n):
+        super().__init__(grid, voxels, params)
+        self.offsets = offsets  # (V+1,) int64
+        self.normal, self.S = normal, S  # (P, 3), (P,)
+        self.kd, self.kd_back, self.ks, self.n = kd, kd_back, ks, n
+        self.two_sided = two_sided  # (P,) bool
+        self.rS, self.r_kd, self.r_ks, self.r_n = rS, r_kd, r_ks, r_n  # remainder, per voxel
+        self.owner = owners(offsets)
+
+    # -- registration ---------------------------------------------------------------------
+    @classmethod
+    def register(cls, surfels: Surfels, grid, params, points: int | None = 24,
+                 merge_deg: float = DEFAULT_MERGE_DEG) -> "ImprovedTexture":
+        vox = surfels.voxel
+        if merge_deg > 0:
+            cells = int(np.ceil(180.0 / merge_deg))
+            code = np.rint((q._to_oct(surfels.normal) * 0.5 + 0.5) * cells).astype(np.int64)
+            keys = (code[:, 0], code[:, 1])
+        else:
+            keys = (surfels.normal[:, 0], surfels.normal[:, 1], surfels.normal[:, 2])
+        order = np.lexsort(keys[::-1] + (surfels.two_sided, vox))
+        sv = vox[order]
+        new_group = np.ones(len(order), dtype=bool)
+        same = sv[1:] == sv[:-1]
+        same &= surfels.two_sided[order][1:] == surfels.two_sided[order][:-1]
+        for k in keys:
+            ko = k[order]
+            same &= ko[1:] == ko[:-1]
+        new_group[1:] = ~same
+        starts = np.flatnonzero(new_group)
+
+        def gsum(x):
+            return np.add.reduceat(x[order], starts, axis=0)
+
+        S = surfels.S
+        gS = gsum(S)
+        g_normal = safe_normalize(gsum(S[:, None] * surfels.normal))
+        g_kd = gsum(S[:, None] * surfels.kd) / gS[:, None]
+        g_kdb = gsum(S[:, None] * surfels.kd_back) / gS[:, None]
+        g_ks = gsum(S * surfels.ks) / gS
+        g_n = gsum(S * surfels.n) / gS
+        g_two = surfels.two_sided[order][starts]
+        g_vox = sv[starts]
+
+        # rank points within each voxel by S, largest first
+        rank_order = np.lexsort((-gS, g_vox))
+        g_vox = g_vox[rank_order]
+        vstarts = segment_starts(g_vox)
+        voxels = g_vox[vstarts]
+        counts = np.diff(np.append(vstarts, len(g_vox)))
+        rank = np.arange(len(g_vox)) - np.repeat(vstarts, counts)
+        keep = np.ones(len(g_vox), dtype=bool) if points is None else rank < points
+        sel = rank_order[keep]
+        rest = rank_order[~keep]
+        V = len(voxels)
+        kept_counts = np.bincount(np.repeat(np.arange(V), counts)[keep], minlength=V)
+        offsets = np.concatenate([[0], np.cumsum(kept_counts)]).astype(np.int64)
+
+        rest_owner = np.repeat(np.arange(V), counts)[~keep]
+        sides = np.where(g_two[rest], 2.0, 1.0)
+        rS_i = gS[rest] * sides
+        kd_mean = np.where(g_two[rest][:, None], 0.5 * (g_kd[rest] + g_kdb[rest]), g_kd[rest])
+        rS = sum_by(rest_owner, rS_i, V)
+        r_kd = weighted_mean(rS, sum_by(rest_owner, rS_i[:, None] * kd_mean, V))
+        r_ks = weighted_mean(rS, sum_by(rest_owner, rS_i * g_ks[rest], V))
+        r_n = weighted_mean(rS, sum_by(rest_owner, rS_i * g_n[rest], V))
+        return cls(grid, voxels, params, offsets, g_normal[sel], gS[sel], g_kd[sel], g_kdb[sel],
+                   g_ks[sel], g_n[sel], g_two[sel], rS, r_kd, r_ks, r_n)
+
+    @property
+    def n_points(self):
+        return int(len(self.S))
+
+    # -- evaluation -----------------------------------------------------------------------
+    def _coverage(self, c):
+        return np.where(self.two_sided.reshape((-1,) + (1,) * (c.ndim - 1)), np.abs(c), np.maximum(c, 0.0))
+
+    def density(self, dirs):
+        c = self.normal @ np.asarray(dirs, dtype=np.float64).T  # (P, Q)
+        w = self.S[:, None] * self._coverage(c)
+        pts = np.zeros((self.n_voxels, c.shape[1]))
+        nonempty = np.diff(self.offsets) > 0
+        pts[nonempty] = np.add.reduceat(w, self.offsets[:-1][nonempty], axis=0)
+        return pts + (self.rS / 4.0)[:, None]
+
+    def density_at(self, dirs):
+        c = np.einsum("pk,pk->p", self.normal, dirs[self.owner])
+        return sum_by(self.owner, self.S * self._coverage(c), self.n_voxels) + self.rS / 4.0
+
+    def _facing(self, view):
+        """Per point: the normal and colour of the side facing ``view`` (two-sided flip)."""
+        v = view[self.owner]
+        cv = np.einsum("pk,pk->p", self.normal, v)
+        flip = self.two_sided & (cv < 0)
+        sign = np.where(flip, -1.0, 1.0)
+        kd = np.where(flip[:, None], self.kd_back, self.kd)
+        return sign, cv * sign, kd
+
+    def radiance(self, view, light, irradiance):
+        sign, cv, kd = self._facing(view)
+        cl = sign * np.einsum("pk,pk->p", self.normal, light[self.owner])
+        ldotv = np.einsum("vk,vk->v", light, view)
+        e = facet_emission(self.S, cv, cl, ldotv[self.owner], kd, self.ks, self.n, irradiance[self.owner])
+        out = sum_by(self.owner, e, self.n_voxels)
+        return out + isotropic_emission(self.rS, ldotv, self.r_kd, irradiance)
+
+    def ambient(self, view, world):
+        _, cv, kd = self._facing(view)
+        pts = sum_by(self.owner, (self.S * np.maximum(cv, 0.0))[:, None] * kd, self.n_voxels)
+        return (pts + (self.rS / 4.0)[:, None] * self.r_kd) * np.asarray(world, dtype=np.float64)
+
+    def isotropic_density(self):
+        sides = np.where(self.two_sided, 2.0, 1.0)
+        return (sum_by(self.owner, self.S * sides, self.n_voxels) + self.rS) / 4.0
+
+    def mean_color(self):
+        sides = np.where(self.two_sided, 2.0, 1.0)
+        w = self.S * sides
+        kd = np.where(self.two_sided[:, None], 0.5 * (self.kd + self.kd_back), self.kd)
+        tot = sum_by(self.owner, w, self.n_voxels) + self.rS
+        return weighted_mean(tot, sum_by(self.owner, w[:, None] * kd, self.n_voxels)
+                             + self.rS[:, None] * self.r_kd)
+
+    def total_area(self):
+        """(V,) one-sided-equivalent area of points plus remainder (conserved under K)."""
+        sides = np.where(self.two_sided, 2.0, 1.0)
+        return sum_by(self.owner, self.S * sides, self.n_voxels) + self.rS
+
+    # -- storage --------------------------------------------------------------------------
+    def to_arrays(self):
+        counts = np.diff(self.offsets)
+        cdt = np.uint8 if counts.max(initial=0) < 256 else (np.uint16 if counts.max() < 65536 else np.uint32)
+        return {
+            "count": counts.astype(cdt),
+            "normal": q.oct_encode(self.normal, 16, precise=True),
+            "S": q.to_float16(self.S),
+            "kd": q.to_float16(self.kd),
+            "kd_back": q.to_float16(self.kd_back),
+            "ks": q.unorm_encode(np.clip(self.ks, 0, 1), 8),
+            "n": q.to_float16(self.n),
+            "two_sided": self.two_sided.astype(np.uint8),
+            "rS": self.rS.astype(np.float32),
+            "r_kd": q.to_float16(self.r_kd),
+            "r_ks": q.unorm_encode(np.clip(self.r_ks, 0, 1), 8),
+            "r_n": q.to_float16(self.r_n),
+        }
+
+    @classmethod
+    def from_arrays(cls, grid, voxels, a, params):
+        f64 = np.float64
+        offsets = np.concatenate([[0], np.cumsum(a["count"].astype(np.int64))])
+        return cls(grid, voxels, params, offsets, q.oct_decode(a["normal"], 16, f64),
+                   q.from_float16(a["S"], f64), q.from_float16(a["kd"], f64),
+                   q.from_float16(a["kd_back"], f64), q.unorm_decode(a["ks"], 8, f64),
+                   q.from_float16(a["n"], f64), a["two_sided"].astype(bool),
+                   a["rS"].astype(f64), q.from_float16(a["r_kd"], f64),
+                   q.unorm_decode(a["r_ks"], 8, f64), q.from_float16(a["r_n"], f64))
