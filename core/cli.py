@@ -75,7 +75,7 @@ def build_sample(name: str, seed: int = 0, size: int | None = None):
     return samples.make_flakes(size, orientation=name.split("-", 1)[1], seed=seed)
 
 
-def read_mesh(spec: str):
+def read_mesh(spec: str, scale: float = 1.0, y_up: bool = False):
     """A mesh from a file path or ``sample:NAME``."""
     if spec.startswith(SAMPLE_PREFIX):
         return build_sample(spec[len(SAMPLE_PREFIX):])
@@ -85,7 +85,28 @@ def read_mesh(spec: str):
         raise InputError(f"mesh path is a folder, not a file: {spec}")
     from .meshio import load_mesh
 
-    return load_mesh(spec)
+    return load_mesh(spec, scale=scale, y_up=y_up)
+
+
+def add_mesh_arguments(p) -> None:
+    p.add_argument("mesh", metavar="MESH", help="mesh file (OBJ, PLY, STL, glTF) or sample:NAME")
+    p.add_argument("--scale", type=float, default=1.0,
+                   help="multiply coordinates (0.01 for centimetre assets)")
+    p.add_argument("--y-up", action="store_true", help="the file is Y-up: rotate to Blender's Z-up")
+
+
+def mesh_file_bytes(spec: str, mesh) -> int:
+    """Size of the mesh as OBJ text: the file itself, or a sample written to a temp folder."""
+    if not spec.startswith(SAMPLE_PREFIX):
+        return os.path.getsize(spec)
+    import tempfile
+
+    from .meshio import write_obj
+
+    with tempfile.TemporaryDirectory() as d:
+        path = write_obj(mesh, os.path.join(d, "mesh.obj"))
+        return sum(os.path.getsize(os.path.join(d, f)) for f in os.listdir(d)
+                   if f.endswith((".obj", ".mtl")))
 
 
 def clip_summary(mesh, resolution: int) -> dict:
@@ -95,7 +116,7 @@ def clip_summary(mesh, resolution: int) -> dict:
 
     grid = Grid.from_bounds(*mesh.bounds(), resolution)
     t0 = time.perf_counter()
-    sub = clip_mesh(mesh, grid)
+    sub = clip_mesh(mesh, grid, with_vertices=False)
     seconds = time.perf_counter() - t0
     area_in = getattr(sub, "area_in", None)
     return {
@@ -165,7 +186,7 @@ def cmd_sample(args) -> int:
 def add_clip(sub) -> None:
     p = sub.add_parser("clip", help="clip a mesh to a voxel grid and print a summary",
                        description="Clip a mesh to a voxel grid and print a summary.")
-    p.add_argument("mesh", metavar="MESH", help="mesh file (OBJ, PLY, ...) or sample:NAME")
+    add_mesh_arguments(p)
     p.add_argument("--resolution", type=_positive_int, required=True, metavar="N",
                    help="voxels along the mesh's longest axis")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
@@ -174,10 +195,96 @@ def add_clip(sub) -> None:
 
 def cmd_clip(args) -> int:
     with _stdout_for(args.json) as out:
-        mesh = read_mesh(args.mesh)
+        mesh = read_mesh(args.mesh, args.scale, args.y_up)
         summary = clip_summary(mesh, args.resolution)
         summary = {"mesh": args.mesh, **summary}
         print_summary(f"clip {args.mesh} at resolution {args.resolution}", summary, args.json, out)
+    return 0
+
+
+# -- bake / info -----------------------------------------------------------------------------
+
+def _points(text: str):
+    if text == "all":
+        return None
+    return _positive_int(text)
+
+
+def add_bake(sub) -> None:
+    p = sub.add_parser("bake", help="bake a mesh into an anisotropic 3D texture (PREFIX.vdb + PREFIX.a3t)",
+                       description="Bake a mesh into a 3D texture; writes PREFIX.vdb and PREFIX.a3t.")
+    add_mesh_arguments(p)
+    size = p.add_mutually_exclusive_group(required=True)
+    size.add_argument("--resolution", type=_positive_int, metavar="N",
+                      help="voxels along the mesh's longest axis")
+    size.add_argument("--voxel-size", type=float, metavar="H", help="voxel edge in scene units")
+    p.add_argument("--type", choices=["improved", "basic", "isotropic"], default="improved")
+    p.add_argument("--points", type=_points, default=24, metavar="K",
+                   help="improved: points kept per voxel ('all' keeps every one); basic: sphere directions (default 24)")
+    p.add_argument("--m", type=float, default=None, help="basic: interpolation exponent (default: measured per N)")
+    p.add_argument("--one-sided", action="store_true", help="treat every face as one-sided (closed meshes)")
+    p.add_argument("--merge-deg", type=float, default=None,
+                   help="improved: merge normals closer than this many degrees (default 0.5)")
+    p.add_argument("--memory-budget", type=float, default=None, metavar="GiB",
+                   help="refuse bakes estimated above this (default: half the physical memory)")
+    p.add_argument("--out", required=True, metavar="PREFIX", help="writes PREFIX.vdb and PREFIX.a3t")
+    p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    p.set_defaults(func=cmd_bake)
+
+
+def cmd_bake(args) -> int:
+    from .bake import BakeSettings, bake
+    from .grid import Grid
+    from .store import save
+
+    with _stdout_for(args.json) as out:
+        settings = BakeSettings(kind=args.type, points=args.points, m=args.m, one_sided=args.one_sided)
+        if args.merge_deg is not None:
+            settings.merge_deg = args.merge_deg
+        if args.memory_budget is not None:
+            settings.memory_budget = int(args.memory_budget * 2**30)
+        settings.check()
+        out_dir = os.path.dirname(os.path.abspath(args.out))
+        if not os.path.isdir(out_dir):
+            raise InputError(f"output folder does not exist: {out_dir}")
+        t0 = time.perf_counter()
+        mesh = read_mesh(args.mesh, args.scale, args.y_up)
+        lo, hi = mesh.validate().bounds()
+        grid = (Grid.from_bounds(lo, hi, args.resolution) if args.resolution
+                else Grid.from_voxel_size(lo, hi, args.voxel_size))
+        result = bake(mesh, grid, settings)
+        t1 = time.perf_counter()
+        files = save(args.out, result.texture)
+        t2 = time.perf_counter()
+        stats = result.stats
+        summary = {
+            "mesh": args.mesh, "type": args.type, "points_setting": args.points,
+            "polygons": stats["polygons"], "dropped_faces": stats["dropped_faces"],
+            "sub_polygons": stats["sub_polygons"], "active_voxels": stats["active_voxels"],
+            "points": stats["points"], "grid": grid.to_dict(),
+            "seconds": {"load": round((t1 - t0) - stats["seconds"]["total"], 4),
+                        "clip": round(stats["seconds"]["clip"], 4),
+                        "register": round(stats["seconds"]["register"], 4),
+                        "write": round(t2 - t1, 4), "total": round(t2 - t0, 4)},
+            "bytes": {os.path.basename(k): v for k, v in files.items()},
+            "mesh_obj_bytes": mesh_file_bytes(args.mesh, mesh),
+        }
+        print_summary(f"baked {args.mesh} -> {args.out}", summary, args.json, out)
+    return 0
+
+
+def add_info(sub) -> None:
+    p = sub.add_parser("info", help="describe a baked texture", description="Describe a baked texture.")
+    p.add_argument("prefix", metavar="PREFIX", help="the bake's PREFIX (PREFIX.vdb, PREFIX.a3t)")
+    p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    p.set_defaults(func=cmd_info)
+
+
+def cmd_info(args) -> int:
+    from .store import info
+
+    with _stdout_for(args.json) as out:
+        print_summary(f"texture {args.prefix}", info(args.prefix), args.json, out)
     return 0
 
 
@@ -203,7 +310,7 @@ def cmd_main(args) -> int:
 
 
 #: Subcommands, in --help order: each adds its parser and sets ``func``.
-COMMANDS = (add_sample, add_clip, add_main)
+COMMANDS = (add_sample, add_clip, add_bake, add_info, add_main)
 
 
 def build_parser() -> argparse.ArgumentParser:
