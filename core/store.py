@@ -1,0 +1,154 @@
+"""Saving and loading a baked texture: the pair ``PREFIX.vdb`` (render proxy, ``core.vdb``)
++ ``PREFIX.a3t`` (full payload, ``core.sidecar``). Front ends call only ``save``, ``load``
+and ``info``.
+
+Texture protocol (implemented by ``core.textures``): ``kind`` (str), ``grid`` (Grid),
+``voxels`` ((V,) int64 sorted linear indices), ``params`` (JSON-able dict), ``to_arrays()``
+(name -> per-voxel arrays; record i belongs to voxels[i]), ``isotropic_density()`` (V,),
+``mean_color()`` (V, 3), and ``core.textures.KINDS[kind].from_arrays(grid, voxels, arrays,
+params)``. An optional ``points`` attribute (directions per voxel) is recorded for ``info``.
+
+Replacing both files or neither. ``save`` writes both files to fsynced temp files in the
+target directory first; only when both are complete does it rename them — the VDB first, the
+sidecar last. A failure before the first rename leaves the old pair untouched and no temp
+files. The residual window is between the two ``os.replace`` calls (microseconds; a crash or
+power cut there, or an error in the second rename): the new VDB then sits beside the old
+sidecar. Both files carry the bake's random ``pair_id``; ``load`` compares them (and the
+grids) and raises "... do not belong together", so a torn pair is detected, never loaded.
+"""
+from __future__ import annotations
+
+import contextlib
+import os
+import uuid
+
+import numpy as np
+
+from . import sidecar, vdb
+from .errors import FormatError, InputError
+from .grid import Grid
+
+VDB_EXT = ".vdb"
+SIDECAR_EXT = ".a3t"
+RESERVED = ("voxels",)
+
+
+def paths(prefix) -> tuple:
+    prefix = os.fspath(prefix)
+    return prefix + VDB_EXT, prefix + SIDECAR_EXT
+
+
+def new_pair_id() -> str:
+    return uuid.uuid4().hex
+
+
+def save(prefix, texture) -> dict:
+    """Write ``PREFIX.vdb`` and ``PREFIX.a3t``; returns {path: size in bytes}."""
+    vdb_path, a3t_path = paths(prefix)
+    grid = texture.grid
+    voxels = np.asarray(texture.voxels, dtype=np.int64)
+    arrays = dict(texture.to_arrays())
+    for name in RESERVED:
+        if name in arrays:
+            raise InputError(f"texture arrays may not use the reserved name {name!r}")
+    V = len(voxels)
+    density = np.asarray(texture.isotropic_density(), dtype=np.float32)
+    color = np.asarray(texture.mean_color(), dtype=np.float32)
+    params = dict(texture.params)
+    pair_id = new_pair_id()
+    points = getattr(texture, "points", None)
+    header = {
+        "kind": str(texture.kind),
+        "params": params,
+        "grid": grid.to_dict(),
+        "pair_id": pair_id,
+        "active_voxels": V,
+        "points": None if points is None else int(points),
+        "vdb_file": os.path.basename(vdb_path),
+        "vdb_format_version": vdb.VDB_FORMAT_VERSION,
+    }
+    d = os.path.dirname(os.path.abspath(vdb_path))
+    if not os.path.isdir(d):
+        raise InputError(f"output folder {d} does not exist")
+    tmp_vdb = vdb.prepare_vdb(vdb_path, grid, voxels, density=density, color=color,
+                              metadata={"kind": header["kind"], "params": params},
+                              pair_id=pair_id)
+    tmp_a3t = None
+    try:
+        tmp_a3t = sidecar.prepare_sidecar(a3t_path, header, {"voxels": voxels, **arrays})
+        sizes = {vdb_path: os.path.getsize(tmp_vdb), a3t_path: os.path.getsize(tmp_a3t)}
+        sidecar.commit(tmp_vdb, vdb_path)
+        tmp_vdb = None
+        sidecar.commit(tmp_a3t, a3t_path)
+        tmp_a3t = None
+    finally:
+        for t in (tmp_vdb, tmp_a3t):
+            if t is not None:
+                with contextlib.suppress(OSError):
+                    os.unlink(t)
+    return sizes
+
+
+def _read_pair(prefix, verify_vdb: bool):
+    vdb_path, a3t_path = paths(prefix)
+    header, arrays = sidecar.read_sidecar(a3t_path)
+    for key, typ in (("kind", str), ("params", dict), ("grid", dict), ("pair_id", str)):
+        if not isinstance(header.get(key), typ):
+            raise FormatError(f"{a3t_path}: sidecar header lacks a valid '{key}'")
+    try:
+        grid = Grid.from_dict(header["grid"])
+    except Exception as e:
+        raise FormatError(f"{a3t_path}: sidecar grid is invalid ({e})") from None
+    vinfo = vdb.read_vdb(vdb_path) if verify_vdb else vdb.read_vdb_metadata(vdb_path)
+    if vinfo["pair_id"] != header["pair_id"] or vinfo["grid"] != grid:
+        raise FormatError(
+            f"{vdb_path} and {a3t_path} do not belong together (pair ids {vinfo['pair_id']} vs "
+            f"{header['pair_id']}): they come from different bakes, or a save was interrupted; "
+            f"bake again")
+    voxels = arrays.pop("voxels", None)
+    if voxels is None or voxels.ndim != 1 or voxels.dtype != np.int64:
+        raise FormatError(f"{a3t_path}: sidecar lacks the (V,) int64 'voxels' array")
+    if len(voxels) and (voxels[0] < 0 or voxels[-1] >= grid.size or np.any(np.diff(voxels) <= 0)):
+        raise FormatError(f"{a3t_path}: 'voxels' are not sorted unique indices inside the grid")
+    if len(voxels) != vinfo["active_voxels"]:
+        raise FormatError(f"{vdb_path} and {a3t_path} do not belong together: "
+                          f"{vinfo['active_voxels']} vs {len(voxels)} active voxels")
+    if verify_vdb and not np.array_equal(vinfo["voxels"], voxels):
+        raise FormatError(f"{vdb_path} and {a3t_path} do not belong together: active voxels differ")
+    return header, grid, voxels, arrays, vinfo
+
+
+def load(prefix, *, verify_vdb: bool = False):
+    """Read the pair back into a texture of its kind. ``verify_vdb`` also reads every VDB
+    voxel and checks the active set equals the sidecar's (the trailer checksum is always
+    checked)."""
+    header, grid, voxels, arrays, _ = _read_pair(prefix, verify_vdb)
+    from . import textures  # lazy: the texture classes import numpy-heavy modules
+
+    kind = textures.KINDS.get(header["kind"])
+    if kind is None:
+        raise FormatError(f"{paths(prefix)[1]}: unknown texture kind {header['kind']!r} "
+                          f"(known: {', '.join(sorted(textures.KINDS))})")
+    return kind.from_arrays(grid, voxels, arrays, header["params"])
+
+
+def info(prefix) -> dict:
+    """Summary for ``python -m core info PREFIX``: kind, params, grid, active voxels, points,
+    sizes and versions. Raises FormatError like ``load`` if the pair is broken."""
+    vdb_path, a3t_path = paths(prefix)
+    header, grid, voxels, arrays, vinfo = _read_pair(prefix, verify_vdb=False)
+    return {
+        "prefix": os.fspath(prefix),
+        "kind": header["kind"],
+        "params": header["params"],
+        "grid": grid.to_dict(),
+        "active_voxels": int(len(voxels)),
+        "occupancy": float(len(voxels)) / grid.size,
+        "points": header.get("points"),
+        "pair_id": header["pair_id"],
+        "arrays": {k: {"dtype": v.dtype.str, "shape": list(v.shape)} for k, v in arrays.items()},
+        "bytes": {vdb_path: os.path.getsize(vdb_path), a3t_path: os.path.getsize(a3t_path)},
+        "bytes_per_voxel": (os.path.getsize(vdb_path) + os.path.getsize(a3t_path)) / max(1, len(voxels)),
+        "sidecar_format_version": sidecar.FORMAT_VERSION,
+        "vdb_format_version": vinfo["format_version"],
+    }

@@ -1,0 +1,135 @@
+"""The .vdb + .a3t pair: round trip through a fake texture kind, pair mismatch detection."""
+import os
+import sys
+import types
+
+import numpy as np
+import pytest
+
+import core
+from core import sidecar, store
+from core.errors import FormatError
+from core.grid import Grid
+
+
+class FakeTexture:
+    kind = "fake"
+
+    def __init__(self, grid, voxels, arrays, params):
+        self.grid, self.voxels, self.arrays, self.params = grid, voxels, arrays, params
+        self.points = arrays["dens"].shape[1]
+
+    @classmethod
+    def from_arrays(cls, grid, voxels, arrays, params):
+        return cls(grid, voxels, arrays, params)
+
+    def to_arrays(self):
+        return self.arrays
+
+    def isotropic_density(self):
+        return self.arrays["dens"].astype(np.float32).mean(axis=1)
+
+    def mean_color(self):
+        return self.arrays["kd"].astype(np.float32)
+
+
+def make(seed=0, n=120, grid=None):
+    grid = grid or Grid((-1.0, 0.5, 2.0), 0.125, (10, 11, 12))
+    rng = np.random.default_rng(seed)
+    voxels = np.sort(rng.choice(grid.size, n, replace=False)).astype(np.int64)
+    arrays = {"dens": rng.random((n, 26)).astype(np.float16),
+              "kd": rng.random((n, 3)).astype(np.float16),
+              "normal_oct": rng.integers(0, 2**16, (n, 2), dtype=np.uint16)}
+    return FakeTexture(grid, voxels, arrays, {"resolution": 10, "seed": seed})
+
+
+@pytest.fixture(autouse=True)
+def fake_kind(monkeypatch):
+    mod = types.ModuleType("core.textures")
+    mod.KINDS = {"fake": FakeTexture}
+    monkeypatch.setitem(sys.modules, "core.textures", mod)
+    monkeypatch.setattr(core, "textures", mod, raising=False)
+
+
+def test_round_trip(tmp_path):
+    t = make()
+    sizes = store.save(tmp_path / "tex", t)
+    assert set(sizes) == {str(tmp_path / "tex.vdb"), str(tmp_path / "tex.a3t")}
+    assert all(os.path.getsize(p) == s for p, s in sizes.items())
+    u = store.load(tmp_path / "tex", verify_vdb=True)
+    assert isinstance(u, FakeTexture) and u.grid == t.grid and u.params == t.params
+    assert np.array_equal(u.voxels, t.voxels)
+    for k, a in t.arrays.items():
+        assert u.arrays[k].dtype == a.dtype and np.array_equal(u.arrays[k], a)
+    i = store.info(tmp_path / "tex")
+    assert i["kind"] == "fake" and i["active_voxels"] == 120 and i["points"] == 26
+    assert i["grid"] == t.grid.to_dict() and sum(i["bytes"].values()) == sum(sizes.values())
+    print("sizes:", {os.path.basename(p): s for p, s in sizes.items()})
+
+
+def test_vdb_from_another_bake(tmp_path):
+    store.save(tmp_path / "a", make(1))
+    store.save(tmp_path / "b", make(1))  # same content, different bake
+    os.replace(tmp_path / "b.vdb", tmp_path / "a.vdb")
+    with pytest.raises(FormatError, match="do not belong together"):
+        store.load(tmp_path / "a")
+    with pytest.raises(FormatError, match="do not belong together"):
+        store.info(tmp_path / "a")
+
+
+def test_torn_save_is_detected(tmp_path, monkeypatch):
+    """A failure between the two renames leaves new VDB + old sidecar: load refuses."""
+    store.save(tmp_path / "t", make(1))
+    real = sidecar.commit
+    calls = []
+
+    def second_fails(tmp, path):
+        calls.append(path)
+        if len(calls) == 2:
+            raise OSError("crash between renames")
+        return real(tmp, path)
+
+    with monkeypatch.context() as m:
+        m.setattr(sidecar, "commit", second_fails)
+        with pytest.raises(OSError):
+            store.save(tmp_path / "t", make(2))
+    assert sorted(os.listdir(tmp_path)) == ["t.a3t", "t.vdb"]  # no temp files
+    with pytest.raises(FormatError, match="do not belong together"):
+        store.load(tmp_path / "t")
+
+
+def test_failure_before_renames_keeps_old_pair(tmp_path, monkeypatch):
+    store.save(tmp_path / "t", make(1))
+    before = {p: (tmp_path / p).read_bytes() for p in ("t.vdb", "t.a3t")}
+
+    def boom(*a, **k):
+        raise OSError("disk full")
+
+    with monkeypatch.context() as m:
+        m.setattr(sidecar, "prepare_sidecar", boom)
+        with pytest.raises(OSError):
+            store.save(tmp_path / "t", make(2))
+    assert {p: (tmp_path / p).read_bytes() for p in before} == before
+    assert sorted(os.listdir(tmp_path)) == ["t.a3t", "t.vdb"]
+    store.load(tmp_path / "t")
+
+
+def test_missing_partner_and_unknown_kind(tmp_path):
+    store.save(tmp_path / "t", make(1))
+    os.remove(tmp_path / "t.vdb")
+    with pytest.raises(FormatError, match="t.vdb"):
+        store.load(tmp_path / "t")
+    t = make(1)
+    t.kind = "mystery"
+    store.save(tmp_path / "m", t)
+    with pytest.raises(FormatError, match="unknown texture kind 'mystery'"):
+        store.load(tmp_path / "m")
+
+
+def test_grid_mismatch_detected(tmp_path):
+    store.save(tmp_path / "t", make(1))
+    h, a = sidecar.read_sidecar(tmp_path / "t.a3t")
+    h["grid"]["h"] = 0.25
+    sidecar.write_sidecar(tmp_path / "t.a3t", h, a)
+    with pytest.raises(FormatError, match="do not belong together"):
+        store.load(tmp_path / "t")
