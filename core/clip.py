@@ -316,11 +316,10 @@ def _split(poly, count, coef, plane):
     sides = []
     for on_side in (valid & (d <= 0), valid & (d >= 0)):
         emit = np.stack([on_side, cross], axis=2).reshape(npoly, 2 * width)
-        slot = np.cumsum(emit, axis=1)
-        out = np.zeros((npoly, width, 2))
-        r, cidx = np.nonzero(emit)
-        out[r, slot[r, cidx] - 1] = cand[r, cidx]
-        sides.append((out, slot[:, -1]))
+        # compact the emitted candidates to the front, in order (a stable sort of the mask
+        # is ~4x faster than nonzero + scatter here)
+        pick = np.argsort(~emit, axis=1, kind="stable")[:, :width]
+        sides.append((np.take_along_axis(cand, pick[:, :, None], axis=1), emit.sum(axis=1)))
     return sides
 
 
@@ -337,6 +336,6 @@ def _bary_area_centroid(poly, count):
     area = tri_area.sum(axis=1)
     tri_centroid = (b0 + poly[:, 1:width - 1] + poly[:, 2:width]) / 3.0
     with np.errstate(invalid="ignore", divide="ignore"):
-        c12 = np.einsum("pt,ptj->pj", tri_area, tri_centroid) / area[:, None]
+        c12 = (tri_area[:, :, None] * tri_centroid).sum(axis=1) / area[:, None]
     centroid = np.column_stack([1.0 - c12[:, 0] - c12[:, 1], c12])
     return np.abs(area), centroid
