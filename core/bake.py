@@ -84,6 +84,14 @@ def estimate_memory(mesh: Mesh, grid: Grid, settings: BakeSettings) -> tuple:
     return pieces, peak
 
 
+def _fmt_bytes(n: float) -> str:
+    """Bytes with a unit that keeps three significant digits (never "0.0 GiB")."""
+    for unit, scale in (("GiB", 2**30), ("MiB", 2**20), ("KiB", 2**10)):
+        if n >= scale:
+            return f"{n / scale:.3g} {unit}"
+    return f"{n:.0f} bytes"
+
+
 def iter_bake(mesh: Mesh, grid: Grid, settings: BakeSettings):
     """Job: bake ``mesh`` on ``grid``. Returns a :class:`BakeResult`."""
     settings.check()
@@ -92,8 +100,8 @@ def iter_bake(mesh: Mesh, grid: Grid, settings: BakeSettings):
     budget = settings.memory_budget or physical_memory() // 2
     if peak > budget:
         raise InputError(
-            f"this bake would need about {peak / 2**30:.1f} GiB (~{pieces:.3g} sub-polygons on a "
-            f"{'x'.join(map(str, grid.dims))} grid), over the budget of {budget / 2**30:.1f} GiB; "
+            f"this bake would need about {_fmt_bytes(peak)} (~{pieces:.3g} sub-polygons on a "
+            f"{'x'.join(map(str, grid.dims))} grid), over the budget of {_fmt_bytes(budget)}; "
             f"lower the resolution or raise the memory budget")
     t0 = time.perf_counter()
     sub = yield from scaled(iter_clip(mesh, grid, with_vertices=False), 0.0, 0.8)
