@@ -309,8 +309,59 @@ def cmd_main(args) -> int:
     return 0
 
 
+# -- render ------------------------------------------------------------------------------------
+
+def _gamma(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a number >= 0, got {text!r}") from None
+    if not (value >= 0 and value != float("inf")):
+        raise argparse.ArgumentTypeError(f"must be a finite number >= 0, got {text!r}")
+    return value
+
+
+def add_render(sub) -> None:
+    p = sub.add_parser("render", help="render a baked texture with the volume ray marcher",
+                       description="Render PREFIX (PREFIX.vdb + PREFIX.a3t) with a scene.json "
+                                   "camera and lights; writes .npy, .png or .exr.")
+    p.add_argument("prefix", metavar="PREFIX", help="the bake's PREFIX (PREFIX.vdb, PREFIX.a3t)")
+    p.add_argument("--scene", required=True, metavar="scene.json", help="camera, lights, world")
+    p.add_argument("--out", required=True, metavar="IMG", help="image to write: .npy, .png or .exr")
+    p.add_argument("--samples", type=_positive_int, default=1, metavar="S",
+                   help="rays per pixel, stratified jitter (default 1: the pixel centre)")
+    p.add_argument("--gamma", type=_gamma, default=1.0, metavar="G",
+                   help="density -> attenuation factor (method's gamma, default 1)")
+    p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    p.set_defaults(func=cmd_render)
+
+
+def cmd_render(args) -> int:
+    from .images import SUFFIXES, save_image
+    from .render import render_timed
+    from .scene import load_scene
+    from .store import load
+
+    with _stdout_for(args.json) as out:
+        if not args.out.lower().endswith(SUFFIXES):
+            raise InputError(f"--out must end in {', '.join(SUFFIXES)}, got {args.out!r}")
+        out_dir = os.path.dirname(os.path.abspath(args.out))
+        if not os.path.isdir(out_dir):
+            raise InputError(f"output folder does not exist: {out_dir}")
+        scene = load_scene(args.scene)
+        texture = load(args.prefix)
+        img, stats = render_timed(texture, scene, samples=args.samples, gamma=args.gamma)
+        save_image(args.out, img)
+        summary = {"prefix": args.prefix, "out": args.out, "resolution": list(scene.resolution),
+                   "seconds": stats["seconds"], "rays": stats["rays"], "samples": stats["samples"],
+                   "rays_per_second": stats["rays_per_second"],
+                   "coverage": round(float(img[..., 3].mean()), 6)}
+        print_summary(f"rendered {args.prefix} -> {args.out}", summary, args.json, out)
+    return 0
+
+
 #: Subcommands, in --help order: each adds its parser and sets ``func``.
-COMMANDS = (add_sample, add_clip, add_bake, add_info, add_main)
+COMMANDS = (add_sample, add_clip, add_bake, add_info, add_main, add_render)
 
 
 def build_parser() -> argparse.ArgumentParser:

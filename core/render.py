@@ -1,0 +1,323 @@
+"""The volume ray marcher: a texture + a scene -> an (H, W, 4) float32 image.
+
+Pure NumPy, vectorised over rays (and over voxels for the per-voxel work); the only Python
+loops are over traversal steps and ray chunks. Per frame:
+
+1. Per active voxel (all at once): the view direction (toward the camera; −forward when
+   orthographic) and its extinction ``sigma = gamma * density_at(view)``; per light the
+   direction toward it (sun: constant; point: from the voxel centre), the irradiance
+   ``E * colour`` (point: core.scene.point_irradiance at the centre's distance), and the light
+   transmittance ``T_light``: exp(−optical depth) from the voxel centre toward the light,
+   found by an exact 3D DDA started at every active voxel at once through a dense grid of
+   ``gamma * density_at(light dirs)``. The walk starts at the centre, so the voxel's own
+   half path (centre to exit, half its chord) is included; it stops at the grid's edge or at
+   a point light.
+2. Emission ``j = sum_lights radiance(view, L, E * T_light) + ambient(view, world)``.
+3. Eye rays: an exact 3D DDA through dense arrays of (sigma, j) cropped to the active
+   voxels' bounding box; per segment of length l (voxel units) core.shading's formula
+   ``L += T j / sigma (1 − exp(−sigma l))`` (``T j l`` as sigma -> 0), ``T *= exp(−sigma l)``.
+   Rays step in lockstep; finished or opaque (T < ``OPAQUE_T``) rays are dropped as they go.
+   The background adds ``world * T``; alpha is ``1 − T`` (premultiplied).
+
+Each ray's DDA runs in float32 from its entry point into the box (float64 up to there), so
+distances stay small and exact to ~1e-6 of a voxel. Dense arrays carry a one-voxel border
+of empty voxels: a ray that rounds one step past the edge reads zeros and then stops on its
+exit distance, so no per-step bounds test is needed.
+"""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from .errors import InputError
+from .jobs import Progress, run, scaled
+from .scene import load_scene
+
+#: A ray whose transmittance falls below this is opaque: it stops (its remainder < 1e-4).
+OPAQUE_T = 1e-4
+#: Light optical depth beyond which a light walk stops (exp(-12) ~ 6e-6: nothing left).
+OPAQUE_TAU = 12.0
+#: Rays traced together (bounds memory: ~100 bytes per ray in flight).
+DEFAULT_CHUNK = 1 << 17
+#: Compact the in-flight arrays once this fraction of them has finished.
+COMPACT_FRACTION = 0.25
+#: sigma * l below this uses the series of (1 - exp(-x)) / x (avoids 0/0).
+SMALL_X = 1e-6
+#: Seed of the stratified pixel jitter (``samples`` > 1): renders are reproducible.
+JITTER_SEED = 0x5EED
+
+
+# -- the 3D DDA -----------------------------------------------------------------------------
+
+class _Walk:
+    """Rays in lockstep through a padded dense grid of ``dims`` (+1 voxel border each side).
+
+    ``p`` (R, 3) float64 start points and ``d`` (R, 3) unit directions in voxel coordinates of
+    the unpadded box [0, dims]; ``t_end`` (R,) where each ray stops (voxel units from ``p``).
+    Rays must start inside the box or on its boundary heading in.
+    """
+
+    def __init__(self, p, d, t_end, dims):
+        dims = np.asarray(dims, dtype=np.int64)
+        pad = dims + 2
+        self.strides = np.array([pad[1] * pad[2], pad[2], 1], dtype=np.int64)
+        d = np.asarray(d, dtype=np.float64)
+        idx = np.floor(p + d * 1e-7).astype(np.int64)
+        idx = np.clip(idx, 0, dims - 1)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            inv = 1.0 / d
+            nxt = np.where(d > 0, idx + 1, idx) - p
+            tmax = np.where(d != 0, nxt * inv, np.inf)
+            tdel = np.where(d != 0, np.abs(inv), np.inf)
+        tmax = np.maximum(tmax, 0.0)
+        step = np.where(d > 0, 1, -1) * self.strides
+        self.lin = ((idx + 1) * self.strides).sum(axis=1)
+        self.tx, self.ty, self.tz = (tmax[:, k].astype(np.float32) for k in range(3))
+        self.dx, self.dy, self.dz = (tdel[:, k].astype(np.float32) for k in range(3))
+        self.sx, self.sy, self.sz = (step[:, k] for k in range(3))
+        self.t = np.zeros(len(p), dtype=np.float32)
+        self.t_end = np.asarray(t_end, dtype=np.float32)
+        self.ids = np.arange(len(p))
+
+    def __len__(self):
+        return len(self.ids)
+
+    def step(self):
+        """Advance every ray by one voxel: (padded linear index, segment length (R,) float32)
+        of the voxel just crossed."""
+        tx, ty, tz = self.tx, self.ty, self.tz
+        ax = (tx <= ty) & (tx <= tz)
+        ay = ~ax & (ty <= tz)
+        az = ~(ax | ay)
+        tn = np.where(ax, tx, np.where(ay, ty, tz))
+        seg = np.minimum(tn, self.t_end) - self.t
+        np.maximum(seg, 0.0, out=seg)
+        lin = self.lin
+        self.lin = lin + np.where(ax, self.sx, np.where(ay, self.sy, self.sz))
+        np.add(tx, self.dx, out=tx, where=ax)
+        np.add(ty, self.dy, out=ty, where=ay)
+        np.add(tz, self.dz, out=tz, where=az)
+        self.t = tn
+        return lin, seg
+
+    def done(self):
+        return self.t >= self.t_end
+
+    def freeze(self, mask):
+        """Stop rays in place until the next :meth:`keep`: zero-length segments, no steps."""
+        self.t_end[mask] = -1.0
+        self.t[mask] = 0.0
+        self.sx[mask] = 0
+        self.sy[mask] = 0
+        self.sz[mask] = 0
+
+    def retire(self, stop):
+        """After a step: the rays in ``stop`` are finished. Returns the mask of rays to keep
+        when it is time to compact (their values are final), else None (they are frozen)."""
+        n_stop = int(np.count_nonzero(stop))
+        if n_stop and (n_stop == len(self) or n_stop >= COMPACT_FRACTION * len(self)):
+            return ~stop
+        if n_stop:
+            self.freeze(stop)
+        return None
+
+    def keep(self, mask):
+        for name in ("lin", "tx", "ty", "tz", "dx", "dy", "dz", "sx", "sy", "sz", "t", "t_end", "ids"):
+            setattr(self, name, getattr(self, name)[mask])
+
+
+def _box_entry(p, d, dims):
+    """Slab test of rays ``p + t d`` (t >= 0) against [0, dims]: (t_in, t_out) (R,), t_out <= t_in
+    for a miss."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        inv = 1.0 / d
+        t0 = (0.0 - p) * inv
+        t1 = (np.asarray(dims, dtype=np.float64) - p) * inv
+    lo = np.where(np.isnan(t0), -np.inf, np.minimum(t0, t1))
+    hi = np.where(np.isnan(t0), np.inf, np.maximum(t0, t1))
+    # d == 0 on an axis: inside the slab -> (-inf, inf); outside -> miss
+    flat = d == 0
+    inside = (p >= 0) & (p <= np.asarray(dims))
+    lo = np.where(flat, np.where(inside, -np.inf, np.inf), lo)
+    hi = np.where(flat, np.where(inside, np.inf, -np.inf), hi)
+    return np.maximum(lo.max(axis=1), 0.0), hi.min(axis=1)
+
+
+# -- the frame's per-voxel work ---------------------------------------------------------------
+
+class _Frame:
+    """Per-voxel quantities of one frame, and the cropped box they live in."""
+
+    def __init__(self, texture):
+        grid = texture.grid
+        self.grid = grid
+        ijk = grid.unravel(texture.voxels)
+        self.lo = ijk.min(axis=0) if len(ijk) else np.zeros(3, np.int64)
+        self.dims = (ijk.max(axis=0) + 1 - self.lo) if len(ijk) else np.ones(3, np.int64)
+        self.local = ijk - self.lo  # (V, 3) voxel coords in the box
+        pad = self.dims + 2
+        self.pad = pad
+        self.lin = ((self.local + 1) * np.array([pad[1] * pad[2], pad[2], 1])).sum(axis=1)
+        self.centres = grid.centers(texture.voxels)
+        self.box_lower = grid.lower + grid.h * self.lo  # world position of the box corner
+
+    def to_box(self, points):
+        return (np.asarray(points, dtype=np.float64) - self.box_lower) / self.grid.h
+
+    def dense(self, values):
+        """(V,) or (V, C) per-voxel values -> flat padded dense float32 array (N,) or (N, C)."""
+        n = int(np.prod(self.pad))
+        out = np.zeros((n,) + values.shape[1:], dtype=np.float32)
+        out[self.lin] = values
+        return out
+
+
+def light_transmittance(texture, light, gamma=1.0, frame=None) -> np.ndarray:
+    """(V,) transmittance from each active voxel's centre toward ``light`` (core.scene.Light)."""
+    frame = frame or _Frame(texture)
+    V = texture.n_voxels
+    if V == 0:
+        return np.zeros(0)
+    L, dist = light.toward(frame.centres)
+    rho = gamma * texture.density_at(L)
+    table = frame.dense(rho)
+    p = frame.local + 0.5
+    _, t_out = _box_entry(p, L, frame.dims)
+    t_end = t_out if dist is None else np.minimum(t_out, dist / frame.grid.h)
+    walk = _Walk(p, L, t_end, frame.dims)
+    tau = np.zeros(V, dtype=np.float32)
+    acc = np.zeros(V, dtype=np.float32)
+    while len(walk):
+        lin, seg = walk.step()
+        acc += table[lin] * seg
+        stop = walk.done() | (acc > OPAQUE_TAU)
+        keep = walk.retire(stop)
+        if keep is not None:
+            tau[walk.ids[stop]] = acc[stop]
+            walk.keep(keep)
+            acc = acc[keep]
+    return np.exp(-tau.astype(np.float64))
+
+
+def iter_frame(texture, scene, gamma=1.0):
+    """Job: the per-voxel (sigma (V,), j (V, 3)) of one frame, and the frame geometry."""
+    frame = _Frame(texture)
+    cam = scene.camera
+    view = cam.view_dirs(frame.centres)
+    sigma = gamma * texture.density_at(view)
+    emission = texture.ambient(view, np.asarray(scene.world, dtype=np.float64))
+    n = max(1, len(scene.lights))
+    for i, light in enumerate(scene.lights):
+        yield Progress(i / n, f"light {i + 1} of {len(scene.lights)}: transmittance")
+        L, dist = light.toward(frame.centres)
+        E = np.broadcast_to(light.irradiance(dist), (texture.n_voxels, 3))
+        T = light_transmittance(texture, light, gamma, frame)
+        emission = emission + texture.radiance(view, L, E * T[:, None])
+    yield Progress(1.0, "per-voxel shading done")
+    return frame, sigma, emission
+
+
+# -- eye rays -------------------------------------------------------------------------------
+
+def pixel_positions(width, height, samples, seed=JITTER_SEED):
+    """(P*S,) x and y image positions: pixel centres (S = 1) or N-rooks stratified jitter."""
+    cols, rows = np.meshgrid(np.arange(width), np.arange(height))
+    cols, rows = cols.ravel().astype(np.float64), rows.ravel().astype(np.float64)
+    if samples == 1:
+        return cols + 0.5, rows + 0.5
+    rng = np.random.default_rng(seed)
+    P = len(cols)
+    base = np.broadcast_to(np.arange(samples), (P, samples))
+    sx = (rng.permuted(base, axis=1) + rng.random((P, samples))) / samples
+    sy = (rng.permuted(base, axis=1) + rng.random((P, samples))) / samples
+    return (cols[:, None] + sx).ravel(), (rows[:, None] + sy).ravel()
+
+
+def _march(table, p, d, t_end, dims):
+    """Integrate rays through the (N, 4) table [sigma, j]: (radiance (R, 3), transmittance (R,))."""
+    R = len(p)
+    Lout = np.zeros((R, 3), dtype=np.float32)
+    Tout = np.ones(R, dtype=np.float32)
+    if R == 0:
+        return Lout, Tout
+    walk = _Walk(p, d, t_end, dims)
+    T = np.ones(R, dtype=np.float32)
+    L = np.zeros((R, 3), dtype=np.float32)
+    while len(walk):
+        lin, seg = walk.step()
+        v = table[lin]
+        s = v[:, 0]
+        x = s * seg
+        om = -np.expm1(-x)
+        small = x < SMALL_X
+        f = np.where(small, seg * (1.0 - 0.5 * x), om / np.where(small, 1.0, s))
+        L += v[:, 1:] * (T * f)[:, None]
+        T -= T * om
+        stop = walk.done() | (T < OPAQUE_T)
+        keep = walk.retire(stop)
+        if keep is not None:
+            ids = walk.ids[stop]
+            Lout[ids] = L[stop]
+            Tout[ids] = T[stop]
+            walk.keep(keep)
+            L, T = L[keep], T[keep]
+    return Lout, Tout
+
+
+def iter_render(texture, scene, samples=1, gamma=1.0, chunk=DEFAULT_CHUNK):
+    """Job: render ``texture`` with ``scene`` (a Scene, dict or path). Returns (H, W, 4) float32,
+    linear, premultiplied alpha, top row first."""
+    scene = load_scene(scene)
+    if isinstance(samples, bool) or int(samples) != samples or samples < 1:
+        raise InputError(f"samples must be an integer >= 1, got {samples!r}")
+    samples = int(samples)
+    if not (np.isfinite(gamma) and gamma >= 0):
+        raise InputError(f"gamma must be a finite number >= 0, got {gamma!r}")
+    if int(chunk) < 1:
+        raise InputError(f"chunk must be >= 1, got {chunk!r}")
+    chunk = int(chunk)
+    cam = scene.camera
+    W, H = cam.width, cam.height
+    world = np.asarray(scene.world, dtype=np.float32)
+    frame, sigma, emission = yield from scaled(iter_frame(texture, scene, gamma), 0.0, 0.3)
+    table = np.zeros((int(np.prod(frame.pad)), 4), dtype=np.float32)
+    table[frame.lin, 0] = sigma
+    table[frame.lin, 1:] = emission
+    xs, ys = pixel_positions(W, H, samples)
+    n = len(xs)
+    rgb = np.zeros((n, 3), dtype=np.float32)
+    trans = np.ones(n, dtype=np.float32)
+    empty = texture.n_voxels == 0
+    for start in range(0, n, chunk):
+        sl = slice(start, min(n, start + chunk))
+        o, d = cam.image_plane(xs[sl], ys[sl])
+        if not empty:
+            p = frame.to_box(o)
+            t_in, t_out = _box_entry(p, d, frame.dims)
+            hit = np.flatnonzero(t_out > t_in)
+            entry = p[hit] + d[hit] * t_in[hit, None]
+            Lh, Th = _march(table, entry, d[hit], (t_out - t_in)[hit], frame.dims)
+            rgb[start + hit] = Lh
+            trans[start + hit] = Th
+        yield Progress(0.3 + 0.7 * sl.stop / n, f"rays {sl.stop} of {n}")
+    rgb += trans[:, None] * world
+    img = np.concatenate([rgb, (1.0 - trans)[:, None]], axis=1)
+    img = img.reshape(H * W, samples, 4).mean(axis=1)
+    return np.ascontiguousarray(img.reshape(H, W, 4), dtype=np.float32)
+
+
+def render(texture, scene, samples=1, gamma=1.0, chunk=DEFAULT_CHUNK, on_progress=None):
+    """Synchronous :func:`iter_render`."""
+    return run(iter_render(texture, scene, samples=samples, gamma=gamma, chunk=chunk), on_progress)
+
+
+def render_timed(texture, scene, samples=1, gamma=1.0, chunk=DEFAULT_CHUNK) -> tuple:
+    """(image, stats dict: seconds, rays, samples) — for the CLI and the benchmark."""
+    scene = load_scene(scene)
+    t0 = time.perf_counter()
+    img = render(texture, scene, samples=samples, gamma=gamma, chunk=chunk)
+    seconds = time.perf_counter() - t0
+    rays = scene.camera.width * scene.camera.height * int(samples)
+    return img, {"seconds": round(seconds, 4), "rays": rays, "samples": int(samples),
+                 "rays_per_second": round(rays / seconds, 1) if seconds > 0 else None}
