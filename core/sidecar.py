@@ -11,10 +11,15 @@ Layout (all integers little-endian)::
     ...  payload   the arrays' bytes (zlib or raw), at the offsets named in the table
     end  32 bytes  SHA-256 of every byte before it
 
-Why SHA-256 rather than crc32 + length: it costs ~0.5 ms per MB (well under zlib's cost, so
-the write is dominated by compression anyway), detects every corruption we could test with
+Why SHA-256 rather than crc32 + length: it costs ~2 ms per MB (measured 560 MB/s; zlib at
+level 6 is ~10x slower, so the write is dominated by compression anyway), detects every corruption we could test with
 certainty rather than 1 - 2**-32, and doubles as a content id. The version is read before the
 checksum so that a newer file is reported as newer, not as corrupt.
+
+Compression (measured on the 64-voxel ``sample:tree``, 61k active voxels): each array is
+zlib-compressed when that makes it smaller. basic 19.6 MB raw -> 5.7 MB (0.29; write 2.0 s at
+level 6, 0.5 s / 6.4 MB at level 1), improved 9.3 -> 2.1 MB (0.22), isotropic 1.29 -> 0.60 MB
+(0.47). Reading compressed costs 0.2 s for the basic file vs 0.07 s raw.
 
 Writes are atomic: a temp file in the target's directory, fsync, ``os.replace``, then a
 best-effort fsync of the directory. ``prepare_sidecar`` + ``commit`` split this in two so
@@ -91,24 +96,24 @@ def _fsync_dir(directory) -> None:
 
 
 # -- writing ------------------------------------------------------------------------------
-def write_sidecar(path, header: dict, arrays: dict, *, compress: bool = True) -> int:
+def write_sidecar(path, header: dict, arrays: dict, *, compress: bool = True, level: int = 6) -> int:
     """Write ``header`` (JSON-able dict) and ``arrays`` (name -> ndarray) to ``path``
-    atomically. Returns the file size in bytes."""
-    tmp = prepare_sidecar(path, header, arrays, compress=compress)
+    atomically. ``level``: zlib level 1 (fast) .. 9. Returns the file size in bytes."""
+    tmp = prepare_sidecar(path, header, arrays, compress=compress, level=level)
     size = os.path.getsize(tmp)
     commit(tmp, path)
     return size
 
 
-def prepare_sidecar(path, header: dict, arrays: dict, *, compress: bool = True) -> str:
+def prepare_sidecar(path, header: dict, arrays: dict, *, compress: bool = True, level: int = 6) -> str:
     """Write the sidecar to a fsynced temp file next to ``path`` and return its name."""
-    blob_parts, table = _encode_arrays(arrays, compress)
+    blob_parts, table = _encode_arrays(arrays, compress, level)
     with temp_path(path) as tmp:
         _write_file(tmp, header, blob_parts, table)
         return tmp
 
 
-def _encode_arrays(arrays: dict, compress: bool):
+def _encode_arrays(arrays: dict, compress: bool, level: int = 6):
     if not isinstance(arrays, dict):
         raise InputError("sidecar arrays must be a dict of name -> numpy array")
     parts, table = [], []
@@ -123,7 +128,7 @@ def _encode_arrays(arrays: dict, compress: bool):
         raw = np.ascontiguousarray(a, dtype=dt).tobytes()
         data, encoding = raw, "raw"
         if compress and raw:
-            packed = zlib.compress(raw, 6)
+            packed = zlib.compress(raw, level)
             if len(packed) < len(raw):
                 data, encoding = packed, "zlib"
         parts.append(data)

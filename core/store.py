@@ -56,7 +56,7 @@ def save(prefix, texture) -> dict:
     color = np.asarray(texture.mean_color(), dtype=np.float32)
     params = dict(texture.params)
     pair_id = new_pair_id()
-    points = getattr(texture, "points", None)
+    points = getattr(texture, "n_points", getattr(texture, "points", None))
     header = {
         "kind": str(texture.kind),
         "params": params,
