@@ -3,31 +3,22 @@ back into Blender datablocks. Only this package imports bpy; the geometry and sh
 live in the sibling ``core`` package, always imported relatively (``from ..core import X``)
 so the extension works under whatever package name Blender installs it as.
 
-Every bpy class is listed in ``classes`` and registered from here, in order; unregistered in
-reverse. Later modules (properties, operators, panel) contribute their own ``classes``
-tuples, joined below.
+Modules: ``properties`` (settings on ``Scene.aniso3dtex``), ``operators`` (bake, preview,
+import volume), ``panel`` (sidebar tab), ``gather`` (Blender meshes/materials -> core Mesh),
+``jobs`` (modal and synchronous drivers of the core's generators), ``scene_export`` (camera
+and lights -> scene dict), ``image`` and ``volume`` (results -> datablocks),
+``blender_mesh`` (core Mesh -> Blender objects).
+
+Every bpy class is listed in :data:`classes` (property groups first, then operators, then
+panels) and registered from here in order; unregistered in reverse, after the Scene pointer
+property is removed, so unregistering leaves no class and no Scene property behind.
 """
 import bpy
 
 from .. import core
+from . import operators, panel, properties
 
-
-class ANISO3DTEX_PT_main(bpy.types.Panel):
-    """Aniso3DTex tab in the 3D Viewport sidebar (N panel)."""
-
-    bl_idname = "ANISO3DTEX_PT_main"
-    bl_label = "Aniso3DTex"
-    bl_space_type = "VIEW_3D"
-    bl_region_type = "UI"
-    bl_category = "Aniso3DTex"
-
-    def draw(self, context):
-        self.layout.label(text=f"Aniso3DTex {core.__version__} loaded")
-
-
-classes = (
-    ANISO3DTEX_PT_main,
-)
+classes = properties.classes + operators.classes + panel.classes
 
 
 def register():
@@ -36,13 +27,22 @@ def register():
         for cls in classes:
             bpy.utils.register_class(cls)
             done.append(cls)
+        properties.register()
     except Exception:
+        properties.unregister()
         for cls in reversed(done):
             bpy.utils.unregister_class(cls)
         raise
 
 
 def unregister():
+    from . import jobs
+
+    jobs.RUNNING.clear()
+    properties.unregister()
     for cls in reversed(classes):
         if getattr(cls, "is_registered", False):
             bpy.utils.unregister_class(cls)
+
+
+__all__ = ("classes", "core", "register", "unregister")

@@ -1,0 +1,348 @@
+"""Operators: Bake Selected, Render Preview, Import as Volume.
+
+Bake and Render Preview are long jobs written once as generators (:func:`iter_bake_selected`,
+:func:`iter_preview`) and driven two ways (:mod:`.jobs`): in the UI the operator runs modal
+and advances the generator one timer tick at a time, with a progress bar and status-bar text;
+Esc cancels (the generator is closed: files it wrote are deleted, the timer, progress bar and
+status text are removed in ``cancel()`` and on every exit). Headless (``bpy.app.background``,
+where ``INVOKE_DEFAULT`` runs ``execute()``) the same generator runs to the end in one call.
+
+Every problem a user can cause (core ``InputError``, an ``OSError`` writing files) becomes
+one ERROR report and ``{'CANCELLED'}``; the message is also kept in
+``scene.aniso3dtex.last_message`` for scripts.
+"""
+from __future__ import annotations
+
+import contextlib
+import os
+import time
+
+import bpy
+
+from ..core.errors import Cancelled, InputError
+from ..core.jobs import Progress, scaled
+from . import gather, image, jobs, properties, scene_export
+
+USER_ERRORS = (InputError, OSError)
+
+
+def _describe(exc: BaseException) -> str:
+    if isinstance(exc, OSError) and exc.strerror:
+        return f"{exc.strerror}: {exc.filename}" if exc.filename else exc.strerror
+    return " ".join(str(exc).split()) or type(exc).__name__
+
+
+def _mb(n: float) -> str:
+    return f"{n / 1e6:.2f} MB" if n >= 1e5 else f"{n / 1e3:.1f} kB"
+
+
+# -- the jobs ----------------------------------------------------------------------------------
+
+def bake_prefix(context, settings) -> str:
+    """Absolute PREFIX for a bake of the selection: output folder / active object's name."""
+    objs = gather.mesh_objects(context.selected_objects)
+    active = context.active_object
+    base = active if active in objs else (objs[0] if objs else None)
+    name = properties.safe_name(base.name if base is not None else "bake")
+    return os.path.join(properties.output_folder(settings), name)
+
+
+def _check_writable(folder: str) -> None:
+    probe = folder
+    while not os.path.exists(probe):
+        parent = os.path.dirname(probe)
+        if parent == probe:
+            break
+        probe = parent
+    if not os.path.isdir(probe):
+        raise InputError(f"cannot write to {folder}: {probe} is not a folder")
+    if not os.access(probe, os.W_OK | os.X_OK):
+        raise InputError(f"cannot write to the output folder {folder}: permission denied")
+
+
+def bake_settings(settings):
+    from ..core.bake import BakeSettings
+
+    return BakeSettings(kind=settings.texture_type,
+                        points=int(settings.points) or None,
+                        m=float(settings.m) or None,
+                        one_sided=not settings.two_sided).check()
+
+
+def iter_bake_selected(objects, depsgraph, settings, prefix: str):
+    """Job: gather ``objects``, bake, save ``prefix``.vdb/.a3t. Returns an outcome dict.
+
+    Closing the job before it returns (Esc, an error) deletes the files it wrote and any
+    output folder it created that is still empty.
+    """
+    from ..core import store
+    from ..core.bake import iter_bake
+    from ..core.grid import Grid
+
+    t0 = time.perf_counter()
+    folder = os.path.dirname(prefix)
+    created, written, complete = [], [], False
+    try:
+        yield Progress(0.0, "gathering meshes")
+        mesh, warnings = gather.gather(objects, depsgraph, two_sided=settings.two_sided)
+        lo, hi = mesh.validate().bounds()
+        if settings.size_mode == "VOXEL_SIZE":
+            grid = Grid.from_voxel_size(lo, hi, settings.voxel_size)
+        else:
+            grid = Grid.from_bounds(lo, hi, settings.resolution)
+        bs = bake_settings(settings)
+        yield Progress(0.05, "baking")
+        result = yield from scaled(iter_bake(mesh, grid, bs), 0.05, 0.9)
+        yield Progress(0.9, "writing files")
+        probe = folder
+        while not os.path.isdir(probe):
+            created.append(probe)
+            probe = os.path.dirname(probe)
+        os.makedirs(folder, exist_ok=True)
+        written = list(store.paths(prefix))
+        sizes = store.save(prefix, result.texture)
+        yield Progress(1.0, "saved")
+        complete = True
+        return {"prefix": prefix, "files": sizes, "stats": result.stats, "grid": grid,
+                "warnings": warnings, "seconds": time.perf_counter() - t0}
+    finally:
+        if not complete:
+            for path in written:
+                with contextlib.suppress(OSError):
+                    os.unlink(path)
+            for d in created:  # deepest first
+                with contextlib.suppress(OSError):
+                    os.rmdir(d)
+
+
+def iter_preview(prefix: str, scene, samples: int, gamma: float):
+    """Job: load the bake at ``prefix`` and render ``scene``; returns (H, W, 4) float32."""
+    from ..core import render, store
+
+    yield Progress(0.0, "loading texture")
+    texture = store.load(prefix)
+    yield Progress(0.05, "rendering")
+    pixels = yield from scaled(render.iter_render(texture, scene, samples=samples, gamma=gamma),
+                               0.05, 1.0)
+    return pixels
+
+
+# -- the operator machinery ----------------------------------------------------------------------
+
+class _JobOperator:
+    """Mixin: ``prepare(context) -> generator`` and ``done(context, result) -> set``; runs
+    modal in the UI and synchronously headless."""
+
+    job_name = "Aniso3DTex"
+
+    def _fail(self, context, exc) -> set:
+        msg = _describe(exc)
+        self.report({"ERROR"}, msg)
+        context.scene.aniso3dtex.last_message = msg
+        return {"CANCELLED"}
+
+    def _cancelled(self, context) -> set:
+        self.report({"WARNING"}, f"{self.job_name} cancelled")
+        context.scene.aniso3dtex.last_message = f"{self.job_name} cancelled"
+        return {"CANCELLED"}
+
+    def execute(self, context):
+        try:
+            gen = self.prepare(context)
+        except USER_ERRORS as exc:
+            return self._fail(context, exc)
+        wm = context.window_manager
+        wm.progress_begin(0, 100)
+        try:
+            result = jobs.run_sync(gen, lambda p: wm.progress_update(int(100 * p.fraction)))
+        except USER_ERRORS as exc:
+            return self._fail(context, exc)
+        except Cancelled:
+            return self._cancelled(context)
+        finally:
+            gen.close()
+            wm.progress_end()
+        return self.done(context, result)
+
+    def invoke(self, context, event):
+        if bpy.app.background or context.window is None:
+            return self.execute(context)
+        try:
+            gen = self.prepare(context)
+        except USER_ERRORS as exc:
+            return self._fail(context, exc)
+        self._runner = jobs.ModalRunner(context, jobs.Job(gen, self.job_name))
+        context.window_manager.modal_handler_add(self)
+        return {"RUNNING_MODAL"}
+
+    def modal(self, context, event):
+        runner = getattr(self, "_runner", None)
+        if runner is None:
+            return {"CANCELLED"}
+        if event.type == "ESC" and event.value == "PRESS":
+            self._stop()
+            return self._cancelled(context)
+        if event.type != "TIMER" or event.timer is not runner.timer:
+            return {"PASS_THROUGH"}
+        finished = False
+        try:
+            if not runner.tick():
+                return {"RUNNING_MODAL"}
+            finished = True
+        except USER_ERRORS as exc:
+            return self._fail(context, exc)
+        except Exception as exc:  # a bug: still one report, and no modal handler left behind
+            self.report({"ERROR"}, f"internal error: {type(exc).__name__}: {exc}")
+            return {"CANCELLED"}
+        finally:
+            if finished or runner.job.done:
+                self._stop()
+        return self.done(context, runner.job.result)
+
+    def cancel(self, context):
+        self._stop()
+
+    def _stop(self):
+        runner = getattr(self, "_runner", None)
+        if runner is not None:
+            runner.cancel()  # closes the job if unfinished, removes timer/progress/status
+            self._runner = None
+
+
+class ANISO3DTEX_OT_bake(_JobOperator, bpy.types.Operator):
+    """Bake the selected mesh objects into an anisotropic 3D texture (PREFIX.vdb + PREFIX.a3t)"""
+
+    bl_idname = "aniso3dtex.bake"
+    bl_label = "Bake Selected"
+    bl_options = {"REGISTER"}
+    job_name = "Aniso3DTex bake"
+
+    @classmethod
+    def poll(cls, context):
+        if "Aniso3DTex bake" in jobs.RUNNING:
+            cls.poll_message_set("A bake is already running")
+            return False
+        if not any(gather.has_faces(o) for o in context.selected_objects):
+            cls.poll_message_set("Select a mesh object with faces")
+            return False
+        return True
+
+    def prepare(self, context):
+        settings = context.scene.aniso3dtex
+        prefix = bake_prefix(context, settings)
+        _check_writable(os.path.dirname(prefix))
+        bake_settings(settings)  # bad settings fail before any work
+        objects = [o for o in context.selected_objects if o.type == "MESH"]
+        return iter_bake_selected(objects, context.evaluated_depsgraph_get(), settings, prefix)
+
+    def done(self, context, out):
+        s = context.scene.aniso3dtex
+        st = out["stats"]
+        sizes = {os.path.splitext(p)[1]: n for p, n in out["files"].items()}
+        s.last_prefix = out["prefix"]
+        s.last_polygons = int(st.get("polygons", 0))
+        s.last_active_voxels = int(st.get("active_voxels", 0))
+        s.last_points = int(st.get("points", 0))
+        s.last_vdb_bytes = float(sizes.get(".vdb", 0))
+        s.last_a3t_bytes = float(sizes.get(".a3t", 0))
+        s.last_seconds = float(out["seconds"])
+        for w in out["warnings"]:
+            self.report({"WARNING"}, w)
+        dims = "x".join(str(d) for d in out["grid"].dims)
+        msg = (f"Baked {s.last_polygons} polygons into {s.last_active_voxels} active voxels "
+               f"({dims} grid) in {s.last_seconds:.2f} s: {out['prefix']}.vdb "
+               f"({_mb(s.last_vdb_bytes)}), .a3t ({_mb(s.last_a3t_bytes)})")
+        s.last_message = msg
+        self.report({"INFO"}, msg)
+        return {"FINISHED"}
+
+
+def _last_bake(settings) -> str:
+    from ..core import store
+
+    prefix = settings.last_prefix
+    if not prefix:
+        raise InputError("nothing baked yet: run Bake Selected first")
+    missing = [p for p in store.paths(prefix) if not os.path.isfile(p)]
+    if missing:
+        raise InputError(f"the last bake's files are missing: {', '.join(missing)}; bake again")
+    return prefix
+
+
+class ANISO3DTEX_OT_preview(_JobOperator, bpy.types.Operator):
+    """Render the last bake from the scene's camera and sun/point lights into the image
+    'Aniso3DTex Preview'"""
+
+    bl_idname = "aniso3dtex.preview"
+    bl_label = "Render Preview"
+    bl_options = {"REGISTER"}
+    job_name = "Aniso3DTex preview"
+
+    @classmethod
+    def poll(cls, context):
+        if "Aniso3DTex preview" in jobs.RUNNING:
+            cls.poll_message_set("A preview is already rendering")
+            return False
+        if not context.scene.aniso3dtex.last_prefix:
+            cls.poll_message_set("Bake first")
+            return False
+        return True
+
+    def prepare(self, context):
+        from ..core.scene import load_scene
+
+        settings = context.scene.aniso3dtex
+        prefix = _last_bake(settings)
+        res = properties.preview_resolution(settings, context.scene)
+        d, self._warnings = scene_export.scene_dict(context.scene, res)
+        scene = load_scene(d)
+        return iter_preview(prefix, scene, int(settings.preview_samples), float(settings.gamma))
+
+    def done(self, context, pixels):
+        img = image.array_to_image(pixels, image.PREVIEW_NAME)
+        shown = image.show_in_image_editor(context, img)
+        for w in getattr(self, "_warnings", ()):
+            self.report({"WARNING"}, w)
+        h, w = pixels.shape[:2]
+        msg = f"Rendered a {w}x{h} preview into image '{img.name}'"
+        if not shown and not bpy.app.background:
+            msg += " (open an Image Editor to see it)"
+        context.scene.aniso3dtex.last_message = msg
+        self.report({"INFO"}, msg)
+        return {"FINISHED"}
+
+
+class ANISO3DTEX_OT_import_volume(bpy.types.Operator):
+    """Create or update a Volume object showing the last bake's .vdb"""
+
+    bl_idname = "aniso3dtex.import_volume"
+    bl_label = "Import as Volume"
+    bl_options = {"REGISTER", "UNDO"}
+
+    @classmethod
+    def poll(cls, context):
+        if not context.scene.aniso3dtex.last_prefix:
+            cls.poll_message_set("Bake first")
+            return False
+        return True
+
+    def execute(self, context):
+        from . import volume
+
+        settings = context.scene.aniso3dtex
+        try:
+            prefix = _last_bake(settings)
+            name = f"Aniso3DTex {os.path.basename(prefix)}"
+            obj = volume.volume_from_vdb(prefix + ".vdb", name=name, collection=None)
+        except (InputError, OSError, RuntimeError) as exc:
+            msg = _describe(exc)
+            self.report({"ERROR"}, msg)
+            settings.last_message = msg
+            return {"CANCELLED"}
+        msg = f"Volume object '{obj.name}' shows {prefix}.vdb"
+        settings.last_message = msg
+        self.report({"INFO"}, msg)
+        return {"FINISHED"}
+
+
+classes = (ANISO3DTEX_OT_bake, ANISO3DTEX_OT_preview, ANISO3DTEX_OT_import_volume)

@@ -1,0 +1,124 @@
+"""The add-on's settings: one PropertyGroup on every Scene, ``scene.aniso3dtex``.
+
+Bake settings (grid size, texture type, points, m, two-sided, output folder), preview
+settings (size, samples, gamma) and the last bake's results. The results (``last_*``) are
+written by the operators and shown as plain labels in the panel (read-only for the user);
+they are saved with the .blend so Render Preview and Import as Volume find the last bake
+after reopening the file.
+"""
+from __future__ import annotations
+
+import os
+import re
+
+import bpy
+from bpy.props import (BoolProperty, EnumProperty, FloatProperty, IntProperty, PointerProperty,
+                       StringProperty)
+
+from ..core.errors import InputError
+
+TYPES = (
+    ("improved", "Improved", "Registered normals per voxel, K points kept (most accurate)"),
+    ("basic", "Basic", "Density and colour on a fixed sphere of N directions"),
+    ("isotropic", "Isotropic", "One density and colour per voxel (no direction dependence)"),
+)
+
+
+class Aniso3DTexSettings(bpy.types.PropertyGroup):
+    # -- grid ---------------------------------------------------------------------------
+    size_mode: EnumProperty(
+        name="Grid Size", default="RESOLUTION",
+        items=(("RESOLUTION", "Resolution", "Voxels along the longest axis of the selection"),
+               ("VOXEL_SIZE", "Voxel Size", "Edge of one voxel in scene units")))
+    resolution: IntProperty(
+        name="Resolution", default=50, min=1, max=1024, soft_max=256,
+        description="Voxels along the longest axis of the selected objects' bounding box")
+    voxel_size: FloatProperty(
+        name="Voxel Size", default=0.1, min=1e-6, soft_min=1e-3, subtype="DISTANCE", unit="LENGTH",
+        precision=4, description="Edge of one cubic voxel")
+    # -- texture ------------------------------------------------------------------------
+    texture_type: EnumProperty(name="Type", items=TYPES, default="improved",
+                               description="Kind of 3D texture to bake")
+    points: IntProperty(
+        name="Points", default=24, min=0, soft_max=256,
+        description="Improved: normals kept per voxel (0 keeps all). "
+                    "Basic: sphere directions (at least 6)")
+    m: FloatProperty(
+        name="m", default=0.0, min=0.0, soft_max=64.0,
+        description="Basic: interpolation exponent between sphere directions (0 = measured default)")
+    two_sided: BoolProperty(
+        name="Two-sided", default=True,
+        description="Faces reflect and block light on both sides, as Blender renders them. "
+                    "Turn off for closed meshes (one-sided: back faces are ignored)")
+    output_folder: StringProperty(
+        name="Output Folder", default="//aniso3dtex/", subtype="DIR_PATH",
+        description="Folder for the baked PREFIX.vdb and PREFIX.a3t ('//' = beside the .blend)")
+    # -- preview ------------------------------------------------------------------------
+    preview_mode: EnumProperty(
+        name="Preview Size", default="PERCENT",
+        items=(("PERCENT", "Percent", "A percentage of the scene's render resolution"),
+               ("SIZE", "Size", "An explicit width and height")))
+    preview_percent: IntProperty(name="Preview %", default=25, min=1, max=100, subtype="PERCENTAGE",
+                                 description="Preview size as a percentage of the render resolution")
+    preview_width: IntProperty(name="Width", default=256, min=1, max=8192)
+    preview_height: IntProperty(name="Height", default=256, min=1, max=8192)
+    preview_samples: IntProperty(name="Samples", default=1, min=1, max=64,
+                                 description="Jittered rays per pixel")
+    gamma: FloatProperty(name="Gamma", default=1.0, min=0.01, soft_max=4.0,
+                         description="Density correction of the render (1 = none)")
+    # -- last bake (written by the operators) -------------------------------------------
+    last_prefix: StringProperty(name="Last Prefix", subtype="FILE_PATH",
+                                description="Absolute PREFIX of the last bake (PREFIX.vdb, PREFIX.a3t)")
+    last_polygons: IntProperty(name="Polygons")
+    last_active_voxels: IntProperty(name="Active Voxels")
+    last_points: IntProperty(name="Points Stored")
+    last_vdb_bytes: FloatProperty(name="VDB Bytes")  # float: files may exceed 2 GiB
+    last_a3t_bytes: FloatProperty(name="Sidecar Bytes")
+    last_seconds: FloatProperty(name="Seconds")
+    last_message: StringProperty(name="Last Message", description="The last operator's outcome")
+
+
+classes = (Aniso3DTexSettings,)
+
+
+def register():
+    bpy.types.Scene.aniso3dtex = PointerProperty(type=Aniso3DTexSettings)
+
+
+def unregister():
+    if hasattr(bpy.types.Scene, "aniso3dtex"):
+        del bpy.types.Scene.aniso3dtex
+
+
+# -- helpers the operators share ------------------------------------------------------------
+
+def safe_name(name: str) -> str:
+    """A file-name-safe version of an object name."""
+    s = re.sub(r"[^A-Za-z0-9._-]+", "_", name).strip("._")
+    return s or "bake"
+
+
+def output_folder(settings) -> str:
+    """The absolute output folder; InputError for a relative path in an unsaved .blend."""
+    raw = settings.output_folder.strip()
+    if not raw:
+        raise InputError("set an output folder for the bake")
+    if raw.startswith("//") and not bpy.data.filepath:
+        raise InputError(f"the output folder {raw!r} is relative to the .blend file, which is not "
+                         f"saved yet: save the .blend or choose an absolute folder")
+    path = bpy.path.abspath(raw)
+    if not os.path.isabs(path):
+        if not bpy.data.filepath:
+            raise InputError(f"the output folder {raw!r} is relative and the .blend is not saved: "
+                             f"save the .blend or choose an absolute folder")
+        path = os.path.join(os.path.dirname(bpy.data.filepath), path)
+    return os.path.normpath(path)
+
+
+def preview_resolution(settings, scene) -> tuple:
+    """(W, H) of the preview image."""
+    if settings.preview_mode == "SIZE":
+        return int(settings.preview_width), int(settings.preview_height)
+    r = scene.render
+    f = r.resolution_percentage / 100.0 * settings.preview_percent / 100.0
+    return max(1, int(round(r.resolution_x * f))), max(1, int(round(r.resolution_y * f)))
