@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 import core
+import core.vdb
 from core import sidecar, store
 from core.errors import FormatError
 from core.grid import Grid
@@ -43,7 +44,7 @@ def make(seed=0, n=120, grid=None):
     return FakeTexture(grid, voxels, arrays, {"resolution": 10, "seed": seed})
 
 
-@pytest.fixture(autouse=True)
+@pytest.fixture
 def fake_kind(monkeypatch):
     mod = types.ModuleType("core.textures")
     mod.KINDS = {"fake": FakeTexture}
@@ -51,7 +52,7 @@ def fake_kind(monkeypatch):
     monkeypatch.setattr(core, "textures", mod, raising=False)
 
 
-def test_round_trip(tmp_path):
+def test_round_trip(fake_kind, tmp_path):
     t = make()
     sizes = store.save(tmp_path / "tex", t)
     assert set(sizes) == {str(tmp_path / "tex.vdb"), str(tmp_path / "tex.a3t")}
@@ -67,7 +68,7 @@ def test_round_trip(tmp_path):
     print("sizes:", {os.path.basename(p): s for p, s in sizes.items()})
 
 
-def test_vdb_from_another_bake(tmp_path):
+def test_vdb_from_another_bake(fake_kind, tmp_path):
     store.save(tmp_path / "a", make(1))
     store.save(tmp_path / "b", make(1))  # same content, different bake
     os.replace(tmp_path / "b.vdb", tmp_path / "a.vdb")
@@ -77,7 +78,7 @@ def test_vdb_from_another_bake(tmp_path):
         store.info(tmp_path / "a")
 
 
-def test_torn_save_is_detected(tmp_path, monkeypatch):
+def test_torn_save_is_detected(fake_kind, tmp_path, monkeypatch):
     """A failure between the two renames leaves new VDB + old sidecar: load refuses."""
     store.save(tmp_path / "t", make(1))
     real = sidecar.commit
@@ -98,7 +99,7 @@ def test_torn_save_is_detected(tmp_path, monkeypatch):
         store.load(tmp_path / "t")
 
 
-def test_failure_before_renames_keeps_old_pair(tmp_path, monkeypatch):
+def test_failure_before_renames_keeps_old_pair(fake_kind, tmp_path, monkeypatch):
     store.save(tmp_path / "t", make(1))
     before = {p: (tmp_path / p).read_bytes() for p in ("t.vdb", "t.a3t")}
 
@@ -114,7 +115,7 @@ def test_failure_before_renames_keeps_old_pair(tmp_path, monkeypatch):
     store.load(tmp_path / "t")
 
 
-def test_missing_partner_and_unknown_kind(tmp_path):
+def test_missing_partner_and_unknown_kind(fake_kind, tmp_path):
     store.save(tmp_path / "t", make(1))
     os.remove(tmp_path / "t.vdb")
     with pytest.raises(FormatError, match="t.vdb"):
@@ -126,10 +127,29 @@ def test_missing_partner_and_unknown_kind(tmp_path):
         store.load(tmp_path / "m")
 
 
-def test_grid_mismatch_detected(tmp_path):
+def test_grid_mismatch_detected(fake_kind, tmp_path):
     store.save(tmp_path / "t", make(1))
     h, a = sidecar.read_sidecar(tmp_path / "t.a3t")
     h["grid"]["h"] = 0.25
     sidecar.write_sidecar(tmp_path / "t.a3t", h, a)
     with pytest.raises(FormatError, match="do not belong together"):
         store.load(tmp_path / "t")
+
+
+@pytest.mark.parametrize("kind", ["isotropic", "basic", "improved"])
+def test_real_texture_round_trip(tmp_path, kind):
+    from core import samples, textures
+    from core.bake import BakeSettings, bake
+
+    mesh = samples.make_tree(seed=0, polygons=300)
+    lo, hi = mesh.validate().bounds()
+    tex = bake(mesh, Grid.from_bounds(lo, hi, 12), BakeSettings(kind=kind)).texture
+    store.save(tmp_path / kind, tex)
+    back = store.load(tmp_path / kind, verify_vdb=True)
+    assert type(back) is textures.KINDS[kind] and back.grid == tex.grid
+    assert np.array_equal(back.voxels, tex.voxels) and back.params == tex.params
+    a, b = tex.to_arrays(), back.to_arrays()
+    assert a.keys() == b.keys() and all(np.array_equal(a[k], b[k]) for k in a)
+    v = core.vdb.read_vdb(tmp_path / f"{kind}.vdb")
+    assert np.array_equal(v["density"], np.asarray(tex.isotropic_density(), np.float32))
+    assert np.array_equal(v["color"], np.asarray(tex.mean_color(), np.float32))
