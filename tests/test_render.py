@@ -1,0 +1,267 @@
+"""The volume ray marcher: radiometry pinned against core.shading, traversal, lights, edge cases."""
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from core.bake import bake
+from core.errors import InputError
+from core.grid import Grid
+from core.images import load_exr, save_image
+from core.mesh import Material, Mesh
+from core.render import _march, _Walk, light_transmittance, render
+from core.samples import make_flakes
+from core.scene import load_scene
+
+E_SUN = 3.0
+
+
+def square(side, z, centre=(0.5, 0.5), kd=(1.0, 1.0, 1.0), two_sided=False):
+    a = side / 2
+    cx, cy = centre
+    v = np.array([[cx - a, cy - a, z], [cx + a, cy - a, z], [cx + a, cy + a, z], [cx - a, cy + a, z]])
+    return Mesh(v, np.array([[0, 1, 2], [0, 2, 3]]), None, None,
+                [Material("white", kd=kd, two_sided=two_sided)])
+
+
+def top_down(centre_xy, scale, res=32, z=10.0, lights=None, world=(0, 0, 0)):
+    return {"camera": {"type": "orthographic", "location": [*centre_xy, z],
+                       "look_at": [*centre_xy, 0.0], "up": [0, 1, 0], "ortho_scale": scale,
+                       "resolution": [res, res]},
+            "lights": lights if lights is not None else
+            [{"type": "sun", "direction": [0, 0, 1], "strength": E_SUN}],
+            "world": list(world)}
+
+
+def test_single_facet_thin_limit():
+    """One one-sided white facet of relative area S in one voxel, lit and seen along its normal:
+    the footprint-averaged radiance is coverage x Kd E / pi and alpha the projected area."""
+    side = 0.1
+    S = side * side
+    tex = bake(square(side, 0.5), Grid((0, 0, 0), 1.0, (1, 1, 1)), kind="improved", points=None).texture
+    img = render(tex, top_down((0.5, 0.5), 1.0))  # the image is exactly the voxel's footprint
+    rgb, alpha = img[..., :3].mean(axis=(0, 1)), float(img[..., 3].mean())
+    thin = S * E_SUN / math.pi
+    assert rgb == pytest.approx([thin] * 3, rel=0.025)
+    assert alpha == pytest.approx(S, rel=0.01)
+    # exactly the exp model: light through half the voxel, L = j/rho (1 - e^-rho) over l = 1
+    exact = E_SUN / math.pi * math.exp(-S / 2) * (1 - math.exp(-S))
+    assert rgb == pytest.approx([exact] * 3, rel=1e-4)
+    assert alpha == pytest.approx(1 - math.exp(-S), rel=1e-4)
+    # seen from behind a one-sided facet is invisible; two-sided shows the same from either side
+    below = top_down((0.5, 0.5), 1.0, z=-10.0)
+    assert render(tex, below)[..., 3].max() == 0.0
+
+
+def flake_layer(nx=4, nz=10, per_voxel=30, e_rel=0.1, h=0.1, seed=1):
+    box = (nx * h, nx * h, nz * h)
+    mesh = make_flakes(nx * nx * nz * per_voxel, orientation="horizontal", seed=seed,
+                       box=box, edge=e_rel * h)
+    grid = Grid((-box[0] / 2, -box[1] / 2, -box[2] / 2), h, (nx, nx, nz))
+    return bake(mesh, grid, kind="improved", points=24).texture
+
+
+@pytest.fixture(scope="module")
+def layer():
+    return flake_layer()
+
+
+def test_thick_layer_matches_exp_model(layer):
+    """Horizontal random flakes lit and seen from above: with extinction sigma per voxel both
+    ways, L = int_0^D sigma (Kd E/pi) e^{-2 sigma t} dt = Kd E/(2 pi) (1 - e^{-2 sigma D})."""
+    tex = layer
+    nx, _, nz = tex.grid.dims
+    img = render(tex, top_down((0.0, 0.0), nx * tex.grid.h, res=8 * nx))
+    L = float(img[..., 0].mean())
+    ijk = tex.grid.unravel(tex.voxels)
+    sigma = np.zeros(tex.grid.dims)
+    sigma[tuple(ijk.T)] = tex.density_at(np.tile([0.0, 0.0, 1.0], (tex.n_voxels, 1)))
+    s_mean = float(sigma.mean())
+    assert 0.2 < s_mean < 0.4  # the set-up: ~0.3 per voxel, 2 sigma D ~ 6
+    kd = 0.8
+    analytic = kd * E_SUN / (2 * math.pi) * (1 - math.exp(-2 * s_mean * nz))
+    assert L == pytest.approx(analytic, rel=0.05)
+    # and exactly the voxel-discretised sum, column by column (pins the marcher's formula)
+    above = np.cumsum(sigma[:, :, ::-1], axis=2)[:, :, ::-1] - sigma  # depth above each voxel
+    t_light = np.exp(-(above + sigma / 2))
+    t_eye = np.exp(-above)
+    col = (t_eye * kd * E_SUN / math.pi * t_light * (1 - np.exp(-sigma))).sum(axis=2)
+    assert L == pytest.approx(float(col.mean()), rel=2e-4)
+    alpha = 1 - np.exp(-sigma.sum(axis=2))
+    assert float(img[..., 3].mean()) == pytest.approx(float(alpha.mean()), rel=2e-4)
+
+
+def test_light_transmittance_shadows_lower_voxels(layer):
+    tex = layer
+    sun = load_scene(top_down((0, 0), 1.0)).lights[0]
+    T = light_transmittance(tex, sun)
+    k = tex.grid.unravel(tex.voxels)[:, 2]
+    per_layer = np.array([T[k == z].mean() for z in range(tex.grid.dims[2])])
+    assert np.all(np.diff(per_layer) > 0)  # higher layers get more light
+    assert per_layer[0] < 0.1 * per_layer[-1]
+    assert per_layer[-1] < 1.0
+    # lit from below instead: the order flips
+    below = load_scene(top_down((0, 0), 1.0, lights=[{"type": "sun", "direction": [0, 0, -1],
+                                                       "strength": 1.0}])).lights[0]
+    Tb = light_transmittance(tex, below)
+    assert Tb[k == 0].mean() > Tb[k == tex.grid.dims[2] - 1].mean()
+
+
+def test_point_light_far_matches_sun(layer):
+    d = 200.0
+    power = E_SUN * 4 * math.pi * d * d  # Cycles: E = P / (4 pi d^2)
+    sun_img = render(layer, top_down((0, 0), 0.4, res=16))
+    pt = top_down((0, 0), 0.4, res=16, lights=[{"type": "point", "location": [0, 0, d], "power": power}])
+    pt_img = render(layer, pt)
+    assert pt_img[..., :3].mean() == pytest.approx(sun_img[..., :3].mean(), rel=0.01)
+
+
+def test_dda_optical_depth_exact():
+    """Random rays through a random dense grid: the DDA's sum of sigma * segment equals the
+    line integral (fine midpoint quadrature)."""
+    rng = np.random.default_rng(3)
+    dims = np.array([5, 4, 6])
+    sig = rng.uniform(0.0, 0.5, dims)
+    pad = dims + 2
+    table = np.zeros((int(np.prod(pad)), 4), np.float32)
+    lin = ((np.indices(dims).reshape(3, -1).T + 1) * np.array([pad[1] * pad[2], pad[2], 1])).sum(1)
+    table[lin, 0] = sig.ravel()
+    n = 64
+    p = rng.uniform(0, 1, (n, 3)) * dims
+    d = rng.normal(size=(n, 3))
+    d[:8, 1:] = 0.0  # axis-aligned rays too
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    with np.errstate(divide="ignore"):
+        tb = np.where(d > 0, (dims - p) / d, np.where(d < 0, -p / d, np.inf)).min(axis=1)
+    _, T = _march(table, p, d, tb, dims)
+    m = 20000
+    ts = (np.arange(m) + 0.5) / m
+    for r in range(n):
+        pts = p[r] + d[r] * (ts * tb[r])[:, None]
+        idx = np.clip(np.floor(pts).astype(int), 0, dims - 1)
+        tau = sig[tuple(idx.T)].sum() * tb[r] / m
+        assert -math.log(T[r]) == pytest.approx(tau, rel=2e-3, abs=1e-4)
+
+
+@pytest.fixture(scope="module")
+def random_flakes():
+    mesh = make_flakes(3000, orientation="random", seed=2)
+    return mesh, Grid.from_bounds(*mesh.bounds(), 8)
+
+
+def persp(location, look_at, res=24, world=(0, 0, 0)):
+    return {"camera": {"type": "perspective", "location": list(location), "look_at": list(look_at),
+                       "up": [0, 0, 1], "fov_y_deg": 50.0, "resolution": [res, res]},
+            "lights": [{"type": "sun", "direction": [0.3, -0.4, 0.8], "strength": 3.0},
+                       {"type": "point", "location": [1, -1, 2], "power": 300.0}],
+            "world": list(world)}
+
+
+@pytest.mark.parametrize("kind", ["isotropic", "basic", "improved"])
+def test_all_types_render(random_flakes, kind):
+    mesh, grid = random_flakes
+    tex = bake(mesh, grid, kind=kind, points=24).texture
+    img = render(tex, persp([0, -2.5, 0.5], [0, 0, 0]))
+    assert img.shape == (24, 24, 4) and img.dtype == np.float32
+    assert np.all(np.isfinite(img))
+    assert 0.0 < img[..., 3].max() <= 1.0 and img[..., 3].min() >= 0.0
+    assert img[..., :3].max() > 0.0
+    assert np.all(img[..., :3] >= 0)
+
+
+def test_camera_inside_and_looking_away(random_flakes):
+    mesh, grid = random_flakes
+    tex = bake(mesh, grid, kind="improved", points=24).texture
+    inside = render(tex, persp([0.05, 0.02, 0.01], [0, 1, 0]))
+    assert np.all(np.isfinite(inside)) and inside[..., 3].max() > 0
+    world = (0.1, 0.2, 0.3)
+    away = render(tex, persp([0, -3, 0], [0, -4, 0], world=world))
+    assert away[..., 3].max() == 0.0
+    assert np.allclose(away[..., :3], world)
+    # the background shows through partial coverage (world x T), and the world also lights
+    # the flakes (ambient), so rgb >= L_black + world (1 - alpha); alpha does not change
+    front = render(tex, persp([0, -2.5, 0.5], [0, 0, 0], world=world))
+    black = render(tex, persp([0, -2.5, 0.5], [0, 0, 0]))
+    assert np.array_equal(front[..., 3], black[..., 3])
+    through = black[..., :3] + np.asarray(world) * (1 - black[..., 3:])
+    assert np.all(front[..., :3] >= through - 1e-6)
+    assert front[..., :3].max() > through.max()
+
+
+def test_samples_jitter_deterministic(random_flakes):
+    mesh, grid = random_flakes
+    tex = bake(mesh, grid, kind="isotropic").texture
+    a = render(tex, persp([0, -2.5, 0.5], [0, 0, 0], res=16), samples=4)
+    b = render(tex, persp([0, -2.5, 0.5], [0, 0, 0], res=16), samples=4)
+    one = render(tex, persp([0, -2.5, 0.5], [0, 0, 0], res=16))
+    assert np.array_equal(a, b)
+    assert not np.array_equal(a, one)
+    assert a[..., 3].mean() == pytest.approx(one[..., 3].mean(), rel=0.1)
+    with pytest.raises(InputError, match="samples"):
+        render(tex, persp([0, -2.5, 0.5], [0, 0, 0]), samples=0)
+    with pytest.raises(InputError, match="lights\\[0\\].type"):
+        bad = persp([0, -2.5, 0.5], [0, 0, 0])
+        bad["lights"][0]["type"] = "spot"
+        render(tex, bad)
+
+
+def test_gamma_scales_extinction():
+    tex = bake(square(0.1, 0.5), Grid((0, 0, 0), 1.0, (1, 1, 1)), kind="improved").texture
+    a2 = render(tex, top_down((0.5, 0.5), 1.0), gamma=2.0)[..., 3].mean()
+    assert a2 == pytest.approx(1 - math.exp(-0.02), rel=1e-4)
+    assert render(tex, top_down((0.5, 0.5), 1.0), gamma=0.0)[..., 3].max() == 0.0
+
+
+def test_walk_visits_voxels_in_order():
+    w = _Walk(np.array([[0.5, 0.5, 0.5]]), np.array([[1.0, 0.0, 0.0]]), np.array([2.5]), (3, 1, 1))
+    seen = []
+    while not w.done()[0]:
+        lin, seg = w.step()
+        seen.append((int(lin[0]), float(seg[0])))
+    strides = (3 * 3, 3, 1)
+    assert [s for _, s in seen] == [0.5, 1.0, 1.0]
+    assert [l for l, _ in seen] == [((i + 1) * strides[0] + strides[1] + strides[2]) for i in range(3)]
+
+
+def test_save_image_formats(tmp_path):
+    rng = np.random.default_rng(0)
+    img = rng.random((5, 7, 4)).astype(np.float32)
+    img[..., :3] *= img[..., 3:]
+    save_image(tmp_path / "a.npy", img)
+    assert np.array_equal(np.load(tmp_path / "a.npy"), img)
+    save_image(tmp_path / "a.exr", img)
+    assert np.array_equal(load_exr(tmp_path / "a.exr"), img)
+    save_image(tmp_path / "a.png", img)
+    from PIL import Image
+
+    png = np.asarray(Image.open(tmp_path / "a.png"))
+    assert png.shape == (5, 7, 4) and png.dtype == np.uint8
+    assert np.abs(png[..., 3] / 255.0 - img[..., 3]).max() <= 0.5 / 255 + 1e-6
+    with pytest.raises(InputError, match="unknown image type"):
+        save_image(tmp_path / "a.jpg", img)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.exr", "a.npy", "a.png"]  # no temp files
+
+
+def test_cli_render(tmp_path, capsys, random_flakes):
+    from core import cli
+    from core.store import save
+
+    mesh, grid = random_flakes
+    save(str(tmp_path / "fl"), bake(mesh, grid, kind="improved").texture)
+    (tmp_path / "scene.json").write_text(json.dumps(persp([0, -2.5, 0.5], [0, 0, 0], res=16)))
+    out = tmp_path / "img.npy"
+    rc = cli.main(["render", str(tmp_path / "fl"), "--scene", str(tmp_path / "scene.json"),
+                   "--out", str(out), "--samples", "2", "--json"])
+    assert rc == 0
+    stats = json.loads(capsys.readouterr().out)
+    assert stats["rays"] == 16 * 16 * 2 and stats["samples"] == 2 and stats["seconds"] > 0
+    assert np.load(out).shape == (16, 16, 4)
+    bad = persp([0, -2.5, 0.5], [0, 0, 0])
+    bad["camera"]["resolution"] = [0, 16]
+    (tmp_path / "bad.json").write_text(json.dumps(bad))
+    rc = cli.main(["render", str(tmp_path / "fl"), "--scene", str(tmp_path / "bad.json"), "--out", str(out)])
+    assert rc == 2
+    assert "camera.resolution[0]" in capsys.readouterr().err
