@@ -12,8 +12,8 @@ Layout (all integers little-endian)::
     end  32 bytes  SHA-256 of every byte before it
 
 Why SHA-256 rather than crc32 + length: it costs ~2 ms per MB (measured 560 MB/s; zlib at
-level 6 is ~10x slower, so the write is dominated by compression anyway), detects every corruption we could test with
-certainty rather than 1 - 2**-32, and doubles as a content id. The version is read before the
+level 6 is ~10x slower, so the write is dominated by compression anyway), detects corruption
+with certainty rather than 1 - 2**-32, and doubles as a content id. The version is read before the
 checksum so that a newer file is reported as newer, not as corrupt.
 
 Compression (measured on the 64-voxel ``sample:tree``, 61k active voxels): each array is
