@@ -34,7 +34,7 @@ def tree_scene(mesh, size: int) -> dict:
     lo, hi = mesh.bounds()
     c = 0.5 * (lo + hi)
     r = float(np.linalg.norm(hi - lo)) * 0.5
-    loc = c + np.array([0.0, -1.0, 0.25]) / np.linalg.norm([0.0, -1.0, 0.25]) * r * 2.6
+    loc = c + np.array([0.0, -1.0, 0.25]) / np.linalg.norm([0.0, -1.0, 0.25]) * r * 1.9
     return {"camera": {"type": "perspective", "location": loc.tolist(), "look_at": c.tolist(),
                        "up": [0, 0, 1], "fov_y_deg": 45.0, "resolution": [size, size]},
             "lights": [{"type": "sun", "direction": [0.4, -0.5, 0.77], "strength": 3.0,

@@ -90,7 +90,7 @@ class _Walk:
         ax = (tx <= ty) & (tx <= tz)
         ay = ~ax & (ty <= tz)
         az = ~(ax | ay)
-        tn = np.where(ax, tx, np.where(ay, ty, tz))
+        tn = np.minimum(np.minimum(tx, ty), tz)
         seg = np.minimum(tn, self.t_end) - self.t
         np.maximum(seg, 0.0, out=seg)
         lin = self.lin
@@ -106,11 +106,11 @@ class _Walk:
 
     def freeze(self, mask):
         """Stop rays in place until the next :meth:`keep`: zero-length segments, no steps."""
-        self.t_end[mask] = -1.0
-        self.t[mask] = 0.0
-        self.sx[mask] = 0
-        self.sy[mask] = 0
-        self.sz[mask] = 0
+        idx = np.flatnonzero(mask)
+        for a in (self.sx, self.sy, self.sz):
+            a[idx] = 0
+        self.t_end[idx] = -1.0
+        self.t[idx] = 0.0
 
     def retire(self, stop):
         """After a step: the rays in ``stop`` are finished. Returns the mask of rays to keep
