@@ -24,10 +24,12 @@ def array_to_image(pixels, name: str = PREVIEW_NAME) -> "bpy.types.Image":
         px = np.concatenate([px, np.ones((h, w, 1), np.float32)], axis=2)
     img = bpy.data.images.get(name)
     if img is not None and (img.source != "GENERATED" or not img.is_float
-                            or tuple(img.size) != (w, h) or img.packed_file is not None):
-        if tuple(img.size) != (w, h) and img.source == "GENERATED" and img.is_float:
-            img.scale(w, h)
-        else:
+                            or img.packed_file is not None):
+        bpy.data.images.remove(img)  # a loaded file or a byte image: not ours to overwrite
+        img = None
+    if img is not None and tuple(img.size) != (w, h):
+        img.generated_width, img.generated_height = w, h  # regenerates the buffer at the new size
+        if tuple(img.size) != (w, h) or len(img.pixels) != w * h * 4:
             bpy.data.images.remove(img)
             img = None
     if img is None:

@@ -24,6 +24,11 @@ TYPES = (
 )
 
 
+#: Blender 4.5+ warns unless a path property declares that it may be '//'-relative.
+_REL_PATH = ({"options": {"PATH_SUPPORTS_BLEND_RELATIVE"}}
+             if bpy.app.version >= (4, 5, 0) else {})
+
+
 class Aniso3DTexSettings(bpy.types.PropertyGroup):
     # -- grid ---------------------------------------------------------------------------
     size_mode: EnumProperty(
@@ -51,7 +56,7 @@ class Aniso3DTexSettings(bpy.types.PropertyGroup):
         description="Faces reflect and block light on both sides, as Blender renders them. "
                     "Turn off for closed meshes (one-sided: back faces are ignored)")
     output_folder: StringProperty(
-        name="Output Folder", default="//aniso3dtex/", subtype="DIR_PATH",
+        name="Output Folder", default="//aniso3dtex/", subtype="DIR_PATH", **_REL_PATH,
         description="Folder for the baked PREFIX.vdb and PREFIX.a3t ('//' = beside the .blend)")
     # -- preview ------------------------------------------------------------------------
     preview_mode: EnumProperty(
