@@ -19,6 +19,7 @@ import tempfile
 import numpy as np
 
 from .errors import InputError
+from .colorspace import linear_to_srgb
 
 SUFFIXES = (".npy", ".png", ".exr")
 
@@ -28,11 +29,6 @@ def check_image(img) -> np.ndarray:
     if img.ndim != 3 or img.shape[2] != 4 or min(img.shape[:2]) < 1:
         raise InputError(f"an image must be (H, W, 4), got shape {img.shape}")
     return np.ascontiguousarray(img, dtype=np.float32)
-
-
-def linear_to_srgb(x: np.ndarray) -> np.ndarray:
-    x = np.clip(x, 0.0, 1.0)
-    return np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1.0 / 2.4) - 0.055)
 
 
 def to_png_bytes_array(img: np.ndarray) -> np.ndarray:

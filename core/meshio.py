@@ -23,23 +23,13 @@ from pathlib import Path
 
 import numpy as np
 
+from .colorspace import linear_to_srgb, srgb_to_linear
 from .errors import InputError
 from .mesh import Material, Mesh, fan_corners
 
 #: Formats read through trimesh, by file suffix.
 TRIMESH_FORMATS = {".ply": "ply", ".stl": "stl", ".glb": "glb", ".gltf": "gltf", ".off": "off"}
 FORMATS = (".obj",) + tuple(TRIMESH_FORMATS)
-
-
-def srgb_to_linear(c: np.ndarray) -> np.ndarray:
-    """sRGB-encoded values in [0, 1] to linear (IEC 61966-2-1)."""
-    c = np.asarray(c, dtype=np.float32)
-    return np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4).astype(np.float32)
-
-
-def linear_to_srgb(c: np.ndarray) -> np.ndarray:
-    c = np.clip(np.asarray(c, dtype=np.float32), 0.0, 1.0)
-    return np.where(c <= 0.0031308, c * 12.92, 1.055 * c ** (1 / 2.4) - 0.055).astype(np.float32)
 
 
 def image_to_linear(img) -> np.ndarray:

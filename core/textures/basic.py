@@ -7,33 +7,40 @@ and S-weighted Kd, Ks, n.
 
 Density toward any V interpolates the sphere with normalised weights (method note):
 rho(V) = sum rho_i w_i / sum w_i, w_i = max(0, V.N_i)^m. ``DEFAULT_M`` holds the m measured
-to minimise the mean relative interpolation error against the exact projected area on the
+to minimise the density-weighted relative interpolation error against the exact projected area on the
 sample tree at 50^3 (``bench/basic_m.py`` re-measures it; table in the README); other N use
-the rule m ~ c / spacing^2 fitted to that table.
+the rule m = c N (m ~ 1 / spacing^2) fitted to that table.
 """
 from __future__ import annotations
 
 import numpy as np
 
-from .. import quantize as q
+from .. import colorspace, quantize as q
 from ..directions import direction_set
 from ..shading import facet_emission
 from ..surfels import Surfels
 from .base import Texture, segment_starts, weighted_mean
 
-#: Interpolation exponent m per direction count (measured; see module docstring).
-DEFAULT_M = {6: 2.0, 14: 4.0, 26: 6.0, 42: 10.0, 162: 40.0}
+#: Interpolation exponent m per direction count, measured by ``bench/basic_m.py``: the m of
+#: the sweep 1..96 with the least density-weighted relative error sum|rho_interp - rho_exact| /
+#: sum rho_exact against the exact projected area (improved type, all points), over 500
+#: random directions in all 30,255 active voxels of the sample tree at 50^3 (README table).
+DEFAULT_M = {6: 2.0, 14: 6.0, 24: 12.0, 26: 12.0, 42: 24.0, 162: 64.0}
 
 #: Micro-surfaces processed per block when projecting onto the sphere (bounds memory).
 BLOCK = 1 << 17
 
 
 def default_m(n_dirs: int) -> float:
+    """m for ``n_dirs`` directions: the measured table, else the rule m = c * N.
+
+    The lobe max(0, cos)^m has angular width ~ 1/sqrt(m); it should match the spacing of the
+    points, which goes as 1/sqrt(N), so m grows linearly with N. c is the geometric mean of
+    m / N over the table (0.44 for the table above; the measured m / N lie in 0.33..0.57).
+    """
     if n_dirs in DEFAULT_M:
         return DEFAULT_M[n_dirs]
-    # m scales with the inverse square of the angular spacing, which goes as 1/sqrt(N)
-    ns = np.array(sorted(DEFAULT_M))
-    c = np.median([DEFAULT_M[k] / k for k in ns])
+    c = float(np.exp(np.mean([np.log(m / n) for n, m in DEFAULT_M.items()])))
     return float(max(1.0, c * n_dirs))
 
 
@@ -112,7 +119,7 @@ class BasicTexture(Texture):
 
     def to_arrays(self):
         return {"dirs": self.dirs.astype(np.float64), "rho": q.to_float16(self.rho),
-                "S": q.to_float16(self.S), "kd": q.to_float16(self.kd),
+                "S": q.to_float16(self.S), "kd": colorspace.encode8(self.kd),
                 "ks": q.unorm_encode(np.clip(self.ks, 0, 1), 8), "n": q.to_float16(self.n)}
 
     @classmethod
@@ -120,5 +127,5 @@ class BasicTexture(Texture):
         f64 = np.float64
         return cls(grid, voxels, params, a["dirs"].astype(f64), params["m"],
                    q.from_float16(a["rho"], f64), q.from_float16(a["S"], f64),
-                   q.from_float16(a["kd"], f64), q.unorm_decode(a["ks"], 8, f64),
+                   colorspace.decode8(a["kd"]), q.unorm_decode(a["ks"], 8, f64),
                    q.from_float16(a["n"], f64))

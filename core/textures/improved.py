@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .. import quantize as q
+from .. import colorspace, quantize as q
 from ..shading import facet_emission, isotropic_emission, safe_normalize
 from ..surfels import Surfels
 from .base import Texture, owners, segment_starts, sum_by, weighted_mean
@@ -170,13 +170,13 @@ class ImprovedTexture(Texture):
             "count": counts.astype(cdt),
             "normal": q.oct_encode(self.normal, 16, precise=True),
             "S": q.to_float16(self.S),
-            "kd": q.to_float16(self.kd),
-            "kd_back": q.to_float16(self.kd_back),
+            "kd": colorspace.encode8(self.kd),
+            "kd_back": colorspace.encode8(self.kd_back),
             "ks": q.unorm_encode(np.clip(self.ks, 0, 1), 8),
             "n": q.to_float16(self.n),
             "two_sided": self.two_sided.astype(np.uint8),
             "rS": self.rS.astype(np.float32),
-            "r_kd": q.to_float16(self.r_kd),
+            "r_kd": colorspace.encode8(self.r_kd),
             "r_ks": q.unorm_encode(np.clip(self.r_ks, 0, 1), 8),
             "r_n": q.to_float16(self.r_n),
         }
@@ -186,8 +186,8 @@ class ImprovedTexture(Texture):
         f64 = np.float64
         offsets = np.concatenate([[0], np.cumsum(a["count"].astype(np.int64))])
         return cls(grid, voxels, params, offsets, q.oct_decode(a["normal"], 16, f64),
-                   q.from_float16(a["S"], f64), q.from_float16(a["kd"], f64),
-                   q.from_float16(a["kd_back"], f64), q.unorm_decode(a["ks"], 8, f64),
+                   q.from_float16(a["S"], f64), colorspace.decode8(a["kd"]),
+                   colorspace.decode8(a["kd_back"]), q.unorm_decode(a["ks"], 8, f64),
                    q.from_float16(a["n"], f64), a["two_sided"].astype(bool),
-                   a["rS"].astype(f64), q.from_float16(a["r_kd"], f64),
+                   a["rS"].astype(f64), colorspace.decode8(a["r_kd"]),
                    q.unorm_decode(a["r_ks"], 8, f64), q.from_float16(a["r_n"], f64))

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .. import quantize as q
+from .. import colorspace, quantize as q
 from ..shading import isotropic_emission
 from ..surfels import Surfels
 from .base import Texture, segment_starts, sum_by, weighted_mean
@@ -62,11 +62,11 @@ class IsotropicTexture(Texture):
         return self.kd
 
     def to_arrays(self):
-        return {"S": self.S.astype(np.float32), "kd": q.to_float16(self.kd),
+        return {"S": self.S.astype(np.float32), "kd": colorspace.encode8(self.kd),
                 "ks": q.unorm_encode(np.clip(self.ks, 0, 1), 8), "n": q.to_float16(self.n)}
 
     @classmethod
     def from_arrays(cls, grid, voxels, arrays, params):
         return cls(grid, voxels, params, arrays["S"].astype(np.float64),
-                   q.from_float16(arrays["kd"], np.float64),
+                   colorspace.decode8(arrays["kd"]),
                    q.unorm_decode(arrays["ks"], 8, np.float64), q.from_float16(arrays["n"], np.float64))
