@@ -178,7 +178,7 @@ def test_horizontal_flakes_basic(flakes, n):
         np.testing.assert_allclose(tex.rho[:, i], S * abs(tex.dirs[i, 2]), rtol=1e-9, atol=1e-12)
     up = tex.density(np.array([[0, 0, 1.0]]))[:, 0]
     side = tex.density(np.array([[1.0, 0, 0], [0, 1.0, 0]]))
-    tol = 0.2  # interpolation blends neighbours 1/sqrt(N) apart; exact at the points above
+    tol = 0.1  # interpolation blends neighbours 1/sqrt(N) apart; exact at the points above
     print(n, "up/S", (up / S).min(), "side/S", (side / S[:, None]).max())
     assert np.all(np.abs(up / S - 1) < tol)
     assert np.all(side / S[:, None] < tol)
