@@ -22,11 +22,8 @@ The Cycles setup follows the method's ground-truth note (method.md):
   32-bit OpenEXR (linear, RGBA) in a temp dir which we read back with OpenImageIO bundled
   with bpy.
 
-Camera: perspective with ``sensor_fit='VERTICAL'`` and ``angle_y = fov_y_deg``;
-orthographic with ``ortho_scale`` = the larger of the view's width and height (Blender's
-convention with sensor_fit 'AUTO'); we set sensor_fit 'VERTICAL' for orthographic too and
-convert, so ``ortho_scale`` in scene.json is the *vertical* extent when ``ortho_fit`` is
-'vertical' -- see :func:`_ortho_extent_vertical`.
+Camera: ``sensor_fit='VERTICAL'`` for both types: perspective ``angle_y = fov_y_deg``;
+orthographic ``ortho_scale`` = the image height in world units (core.scene's convention).
 
 Lights: sun with its local -Z axis along ``-direction`` (``direction`` points toward the
 sun), ``angle = 0`` (sharp), ``strength`` = irradiance [W/m^2] on a surface facing it. Point
@@ -165,10 +162,11 @@ def _diffuse_material(mat, name):
 
 
 def _replace_materials(obj, mesh):
+    """Swap each slot's Principled material for a Diffuse one, in place: ``materials.clear()``
+    would also reset every polygon's material index to 0."""
     me = obj.data
-    me.materials.clear()
     for i, m in enumerate(mesh.materials):
-        me.materials.append(_diffuse_material(m, f"diffuse_{i}_{getattr(m, 'name', '')}"))
+        me.materials[i] = _diffuse_material(m, f"diffuse_{i}_{getattr(m, 'name', '')}")
 
 
 # -- scene --------------------------------------------------------------------------------
@@ -273,18 +271,10 @@ def _add_camera(scene, cam_d):
     return W, H
 
 
-def _ortho_extent_vertical(cam_d, W, H):
-    """Vertical world extent of an orthographic view from scene.json.
-
-    scene.json's ``ortho_scale`` follows Blender: the extent of the *larger* image side
-    (sensor fit AUTO). Returns the vertical extent."""
-    s = float(cam_d["ortho_scale"])
-    return s if H >= W else s * H / W
-
-
 def _ortho_blender_scale(cam_d, W, H):
-    """With sensor_fit 'VERTICAL', Blender's ortho_scale is the vertical extent."""
-    return _ortho_extent_vertical(cam_d, W, H)
+    """scene.json's ``ortho_scale`` is the image *height* in world units (core.scene); with
+    sensor_fit 'VERTICAL' Blender's ortho_scale is the vertical extent too."""
+    return float(cam_d["ortho_scale"])
 
 
 def _add_lights(scene, lights):

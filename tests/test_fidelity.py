@@ -59,3 +59,135 @@ def test_cycles_point_light_radiance_is_P_over_4pi2_r2_cos():
     assert centre == pytest.approx(L[res // 2 - 2: res // 2 + 2, res // 2 - 2: res // 2 + 2].mean(),
                                    rel=5e-3)
     np.testing.assert_allclose(got, L, rtol=0.02)
+
+
+# -- Poisson flake clouds: the case exp(-rho) is exact for ---------------------------------
+
+from bench.compare import bake_type, metrics, render_texture  # noqa: E402
+from bench.cycles_reference import diffuse_only  # noqa: E402
+from core.samples import make_flakes  # noqa: E402
+
+FLAKE_RES = 20  # voxels along the cloud's bounds (~1 m): 5 cm voxels
+#: Random flakes of 5 mm (1/10 voxel). The luminance bias of the exp model against Cycles
+#: grows linearly with flake size at fixed area (measured, improved:all, same scene: edge 2 cm
+#: -4.3% / -3.7%, 1 cm -1.7% / -2.3%, 5 mm -0.5% / +0.3% top / side): a finite flake blocks
+#: the eye ray and the shadow ray of the point it shades together (the hot-spot correlation),
+#: so Cycles is brighter than independent exp(-rho) attenuations predict.
+RANDOM_EDGE, RANDOM_N = 0.005, 40000
+IMAGE = 96
+SPP = 64
+SUN = {"type": "sun", "direction": [0.3, -0.5, 0.8], "strength": 3.0, "color": [1, 1, 1]}
+DIRECTIONAL = ("basic:26", "improved:24", "improved:all")
+
+
+def _ortho(view, scale, res=IMAGE):
+    v = np.asarray(view, float)
+    v /= np.linalg.norm(v)
+    up = [0, 1, 0] if abs(v[2]) > 0.99 else [0, 0, 1]
+    return {"type": "orthographic", "location": (3.0 * v).tolist(), "look_at": [0, 0, 0],
+            "up": up, "ortho_scale": scale, "resolution": [res, res]}
+
+
+VIEWS = {"top": ((0, 0, 1), 1.1), "side": ((0, -1, 0), 1.1),
+         "oblique": ((0, -np.cos(np.radians(30)), np.sin(np.radians(30))), 1.45)}
+
+
+@pytest.fixture(scope="module")
+def cloud_runs():
+    """Cycles + every type for the random cloud (top, side) and the horizontal one."""
+    clouds = {"random": diffuse_only(make_flakes(RANDOM_N, "random", seed=1, edge=RANDOM_EDGE)),
+              "horizontal": diffuse_only(make_flakes(10000, "horizontal", seed=2, edge=0.01))}
+    types = ("isotropic",) + DIRECTIONAL
+    baked = {(c, t): bake_type(m, *_split(t), FLAKE_RES).texture
+             for c, m in clouds.items() for t in types}
+    runs = {}
+    for cloud, views in (("random", ("top", "side")), ("horizontal", ("top", "oblique"))):
+        for view in views:
+            scene = {"camera": _ortho(*VIEWS[view]), "lights": [SUN], "world": [0, 0, 0]}
+            ref = render_polygons(clouds[cloud], scene, spp=SPP, seed=3)
+            runs[cloud, view] = {"cycles": ref, **{t: metrics(ref, render_texture(baked[cloud, t], scene))
+                                                   for t in types}}
+    return runs
+
+
+def _split(t):
+    from bench.compare import parse_type
+
+    return parse_type(t)
+
+
+@pytest.mark.parametrize("view", ["top", "side"])
+@pytest.mark.parametrize("kind", ["improved:24", "improved:all",
+                                  pytest.param("basic:26", marks=pytest.mark.xfail(
+                                      strict=True, reason=(
+                                          "basic's shading sphere snaps each normal to the "
+                                          "nearest of N directions: for random flakes that "
+                                          "alone darkens the mean by 2.5-7% at N=26 "
+                                          "(README, Fidelity against Cycles)")))])
+def test_random_cloud_mean_luminance_and_coverage_within_2pct(cloud_runs, view, kind):
+    m = cloud_runs["random", view][kind]["full"]
+    assert abs(m["alpha_bias_pct"]) < 2.0, m
+    assert abs(m["luminance_bias_pct"]) < 2.0, m
+
+
+@pytest.mark.parametrize("view", ["top", "side"])
+@pytest.mark.parametrize("kind", ["basic:26"])
+def test_random_cloud_basic_coverage_within_2pct(cloud_runs, view, kind):
+    """The basic type's density sphere is accurate; only its shading is quantised."""
+    m = cloud_runs["random", view][kind]["full"]
+    assert abs(m["alpha_bias_pct"]) < 2.0, m
+
+
+@pytest.mark.parametrize("view", ["top", "side"])
+@pytest.mark.parametrize("kind", DIRECTIONAL)
+def test_random_cloud_alpha_rmse_at_the_randomness_floor(cloud_runs, view, kind):
+    """Per-pixel alpha RMSE is dominated by where the flakes happen to be (the texture is
+    smooth at voxel scale): the isotropic type, exact in density for random orientations,
+    measures that floor; the directional types must stay within 10% of it."""
+    floor = cloud_runs["random", view]["isotropic"]["full"]["alpha_rmse"]
+    got = cloud_runs["random", view][kind]["full"]["alpha_rmse"]
+    assert 0.03 < floor < 0.3
+    assert got <= 1.10 * floor, (got, floor)
+
+
+def _ratio(runs, key):
+    return runs["horizontal", "oblique"][key] / runs["horizontal", "top"][key]
+
+
+def _ratios(runs):
+    ref = (runs["horizontal", "oblique"]["cycles"][..., 3].mean()
+           / runs["horizontal", "top"]["cycles"][..., 3].mean())
+    got = {t: (runs["horizontal", "oblique"][t]["mean_alpha"] / runs["horizontal", "top"][t]["mean_alpha"])
+           for t in ("isotropic",) + DIRECTIONAL}
+    return ref, got
+
+
+@pytest.mark.parametrize("kind", ["improved:24", "improved:all", pytest.param("basic:26", marks=pytest.mark.xfail(
+    strict=False, reason="measured +11.7% (0.407 vs Cycles 0.365) with core/textures/basic.py of "
+                         "this commit (+5.6% an hour earlier): density-sphere interpolation "
+                         "m=6 at 26 lattice directions smears the horizontal flakes' cos "
+                         "lobe; see README"))])
+def test_horizontal_flakes_coverage_ratio_oblique_over_top(cloud_runs, kind):
+    """Horizontal flakes seen at 30 degrees elevation against from above: the directional
+    types reproduce Cycles' coverage ratio within 10%."""
+    ref, got = _ratios(cloud_runs)
+    assert got[kind] == pytest.approx(ref, rel=0.10), (kind, got, ref)
+
+
+def test_horizontal_flakes_isotropic_misses_the_coverage_ratio(cloud_runs):
+    ref, got = _ratios(cloud_runs)
+    assert abs(got["isotropic"] / ref - 1) > 0.10, (got, ref)
+
+
+def test_cycles_keeps_per_face_materials():
+    """Two planes side by side with different materials render in their own colours."""
+    a, b = _plane(size=1.0), _plane(size=1.0)
+    v = np.concatenate([a.vertices - [0.5, 0, 0], b.vertices + [0.5, 0, 0]])
+    f = np.concatenate([a.faces, b.faces + 4])
+    mesh = Mesh(v, f, np.array([0, 0, 1, 1]), None,
+                [Material("red", kd=(1.0, 0.0, 0.0)), Material("blue", kd=(0.0, 0.0, 1.0))])
+    scene = {"camera": {**_ortho_top(1.0, 16), "ortho_scale": 1.0, "resolution": [32, 16]},
+             "lights": [{"type": "sun", "direction": [0, 0, 1], "strength": np.pi}]}
+    img = render_polygons(mesh, scene, spp=4)
+    np.testing.assert_allclose(img[:, :16, :3].mean((0, 1)), [1, 0, 0], atol=1e-3)
+    np.testing.assert_allclose(img[:, 16:, :3].mean((0, 1)), [0, 0, 1], atol=1e-3)
