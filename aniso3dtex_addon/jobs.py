@@ -38,13 +38,15 @@ class Job:
         self.cancelled = False
         self.result = None
 
-    def step(self, budget: float = TICK_BUDGET) -> bool:
-        """Advance for up to ``budget`` seconds (at least one step); True once finished.
+    def step(self, budget: float | None = None) -> bool:
+        """Advance for up to ``budget`` seconds (default :data:`TICK_BUDGET`; at least one
+        step); True once finished.
 
         An exception from the job propagates; the generator is finished by then.
         """
         if self.done:
             return True
+        budget = TICK_BUDGET if budget is None else budget
         t0 = time.perf_counter()
         try:
             while True:

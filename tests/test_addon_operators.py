@@ -480,3 +480,26 @@ def test_unregister_leaves_nothing(extension, addon):
     finally:
         extension.register()
     assert hasattr(bpy.types, "ANISO3DTEX_OT_bake") and hasattr(bpy.types.Scene, "aniso3dtex")
+
+
+def test_modal_runner_cancel_clears_its_state(addon, tmp_path):
+    """The UI driver (timer, progress bar, status text, running flag) around a real bake:
+    a few ticks, then Esc's path (cancel) — no files, no timer, not running."""
+    from types import SimpleNamespace
+
+    jobs = addon["jobs"]
+    _open_tree()
+    job, prefix = _tree_job(addon, tmp_path / "modal")
+    ctx = SimpleNamespace(window_manager=bpy.context.window_manager, window=None, workspace=None)
+    runner = jobs.ModalRunner(ctx, job)
+    assert runner.timer is not None and job.name in jobs.RUNNING
+    jobs.TICK_BUDGET, old = 0.0, jobs.TICK_BUDGET
+    try:
+        for _ in range(3):
+            assert not runner.tick()
+    finally:
+        jobs.TICK_BUDGET = old
+    runner.cancel()
+    runner.finish()  # idempotent, as cancel() and finally may both call it
+    assert runner.timer is None and job.name not in jobs.RUNNING and job.cancelled
+    assert not (tmp_path / "modal").exists()
