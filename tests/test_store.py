@@ -153,3 +153,47 @@ def test_real_texture_round_trip(tmp_path, kind):
     v = core.vdb.read_vdb(tmp_path / f"{kind}.vdb")
     assert np.array_equal(v["density"], np.asarray(tex.isotropic_density(), np.float32))
     assert np.array_equal(v["color"], np.asarray(tex.mean_color(), np.float32))
+
+
+def _whitened(tex):
+    """A copy of ``tex`` with every diffuse colour set to 1 (for the colour error bound)."""
+    import copy
+
+    white = copy.copy(tex)
+    for name in ("kd", "kd_back", "r_kd"):
+        if hasattr(tex, name):
+            setattr(white, name, np.ones_like(getattr(tex, name)))
+    return white
+
+
+@pytest.mark.parametrize("kind", ["isotropic", "basic", "improved"])
+def test_round_trip_evaluations_within_dtype_bound(tmp_path, kind):
+    """bake -> save -> load evaluates the same, within what the stored dtypes allow:
+    density within 1e-3 of the voxel's isotropic density scale (float16 areas: 2^-11 relative;
+    16-bit octahedral normals: < 1e-4 in a cosine) plus 1e-6 absolute (float16 subnormals below
+    6e-5 are spaced 6e-8; a voxel sums at most a few dozen of them), radiance within 0.0045 of the same
+    geometry's white radiance (8-bit sRGB colours: half a code step is at most 0.0045 in
+    linear) plus 1e-3 relative (float16 S, n)."""
+    from core import samples
+    from core.bake import BakeSettings, bake
+
+    mesh = samples.make_tree(seed=1, polygons=2000)
+    lo, hi = mesh.validate().bounds()
+    tex = bake(mesh, Grid.from_bounds(lo, hi, 16), BakeSettings(kind=kind)).texture
+    store.save(tmp_path / kind, tex)
+    back = store.load(tmp_path / kind)
+    rng = np.random.default_rng(5)
+    dirs = rng.normal(size=(64, 3))
+    dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+    scale = tex.isotropic_density()[:, None] * 4.0
+    assert np.all(np.abs(back.density(dirs) - tex.density(dirs)) <= 1e-3 * scale + 1e-6)
+    view = rng.normal(size=(tex.n_voxels, 3))
+    view /= np.linalg.norm(view, axis=1, keepdims=True)
+    light = rng.normal(size=(tex.n_voxels, 3))
+    light /= np.linalg.norm(light, axis=1, keepdims=True)
+    irr = np.full((tex.n_voxels, 3), 3.0)
+    a = tex.radiance(view, light, irr)
+    b = back.radiance(view, light, irr)
+    white = _whitened(tex).radiance(view, light, irr)
+    assert np.all(np.abs(b - a) <= 0.0045 * white + 1e-3 * np.abs(a) + 1e-6)
+    assert np.abs(b - a).max() > 0  # the dtypes do lose something: the bound is what we test
