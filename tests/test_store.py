@@ -156,11 +156,11 @@ def test_real_texture_round_trip(tmp_path, kind):
 
 
 def _whitened(tex):
-    """A copy of ``tex`` with every diffuse colour set to 1 (for the colour error bound)."""
+    """A copy of ``tex`` with every Kd and Ks set to 1 (for the colour error bound)."""
     import copy
 
     white = copy.copy(tex)
-    for name in ("kd", "kd_back", "r_kd"):
+    for name in ("kd", "kd_back", "r_kd", "ks", "r_ks"):
         if hasattr(tex, name):
             setattr(white, name, np.ones_like(getattr(tex, name)))
     return white
@@ -172,8 +172,9 @@ def test_round_trip_evaluations_within_dtype_bound(tmp_path, kind):
     density within 1e-3 of the voxel's isotropic density scale (float16 areas: 2^-11 relative;
     16-bit octahedral normals: < 1e-4 in a cosine) plus 1e-6 absolute (float16 subnormals below
     6e-5 are spaced 6e-8; a voxel sums at most a few dozen of them), radiance within 0.0045 of the same
-    geometry's white radiance (8-bit sRGB colours: half a code step is at most 0.0045 in
-    linear) plus 1e-3 relative (float16 S, n)."""
+    geometry's radiance with Kd = Ks = 1 (8-bit sRGB colours: half a code step is at most
+    0.0045 in linear; 8-bit Ks: 0.002) plus 1e-2 relative (float16 S and n: n = 20 +- 0.01
+    moves (R.V)^n by < 1 %)."""
     from core import samples
     from core.bake import BakeSettings, bake
 
@@ -195,5 +196,5 @@ def test_round_trip_evaluations_within_dtype_bound(tmp_path, kind):
     a = tex.radiance(view, light, irr)
     b = back.radiance(view, light, irr)
     white = _whitened(tex).radiance(view, light, irr)
-    assert np.all(np.abs(b - a) <= 0.0045 * white + 1e-3 * np.abs(a) + 1e-6)
+    assert np.all(np.abs(b - a) <= 0.0045 * white + 1e-2 * np.abs(a) + 1e-6)
     assert np.abs(b - a).max() > 0  # the dtypes do lose something: the bound is what we test
