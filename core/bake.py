@@ -78,6 +78,8 @@ def estimate_memory(mesh: Mesh, grid: Grid, settings: BakeSettings) -> tuple:
     pieces = float(np.sum(1.0 + e.sum(axis=1) / h + 2.0 * area / h ** 2))
     voxels = min(pieces, float(grid.size))
     peak = pieces * 400.0 + min(len(mesh.faces), BATCH_FACES) * 2000.0
+    if mesh.uvs is not None and any(m.image is not None for m in mesh.materials):
+        peak += pieces * 8 * 32.0  # piece outlines (~8 barycentric vertices) for texture means
     if settings.kind == "basic":
         d = settings.points or 24
         peak += voxels * d * 8 * 9 * 2
@@ -104,7 +106,9 @@ def iter_bake(mesh: Mesh, grid: Grid, settings: BakeSettings):
             f"{'x'.join(map(str, grid.dims))} grid), over the budget of {_fmt_bytes(budget)}; "
             f"lower the resolution or raise the memory budget")
     t0 = time.perf_counter()
-    sub = yield from scaled(iter_clip(mesh, grid, with_vertices=False), 0.0, 0.8)
+    # piece outlines let textures be averaged over each piece (core.surfels)
+    textured = mesh.uvs is not None and any(m.image is not None for m in mesh.materials)
+    sub = yield from scaled(iter_clip(mesh, grid, with_vertices=textured), 0.0, 0.8)
     t1 = time.perf_counter()
     yield Progress(0.8, "registering micro-surfaces")
     surfels = surfels_from(sub, mesh, one_sided=settings.one_sided)

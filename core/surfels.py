@@ -2,8 +2,9 @@
 
 A *surfel* is one sub-polygon seen as a micro-surface: its voxel, relative area S = A / h^2
 (scaled by the base-colour image's alpha, so cut-out leaf cards count only where opaque),
-unit normal, front and back diffuse colours (material colour times texture, sampled at the
-piece's UV centroid), Ks, Phong n, and whether it is two-sided (a leaf: seen and shading from
+unit normal, front and back diffuse colours (material colour times texture: its alpha-weighted
+mean over the piece when the pieces' outlines are known -- the bake clips with them for
+textured meshes -- else one sample at the piece's UV centroid), Ks, Phong n, and whether it is two-sided (a leaf: seen and shading from
 both sides, +N with the front colour and -N with the back colour) or one-sided (a closed
 surface: only +N exists). ``--one-sided`` makes every surfel one-sided.
 """
@@ -61,15 +62,70 @@ def surfels_from(sub: SubPolygons, mesh: Mesh, one_sided: bool = False) -> Surfe
         sel = np.flatnonzero(face_mat == mi)
         if not len(sel):
             continue
-        uv = np.einsum("pi,pij->pj", sub.centroid_bary[sel], mesh.uvs[sub.face[sel]])
-        texel = sample_image(mat.image, uv)
-        kd[sel] *= texel[:, :3]
-        kd_back[sel] *= texel[:, :3]
-        if texel.shape[1] == 4:
-            S[sel] *= texel[:, 3]
+        if sub.vertex_bary is not None:
+            rgb, alpha = piece_texture_mean(sub, sel, mesh.uvs, mat.image)
+        else:  # no piece outlines: one sample at the area centroid
+            uv = np.einsum("pi,pij->pj", sub.centroid_bary[sel], mesh.uvs[sub.face[sel]])
+            texel = sample_image(mat.image, uv)
+            rgb, alpha = texel[:, :3], (texel[:, 3] if texel.shape[1] == 4 else None)
+        kd[sel] *= rgb
+        kd_back[sel] *= rgb
+        if alpha is not None:
+            S[sel] *= alpha
     keep = S > 0  # fully transparent pieces hold nothing
     return Surfels(sub.voxel[keep], S[keep], sub.normal[keep], kd[keep], kd_back[keep],
                    ks_tab[face_mat][keep], n_tab[face_mat][keep], two_tab[face_mat][keep])
+
+
+#: Most subdivisions per fan-triangle edge when averaging a texture over a piece (L^2 samples).
+MAX_TEXTURE_SUBDIV = 8
+
+
+def _subdiv_points(L: int) -> np.ndarray:
+    """(L^2, 3) barycentric centroids of the L^2 equal sub-triangles of a triangle."""
+    pts = [((i + 1 / 3) / L, (j + 1 / 3) / L) for i in range(L) for j in range(L - i)]
+    pts += [((i + 2 / 3) / L, (j + 2 / 3) / L) for i in range(L) for j in range(L - 1 - i)]
+    a = np.array(pts)
+    return np.column_stack([1.0 - a.sum(axis=1), a[:, 0], a[:, 1]])
+
+
+def piece_texture_mean(sub: SubPolygons, sel: np.ndarray, uvs: np.ndarray, image: np.ndarray):
+    """Area means over each piece ``sel`` of the image: (P, 3) alpha-weighted colour (the
+    colour of the opaque part) and (P,) mean alpha (None for RGB images).
+
+    Each piece is fan-triangulated (it is convex); each fan triangle is cut into L^2 equal
+    sub-triangles, L = its longest UV edge in texels (1..``MAX_TEXTURE_SUBDIV``), and the image
+    is sampled bilinearly at their centroids, weighted by the fan triangle's area.
+    """
+    h, w = image.shape[:2]
+    off = sub.vertex_offsets
+    start, count = off[sel], off[sel + 1] - off[sel]
+    ntri = count - 2
+    piece = np.repeat(np.arange(len(sel)), ntri)
+    local = np.arange(int(ntri.sum())) - np.repeat(np.cumsum(ntri) - ntri, ntri)
+    base = start[piece]
+    bary = sub.vertex_bary[np.stack([base, base + local + 1, base + local + 2], axis=1)]  # (T,3,3)
+    # fan triangle area in barycentric space (proportional to world area within one face)
+    d1, d2 = bary[:, 1] - bary[:, 0], bary[:, 2] - bary[:, 0]
+    weight = np.abs(d1[:, 1] * d2[:, 2] - d1[:, 2] * d2[:, 1])
+    tri_uv = np.einsum("tci,tij->tcj", bary, uvs[sub.face[sel][piece]])  # (T, 3, 2)
+    edge = np.abs(tri_uv - np.roll(tri_uv, 1, axis=1)) * [w, h]
+    L = np.clip(np.ceil(edge.max(axis=(1, 2))), 1, MAX_TEXTURE_SUBDIV).astype(np.int64)
+    C = image.shape[2]
+    acc = np.zeros((len(sel), 4))
+    for lv in np.unique(L):
+        t = np.flatnonzero(L == lv)
+        sp = _subdiv_points(int(lv))  # (Q, 3)
+        uv = np.einsum("qc,tcj->tqj", sp, tri_uv[t]).reshape(-1, 2)
+        texel = sample_image(image, uv).reshape(len(t), len(sp), C)
+        a = texel[..., 3] if C == 4 else np.ones(texel.shape[:2])
+        vals = np.concatenate([texel[..., :3] * a[..., None], a[..., None]], axis=-1).mean(axis=1)
+        np.add.at(acc, piece[t], vals * weight[t, None])
+    wsum = np.bincount(piece, weights=weight, minlength=len(sel))
+    wsum = np.where(wsum > 0, wsum, 1.0)
+    mean_a = acc[:, 3] / wsum
+    rgb = acc[:, :3] / np.where(acc[:, 3:] > 0, acc[:, 3:], 1.0)
+    return rgb, (mean_a if C == 4 else None)
 
 
 def sample_image(image: np.ndarray, uv: np.ndarray) -> np.ndarray:
