@@ -271,16 +271,25 @@ def test_texture_colour_straddling_voxel_is_centred_mix():
     np.testing.assert_allclose(tex.mean_color()[1], [0.5, 0, 0.5], atol=1e-9)
 
 
-@pytest.mark.xfail(reason="surfels sample the image at each piece's UV centroid, not its area "
-                          "mean: a voxel straddling a colour edge off-centre gets the centroid's "
-                          "colour (see report)")
 def test_texture_colour_straddling_voxel_area_weighted():
     """x in [0, 2], voxels of 0.75: voxel 1 covers x in [0.75, 1.5) -> 1/3 red, 2/3 blue."""
     mesh = textured_quad(2.0, split_image(w=64))
     grid = Grid((0.0, 0.0, 0.0), 0.75, (3, 2, 1))
     tex = bake(mesh, grid, kind="isotropic").texture
     i = int(np.flatnonzero(tex.voxels == grid.ravel([1, 0, 0]))[0])
-    np.testing.assert_allclose(tex.mean_color()[i], [1 / 3, 0, 2 / 3], atol=1e-3)
+    # the texture is averaged over each piece (<= 8 x 8 sub-triangles per fan triangle)
+    np.testing.assert_allclose(tex.mean_color()[i], [1 / 3, 0, 2 / 3], atol=0.02)
+    np.testing.assert_allclose(tex.mean_color()[0], [1, 0, 0], atol=1e-6)
+
+
+def test_alpha_cutout_counts_only_opaque_area_and_colour():
+    """One voxel holding a card whose left half is transparent red, right half opaque blue."""
+    img = split_image(w=64)
+    img[:, :32, 3] = 0.0
+    mesh = textured_quad(1.0, img)
+    tex = bake(mesh, Grid((0.0, 0.0, 0.0), 1.0, (1, 1, 1)), kind="improved", points=None).texture
+    np.testing.assert_allclose(tex.density(np.array([[0, 0, 1.0]]))[0, 0], 0.5, atol=0.02)
+    np.testing.assert_allclose(tex.mean_color()[0], [0, 0, 1], atol=0.02)
 
 
 def test_image_alpha_scales_area():
