@@ -18,7 +18,9 @@ import statistics
 import sys
 import time
 
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+if ROOT not in sys.path:
+    sys.path.insert(0, ROOT)
 
 import numpy as np  # noqa: E402
 
@@ -62,6 +64,11 @@ def run(quick: bool = False, runs: int | None = None) -> dict:
         times.append(time.perf_counter() - t0)
     t = statistics.median(times)
     rays = size * size
+    # the reference in the same run: Cycles rendering the polygons, 64 spp (quick: 16)
+    from bench.cycles_reference import render_polygons
+
+    cyc = {}
+    render_polygons(mesh, tree_scene(mesh, size), spp=16 if quick else 64, stats=cyc)
     return {
         "bench": "render", "quick": quick, "runs": runs,
         "machine": {"python": platform.python_version(), "numpy": np.__version__,
@@ -73,6 +80,8 @@ def run(quick: bool = False, runs: int | None = None) -> dict:
         "render_seconds": round(t, 4), "render_seconds_all": [round(x, 4) for x in times],
         "shading_seconds": round(statistics.median(shade), 4),
         "rays_per_second": round(rays / t, 1),
+        "cycles_spp": 16 if quick else 64, "cycles_seconds": round(cyc["seconds"], 4),
+        "ours_over_cycles": round(t / cyc["seconds"], 3),
         "coverage": round(float(img[..., 3].mean()), 4),
     }
 

@@ -200,7 +200,7 @@ def _clip_batch(u: np.ndarray, faces: np.ndarray, dims: np.ndarray, with_vertice
             poly, count, parent, ijk = _split_axis(poly, count, parent, ijk, coef[:, :, axis],
                                                    int(dims[axis]), axis)
         bary_area, centroid = _bary_area_centroid(poly, count)
-        keep = bary_area > PIECE_AREA_REL
+        keep = 2.0 * bary_area > PIECE_AREA_REL  # fraction of the parent (area 1/2 here)
         poly, count, parent, ijk = poly[keep], count[keep], parent[keep], ijk[keep]
         out_voxel.append((ijk[:, 0] * dims[1] + ijk[:, 1]) * dims[2] + ijk[:, 2])
         out_face.append(faces[multi][parent])
