@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
-# Set up the environment, then run the main job (python -m core main; see core/cli.py).
+# Set up the environment, then run the main job (scripts/main_job.py: bake, previews, Cycles reference, comparison -> out/).
 set -euo pipefail
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 bash "$root/scripts/setup_env.sh"
 cd "$root"
-exec .venv/bin/python -m core main "$@"
+exec .venv/bin/python scripts/main_job.py "$@"
