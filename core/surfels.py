@@ -77,8 +77,13 @@ def surfels_from(sub: SubPolygons, mesh: Mesh, one_sided: bool = False) -> Surfe
                    ks_tab[face_mat][keep], n_tab[face_mat][keep], two_tab[face_mat][keep])
 
 
-#: Most subdivisions per fan-triangle edge when averaging a texture over a piece (L^2 samples).
-MAX_TEXTURE_SUBDIV = 8
+#: Most subdivisions per fan-triangle edge when averaging a texture over a piece (L^2
+#: samples). 4 keeps a 200,000-card tree with a 256^2 leaf texture at ~5 s of registration;
+#: the mean is then a 16-point stratified estimate for triangles spanning many texels.
+MAX_TEXTURE_SUBDIV = 4
+
+#: Texture samples evaluated per block (bounds memory).
+TEXTURE_BLOCK = 1 << 20
 
 
 def _subdiv_points(L: int) -> np.ndarray:
@@ -95,7 +100,9 @@ def piece_texture_mean(sub: SubPolygons, sel: np.ndarray, uvs: np.ndarray, image
 
     Each piece is fan-triangulated (it is convex); each fan triangle is cut into L^2 equal
     sub-triangles, L = its longest UV edge in texels (1..``MAX_TEXTURE_SUBDIV``), and the image
-    is sampled bilinearly at their centroids, weighted by the fan triangle's area.
+    is sampled bilinearly (as Blender's Image Texture node does) at their centroids, weighted
+    by the fan triangle's area. (A box-filtered mip level would need fewer samples but bleeds
+    across colour edges and the wrap-around.)
     """
     h, w = image.shape[:2]
     off = sub.vertex_offsets
@@ -109,18 +116,22 @@ def piece_texture_mean(sub: SubPolygons, sel: np.ndarray, uvs: np.ndarray, image
     d1, d2 = bary[:, 1] - bary[:, 0], bary[:, 2] - bary[:, 0]
     weight = np.abs(d1[:, 1] * d2[:, 2] - d1[:, 2] * d2[:, 1])
     tri_uv = np.einsum("tci,tij->tcj", bary, uvs[sub.face[sel][piece]])  # (T, 3, 2)
-    edge = np.abs(tri_uv - np.roll(tri_uv, 1, axis=1)) * [w, h]
-    L = np.clip(np.ceil(edge.max(axis=(1, 2))), 1, MAX_TEXTURE_SUBDIV).astype(np.int64)
+    extent = (np.abs(tri_uv - np.roll(tri_uv, 1, axis=1)) * [w, h]).max(axis=(1, 2))
+    L = np.clip(np.ceil(extent), 1, MAX_TEXTURE_SUBDIV).astype(np.int64)
     C = image.shape[2]
     acc = np.zeros((len(sel), 4))
     for lv in np.unique(L):
-        t = np.flatnonzero(L == lv)
         sp = _subdiv_points(int(lv))  # (Q, 3)
-        uv = np.einsum("qc,tcj->tqj", sp, tri_uv[t]).reshape(-1, 2)
-        texel = sample_image(image, uv).reshape(len(t), len(sp), C)
-        a = texel[..., 3] if C == 4 else np.ones(texel.shape[:2])
-        vals = np.concatenate([texel[..., :3] * a[..., None], a[..., None]], axis=-1).mean(axis=1)
-        np.add.at(acc, piece[t], vals * weight[t, None])
+        group = np.flatnonzero(L == lv)
+        step = max(1, TEXTURE_BLOCK // len(sp))
+        for b in range(0, len(group), step):
+            t = group[b:b + step]
+            uv = np.einsum("qc,tcj->tqj", sp, tri_uv[t]).reshape(-1, 2)
+            texel = sample_image(image, uv).reshape(len(t), len(sp), C)
+            a = texel[..., 3] if C == 4 else np.ones(texel.shape[:2])
+            vals = np.concatenate([texel[..., :3] * a[..., None], a[..., None]], axis=-1).mean(axis=1)
+            for c in range(4):
+                acc[:, c] += np.bincount(piece[t], weights=vals[:, c] * weight[t], minlength=len(sel))
     wsum = np.bincount(piece, weights=weight, minlength=len(sel))
     wsum = np.where(wsum > 0, wsum, 1.0)
     mean_a = acc[:, 3] / wsum
