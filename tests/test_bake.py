@@ -277,8 +277,10 @@ def test_texture_colour_straddling_voxel_area_weighted():
     grid = Grid((0.0, 0.0, 0.0), 0.75, (3, 2, 1))
     tex = bake(mesh, grid, kind="isotropic").texture
     i = int(np.flatnonzero(tex.voxels == grid.ravel([1, 0, 0]))[0])
-    # the texture is averaged over each piece (<= 8 x 8 sub-triangles per fan triangle)
-    np.testing.assert_allclose(tex.mean_color()[i], [1 / 3, 0, 2 / 3], atol=0.02)
+    # the texture is averaged over each piece: a stratified 4 x 4 sub-triangle estimate per fan
+    # triangle (core.surfels.MAX_TEXTURE_SUBDIV), so within ~1/(2*4*4) at a hard colour edge;
+    # one sample at the piece's centroid would give pure blue here
+    np.testing.assert_allclose(tex.mean_color()[i], [1 / 3, 0, 2 / 3], atol=0.03)
     np.testing.assert_allclose(tex.mean_color()[0], [1, 0, 0], atol=1e-6)
 
 
