@@ -28,6 +28,9 @@ class Surfels:
     ks: np.ndarray  # (M,) float64
     n: np.ndarray  # (M,) float64
     two_sided: np.ndarray  # (M,) bool
+    material: np.ndarray  # (M,) int32 index into ``table``
+    tint: np.ndarray  # (M, 3) float64 texture factor (1 untextured): kd = table kd * tint
+    table: "MaterialTable"
 
     def __len__(self):
         return int(len(self.voxel))
@@ -45,16 +48,31 @@ class Surfels:
         return self.voxel[idx], self.S[idx], normal, kd, self.ks[idx], self.n[idx]
 
 
+@dataclass
+class MaterialTable:
+    """The mesh's materials as arrays (what a texture needs of them), (T, ...) each."""
+
+    kd: np.ndarray  # (T, 3)
+    kd_back: np.ndarray  # (T, 3)
+    ks: np.ndarray  # (T,)
+    n: np.ndarray  # (T,)
+    two_sided: np.ndarray  # (T,) bool, after the bake's one-sided override
+
+    @classmethod
+    def of(cls, materials, one_sided: bool = False) -> "MaterialTable":
+        return cls(np.array([m.kd for m in materials], dtype=np.float64).reshape(-1, 3),
+                   np.array([m.back_color() for m in materials], dtype=np.float64).reshape(-1, 3),
+                   np.array([m.ks for m in materials], dtype=np.float64),
+                   np.array([m.n for m in materials], dtype=np.float64),
+                   np.array([bool(m.two_sided) and not one_sided for m in materials]))
+
+
 def surfels_from(sub: SubPolygons, mesh: Mesh, one_sided: bool = False) -> Surfels:
     """Surfels of the clipped pieces ``sub`` of ``mesh``."""
     mats = mesh.materials
+    table = MaterialTable.of(mats, one_sided)
     face_mat = mesh.material[sub.face]
-    kd_tab = np.array([m.kd for m in mats], dtype=np.float64).reshape(-1, 3)
-    kdb_tab = np.array([m.back_color() for m in mats], dtype=np.float64).reshape(-1, 3)
-    ks_tab = np.array([m.ks for m in mats], dtype=np.float64)
-    n_tab = np.array([m.n for m in mats], dtype=np.float64)
-    two_tab = np.array([bool(m.two_sided) and not one_sided for m in mats])
-    kd, kd_back = kd_tab[face_mat], kdb_tab[face_mat]
+    tint = np.ones((len(face_mat), 3))
     S = sub.area / sub.grid.h ** 2
     for mi, mat in enumerate(mats):
         if mat.image is None or mesh.uvs is None:
@@ -68,13 +86,14 @@ def surfels_from(sub: SubPolygons, mesh: Mesh, one_sided: bool = False) -> Surfe
             uv = np.einsum("pi,pij->pj", sub.centroid_bary[sel], mesh.uvs[sub.face[sel]])
             texel = sample_image(mat.image, uv)
             rgb, alpha = texel[:, :3], (texel[:, 3] if texel.shape[1] == 4 else None)
-        kd[sel] *= rgb
-        kd_back[sel] *= rgb
+        tint[sel] = rgb
         if alpha is not None:
             S[sel] *= alpha
     keep = S > 0  # fully transparent pieces hold nothing
-    return Surfels(sub.voxel[keep], S[keep], sub.normal[keep], kd[keep], kd_back[keep],
-                   ks_tab[face_mat][keep], n_tab[face_mat][keep], two_tab[face_mat][keep])
+    m, tint = face_mat[keep], tint[keep]
+    return Surfels(sub.voxel[keep], S[keep], sub.normal[keep], table.kd[m] * tint,
+                   table.kd_back[m] * tint, table.ks[m], table.n[m], table.two_sided[m],
+                   m, tint, table)
 
 
 #: Most subdivisions per fan-triangle edge when averaging a texture over a piece (L^2

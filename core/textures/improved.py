@@ -1,12 +1,15 @@
 """The improved type (method §3.2): one point per distinct micro-surface normal.
 
 Registration. Surfels of a voxel whose normals fall in the same bin of an octahedral lattice
-(and that agree on two-sidedness) merge into one point: S summed, normal the S-weighted mean,
+and that share a material merge into one point: S summed, normal the S-weighted mean,
 Kd (front and back), Ks and n S-weighted. The lattice has ``ceil(180 / tol)`` cells per axis
 (``merge_deg`` = tol, default 0.5 deg), so two normals in one bin differ by less than ~tol;
 normals within tol of each other may still land in neighbouring bins and stay apart, which
 costs a point, never accuracy. ``merge_deg = 0`` merges only identical normals. Pieces of one
-face carry its exact normal, so they always merge.
+face carry its exact normal, so they always merge. Keeping materials apart costs a point in
+the rare voxel where two materials share a normal, and buys storage: a point stores its
+material's index and a texture tint (S-weighted texture mean, 1 for untextured materials),
+not its own Kd, Kd_back, Ks, n -- 10 bytes a point instead of 16.
 
 Points and the remainder. A two-sided point stands for both faces of a leaf (+N with the
 front colour, -N with the back), so it costs one point, not two. Each voxel keeps its K points
@@ -24,7 +27,7 @@ import numpy as np
 
 from .. import colorspace, quantize as q
 from ..shading import facet_emission, isotropic_emission, safe_normalize
-from ..surfels import Surfels
+from ..surfels import MaterialTable, Surfels
 from .base import Texture, owners, segment_starts, sum_by, weighted_mean
 
 DEFAULT_MERGE_DEG = 0.5
@@ -33,15 +36,19 @@ DEFAULT_MERGE_DEG = 0.5
 class ImprovedTexture(Texture):
     kind = "improved"
 
-    def __init__(self, grid, voxels, params, offsets, normal, S, kd, kd_back, ks, n, two_sided,
+    def __init__(self, grid, voxels, params, offsets, normal, S, material, tint, table,
                  rS, r_kd, r_ks, r_n):
         super().__init__(grid, voxels, params)
         self.offsets = offsets  # (V+1,) int64
         self.normal, self.S = normal, S  # (P, 3), (P,)
-        self.kd, self.kd_back, self.ks, self.n = kd, kd_back, ks, n
-        self.two_sided = two_sided  # (P,) bool
+        self.material, self.tint, self.table = material, tint, table  # (P,), (P, 3), MaterialTable
         self.rS, self.r_kd, self.r_ks, self.r_n = rS, r_kd, r_ks, r_n  # remainder, per voxel
         self.owner = owners(offsets)
+        # a point's coefficients are its material's (points never mix materials), times its tint
+        self.kd = table.kd[material] * tint
+        self.kd_back = table.kd_back[material] * tint
+        self.ks, self.n = table.ks[material], table.n[material]
+        self.two_sided = table.two_sided[material]
 
     # -- registration ---------------------------------------------------------------------
     @classmethod
@@ -54,11 +61,11 @@ class ImprovedTexture(Texture):
             keys = (code[:, 0], code[:, 1])
         else:
             keys = (surfels.normal[:, 0], surfels.normal[:, 1], surfels.normal[:, 2])
-        order = np.lexsort(keys[::-1] + (surfels.two_sided, vox))
+        order = np.lexsort(keys[::-1] + (surfels.material, vox))
         sv = vox[order]
         new_group = np.ones(len(order), dtype=bool)
         same = sv[1:] == sv[:-1]
-        same &= surfels.two_sided[order][1:] == surfels.two_sided[order][:-1]
+        same &= surfels.material[order][1:] == surfels.material[order][:-1]
         for k in keys:
             ko = k[order]
             same &= ko[1:] == ko[:-1]
@@ -71,11 +78,11 @@ class ImprovedTexture(Texture):
         S = surfels.S
         gS = gsum(S)
         g_normal = safe_normalize(gsum(S[:, None] * surfels.normal))
-        g_kd = gsum(S[:, None] * surfels.kd) / gS[:, None]
-        g_kdb = gsum(S[:, None] * surfels.kd_back) / gS[:, None]
-        g_ks = gsum(S * surfels.ks) / gS
-        g_n = gsum(S * surfels.n) / gS
-        g_two = surfels.two_sided[order][starts]
+        g_tint = gsum(S[:, None] * surfels.tint) / gS[:, None]
+        g_mat = surfels.material[order][starts]
+        table = surfels.table
+        g_kd, g_kdb = table.kd[g_mat] * g_tint, table.kd_back[g_mat] * g_tint
+        g_ks, g_n, g_two = table.ks[g_mat], table.n[g_mat], table.two_sided[g_mat]
         g_vox = sv[starts]
 
         # rank points within each voxel by S, largest first
@@ -100,8 +107,8 @@ class ImprovedTexture(Texture):
         r_kd = weighted_mean(rS, sum_by(rest_owner, rS_i[:, None] * kd_mean, V))
         r_ks = weighted_mean(rS, sum_by(rest_owner, rS_i * g_ks[rest], V))
         r_n = weighted_mean(rS, sum_by(rest_owner, rS_i * g_n[rest], V))
-        return cls(grid, voxels, params, offsets, g_normal[sel], gS[sel], g_kd[sel], g_kdb[sel],
-                   g_ks[sel], g_n[sel], g_two[sel], rS, r_kd, r_ks, r_n)
+        return cls(grid, voxels, params, offsets, g_normal[sel], gS[sel], g_mat[sel], g_tint[sel],
+                   table, rS, r_kd, r_ks, r_n)
 
     @property
     def n_points(self):
@@ -165,29 +172,41 @@ class ImprovedTexture(Texture):
     # -- storage --------------------------------------------------------------------------
     def to_arrays(self):
         counts = np.diff(self.offsets)
-        cdt = np.uint8 if counts.max(initial=0) < 256 else (np.uint16 if counts.max() < 65536 else np.uint32)
+        t = self.table
         return {
-            "count": counts.astype(cdt),
+            "count": _smallest_uint(counts),
             "normal": q.oct_encode(self.normal, 16, precise=True),
             "S": q.to_float16(self.S),
-            "kd": colorspace.encode8(self.kd),
-            "kd_back": colorspace.encode8(self.kd_back),
-            "ks": q.unorm_encode(np.clip(self.ks, 0, 1), 8),
-            "n": q.to_float16(self.n),
-            "two_sided": self.two_sided.astype(np.uint8),
+            "material": _smallest_uint(self.material),
+            "tint": colorspace.encode8(self.tint),
             "rS": self.rS.astype(np.float32),
             "r_kd": colorspace.encode8(self.r_kd),
             "r_ks": q.unorm_encode(np.clip(self.r_ks, 0, 1), 8),
             "r_n": q.to_float16(self.r_n),
+            "mat_kd": t.kd.astype(np.float32), "mat_kd_back": t.kd_back.astype(np.float32),
+            "mat_ks": t.ks.astype(np.float32), "mat_n": t.n.astype(np.float32),
+            "mat_two_sided": t.two_sided.astype(np.uint8),
         }
 
     @classmethod
     def from_arrays(cls, grid, voxels, a, params):
         f64 = np.float64
         offsets = np.concatenate([[0], np.cumsum(a["count"].astype(np.int64))])
+        table = MaterialTable(a["mat_kd"].astype(f64), a["mat_kd_back"].astype(f64),
+                              a["mat_ks"].astype(f64), a["mat_n"].astype(f64),
+                              a["mat_two_sided"].astype(bool))
+        material = a["material"].astype(np.int64)
+        if len(material) and (material.max() >= len(table.ks)):
+            from ..errors import FormatError
+
+            raise FormatError(f"improved texture: material index {int(material.max())} outside "
+                              f"the table of {len(table.ks)} materials")
         return cls(grid, voxels, params, offsets, q.oct_decode(a["normal"], 16, f64),
-                   q.from_float16(a["S"], f64), colorspace.decode8(a["kd"]),
-                   colorspace.decode8(a["kd_back"]), q.unorm_decode(a["ks"], 8, f64),
-                   q.from_float16(a["n"], f64), a["two_sided"].astype(bool),
+                   q.from_float16(a["S"], f64), material, colorspace.decode8(a["tint"]), table,
                    a["rS"].astype(f64), colorspace.decode8(a["r_kd"]),
                    q.unorm_decode(a["r_ks"], 8, f64), q.from_float16(a["r_n"], f64))
+
+
+def _smallest_uint(x: np.ndarray) -> np.ndarray:
+    top = int(x.max(initial=0))
+    return x.astype(np.uint8 if top < 256 else np.uint16 if top < 65536 else np.uint32)
