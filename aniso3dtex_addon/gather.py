@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..core.colorspace import srgb_to_linear
 from ..core.errors import InputError
 from ..core.mesh import Material, Mesh
 from .blender_mesh import ks_from_level, n_from_roughness
@@ -273,11 +274,6 @@ def _upstream_image(socket):
 
 
 # -- images -----------------------------------------------------------------------------------
-
-def srgb_to_linear(c: np.ndarray) -> np.ndarray:
-    c = np.asarray(c, dtype=np.float32)
-    return np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4).astype(np.float32)
-
 
 def image_pixels(image, warnings=None):
     """(H, W, 4) float32 linear RGBA, top row first, of a Blender image; None if it has no

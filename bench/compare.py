@@ -107,24 +107,11 @@ def parse_type(t: str) -> tuple:
 
 # -- the ray marcher side -----------------------------------------------------------------
 
-def _scene_object(scene_dict):
-    """core.scene's parsed form of a scene dict (whatever constructor it offers)."""
-    from core import scene as cs
-
-    for name in ("from_dict", "parse", "parse_scene", "scene_from_dict", "load_dict"):
-        f = getattr(cs, name, None)
-        if callable(f):
-            return f(scene_dict)
-    cls = getattr(cs, "Scene", None)
-    if cls is not None and hasattr(cls, "from_dict"):
-        return cls.from_dict(scene_dict)
-    return scene_dict
-
-
 def render_texture(texture, scene_dict, samples=1, gamma=1.0):
     from core.render import render
+    from core.scene import load_scene
 
-    return np.asarray(render(texture, _scene_object(scene_dict), samples=samples, gamma=gamma),
+    return np.asarray(render(texture, load_scene(scene_dict), samples=samples, gamma=gamma),
                       dtype=np.float32)
 
 
