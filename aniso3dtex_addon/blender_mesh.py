@@ -128,20 +128,7 @@ def material_to_blender(mat, name: str | None = None) -> "bpy.types.Material":
     if two_sided and kd_back is not None and tuple(kd_back)[:3] != kd:
         kb = tuple(float(c) for c in kd_back)[:3]
         back = coloured(kb, -50)
-        geo = nodes.new("ShaderNodeNewGeometry")
-        geo.location = (-300, -300)
-        node, a, b, res = _mix_rgb(nodes, "MIX", (-100, 0))
-        node.label = "front / back (Backfacing)"
-        links.new(geo.outputs["Backfacing"], _socket(node.inputs, "Factor", "VALUE"))
-        if front is None:
-            a.default_value = (*kd, 1.0)
-        else:
-            links.new(front, a)
-        if back is None:
-            b.default_value = (*kb, 1.0)
-        else:
-            links.new(back, b)
-        links.new(res, bsdf.inputs["Base Color"])
+        links.new(backfacing_mix(nodes, links, kd, front, kb, back), bsdf.inputs["Base Color"])
     elif front is not None:
         links.new(front, bsdf.inputs["Base Color"])
     if not two_sided:
@@ -183,3 +170,19 @@ def mesh_to_object(mesh, name: str, collection=None) -> "bpy.types.Object":
         collection = bpy.context.scene.collection
     collection.objects.link(obj)
     return obj
+
+
+def backfacing_mix(nodes, links, kd, front, kb, back):
+    """A Mix node choosing ``front`` (or the constant ``kd``) on front faces and ``back`` (or
+    ``kb``) on back faces, driven by Geometry > Backfacing; returns its colour output."""
+    geo = nodes.new("ShaderNodeNewGeometry")
+    geo.location = (-300, -300)
+    node, a, b, res = _mix_rgb(nodes, "MIX", (-100, 0))
+    node.label = "front / back (Backfacing)"
+    links.new(geo.outputs["Backfacing"], _socket(node.inputs, "Factor", "VALUE"))
+    for colour, socket, constant in ((front, a, kd), (back, b, kb)):
+        if colour is None:
+            socket.default_value = (*constant, 1.0)
+        else:
+            links.new(colour, socket)
+    return res

@@ -121,18 +121,7 @@ def _diffuse_material(mat, name):
     if two_sided and kd_back is not None and tuple(kd_back)[:3] != kd:
         kb = tuple(float(c) for c in kd_back)[:3]
         back = coloured(kb)
-        geo = nodes.new("ShaderNodeNewGeometry")
-        node, a, b, res = bm_mod._mix_rgb(nodes, "MIX", (0, 0))
-        links.new(geo.outputs["Backfacing"], bm_mod._socket(node.inputs, "Factor", "VALUE"))
-        if front is None:
-            a.default_value = (*kd, 1.0)
-        else:
-            links.new(front, a)
-        if back is None:
-            b.default_value = (*kb, 1.0)
-        else:
-            links.new(back, b)
-        links.new(res, bsdf.inputs["Color"])
+        links.new(bm_mod.backfacing_mix(nodes, links, kd, front, kb, back), bsdf.inputs["Color"])
     elif front is not None:
         links.new(front, bsdf.inputs["Color"])
 
