@@ -77,7 +77,7 @@ RANDOM_EDGE, RANDOM_N = 0.005, 40000
 IMAGE = 96
 SPP = 64
 SUN = {"type": "sun", "direction": [0.3, -0.5, 0.8], "strength": 3.0, "color": [1, 1, 1]}
-DIRECTIONAL = ("basic:26", "improved:24", "improved:all")
+DIRECTIONAL = ("basic:26", "basic:42", "improved:24", "improved:all")
 
 
 def _ortho(view, scale, res=IMAGE):
@@ -117,12 +117,13 @@ def _split(t):
 
 
 @pytest.mark.parametrize("view", ["top", "side"])
-@pytest.mark.parametrize("kind", ["improved:24", "improved:all",
+@pytest.mark.parametrize("kind", ["improved:24", "improved:all", "basic:42",
                                   pytest.param("basic:26", marks=pytest.mark.xfail(
                                       strict=True, reason=(
                                           "basic's shading sphere snaps each normal to the "
                                           "nearest of N directions: for random flakes that "
-                                          "alone darkens the mean by 2.5-7% at N=26 "
+                                          "alone darkens the mean by 3.5% (top) and 5.0% "
+                                          "(side) at N=26, 1.0% / 0.9% at N=42 "
                                           "(README, Fidelity against Cycles)")))])
 def test_random_cloud_mean_luminance_and_coverage_within_2pct(cloud_runs, view, kind):
     m = cloud_runs["random", view][kind]["full"]
@@ -131,7 +132,7 @@ def test_random_cloud_mean_luminance_and_coverage_within_2pct(cloud_runs, view, 
 
 
 @pytest.mark.parametrize("view", ["top", "side"])
-@pytest.mark.parametrize("kind", ["basic:26"])
+@pytest.mark.parametrize("kind", ["basic:26", "basic:42"])
 def test_random_cloud_basic_coverage_within_2pct(cloud_runs, view, kind):
     """The basic type's density sphere is accurate; only its shading is quantised."""
     m = cloud_runs["random", view][kind]["full"]
@@ -162,11 +163,11 @@ def _ratios(runs):
     return ref, got
 
 
-@pytest.mark.parametrize("kind", ["improved:24", "improved:all", pytest.param("basic:26", marks=pytest.mark.xfail(
-    strict=False, reason="measured +11.7% (0.407 vs Cycles 0.365) with core/textures/basic.py of "
-                         "this commit (+5.6% an hour earlier): density-sphere interpolation "
-                         "m=6 at 26 lattice directions smears the horizontal flakes' cos "
-                         "lobe; see README"))])
+@pytest.mark.parametrize("kind", ["improved:24", "improved:all", "basic:42", pytest.param("basic:26", marks=pytest.mark.xfail(
+    strict=True, reason="measured +11.7% (0.407 vs Cycles 0.365; N=42: +2.2%): interpolating "
+                        "the density sphere (m=12) between 26 lattice directions, 45 degrees "
+                        "apart, overestimates the horizontal flakes' |cos| lobe at 30 "
+                        "degrees elevation; see README"))])
 def test_horizontal_flakes_coverage_ratio_oblique_over_top(cloud_runs, kind):
     """Horizontal flakes seen at 30 degrees elevation against from above: the directional
     types reproduce Cycles' coverage ratio within 10%."""
