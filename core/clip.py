@@ -131,9 +131,10 @@ def iter_clip(mesh: Mesh, grid: Grid, with_vertices: bool = True):
     voxel = np.concatenate([p[0] for p in parts])
     face = np.concatenate([p[1] for p in parts])
     bary_area = np.concatenate([p[2] for p in parts])
-    centroid = np.concatenate([p[3] for p in parts])
+    c12 = np.concatenate([p[3] for p in parts])
     order = np.lexsort((face, voxel))
-    voxel, face, bary_area, centroid = voxel[order], face[order], bary_area[order], centroid[order]
+    voxel, face, bary_area, c12 = voxel[order], face[order], bary_area[order], c12[order]
+    centroid = np.column_stack([1.0 - c12[:, 0] - c12[:, 1], c12])
     offsets = vbary = None
     if with_vertices:
         counts = np.concatenate([p[4] for p in parts])
@@ -162,12 +163,14 @@ def iter_clip(mesh: Mesh, grid: Grid, with_vertices: bool = True):
 
 def _clip_batch(u: np.ndarray, faces: np.ndarray, dims: np.ndarray, with_vertices: bool):
     """Clip triangles ``u`` (B, 3, 3) in voxel units. Returns the pieces as
-    (voxel, face, barycentric area, centroid bary, vertex counts, vertex bary) and the number
-    of faces wholly outside the grid.
+    (voxel, face, barycentric area, centroid (b1, b2), vertex counts, vertex bary) and the
+    number of faces wholly outside the grid.
 
-    Polygons are carried as the (b1, b2) barycentrics of their vertices only, padded to the
-    most vertices a triangle can have after the three axes (3 + 2 per axis = 9); a vertex's
-    coordinate along an axis is affine in (b1, b2), which keeps the arrays small.
+    Polygons are carried as the (b1, b2) barycentrics of their vertices only, as two planar
+    (N, W) arrays padded with copies of the polygon's first vertex (so the edge into the
+    padding and the edges between padding slots are degenerate: min/max, next-vertex and
+    shoelace sums need no masks). A vertex's coordinate along an axis is affine in (b1, b2),
+    which keeps the arrays small.
     """
     lo = np.floor(u.min(axis=1))
     hi = np.maximum(np.ceil(u.max(axis=1)) - 1, lo)
@@ -181,7 +184,7 @@ def _clip_batch(u: np.ndarray, faces: np.ndarray, dims: np.ndarray, with_vertice
     out_voxel = [(s_ijk[:, 0] * dims[1] + s_ijk[:, 1]) * dims[2] + s_ijk[:, 2]]
     out_face = [faces[single]]
     out_area = [np.full(n_single, 0.5)]
-    out_centroid = [np.full((n_single, 3), 1.0 / 3.0)]
+    out_centroid = [np.full((n_single, 2), 1.0 / 3.0)]
     out_counts = [np.full(n_single, 3, dtype=np.int64)]
     out_verts = [np.tile(np.eye(3), (n_single, 1))] if with_vertices else []
 
@@ -190,27 +193,34 @@ def _clip_batch(u: np.ndarray, faces: np.ndarray, dims: np.ndarray, with_vertice
         tri = u[multi]
         # coordinate along axis a of barycentrics (b1, b2): c0[a] + b1 * c1[a] + b2 * c2[a]
         coef = np.stack([tri[:, 0], tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]], axis=1)
-        poly = np.zeros((len(multi), 3, 2))
-        poly[:, 1, 0] = 1.0
-        poly[:, 2, 1] = 1.0
-        count = np.full(len(multi), 3, dtype=np.int64)
-        parent = np.arange(len(multi))
-        ijk = np.zeros((len(multi), 3), dtype=np.int64)
+        m = len(multi)
+        b1 = np.zeros((m, 3))
+        b2 = np.zeros((m, 3))
+        b1[:, 1] = 1.0
+        b2[:, 2] = 1.0
+        count = np.full(m, 3, dtype=np.int64)
+        parent = np.arange(m)
+        ijk = np.zeros((m, 3), dtype=np.int64)
+        flat_lo, flat_hi = lo[multi], hi[multi]
         for axis in range(3):
-            poly, count, parent, ijk = _split_axis(poly, count, parent, ijk, coef[:, :, axis],
-                                                   int(dims[axis]), axis)
-        bary_area, centroid = _bary_area_centroid(poly, count)
+            # a parent inside one slab of this axis (and inside the grid on it) passes whole
+            one = (flat_lo[:, axis] == flat_hi[:, axis]) & (flat_lo[:, axis] >= 0) & \
+                  (flat_lo[:, axis] < dims[axis])
+            b1, b2, count, parent, ijk = _split_axis(
+                b1, b2, count, parent, ijk, np.ascontiguousarray(coef[:, :, axis]),
+                int(dims[axis]), axis, one, flat_lo[:, axis].astype(np.int64))
+        bary_area, centroid = _bary_area_centroid(b1, b2)
         keep = 2.0 * bary_area > PIECE_AREA_REL  # fraction of the parent (area 1/2 here)
-        poly, count, parent, ijk = poly[keep], count[keep], parent[keep], ijk[keep]
+        b1, b2, count, parent, ijk = b1[keep], b2[keep], count[keep], parent[keep], ijk[keep]
         out_voxel.append((ijk[:, 0] * dims[1] + ijk[:, 1]) * dims[2] + ijk[:, 2])
         out_face.append(faces[multi][parent])
         out_area.append(bary_area[keep])
         out_centroid.append(centroid[keep])
         out_counts.append(count)
         if with_vertices:
-            valid = np.arange(poly.shape[1])[None, :] < count[:, None]
-            b = poly[valid]
-            out_verts.append(np.column_stack([1.0 - b[:, 0] - b[:, 1], b]))
+            valid = np.arange(b1.shape[1])[None, :] < count[:, None]
+            v1, v2 = b1[valid], b2[valid]
+            out_verts.append(np.column_stack([1.0 - v1 - v2, v1, v2]))
 
     if with_vertices:
         counts, verts = np.concatenate(out_counts), np.concatenate(out_verts)
@@ -220,122 +230,168 @@ def _clip_batch(u: np.ndarray, faces: np.ndarray, dims: np.ndarray, with_vertice
             np.concatenate(out_centroid), counts, verts), n_outside
 
 
-def _split_axis(poly, count, parent, ijk, coef, n, axis):
+def _split_axis(b1, b2, count, parent, ijk, coef, n, axis, one, one_slab):
     """Split polygons along one axis into per-slab pieces and set ``ijk[:, axis]``.
 
     A polygon spanning slabs lo..hi is cut at plane lo+1 into the piece of slab lo and a
     remainder, the remainder at lo+2, and so on: one split per cut, each producing both sides
     at once. Parts outside the grid are cut off first. ``coef`` (Q, 3): the axis coordinate is
-    ``coef[q, 0] + b1 coef[q, 1] + b2 coef[q, 2]`` for polygons of parent q. The output is
-    two vertices wider than the input (a piece between two cuts gains at most two).
+    ``coef[q, 0] + b1 coef[q, 1] + b2 coef[q, 2]`` for polygons of parent q. Polygons whose
+    parent lies in one in-grid slab (``one[q]``, slab ``one_slab[q]``) pass without work.
     """
-    width = poly.shape[1]
-    valid = np.arange(width)[None, :] < count[:, None]
+    in_one = one[parent]
+    ijk[in_one, axis] = one_slab[parent[in_one]]
+    if in_one.all():
+        return b1, b2, count, parent, ijk
+    width = b1.shape[1]
+    pass_b1, pass_b2 = [b1[in_one]], [b2[in_one]]
+    counts, parents, ijks = [count[in_one]], [parent[in_one]], [ijk[in_one]]
+
+    rest = np.flatnonzero(~in_one)
+    b1, b2, count, parent, ijk = b1[rest], b2[rest], count[rest], parent[rest], ijk[rest]
     c = coef[parent]
-    coord = c[:, :1] + c[:, 1:2] * poly[:, :, 0] + c[:, 2:3] * poly[:, :, 1]
-    mn = np.where(valid, coord, np.inf).min(axis=1)
-    mx = np.where(valid, coord, -np.inf).max(axis=1)
+    coord = c[:, :1] + c[:, 1:2] * b1 + c[:, 2:3] * b2  # padding repeats vertex 0
+    mn = coord.min(axis=1)
+    mx = coord.max(axis=1)
+    del coord
     lo = np.floor(mn)
     hi = np.maximum(np.ceil(mx) - 1, lo)
     lo = np.clip(lo, 0, n - 1).astype(np.int64)
     hi = np.clip(hi, 0, n - 1).astype(np.int64)
     needs_cut = (hi > lo) | (mn < lo) | (mx > hi + 1)
-    out_w = width + 2
     keep = ~needs_cut
-    polys = [_pad(poly[keep], out_w)]
-    counts = [count[keep]]
-    parents = [parent[keep]]
-    ijks = [ijk[keep]]
-    ijks[0][:, axis] = lo[keep]
+    pass_b1.append(b1[keep]); pass_b2.append(b2[keep])
+    counts.append(count[keep]); parents.append(parent[keep])
+    ijk_keep = ijk[keep]
+    ijk_keep[:, axis] = lo[keep]
+    ijks.append(ijk_keep)
 
     cut = np.flatnonzero(needs_cut)
-    p, k, q, cell = _pad(poly[cut], out_w), count[cut], parent[cut], ijk[cut]
+    p1, p2, k, q, cell = b1[cut], b2[cut], count[cut], parent[cut], ijk[cut]
     slab, last = lo[cut], hi[cut]
-    below_grid = mn[cut] < slab
-    if below_grid.any():
-        _, above = _split(p[below_grid], k[below_grid], coef[q[below_grid]], slab[below_grid])
-        p[below_grid], k[below_grid] = above
-    above_grid = mx[cut] > last + 1
-    if above_grid.any():
-        below, _ = _split(p[above_grid], k[above_grid], coef[q[above_grid]], last[above_grid] + 1)
-        p[above_grid], k[above_grid] = below
-    while len(p):
+    cq = c[cut]
+    below_grid = np.flatnonzero(mn[cut] < slab)
+    if len(below_grid):
+        (a1, a2, ak), = _split(p1[below_grid], p2[below_grid], k[below_grid], cq[below_grid],
+                               slab[below_grid], below=False)
+        w = max(p1.shape[1], a1.shape[1])
+        p1, p2 = _widen(p1, w), _widen(p2, w)
+        p1[below_grid] = _widen(a1, w); p2[below_grid] = _widen(a2, w)
+        k[below_grid] = ak
+    above_grid = np.flatnonzero(mx[cut] > last + 1)
+    if len(above_grid):
+        (a1, a2, ak), = _split(p1[above_grid], p2[above_grid], k[above_grid], cq[above_grid],
+                               last[above_grid] + 1, above=False)
+        w = max(p1.shape[1], a1.shape[1])
+        p1, p2 = _widen(p1, w), _widen(p2, w)
+        p1[above_grid] = _widen(a1, w); p2[above_grid] = _widen(a2, w)
+        k[above_grid] = ak
+    out_b1, out_b2, out_k, out_q, out_cell = [], [], [], [], []
+    while len(p1):
         done = slab == last
         if done.any():
             # the remainder lies in its last slab: it is the final piece
-            polys.append(p[done]); counts.append(k[done]); parents.append(q[done])
+            out_b1.append(p1[done]); out_b2.append(p2[done]); out_k.append(k[done])
+            out_q.append(q[done])
             cell_done = cell[done]
             cell_done[:, axis] = slab[done]
-            ijks.append(cell_done)
-            go = ~done
-            p, k, q, cell, slab, last = p[go], k[go], q[go], cell[go], slab[go], last[go]
-            if not len(p):
+            out_cell.append(cell_done)
+            go = np.flatnonzero(~done)
+            if not len(go):
                 break
-        (bp, bk), (ap, ak) = _split(p, k, coef[q], slab + 1)
-        polys.append(bp); counts.append(bk); parents.append(q)
+            p1, p2, k, q, cell, slab, last, cq = (p1[go], p2[go], k[go], q[go], cell[go],
+                                                  slab[go], last[go], cq[go])
+        (l1, l2, lk), (r1, r2, rk) = _split(p1, p2, k, cq, slab + 1)
+        out_b1.append(l1); out_b2.append(l2); out_k.append(lk); out_q.append(q)
         cell_b = cell.copy()
         cell_b[:, axis] = slab
-        ijks.append(cell_b)
-        p, k, slab = ap, ak, slab + 1
-    poly = np.concatenate(polys)
+        out_cell.append(cell_b)
+        p1, p2, k, slab = r1, r2, rk, slab + 1
+    pass_b1 += out_b1; pass_b2 += out_b2
+    counts += out_k; parents += out_q; ijks += out_cell
+    w = max(a.shape[1] for a in pass_b1)
     count = np.concatenate(counts)
     alive = count >= 3
-    return (poly[alive], count[alive], np.concatenate(parents)[alive],
-            np.concatenate(ijks)[alive])
+    b1 = np.concatenate([_widen(a, w) for a in pass_b1])[alive]
+    b2 = np.concatenate([_widen(a, w) for a in pass_b2])[alive]
+    return (b1, b2, count[alive], np.concatenate(parents)[alive], np.concatenate(ijks)[alive])
 
 
-def _pad(poly, width):
-    if poly.shape[1] == width:
-        return poly.copy()
-    out = np.zeros((len(poly), width, poly.shape[2]))
-    out[:, :poly.shape[1]] = poly
+def _widen(a, width):
+    """Padded polygons ``a`` (N, w) at ``width`` columns (padding repeats column 0)."""
+    w = a.shape[1]
+    if w == width:
+        return a
+    out = np.empty((len(a), width))
+    out[:, :w] = a
+    out[:, w:] = a[:, :1]
     return out
 
 
-def _split(poly, count, coef, plane):
+def _split(b1, b2, count, coef, plane, below=True, above=True):
     """Split padded convex polygons by the plane ``x = plane`` (one per polygon).
 
-    Returns ``((below, count), (above, count))``: the parts with x <= plane and x >= plane,
-    same width as the input (a convex polygon cut by a plane gains at most one vertex per
-    side and the inputs always have a spare slot). Each edge emits its start vertex to the
-    side(s) it lies on, then the crossing point to both sides when it strictly crosses; a
-    vertex on the plane goes to both sides and makes no crossing, so no duplicates appear.
+    Returns ``[(b1, b2, count)]`` for the part with x <= plane (if ``below``) and the part with
+    x >= plane (if ``above``), padded with copies of their first vertex and as wide as their
+    longest (a convex polygon cut by a plane gains at most one vertex per side). Each edge
+    emits its start vertex to the side(s) it lies on, then the crossing point to both sides
+    when it strictly crosses; a vertex on the plane goes to both sides and makes no crossing,
+    so no duplicates appear.
     """
-    npoly, width, _ = poly.shape
-    idx = np.arange(width)
-    valid = idx[None, :] < count[:, None]
-    nxt = np.where(idx[None, :] + 1 < count[:, None], idx[None, :] + 1, 0)
-    x = coef[:, :1] + coef[:, 1:2] * poly[:, :, 0] + coef[:, 2:3] * poly[:, :, 1]
+    npoly, width = b1.shape
+    x = coef[:, :1] + coef[:, 1:2] * b1 + coef[:, 2:3] * b2
     d = x - plane[:, None]
-    dn = np.take_along_axis(d, nxt, axis=1)
-    cross = valid & (((d < 0) & (dn > 0)) | ((d > 0) & (dn < 0)))
-    bn = np.take_along_axis(poly, nxt[:, :, None], axis=1)
+    # the next vertex of every slot: padding repeats vertex 0, so a plain cyclic shift works
+    dn = np.empty_like(d); dn[:, :-1] = d[:, 1:]; dn[:, -1] = d[:, 0]
+    neg, pos = d < 0, d > 0
+    negn = np.empty_like(neg); negn[:, :-1] = neg[:, 1:]; negn[:, -1] = neg[:, 0]
+    posn = np.empty_like(pos); posn[:, :-1] = pos[:, 1:]; posn[:, -1] = pos[:, 0]
+    cross = (neg & posn) | (pos & negn)
     with np.errstate(invalid="ignore", divide="ignore"):
         t = np.where(cross, d / (d - dn), 0.0)
-    cand = np.stack([poly, poly + t[:, :, None] * (bn - poly)], axis=2).reshape(npoly, 2 * width, 2)
+    cand = []
+    for b in (b1, b2):
+        c2 = np.empty((npoly, width, 2))
+        c2[:, :, 0] = b
+        c2[:, :-1, 1] = b[:, 1:]
+        c2[:, -1, 1] = b[:, 0]
+        c2[:, :, 1] -= b
+        c2[:, :, 1] *= t
+        c2[:, :, 1] += b
+        cand.append(c2.reshape(npoly, 2 * width))
+    valid = np.arange(width)[None, :] < count[:, None]
+    rows = (np.arange(npoly) * (2 * width))[:, None]
     sides = []
-    for on_side in (valid & (d <= 0), valid & (d >= 0)):
-        emit = np.stack([on_side, cross], axis=2).reshape(npoly, 2 * width)
+    for want, on_side in ((below, ~pos), (above, ~neg)):
+        if not want:
+            continue
+        emit = np.empty((npoly, width, 2), dtype=bool)
+        np.logical_and(valid, on_side, out=emit[:, :, 0])
+        emit[:, :, 1] = cross
+        emit = emit.reshape(npoly, 2 * width)
+        k = emit.sum(axis=1)
+        kmax = max(int(k.max()), 3) if npoly else 3
         # compact the emitted candidates to the front, in order (a stable sort of the mask
-        # is ~4x faster than nonzero + scatter here)
-        pick = np.argsort(~emit, axis=1, kind="stable")[:, :width]
-        sides.append((np.take_along_axis(cand, pick[:, :, None], axis=1), emit.sum(axis=1)))
+        # is ~4x faster than nonzero + scatter here); padding repeats the first
+        pick = np.argsort(~emit, axis=1, kind="stable")[:, :kmax]
+        pick = np.where(np.arange(kmax)[None, :] < k[:, None], pick, pick[:, :1])
+        pick += rows
+        sides.append((cand[0].ravel().take(pick), cand[1].ravel().take(pick), k))
     return sides
 
 
-def _bary_area_centroid(poly, count):
+def _bary_area_centroid(b1, b2):
     """Area in barycentric (b1, b2) space, where the whole parent triangle has area 1/2, and
-    the area centroid in barycentrics (b0, b1, b2), of padded polygons."""
-    width = poly.shape[1]
-    b0 = poly[:, :1]
-    e1 = poly[:, 1:width - 1] - b0
-    e2 = poly[:, 2:width] - b0
-    tri_area = 0.5 * (e1[..., 0] * e2[..., 1] - e1[..., 1] * e2[..., 0])
-    fan_valid = (np.arange(1, width - 1)[None, :] + 1) < count[:, None]
-    tri_area = np.where(fan_valid, tri_area, 0.0)
-    area = tri_area.sum(axis=1)
-    tri_centroid = (b0 + poly[:, 1:width - 1] + poly[:, 2:width]) / 3.0
+    the area centroid (b1, b2), of padded polygons (padding repeats vertex 0).
+
+    Shoelace sums about vertex 0 (the fan from it): the edges into and within the padding
+    are degenerate and add nothing."""
+    e1 = b1[:, 1:] - b1[:, :1]
+    e2 = b2[:, 1:] - b2[:, :1]
+    cr = e1[:, :-1] * e2[:, 1:] - e1[:, 1:] * e2[:, :-1]  # twice the fan triangles' areas
+    area2 = cr.sum(axis=1)
     with np.errstate(invalid="ignore", divide="ignore"):
-        c12 = (tri_area[:, :, None] * tri_centroid).sum(axis=1) / area[:, None]
-    centroid = np.column_stack([1.0 - c12[:, 0] - c12[:, 1], c12])
-    return np.abs(area), centroid
+        inv = 1.0 / (3.0 * area2)
+        c1 = b1[:, 0] + ((e1[:, :-1] + e1[:, 1:]) * cr).sum(axis=1) * inv
+        c2 = b2[:, 0] + ((e2[:, :-1] + e2[:, 1:]) * cr).sum(axis=1) * inv
+    return np.abs(0.5 * area2), np.column_stack([c1, c2])
