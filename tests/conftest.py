@@ -100,3 +100,22 @@ def repo_root() -> Path:
 def run_py():
     """``run_py("-c", code, cwd=...)`` runs the test interpreter in a subprocess."""
     return run_python
+
+
+#: The CC0 plant models shipped beside the repository (../shared/data/real), in CI too.
+REAL_ASSETS = ROOT.parent / "shared" / "data" / "real"
+
+
+def require_real_assets() -> Path:
+    """The real-asset folder; a skip on a developer machine without it, a failure in CI
+    (where it is always laid beside the clone), so a missing copy is never a silent green."""
+    if not (REAL_ASSETS / "decorativePlant" / "decorativePlant.obj").is_file():
+        if os.environ.get("CI"):
+            pytest.fail(f"real assets missing in CI: {REAL_ASSETS}")
+        pytest.skip(f"shared real assets not present at {REAL_ASSETS}")
+    return REAL_ASSETS
+
+
+@pytest.fixture
+def real_assets() -> Path:
+    return require_real_assets()

@@ -13,7 +13,7 @@ from core.samples import make_tree
 REAL = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "real"
 DECO = REAL / "decorativePlant" / "decorativePlant.obj"
 LITTLE = REAL / "littlePlant" / "littlePlant.obj"
-needs_real = pytest.mark.skipif(not DECO.is_file(), reason="shared real assets not present")
+needs_real = pytest.mark.usefixtures("real_assets")  # skip locally, fail in CI when missing
 
 
 @pytest.fixture(scope="module")

@@ -68,14 +68,12 @@ def _blender_mesh():
     return module
 
 
-def test_mesh_to_object_uvs_and_textures(open_blend):
+def test_mesh_to_object_uvs_and_textures(open_blend, real_assets):
     import numpy as np
 
     from core.meshio import load_mesh
 
-    real = BLENDS.parents[1] / "shared" / "data" / "real" / "littlePlant" / "littlePlant.obj"
-    if not real.is_file():
-        pytest.skip("shared real assets not present")
+    real = real_assets / "littlePlant" / "littlePlant.obj"
     bpy.ops.wm.read_factory_settings(use_empty=True)
     mesh = load_mesh(real, scale=0.01, y_up=True)
     bm = _blender_mesh()
