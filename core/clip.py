@@ -44,8 +44,10 @@ class SubPolygons:
     voxel          : (M,) int64    linear voxel index (core.grid C-order)
     area           : (M,) float64  world-space area
     face           : (M,) int64    parent triangle in the mesh
-    normal         : (M, 3) float64 unit normal of the parent face
+    normal         : (M, 3) float64 unit normal of the parent face (derived on access from
+                     ``face_normals``, so it costs no memory until asked for)
     centroid_bary  : (M, 3) float64 area centroid in the parent's barycentric coordinates
+                     (derived on access from the stored (b1, b2) ``centroid_b12``)
     vertex_offsets : (M+1,) int64 or None   piece i's vertices are rows offsets[i]:offsets[i+1]
     vertex_bary    : (T, 3) float64 or None barycentric coordinates of the pieces' vertices
     """
@@ -54,14 +56,23 @@ class SubPolygons:
     voxel: np.ndarray
     area: np.ndarray
     face: np.ndarray
-    normal: np.ndarray
-    centroid_bary: np.ndarray
+    face_normals: np.ndarray  # (F, 3) unit normal of every mesh face (0 for dropped ones)
+    centroid_b12: np.ndarray  # (M, 2) float64
     vertex_offsets: np.ndarray | None
     vertex_bary: np.ndarray | None
     n_faces: int  # faces in the input mesh
     dropped_faces: int  # degenerate faces dropped before clipping
     outside_faces: int  # faces entirely outside the grid
     area_in: float  # total area of the non-degenerate input faces
+
+    @property
+    def normal(self) -> np.ndarray:
+        return self.face_normals[self.face]
+
+    @property
+    def centroid_bary(self) -> np.ndarray:
+        c = self.centroid_b12
+        return np.column_stack([1.0 - c[:, 0] - c[:, 1], c])
 
     def __len__(self) -> int:
         return int(len(self.voxel))
@@ -123,35 +134,42 @@ def iter_clip(mesh: Mesh, grid: Grid, with_vertices: bool = True):
         u = grid.to_voxel_units(tri_world[faces])
         nearest = np.round(u)
         u = np.where(np.abs(u - nearest) <= SNAP_VOXEL, nearest, u)
-        piece, n_out = _clip_batch(u, faces, dims, with_vertices)
+        piece, n_out = _clip_batch(u, faces, dims, with_vertices, mesh.n_faces)
         parts.append(piece)
         outside += n_out
         yield Progress((b + 1) / nbatch, f"clipping faces {min((b + 1) * BATCH_FACES, len(good_idx))}/{len(good_idx)}")
 
-    voxel = np.concatenate([p[0] for p in parts])
-    face = np.concatenate([p[1] for p in parts])
-    bary_area = np.concatenate([p[2] for p in parts])
-    c12 = np.concatenate([p[3] for p in parts])
-    order = np.lexsort((face, voxel))
-    voxel, face, bary_area, c12 = voxel[order], face[order], bary_area[order], c12[order]
-    centroid = np.column_stack([1.0 - c12[:, 0] - c12[:, 1], c12])
+    # every batch comes sorted by (voxel, face) and holds later faces than the one before:
+    # a stable sort of the concatenated keys merges the runs (timsort), far cheaper than a
+    # sort from scratch
+    nf = max(mesh.n_faces, 1)
+    key = np.concatenate([p[0] for p in parts])
+    order = np.argsort(key, kind="stable")
+    key = key[order]
+    voxel = key // nf
+    face = key - voxel * nf
+    del key
+    area = np.concatenate([p[1] for p in parts])[order]
+    area *= double_area[face]
+    c12 = np.concatenate([p[2] for p in parts])[order]
     offsets = vbary = None
     if with_vertices:
-        counts = np.concatenate([p[4] for p in parts])
-        verts = np.concatenate([p[5] for p in parts])
+        counts = np.concatenate([p[3] for p in parts])
+        verts = np.concatenate([p[4] for p in parts])
         starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
         counts = counts[order]
         # gather each piece's vertex rows in the new order
         rows = np.repeat(starts[order] - np.concatenate([[0], np.cumsum(counts)[:-1]]), counts)
         vbary = verts[rows + np.arange(int(counts.sum()))]
         offsets = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+    del parts, order
     return SubPolygons(
         grid=grid,
         voxel=voxel,
-        area=bary_area * double_area[face],
+        area=area,
         face=face,
-        normal=normals[face],
-        centroid_bary=centroid,
+        face_normals=normals,
+        centroid_b12=c12,
         vertex_offsets=offsets,
         vertex_bary=vbary,
         n_faces=mesh.n_faces,
@@ -161,10 +179,11 @@ def iter_clip(mesh: Mesh, grid: Grid, with_vertices: bool = True):
     )
 
 
-def _clip_batch(u: np.ndarray, faces: np.ndarray, dims: np.ndarray, with_vertices: bool):
+def _clip_batch(u: np.ndarray, faces: np.ndarray, dims: np.ndarray, with_vertices: bool,
+                n_faces: int):
     """Clip triangles ``u`` (B, 3, 3) in voxel units. Returns the pieces as
-    (voxel, face, barycentric area, centroid (b1, b2), vertex counts, vertex bary) and the
-    number of faces wholly outside the grid.
+    (key = voxel * n_faces + face, barycentric area, centroid (b1, b2), vertex counts, vertex
+    bary), sorted by key, and the number of faces wholly outside the grid.
 
     Polygons are carried as the (b1, b2) barycentrics of their vertices only, as two planar
     (N, W) arrays padded with copies of the polygon's first vertex (so the edge into the
@@ -222,12 +241,19 @@ def _clip_batch(u: np.ndarray, faces: np.ndarray, dims: np.ndarray, with_vertice
             v1, v2 = b1[valid], b2[valid]
             out_verts.append(np.column_stack([1.0 - v1 - v2, v1, v2]))
 
+    # sorted by (voxel, face), as one int64 key voxel * n_faces + face
+    key = np.concatenate(out_voxel) * max(n_faces, 1) + np.concatenate(out_face)
+    order = np.argsort(key)  # keys are unique: no need for a stable sort
     if with_vertices:
         counts, verts = np.concatenate(out_counts), np.concatenate(out_verts)
+        starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+        counts = counts[order]
+        rows = np.repeat(starts[order] - np.concatenate([[0], np.cumsum(counts)[:-1]]), counts)
+        verts = verts[rows + np.arange(int(counts.sum()))]
     else:
         counts = verts = None
-    return (np.concatenate(out_voxel), np.concatenate(out_face), np.concatenate(out_area),
-            np.concatenate(out_centroid), counts, verts), n_outside
+    return (key[order], np.concatenate(out_area)[order], np.concatenate(out_centroid)[order],
+            counts, verts), n_outside
 
 
 def _split_axis(b1, b2, count, parent, ijk, coef, n, axis, one, one_slab):
