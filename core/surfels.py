@@ -18,32 +18,76 @@ from .clip import SubPolygons
 from .mesh import Mesh
 
 
-@dataclass
 class Surfels:
-    voxel: np.ndarray  # (M,) int64 linear voxel index, sorted
-    S: np.ndarray  # (M,) float64 relative area
-    normal: np.ndarray  # (M, 3) float64
-    kd: np.ndarray  # (M, 3) float64 front colour
-    kd_back: np.ndarray  # (M, 3) float64 back colour (== kd for one-sided)
-    ks: np.ndarray  # (M,) float64
-    n: np.ndarray  # (M,) float64
-    two_sided: np.ndarray  # (M,) bool
-    material: np.ndarray  # (M,) int32 index into ``table``
-    tint: np.ndarray  # (M, 3) float64 texture factor (1 untextured): kd = table kd * tint
-    table: "MaterialTable"
+    """Per-surfel arrays. Only voxel, S, face and material are stored per surfel (plus the
+    texture tint of textured meshes); normal, kd, kd_back, ks, n and two_sided are derived on
+    access from the parent face and the material table, so a registration that reads only
+    what it needs never materialises them.
+
+    voxel     : (M,) int64 linear voxel index, sorted
+    S         : (M,) float64 relative area
+    face      : (M,) int64 parent face (indexes ``face_normals``)
+    material  : (M,) int32 index into ``table``
+    tint      : (M, 3) float64 texture factor (1 untextured): kd = table kd * tint
+    normal    : (M, 3) float64;  kd, kd_back : (M, 3) float64 front / back colour
+    ks, n     : (M,) float64;    two_sided : (M,) bool
+    """
+
+    def __init__(self, voxel, S, face, face_normals, material, tint, table):
+        self.voxel, self.S, self.face, self.face_normals = voxel, S, face, face_normals
+        self.material, self._tint, self.table = material, tint, table
 
     def __len__(self):
         return int(len(self.voxel))
 
+    @property
+    def textured(self) -> bool:
+        """Whether any surfel has a tint other than 1."""
+        return self._tint is not None
+
+    @property
+    def tint(self):
+        return np.ones((len(self), 3)) if self._tint is None else self._tint
+
+    @property
+    def normal(self):
+        return self.face_normals[self.face]
+
+    def _coloured(self, table_kd):
+        kd = table_kd[self.material]
+        return kd if self._tint is None else kd * self._tint
+
+    @property
+    def kd(self):
+        return self._coloured(self.table.kd)
+
+    @property
+    def kd_back(self):
+        return self._coloured(self.table.kd_back)
+
+    @property
+    def ks(self):
+        return self.table.ks[self.material]
+
+    @property
+    def n(self):
+        return self.table.n[self.material]
+
+    @property
+    def two_sided(self):
+        return self.table.two_sided[self.material]
+
     def micro_surfaces(self):
         """Expand to one-sided micro-surfaces (two-sided -> +N front and -N back), voxel order
         kept. Returns (voxel, S, normal, kd, ks, n)."""
-        reps = np.where(self.two_sided, 2, 1)
+        two_sided = self.two_sided
+        reps = np.where(two_sided, 2, 1)
         idx = np.repeat(np.arange(len(self)), reps)
         back = np.zeros(len(idx), dtype=bool)
         first = np.cumsum(reps) - reps
-        back[first[self.two_sided] + 1] = True
-        normal = np.where(back[:, None], -self.normal[idx], self.normal[idx])
+        back[first[two_sided] + 1] = True
+        normal = self.normal[idx]
+        normal[back] *= -1.0
         kd = np.where(back[:, None], self.kd_back[idx], self.kd[idx])
         return self.voxel[idx], self.S[idx], normal, kd, self.ks[idx], self.n[idx]
 
@@ -72,7 +116,7 @@ def surfels_from(sub: SubPolygons, mesh: Mesh, one_sided: bool = False) -> Surfe
     mats = mesh.materials
     table = MaterialTable.of(mats, one_sided)
     face_mat = mesh.material[sub.face]
-    tint = np.ones((len(face_mat), 3))
+    tint = None
     S = sub.area / sub.grid.h ** 2
     for mi, mat in enumerate(mats):
         if mat.image is None or mesh.uvs is None:
@@ -86,14 +130,16 @@ def surfels_from(sub: SubPolygons, mesh: Mesh, one_sided: bool = False) -> Surfe
             uv = np.einsum("pi,pij->pj", sub.centroid_bary[sel], mesh.uvs[sub.face[sel]])
             texel = sample_image(mat.image, uv)
             rgb, alpha = texel[:, :3], (texel[:, 3] if texel.shape[1] == 4 else None)
+        if tint is None:
+            tint = np.ones((len(face_mat), 3))
         tint[sel] = rgb
         if alpha is not None:
             S[sel] *= alpha
     keep = S > 0  # fully transparent pieces hold nothing
-    m, tint = face_mat[keep], tint[keep]
-    return Surfels(sub.voxel[keep], S[keep], sub.normal[keep], table.kd[m] * tint,
-                   table.kd_back[m] * tint, table.ks[m], table.n[m], table.two_sided[m],
-                   m, tint, table)
+    if keep.all():  # the usual case: no copies
+        return Surfels(sub.voxel, S, sub.face, sub.face_normals, face_mat, tint, table)
+    return Surfels(sub.voxel[keep], S[keep], sub.face[keep], sub.face_normals, face_mat[keep],
+                   None if tint is None else tint[keep], table)
 
 
 #: Most subdivisions per fan-triangle edge when averaging a texture over a piece (L^2

@@ -54,36 +54,61 @@ class ImprovedTexture(Texture):
     @classmethod
     def register(cls, surfels: Surfels, grid, params, points: int | None = 24,
                  merge_deg: float = DEFAULT_MERGE_DEG) -> "ImprovedTexture":
-        vox = surfels.voxel
+        vox, mat, face = surfels.voxel, surfels.material, surfels.face
+        fn = surfels.face_normals
+        # a normal bin id per mesh face (pieces carry their face's normal): F work, not M
         if merge_deg > 0:
             cells = int(np.ceil(180.0 / merge_deg))
-            code = np.rint((q._to_oct(surfels.normal) * 0.5 + 0.5) * cells).astype(np.int64)
-            keys = (code[:, 0], code[:, 1])
+            code = np.rint((q._to_oct(fn) * 0.5 + 0.5) * cells).astype(np.int64)
+            face_bin, n_bins = code[:, 0] * (cells + 1) + code[:, 1], (cells + 1) ** 2
+        else:  # only identical normals merge
+            _, face_bin = np.unique(fn, axis=0, return_inverse=True)
+            face_bin = face_bin.reshape(-1).astype(np.int64)
+            n_bins = int(face_bin.max(initial=0)) + 1
+        n_mat = len(surfels.table.ks)
+        nbin = face_bin[face]
+        if grid.size * n_mat * n_bins < 2 ** 62:
+            # one int64 key (voxel, material, bin); the surfels come sorted by voxel, so the
+            # stable sort (timsort) only reorders within voxels
+            key = (vox * n_mat + mat) * n_bins + nbin
+            order = np.argsort(key, kind="stable")
+            sk = key[order]
+            del key
+            new_group = np.ones(len(order), dtype=bool)
+            new_group[1:] = sk[1:] != sk[:-1]
+            del sk
         else:
-            keys = (surfels.normal[:, 0], surfels.normal[:, 1], surfels.normal[:, 2])
-        order = np.lexsort(keys[::-1] + (surfels.material, vox))
-        sv = vox[order]
-        new_group = np.ones(len(order), dtype=bool)
-        same = sv[1:] == sv[:-1]
-        same &= surfels.material[order][1:] == surfels.material[order][:-1]
-        for k in keys:
-            ko = k[order]
-            same &= ko[1:] == ko[:-1]
-        new_group[1:] = ~same
+            order = np.lexsort((nbin, mat, vox))
+            new_group = np.ones(len(order), dtype=bool)
+            same = vox[order][1:] == vox[order][:-1]
+            same &= mat[order][1:] == mat[order][:-1]
+            same &= nbin[order][1:] == nbin[order][:-1]
+            new_group[1:] = ~same
+        del nbin
         starts = np.flatnonzero(new_group)
+        del new_group
 
-        def gsum(x):
-            return np.add.reduceat(x[order], starts, axis=0)
-
-        S = surfels.S
-        gS = gsum(S)
-        g_normal = safe_normalize(gsum(S[:, None] * surfels.normal))
-        g_tint = gsum(S[:, None] * surfels.tint) / gS[:, None]
-        g_mat = surfels.material[order][starts]
+        S_o = surfels.S[order]
+        gS = np.add.reduceat(S_o, starts)
+        f_o = face[order]
+        g_normal = safe_normalize(np.stack(
+            [np.add.reduceat(S_o * fn[f_o, c], starts) for c in range(3)], axis=1))
+        del f_o
+        if surfels.textured:
+            tint = surfels.tint
+            g_tint = np.stack([np.add.reduceat(S_o * tint[order, c], starts) for c in range(3)],
+                              axis=1) / gS[:, None]
+        else:
+            g_tint = np.ones((len(starts), 3))
+        del S_o
+        first = order[starts]
+        del order
+        g_mat = mat[first]
         table = surfels.table
         g_kd, g_kdb = table.kd[g_mat] * g_tint, table.kd_back[g_mat] * g_tint
         g_ks, g_n, g_two = table.ks[g_mat], table.n[g_mat], table.two_sided[g_mat]
-        g_vox = sv[starts]
+        g_vox = vox[first]
+        del first
 
         # rank points within each voxel by S, largest first
         rank_order = np.lexsort((-gS, g_vox))
