@@ -108,7 +108,9 @@ def iter_bake(mesh: Mesh, grid: Grid, settings: BakeSettings):
     t0 = time.perf_counter()
     # piece outlines let textures be averaged over each piece (core.surfels)
     textured = mesh.uvs is not None and any(m.image is not None for m in mesh.materials)
-    sub = yield from scaled(iter_clip(mesh, grid, with_vertices=textured), 0.0, 0.8)
+    # (centroids are only needed for textured pieces without outlines, which never happens here)
+    sub = yield from scaled(iter_clip(mesh, grid, with_vertices=textured, with_centroids=False),
+                            0.0, 0.8)
     t1 = time.perf_counter()
     yield Progress(0.8, "registering micro-surfaces")
     surfels = surfels_from(sub, mesh, one_sided=settings.one_sided)

@@ -33,8 +33,9 @@ from .jobs import Progress, run
 from .mesh import Mesh
 from .tolerances import DEGENERATE_AREA_REL, PIECE_AREA_REL, SNAP_VOXEL
 
-#: Faces clipped per batch: bounds the padded arrays (~50 MB per batch at 9 vertices).
-BATCH_FACES = 1 << 16
+#: Faces clipped per batch: bounds the padded arrays (a few MB per batch, cache-friendly;
+#: 8192 clipped the 200k-triangle tree 17% faster than 65536 at 128^3, 29% at 256^3).
+BATCH_FACES = 1 << 13
 
 
 @dataclass
@@ -57,7 +58,7 @@ class SubPolygons:
     area: np.ndarray
     face: np.ndarray
     face_normals: np.ndarray  # (F, 3) unit normal of every mesh face (0 for dropped ones)
-    centroid_b12: np.ndarray  # (M, 2) float64
+    centroid_b12: np.ndarray | None  # (M, 2) float64 (None: clipped with_centroids=False)
     vertex_offsets: np.ndarray | None
     vertex_bary: np.ndarray | None
     n_faces: int  # faces in the input mesh
@@ -70,8 +71,10 @@ class SubPolygons:
         return self.face_normals[self.face]
 
     @property
-    def centroid_bary(self) -> np.ndarray:
+    def centroid_bary(self) -> np.ndarray | None:
         c = self.centroid_b12
+        if c is None:  # clipped with_centroids=False
+            return None
         return np.column_stack([1.0 - c[:, 0] - c[:, 1], c])
 
     def __len__(self) -> int:
@@ -107,13 +110,17 @@ class SubPolygons:
         }
 
 
-def clip_mesh(mesh: Mesh, grid: Grid, with_vertices: bool = True) -> SubPolygons:
+def clip_mesh(mesh: Mesh, grid: Grid, with_vertices: bool = True,
+              with_centroids: bool = True) -> SubPolygons:
     """Clip every face of ``mesh`` to ``grid``. See :func:`iter_clip`."""
-    return run(iter_clip(mesh, grid, with_vertices))
+    return run(iter_clip(mesh, grid, with_vertices, with_centroids))
 
 
-def iter_clip(mesh: Mesh, grid: Grid, with_vertices: bool = True):
-    """Generator form of :func:`clip_mesh`: yields Progress per batch, returns SubPolygons."""
+def iter_clip(mesh: Mesh, grid: Grid, with_vertices: bool = True, with_centroids: bool = True):
+    """Generator form of :func:`clip_mesh`: yields Progress per batch, returns SubPolygons.
+
+    ``with_centroids=False`` skips the piece centroids (``centroid_bary`` is then None): the
+    bake needs them only for textured meshes clipped without vertices, which it never does."""
     mesh.validate()
     tri_world = mesh.triangles()
     cross = np.cross(tri_world[:, 1] - tri_world[:, 0], tri_world[:, 2] - tri_world[:, 0])
@@ -134,7 +141,7 @@ def iter_clip(mesh: Mesh, grid: Grid, with_vertices: bool = True):
         u = grid.to_voxel_units(tri_world[faces])
         nearest = np.round(u)
         u = np.where(np.abs(u - nearest) <= SNAP_VOXEL, nearest, u)
-        piece, n_out = _clip_batch(u, faces, dims, with_vertices, mesh.n_faces)
+        piece, n_out = _clip_batch(u, faces, dims, with_vertices, mesh.n_faces, with_centroids)
         parts.append(piece)
         outside += n_out
         yield Progress((b + 1) / nbatch, f"clipping faces {min((b + 1) * BATCH_FACES, len(good_idx))}/{len(good_idx)}")
@@ -151,7 +158,7 @@ def iter_clip(mesh: Mesh, grid: Grid, with_vertices: bool = True):
     del key
     area = np.concatenate([p[1] for p in parts])[order]
     area *= double_area[face]
-    c12 = np.concatenate([p[2] for p in parts])[order]
+    c12 = np.concatenate([p[2] for p in parts])[order] if with_centroids else None
     offsets = vbary = None
     if with_vertices:
         counts = np.concatenate([p[3] for p in parts])
@@ -180,7 +187,7 @@ def iter_clip(mesh: Mesh, grid: Grid, with_vertices: bool = True):
 
 
 def _clip_batch(u: np.ndarray, faces: np.ndarray, dims: np.ndarray, with_vertices: bool,
-                n_faces: int):
+                n_faces: int, with_centroids: bool = True):
     """Clip triangles ``u`` (B, 3, 3) in voxel units. Returns the pieces as
     (key = voxel * n_faces + face, barycentric area, centroid (b1, b2), vertex counts, vertex
     bary), sorted by key, and the number of faces wholly outside the grid.
@@ -203,7 +210,7 @@ def _clip_batch(u: np.ndarray, faces: np.ndarray, dims: np.ndarray, with_vertice
     out_voxel = [(s_ijk[:, 0] * dims[1] + s_ijk[:, 1]) * dims[2] + s_ijk[:, 2]]
     out_face = [faces[single]]
     out_area = [np.full(n_single, 0.5)]
-    out_centroid = [np.full((n_single, 2), 1.0 / 3.0)]
+    out_centroid = [np.full((n_single, 2), 1.0 / 3.0)] if with_centroids else []
     out_counts = [np.full(n_single, 3, dtype=np.int64)]
     out_verts = [np.tile(np.eye(3), (n_single, 1))] if with_vertices else []
 
@@ -228,13 +235,14 @@ def _clip_batch(u: np.ndarray, faces: np.ndarray, dims: np.ndarray, with_vertice
             b1, b2, count, parent, ijk = _split_axis(
                 b1, b2, count, parent, ijk, np.ascontiguousarray(coef[:, :, axis]),
                 int(dims[axis]), axis, one, flat_lo[:, axis].astype(np.int64))
-        bary_area, centroid = _bary_area_centroid(b1, b2)
+        bary_area, centroid = _bary_area_centroid(b1, b2, with_centroids)
         keep = 2.0 * bary_area > PIECE_AREA_REL  # fraction of the parent (area 1/2 here)
         b1, b2, count, parent, ijk = b1[keep], b2[keep], count[keep], parent[keep], ijk[keep]
         out_voxel.append((ijk[:, 0] * dims[1] + ijk[:, 1]) * dims[2] + ijk[:, 2])
         out_face.append(faces[multi][parent])
         out_area.append(bary_area[keep])
-        out_centroid.append(centroid[keep])
+        if with_centroids:
+            out_centroid.append(centroid[keep])
         out_counts.append(count)
         if with_vertices:
             valid = np.arange(b1.shape[1])[None, :] < count[:, None]
@@ -252,7 +260,8 @@ def _clip_batch(u: np.ndarray, faces: np.ndarray, dims: np.ndarray, with_vertice
         verts = verts[rows + np.arange(int(counts.sum()))]
     else:
         counts = verts = None
-    return (key[order], np.concatenate(out_area)[order], np.concatenate(out_centroid)[order],
+    centroid = np.concatenate(out_centroid)[order] if with_centroids else None
+    return (key[order], np.concatenate(out_area)[order], centroid,
             counts, verts), n_outside
 
 
@@ -406,7 +415,7 @@ def _split(b1, b2, count, coef, plane, below=True, above=True):
     return sides
 
 
-def _bary_area_centroid(b1, b2):
+def _bary_area_centroid(b1, b2, with_centroids=True):
     """Area in barycentric (b1, b2) space, where the whole parent triangle has area 1/2, and
     the area centroid (b1, b2), of padded polygons (padding repeats vertex 0).
 
@@ -416,6 +425,8 @@ def _bary_area_centroid(b1, b2):
     e2 = b2[:, 1:] - b2[:, :1]
     cr = e1[:, :-1] * e2[:, 1:] - e1[:, 1:] * e2[:, :-1]  # twice the fan triangles' areas
     area2 = cr.sum(axis=1)
+    if not with_centroids:
+        return np.abs(0.5 * area2), None
     with np.errstate(invalid="ignore", divide="ignore"):
         inv = 1.0 / (3.0 * area2)
         c1 = b1[:, 0] + ((e1[:, :-1] + e1[:, 1:]) * cr).sum(axis=1) * inv

@@ -23,6 +23,8 @@ points and max(0, N_i.V) for one-sided ones -- the method's sum S_i |V.N_i| over
 """
 from __future__ import annotations
 
+from functools import cached_property
+
 import numpy as np
 
 from .. import colorspace, quantize as q
@@ -43,12 +45,32 @@ class ImprovedTexture(Texture):
         self.normal, self.S = normal, S  # (P, 3), (P,)
         self.material, self.tint, self.table = material, tint, table  # (P,), (P, 3), MaterialTable
         self.rS, self.r_kd, self.r_ks, self.r_n = rS, r_kd, r_ks, r_n  # remainder, per voxel
-        self.owner = owners(offsets)
-        # a point's coefficients are its material's (points never mix materials), times its tint
-        self.kd = table.kd[material] * tint
-        self.kd_back = table.kd_back[material] * tint
-        self.ks, self.n = table.ks[material], table.n[material]
-        self.two_sided = table.two_sided[material]
+
+    # a point's coefficients are its material's (points never mix materials), times its tint;
+    # derived on first use (a bake that only stores the texture never needs them)
+    @cached_property
+    def owner(self):
+        return owners(self.offsets)
+
+    @cached_property
+    def kd(self):
+        return self.table.kd[self.material] * self.tint
+
+    @cached_property
+    def kd_back(self):
+        return self.table.kd_back[self.material] * self.tint
+
+    @cached_property
+    def ks(self):
+        return self.table.ks[self.material]
+
+    @cached_property
+    def n(self):
+        return self.table.n[self.material]
+
+    @cached_property
+    def two_sided(self):
+        return self.table.two_sided[self.material]
 
     # -- registration ---------------------------------------------------------------------
     @classmethod
@@ -88,11 +110,12 @@ class ImprovedTexture(Texture):
         starts = np.flatnonzero(new_group)
         del new_group
 
-        S_o = surfels.S[order]
+        S_o = surfels.S.take(order)
         gS = np.add.reduceat(S_o, starts)
-        f_o = face[order]
+        f_o = face.take(order)
         g_normal = safe_normalize(np.stack(
-            [np.add.reduceat(S_o * fn[f_o, c], starts) for c in range(3)], axis=1))
+            [np.add.reduceat(S_o * np.ascontiguousarray(fn[:, c]).take(f_o), starts)
+             for c in range(3)], axis=1))
         del f_o
         if surfels.textured:
             tint = surfels.tint
