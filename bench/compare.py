@@ -107,12 +107,12 @@ def parse_type(t: str) -> tuple:
 
 # -- the ray marcher side -----------------------------------------------------------------
 
-def render_texture(texture, scene_dict, samples=1, gamma=1.0):
+def render_texture(texture, scene_dict, samples=1, gamma=1.0, hotspot=None):
     from core.render import render
     from core.scene import load_scene
 
-    return np.asarray(render(texture, load_scene(scene_dict), samples=samples, gamma=gamma),
-                      dtype=np.float32)
+    return np.asarray(render(texture, load_scene(scene_dict), samples=samples, gamma=gamma,
+                             hotspot=hotspot), dtype=np.float32)
 
 
 def bake_type(mesh, kind, points, resolution, grid=None, **kw):
@@ -182,11 +182,13 @@ def write_side_by_side(path, panels, labels):
 # -- the comparison -----------------------------------------------------------------------
 
 def compare(mesh, scene, types=DEFAULT_TYPES, resolution=50, spp=256, out_dir=None,
-            samples=1, gamma=1.0, seed=0, cycles_image=None, grid=None) -> dict:
+            samples=1, gamma=1.0, seed=0, cycles_image=None, grid=None, hotspot=None) -> dict:
     """Render ``mesh`` in Cycles and each baked texture type with the ray marcher.
 
     ``scene`` is a scene dict (or a path to scene.json, or None for :func:`default_scene`);
-    ``types`` strings like 'improved:24'; returns the JSON-able result dict. The float
+    ``types`` strings like 'improved:24'; ``hotspot``: None, a facet size, or 'auto' (the
+    mesh's ``facet_size()``) for the renderer's eye/shadow correlation correction; returns the
+    JSON-able result dict. The float
     images are in ``result['_images']`` (not serialised) when ``out_dir`` is None.
     """
     if isinstance(mesh, str):
@@ -197,7 +199,9 @@ def compare(mesh, scene, types=DEFAULT_TYPES, resolution=50, spp=256, out_dir=No
         with open(scene) as f:
             scene = json.load(f)
     mesh_d = diffuse_only(mesh)
-    result = {"faces": int(mesh.n_faces), "resolution": resolution, "spp": spp,
+    if hotspot == "auto":
+        hotspot = mesh.facet_size()
+    result = {"faces": int(mesh.n_faces), "resolution": resolution, "spp": spp, "hotspot": hotspot,
               "image_size": list(scene["camera"]["resolution"]), "types": {}}
     stats = {}
     if cycles_image is None:
@@ -216,7 +220,7 @@ def compare(mesh, scene, types=DEFAULT_TYPES, resolution=50, spp=256, out_dir=No
         b0 = time.perf_counter()
         baked = bake_type(mesh_d, kind, points, resolution, grid=grid)
         b1 = time.perf_counter()
-        img = render_texture(baked.texture, scene, samples=samples, gamma=gamma)
+        img = render_texture(baked.texture, scene, samples=samples, gamma=gamma, hotspot=hotspot)
         r1 = time.perf_counter()
         m = metrics(ref, img)
         m.update(bake_seconds=round(b1 - b0, 3), render_seconds=round(r1 - b1, 3),
@@ -257,6 +261,8 @@ def main(argv=None):
     p.add_argument("--spp", type=int, default=256)
     p.add_argument("--samples", type=int, default=1, help="ray-marcher samples per pixel")
     p.add_argument("--gamma", type=float, default=1.0)
+    p.add_argument("--hotspot", default=None,
+                   help="facet size (scene units) or 'auto' for the eye/shadow correlation correction")
     p.add_argument("--size", type=int, nargs=2, metavar=("W", "H"),
                    help="override the image size of the scene")
     p.add_argument("--scale", type=float, default=1.0)
@@ -271,8 +277,9 @@ def main(argv=None):
         scene = default_scene(mesh)
     if a.size:
         scene["camera"]["resolution"] = list(a.size)
+    hotspot = a.hotspot if a.hotspot in (None, "auto") else float(a.hotspot)
     res = compare(mesh, scene, a.types, a.resolution, a.spp, a.out, samples=a.samples,
-                  gamma=a.gamma)
+                  gamma=a.gamma, hotspot=hotspot)
     res.pop("_images", None)
     res["mesh"] = a.mesh
     print(json.dumps(res, indent=2))

@@ -332,8 +332,26 @@ def add_render(sub) -> None:
                    help="rays per pixel, stratified jitter (default 1: the pixel centre)")
     p.add_argument("--gamma", type=_gamma, default=1.0, metavar="G",
                    help="density -> attenuation factor (method's gamma, default 1)")
+    p.add_argument("--hotspot", metavar="SIZE", default=None,
+                   help="correct for eye/shadow correlation of facets of this size (scene units), "
+                        "or 'auto' for the size the bake measured (default: off, the method's model)")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     p.set_defaults(func=cmd_render)
+
+
+def hotspot_size(option, texture):
+    """The facet size for ``--hotspot``: None (off), a number, or the bake's ``facet_size``."""
+    if option is None:
+        return None
+    if option == "auto":
+        size = texture.params.get("facet_size")
+        if not size:
+            raise InputError("--hotspot auto: this bake recorded no facet size; give one in scene units")
+        return float(size)
+    try:
+        return float(option)
+    except ValueError:
+        raise InputError(f"--hotspot must be a size in scene units or 'auto', got {option!r}") from None
 
 
 def cmd_render(args) -> int:
@@ -350,7 +368,8 @@ def cmd_render(args) -> int:
             raise InputError(f"output folder does not exist: {out_dir}")
         scene = load_scene(args.scene)
         texture = load(args.prefix)
-        img, stats = render_timed(texture, scene, samples=args.samples, gamma=args.gamma)
+        img, stats = render_timed(texture, scene, samples=args.samples, gamma=args.gamma,
+                                  hotspot=hotspot_size(args.hotspot, texture))
         save_image(args.out, img)
         summary = {"prefix": args.prefix, "out": args.out, "resolution": list(scene.resolution),
                    "seconds": stats["seconds"], "rays": stats["rays"], "samples": stats["samples"],

@@ -76,6 +76,14 @@ class Mesh:
     def total_area(self) -> float:
         return float(self.face_areas().sum())
 
+    def facet_size(self) -> float:
+        """Area-weighted mean of sqrt(2 A) over the triangles: the typical size of the flat
+        pieces the surface is made of (a leaf quad's sqrt(area)), for the renderer's hot-spot
+        correction. A finely tessellated flat leaf reads smaller than it is."""
+        a = self.face_areas()
+        total = float(a.sum())
+        return float((a * np.sqrt(2.0 * a)).sum() / total) if total > 0 else 0.0
+
     def bounds(self) -> tuple:
         """(lo, hi) of the vertices that faces use."""
         used = self.vertices[np.unique(self.faces)] if self.n_faces else self.vertices

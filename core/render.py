@@ -19,6 +19,18 @@ loops are over traversal steps and ray chunks. Per frame:
    Rays step in lockstep; finished or opaque (T < ``OPAQUE_T``) rays are dropped as they go.
    The background adds ``world * T``; alpha is ``1 − T`` (premultiplied).
 
+Hot-spot (eye/shadow correlation) correction, optional (``hotspot`` = the facets' size in
+scene units; off by default, the method's model). exp(-tau_eye) * exp(-tau_light) treats the
+two paths as independent, which holds for facets much smaller than their separation; a leaf
+near the shading point that blocks the light also tends to block the view of that point, so
+given that the point is seen it is more likely lit (README: this is the sample tree's -21%).
+The paths through a point separate at 2 s sin(theta/2) at distance s (theta: the angle between
+view and light); an obstacle of size l blocks both while that is below ~l, so they share
+optical depth H = sqrt(sigma_eye sigma_light) * l / (4 sin(theta/2)), at most either path's
+own depth (tau_light per voxel, the eye ray's accumulated tau per step). Light from a voxel
+is multiplied by exp(H): exact at the hot spot (theta = 0: one path), vanishing for small
+facets.
+
 Each ray's DDA runs in float32 from its entry point into the box (float64 up to there), so
 distances stay small and exact to ~1e-6 of a voxel. Dense arrays carry a one-voxel border
 of empty voxels: a ray that rounds one step past the edge reads zeros and then stops on its
@@ -200,22 +212,44 @@ def light_transmittance(texture, light, gamma=1.0, frame=None) -> np.ndarray:
     return np.exp(-tau.astype(np.float64))
 
 
-def iter_frame(texture, scene, gamma=1.0):
-    """Job: the per-voxel (sigma (V,), j (V, 3)) of one frame, and the frame geometry."""
+def hotspot_depth(sigma_eye, sigma_light, tau_light, view, light, facet_voxels):
+    """(V,) optical depth the eye and shadow paths share near each voxel (see the module
+    docstring), capped by the light path's own depth; ``facet_voxels`` in voxel units."""
+    cos = np.clip(np.einsum("vk,vk->v", view, light), -1.0, 1.0)
+    half_sin = np.sqrt(np.maximum(0.5 * (1.0 - cos), 0.0))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        shared = np.sqrt(sigma_eye * sigma_light) * facet_voxels / (4.0 * half_sin)
+    return np.minimum(np.where(half_sin > 0, shared, np.inf), tau_light)
+
+
+def iter_frame(texture, scene, gamma=1.0, hotspot=None):
+    """Job: the per-voxel quantities of one frame: ``(frame, sigma (V,), emission (V, 3),
+    boosted)``. ``boosted`` lists ``(j (V, 3), H (V,))`` per light when ``hotspot`` (facet size
+    in scene units) is given -- that light's emission and its shared depth, kept apart because
+    the march scales each by exp(min(H, tau_eye)); otherwise it is empty and every light is in
+    ``emission``."""
     frame = _Frame(texture)
     cam = scene.camera
     view = cam.view_dirs(frame.centres)
     sigma = gamma * texture.density_at(view)
     emission = texture.ambient(view, np.asarray(scene.world, dtype=np.float64))
+    boosted = []
     n = max(1, len(scene.lights))
     for i, light in enumerate(scene.lights):
         yield Progress(i / n, f"light {i + 1} of {len(scene.lights)}: transmittance")
         L, dist = light.toward(frame.centres)
         E = np.broadcast_to(light.irradiance(dist), (texture.n_voxels, 3))
         T = light_transmittance(texture, light, gamma, frame)
-        emission = emission + texture.radiance(view, L, E * T[:, None])
+        j = texture.radiance(view, L, E * T[:, None])
+        if hotspot is None:
+            emission = emission + j
+        else:
+            tau_light = -np.log(np.maximum(T, np.exp(-OPAQUE_TAU - 1.0)))
+            H = hotspot_depth(sigma, gamma * texture.density_at(L), tau_light, view, L,
+                              hotspot / frame.grid.h)
+            boosted.append((j, H))
     yield Progress(1.0, "per-voxel shading done")
-    return frame, sigma, emission
+    return frame, sigma, emission, boosted
 
 
 # -- eye rays -------------------------------------------------------------------------------
@@ -235,15 +269,19 @@ def pixel_positions(width, height, samples, seed=JITTER_SEED):
 
 
 def _march(table, p, d, t_end, dims):
-    """Integrate rays through the (N, 4) table [sigma, j]: (radiance (R, 3), transmittance (R,))."""
+    """Integrate rays through the (N, 4 + 4k) table [sigma, j, (j_i, H_i) x k]:
+    (radiance (R, 3), transmittance (R,)). The k hot-spot-corrected lights' emission j_i is
+    scaled by exp(min(H_i, tau)) with tau the ray's optical depth at the segment's middle."""
     R = len(p)
     Lout = np.zeros((R, 3), dtype=np.float32)
     Tout = np.ones(R, dtype=np.float32)
     if R == 0:
         return Lout, Tout
+    boosted = (table.shape[1] - 4) // 4
     walk = _Walk(p, d, t_end, dims)
     T = np.ones(R, dtype=np.float32)
     L = np.zeros((R, 3), dtype=np.float32)
+    tau = np.zeros(R, dtype=np.float32) if boosted else None
     while len(walk):
         lin, seg = walk.step()
         v = table[lin]
@@ -252,7 +290,13 @@ def _march(table, p, d, t_end, dims):
         om = -np.expm1(-x)
         small = x < SMALL_X
         f = np.where(small, seg * (1.0 - 0.5 * x), om / np.where(small, 1.0, s))
-        L += v[:, 1:] * (T * f)[:, None]
+        w = T * f
+        L += v[:, 1:4] * w[:, None]
+        if boosted:
+            mid = tau + 0.5 * x
+            for c in range(4, 4 + 4 * boosted, 4):
+                L += v[:, c:c + 3] * (w * np.exp(np.minimum(v[:, c + 3], mid)))[:, None]
+            tau += x
         T -= T * om
         stop = walk.done() | (T < OPAQUE_T)
         keep = walk.retire(stop)
@@ -262,12 +306,16 @@ def _march(table, p, d, t_end, dims):
             Tout[ids] = T[stop]
             walk.keep(keep)
             L, T = L[keep], T[keep]
+            if boosted:
+                tau = tau[keep]
     return Lout, Tout
 
 
-def iter_render(texture, scene, samples=1, gamma=1.0, chunk=DEFAULT_CHUNK):
+def iter_render(texture, scene, samples=1, gamma=1.0, chunk=DEFAULT_CHUNK, hotspot=None):
     """Job: render ``texture`` with ``scene`` (a Scene, dict or path). Returns (H, W, 4) float32,
-    linear, premultiplied alpha, top row first."""
+    linear, premultiplied alpha, top row first. ``hotspot``: the facets' size in scene units
+    turns on the eye/shadow correlation correction (module docstring); None: the method's
+    independent attenuations."""
     scene = load_scene(scene)
     if isinstance(samples, bool) or int(samples) != samples or samples < 1:
         raise InputError(f"samples must be an integer >= 1, got {samples!r}")
@@ -276,14 +324,20 @@ def iter_render(texture, scene, samples=1, gamma=1.0, chunk=DEFAULT_CHUNK):
         raise InputError(f"gamma must be a finite number >= 0, got {gamma!r}")
     if int(chunk) < 1:
         raise InputError(f"chunk must be >= 1, got {chunk!r}")
+    if hotspot is not None and not (np.isfinite(hotspot) and hotspot > 0):
+        raise InputError(f"hotspot (facet size) must be a positive number, got {hotspot!r}")
     chunk = int(chunk)
     cam = scene.camera
     W, H = cam.width, cam.height
     world = np.asarray(scene.world, dtype=np.float32)
-    frame, sigma, emission = yield from scaled(iter_frame(texture, scene, gamma), 0.0, 0.3)
-    table = np.zeros((int(np.prod(frame.pad)), 4), dtype=np.float32)
+    frame, sigma, emission, boosted = yield from scaled(
+        iter_frame(texture, scene, gamma, hotspot), 0.0, 0.3)
+    table = np.zeros((int(np.prod(frame.pad)), 4 + 4 * len(boosted)), dtype=np.float32)
     table[frame.lin, 0] = sigma
-    table[frame.lin, 1:] = emission
+    table[frame.lin, 1:4] = emission
+    for i, (j, shared) in enumerate(boosted):
+        table[frame.lin, 4 + 4 * i:7 + 4 * i] = j
+        table[frame.lin, 7 + 4 * i] = shared
     xs, ys = pixel_positions(W, H, samples)
     n = len(xs)
     rgb = np.zeros((n, 3), dtype=np.float32)
@@ -307,16 +361,18 @@ def iter_render(texture, scene, samples=1, gamma=1.0, chunk=DEFAULT_CHUNK):
     return np.ascontiguousarray(img.reshape(H, W, 4), dtype=np.float32)
 
 
-def render(texture, scene, samples=1, gamma=1.0, chunk=DEFAULT_CHUNK, on_progress=None):
+def render(texture, scene, samples=1, gamma=1.0, chunk=DEFAULT_CHUNK, on_progress=None,
+           hotspot=None):
     """Synchronous :func:`iter_render`."""
-    return run(iter_render(texture, scene, samples=samples, gamma=gamma, chunk=chunk), on_progress)
+    return run(iter_render(texture, scene, samples=samples, gamma=gamma, chunk=chunk,
+                           hotspot=hotspot), on_progress)
 
 
-def render_timed(texture, scene, samples=1, gamma=1.0, chunk=DEFAULT_CHUNK) -> tuple:
+def render_timed(texture, scene, samples=1, gamma=1.0, chunk=DEFAULT_CHUNK, hotspot=None) -> tuple:
     """(image, stats dict: seconds, rays, samples) — for the CLI and the benchmark."""
     scene = load_scene(scene)
     t0 = time.perf_counter()
-    img = render(texture, scene, samples=samples, gamma=gamma, chunk=chunk)
+    img = render(texture, scene, samples=samples, gamma=gamma, chunk=chunk, hotspot=hotspot)
     seconds = time.perf_counter() - t0
     rays = scene.camera.width * scene.camera.height * int(samples)
     return img, {"seconds": round(seconds, 4), "rays": rays, "samples": int(samples),

@@ -265,3 +265,70 @@ def test_cli_render(tmp_path, capsys, random_flakes):
     rc = cli.main(["render", str(tmp_path / "fl"), "--scene", str(tmp_path / "bad.json"), "--out", str(out)])
     assert rc == 2
     assert "camera.resolution[0]" in capsys.readouterr().err
+
+
+# -- the hot-spot (eye/shadow correlation) correction ----------------------------------------
+
+def test_hotspot_at_the_opposition_is_the_unshadowed_surface(layer):
+    """Light from behind the eye (theta = 0): eye and shadow paths coincide, so a point that is
+    seen is lit. With the correction each column shows Kd E / pi times its coverage exactly
+    (the telescoping sum of t_eye (1 - e^-sigma)); without it, about half (exp model)."""
+    tex = layer
+    nx = tex.grid.dims[0]
+    scene = top_down((0.0, 0.0), nx * tex.grid.h, res=8 * nx)
+    img = render(tex, scene, hotspot=0.01)
+    alpha = img[..., 3]
+    np.testing.assert_allclose(img[..., 0], 0.8 * E_SUN / math.pi * alpha, rtol=2e-4, atol=1e-6)
+    plain = render(tex, scene)
+    assert float(plain[..., 0].mean()) < 0.6 * float(img[..., 0].mean())
+    np.testing.assert_array_equal(plain[..., 3], alpha)  # coverage is untouched
+
+
+def test_hotspot_vanishes_for_small_facets_and_is_bounded(layer):
+    """Away from the opposition the shared depth scales with the facet size: tiny facets give
+    the plain render; large ones brighten it, never beyond the shadows-off image."""
+    tex = layer
+    nx = tex.grid.dims[0]
+    sun = [{"type": "sun", "direction": [0.6, 0.0, 0.8], "strength": E_SUN}]
+    scene = top_down((0.0, 0.0), nx * tex.grid.h, res=4 * nx, lights=sun)
+    plain = render(tex, scene)
+    tiny = render(tex, scene, hotspot=1e-6)
+    np.testing.assert_allclose(tiny, plain, rtol=1e-4, atol=1e-7)
+    big = render(tex, scene, hotspot=0.05)
+    huge = render(tex, scene, hotspot=1e6)
+    import core.render as cr
+
+    orig = cr.light_transmittance
+    try:
+        cr.light_transmittance = lambda texture, *a, **k: np.ones(texture.n_voxels)
+        unshadowed = render(tex, scene)
+    finally:
+        cr.light_transmittance = orig
+    means = [float(x[..., :3].mean()) for x in (plain, big, huge, unshadowed)]
+    assert means[0] < means[1] < means[2] <= means[3] * (1 + 1e-5), means
+
+
+@pytest.mark.parametrize("bad", [0.0, -1.0, float("nan"), float("inf")])
+def test_hotspot_rejects_bad_sizes(layer, bad):
+    with pytest.raises(InputError, match="hotspot"):
+        render(layer, top_down((0.0, 0.0), 0.4, res=4), hotspot=bad)
+
+
+def test_cli_render_hotspot(tmp_path, capsys, random_flakes):
+    from core import cli
+    from core.store import save
+
+    mesh, grid = random_flakes
+    save(str(tmp_path / "fl"), bake(mesh, grid, kind="improved").texture)
+    (tmp_path / "scene.json").write_text(json.dumps(persp([0, -2.5, 0.5], [0, 0, 0], res=12)))
+    args = ["render", str(tmp_path / "fl"), "--scene", str(tmp_path / "scene.json"),
+            "--out", str(tmp_path / "img.npy")]
+    assert cli.main(args + ["--hotspot", "0.02"]) == 0
+    assert cli.main(args + ["--hotspot", "big"]) == 2
+    assert "--hotspot must be a size" in capsys.readouterr().err
+
+
+def test_facet_size_of_a_leaf_quad():
+    """Mesh.facet_size: sqrt(2 A) area-weighted, i.e. sqrt(area) for a quad of two triangles."""
+    m = square(0.1, 0.5)
+    assert m.facet_size() == pytest.approx(0.1)
