@@ -13,6 +13,8 @@ The Cycles setup follows the method's ground-truth note (method.md):
   bounces Cycles still evaluates next-event estimation at the first hit, which is exactly
   direct lighting; transparent bounces stay allowed (``transparent_max_bounces``) so image
   alpha cut-outs let light and camera rays through.
+* Geometry: faces lying exactly on an earlier face (back-to-back twins of real assets) are
+  dropped (:func:`merge_twin_faces`): Cycles would shadow each copy by its twin.
 * World: the scene's ``world`` colour (default black) as a uniform Background.
 * Film: transparent (alpha = coverage); pixel filter a 1-px box (the pixel's area average,
   centred where the ray marcher's centre ray goes) or, with ``pixel_filter='point'``, a
@@ -156,6 +158,48 @@ def _replace_materials(obj, mesh):
     me = obj.data
     for i, m in enumerate(mesh.materials):
         me.materials[i] = _diffuse_material(m, f"diffuse_{i}_{getattr(m, 'name', '')}")
+
+
+# -- coincident twin faces ----------------------------------------------------------------
+
+def merge_twin_faces(mesh):
+    """``(mesh', dropped, conflicts)``: ``mesh`` with every face that lies exactly on an
+    earlier face (same three corner positions, either winding) removed.
+
+    Real assets model two-sided leaves and shells as back-to-back copies (littlePlant.obj:
+    all 2,232 triangles are 1,116 reversed pairs sharing vertex indices). Cycles excludes
+    only the hit primitive from a shadow ray, so the twin at distance ~0 shadows the point:
+    a textured quad with a reversed twin renders at 0.1% of E cos/pi (tests/test_fidelity.py).
+    The materials here are two-sided (Diffuse, front/back by Backfacing), so one copy
+    renders both sides. ``conflicts`` counts dropped twins whose material differs from the
+    kept face's or is one-sided (that side then shows the kept face's material)."""
+    import copy
+
+    faces = np.asarray(mesh.faces)
+    if len(faces) < 2:
+        return mesh, 0, 0
+    _, vid = np.unique(np.asarray(mesh.vertices), axis=0, return_inverse=True)
+    key = np.sort(vid.reshape(-1)[faces], axis=1)
+    _, first, inv = np.unique(key, axis=0, return_index=True, return_inverse=True)
+    inv = inv.reshape(-1)
+    keep = first[inv] == np.arange(len(faces))
+    if keep.all():
+        return mesh, 0, 0
+    mat = getattr(mesh, "material", None)
+    conflicts = 0
+    if mat is not None:
+        mat = np.asarray(mat)
+        kept = mat[first[inv[~keep]]]
+        one_sided = np.array([not getattr(m, "two_sided", True) for m in mesh.materials]
+                             + [False], bool)[np.clip(kept, -1, len(mesh.materials) - 1)]
+        conflicts = int(((mat[~keep] != kept) | one_sided).sum())
+    out = copy.copy(mesh)
+    out.faces = faces[keep]
+    if mat is not None:
+        out.material = mat[keep]
+    if getattr(mesh, "uvs", None) is not None:
+        out.uvs = np.asarray(mesh.uvs)[keep]
+    return out, int((~keep).sum()), conflicts
 
 
 # -- scene --------------------------------------------------------------------------------
@@ -368,7 +412,7 @@ class _quiet:
 
 def render_polygons(mesh, scene_dict, spp: int = 256, seed: int = 0, stats: dict | None = None,
                     threads: int | None = None, pixel_filter: str = "box",
-                    quiet: bool = True) -> np.ndarray:
+                    quiet: bool = True, merge_twins: bool = True) -> np.ndarray:
     """Render ``mesh`` (core Mesh) in Cycles; (H, W, 4) float32 linear premultiplied RGBA.
 
     Resets bpy to an empty factory scene first (the caller's bpy data is discarded).
@@ -376,6 +420,9 @@ def render_polygons(mesh, scene_dict, spp: int = 256, seed: int = 0, stats: dict
     ``pixel_filter``: 'box' (default; width 1 px: the pixel's area average, centred on the
     pixel centre the ray marcher shoots through) or 'point' (Gaussian of width 0.01 px: every
     sample through the pixel centre, aliased exactly like one centre ray).
+    ``merge_twins`` (default on): drop faces lying exactly on an earlier face
+    (:func:`merge_twin_faces`), which Cycles would otherwise render self-shadowed (black);
+    ``stats`` then also gets 'twin_faces_dropped' and 'twin_material_conflicts'.
     """
     scene = _reset()
     W, H = _add_camera(scene, scene_dict["camera"])
@@ -391,6 +438,16 @@ def render_polygons(mesh, scene_dict, spp: int = 256, seed: int = 0, stats: dict
     _add_lights(scene, scene_dict.get("lights", []))
     _add_world(scene, scene_dict.get("world"))
     bm_mod = _blender_mesh_module()
+    if merge_twins:
+        mesh, dropped, conflicts = merge_twin_faces(mesh)
+        if stats is not None:
+            stats["twin_faces_dropped"] = dropped
+            stats["twin_material_conflicts"] = conflicts
+        if conflicts:
+            import warnings
+
+            warnings.warn(f"{conflicts} coincident twin faces with another material dropped "
+                          "(their side shows the kept face's material)", stacklevel=2)
     obj = bm_mod.mesh_to_object(mesh, "polygons", collection=scene.collection)
     _replace_materials(obj, mesh)
     with tempfile.TemporaryDirectory(prefix="a3t_cycles_") as tmp:

@@ -192,3 +192,29 @@ def test_cycles_keeps_per_face_materials():
     img = render_polygons(mesh, scene, spp=4)
     np.testing.assert_allclose(img[:, :16, :3].mean((0, 1)), [1, 0, 0], atol=1e-3)
     np.testing.assert_allclose(img[:, 16:, :3].mean((0, 1)), [0, 0, 1], atol=1e-3)
+
+
+def test_cycles_back_to_back_twin_faces_are_not_self_shadowed():
+    """Real assets (littlePlant.obj) model two-sided surfaces as reversed copies sharing the
+    vertices. Cycles skips only the hit primitive on the shadow ray, so the twin at distance ~0
+    shadowed every point (0.1% of E cos/pi); the reference merges twins and renders a textured
+    quad with its reversed twin like the single quad, image orientation included."""
+    img = np.ones((8, 8, 4), np.float32)
+    img[:4, :4, :3] = (1, 0, 0)  # image top-left (v = 1, u = 0): red
+    img[:4, 4:, :3] = (0, 1, 0)
+    img[4:, :4, :3] = (0, 0, 1)
+    s = 0.5
+    v = np.array([[-s, -s, 0], [s, -s, 0], [s, s, 0], [-s, s, 0]], float)
+    f = np.array([[0, 1, 2], [0, 2, 3]])
+    uv = np.array([[[0, 0], [1, 0], [1, 1]], [[0, 0], [1, 1], [0, 1]]], float)
+    twins = Mesh(v, np.concatenate([f, f[:, ::-1]]), np.zeros(4, int),
+                 np.concatenate([uv, uv[:, ::-1]]), [Material("tex", kd=(1, 1, 1), image=img)])
+    scene = {"camera": _ortho_top(1.0, 16),
+             "lights": [{"type": "sun", "direction": [0, 0.6, 0.8], "strength": np.pi}]}
+    stats = {}
+    out = render_polygons(twins, scene, spp=4, stats=stats)
+    np.testing.assert_allclose(out[..., 3], 1.0)
+    quads = [out[1:7, 1:7, :3], out[1:7, 9:15, :3], out[9:15, 1:7, :3], out[9:15, 9:15, :3]]
+    for q, rgb in zip(quads, [(1, 0, 0), (0, 1, 0), (0, 0, 1), (1, 1, 1)]):
+        np.testing.assert_allclose(q.mean((0, 1)), 0.8 * np.array(rgb), atol=2e-3)
+    assert stats["twin_faces_dropped"] == 2 and stats["twin_material_conflicts"] == 0
