@@ -115,15 +115,21 @@ def iter_bake_selected(objects, depsgraph, settings, prefix: str):
                     os.rmdir(d)
 
 
-def iter_preview(prefix: str, scene, samples: int, gamma: float):
-    """Job: load the bake at ``prefix`` and render ``scene``; returns (H, W, 4) float32."""
+def iter_preview(prefix: str, scene, samples: int, gamma: float, hotspot: bool = False):
+    """Job: load the bake at ``prefix`` and render ``scene``; returns (H, W, 4) float32.
+    ``hotspot`` turns on the renderer's correlation correction with the bake's facet size."""
     from ..core import render, store
 
     yield Progress(0.0, "loading texture")
     texture = store.load(prefix)
+    size = None
+    if hotspot:
+        size = texture.params.get("facet_size")
+        if not size:
+            raise InputError("this bake recorded no leaf size for the hot-spot correction: bake again")
     yield Progress(0.05, "rendering")
-    pixels = yield from scaled(render.iter_render(texture, scene, samples=samples, gamma=gamma),
-                               0.05, 1.0)
+    pixels = yield from scaled(render.iter_render(texture, scene, samples=samples, gamma=gamma,
+                                                  hotspot=size), 0.05, 1.0)
     return pixels
 
 
@@ -296,7 +302,8 @@ class ANISO3DTEX_OT_preview(_JobOperator, bpy.types.Operator):
         res = properties.preview_resolution(settings, context.scene)
         d, self._warnings = scene_export.scene_dict(context.scene, res)
         scene = load_scene(d)
-        return iter_preview(prefix, scene, int(settings.preview_samples), float(settings.gamma))
+        return iter_preview(prefix, scene, int(settings.preview_samples), float(settings.gamma),
+                            bool(settings.hotspot))
 
     def done(self, context, pixels):
         img = image.array_to_image(pixels, image.PREVIEW_NAME)

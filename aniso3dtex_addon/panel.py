@@ -56,6 +56,7 @@ class ANISO3DTEX_PT_main(bpy.types.Panel):
             col.prop(s, "preview_height")
         col.prop(s, "preview_samples")
         col.prop(s, "gamma")
+        col.prop(s, "hotspot")
         row = layout.row(align=True)
         row.operator("aniso3dtex.preview", icon="IMAGE_DATA")
         row.operator("aniso3dtex.import_volume", icon="VOLUME_DATA")

@@ -71,6 +71,10 @@ class Aniso3DTexSettings(bpy.types.PropertyGroup):
                                  description="Jittered rays per pixel")
     gamma: FloatProperty(name="Gamma", default=1.0, min=0.01, soft_max=4.0,
                          description="Density correction of the render (1 = none)")
+    hotspot: BoolProperty(name="Hot-Spot Correction", default=False,
+                          description="Brighten where leaves seen by the camera are lit through the same "
+                                      "gaps (finite-leaf eye/shadow correlation; uses the leaf size the "
+                                      "bake measured). Off: the method's independent attenuation")
     # -- last bake (written by the operators) -------------------------------------------
     last_prefix: StringProperty(name="Last Prefix", subtype="FILE_PATH",
                                 description="Absolute PREFIX of the last bake (PREFIX.vdb, PREFIX.a3t)")
