@@ -162,46 +162,6 @@ def _replace_materials(obj, mesh):
 
 # -- coincident twin faces ----------------------------------------------------------------
 
-def merge_twin_faces(mesh):
-    """``(mesh', dropped, conflicts)``: ``mesh`` with every face that lies exactly on an
-    earlier face (same three corner positions, either winding) removed.
-
-    Real assets model two-sided leaves and shells as back-to-back copies (littlePlant.obj:
-    all 2,232 triangles are 1,116 reversed pairs sharing vertex indices). Cycles excludes
-    only the hit primitive from a shadow ray, so the twin at distance ~0 shadows the point:
-    a textured quad with a reversed twin renders at 0.1% of E cos/pi (tests/test_fidelity.py).
-    The materials here are two-sided (Diffuse, front/back by Backfacing), so one copy
-    renders both sides. ``conflicts`` counts dropped twins whose material differs from the
-    kept face's or is one-sided (that side then shows the kept face's material)."""
-    import copy
-
-    faces = np.asarray(mesh.faces)
-    if len(faces) < 2:
-        return mesh, 0, 0
-    _, vid = np.unique(np.asarray(mesh.vertices), axis=0, return_inverse=True)
-    key = np.sort(vid.reshape(-1)[faces], axis=1)
-    _, first, inv = np.unique(key, axis=0, return_index=True, return_inverse=True)
-    inv = inv.reshape(-1)
-    keep = first[inv] == np.arange(len(faces))
-    if keep.all():
-        return mesh, 0, 0
-    mat = getattr(mesh, "material", None)
-    conflicts = 0
-    if mat is not None:
-        mat = np.asarray(mat)
-        kept = mat[first[inv[~keep]]]
-        one_sided = np.array([not getattr(m, "two_sided", True) for m in mesh.materials]
-                             + [False], bool)[np.clip(kept, -1, len(mesh.materials) - 1)]
-        conflicts = int(((mat[~keep] != kept) | one_sided).sum())
-    out = copy.copy(mesh)
-    out.faces = faces[keep]
-    if mat is not None:
-        out.material = mat[keep]
-    if getattr(mesh, "uvs", None) is not None:
-        out.uvs = np.asarray(mesh.uvs)[keep]
-    return out, int((~keep).sum()), conflicts
-
-
 # -- scene --------------------------------------------------------------------------------
 
 def _look_rotation(location, look_at, up):
@@ -421,8 +381,11 @@ def render_polygons(mesh, scene_dict, spp: int = 256, seed: int = 0, stats: dict
     pixel centre the ray marcher shoots through) or 'point' (Gaussian of width 0.01 px: every
     sample through the pixel centre, aliased exactly like one centre ray).
     ``merge_twins`` (default on): drop faces lying exactly on an earlier face
-    (:func:`merge_twin_faces`), which Cycles would otherwise render self-shadowed (black);
-    ``stats`` then also gets 'twin_faces_dropped' and 'twin_material_conflicts'.
+    (``Mesh.merge_twin_faces(all_twins=True)``). Real assets model two-sided leaves as
+    back-to-back copies, and Cycles excludes only the hit primitive from a shadow ray, so the
+    twin at distance ~0 shadows the point (a textured quad with a reversed twin renders at
+    0.1% of E cos/pi). The materials here render both sides, so one copy is enough; ``stats``
+    then also gets 'twin_faces_dropped'.
     """
     scene = _reset()
     W, H = _add_camera(scene, scene_dict["camera"])
@@ -439,15 +402,9 @@ def render_polygons(mesh, scene_dict, spp: int = 256, seed: int = 0, stats: dict
     _add_world(scene, scene_dict.get("world"))
     bm_mod = _blender_mesh_module()
     if merge_twins:
-        mesh, dropped, conflicts = merge_twin_faces(mesh)
+        mesh, dropped = mesh.merge_twin_faces(all_twins=True)
         if stats is not None:
             stats["twin_faces_dropped"] = dropped
-            stats["twin_material_conflicts"] = conflicts
-        if conflicts:
-            import warnings
-
-            warnings.warn(f"{conflicts} coincident twin faces with another material dropped "
-                          "(their side shows the kept face's material)", stacklevel=2)
     obj = bm_mod.mesh_to_object(mesh, "polygons", collection=scene.collection)
     _replace_materials(obj, mesh)
     with tempfile.TemporaryDirectory(prefix="a3t_cycles_") as tmp:

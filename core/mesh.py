@@ -89,6 +89,38 @@ class Mesh:
         used = self.vertices[np.unique(self.faces)] if self.n_faces else self.vertices
         return used.min(axis=0), used.max(axis=0)
 
+    def merge_twin_faces(self, all_twins: bool = False) -> tuple:
+        """``(mesh, dropped)``: without faces lying exactly on an earlier face (same three
+        corner positions).
+
+        Real assets model two-sided leaves as back-to-back copies (littlePlant.obj: every
+        triangle has a reversed twin). A two-sided face already stands for both sides, so its
+        twin would double the surface; a same-winding copy always would. Reversed twins of a
+        one-sided material are the two sides of a thin sheet and stay (each counts only from
+        its own side). ``all_twins`` drops every twin (renderers that self-shadow coincident
+        faces need that)."""
+        f = self.faces
+        if len(f) < 2:
+            return self, 0
+        _, vid = np.unique(self.vertices, axis=0, return_inverse=True)
+        ids = vid.reshape(-1)[f]
+        order = np.argsort(ids, axis=1, kind="stable")
+        key = np.take_along_axis(ids, order, axis=1)
+        # winding class: the parity of the permutation that sorts the corners
+        parity = (order[:, 0] > order[:, 1]).astype(int) + (order[:, 0] > order[:, 2]) + (order[:, 1] > order[:, 2])
+        parity %= 2
+        _, first, inv = np.unique(key, axis=0, return_index=True, return_inverse=True)
+        kept = first[inv.reshape(-1)]
+        twin = kept != np.arange(len(f))
+        if not all_twins:
+            two = np.array([bool(m.two_sided) for m in self.materials])[self.material]
+            twin &= (parity == parity[kept]) | two
+        if not twin.any():
+            return self, 0
+        keep = ~twin
+        return Mesh(self.vertices, f[keep], self.material[keep],
+                    None if self.uvs is None else self.uvs[keep], self.materials), int(twin.sum())
+
     def validate(self) -> "Mesh":
         """Raise InputError naming the problem; return self when the mesh can be clipped."""
         v, f = self.vertices, self.faces

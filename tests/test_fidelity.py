@@ -217,4 +217,4 @@ def test_cycles_back_to_back_twin_faces_are_not_self_shadowed():
     quads = [out[1:7, 1:7, :3], out[1:7, 9:15, :3], out[9:15, 1:7, :3], out[9:15, 9:15, :3]]
     for q, rgb in zip(quads, [(1, 0, 0), (0, 1, 0), (0, 0, 1), (1, 1, 1)]):
         np.testing.assert_allclose(q.mean((0, 1)), 0.8 * np.array(rgb), atol=2e-3)
-    assert stats["twin_faces_dropped"] == 2 and stats["twin_material_conflicts"] == 0
+    assert stats["twin_faces_dropped"] == 2
