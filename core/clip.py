@@ -302,6 +302,7 @@ def _split_axis(b1, b2, count, parent, ijk, coef, n, axis, one, one_slab):
     ijks.append(ijk_keep)
 
     cut = np.flatnonzero(needs_cut)
+    cut = cut[np.argsort(lo[cut] - hi[cut], kind="stable")]  # most slabs first
     p1, p2, k, q, cell = b1[cut], b2[cut], count[cut], parent[cut], ijk[cut]
     slab, last = lo[cut], hi[cut]
     cq = c[cut]
@@ -322,20 +323,23 @@ def _split_axis(b1, b2, count, parent, ijk, coef, n, axis, one, one_slab):
         p1[above_grid] = _widen(a1, w); p2[above_grid] = _widen(a2, w)
         k[above_grid] = ak
     out_b1, out_b2, out_k, out_q, out_cell = [], [], [], [], []
-    while len(p1):
-        done = slab == last
-        if done.any():
-            # the remainder lies in its last slab: it is the final piece
-            out_b1.append(p1[done]); out_b2.append(p2[done]); out_k.append(k[done])
-            out_q.append(q[done])
-            cell_done = cell[done]
-            cell_done[:, axis] = slab[done]
+    # the cut polygons are ordered by slabs left, most first, so those still being cut are
+    # always a prefix: each step takes views instead of gathering every array
+    n_active = len(p1)
+    while n_active:
+        n_go = int(np.count_nonzero(last[:n_active] > slab[:n_active]))
+        if n_go < n_active:
+            # the remainders lying in their last slab are final pieces
+            out_b1.append(p1[n_go:n_active]); out_b2.append(p2[n_go:n_active])
+            out_k.append(k[n_go:n_active]); out_q.append(q[n_go:n_active])
+            cell_done = cell[n_go:n_active].copy()
+            cell_done[:, axis] = slab[n_go:n_active]
             out_cell.append(cell_done)
-            go = np.flatnonzero(~done)
-            if not len(go):
-                break
-            p1, p2, k, q, cell, slab, last, cq = (p1[go], p2[go], k[go], q[go], cell[go],
-                                                  slab[go], last[go], cq[go])
+        n_active = n_go
+        if not n_go:
+            break
+        p1, p2, k, q, cell, slab, last, cq = (p1[:n_go], p2[:n_go], k[:n_go], q[:n_go],
+                                              cell[:n_go], slab[:n_go], last[:n_go], cq[:n_go])
         (l1, l2, lk), (r1, r2, rk) = _split(p1, p2, k, cq, slab + 1)
         out_b1.append(l1); out_b2.append(l2); out_k.append(lk); out_q.append(q)
         cell_b = cell.copy()
