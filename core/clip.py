@@ -399,7 +399,6 @@ def _split(b1, b2, count, coef, plane, below=True, above=True):
         c2[:, :, 1] += b
         cand.append(c2.reshape(npoly, 2 * width))
     valid = np.arange(width)[None, :] < count[:, None]
-    rows = (np.arange(npoly) * (2 * width))[:, None]
     sides = []
     for want, on_side in ((below, ~pos), (above, ~neg)):
         if not want:
@@ -408,14 +407,24 @@ def _split(b1, b2, count, coef, plane, below=True, above=True):
         np.logical_and(valid, on_side, out=emit[:, :, 0])
         emit[:, :, 1] = cross
         emit = emit.reshape(npoly, 2 * width)
-        k = emit.sum(axis=1)
+        slot = np.cumsum(emit, axis=1)
+        k = slot[:, -1].copy()
         kmax = max(int(k.max()), 3) if npoly else 3
-        # compact the emitted candidates to the front, in order (a stable sort of the mask
-        # is ~4x faster than nonzero + scatter here); padding repeats the first
-        pick = np.argsort(~emit, axis=1, kind="stable")[:, :kmax]
-        pick = np.where(np.arange(kmax)[None, :] < k[:, None], pick, pick[:, :1])
-        pick += rows
-        sides.append((cand[0].ravel().take(pick), cand[1].ravel().take(pick), k))
+        # compact the emitted candidates to the front, in order: the i-th emitted one goes to
+        # column i - 1, the others to a spare column kmax (a scatter with unique targets
+        # but that one; no sort). Padding then repeats the first vertex.
+        slot -= 1
+        np.copyto(slot, kmax, where=~emit)
+        slot += (np.arange(npoly) * (kmax + 1))[:, None]
+        slot = slot.ravel()
+        out = []
+        first = np.arange(kmax)[None, :] >= k[:, None]
+        for c in cand:
+            o = np.zeros(npoly * (kmax + 1))
+            o[slot] = c.ravel()
+            o = o.reshape(npoly, kmax + 1)[:, :kmax]
+            out.append(np.where(first, o[:, :1], o))
+        sides.append((out[0], out[1], k))
     return sides
 
 
