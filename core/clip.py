@@ -348,12 +348,36 @@ def _split_axis(b1, b2, count, parent, ijk, coef, n, axis, one, one_slab):
         p1, p2, k, slab = r1, r2, rk, slab + 1
     pass_b1 += out_b1; pass_b2 += out_b2
     counts += out_k; parents += out_q; ijks += out_cell
-    w = max(a.shape[1] for a in pass_b1)
     count = np.concatenate(counts)
     alive = count >= 3
-    b1 = np.concatenate([_widen(a, w) for a in pass_b1])[alive]
-    b2 = np.concatenate([_widen(a, w) for a in pass_b2])[alive]
-    return (b1, b2, count[alive], np.concatenate(parents)[alive], np.concatenate(ijks)[alive])
+    alive_parts = None
+    if not alive.all():  # drop degenerate parts before stacking (one copy, not two)
+        ends = np.cumsum([len(a) for a in counts])
+        alive_parts = np.split(alive, ends[:-1])
+        count = count[alive]
+    b1, b2 = _stack_padded(pass_b1, alive_parts), _stack_padded(pass_b2, alive_parts)
+    parent = np.concatenate(parents)
+    ijk = np.concatenate(ijks)
+    if alive_parts is not None:
+        parent, ijk = parent[alive], ijk[alive]
+    return b1, b2, count, parent, ijk
+
+
+def _stack_padded(parts, alive=None):
+    """Concatenate padded polygon arrays of different widths (padding repeats column 0),
+    keeping the rows ``alive`` of each part if given."""
+    if alive is not None:
+        parts = [a[m] if not m.all() else a for a, m in zip(parts, alive)]
+    w = max(a.shape[1] for a in parts)
+    out = np.empty((sum(len(a) for a in parts), w))
+    pos = 0
+    for a in parts:
+        n, aw = a.shape
+        out[pos:pos + n, :aw] = a
+        if aw < w:
+            out[pos:pos + n, aw:] = a[:, :1]
+        pos += n
+    return out
 
 
 def _widen(a, width):
