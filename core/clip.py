@@ -24,6 +24,9 @@ Fast path
 """
 from __future__ import annotations
 
+import os
+from collections import deque
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
@@ -36,6 +39,9 @@ from .tolerances import DEGENERATE_AREA_REL, PIECE_AREA_REL, SNAP_VOXEL
 #: Faces clipped per batch: bounds the padded arrays (a few MB per batch, cache-friendly;
 #: 8192 clipped the 200k-triangle tree 17% faster than 65536 at 128^3, 29% at 256^3).
 BATCH_FACES = 1 << 13
+
+#: Worker threads clipping batches (the machine's cores, at most 4).
+THREADS = max(1, min(4, os.cpu_count() or 1))
 
 
 @dataclass
@@ -136,15 +142,33 @@ def iter_clip(mesh: Mesh, grid: Grid, with_vertices: bool = True, with_centroids
     parts = []
     outside = 0
     nbatch = max(1, -(-len(good_idx) // BATCH_FACES))
-    for b in range(nbatch):
+
+    def work(b):
         faces = good_idx[b * BATCH_FACES:(b + 1) * BATCH_FACES]
         u = grid.to_voxel_units(tri_world[faces])
         nearest = np.round(u)
         u = np.where(np.abs(u - nearest) <= SNAP_VOXEL, nearest, u)
-        piece, n_out = _clip_batch(u, faces, dims, with_vertices, mesh.n_faces, with_centroids)
-        parts.append(piece)
-        outside += n_out
-        yield Progress((b + 1) / nbatch, f"clipping faces {min((b + 1) * BATCH_FACES, len(good_idx))}/{len(good_idx)}")
+        return _clip_batch(u, faces, dims, with_vertices, mesh.n_faces, with_centroids)
+
+    # batches are independent: THREADS workers clip them (NumPy releases the GIL in its
+    # loops); results are taken in batch order, so the output does not depend on THREADS
+    threads = max(1, min(THREADS, nbatch))
+    pool = ThreadPoolExecutor(threads) if threads > 1 else None
+    try:
+        pending = deque()
+        for b in range(nbatch):
+            if pool is None:
+                piece, n_out = work(b)
+            else:
+                while len(pending) < 2 * threads and b + len(pending) < nbatch:
+                    pending.append(pool.submit(work, b + len(pending)))
+                piece, n_out = pending.popleft().result()
+            parts.append(piece)
+            outside += n_out
+            yield Progress((b + 1) / nbatch, f"clipping faces {min((b + 1) * BATCH_FACES, len(good_idx))}/{len(good_idx)}")
+    finally:
+        if pool is not None:
+            pool.shutdown(wait=True, cancel_futures=True)
 
     # every batch comes sorted by (voxel, face) and holds later faces than the one before:
     # a stable sort of the concatenated keys merges the runs (timsort), far cheaper than a
