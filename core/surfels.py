@@ -40,6 +40,13 @@ class Surfels:
     def __len__(self):
         return int(len(self.voxel))
 
+    def slice(self, start: int, stop: int) -> "Surfels":
+        """Surfels start:stop (views)."""
+        sl = slice(start, stop)
+        return Surfels(self.voxel[sl], self.S[sl], self.face[sl], self.face_normals,
+                       self.material[sl], None if self._tint is None else self._tint[sl],
+                       self.table)
+
     @property
     def textured(self) -> bool:
         """Whether any surfel has a tint other than 1."""

@@ -23,6 +23,8 @@ points and max(0, N_i.V) for one-sided ones -- the method's sum S_i |V.N_i| over
 """
 from __future__ import annotations
 
+import os
+from concurrent.futures import ThreadPoolExecutor
 from functools import cached_property
 
 import numpy as np
@@ -76,8 +78,7 @@ class ImprovedTexture(Texture):
     @classmethod
     def register(cls, surfels: Surfels, grid, params, points: int | None = 24,
                  merge_deg: float = DEFAULT_MERGE_DEG) -> "ImprovedTexture":
-        vox, mat, face = surfels.voxel, surfels.material, surfels.face
-        fn = surfels.face_normals
+        vox, fn = surfels.voxel, surfels.face_normals
         # a normal bin id per mesh face (pieces carry their face's normal): F work, not M
         if merge_deg > 0:
             cells = int(np.ceil(180.0 / merge_deg))
@@ -88,75 +89,26 @@ class ImprovedTexture(Texture):
             face_bin = face_bin.reshape(-1).astype(np.int64)
             n_bins = int(face_bin.max(initial=0)) + 1
         n_mat = len(surfels.table.ks)
-        nbin = face_bin[face]
-        if grid.size * n_mat * n_bins < 2 ** 62:
-            # one int64 key (voxel, material, bin); the surfels come sorted by voxel, so the
-            # stable sort (timsort) only reorders within voxels
-            key = (vox * n_mat + mat) * n_bins + nbin
-            order = np.argsort(key, kind="stable")
-            sk = key[order]
-            del key
-            new_group = np.ones(len(order), dtype=bool)
-            new_group[1:] = sk[1:] != sk[:-1]
-            del sk
-        else:
-            order = np.lexsort((nbin, mat, vox))
-            new_group = np.ones(len(order), dtype=bool)
-            same = vox[order][1:] == vox[order][:-1]
-            same &= mat[order][1:] == mat[order][:-1]
-            same &= nbin[order][1:] == nbin[order][:-1]
-            new_group[1:] = ~same
-        del nbin
-        starts = np.flatnonzero(new_group)
-        del new_group
+        # every step below works within voxels: voxel-aligned chunks of the (voxel-sorted)
+        # surfels register independently -- in THREADS threads -- and concatenate to exactly
+        # the result of one pass
+        chunks = _voxel_chunks(vox, REGISTER_CHUNK)
+        fn_cols = [np.ascontiguousarray(fn[:, c]) for c in range(3)]
+        args = (fn_cols, face_bin, n_bins, n_mat, grid.size, surfels.table, points)
 
-        S_o = surfels.S.take(order)
-        gS = np.add.reduceat(S_o, starts)
-        f_o = face.take(order)
-        g_normal = safe_normalize(np.stack(
-            [np.add.reduceat(S_o * np.ascontiguousarray(fn[:, c]).take(f_o), starts)
-             for c in range(3)], axis=1))
-        del f_o
-        if surfels.textured:
-            tint = surfels.tint
-            g_tint = np.stack([np.add.reduceat(S_o * tint[order, c], starts) for c in range(3)],
-                              axis=1) / gS[:, None]
-        else:
-            g_tint = np.ones((len(starts), 3))
-        del S_o
-        first = order[starts]
-        del order
-        g_mat = mat[first]
-        table = surfels.table
-        g_kd, g_kdb = table.kd[g_mat] * g_tint, table.kd_back[g_mat] * g_tint
-        g_ks, g_n, g_two = table.ks[g_mat], table.n[g_mat], table.two_sided[g_mat]
-        g_vox = vox[first]
-        del first
+        def part(ab):
+            return _register_part(surfels.slice(*ab), *args)
 
-        # rank points within each voxel by S, largest first
-        rank_order = np.lexsort((-gS, g_vox))
-        g_vox = g_vox[rank_order]
-        vstarts = segment_starts(g_vox)
-        voxels = g_vox[vstarts]
-        counts = np.diff(np.append(vstarts, len(g_vox)))
-        rank = np.arange(len(g_vox)) - np.repeat(vstarts, counts)
-        keep = np.ones(len(g_vox), dtype=bool) if points is None else rank < points
-        sel = rank_order[keep]
-        rest = rank_order[~keep]
-        V = len(voxels)
-        kept_counts = np.bincount(np.repeat(np.arange(V), counts)[keep], minlength=V)
+        if len(chunks) > 1 and THREADS > 1:
+            with ThreadPoolExecutor(min(THREADS, len(chunks))) as pool:
+                parts = list(pool.map(part, chunks))
+        else:
+            parts = [part(ab) for ab in chunks]
+        cat = [np.concatenate([p[i] for p in parts]) for i in range(10)]
+        voxels, kept_counts, normal, S, mat, tint, rS, r_kd, r_ks, r_n = cat
         offsets = np.concatenate([[0], np.cumsum(kept_counts)]).astype(np.int64)
-
-        rest_owner = np.repeat(np.arange(V), counts)[~keep]
-        sides = np.where(g_two[rest], 2.0, 1.0)
-        rS_i = gS[rest] * sides
-        kd_mean = np.where(g_two[rest][:, None], 0.5 * (g_kd[rest] + g_kdb[rest]), g_kd[rest])
-        rS = sum_by(rest_owner, rS_i, V)
-        r_kd = weighted_mean(rS, sum_by(rest_owner, rS_i[:, None] * kd_mean, V))
-        r_ks = weighted_mean(rS, sum_by(rest_owner, rS_i * g_ks[rest], V))
-        r_n = weighted_mean(rS, sum_by(rest_owner, rS_i * g_n[rest], V))
-        return cls(grid, voxels, params, offsets, g_normal[sel], gS[sel], g_mat[sel], g_tint[sel],
-                   table, rS, r_kd, r_ks, r_n)
+        return cls(grid, voxels, params, offsets, normal, S, mat, tint, surfels.table,
+                   rS, r_kd, r_ks, r_n)
 
     @property
     def n_points(self):
@@ -253,6 +205,96 @@ class ImprovedTexture(Texture):
                    q.from_float16(a["S"], f64), material, colorspace.decode8(a["tint"]), table,
                    a["rS"].astype(f64), colorspace.decode8(a["r_kd"]),
                    q.unorm_decode(a["r_ks"], 8, f64), q.from_float16(a["r_n"], f64))
+
+
+#: Surfels registered per chunk (chunks end at voxel boundaries).
+REGISTER_CHUNK = 1 << 17
+
+#: Worker threads for registration chunks (the machine's cores, at most 4).
+THREADS = max(1, min(4, os.cpu_count() or 1))
+
+
+def _voxel_chunks(vox, size):
+    """(start, stop) ranges of about ``size`` rows of the sorted ``vox``, cut between voxels."""
+    n = len(vox)
+    if n <= size:
+        return [(0, n)]
+    cuts = np.searchsorted(vox, vox[np.arange(size, n, size)], side="left")
+    bounds = np.unique(np.concatenate([[0], cuts, [n]]))
+    return [(int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:])]
+
+
+def _register_part(surfels, fn_cols, face_bin, n_bins, n_mat, grid_size, table, points):
+    """Registration of voxel-complete surfels: (voxels, kept points per voxel, the points'
+    normal, S, material, tint, and the voxels' remainder rS, r_kd, r_ks, r_n)."""
+    vox, mat, face = surfels.voxel, surfels.material, surfels.face
+    nbin = face_bin[face]
+    if grid_size * n_mat * n_bins < 2 ** 62:
+        # one int64 key (voxel, material, bin); the surfels come sorted by voxel, so the
+        # stable sort (timsort) only reorders within voxels
+        key = (vox * n_mat + mat) * n_bins + nbin
+        order = np.argsort(key, kind="stable")
+        sk = key[order]
+        del key
+        new_group = np.ones(len(order), dtype=bool)
+        new_group[1:] = sk[1:] != sk[:-1]
+        del sk
+    else:
+        order = np.lexsort((nbin, mat, vox))
+        new_group = np.ones(len(order), dtype=bool)
+        same = vox[order][1:] == vox[order][:-1]
+        same &= mat[order][1:] == mat[order][:-1]
+        same &= nbin[order][1:] == nbin[order][:-1]
+        new_group[1:] = ~same
+    del nbin
+    starts = np.flatnonzero(new_group)
+    del new_group
+
+    S_o = surfels.S.take(order)
+    gS = np.add.reduceat(S_o, starts)
+    f_o = face.take(order)
+    g_normal = safe_normalize(np.stack(
+        [np.add.reduceat(S_o * fn_cols[c].take(f_o), starts) for c in range(3)], axis=1))
+    del f_o
+    if surfels.textured:
+        tint = surfels.tint
+        g_tint = np.stack([np.add.reduceat(S_o * tint[order, c], starts) for c in range(3)],
+                          axis=1) / gS[:, None]
+    else:
+        g_tint = np.ones((len(starts), 3))
+    del S_o
+    first = order[starts]
+    del order
+    g_mat = mat[first]
+    table = surfels.table
+    g_kd, g_kdb = table.kd[g_mat] * g_tint, table.kd_back[g_mat] * g_tint
+    g_ks, g_n, g_two = table.ks[g_mat], table.n[g_mat], table.two_sided[g_mat]
+    g_vox = vox[first]
+    del first
+
+    # rank points within each voxel by S, largest first
+    rank_order = np.lexsort((-gS, g_vox))
+    g_vox = g_vox[rank_order]
+    vstarts = segment_starts(g_vox)
+    voxels = g_vox[vstarts]
+    counts = np.diff(np.append(vstarts, len(g_vox)))
+    rank = np.arange(len(g_vox)) - np.repeat(vstarts, counts)
+    keep = np.ones(len(g_vox), dtype=bool) if points is None else rank < points
+    sel = rank_order[keep]
+    rest = rank_order[~keep]
+    V = len(voxels)
+    kept_counts = np.bincount(np.repeat(np.arange(V), counts)[keep], minlength=V)
+
+    rest_owner = np.repeat(np.arange(V), counts)[~keep]
+    sides = np.where(g_two[rest], 2.0, 1.0)
+    rS_i = gS[rest] * sides
+    kd_mean = np.where(g_two[rest][:, None], 0.5 * (g_kd[rest] + g_kdb[rest]), g_kd[rest])
+    rS = sum_by(rest_owner, rS_i, V)
+    r_kd = weighted_mean(rS, sum_by(rest_owner, rS_i[:, None] * kd_mean, V))
+    r_ks = weighted_mean(rS, sum_by(rest_owner, rS_i * g_ks[rest], V))
+    r_n = weighted_mean(rS, sum_by(rest_owner, rS_i * g_n[rest], V))
+    return (voxels, kept_counts, g_normal[sel], gS[sel], g_mat[sel], g_tint[sel],
+            rS, r_kd, r_ks, r_n)
 
 
 def _smallest_uint(x: np.ndarray) -> np.ndarray:
