@@ -71,11 +71,14 @@ def estimate_memory(mesh: Mesh, grid: Grid, settings: BakeSettings) -> tuple:
     area); each piece costs ~ 400 bytes through clipping and registration; the basic type adds
     its dense spheres per active voxel.
     """
-    tri = mesh.triangles()
-    e = np.linalg.norm(tri - np.roll(tri, 1, axis=1), axis=2)
-    area = mesh.face_areas()
+    v = mesh.vertices
+    a, b, c = (v[mesh.faces[:, i]] for i in range(3))  # planar gathers: cheaper than (F,3,3)
+    ab, ac, bc = b - a, c - a, c - b
+    perimeter = sum(np.sqrt(np.einsum("ij,ij->i", e, e)).sum() for e in (ab, ac, bc))
+    cr = np.cross(ab, ac)
+    area = 0.5 * np.sqrt(np.einsum("ij,ij->i", cr, cr)).sum()
     h = grid.h
-    pieces = float(np.sum(1.0 + e.sum(axis=1) / h + 2.0 * area / h ** 2))
+    pieces = float(len(mesh.faces) + perimeter / h + 2.0 * area / h ** 2)
     voxels = min(pieces, float(grid.size))
     peak = pieces * 400.0 + min(len(mesh.faces), BATCH_FACES) * 2000.0
     if mesh.uvs is not None and any(m.image is not None for m in mesh.materials):

@@ -36,9 +36,10 @@ from .jobs import Progress, run
 from .mesh import Mesh
 from .tolerances import DEGENERATE_AREA_REL, PIECE_AREA_REL, SNAP_VOXEL
 
-#: Faces clipped per batch: bounds the padded arrays (a few MB per batch, cache-friendly;
-#: 8192 clipped the 200k-triangle tree 17% faster than 65536 at 128^3, 29% at 256^3).
-BATCH_FACES = 1 << 13
+#: Faces clipped per batch: bounds the padded arrays (a few MB per batch, cache-friendly).
+#: On 2 cores with 2 threads 16384 clipped the 200k-triangle tree ~35% faster than 65536 and a
+#: few % faster than 8192 or 4096.
+BATCH_FACES = 1 << 14
 
 #: Worker threads clipping batches (the machine's cores, at most 4).
 THREADS = max(1, min(4, os.cpu_count() or 1))
