@@ -130,14 +130,20 @@ def iter_clip(mesh: Mesh, grid: Grid, with_vertices: bool = True, with_centroids
     bake needs them only for textured meshes clipped without vertices, which it never does."""
     mesh.validate()
     tri_world = mesh.triangles()
-    cross = np.cross(tri_world[:, 1] - tri_world[:, 0], tri_world[:, 2] - tri_world[:, 0])
-    double_area = np.linalg.norm(cross, axis=1)
-    edges = tri_world - np.roll(tri_world, 1, axis=1)
-    longest_sq = np.max(np.einsum("fij,fij->fi", edges, edges), axis=1)
+    # per-face quantities from planar (F, 3) corner arrays (cheaper than (F, 3, 3) work)
+    a, b, c = (np.ascontiguousarray(tri_world[:, i]) for i in range(3))
+    ab, ca, bc = b - a, a - c, c - b
+    cross = np.cross(ab, c - a)
+    double_area = np.sqrt(np.einsum("ij,ij->i", cross, cross))
+    longest_sq = np.einsum("ij,ij->i", ca, ca)
+    np.maximum(longest_sq, np.einsum("ij,ij->i", ab, ab), out=longest_sq)
+    np.maximum(longest_sq, np.einsum("ij,ij->i", bc, bc), out=longest_sq)
+    del a, b, c, ab, ca, bc
     good = double_area > 2 * DEGENERATE_AREA_REL * longest_sq
     good_idx = np.flatnonzero(good)
     normals = np.zeros_like(cross)
     normals[good] = cross[good] / double_area[good, None]
+    del cross
     dims = np.asarray(grid.dims, dtype=np.int64)
 
     parts = []
