@@ -101,6 +101,10 @@ def iter_bake(mesh: Mesh, grid: Grid, settings: BakeSettings):
     """Job: bake ``mesh`` on ``grid``. Returns a :class:`BakeResult`."""
     settings.check()
     mesh.validate()
+    n_input = mesh.n_faces
+    # back-to-back copies of two-sided faces (how real assets fake two-sidedness) would count
+    # the surface twice
+    mesh, twins = mesh.merge_twin_faces()
     pieces, peak = estimate_memory(mesh, grid, settings)
     budget = settings.memory_budget or physical_memory() // 2
     if peak > budget:
@@ -119,7 +123,7 @@ def iter_bake(mesh: Mesh, grid: Grid, settings: BakeSettings):
     surfels = surfels_from(sub, mesh, one_sided=settings.one_sided)
     if len(surfels) == 0:
         raise InputError("nothing to bake: no face of the mesh has visible area inside the grid")
-    params = dict(settings.params(), grid=grid.to_dict())
+    params = dict(settings.params(), grid=grid.to_dict(), facet_size=mesh.facet_size())
     if settings.kind == "improved":
         tex = ImprovedTexture.register(surfels, grid, params, points=settings.points,
                                        merge_deg=settings.merge_deg)
@@ -131,7 +135,7 @@ def iter_bake(mesh: Mesh, grid: Grid, settings: BakeSettings):
     yield Progress(1.0, "baked")
     stats = dict(sub.summary(), points=tex.n_points,
                  seconds={"clip": t1 - t0, "register": t2 - t1, "total": t2 - t0})
-    stats["active_voxels"] = tex.n_voxels
+    stats.update(active_voxels=tex.n_voxels, polygons=n_input, twin_faces=twins)
     return BakeResult(tex, stats)
 
 

@@ -260,6 +260,7 @@ def cmd_bake(args) -> int:
         summary = {
             "mesh": args.mesh, "type": args.type, "points_setting": args.points,
             "polygons": stats["polygons"], "dropped_faces": stats["dropped_faces"],
+            "twin_faces": stats["twin_faces"],
             "sub_polygons": stats["sub_polygons"], "active_voxels": stats["active_voxels"],
             "points": stats["points"], "grid": grid.to_dict(),
             "seconds": {"load": round((t1 - t0) - stats["seconds"]["total"], 4),

@@ -136,6 +136,25 @@ def test_preview(tree_bake, addon):
     assert px[16:, :, 1].sum() > px[16:, :, 0].sum()  # green dominates red in the crown
 
 
+def test_preview_hotspot_brightens(tree_bake, addon):
+    """The Hot-Spot Correction setting renders with the bake's measured facet size: brighter
+    (less self-shadowing of finite leaves), same coverage."""
+    scene = _open_tree()
+    s = scene.aniso3dtex
+    s.last_prefix = tree_bake["prefix"]
+    s.preview_mode, s.preview_width, s.preview_height = "SIZE", 24, 24
+    shots = []
+    for on in (False, True):
+        s.hotspot = on
+        assert bpy.ops.aniso3dtex.preview("INVOKE_DEFAULT") == {"FINISHED"}
+        px = np.empty(24 * 24 * 4, np.float32)
+        bpy.data.images[addon["image"].PREVIEW_NAME].pixels.foreach_get(px)
+        shots.append(px.reshape(24, 24, 4))
+    plain, hot = shots
+    np.testing.assert_allclose(hot[..., 3], plain[..., 3], atol=1e-6)
+    assert hot[..., :3].sum() > 1.02 * plain[..., :3].sum()
+
+
 def test_preview_needs_a_bake():
     _open_tree()
     assert not bpy.ops.aniso3dtex.preview.poll()

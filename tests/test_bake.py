@@ -382,3 +382,27 @@ def test_memory_budget_refuses_before_allocating(monkeypatch):
     assert "budget of 1000 bytes" in msg
     assert f"about {peak / 2**20:.3g} MiB" in msg or f"about {peak / 2**10:.3g} KiB" in msg, msg
     assert "raise the memory budget" in msg
+
+
+def test_back_to_back_twins_count_once():
+    """Real assets fake two-sidedness with reversed copies of each face: a two-sided quad and
+    its twin bake to exactly the single quad's density (the twin is dropped and counted); with
+    a one-sided material the twin is the sheet's other side and both stay."""
+    v = np.array([[0.1, 0.1, 0.5], [0.9, 0.1, 0.5], [0.9, 0.9, 0.5], [0.1, 0.9, 0.5]])
+    f = np.array([[0, 1, 2], [0, 2, 3]])
+    grid = Grid((0.0, 0.0, 0.0), 1.0, (1, 1, 1))
+    dirs = np.array([[0.0, 0.0, 1.0], [0.0, 0.0, -1.0], [0.6, 0.0, 0.8]])
+    for two_sided in (True, False):
+        mat = [Material("m", two_sided=two_sided)]
+        single = bake(Mesh(v, f, None, None, mat), grid, kind="improved", points=None)
+        twins = bake(Mesh(v, np.concatenate([f, f[:, ::-1]]), None, None, mat), grid,
+                     kind="improved", points=None)
+        expected = single.texture.density(dirs)
+        if two_sided:
+            assert twins.stats["twin_faces"] == 2
+            np.testing.assert_allclose(twins.texture.density(dirs), expected, rtol=1e-12)
+        else:
+            assert twins.stats["twin_faces"] == 0
+            # one-sided: each side counts toward its own hemisphere -> |cos| S overall
+            np.testing.assert_allclose(twins.texture.density(dirs), [[0.64, 0.64, 0.64 * 0.8]], rtol=1e-9)
+        assert twins.stats["polygons"] == 4
