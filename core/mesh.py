@@ -102,6 +102,13 @@ class Mesh:
         f = self.faces
         if len(f) < 2:
             return self, 0
+        # fast exit for the usual mesh without twins: an order-independent hash per face
+        hv = _vertex_hashes(self.vertices)[f]
+        with np.errstate(over="ignore"):
+            fkey = _mix64(hv.sum(axis=1)) ^ hv[:, 0] ^ hv[:, 1] ^ hv[:, 2]
+        fkey.sort()
+        if not np.any(fkey[1:] == fkey[:-1]):
+            return self, 0
         vid = _position_ids(self.vertices)
         ids = vid[f]
         order = np.argsort(ids, axis=1, kind="stable")
@@ -234,14 +241,18 @@ def _mix64(z):
     return z ^ (z >> np.uint64(31))
 
 
-def _position_ids(vertices: np.ndarray) -> np.ndarray:
-    """(V,) int64 ids, equal for vertices at the same position, from a 64-bit hash of the
-    coordinate bits (10x faster than ``np.unique(axis=0)``); distinct positions share an id
-    with probability ~V^2 / 2^64, and callers confirm matches on the positions."""
+def _vertex_hashes(vertices: np.ndarray) -> np.ndarray:
+    """(V,) uint64 hash of each vertex's coordinate bits (-0.0 and 0.0 agree)."""
     bits = np.ascontiguousarray(np.asarray(vertices, dtype=np.float64) + 0.0).view(np.uint64)
     with np.errstate(over="ignore"):
         h = _mix64(bits[:, 0])
         h = _mix64(h ^ bits[:, 1])
-        h = _mix64(h ^ bits[:, 2])
-    _, ids = np.unique(h, return_inverse=True)
+        return _mix64(h ^ bits[:, 2])
+
+
+def _position_ids(vertices: np.ndarray) -> np.ndarray:
+    """(V,) int64 ids, equal for vertices at the same position, from a 64-bit hash of the
+    coordinate bits (10x faster than ``np.unique(axis=0)``); distinct positions share an id
+    with probability ~V^2 / 2^64, and callers confirm matches on the positions."""
+    _, ids = np.unique(_vertex_hashes(vertices), return_inverse=True)
     return ids.reshape(-1).astype(np.int64)
