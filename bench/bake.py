@@ -16,15 +16,11 @@ Prints one JSON document with, each a median of ``runs`` runs measured in this p
 """
 from __future__ import annotations
 
-import argparse
 import json
 import os
-import resource
-import statistics
 import subprocess
 import sys
 import tempfile
-import time
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 if ROOT not in sys.path:
@@ -34,28 +30,14 @@ import numpy as np  # noqa: E402
 
 from core import store  # noqa: E402
 from core.bake import bake  # noqa: E402
-from core.bundled import openvdb  # noqa: E402
+from bench.timing import main as bench_main, median_time, openvdb_level_set  # noqa: E402
 from core.clip import clip_mesh  # noqa: E402
 from core.grid import Grid  # noqa: E402
 from core.samples import make_tree  # noqa: E402
 
 
-def median_time(fn, runs):
-    times, out = [], None
-    for _ in range(runs):
-        t0 = time.perf_counter()
-        out = fn()
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times), out
-
-
 def openvdb_time(mesh, grid, runs):
-    vdb = openvdb()
-    h = grid.h
-    c = [o + 0.5 * h for o in grid.origin]
-    xf = vdb.createLinearTransform([[h, 0, 0, 0], [0, h, 0, 0], [0, 0, h, 0], [c[0], c[1], c[2], 1]])
-    pts, tris = mesh.vertices.astype(np.float32), mesh.faces.astype(np.uint32)
-    return median_time(lambda: vdb.FloatGrid.createLevelSetFromPolygons(pts, triangles=tris, transform=xf), runs)[0]
+    return median_time(openvdb_level_set(mesh, grid), runs)[0]
 
 
 def targets(quick):
@@ -134,10 +116,7 @@ def run(quick: bool = False) -> dict:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--quick", action="store_true", help="small sizes, one run (CI smoke check)")
-    print(json.dumps(run(p.parse_args(argv).quick), indent=2))
-    return 0
+    return bench_main(run, __doc__, argv)
 
 
 if __name__ == "__main__":

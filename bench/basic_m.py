@@ -28,8 +28,6 @@ rule ``m = c * N`` (``core.textures.basic.default_m``).
 """
 from __future__ import annotations
 
-import argparse
-import json
 import os
 import sys
 import time
@@ -40,6 +38,7 @@ if ROOT not in sys.path:
 
 import numpy as np  # noqa: E402
 
+from bench.timing import main as bench_main  # noqa: E402
 from core.bake import bake  # noqa: E402
 from core.grid import Grid  # noqa: E402
 from core.samples import make_tree  # noqa: E402
@@ -99,12 +98,9 @@ def run(quick: bool = False) -> dict:
     return out
 
 
-def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--quick", action="store_true", help="small CI smoke run")
-    args = ap.parse_args(argv)
-    print(json.dumps(run(args.quick), indent=1))
+def main(argv=None) -> int:
+    return bench_main(run, __doc__, argv)
 
 
 if __name__ == "__main__":
-    main()
+    raise SystemExit(main())

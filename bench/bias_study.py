@@ -74,7 +74,6 @@ def split_tree(mesh):
 def subdivide_leaves(mesh, k: int, jitter: float, seed: int = 1, bounds=None):
     """``mesh`` (make_tree) with each leaf replaced by k^2 leaves of edge/k (see module doc)."""
     first, first_v, c, mat = split_tree(mesh)
-    n = len(c)
     centre = c.mean(axis=1)
     ha = 0.5 * (c[:, 1] - c[:, 0])  # half edge along a
     hb = 0.5 * (c[:, 3] - c[:, 0])  # half edge along b

@@ -19,14 +19,10 @@ at the same job.
 """
 from __future__ import annotations
 
-import argparse
 import datetime
-import json
 import os
 import platform
-import statistics
 import sys
-import time
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 if ROOT not in sys.path:
@@ -34,21 +30,12 @@ if ROOT not in sys.path:
 
 import numpy as np  # noqa: E402
 
-from core.bundled import openvdb  # noqa: E402
+from bench.timing import main as bench_main, median_time, openvdb_level_set  # noqa: E402
 from core.clip import clip_mesh  # noqa: E402
 from core.grid import Grid  # noqa: E402
 from core.samples import make_tree  # noqa: E402
 
 RESOLUTIONS = (50, 128)
-
-
-def _median_time(fn, runs: int):
-    times, result = [], None
-    for _ in range(runs):
-        t0 = time.perf_counter()
-        result = fn()
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times), result
 
 
 def run(quick: bool = False) -> dict:
@@ -58,28 +45,19 @@ def run(quick: bool = False) -> dict:
     mesh = make_tree(seed=0, polygons=polygons)
     lo, hi = mesh.bounds()
 
-    vdb = openvdb()
     import trimesh
 
-    points32 = mesh.vertices.astype(np.float32)
-    tris32 = mesh.faces.astype(np.uint32)  # the nanobind binding takes uint32 indices
     tm = trimesh.Trimesh(mesh.vertices, mesh.faces, process=False)
 
     results = []
     for res in RESOLUTIONS:
         grid = Grid.from_bounds(lo, hi, res)
         h = grid.h
-        t_ours, sub = _median_time(lambda: clip_mesh(mesh, grid, with_vertices=False), runs)
+        t_ours, sub = median_time(lambda: clip_mesh(mesh, grid, with_vertices=False), runs)
 
-        # voxel size h, and the same lattice as ours (VDB voxel centres sit at index * h)
-        c = [o + 0.5 * h for o in grid.origin]
-        transform = vdb.createLinearTransform(
-            [[h, 0, 0, 0], [0, h, 0, 0], [0, 0, h, 0], [c[0], c[1], c[2], 1]])
-        t_vdb, level_set = _median_time(
-            lambda: vdb.FloatGrid.createLevelSetFromPolygons(
-                points32, triangles=tris32, transform=transform), runs)
+        t_vdb, level_set = median_time(openvdb_level_set(mesh, grid), runs)
 
-        t_tm, vox = _median_time(lambda: tm.voxelized(pitch=h), runs)
+        t_tm, vox = median_time(lambda: tm.voxelized(pitch=h), runs)
 
         results.append({
             "resolution": res,
@@ -112,12 +90,7 @@ def run(quick: bool = False) -> dict:
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true",
-                        help="small tree, one run each (CI smoke check)")
-    args = parser.parse_args(argv)
-    print(json.dumps(run(args.quick), indent=2))
-    return 0
+    return bench_main(run, __doc__, argv)
 
 
 if __name__ == "__main__":

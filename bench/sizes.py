@@ -17,8 +17,6 @@ The paper's target: improved <= 0.5 x basic at the same point count.
 """
 from __future__ import annotations
 
-import argparse
-import json
 import os
 import sys
 import tempfile
@@ -28,6 +26,7 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 if ROOT not in sys.path:
     sys.path.insert(0, ROOT)
 
+from bench.timing import main as bench_main  # noqa: E402
 from core.bake import bake  # noqa: E402
 from core.grid import Grid  # noqa: E402
 from core.meshio import write_obj  # noqa: E402
@@ -78,12 +77,9 @@ def run(quick: bool = False) -> dict:
     return out
 
 
-def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--quick", action="store_true", help="small CI smoke run")
-    args = ap.parse_args(argv)
-    print(json.dumps(run(args.quick), indent=1))
+def main(argv=None) -> int:
+    return bench_main(run, __doc__, argv)
 
 
 if __name__ == "__main__":
-    main()
+    raise SystemExit(main())

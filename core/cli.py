@@ -104,7 +104,7 @@ def mesh_file_bytes(spec: str, mesh) -> int:
     from .meshio import write_obj
 
     with tempfile.TemporaryDirectory() as d:
-        path = write_obj(mesh, os.path.join(d, "mesh.obj"))
+        write_obj(mesh, os.path.join(d, "mesh.obj"))
         return sum(os.path.getsize(os.path.join(d, f)) for f in os.listdir(d)
                    if f.endswith((".obj", ".mtl")))
 
