@@ -21,6 +21,10 @@ Boundary rule (documented, tested)
 
 Fast path
     Most faces of fine geometry lie inside one voxel; those skip clipping entirely.
+    With ``with_centroids=False`` (the bake) the last axis builds no pieces: a piece's area is
+    the difference of the polygon's areas below its slab's two planes (see
+    :func:`_last_axis_areas`); with vertices the polygons are still cut, but the areas come
+    from the same differences, so ``with_vertices`` never changes the result.
 """
 from __future__ import annotations
 
@@ -263,17 +267,37 @@ def _clip_batch(u: np.ndarray, faces: np.ndarray, dims: np.ndarray, with_vertice
             # a parent inside one slab of this axis (and inside the grid on it) passes whole
             one = (flat_lo[:, axis] == flat_hi[:, axis]) & (flat_lo[:, axis] >= 0) & \
                   (flat_lo[:, axis] < dims[axis])
-            b1, b2, count, parent, ijk = _split_axis(
-                b1, b2, count, parent, ijk, np.ascontiguousarray(coef[:, :, axis]),
-                int(dims[axis]), axis, one, flat_lo[:, axis].astype(np.int64))
-        bary_area, centroid = _bary_area_centroid(b1, b2, with_centroids)
-        keep = 2.0 * bary_area > PIECE_AREA_REL  # fraction of the parent (area 1/2 here)
-        b1, b2, count, parent, ijk = b1[keep], b2[keep], count[keep], parent[keep], ijk[keep]
+            args = (b1, b2, count, parent, ijk, np.ascontiguousarray(coef[:, :, axis]),
+                    int(dims[axis]), axis, one, flat_lo[:, axis].astype(np.int64))
+            if axis == 2 and not with_centroids:
+                # the last axis needs only the pieces' areas: differences of areas below planes
+                bary_area, a_parent, a_ijk = _last_axis_areas(*args)
+                keep = 2.0 * bary_area > PIECE_AREA_REL
+                bary_area, a_parent, a_ijk = bary_area[keep], a_parent[keep], a_ijk[keep]
+                if with_vertices:  # the polygons too, matched to the areas' pieces by key
+                    b1, b2, count, parent, ijk = _split_axis(*args)
+                    k_area = (a_ijk[:, 2] * dims[0] * dims[1] + a_ijk[:, 0] * dims[1] + a_ijk[:, 1]) * m + a_parent
+                    k_poly = (ijk[:, 2] * dims[0] * dims[1] + ijk[:, 0] * dims[1] + ijk[:, 1]) * m + parent
+                    o = np.argsort(k_poly)
+                    pos = o[np.minimum(np.searchsorted(k_poly, k_area, sorter=o), len(o) - 1)]
+                    if not np.array_equal(k_poly[pos], k_area):
+                        raise AssertionError("clip: an area piece without its polygon")
+                    b1, b2, count = b1[pos], b2[pos], count[pos]
+                parent, ijk, centroid = a_parent, a_ijk, None
+                break
+            b1, b2, count, parent, ijk = _split_axis(*args)
+        else:
+            bary_area, centroid = _bary_area_centroid(b1, b2, with_centroids)
+            keep = 2.0 * bary_area > PIECE_AREA_REL  # fraction of the parent (area 1/2 here)
+            b1, b2, count, parent, ijk = b1[keep], b2[keep], count[keep], parent[keep], ijk[keep]
+            bary_area = bary_area[keep]
+            if with_centroids:
+                centroid = centroid[keep]
         out_voxel.append((ijk[:, 0] * dims[1] + ijk[:, 1]) * dims[2] + ijk[:, 2])
         out_face.append(faces[multi][parent])
-        out_area.append(bary_area[keep])
+        out_area.append(bary_area)
         if with_centroids:
-            out_centroid.append(centroid[keep])
+            out_centroid.append(centroid)
         out_counts.append(count)
         if with_vertices:
             valid = np.arange(b1.shape[1])[None, :] < count[:, None]
@@ -392,6 +416,94 @@ def _split_axis(b1, b2, count, parent, ijk, coef, n, axis, one, one_slab):
     if alive_parts is not None:
         parent, ijk = parent[alive], ijk[alive]
     return b1, b2, count, parent, ijk
+
+
+def _last_axis_areas(b1, b2, count, parent, ijk, coef, n, axis, one, one_slab):
+    """Barycentric areas of the per-slab pieces along the last axis, without their polygons.
+
+    Returns (area, parent, ijk) per piece (zero-area ones included). The piece of slab j is
+    A(j + 1) - A(j), A(k) the area of the polygon's part with x <= k: the shoelace sum about
+    the polygon's vertex 0 of the edges' parts below the plane plus the closing segment on the
+    plane (from the exit crossing to the entry crossing; a convex polygon has one of each).
+    The polygon's own area stands for A above its top and for the grid's upper plane when it
+    ends there, 0 below its bottom, so a face's pieces add up to its area exactly but for
+    the rounding of the differences."""
+    npoly, width = b1.shape
+    e1 = b1 - b1[:, :1]
+    e2 = b2 - b2[:, :1]
+    n1 = np.empty_like(e1); n1[:, :-1] = e1[:, 1:]; n1[:, -1] = e1[:, 0]
+    n2 = np.empty_like(e2); n2[:, :-1] = e2[:, 1:]; n2[:, -1] = e2[:, 0]
+    cr = e1 * n2
+    cr -= e2 * n1  # twice the signed area of each edge's triangle with vertex 0
+    total = cr.sum(axis=1)
+    in_one = one[parent]
+    areas, parents, ijks = [total[in_one]], [parent[in_one]], [ijk[in_one]]
+    ijks[0][:, axis] = one_slab[parent[in_one]]
+    rest = np.flatnonzero(~in_one)
+    if len(rest):
+        c = coef[parent[rest]]
+        x = c[:, :1] + c[:, 1:2] * b1[rest] + c[:, 2:3] * b2[rest]
+        mn = x.min(axis=1)
+        mx = x.max(axis=1)
+        lo = np.floor(mn)
+        hi = np.maximum(np.ceil(mx) - 1, lo)
+        lo = np.clip(lo, 0, n - 1).astype(np.int64)
+        hi = np.clip(hi, 0, n - 1).astype(np.int64)
+        nslab = hi - lo + 1
+        order = np.argsort(-nslab, kind="stable")
+        rest, x, mn, mx, lo, nslab = rest[order], x[order], mn[order], mx[order], lo[order], nslab[order]
+        e1, e2, n1, n2, cr, tot = e1[rest], e2[rest], n1[rest], n2[rest], cr[rest], total[rest]
+        smax = int(nslab[0])
+        acc = np.empty((len(rest), smax + 1))
+        acc[:, 0] = 0.0
+        acc[:, 1:] = tot[:, None]
+
+        def below(rows, plane):
+            # twice the signed area of the part of polygons ``rows`` (a prefix slice or an
+            # index array) with x <= plane
+            d = x[rows] - plane[:, None]
+            b = d <= 0
+            bn = np.empty_like(b); bn[:, :-1] = b[:, 1:]; bn[:, -1] = b[:, 0]
+            s = np.where(b & bn, cr[rows], 0.0).sum(axis=1)
+            ex = b & ~bn
+            en = bn & ~b
+            r = np.arange(len(d))
+            ie = ex.argmax(axis=1)
+            ii = en.argmax(axis=1)
+            has = ex[r, ie]
+            xs = []
+            for i in (ie, ii):
+                da, db = d[r, i], d[r, (i + 1) % width]
+                with np.errstate(invalid="ignore", divide="ignore"):
+                    t = np.where(has, da / (da - db), 0.0)
+                a1, a2 = e1[rows][r, i], e2[rows][r, i]
+                xs.append((a1, a2, a1 + t * (n1[rows][r, i] - a1), a2 + t * (n2[rows][r, i] - a2),
+                           n1[rows][r, i], n2[rows][r, i]))
+            (a1, a2, p1, p2, _, _), (_, _, q1, q2, c1, c2) = xs
+            extra = (a1 * p2 - a2 * p1) + (q1 * c2 - q2 * c1) + (p1 * q2 - p2 * q1)
+            return s + np.where(has, extra, 0.0)
+
+        low = np.flatnonzero(mn < lo)  # parts below the grid (lo == 0 there)
+        if len(low):
+            acc[low, 0] = below(low, lo[low].astype(np.float64))
+        for j in range(1, smax):
+            n_go = int(np.count_nonzero(nslab > j))
+            acc[:n_go, j] = below(slice(0, n_go), (lo[:n_go] + j).astype(np.float64))
+        high = np.flatnonzero(mx > lo + nslab)  # parts above the grid
+        if len(high):
+            acc[high, nslab[high]] = below(high, (lo[high] + nslab[high]).astype(np.float64))
+        cols = np.arange(smax + 1)[None, :]
+        acc = np.where(cols > nslab[:, None], acc[np.arange(len(rest)), nslab][:, None], acc)
+        piece = np.diff(acc, axis=1)
+        valid = cols[:, :smax] < nslab[:, None]
+        rr, jj = np.nonzero(valid)
+        areas.append(piece[rr, jj])
+        parents.append(parent[rest][rr])
+        cell = ijk[rest][rr]
+        cell[:, axis] = lo[rr] + jj
+        ijks.append(cell)
+    area = np.abs(0.5 * np.concatenate(areas))
+    return area, np.concatenate(parents), np.concatenate(ijks)
 
 
 def _stack_padded(parts, alive=None):
