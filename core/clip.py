@@ -429,16 +429,24 @@ def _last_axis_areas(b1, b2, count, parent, ijk, coef, n, axis, one, one_slab):
     ends there, 0 below its bottom, so a face's pieces add up to its area exactly but for
     the rounding of the differences."""
     npoly, width = b1.shape
-    e1 = b1 - b1[:, :1]
-    e2 = b2 - b2[:, :1]
-    n1 = np.empty_like(e1); n1[:, :-1] = e1[:, 1:]; n1[:, -1] = e1[:, 0]
-    n2 = np.empty_like(e2); n2[:, :-1] = e2[:, 1:]; n2[:, -1] = e2[:, 0]
-    cr = e1 * n2
-    cr -= e2 * n1  # twice the signed area of each edge's triangle with vertex 0
-    total = cr.sum(axis=1)
+
+    def edges(rows):
+        # vertices and next vertices about vertex 0, and twice the signed area of each edge's
+        # triangle with vertex 0 (their sum: twice the polygon's signed area)
+        p1, p2 = b1[rows], b2[rows]
+        e1 = p1 - p1[:, :1]
+        e2 = p2 - p2[:, :1]
+        n1 = np.empty_like(e1); n1[:, :-1] = e1[:, 1:]; n1[:, -1] = e1[:, 0]
+        n2 = np.empty_like(e2); n2[:, :-1] = e2[:, 1:]; n2[:, -1] = e2[:, 0]
+        cr = e1 * n2
+        cr -= e2 * n1
+        return p1, p2, e1, e2, n1, n2, cr
+
     in_one = one[parent]
-    areas, parents, ijks = [total[in_one]], [parent[in_one]], [ijk[in_one]]
-    ijks[0][:, axis] = one_slab[parent[in_one]]
+    whole = np.flatnonzero(in_one)
+    area_whole = _bary_area_centroid(b1[whole], b2[whole], False)[0] * 2.0  # fan sum, >= 0
+    areas, parents, ijks = [area_whole], [parent[whole]], [ijk[whole]]
+    ijks[0][:, axis] = one_slab[parent[whole]]
     rest = np.flatnonzero(~in_one)
     if len(rest):
         c = coef[parent[rest]]
@@ -452,7 +460,8 @@ def _last_axis_areas(b1, b2, count, parent, ijk, coef, n, axis, one, one_slab):
         nslab = hi - lo + 1
         order = np.argsort(-nslab, kind="stable")
         rest, x, mn, mx, lo, nslab = rest[order], x[order], mn[order], mx[order], lo[order], nslab[order]
-        e1, e2, n1, n2, cr, tot = e1[rest], e2[rest], n1[rest], n2[rest], cr[rest], total[rest]
+        _, _, e1, e2, n1, n2, cr = edges(rest)
+        tot = cr.sum(axis=1)
         smax = int(nslab[0])
         acc = np.empty((len(rest), smax + 1))
         acc[:, 0] = 0.0
