@@ -33,10 +33,6 @@ SAMPLES = {
 }
 SAMPLE_PREFIX = "sample:"
 
-#: Resolution of the main job's grid (voxels along the longest axis).
-MAIN_RESOLUTION = 50
-
-
 class _Parser(argparse.ArgumentParser):
     """argparse with one-line errors (exit 2) instead of usage + message."""
 
@@ -289,27 +285,6 @@ def cmd_info(args) -> int:
     return 0
 
 
-# -- main: the main job (scripts/main.sh) ---------------------------------------------------
-
-def add_main(sub) -> None:
-    p = sub.add_parser("main", help="the main job: sample tree, clipped at 50^3, summary",
-                       description="The main job run by scripts/main.sh.")
-    p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
-    p.set_defaults(func=cmd_main)
-
-
-def cmd_main(args) -> int:
-    with _stdout_for(args.json) as out:
-        t0 = time.perf_counter()
-        mesh = build_sample("tree")
-        build_seconds = time.perf_counter() - t0
-        summary = {"mesh": "sample:tree", "build_seconds": round(build_seconds, 4),
-                   **clip_summary(mesh, MAIN_RESOLUTION)}
-        print_summary(f"main job: sample tree clipped at resolution {MAIN_RESOLUTION}",
-                      summary, args.json, out)
-    return 0
-
-
 # -- render ------------------------------------------------------------------------------------
 
 def _gamma(text: str) -> float:
@@ -381,7 +356,7 @@ def cmd_render(args) -> int:
 
 
 #: Subcommands, in --help order: each adds its parser and sets ``func``.
-COMMANDS = (add_sample, add_clip, add_bake, add_info, add_main, add_render)
+COMMANDS = (add_sample, add_clip, add_bake, add_info, add_render)
 
 
 def build_parser() -> argparse.ArgumentParser:
