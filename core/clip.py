@@ -49,6 +49,48 @@ BATCH_FACES = 1 << 14
 THREADS = max(1, min(4, os.cpu_count() or 1))
 
 
+# Reductions along the short last axis of (N, W) arrays (W ~ 3-12): NumPy's axis=1 reduce
+# and cumsum run a tiny inner loop per row and are 4-10x slower than a loop over the columns
+# (each column op one vectorised pass over N), so these loop over columns.
+def _rowmin(a):
+    m = a[:, 0].copy()
+    for j in range(1, a.shape[1]):
+        np.minimum(m, a[:, j], out=m)
+    return m
+
+
+def _rowmax(a):
+    m = a[:, 0].copy()
+    for j in range(1, a.shape[1]):
+        np.maximum(m, a[:, j], out=m)
+    return m
+
+
+def _rowsum(a):
+    s = a[:, 0].copy()
+    for j in range(1, a.shape[1]):
+        s += a[:, j]
+    return s
+
+
+def _rowcumsum(a):
+    """Cumulative sum along rows of a bool or int array, as int64."""
+    out = np.empty(a.shape, dtype=np.int64)
+    out[:, 0] = a[:, 0]
+    for j in range(1, a.shape[1]):
+        np.add(out[:, j - 1], a[:, j], out=out[:, j])
+    return out
+
+
+def _rowfirst(a):
+    """Column of each row's first True (0 if none), as ``a.argmax(axis=1)``."""
+    idx = np.zeros(len(a), dtype=np.int64)
+    for j in range(a.shape[1] - 1, 0, -1):
+        np.copyto(idx, j, where=a[:, j])
+    np.copyto(idx, 0, where=a[:, 0])
+    return idx
+
+
 @dataclass
 class SubPolygons:
     """The clipped pieces, sorted by voxel (stable, then by parent face).
@@ -233,9 +275,11 @@ def _clip_batch(u: np.ndarray, faces: np.ndarray, dims: np.ndarray, with_vertice
     shoelace sums need no masks). A vertex's coordinate along an axis is affine in (b1, b2),
     which keeps the arrays small.
     """
-    lo = np.floor(u.min(axis=1))
-    hi = np.maximum(np.ceil(u.max(axis=1)) - 1, lo)
-    inside_grid = np.all((u.max(axis=1) >= 0) & (u.min(axis=1) <= dims), axis=1)
+    umin = np.minimum(np.minimum(u[:, 0], u[:, 1]), u[:, 2])
+    umax = np.maximum(np.maximum(u[:, 0], u[:, 1]), u[:, 2])
+    lo = np.floor(umin)
+    hi = np.maximum(np.ceil(umax) - 1, lo)
+    inside_grid = np.all((umax >= 0) & (umin <= dims), axis=1)
     n_outside = int((~inside_grid).sum())
     single = inside_grid & np.all((lo == hi) & (lo >= 0) & (lo < dims), axis=1)
 
@@ -341,8 +385,8 @@ def _split_axis(b1, b2, count, parent, ijk, coef, n, axis, one, one_slab):
     b1, b2, count, parent, ijk = b1[rest], b2[rest], count[rest], parent[rest], ijk[rest]
     c = coef[parent]
     coord = c[:, :1] + c[:, 1:2] * b1 + c[:, 2:3] * b2  # padding repeats vertex 0
-    mn = coord.min(axis=1)
-    mx = coord.max(axis=1)
+    mn = _rowmin(coord)
+    mx = _rowmax(coord)
     del coord
     lo = np.floor(mn)
     hi = np.maximum(np.ceil(mx) - 1, lo)
@@ -451,8 +495,8 @@ def _last_axis_areas(b1, b2, count, parent, ijk, coef, n, axis, one, one_slab):
     if len(rest):
         c = coef[parent[rest]]
         x = c[:, :1] + c[:, 1:2] * b1[rest] + c[:, 2:3] * b2[rest]
-        mn = x.min(axis=1)
-        mx = x.max(axis=1)
+        mn = _rowmin(x)
+        mx = _rowmax(x)
         lo = np.floor(mn)
         hi = np.maximum(np.ceil(mx) - 1, lo)
         lo = np.clip(lo, 0, n - 1).astype(np.int64)
@@ -461,7 +505,7 @@ def _last_axis_areas(b1, b2, count, parent, ijk, coef, n, axis, one, one_slab):
         order = np.argsort(-nslab, kind="stable")
         rest, x, mn, mx, lo, nslab = rest[order], x[order], mn[order], mx[order], lo[order], nslab[order]
         _, _, e1, e2, n1, n2, cr = edges(rest)
-        tot = cr.sum(axis=1)
+        tot = _rowsum(cr)
         smax = int(nslab[0])
         acc = np.empty((len(rest), smax + 1))
         acc[:, 0] = 0.0
@@ -473,12 +517,12 @@ def _last_axis_areas(b1, b2, count, parent, ijk, coef, n, axis, one, one_slab):
             d = x[rows] - plane[:, None]
             b = d <= 0
             bn = np.empty_like(b); bn[:, :-1] = b[:, 1:]; bn[:, -1] = b[:, 0]
-            s = np.where(b & bn, cr[rows], 0.0).sum(axis=1)
+            s = _rowsum(np.where(b & bn, cr[rows], 0.0))
             ex = b & ~bn
             en = bn & ~b
             r = np.arange(len(d))
-            ie = ex.argmax(axis=1)
-            ii = en.argmax(axis=1)
+            ie = _rowfirst(ex)
+            ii = _rowfirst(en)
             has = ex[r, ie]
             xs = []
             for i in (ie, ii):
@@ -583,7 +627,7 @@ def _split(b1, b2, count, coef, plane, below=True, above=True):
         np.logical_and(valid, on_side, out=emit[:, :, 0])
         emit[:, :, 1] = cross
         emit = emit.reshape(npoly, 2 * width)
-        slot = np.cumsum(emit, axis=1)
+        slot = _rowcumsum(emit)
         k = slot[:, -1].copy()
         kmax = max(int(k.max()), 3) if npoly else 3
         # compact the emitted candidates to the front, in order: the i-th emitted one goes to
@@ -613,11 +657,11 @@ def _bary_area_centroid(b1, b2, with_centroids=True):
     e1 = b1[:, 1:] - b1[:, :1]
     e2 = b2[:, 1:] - b2[:, :1]
     cr = e1[:, :-1] * e2[:, 1:] - e1[:, 1:] * e2[:, :-1]  # twice the fan triangles' areas
-    area2 = cr.sum(axis=1)
+    area2 = _rowsum(cr)
     if not with_centroids:
         return np.abs(0.5 * area2), None
     with np.errstate(invalid="ignore", divide="ignore"):
         inv = 1.0 / (3.0 * area2)
-        c1 = b1[:, 0] + ((e1[:, :-1] + e1[:, 1:]) * cr).sum(axis=1) * inv
-        c2 = b2[:, 0] + ((e2[:, :-1] + e2[:, 1:]) * cr).sum(axis=1) * inv
+        c1 = b1[:, 0] + _rowsum((e1[:, :-1] + e1[:, 1:]) * cr) * inv
+        c2 = b2[:, 0] + _rowsum((e2[:, :-1] + e2[:, 1:]) * cr) * inv
     return np.abs(0.5 * area2), np.column_stack([c1, c2])
