@@ -475,16 +475,18 @@ def _last_axis_areas(b1, b2, count, parent, ijk, coef, n, axis, one, one_slab):
     npoly, width = b1.shape
 
     def edges(rows):
-        # vertices and next vertices about vertex 0, and twice the signed area of each edge's
-        # triangle with vertex 0 (their sum: twice the polygon's signed area)
-        p1, p2 = b1[rows], b2[rows]
-        e1 = p1 - p1[:, :1]
-        e2 = p2 - p2[:, :1]
-        n1 = np.empty_like(e1); n1[:, :-1] = e1[:, 1:]; n1[:, -1] = e1[:, 0]
-        n2 = np.empty_like(e2); n2[:, :-1] = e2[:, 1:]; n2[:, -1] = e2[:, 0]
-        cr = e1 * n2
-        cr -= e2 * n1
-        return p1, p2, e1, e2, n1, n2, cr
+        # vertices about vertex 0, and twice the signed area of each edge's triangle with
+        # vertex 0 (their sum: twice the polygon's signed area); the last edge ends at vertex
+        # 0, whose relative coordinates are 0, so its term is 0
+        e1 = b1[rows]
+        e1 -= e1[:, :1]
+        e2 = b2[rows]
+        e2 -= e2[:, :1]
+        cr = np.empty_like(e1)
+        np.multiply(e1[:, :-1], e2[:, 1:], out=cr[:, :-1])
+        cr[:, :-1] -= e2[:, :-1] * e1[:, 1:]
+        cr[:, -1] = 0.0
+        return e1, e2, cr
 
     in_one = one[parent]
     whole = np.flatnonzero(in_one)
@@ -504,7 +506,7 @@ def _last_axis_areas(b1, b2, count, parent, ijk, coef, n, axis, one, one_slab):
         nslab = hi - lo + 1
         order = np.argsort(-nslab, kind="stable")
         rest, x, mn, mx, lo, nslab = rest[order], x[order], mn[order], mx[order], lo[order], nslab[order]
-        _, _, e1, e2, n1, n2, cr = edges(rest)
+        e1, e2, cr = edges(rest)
         tot = _rowsum(cr)
         smax = int(nslab[0])
         acc = np.empty((len(rest), smax + 1))
@@ -521,17 +523,20 @@ def _last_axis_areas(b1, b2, count, parent, ijk, coef, n, axis, one, one_slab):
             ex = b & ~bn
             en = bn & ~b
             r = np.arange(len(d))
+            g = r if isinstance(rows, slice) else rows  # rows of e1, e2 (slices start at 0)
             ie = _rowfirst(ex)
             ii = _rowfirst(en)
             has = ex[r, ie]
             xs = []
             for i in (ie, ii):
-                da, db = d[r, i], d[r, (i + 1) % width]
+                i1 = i + 1
+                i1[i1 == width] = 0
+                da, db = d[r, i], d[r, i1]
                 with np.errstate(invalid="ignore", divide="ignore"):
                     t = np.where(has, da / (da - db), 0.0)
-                a1, a2 = e1[rows][r, i], e2[rows][r, i]
-                xs.append((a1, a2, a1 + t * (n1[rows][r, i] - a1), a2 + t * (n2[rows][r, i] - a2),
-                           n1[rows][r, i], n2[rows][r, i]))
+                a1, a2 = e1[g, i], e2[g, i]
+                m1, m2 = e1[g, i1], e2[g, i1]
+                xs.append((a1, a2, a1 + t * (m1 - a1), a2 + t * (m2 - a2), m1, m2))
             (a1, a2, p1, p2, _, _), (_, _, q1, q2, c1, c2) = xs
             extra = (a1 * p2 - a2 * p1) + (q1 * c2 - q2 * c1) + (p1 * q2 - p2 * q1)
             return s + np.where(has, extra, 0.0)
