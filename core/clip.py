@@ -648,7 +648,8 @@ def _split(b1, b2, count, coef, plane, below=True, above=True):
             o = np.zeros(npoly * (kmax + 1))
             o[slot] = c.ravel()
             o = o.reshape(npoly, kmax + 1)[:, :kmax]
-            out.append(np.where(first, o[:, :1], o))
+            np.copyto(o, o[:, :1], where=first)  # padding repeats the first vertex, in place
+            out.append(o)
         sides.append((out[0], out[1], k))
     return sides
 
