@@ -28,7 +28,6 @@ Fast path
 """
 from __future__ import annotations
 
-import os
 from collections import deque
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
@@ -36,7 +35,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .grid import Grid
-from .jobs import Progress, run
+from .jobs import THREADS, Progress, run
 from .mesh import Mesh
 from .tolerances import DEGENERATE_AREA_REL, PIECE_AREA_REL, SNAP_VOXEL
 
@@ -44,10 +43,6 @@ from .tolerances import DEGENERATE_AREA_REL, PIECE_AREA_REL, SNAP_VOXEL
 #: On 2 cores with 2 threads 16384 clipped the 200k-triangle tree ~35% faster than 65536 and a
 #: few % faster than 8192 or 4096.
 BATCH_FACES = 1 << 14
-
-#: Worker threads clipping batches (the machine's cores, at most 4).
-THREADS = max(1, min(4, os.cpu_count() or 1))
-
 
 # Reductions along the short last axis of (N, W) arrays (W ~ 3-12): NumPy's axis=1 reduce
 # and cumsum run a tiny inner loop per row and are 4-10x slower than a loop over the columns
@@ -377,7 +372,6 @@ def _split_axis(b1, b2, count, parent, ijk, coef, n, axis, one, one_slab):
     ijk[in_one, axis] = one_slab[parent[in_one]]
     if in_one.all():
         return b1, b2, count, parent, ijk
-    width = b1.shape[1]
     pass_b1, pass_b2 = [b1[in_one]], [b2[in_one]]
     counts, parents, ijks = [count[in_one]], [parent[in_one]], [ijk[in_one]]
 

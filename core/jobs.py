@@ -7,10 +7,17 @@ nothing half-written stays behind. Jobs compose with ``yield from``.
 """
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
 from typing import Callable, Generator
 
 from .errors import Cancelled
+
+
+#: Worker threads for the core's batch work (clipping, registration): the machine's cores, at
+#: most 4. NumPy releases the GIL in its loops, and results are always combined in a fixed
+#: order, so outputs never depend on this number.
+THREADS = max(1, min(4, os.cpu_count() or 1))
 
 
 @dataclass(frozen=True)

@@ -23,13 +23,13 @@ points and max(0, N_i.V) for one-sided ones -- the method's sum S_i |V.N_i| over
 """
 from __future__ import annotations
 
-import os
 from concurrent.futures import ThreadPoolExecutor
 from functools import cached_property
 
 import numpy as np
 
 from .. import colorspace, quantize as q
+from ..jobs import THREADS
 from ..shading import facet_emission, isotropic_emission, safe_normalize
 from ..surfels import MaterialTable, Surfels
 from .base import Texture, owners, segment_starts, sum_by, weighted_mean
@@ -210,8 +210,6 @@ class ImprovedTexture(Texture):
 #: Surfels registered per chunk (chunks end at voxel boundaries).
 REGISTER_CHUNK = 1 << 17
 
-#: Worker threads for registration chunks (the machine's cores, at most 4).
-THREADS = max(1, min(4, os.cpu_count() or 1))
 
 
 def _voxel_chunks(vox, size):
