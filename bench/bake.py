@@ -47,7 +47,8 @@ def targets(quick):
     for res in ((32,) if quick else (50, 128)):
         grid = Grid.from_bounds(*mesh.bounds(), res)
         t_bake, r = median_time(lambda: bake(mesh, grid, kind="improved", points=24), runs)
-        t_clip = median_time(lambda: clip_mesh(mesh, grid, with_vertices=False), runs)[0]
+        # the clip exactly as the bake runs it (no outlines, no centroids for untextured meshes)
+        t_clip = median_time(lambda: clip_mesh(mesh, grid, with_vertices=False, with_centroids=False), runs)[0]
         t_vdb = openvdb_time(mesh, grid, runs)
         out.append({"resolution": res, "triangles": mesh.n_faces, "sub_polygons": r.stats["sub_polygons"],
                     "bake_s": round(t_bake, 3), "clip_s": round(t_clip, 3), "openvdb_s": round(t_vdb, 3),

@@ -63,20 +63,18 @@ def physical_memory() -> int:
         return 8 << 30
 
 
-def estimate_memory(mesh: Mesh, grid: Grid, settings: BakeSettings) -> tuple:
+def estimate_memory(mesh: Mesh, grid: Grid, settings: BakeSettings, areas=None) -> tuple:
     """(estimated sub-polygons, estimated peak bytes) of baking ``mesh`` on ``grid``.
 
     A triangle of area A and perimeter P in voxels of edge h is cut into about
     1 + P/h + 2A/h^2 pieces (a crossing grows with length along one axis, a face with its
     area); each piece costs ~ 400 bytes through clipping and registration; the basic type adds
-    its dense spheres per active voxel.
+    its dense spheres per active voxel. ``areas``: the face areas when the caller has them.
     """
     v = mesh.vertices
     a, b, c = (v[mesh.faces[:, i]] for i in range(3))  # planar gathers: cheaper than (F,3,3)
-    ab, ac, bc = b - a, c - a, c - b
-    perimeter = sum(np.sqrt(np.einsum("ij,ij->i", e, e)).sum() for e in (ab, ac, bc))
-    cr = np.cross(ab, ac)
-    area = 0.5 * np.sqrt(np.einsum("ij,ij->i", cr, cr)).sum()
+    perimeter = sum(np.sqrt(np.einsum("ij,ij->i", e, e)).sum() for e in (b - a, c - a, c - b))
+    area = float((mesh.face_areas() if areas is None else areas).sum())
     h = grid.h
     pieces = float(len(mesh.faces) + perimeter / h + 2.0 * area / h ** 2)
     voxels = min(pieces, float(grid.size))
@@ -105,7 +103,8 @@ def iter_bake(mesh: Mesh, grid: Grid, settings: BakeSettings):
     # back-to-back copies of two-sided faces (how real assets fake two-sidedness) would count
     # the surface twice
     mesh, twins = mesh.merge_twin_faces()
-    pieces, peak = estimate_memory(mesh, grid, settings)
+    areas = mesh.face_areas()
+    pieces, peak = estimate_memory(mesh, grid, settings, areas)
     budget = settings.memory_budget or physical_memory() // 2
     if peak > budget:
         raise InputError(
@@ -123,7 +122,7 @@ def iter_bake(mesh: Mesh, grid: Grid, settings: BakeSettings):
     surfels = surfels_from(sub, mesh, one_sided=settings.one_sided)
     if len(surfels) == 0:
         raise InputError("nothing to bake: no face of the mesh has visible area inside the grid")
-    params = dict(settings.params(), grid=grid.to_dict(), facet_size=mesh.facet_size())
+    params = dict(settings.params(), grid=grid.to_dict(), facet_size=mesh.facet_size(areas))
     if settings.kind == "improved":
         tex = ImprovedTexture.register(surfels, grid, params, points=settings.points,
                                        merge_deg=settings.merge_deg)

@@ -70,17 +70,21 @@ class Mesh:
         return self.vertices[self.faces]
 
     def face_areas(self) -> np.ndarray:
-        t = self.triangles()
-        return 0.5 * np.linalg.norm(np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]), axis=1)
+        """(F,) float64 triangle areas."""
+        v = self.vertices
+        a, b, c = (v[self.faces[:, i]] for i in range(3))  # planar gathers: cheaper than (F, 3, 3)
+        cr = np.cross(b - a, c - a)
+        return 0.5 * np.sqrt(np.einsum("ij,ij->i", cr, cr))
 
     def total_area(self) -> float:
         return float(self.face_areas().sum())
 
-    def facet_size(self) -> float:
+    def facet_size(self, areas: np.ndarray | None = None) -> float:
         """Area-weighted mean of sqrt(2 A) over the triangles: the typical size of the flat
         pieces the surface is made of (a leaf quad's sqrt(area)), for the renderer's hot-spot
-        correction. A finely tessellated flat leaf reads smaller than it is."""
-        a = self.face_areas()
+        correction. A finely tessellated flat leaf reads smaller than it is. ``areas``: the
+        face areas when the caller has them."""
+        a = self.face_areas() if areas is None else areas
         total = float(a.sum())
         return float((a * np.sqrt(2.0 * a)).sum() / total) if total > 0 else 0.0
 
