@@ -140,6 +140,15 @@ class _JobOperator:
     modal in the UI and synchronously headless."""
 
     job_name = "Aniso3DTex"
+    busy_message = "Already running"
+
+    @classmethod
+    def poll_idle(cls) -> bool:
+        """False (with the reason shown in the UI) while this operator's job runs."""
+        if cls.job_name in jobs.RUNNING:
+            cls.poll_message_set(cls.busy_message)
+            return False
+        return True
 
     def _fail(self, context, exc) -> set:
         msg = _describe(exc)
@@ -222,11 +231,11 @@ class ANISO3DTEX_OT_bake(_JobOperator, bpy.types.Operator):
     bl_label = "Bake Selected"
     bl_options = {"REGISTER"}
     job_name = "Aniso3DTex bake"
+    busy_message = "A bake is already running"
 
     @classmethod
     def poll(cls, context):
-        if "Aniso3DTex bake" in jobs.RUNNING:
-            cls.poll_message_set("A bake is already running")
+        if not cls.poll_idle():
             return False
         if not any(gather.has_faces(o) for o in context.selected_objects):
             cls.poll_message_set("Select a mesh object with faces")
@@ -283,11 +292,11 @@ class ANISO3DTEX_OT_preview(_JobOperator, bpy.types.Operator):
     bl_label = "Render Preview"
     bl_options = {"REGISTER"}
     job_name = "Aniso3DTex preview"
+    busy_message = "A preview is already rendering"
 
     @classmethod
     def poll(cls, context):
-        if "Aniso3DTex preview" in jobs.RUNNING:
-            cls.poll_message_set("A preview is already rendering")
+        if not cls.poll_idle():
             return False
         if not context.scene.aniso3dtex.last_prefix:
             cls.poll_message_set("Bake first")
