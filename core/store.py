@@ -6,7 +6,9 @@ Texture protocol (implemented by ``core.textures``): ``kind`` (str), ``grid`` (G
 ``voxels`` ((V,) int64 sorted linear indices), ``params`` (JSON-able dict), ``to_arrays()``
 (name -> per-voxel arrays; record i belongs to voxels[i]), ``isotropic_density()`` (V,),
 ``mean_color()`` (V, 3), and ``core.textures.KINDS[kind].from_arrays(grid, voxels, arrays,
-params)``. An optional ``points`` attribute (directions per voxel) is recorded for ``info``.
+params)``, with an optional ``check_arrays(arrays, n_voxels, params)`` that raises ValueError
+for arrays of the wrong names or shapes (a file can be intact yet inconsistent: written by a
+buggy program). An optional ``points`` attribute (directions per voxel) is recorded for ``info``.
 
 Replacing both files or neither. ``save`` writes both files to fsynced temp files in the
 target directory first; only when both are complete does it rename them — the VDB first, the
@@ -129,6 +131,12 @@ def load(prefix, *, verify_vdb: bool = False):
     if kind is None:
         raise FormatError(f"{paths(prefix)[1]}: unknown texture kind {header['kind']!r} "
                           f"(known: {', '.join(sorted(textures.KINDS))})")
+    check = getattr(kind, "check_arrays", None)
+    try:
+        if check is not None:
+            check(arrays, len(voxels), header["params"])
+    except ValueError as e:
+        raise FormatError(f"{paths(prefix)[1]}: {e}") from None
     return kind.from_arrays(grid, voxels, arrays, header["params"])
 
 

@@ -198,3 +198,34 @@ def test_round_trip_evaluations_within_dtype_bound(tmp_path, kind):
     white = _whitened(tex).radiance(view, light, irr)
     assert np.all(np.abs(b - a) <= 0.0045 * white + 1e-2 * np.abs(a) + 1e-6)
     assert np.abs(b - a).max() > 0  # the dtypes do lose something: the bound is what we test
+
+
+@pytest.mark.parametrize("kind,spoil", [
+    ("improved", lambda a: a.pop("tint")),
+    ("improved", lambda a: a.__setitem__("count", a["count"] + 1)),
+    ("improved", lambda a: a.__setitem__("material", a["material"] + 50)),
+    ("basic", lambda a: a.__setitem__("rho", a["rho"][:, :-1])),
+    ("isotropic", lambda a: a.__setitem__("kd", a["kd"][:-1])),
+])
+def test_intact_but_inconsistent_sidecar_is_refused(tmp_path, monkeypatch, kind, spoil):
+    """A checksummed sidecar whose arrays don't fit its kind (a buggy writer, not a bit flip)
+    gives a FormatError naming the file and the array, never an IndexError from deep inside."""
+    from core import samples, textures
+    from core.bake import BakeSettings, bake
+
+    mesh = samples.make_tree(seed=0, polygons=300)
+    lo, hi = mesh.validate().bounds()
+    tex = bake(mesh, Grid.from_bounds(lo, hi, 10), BakeSettings(kind=kind)).texture
+    cls = textures.KINDS[kind]
+    good = cls.to_arrays
+
+    def spoiled(self):
+        a = dict(good(self))
+        spoil(a)
+        return a
+
+    monkeypatch.setattr(cls, "to_arrays", spoiled)
+    store.save(tmp_path / "t", tex)
+    monkeypatch.setattr(cls, "to_arrays", good)
+    with pytest.raises(FormatError, match=r"t\.a3t"):
+        store.load(tmp_path / "t")

@@ -39,6 +39,21 @@ DEFAULT_MERGE_DEG = 0.5
 
 class ImprovedTexture(Texture):
     kind = "improved"
+    SCHEMA = {"count": ("V",), "normal": ("P", 2), "S": ("P",), "material": ("P",),
+              "tint": ("P", 3), "rS": ("V",), "r_kd": ("V", 3), "r_ks": ("V",), "r_n": ("V",),
+              "mat_kd": ("T", 3), "mat_kd_back": ("T", 3), "mat_ks": ("T",), "mat_n": ("T",),
+              "mat_two_sided": ("T",)}
+
+    @classmethod
+    def check_arrays(cls, arrays, n_voxels, params):
+        dims = super().check_arrays(arrays, n_voxels, params)
+        if int(arrays["count"].astype(np.int64).sum()) != dims["P"]:
+            raise ValueError(f"per-voxel point counts sum to {int(arrays['count'].sum())}, "
+                             f"but {dims['P']} points are stored")
+        if dims["P"] and int(arrays["material"].max()) >= dims["T"]:
+            raise ValueError(f"material index {int(arrays['material'].max())} outside the table "
+                             f"of {dims['T']} materials")
+        return dims
 
     def __init__(self, grid, voxels, params, offsets, normal, S, material, tint, table,
                  rS, r_kd, r_ks, r_n):
@@ -196,11 +211,6 @@ class ImprovedTexture(Texture):
                               a["mat_ks"].astype(f64), a["mat_n"].astype(f64),
                               a["mat_two_sided"].astype(bool))
         material = a["material"].astype(np.int64)
-        if len(material) and (material.max() >= len(table.ks)):
-            from ..errors import FormatError
-
-            raise FormatError(f"improved texture: material index {int(material.max())} outside "
-                              f"the table of {len(table.ks)} materials")
         return cls(grid, voxels, params, offsets, q.oct_decode(a["normal"], 16, f64),
                    q.from_float16(a["S"], f64), material, colorspace.decode8(a["tint"]), table,
                    a["rS"].astype(f64), colorspace.decode8(a["r_kd"]),
