@@ -1,6 +1,7 @@
 """Mesh files in and out: :func:`load_mesh` (OBJ+MTL, PLY, STL, glTF/GLB) and :func:`write_obj`.
 
-OBJ is read by a small vectorised reader of our own, because trimesh's OBJ loader re-indexes
+OBJ is read by a small vectorised reader of our own (lines classified and numbers parsed as
+whole byte arrays, no Python loop over lines), because trimesh's OBJ loader re-indexes
 vertices on UV/normal seams and, on real assets (``littlePlant.obj``, whose groups carry
 ``vn`` blocks shorter than their ``v`` blocks), silently drops the UVs of whole groups. Ours
 keeps the file's vertices as they are and takes UVs per triangle corner straight from the
@@ -137,89 +138,146 @@ def _parse_mtl(path: Path) -> dict:
     return out
 
 
-def _floats(lines: list, width: int, what: str, path: Path) -> np.ndarray:
-    """Rows of ``lines`` (without their keyword) as (N, width) float64, extra columns dropped."""
-    if not lines:
-        return np.zeros((0, width))
-    cols = len(lines[0].split())
-    arr = np.fromstring(" ".join(lines), sep=" ") if cols >= width else np.zeros(0)
-    if arr.size != cols * len(lines):  # ragged rows (e.g. some "v x y z r g b"): slow path
+_WS = np.zeros(256, dtype=bool)
+_WS[[9, 13, 32]] = True  # tab, CR, space (newline is the line separator)
+
+
+class _ObjText:
+    """An OBJ file's bytes with its line table, classified by keyword without a Python loop
+    over lines: ``starts``/``ends`` (L,) byte ranges of each line after leading blanks."""
+
+    def __init__(self, data: bytes):
+        self.buf = np.frombuffer(data + b"\n", dtype=np.uint8)
+        nl = np.flatnonzero(self.buf == 10)
+        starts = np.concatenate([[0], nl[:-1] + 1])
+        # skip leading blanks: one pass per indentation level, over the indented lines only
+        todo = np.flatnonzero(_WS[self.buf[starts]])
+        while len(todo):
+            starts[todo] += 1
+            todo = todo[_WS[self.buf[starts[todo]]]]
+        self.starts = starts  # a blank line's range is empty (start == its newline)
+        self.ends = nl
+        b = np.concatenate([self.buf, np.zeros(3, np.uint8)])
+        self.k0, self.k1, self.k2 = (b[self.starts + i] for i in range(3))
+        self.k1 = np.where(self.starts + 1 <= self.ends, self.k1, 10)
+        self.k2 = np.where(self.starts + 2 <= self.ends, self.k2, 10)
+
+    def keyed(self, key: bytes) -> np.ndarray:
+        """Indices of the lines whose keyword is ``key`` (1 or 2 bytes)."""
+        sep = lambda k: _WS[k] | (k == 10)  # noqa: E731
+        m = self.k0 == key[0]
+        if len(key) == 1:
+            return np.flatnonzero(m & sep(self.k1))
+        return np.flatnonzero(m & (self.k1 == key[1]) & sep(self.k2))
+
+    def line(self, i: int) -> str:
+        return self.buf[self.starts[i]:self.ends[i]].tobytes().decode("utf-8", "replace")
+
+    def contents(self, lines: np.ndarray, skip: int) -> tuple:
+        """The text after the keyword of ``lines`` (``skip`` bytes), one line each, and the
+        number of blank-separated tokens on each line."""
+        a = self.starts[lines] + skip
+        e = self.ends[lines] + 1  # keep each line's newline as the separator
+        delta = np.zeros(len(self.buf) + 1, dtype=np.int8)  # ranges never overlap
+        delta[a] = 1
+        delta[e] -= 1
+        sub = self.buf[np.cumsum(delta[:-1], dtype=np.int8) > 0]
+        sep = _WS[sub] | (sub == 10)
+        start = np.flatnonzero(~sep & np.concatenate([[True], sep[:-1]]))
+        line_id = np.searchsorted(np.flatnonzero(sub == 10), start)
+        counts = np.bincount(line_id, minlength=len(lines))
+        return sub.tobytes(), counts
+
+
+def _parse(text: bytes, dtype):
+    """All blank-separated numbers of ``text``; None when something is not a number."""
+    flat = text.replace(b"\n", b" ").replace(b"\r", b" ").replace(b"\t", b" ")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", DeprecationWarning)  # NumPy's "could not be read to its end"
         try:
-            arr = np.array([[float(x) for x in (ln.split() + ["0"] * width)[:width]] for ln in lines])
-        except ValueError:
-            raise InputError(f"{path.name}: cannot parse the '{what}' lines") from None
-        return arr
-    return arr.reshape(len(lines), cols)[:, :width]
+            return np.fromstring(flat, sep=" ", dtype=dtype)
+        except (ValueError, DeprecationWarning):
+            return None
+
+
+def _numbers(text: bytes, counts: np.ndarray, width: int, what: str, path: Path) -> np.ndarray:
+    """(N, width) float64: the first ``width`` numbers of each line (missing ones 0)."""
+    flat = _parse(text, np.float64)
+    if flat is None or flat.size != counts.sum():
+        raise InputError(f"{path.name}: cannot parse the '{what}' lines")
+    row = np.cumsum(counts) - counts
+    out = np.zeros((len(counts), width))
+    for j in range(width):  # columns, not lines
+        has = counts > j
+        out[has, j] = flat[row[has] + j]
+    return out
 
 
 def _load_obj(path: Path) -> Mesh:
     try:
-        text = path.read_text(encoding="utf-8", errors="replace")
+        data = path.read_bytes()
     except OSError as exc:
         raise InputError(f"{path.name}: cannot read ({exc.strerror})") from None
-    if "\0" in text[:4096]:
+    if b"\0" in data[:4096]:
         raise InputError(f"{path.name}: not an OBJ text file")
-    v_lines, vt_lines, f_lines = [], [], []
-    f_mat, f_nv, f_nvt = [], [], []  # per face line: material slot, v/vt counts so far
-    mat_names, mat_slot, cur, libs = [], {}, -1, []
-    unknown = 0
-    for line in text.splitlines():
-        key, _, rest = line.strip().partition(" ")
-        if key == "v":
-            v_lines.append(rest)
-        elif key == "f":
-            f_lines.append(rest)
-            f_mat.append(cur)
-            f_nv.append(len(v_lines))
-            f_nvt.append(len(vt_lines))
-        elif key == "vt":
-            vt_lines.append(rest)
-        elif key == "usemtl":
+    obj = _ObjText(data)
+    v_l, vt_l, f_l = obj.keyed(b"v"), obj.keyed(b"vt"), obj.keyed(b"f")
+    if not len(f_l):
+        if not len(v_l) and obj.k0[obj.starts < obj.ends].size and not np.isin(
+                obj.k0[obj.starts < obj.ends], np.frombuffer(b"#vlgospumcdeb", np.uint8)).all():
+            raise InputError(f"{path.name}: not an OBJ file (no 'v' or 'f' lines)")
+        raise InputError(f"{path.name}: the file holds no faces")
+
+    v_text, v_counts = obj.contents(v_l, 2)
+    if v_counts.min(initial=3) < 3:
+        raise InputError(f"{path.name}: {int((v_counts < 3).sum())} 'v' lines have fewer than 3 coordinates")
+    verts = _numbers(v_text, v_counts, 3, "v", path)
+    uv_table = None
+    if len(vt_l):
+        vt_text, vt_counts = obj.contents(vt_l, 3)
+        uv_table = _numbers(vt_text, vt_counts, 2, "vt", path)
+
+    # usemtl / mtllib lines are few: read them one by one
+    mat_names, mat_slot, libs = [], {}, []
+    use_l, use_slot = [], []
+    for i in np.flatnonzero((obj.k0 == ord("u")) | (obj.k0 == ord("m"))):
+        key, _, rest = obj.line(int(i)).partition(" ")
+        if key == "usemtl":
             name = rest.strip()
             if name not in mat_slot:
                 mat_slot[name] = len(mat_names)
                 mat_names.append(name)
-            cur = mat_slot[name]
+            use_l.append(i)
+            use_slot.append(mat_slot[name])
         elif key == "mtllib":
             libs.append(rest.strip())
-        elif key and key[0] not in "#vlgosp" and key not in ("curv", "cstype", "deg", "parm",
-                                                             "end", "surf", "mg", "bevel"):
-            unknown += 1
-    if not f_lines:
-        if unknown and not v_lines:
-            raise InputError(f"{path.name}: not an OBJ file (no 'v' or 'f' lines)")
-        raise InputError(f"{path.name}: the file holds no faces")
-
-    verts = _floats(v_lines, 3, "v", path)
-    uv_table = _floats(vt_lines, 2, "vt", path) if vt_lines else None
+    at = np.searchsorted(np.asarray(use_l, dtype=np.int64), f_l) - 1
+    f_mat = np.where(at >= 0, np.asarray(use_slot + [-1], dtype=np.int64)[at], -1)
+    # vertices / texture vertices defined before each face line (for negative indices)
+    f_nv = np.searchsorted(v_l, f_l)
+    f_nvt = np.searchsorted(vt_l, f_l)
 
     # faces: tokens "v", "v/vt", "v//vn", "v/vt/vn"
-    counts = np.fromiter((ln.count(" ") + 1 for ln in (" ".join(l.split()) for l in f_lines)),
-                         dtype=np.int64, count=len(f_lines))
-    tokens = " ".join(f_lines).split()
-    if len(tokens) != counts.sum():  # trailing spaces etc. handled by split: recount
-        counts = np.fromiter((len(l.split()) for l in f_lines), dtype=np.int64, count=len(f_lines))
+    f_text, counts = obj.contents(f_l, 2)
     if counts.min() < 3:
         raise InputError(f"{path.name}: {int((counts < 3).sum())} faces have fewer than 3 corners")
-    slashes = tokens[0].count("/")
-    if all(t.count("/") == slashes for t in tokens[:: max(1, len(tokens) // 1000)]):
-        joined = " ".join(tokens).replace("//", "/0/").replace("/", " ")
-        idx = np.fromstring(joined, sep=" ", dtype=np.int64)
-    else:
-        idx = np.zeros(0, dtype=np.int64)
+    tokens_total = int(counts.sum())
+    first_token = f_text.split(None, 1)[0].decode("ascii", "replace")
+    slashes = first_token.count("/")
     width = slashes + 1
-    if idx.size != len(tokens) * width:  # mixed token forms: slow path
-        width = 3
-        rows = [(t.split("/") + ["0", "0"])[:3] for t in tokens]
+    idx = _parse(f_text.replace(b"//", b"/0/").replace(b"/", b" "), np.int64)
+    if idx is None or idx.size != tokens_total * width or f_text.count(b"/") != tokens_total * slashes:
+        width = 3  # mixed token forms: token by token
+        rows = [(t.split("/") + ["0", "0"])[:3] for t in f_text.decode("ascii", "replace").split()]
         try:
             idx = np.array([[int(x) if x else 0 for x in r] for r in rows], dtype=np.int64).ravel()
         except ValueError:
             raise InputError(f"{path.name}: cannot parse the 'f' lines") from None
-    idx = idx.reshape(len(tokens), width)
+    idx = idx.reshape(tokens_total, width)
 
-    line_of = np.repeat(np.arange(len(f_lines)), counts)
+    line_of = np.repeat(np.arange(len(f_l)), counts)
     vi = idx[:, 0]
-    vi = np.where(vi < 0, np.asarray(f_nv)[line_of] + vi, vi - 1)
+    vi = np.where(vi < 0, f_nv[line_of] + vi, vi - 1)
     if len(vi) and (vi.min() < 0 or vi.max() >= len(verts)):
         raise InputError(f"{path.name}: faces refer to vertices outside 1..{len(verts)}")
     corners, parent = fan_corners(counts)
@@ -227,7 +285,7 @@ def _load_obj(path: Path) -> Mesh:
     uvs = None
     if uv_table is not None and width >= 2:
         ti = idx[:, 1]
-        ti = np.where(ti < 0, np.asarray(f_nvt)[line_of] + ti, ti - 1)  # 0 in file -> -1: none
+        ti = np.where(ti < 0, f_nvt[line_of] + ti, ti - 1)  # 0 in file -> -1: none
         ti = np.where((ti >= 0) & (ti < len(uv_table)), ti, -1)
         if (ti >= 0).any():
             table = np.vstack([uv_table, np.zeros((1, 2))])  # index -1 -> (0, 0)

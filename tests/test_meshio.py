@@ -150,3 +150,27 @@ def test_scene_transforms_and_materials(tmp_path):
     lo, hi = m.bounds()
     assert hi[0] == pytest.approx(10.5)
     assert any(np.allclose(x.kd, (0.2, 0.4, 0.6), atol=0.01) for x in m.materials)
+
+
+def test_obj_reader_handles_layout_variants(tmp_path):
+    """Indented and CRLF lines, tabs, vertex colours, negative (relative) indices, mixed
+    v/vt and v//vn tokens, a quad, comments, no final newline: the same triangles as plain."""
+    plain = ("v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nvt 0 0\nvt 1 0\nvt 1 1\nvt 0 1\n"
+             "f 1/1 2/2 3/3 4/4\n")
+    odd = ("# a comment\r\n  v 0 0 0 0.5 0.5 0.5\r\n\tv 1 0 0\r\nv\t1 1 0\r\nv 0 1 0\r\n"
+           "vt 0 0\r\nvt 1 0\r\nvt 1 1\r\nvt 0 1\r\n   \r\nf -4/-4 -3/-3 -2/-2 -1/-1")
+    a_path, b_path = tmp_path / "a.obj", tmp_path / "b.obj"
+    a_path.write_text(plain)
+    b_path.write_bytes(odd.encode())
+    a, b = load_mesh(a_path), load_mesh(b_path)
+    np.testing.assert_array_equal(a.vertices, b.vertices)
+    np.testing.assert_array_equal(a.faces, b.faces)
+    np.testing.assert_array_equal(a.uvs, b.uvs)
+    assert len(b.faces) == 2
+    mixed = tmp_path / "c.obj"
+    mixed.write_text("v 0 0 0\nv 1 0 0\nv 1 1 0\nvn 0 0 1\nf 1//1 2 3/0/1\n")
+    assert load_mesh(mixed).faces.tolist() == [[0, 1, 2]]
+    bad = tmp_path / "d.obj"
+    bad.write_text("v 0 0 zero\nv 1 0 0\nv 1 1 0\nf 1 2 3\n")
+    with pytest.raises(InputError, match="d.obj"):
+        load_mesh(bad)
