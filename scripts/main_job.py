@@ -10,7 +10,8 @@ bakes the improved and basic types at 24 points and renders each preview from th
 camera and sun; (2) bench/compare.py renders the polygons in Cycles from the same camera and
 light, bakes isotropic / basic / improved and ray-marches them, and writes the side-by-side
 image; (3) a stats table (sizes on disk, seconds, errors against Cycles) goes to
-``out/stats.md`` and ``out/stats.json``. It prints where everything is.
+``out/stats.md`` and ``out/stats.json``, with a row for the improved type rendered with the
+hot-spot correction. It prints where everything is.
 """
 from __future__ import annotations
 
@@ -76,6 +77,14 @@ def main(argv) -> int:
         json.dump(scene, f, indent=2)
     res = compare(mesh, scene, TYPES, a.resolution, a.spp, a.out)
     res.pop("_images", None)
+    # the same improved bake with the renderer's optional hot-spot correction, against the
+    # same Cycles image
+    import numpy as np
+
+    ref = np.load(os.path.join(a.out, "polygons.npy"))
+    hot = compare(mesh, scene, ("improved:24",), a.resolution, a.spp, None, cycles_image=ref,
+                  hotspot="auto")
+    res["types"]["improved:24 hot-spot"] = hot["types"]["improved:24"]
 
     rows = ["| type | files on disk (bytes) | bake s | render s | lum bias % | alpha bias % | RGB RMSE | alpha RMSE |",
             "|---|---|---|---|---|---|---|---|"]

@@ -23,7 +23,10 @@ def test_main_job_writes_everything_it_promises(run_py, tmp_path):
     assert (out / "compare.png").stat().st_size > 0
     stats = json.loads((out / "stats.json").read_text())
     types = stats["compare"]["types"]
-    assert set(types) == {"isotropic", "basic:24", "improved:24"}
+    assert set(types) == {"isotropic", "basic:24", "improved:24", "improved:24 hot-spot"}
+    # the hot-spot correction only brightens: same coverage, more light
+    hot, plain = types["improved:24 hot-spot"], types["improved:24"]
+    assert hot["mean_alpha"] == plain["mean_alpha"] and hot["mean_luminance"] > plain["mean_luminance"]
     for m in types.values():  # the comparison really compared: finite errors, covered pixels
         assert 0 < m["full"]["alpha_rmse"] < 1 and m["mean_alpha"] > 0
     table = (out / "stats.md").read_text()
