@@ -69,12 +69,13 @@ def _rowsum(a):
 
 
 def _rowcumsum(a):
-    """Cumulative sum along rows of a bool or int array, as int64."""
-    out = np.empty(a.shape, dtype=np.int64)
-    out[:, 0] = a[:, 0]
-    for j in range(1, a.shape[1]):
-        np.add(out[:, j - 1], a[:, j], out=out[:, j])
-    return out
+    """Cumulative sum along rows of a bool or int array, as int64 (a transposed view: the
+    sums run over contiguous rows of the (W, N) transpose, ~2.5x faster than strided columns)."""
+    out = np.empty(a.shape[::-1], dtype=np.int64)
+    out[...] = a.T
+    for j in range(1, len(out)):
+        out[j] += out[j - 1]
+    return out.T
 
 
 def _rowfirst(a):
@@ -597,52 +598,64 @@ def _split(b1, b2, count, coef, plane, below=True, above=True):
     so no duplicates appear.
     """
     npoly, width = b1.shape
-    x = coef[:, :1] + coef[:, 1:2] * b1 + coef[:, 2:3] * b2
-    d = x - plane[:, None]
+    d = coef[:, 1:2] * b1  # (c0 + c1 b1) + c2 b2 - plane, in place, in the order as written
+    d += coef[:, :1]
+    d += coef[:, 2:3] * b2
+    d -= plane[:, None]
     # the next vertex of every slot: padding repeats vertex 0, so a plain cyclic shift works
     dn = np.empty_like(d); dn[:, :-1] = d[:, 1:]; dn[:, -1] = d[:, 0]
     neg, pos = d < 0, d > 0
     negn = np.empty_like(neg); negn[:, :-1] = neg[:, 1:]; negn[:, -1] = neg[:, 0]
     posn = np.empty_like(pos); posn[:, :-1] = pos[:, 1:]; posn[:, -1] = pos[:, 0]
     cross = (neg & posn) | (pos & negn)
+    t = d - dn
     with np.errstate(invalid="ignore", divide="ignore"):
-        t = np.where(cross, d / (d - dn), 0.0)
+        np.divide(d, t, out=t)
+    np.copyto(t, 0.0, where=~cross)
+    # the candidates and the compaction work on (W, 2, N) transposes: their row ops (the
+    # cumsum over slots above all) then run over contiguous rows instead of strided columns
+    tT = np.ascontiguousarray(t.T)
     cand = []
     for b in (b1, b2):
-        c2 = np.empty((npoly, width, 2))
-        c2[:, :, 0] = b
-        c2[:, :-1, 1] = b[:, 1:]
-        c2[:, -1, 1] = b[:, 0]
-        c2[:, :, 1] -= b
-        c2[:, :, 1] *= t
-        c2[:, :, 1] += b
-        cand.append(c2.reshape(npoly, 2 * width))
-    valid = np.arange(width)[None, :] < count[:, None]
+        bT = b.T
+        c2 = np.empty((width, 2, npoly))
+        c2[:, 0] = bT
+        c2[:-1, 1] = bT[1:]
+        c2[-1, 1] = bT[0]
+        c2[:, 1] -= c2[:, 0]
+        c2[:, 1] *= tT
+        c2[:, 1] += c2[:, 0]
+        cand.append(c2.ravel())
+    validT = np.arange(width)[:, None] < count[None, :]
+    crossT = cross.T
     sides = []
     for want, on_side in ((below, ~pos), (above, ~neg)):
         if not want:
             continue
-        emit = np.empty((npoly, width, 2), dtype=bool)
-        np.logical_and(valid, on_side, out=emit[:, :, 0])
-        emit[:, :, 1] = cross
-        emit = emit.reshape(npoly, 2 * width)
-        slot = _rowcumsum(emit)
-        k = slot[:, -1].copy()
+        emit = np.empty((width, 2, npoly), dtype=bool)
+        np.logical_and(validT, on_side.T, out=emit[:, 0])
+        emit[:, 1] = crossT
+        emit = emit.reshape(2 * width, npoly)
+        slot = emit.astype(np.int64)
+        for j in range(1, 2 * width):
+            slot[j] += slot[j - 1]
+        k = slot[-1].copy()
         kmax = max(int(k.max()), 3) if npoly else 3
         # compact the emitted candidates to the front, in order: the i-th emitted one goes to
         # column i - 1, the others to a spare column kmax (a scatter with unique targets
         # but that one; no sort). Padding then repeats the first vertex.
-        slot -= 1
-        np.copyto(slot, kmax, where=~emit)
-        slot += (np.arange(npoly) * (kmax + 1))[:, None]
+        slot -= 1 + kmax  # emitted: slot - 1; the others: kmax (integer arithmetic, exact)
+        slot *= emit
+        slot += (np.arange(npoly) * (kmax + 1) + kmax)[None, :]
         slot = slot.ravel()
         out = []
         first = np.arange(kmax)[None, :] >= k[:, None]
         for c in cand:
             o = np.zeros(npoly * (kmax + 1))
-            o[slot] = c.ravel()
+            o[slot] = c
             o = o.reshape(npoly, kmax + 1)[:, :kmax]
-            np.copyto(o, o[:, :1], where=first)  # padding repeats the first vertex, in place
+            for j in range(1, kmax):  # padding repeats the first vertex, in place, by column
+                np.copyto(o[:, j], o[:, 0], where=first[:, j])
             out.append(o)
         sides.append((out[0], out[1], k))
     return sides
