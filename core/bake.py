@@ -63,18 +63,17 @@ def physical_memory() -> int:
         return 8 << 30
 
 
-def estimate_memory(mesh: Mesh, grid: Grid, settings: BakeSettings, areas=None) -> tuple:
+def estimate_memory(mesh: Mesh, grid: Grid, settings: BakeSettings, metrics=None) -> tuple:
     """(estimated sub-polygons, estimated peak bytes) of baking ``mesh`` on ``grid``.
 
     A triangle of area A and perimeter P in voxels of edge h is cut into about
     1 + P/h + 2A/h^2 pieces (a crossing grows with length along one axis, a face with its
     area); each piece costs ~ 400 bytes through clipping and registration; the basic type adds
-    its dense spheres per active voxel. ``areas``: the face areas when the caller has them.
+    its dense spheres per active voxel. ``metrics``: ``mesh.face_metrics()`` when the caller
+    has them.
     """
-    v = mesh.vertices
-    a, b, c = (v[mesh.faces[:, i]] for i in range(3))  # planar gathers: cheaper than (F,3,3)
-    perimeter = sum(np.sqrt(np.einsum("ij,ij->i", e, e)).sum() for e in (b - a, c - a, c - b))
-    area = float((mesh.face_areas() if areas is None else areas).sum())
+    areas, perimeters = mesh.face_metrics() if metrics is None else metrics
+    area, perimeter = float(areas.sum()), float(perimeters.sum())
     h = grid.h
     pieces = float(len(mesh.faces) + perimeter / h + 2.0 * area / h ** 2)
     voxels = min(pieces, float(grid.size))
@@ -103,8 +102,8 @@ def iter_bake(mesh: Mesh, grid: Grid, settings: BakeSettings):
     # back-to-back copies of two-sided faces (how real assets fake two-sidedness) would count
     # the surface twice
     mesh, twins = mesh.merge_twin_faces()
-    areas = mesh.face_areas()
-    pieces, peak = estimate_memory(mesh, grid, settings, areas)
+    metrics = mesh.face_metrics()
+    pieces, peak = estimate_memory(mesh, grid, settings, metrics)
     budget = settings.memory_budget or physical_memory() // 2
     if peak > budget:
         raise InputError(
@@ -115,14 +114,15 @@ def iter_bake(mesh: Mesh, grid: Grid, settings: BakeSettings):
     # piece outlines let textures be averaged over each piece (core.surfels)
     textured = mesh.uvs is not None and any(m.image is not None for m in mesh.materials)
     # (centroids are only needed for textured pieces without outlines, which never happens here)
-    sub = yield from scaled(iter_clip(mesh, grid, with_vertices=textured, with_centroids=False),
+    sub = yield from scaled(iter_clip(mesh, grid, with_vertices=textured, with_centroids=False,
+                                      validate=False),
                             0.0, 0.8)
     t1 = time.perf_counter()
     yield Progress(0.8, "registering micro-surfaces")
     surfels = surfels_from(sub, mesh, one_sided=settings.one_sided)
     if len(surfels) == 0:
         raise InputError("nothing to bake: no face of the mesh has visible area inside the grid")
-    params = dict(settings.params(), grid=grid.to_dict(), facet_size=mesh.facet_size(areas))
+    params = dict(settings.params(), grid=grid.to_dict(), facet_size=mesh.facet_size(metrics[0]))
     if settings.kind == "improved":
         tex = ImprovedTexture.register(surfels, grid, params, points=settings.points,
                                        merge_deg=settings.merge_deg)

@@ -165,12 +165,14 @@ def clip_mesh(mesh: Mesh, grid: Grid, with_vertices: bool = True,
     return run(iter_clip(mesh, grid, with_vertices, with_centroids))
 
 
-def iter_clip(mesh: Mesh, grid: Grid, with_vertices: bool = True, with_centroids: bool = True):
+def iter_clip(mesh: Mesh, grid: Grid, with_vertices: bool = True, with_centroids: bool = True,
+              validate: bool = True):
     """Generator form of :func:`clip_mesh`: yields Progress per batch, returns SubPolygons.
 
     ``with_centroids=False`` skips the piece centroids (``centroid_bary`` is then None): the
     bake needs them only for textured meshes clipped without vertices, which it never does."""
-    mesh.validate()
+    if validate:  # callers that validated already (the bake) skip the second pass
+        mesh.validate()
     tri_world = mesh.triangles()
     # per-face quantities from planar (F, 3) corner arrays (cheaper than (F, 3, 3) work)
     a, b, c = (np.ascontiguousarray(tri_world[:, i]) for i in range(3))

@@ -71,10 +71,17 @@ class Mesh:
 
     def face_areas(self) -> np.ndarray:
         """(F,) float64 triangle areas."""
+        return self.face_metrics()[0]
+
+    def face_metrics(self) -> tuple:
+        """``(areas (F,), perimeters (F,))`` of the triangles, from one gather of the corners."""
         v = self.vertices
         a, b, c = (v[self.faces[:, i]] for i in range(3))  # planar gathers: cheaper than (F, 3, 3)
-        cr = np.cross(b - a, c - a)
-        return 0.5 * np.sqrt(np.einsum("ij,ij->i", cr, cr))
+        ab, ac, bc = b - a, c - a, c - b
+        cr = np.cross(ab, ac)
+        areas = 0.5 * np.sqrt(np.einsum("ij,ij->i", cr, cr))
+        perimeters = sum(np.sqrt(np.einsum("ij,ij->i", e, e)) for e in (ab, ac, bc))
+        return areas, perimeters
 
     def total_area(self) -> float:
         return float(self.face_areas().sum())
