@@ -68,16 +68,6 @@ def _rowsum(a):
     return s
 
 
-def _rowcumsum(a):
-    """Cumulative sum along rows of a bool or int array, as int64 (a transposed view: the
-    sums run over contiguous rows of the (W, N) transpose, ~2.5x faster than strided columns)."""
-    out = np.empty(a.shape[::-1], dtype=np.int64)
-    out[...] = a.T
-    for j in range(1, len(out)):
-        out[j] += out[j - 1]
-    return out.T
-
-
 def _rowfirst(a):
     """Column of each row's first True (0 if none), as ``a.argmax(axis=1)``."""
     idx = np.zeros(len(a), dtype=np.int64)

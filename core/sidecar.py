@@ -66,11 +66,6 @@ def temp_path(path):
         raise
 
 
-def fsync_file(path) -> None:
-    with open(path, "rb") as f:
-        os.fsync(f.fileno())
-
-
 def commit(tmp, path) -> None:
     """Rename a fully written, fsynced temp file over ``path``; on failure remove the temp."""
     try:
@@ -186,11 +181,6 @@ def read_sidecar(path):
     except OSError as e:
         raise FormatError(f"{path}: cannot read sidecar: {e.strerror or e}") from None
     return _decode(path, data)
-
-
-def read_sidecar_header(path) -> dict:
-    """The header alone (still checksum-verified: the whole file is read)."""
-    return read_sidecar(path)[0]
 
 
 def _bad(path, problem):
