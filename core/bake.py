@@ -20,7 +20,7 @@ from .jobs import Progress, run, scaled
 from .mesh import Mesh
 from .surfels import surfels_from
 from .textures import KINDS, BasicTexture, ImprovedTexture, IsotropicTexture
-from .textures.improved import DEFAULT_MERGE_DEG
+from .textures.improved import DEFAULT_MERGE_DEG, merge_order
 
 
 @dataclass
@@ -63,17 +63,17 @@ def physical_memory() -> int:
         return 8 << 30
 
 
-def estimate_memory(mesh: Mesh, grid: Grid, settings: BakeSettings, metrics=None) -> tuple:
+def estimate_memory(mesh: Mesh, grid: Grid, settings: BakeSettings, geometry=None) -> tuple:
     """(estimated sub-polygons, estimated peak bytes) of baking ``mesh`` on ``grid``.
 
     A triangle of area A and perimeter P in voxels of edge h is cut into about
     1 + P/h + 2A/h^2 pieces (a crossing grows with length along one axis, a face with its
     area); each piece costs ~ 400 bytes through clipping and registration; the basic type adds
-    its dense spheres per active voxel. ``metrics``: ``mesh.face_metrics()`` when the caller
-    has them.
+    its dense spheres per active voxel. ``geometry``: ``mesh.face_geometry()`` when the caller
+    has it.
     """
-    areas, perimeters = mesh.face_metrics() if metrics is None else metrics
-    area, perimeter = float(areas.sum()), float(perimeters.sum())
+    g = mesh.face_geometry() if geometry is None else geometry
+    area, perimeter = float(g.area.sum()), float(g.perimeter.sum())
     h = grid.h
     pieces = float(len(mesh.faces) + perimeter / h + 2.0 * area / h ** 2)
     voxels = min(pieces, float(grid.size))
@@ -102,27 +102,32 @@ def iter_bake(mesh: Mesh, grid: Grid, settings: BakeSettings):
     # back-to-back copies of two-sided faces (how real assets fake two-sidedness) would count
     # the surface twice
     mesh, twins = mesh.merge_twin_faces()
-    metrics = mesh.face_metrics()
-    pieces, peak = estimate_memory(mesh, grid, settings, metrics)
+    geometry = mesh.face_geometry()
+    pieces, peak = estimate_memory(mesh, grid, settings, geometry)
     budget = settings.memory_budget or physical_memory() // 2
     if peak > budget:
         raise InputError(
             f"this bake would need about {_fmt_bytes(peak)} (~{pieces:.3g} sub-polygons on a "
             f"{'x'.join(map(str, grid.dims))} grid), over the budget of {_fmt_bytes(budget)}; "
             f"lower the resolution or raise the memory budget")
+    if settings.kind == "improved":
+        # faces numbered in merge order: the clipper's (voxel, face) order is then already
+        # registration's grouping, which skips a sort of every piece
+        order = merge_order(geometry.normal, mesh.material, settings.merge_deg)
+        mesh, geometry = mesh.take_faces(order), geometry.take(order)
     t0 = time.perf_counter()
     # piece outlines let textures be averaged over each piece (core.surfels)
     textured = mesh.uvs is not None and any(m.image is not None for m in mesh.materials)
     # (centroids are only needed for textured pieces without outlines, which never happens here)
     sub = yield from scaled(iter_clip(mesh, grid, with_vertices=textured, with_centroids=False,
-                                      validate=False),
+                                      validate=False, geometry=geometry),
                             0.0, 0.8)
     t1 = time.perf_counter()
     yield Progress(0.8, "registering micro-surfaces")
     surfels = surfels_from(sub, mesh, one_sided=settings.one_sided)
     if len(surfels) == 0:
         raise InputError("nothing to bake: no face of the mesh has visible area inside the grid")
-    params = dict(settings.params(), grid=grid.to_dict(), facet_size=mesh.facet_size(metrics[0]))
+    params = dict(settings.params(), grid=grid.to_dict(), facet_size=mesh.facet_size(geometry.area))
     if settings.kind == "improved":
         tex = ImprovedTexture.register(surfels, grid, params, points=settings.points,
                                        merge_deg=settings.merge_deg)

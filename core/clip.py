@@ -36,8 +36,8 @@ import numpy as np
 
 from .grid import Grid
 from .jobs import THREADS, Progress, run
-from .mesh import Mesh
-from .tolerances import DEGENERATE_AREA_REL, PIECE_AREA_REL, SNAP_VOXEL
+from .mesh import FaceGeometry, Mesh
+from .tolerances import PIECE_AREA_REL, SNAP_VOXEL
 
 #: Faces clipped per batch: bounds the padded arrays (a few MB per batch, cache-friendly).
 #: On 2 cores with 2 threads 16384 clipped the 200k-triangle tree ~35% faster than 65536 and a
@@ -156,28 +156,17 @@ def clip_mesh(mesh: Mesh, grid: Grid, with_vertices: bool = True,
 
 
 def iter_clip(mesh: Mesh, grid: Grid, with_vertices: bool = True, with_centroids: bool = True,
-              validate: bool = True):
+              validate: bool = True, geometry: FaceGeometry | None = None):
     """Generator form of :func:`clip_mesh`: yields Progress per batch, returns SubPolygons.
 
     ``with_centroids=False`` skips the piece centroids (``centroid_bary`` is then None): the
-    bake needs them only for textured meshes clipped without vertices, which it never does."""
+    bake needs them only for textured meshes clipped without vertices, which it never does.
+    ``geometry``: ``mesh.face_geometry()`` when the caller has it."""
     if validate:  # callers that validated already (the bake) skip the second pass
         mesh.validate()
-    tri_world = mesh.triangles()
-    # per-face quantities from planar (F, 3) corner arrays (cheaper than (F, 3, 3) work)
-    a, b, c = (np.ascontiguousarray(tri_world[:, i]) for i in range(3))
-    ab, ca, bc = b - a, a - c, c - b
-    cross = np.cross(ab, c - a)
-    double_area = np.sqrt(np.einsum("ij,ij->i", cross, cross))
-    longest_sq = np.einsum("ij,ij->i", ca, ca)
-    np.maximum(longest_sq, np.einsum("ij,ij->i", ab, ab), out=longest_sq)
-    np.maximum(longest_sq, np.einsum("ij,ij->i", bc, bc), out=longest_sq)
-    del a, b, c, ab, ca, bc
-    good = double_area > 2 * DEGENERATE_AREA_REL * longest_sq
+    geometry = mesh.face_geometry() if geometry is None else geometry
+    double_area, normals, good = geometry.double_area, geometry.normal, geometry.good
     good_idx = np.flatnonzero(good)
-    normals = np.zeros_like(cross)
-    normals[good] = cross[good] / double_area[good, None]
-    del cross
     dims = np.asarray(grid.dims, dtype=np.int64)
 
     parts = []
@@ -186,7 +175,7 @@ def iter_clip(mesh: Mesh, grid: Grid, with_vertices: bool = True, with_centroids
 
     def work(b):
         faces = good_idx[b * BATCH_FACES:(b + 1) * BATCH_FACES]
-        u = grid.to_voxel_units(tri_world[faces])
+        u = grid.to_voxel_units(mesh.vertices[mesh.faces[faces]])
         nearest = np.round(u)
         u = np.where(np.abs(u - nearest) <= SNAP_VOXEL, nearest, u)
         return _clip_batch(u, faces, dims, with_vertices, mesh.n_faces, with_centroids)

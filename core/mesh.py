@@ -17,6 +17,25 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .errors import InputError
+from .tolerances import DEGENERATE_AREA_REL
+
+
+@dataclass(frozen=True)
+class FaceGeometry:
+    """Per-face quantities of a mesh (see :meth:`Mesh.face_geometry`); all (F,) or (F, 3)."""
+
+    normal: np.ndarray  # unit normal (right-handed winding), 0 for degenerate faces
+    double_area: np.ndarray  # twice the area: |(b - a) x (c - a)|
+    perimeter: np.ndarray
+    good: np.ndarray  # bool: not degenerate (core.tolerances.DEGENERATE_AREA_REL)
+
+    @property
+    def area(self) -> np.ndarray:
+        return 0.5 * self.double_area
+
+    def take(self, idx: np.ndarray) -> "FaceGeometry":
+        return FaceGeometry(self.normal[idx], self.double_area[idx], self.perimeter[idx],
+                            self.good[idx])
 
 
 @dataclass
@@ -71,17 +90,30 @@ class Mesh:
 
     def face_areas(self) -> np.ndarray:
         """(F,) float64 triangle areas."""
-        return self.face_metrics()[0]
+        return 0.5 * self.face_geometry().double_area
 
-    def face_metrics(self) -> tuple:
-        """``(areas (F,), perimeters (F,))`` of the triangles, from one gather of the corners."""
+    def face_geometry(self) -> "FaceGeometry":
+        """Per-triangle normal, area, perimeter and degeneracy, from one gather of the corners.
+
+        The one definition of a face's normal and of a degenerate face: the clipper, the bake
+        and registration all read these."""
         v = self.vertices
         a, b, c = (v[self.faces[:, i]] for i in range(3))  # planar gathers: cheaper than (F, 3, 3)
         ab, ac, bc = b - a, c - a, c - b
-        cr = np.cross(ab, ac)
-        areas = 0.5 * np.sqrt(np.einsum("ij,ij->i", cr, cr))
-        perimeters = sum(np.sqrt(np.einsum("ij,ij->i", e, e)) for e in (ab, ac, bc))
-        return areas, perimeters
+        cross = np.cross(ab, ac)
+        double_area = np.sqrt(np.einsum("ij,ij->i", cross, cross))
+        sq = [np.einsum("ij,ij->i", e, e) for e in (ab, ac, bc)]
+        longest_sq = np.maximum(np.maximum(sq[0], sq[1]), sq[2])
+        good = double_area > 2 * DEGENERATE_AREA_REL * longest_sq
+        normal = np.zeros_like(cross)
+        np.divide(cross, double_area[:, None], out=normal, where=good[:, None])
+        perimeter = np.sqrt(sq[0]) + np.sqrt(sq[1]) + np.sqrt(sq[2])
+        return FaceGeometry(normal, double_area, perimeter, good)
+
+    def take_faces(self, idx: np.ndarray) -> "Mesh":
+        """The mesh with faces ``idx`` (a subset, a reordering), vertices and materials shared."""
+        return Mesh(self.vertices, self.faces[idx], self.material[idx],
+                    None if self.uvs is None else self.uvs[idx], self.materials)
 
     def total_area(self) -> float:
         return float(self.face_areas().sum())
@@ -144,9 +176,7 @@ class Mesh:
             twin &= (parity == parity[kept]) | two
         if not twin.any():
             return self, 0
-        keep = ~twin
-        return Mesh(self.vertices, f[keep], self.material[keep],
-                    None if self.uvs is None else self.uvs[keep], self.materials), int(twin.sum())
+        return self.take_faces(~twin), int(twin.sum())
 
     def validate(self) -> "Mesh":
         """Raise InputError naming the problem; return self when the mesh can be clipped."""

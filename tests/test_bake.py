@@ -122,6 +122,57 @@ def test_reducing_points_conserves_area(tree, K):
     np.testing.assert_allclose(tex.total_area(), want, rtol=1e-9)
 
 
+def _points_by_voxel(tex):
+    """{voxel: rows (S, normal, material) sorted} -- a voxel's points as a set."""
+    out = {}
+    for i, v in enumerate(tex.voxels):
+        a, b = tex.offsets[i], tex.offsets[i + 1]
+        rows = np.column_stack([tex.S[a:b], tex.normal[a:b], tex.material[a:b]])
+        out[int(v)] = rows[np.lexsort(rows.T[::-1])]
+    return out
+
+
+@pytest.mark.parametrize("K", [1, 3, 8])
+def test_kept_points_are_the_largest(tree, K):
+    mesh, grid = tree
+    full = bake(mesh, grid, kind="improved", points=None).texture
+    tex = bake(mesh, grid, kind="improved", points=K).texture
+    counts = np.diff(full.offsets)
+    assert counts.max() > K  # some voxels are ranked
+    for i in np.flatnonzero(counts > K)[:50]:
+        pts = slice(full.offsets[i], full.offsets[i + 1])
+        order = np.argsort(-full.S[pts], kind="stable")
+        got = np.sort(tex.S[tex.offsets[i]:tex.offsets[i + 1]])[::-1]
+        np.testing.assert_allclose(got, full.S[pts][order][:K], rtol=1e-12)
+        # the others fold into the remainder, two-sided ones counting twice
+        sides = np.where(full.two_sided[pts], 2.0, 1.0)
+        assert tex.rS[i] == pytest.approx((full.S[pts] * sides)[order][K:].sum(), rel=1e-9)
+
+
+def test_registration_does_not_depend_on_face_order(tree):
+    """The bake numbers faces in merge order so registration needs no sort; surfels of any
+    other face order (the sorting path) must register to the same points."""
+    from core.surfels import surfels_from
+    from core.textures.improved import merge_order
+
+    mesh, grid = tree
+    shuffled = mesh.take_faces(np.random.default_rng(3).permutation(mesh.n_faces))
+    g = shuffled.face_geometry()
+    ordered = shuffled.take_faces(merge_order(g.normal, shuffled.material))
+    texs = []
+    for m in (shuffled, ordered):
+        sub = clip_mesh(m, grid, with_vertices=False, with_centroids=False)
+        texs.append(ImprovedTexture.register(surfels_from(sub, m), grid, {}, points=6))
+    a, b = texs
+    assert np.array_equal(a.voxels, b.voxels)
+    assert np.array_equal(np.diff(a.offsets), np.diff(b.offsets))
+    pa, pb = _points_by_voxel(a), _points_by_voxel(b)
+    for v in pa:
+        np.testing.assert_allclose(pa[v], pb[v], rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(a.rS, b.rS, rtol=1e-9)
+    np.testing.assert_allclose(a.r_kd, b.r_kd, rtol=1e-9)
+
+
 # -- basic type: interpolation converges -----------------------------------------------------
 def test_basic_interpolation_error_falls_with_N(tree, tree_exact):
     mesh, grid = tree

@@ -94,15 +94,7 @@ class ImprovedTexture(Texture):
     def register(cls, surfels: Surfels, grid, params, points: int | None = 24,
                  merge_deg: float = DEFAULT_MERGE_DEG) -> "ImprovedTexture":
         vox, fn = surfels.voxel, surfels.face_normals
-        # a normal bin id per mesh face (pieces carry their face's normal): F work, not M
-        if merge_deg > 0:
-            cells = int(np.ceil(180.0 / merge_deg))
-            code = np.rint((q._to_oct(fn) * 0.5 + 0.5) * cells).astype(np.int64)
-            face_bin, n_bins = code[:, 0] * (cells + 1) + code[:, 1], (cells + 1) ** 2
-        else:  # only identical normals merge
-            _, face_bin = np.unique(fn, axis=0, return_inverse=True)
-            face_bin = face_bin.reshape(-1).astype(np.int64)
-            n_bins = int(face_bin.max(initial=0)) + 1
+        face_bin, n_bins = _face_bins(fn, merge_deg)
         n_mat = len(surfels.table.ks)
         # every step below works within voxels: voxel-aligned chunks of the (voxel-sorted)
         # surfels register independently -- in THREADS threads -- and concatenate to exactly
@@ -232,21 +224,49 @@ def _voxel_chunks(vox, size):
     return [(int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:])]
 
 
+def _face_bins(face_normals, merge_deg):
+    """``(bin (F,) int64, number of bins)``: the merge bin of each face's normal."""
+    if merge_deg > 0:
+        cells = int(np.ceil(180.0 / merge_deg))
+        code = np.rint((q._to_oct(face_normals) * 0.5 + 0.5) * cells).astype(np.int64)
+        return code[:, 0] * (cells + 1) + code[:, 1], (cells + 1) ** 2
+    # only identical normals merge
+    _, face_bin = np.unique(face_normals, axis=0, return_inverse=True)
+    face_bin = face_bin.reshape(-1).astype(np.int64)
+    return face_bin, int(face_bin.max(initial=0)) + 1
+
+
+def merge_order(face_normals, material, merge_deg: float = DEFAULT_MERGE_DEG) -> np.ndarray:
+    """A face order (F,) under which registration needs no sort.
+
+    Registration groups a voxel's surfels by (material, normal bin). The clipper returns
+    pieces sorted by (voxel, face), so with faces numbered in (material, bin) order the groups
+    are already contiguous and registration skips its sort of all M pieces (the bake
+    reorders the mesh's faces by this before clipping). Stable: faces of one class keep their
+    order."""
+    face_bin, n_bins = _face_bins(face_normals, merge_deg)
+    return np.argsort(np.asarray(material, dtype=np.int64) * n_bins + face_bin, kind="stable")
+
+
 def _register_part(surfels, fn_cols, face_bin, n_bins, n_mat, grid_size, table, points):
     """Registration of voxel-complete surfels: (voxels, kept points per voxel, the points'
     normal, S, material, tint, and the voxels' remainder rS, r_kd, r_ks, r_n)."""
     vox, mat, face = surfels.voxel, surfels.material, surfels.face
     nbin = face_bin[face]
+    order = None  # None: the surfels are already grouped (faces in merge_order)
     if grid_size * n_mat * n_bins < 2 ** 62:
-        # one int64 key (voxel, material, bin); the surfels come sorted by voxel, so the
-        # stable sort (timsort) only reorders within voxels
+        # one int64 key (voxel, material, bin)
         key = (vox * n_mat + mat) * n_bins + nbin
-        order = np.argsort(key, kind="stable")
-        sk = key[order]
+        new_group = np.ones(len(key), dtype=bool)
+        np.not_equal(key[1:], key[:-1], out=new_group[1:])
+        if np.any(key[1:] < key[:-1]):
+            # the surfels come sorted by voxel, so the stable sort (timsort) only reorders
+            # within voxels
+            order = np.argsort(key, kind="stable")
+            sk = key[order]
+            np.not_equal(sk[1:], sk[:-1], out=new_group[1:])
+            del sk
         del key
-        new_group = np.ones(len(order), dtype=bool)
-        new_group[1:] = sk[1:] != sk[:-1]
-        del sk
     else:
         order = np.lexsort((nbin, mat, vox))
         new_group = np.ones(len(order), dtype=bool)
@@ -258,50 +278,60 @@ def _register_part(surfels, fn_cols, face_bin, n_bins, n_mat, grid_size, table, 
     starts = np.flatnonzero(new_group)
     del new_group
 
-    S_o = surfels.S.take(order)
+    S_o = surfels.S if order is None else surfels.S.take(order)
     gS = np.add.reduceat(S_o, starts)
-    f_o = face.take(order)
+    f_o = face if order is None else face.take(order)
     g_normal = safe_normalize(np.stack(
         [np.add.reduceat(S_o * fn_cols[c].take(f_o), starts) for c in range(3)], axis=1))
     del f_o
     if surfels.textured:
-        tint = surfels.tint
-        g_tint = np.stack([np.add.reduceat(S_o * tint[order, c], starts) for c in range(3)],
+        tint = surfels.tint if order is None else surfels.tint[order]
+        g_tint = np.stack([np.add.reduceat(S_o * tint[:, c], starts) for c in range(3)],
                           axis=1) / gS[:, None]
+        del tint
     else:
-        g_tint = np.ones((len(starts), 3))
+        g_tint = None  # all ones
     del S_o
-    first = order[starts]
+    first = starts if order is None else order[starts]
     del order
     g_mat = mat[first]
-    table = surfels.table
-    g_kd, g_kdb = table.kd[g_mat] * g_tint, table.kd_back[g_mat] * g_tint
-    g_ks, g_n, g_two = table.ks[g_mat], table.n[g_mat], table.two_sided[g_mat]
     g_vox = vox[first]
     del first
 
-    # rank points within each voxel by S, largest first
-    rank_order = np.lexsort((-gS, g_vox))
-    g_vox = g_vox[rank_order]
+    # each voxel keeps its ``points`` groups of largest S; only voxels with more need ranking
     vstarts = segment_starts(g_vox)
     voxels = g_vox[vstarts]
     counts = np.diff(np.append(vstarts, len(g_vox)))
-    rank = np.arange(len(g_vox)) - np.repeat(vstarts, counts)
-    keep = np.ones(len(g_vox), dtype=bool) if points is None else rank < points
-    sel = rank_order[keep]
-    rest = rank_order[~keep]
     V = len(voxels)
-    kept_counts = np.bincount(np.repeat(np.arange(V), counts)[keep], minlength=V)
+    over = np.zeros(V, dtype=bool) if points is None else counts > points
+    if over.any():
+        cand = np.flatnonzero(np.repeat(over, counts))  # groups of the voxels over the limit
+        ranked = cand[np.lexsort((-gS[cand], g_vox[cand]))]
+        rv = g_vox[ranked]
+        rstarts = segment_starts(rv)
+        rank = np.arange(len(ranked)) - np.repeat(rstarts, np.diff(np.append(rstarts, len(rv))))
+        rest = ranked[rank >= points]
+        keep = np.ones(len(g_vox), dtype=bool)
+        keep[rest] = False
+        sel = np.flatnonzero(keep)
+        rest_owner = np.repeat(np.arange(V), counts)[rest]
+    else:
+        sel, rest, rest_owner = slice(None), np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
+    kept_counts = counts - np.bincount(rest_owner, minlength=V)
 
-    rest_owner = np.repeat(np.arange(V), counts)[~keep]
-    sides = np.where(g_two[rest], 2.0, 1.0)
-    rS_i = gS[rest] * sides
-    kd_mean = np.where(g_two[rest][:, None], 0.5 * (g_kd[rest] + g_kdb[rest]), g_kd[rest])
+    table = surfels.table
+    r_mat = g_mat[rest]
+    r_tint = np.ones((len(rest), 3)) if g_tint is None else g_tint[rest]
+    r_two = table.two_sided[r_mat]
+    rS_i = gS[rest] * np.where(r_two, 2.0, 1.0)
+    kd_mean = np.where(r_two[:, None], 0.5 * (table.kd[r_mat] + table.kd_back[r_mat]),
+                       table.kd[r_mat]) * r_tint
     rS = sum_by(rest_owner, rS_i, V)
     r_kd = weighted_mean(rS, sum_by(rest_owner, rS_i[:, None] * kd_mean, V))
-    r_ks = weighted_mean(rS, sum_by(rest_owner, rS_i * g_ks[rest], V))
-    r_n = weighted_mean(rS, sum_by(rest_owner, rS_i * g_n[rest], V))
-    return (voxels, kept_counts, g_normal[sel], gS[sel], g_mat[sel], g_tint[sel],
+    r_ks = weighted_mean(rS, sum_by(rest_owner, rS_i * table.ks[r_mat], V))
+    r_n = weighted_mean(rS, sum_by(rest_owner, rS_i * table.n[r_mat], V))
+    k_tint = np.ones((len(gS) - len(rest), 3)) if g_tint is None else g_tint[sel]
+    return (voxels, kept_counts, g_normal[sel], gS[sel], g_mat[sel], k_tint,
             rS, r_kd, r_ks, r_n)
 
 
