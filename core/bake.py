@@ -113,8 +113,10 @@ def iter_bake(mesh: Mesh, grid: Grid, settings: BakeSettings):
     if settings.kind == "improved":
         # faces numbered in merge order: the clipper's (voxel, face) order is then already
         # registration's grouping, which skips a sort of every piece
-        order = merge_order(geometry.normal, mesh.material, settings.merge_deg)
+        order, face_bins = merge_order(geometry.normal, mesh.material, settings.merge_deg)
         mesh, geometry = mesh.take_faces(order), geometry.take(order)
+    else:
+        face_bins = None
     t0 = time.perf_counter()
     # piece outlines let textures be averaged over each piece (core.surfels)
     textured = mesh.uvs is not None and any(m.image is not None for m in mesh.materials)
@@ -130,7 +132,7 @@ def iter_bake(mesh: Mesh, grid: Grid, settings: BakeSettings):
     params = dict(settings.params(), grid=grid.to_dict(), facet_size=mesh.facet_size(geometry.area))
     if settings.kind == "improved":
         tex = ImprovedTexture.register(surfels, grid, params, points=settings.points,
-                                       merge_deg=settings.merge_deg)
+                                       merge_deg=settings.merge_deg, face_bins=face_bins)
     elif settings.kind == "basic":
         tex = BasicTexture.register(surfels, grid, params, n_dirs=settings.points or 24, m=settings.m)
     else:

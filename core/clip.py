@@ -282,39 +282,35 @@ def _clip_batch(u: np.ndarray, faces: np.ndarray, dims: np.ndarray, with_vertice
         b2[:, 2] = 1.0
         count = np.full(m, 3, dtype=np.int64)
         parent = np.arange(m)
-        ijk = np.zeros((m, 3), dtype=np.int64)
-        flat_lo, flat_hi = lo[multi], hi[multi]
+        cell = np.zeros(m, dtype=np.int64)  # linear voxel index over the axes cut so far
         for axis in range(3):
-            # a parent inside one slab of this axis (and inside the grid on it) passes whole
-            one = (flat_lo[:, axis] == flat_hi[:, axis]) & (flat_lo[:, axis] >= 0) & \
-                  (flat_lo[:, axis] < dims[axis])
-            args = (b1, b2, count, parent, ijk, np.ascontiguousarray(coef[:, :, axis]),
-                    int(dims[axis]), axis, one, flat_lo[:, axis].astype(np.int64))
+            args = (b1, b2, count, parent, cell, np.ascontiguousarray(coef[:, :, axis]),
+                    int(dims[axis]))
             if axis == 2 and not with_centroids:
                 # the last axis needs only the pieces' areas: differences of areas below planes
-                bary_area, a_parent, a_ijk = _last_axis_areas(*args)
+                bary_area, a_parent, a_cell = _last_axis_areas(*args)
                 keep = 2.0 * bary_area > PIECE_AREA_REL
-                bary_area, a_parent, a_ijk = bary_area[keep], a_parent[keep], a_ijk[keep]
+                bary_area, a_parent, a_cell = bary_area[keep], a_parent[keep], a_cell[keep]
                 if with_vertices:  # the polygons too, matched to the areas' pieces by key
-                    b1, b2, count, parent, ijk = _split_axis(*args)
-                    k_area = (a_ijk[:, 2] * dims[0] * dims[1] + a_ijk[:, 0] * dims[1] + a_ijk[:, 1]) * m + a_parent
-                    k_poly = (ijk[:, 2] * dims[0] * dims[1] + ijk[:, 0] * dims[1] + ijk[:, 1]) * m + parent
+                    b1, b2, count, parent, cell = _split_axis(*args)
+                    k_area = a_cell * m + a_parent
+                    k_poly = cell * m + parent
                     o = np.argsort(k_poly)
                     pos = o[np.minimum(np.searchsorted(k_poly, k_area, sorter=o), len(o) - 1)]
                     if not np.array_equal(k_poly[pos], k_area):
                         raise AssertionError("clip: an area piece without its polygon")
                     b1, b2, count = b1[pos], b2[pos], count[pos]
-                parent, ijk, centroid = a_parent, a_ijk, None
+                parent, cell, centroid = a_parent, a_cell, None
                 break
-            b1, b2, count, parent, ijk = _split_axis(*args)
+            b1, b2, count, parent, cell = _split_axis(*args)
         else:
             bary_area, centroid = _bary_area_centroid(b1, b2, with_centroids)
             keep = 2.0 * bary_area > PIECE_AREA_REL  # fraction of the parent (area 1/2 here)
-            b1, b2, count, parent, ijk = b1[keep], b2[keep], count[keep], parent[keep], ijk[keep]
+            b1, b2, count, parent, cell = b1[keep], b2[keep], count[keep], parent[keep], cell[keep]
             bary_area = bary_area[keep]
             if with_centroids:
                 centroid = centroid[keep]
-        out_voxel.append((ijk[:, 0] * dims[1] + ijk[:, 1]) * dims[2] + ijk[:, 2])
+        out_voxel.append(cell)
         out_face.append(faces[multi][parent])
         out_area.append(bary_area)
         if with_centroids:
@@ -341,24 +337,16 @@ def _clip_batch(u: np.ndarray, faces: np.ndarray, dims: np.ndarray, with_vertice
             counts, verts), n_outside
 
 
-def _split_axis(b1, b2, count, parent, ijk, coef, n, axis, one, one_slab):
-    """Split polygons along one axis into per-slab pieces and set ``ijk[:, axis]``.
+def _split_axis(b1, b2, count, parent, cell, coef, n):
+    """Split polygons along one axis into per-slab pieces; a piece's ``cell`` becomes
+    ``cell * n + slab`` (the linear voxel index once all three axes are cut).
 
     A polygon spanning slabs lo..hi is cut at plane lo+1 into the piece of slab lo and a
     remainder, the remainder at lo+2, and so on: one split per cut, each producing both sides
     at once. Parts outside the grid are cut off first. ``coef`` (Q, 3): the axis coordinate is
-    ``coef[q, 0] + b1 coef[q, 1] + b2 coef[q, 2]`` for polygons of parent q. Polygons whose
-    parent lies in one in-grid slab (``one[q]``, slab ``one_slab[q]``) pass without work.
+    ``coef[q, 0] + b1 coef[q, 1] + b2 coef[q, 2]`` for polygons of parent q. The polygons
+    lying in one in-grid slab pass whole; each class is gathered once from the inputs.
     """
-    in_one = one[parent]
-    ijk[in_one, axis] = one_slab[parent[in_one]]
-    if in_one.all():
-        return b1, b2, count, parent, ijk
-    pass_b1, pass_b2 = [b1[in_one]], [b2[in_one]]
-    counts, parents, ijks = [count[in_one]], [parent[in_one]], [ijk[in_one]]
-
-    rest = np.flatnonzero(~in_one)
-    b1, b2, count, parent, ijk = b1[rest], b2[rest], count[rest], parent[rest], ijk[rest]
     c = coef[parent]
     coord = c[:, :1] + c[:, 1:2] * b1 + c[:, 2:3] * b2  # padding repeats vertex 0
     mn = _rowmin(coord)
@@ -369,19 +357,20 @@ def _split_axis(b1, b2, count, parent, ijk, coef, n, axis, one, one_slab):
     lo = np.clip(lo, 0, n - 1).astype(np.int64)
     hi = np.clip(hi, 0, n - 1).astype(np.int64)
     needs_cut = (hi > lo) | (mn < lo) | (mx > hi + 1)
-    keep = ~needs_cut
-    pass_b1.append(b1[keep]); pass_b2.append(b2[keep])
-    counts.append(count[keep]); parents.append(parent[keep])
-    ijk_keep = ijk[keep]
-    ijk_keep[:, axis] = lo[keep]
-    ijks.append(ijk_keep)
+    keep = np.flatnonzero(~needs_cut)
+    pass_b1, pass_b2 = [b1[keep]], [b2[keep]]
+    counts, parents, cells = [count[keep]], [parent[keep]], [cell[keep] * n + lo[keep]]
+    if len(keep) == len(b1):
+        return b1, b2, count, parent, cells[0]
 
     cut = np.flatnonzero(needs_cut)
     cut = cut[np.argsort(lo[cut] - hi[cut], kind="stable")]  # most slabs first
-    p1, p2, k, q, cell = b1[cut], b2[cut], count[cut], parent[cut], ijk[cut]
+    p1, p2, k, q = b1[cut], b2[cut], count[cut], parent[cut]
+    base = cell[cut] * n
     slab, last = lo[cut], hi[cut]
     cq = c[cut]
-    below_grid = np.flatnonzero(mn[cut] < slab)
+    mn, mx = mn[cut], mx[cut]
+    below_grid = np.flatnonzero(mn < slab)
     if len(below_grid):
         (a1, a2, ak), = _split(p1[below_grid], p2[below_grid], k[below_grid], cq[below_grid],
                                slab[below_grid], below=False)
@@ -389,7 +378,7 @@ def _split_axis(b1, b2, count, parent, ijk, coef, n, axis, one, one_slab):
         p1, p2 = _widen(p1, w), _widen(p2, w)
         p1[below_grid] = _widen(a1, w); p2[below_grid] = _widen(a2, w)
         k[below_grid] = ak
-    above_grid = np.flatnonzero(mx[cut] > last + 1)
+    above_grid = np.flatnonzero(mx > last + 1)
     if len(above_grid):
         (a1, a2, ak), = _split(p1[above_grid], p2[above_grid], k[above_grid], cq[above_grid],
                                last[above_grid] + 1, above=False)
@@ -397,7 +386,6 @@ def _split_axis(b1, b2, count, parent, ijk, coef, n, axis, one, one_slab):
         p1, p2 = _widen(p1, w), _widen(p2, w)
         p1[above_grid] = _widen(a1, w); p2[above_grid] = _widen(a2, w)
         k[above_grid] = ak
-    out_b1, out_b2, out_k, out_q, out_cell = [], [], [], [], []
     # the cut polygons are ordered by slabs left, most first, so those still being cut are
     # always a prefix: each step takes views instead of gathering every array
     n_active = len(p1)
@@ -405,24 +393,18 @@ def _split_axis(b1, b2, count, parent, ijk, coef, n, axis, one, one_slab):
         n_go = int(np.count_nonzero(last[:n_active] > slab[:n_active]))
         if n_go < n_active:
             # the remainders lying in their last slab are final pieces
-            out_b1.append(p1[n_go:n_active]); out_b2.append(p2[n_go:n_active])
-            out_k.append(k[n_go:n_active]); out_q.append(q[n_go:n_active])
-            cell_done = cell[n_go:n_active].copy()
-            cell_done[:, axis] = slab[n_go:n_active]
-            out_cell.append(cell_done)
+            pass_b1.append(p1[n_go:n_active]); pass_b2.append(p2[n_go:n_active])
+            counts.append(k[n_go:n_active]); parents.append(q[n_go:n_active])
+            cells.append(base[n_go:n_active] + slab[n_go:n_active])
         n_active = n_go
         if not n_go:
             break
-        p1, p2, k, q, cell, slab, last, cq = (p1[:n_go], p2[:n_go], k[:n_go], q[:n_go],
-                                              cell[:n_go], slab[:n_go], last[:n_go], cq[:n_go])
+        p1, p2, k, q, base, slab, last, cq = (p1[:n_go], p2[:n_go], k[:n_go], q[:n_go],
+                                              base[:n_go], slab[:n_go], last[:n_go], cq[:n_go])
         (l1, l2, lk), (r1, r2, rk) = _split(p1, p2, k, cq, slab + 1)
-        out_b1.append(l1); out_b2.append(l2); out_k.append(lk); out_q.append(q)
-        cell_b = cell.copy()
-        cell_b[:, axis] = slab
-        out_cell.append(cell_b)
+        pass_b1.append(l1); pass_b2.append(l2); counts.append(lk); parents.append(q)
+        cells.append(base + slab)
         p1, p2, k, slab = r1, r2, rk, slab + 1
-    pass_b1 += out_b1; pass_b2 += out_b2
-    counts += out_k; parents += out_q; ijks += out_cell
     count = np.concatenate(counts)
     alive = count >= 3
     alive_parts = None
@@ -432,112 +414,100 @@ def _split_axis(b1, b2, count, parent, ijk, coef, n, axis, one, one_slab):
         count = count[alive]
     b1, b2 = _stack_padded(pass_b1, alive_parts), _stack_padded(pass_b2, alive_parts)
     parent = np.concatenate(parents)
-    ijk = np.concatenate(ijks)
+    cell = np.concatenate(cells)
     if alive_parts is not None:
-        parent, ijk = parent[alive], ijk[alive]
-    return b1, b2, count, parent, ijk
+        parent, cell = parent[alive], cell[alive]
+    return b1, b2, count, parent, cell
 
 
-def _last_axis_areas(b1, b2, count, parent, ijk, coef, n, axis, one, one_slab):
+def _last_axis_areas(b1, b2, count, parent, cell, coef, n):
     """Barycentric areas of the per-slab pieces along the last axis, without their polygons.
 
-    Returns (area, parent, ijk) per piece (zero-area ones included). The piece of slab j is
-    A(j + 1) - A(j), A(k) the area of the polygon's part with x <= k: the shoelace sum about
-    the polygon's vertex 0 of the edges' parts below the plane plus the closing segment on the
-    plane (from the exit crossing to the entry crossing; a convex polygon has one of each).
-    The polygon's own area stands for A above its top and for the grid's upper plane when it
-    ends there, 0 below its bottom, so a face's pieces add up to its area exactly but for
-    the rounding of the differences."""
+    Returns (area, parent, cell * n + slab) per piece (zero-area ones included). The piece of
+    slab j is A(j + 1) - A(j), A(k) the area of the polygon's part with x <= k: the shoelace
+    sum about the polygon's vertex 0 of the edges' parts below the plane plus the closing
+    segment on the plane (from the exit crossing to the entry crossing; a convex polygon has
+    one of each). The polygon's own area stands for A above its top and for the grid's upper
+    plane when it ends there, 0 below its bottom, so a face's pieces add up to its area
+    exactly but for the rounding of the differences (a polygon in one slab is its whole
+    area)."""
     npoly, width = b1.shape
+    c = coef[parent]
+    x = c[:, :1] + c[:, 1:2] * b1 + c[:, 2:3] * b2
+    del c
+    mn = _rowmin(x)
+    mx = _rowmax(x)
+    lo = np.floor(mn)
+    hi = np.maximum(np.ceil(mx) - 1, lo)
+    lo = np.clip(lo, 0, n - 1).astype(np.int64)
+    hi = np.clip(hi, 0, n - 1).astype(np.int64)
+    nslab = hi - lo + 1
+    # most slabs first: the polygons a plane cuts are then always a prefix (views, no gathers)
+    order = np.argsort(-nslab, kind="stable")
+    x, mn, mx, lo, nslab = x[order], mn[order], mx[order], lo[order], nslab[order]
+    # vertices about vertex 0, and twice the signed area of each edge's triangle with vertex 0
+    # (their sum: twice the polygon's signed area); the last edge ends at vertex 0, whose
+    # relative coordinates are 0, so its term is 0
+    e1 = b1[order]
+    e1 -= e1[:, :1]
+    e2 = b2[order]
+    e2 -= e2[:, :1]
+    cr = np.empty_like(e1)
+    np.multiply(e1[:, :-1], e2[:, 1:], out=cr[:, :-1])
+    cr[:, :-1] -= e2[:, :-1] * e1[:, 1:]
+    cr[:, -1] = 0.0
+    smax = int(nslab[0]) if npoly else 1
+    acc = np.empty((npoly, smax + 1))
+    acc[:, 0] = 0.0
+    acc[:, 1:] = _rowsum(cr)[:, None]
 
-    def edges(rows):
-        # vertices about vertex 0, and twice the signed area of each edge's triangle with
-        # vertex 0 (their sum: twice the polygon's signed area); the last edge ends at vertex
-        # 0, whose relative coordinates are 0, so its term is 0
-        e1 = b1[rows]
-        e1 -= e1[:, :1]
-        e2 = b2[rows]
-        e2 -= e2[:, :1]
-        cr = np.empty_like(e1)
-        np.multiply(e1[:, :-1], e2[:, 1:], out=cr[:, :-1])
-        cr[:, :-1] -= e2[:, :-1] * e1[:, 1:]
-        cr[:, -1] = 0.0
-        return e1, e2, cr
+    def below(rows, plane):
+        # twice the signed area of the part of polygons ``rows`` (a prefix slice or an index
+        # array) with x <= plane
+        d = x[rows] - plane[:, None]
+        b = d <= 0
+        bn = np.empty_like(b); bn[:, :-1] = b[:, 1:]; bn[:, -1] = b[:, 0]
+        s = _rowsum(np.where(b & bn, cr[rows], 0.0))
+        ex = b & ~bn
+        en = bn & ~b
+        r = np.arange(len(d))
+        g = r if isinstance(rows, slice) else rows  # rows of e1, e2 (slices start at 0)
+        ie = _rowfirst(ex)
+        ii = _rowfirst(en)
+        has = ex[r, ie]
+        xs = []
+        for i in (ie, ii):
+            i1 = i + 1
+            i1[i1 == width] = 0
+            da, db = d[r, i], d[r, i1]
+            with np.errstate(invalid="ignore", divide="ignore"):
+                t = np.where(has, da / (da - db), 0.0)
+            a1, a2 = e1[g, i], e2[g, i]
+            m1, m2 = e1[g, i1], e2[g, i1]
+            xs.append((a1, a2, a1 + t * (m1 - a1), a2 + t * (m2 - a2), m1, m2))
+        (a1, a2, p1, p2, _, _), (_, _, q1, q2, c1, c2) = xs
+        extra = (a1 * p2 - a2 * p1) + (q1 * c2 - q2 * c1) + (p1 * q2 - p2 * q1)
+        return s + np.where(has, extra, 0.0)
 
-    in_one = one[parent]
-    whole = np.flatnonzero(in_one)
-    area_whole = _bary_area_centroid(b1[whole], b2[whole], False)[0] * 2.0  # fan sum, >= 0
-    areas, parents, ijks = [area_whole], [parent[whole]], [ijk[whole]]
-    ijks[0][:, axis] = one_slab[parent[whole]]
-    rest = np.flatnonzero(~in_one)
-    if len(rest):
-        c = coef[parent[rest]]
-        x = c[:, :1] + c[:, 1:2] * b1[rest] + c[:, 2:3] * b2[rest]
-        mn = _rowmin(x)
-        mx = _rowmax(x)
-        lo = np.floor(mn)
-        hi = np.maximum(np.ceil(mx) - 1, lo)
-        lo = np.clip(lo, 0, n - 1).astype(np.int64)
-        hi = np.clip(hi, 0, n - 1).astype(np.int64)
-        nslab = hi - lo + 1
-        order = np.argsort(-nslab, kind="stable")
-        rest, x, mn, mx, lo, nslab = rest[order], x[order], mn[order], mx[order], lo[order], nslab[order]
-        e1, e2, cr = edges(rest)
-        tot = _rowsum(cr)
-        smax = int(nslab[0])
-        acc = np.empty((len(rest), smax + 1))
-        acc[:, 0] = 0.0
-        acc[:, 1:] = tot[:, None]
-
-        def below(rows, plane):
-            # twice the signed area of the part of polygons ``rows`` (a prefix slice or an
-            # index array) with x <= plane
-            d = x[rows] - plane[:, None]
-            b = d <= 0
-            bn = np.empty_like(b); bn[:, :-1] = b[:, 1:]; bn[:, -1] = b[:, 0]
-            s = _rowsum(np.where(b & bn, cr[rows], 0.0))
-            ex = b & ~bn
-            en = bn & ~b
-            r = np.arange(len(d))
-            g = r if isinstance(rows, slice) else rows  # rows of e1, e2 (slices start at 0)
-            ie = _rowfirst(ex)
-            ii = _rowfirst(en)
-            has = ex[r, ie]
-            xs = []
-            for i in (ie, ii):
-                i1 = i + 1
-                i1[i1 == width] = 0
-                da, db = d[r, i], d[r, i1]
-                with np.errstate(invalid="ignore", divide="ignore"):
-                    t = np.where(has, da / (da - db), 0.0)
-                a1, a2 = e1[g, i], e2[g, i]
-                m1, m2 = e1[g, i1], e2[g, i1]
-                xs.append((a1, a2, a1 + t * (m1 - a1), a2 + t * (m2 - a2), m1, m2))
-            (a1, a2, p1, p2, _, _), (_, _, q1, q2, c1, c2) = xs
-            extra = (a1 * p2 - a2 * p1) + (q1 * c2 - q2 * c1) + (p1 * q2 - p2 * q1)
-            return s + np.where(has, extra, 0.0)
-
-        low = np.flatnonzero(mn < lo)  # parts below the grid (lo == 0 there)
-        if len(low):
-            acc[low, 0] = below(low, lo[low].astype(np.float64))
-        for j in range(1, smax):
-            n_go = int(np.count_nonzero(nslab > j))
-            acc[:n_go, j] = below(slice(0, n_go), (lo[:n_go] + j).astype(np.float64))
-        high = np.flatnonzero(mx > lo + nslab)  # parts above the grid
-        if len(high):
-            acc[high, nslab[high]] = below(high, (lo[high] + nslab[high]).astype(np.float64))
+    low = np.flatnonzero(mn < lo)  # parts below the grid (lo == 0 there)
+    if len(low):
+        acc[low, 0] = below(low, lo[low].astype(np.float64))
+    for j in range(1, smax):
+        n_go = int(np.count_nonzero(nslab > j))
+        acc[:n_go, j] = below(slice(0, n_go), (lo[:n_go] + j).astype(np.float64))
+    high = np.flatnonzero(mx > lo + nslab)  # parts above the grid
+    if len(high):
+        acc[high, nslab[high]] = below(high, (lo[high] + nslab[high]).astype(np.float64))
+    if smax == 1:  # every polygon in one slab
+        rr, jj = np.arange(npoly), np.zeros(npoly, dtype=np.int64)
+        piece = acc[:, 1] - acc[:, 0]
+    else:
         cols = np.arange(smax + 1)[None, :]
-        acc = np.where(cols > nslab[:, None], acc[np.arange(len(rest)), nslab][:, None], acc)
-        piece = np.diff(acc, axis=1)
-        valid = cols[:, :smax] < nslab[:, None]
-        rr, jj = np.nonzero(valid)
-        areas.append(piece[rr, jj])
-        parents.append(parent[rest][rr])
-        cell = ijk[rest][rr]
-        cell[:, axis] = lo[rr] + jj
-        ijks.append(cell)
-    area = np.abs(0.5 * np.concatenate(areas))
-    return area, np.concatenate(parents), np.concatenate(ijks)
+        acc = np.where(cols > nslab[:, None], acc[np.arange(npoly), nslab][:, None], acc)
+        rr, jj = np.nonzero(cols[:, :smax] < nslab[:, None])
+        piece = np.diff(acc, axis=1)[rr, jj]
+    src = order[rr]
+    return np.abs(0.5 * piece), parent[src], cell[src] * n + lo[rr] + jj
 
 
 def _stack_padded(parts, alive=None):

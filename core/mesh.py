@@ -98,15 +98,23 @@ class Mesh:
         The one definition of a face's normal and of a degenerate face: the clipper, the bake
         and registration all read these."""
         v = self.vertices
-        a, b, c = (v[self.faces[:, i]] for i in range(3))  # planar gathers: cheaper than (F, 3, 3)
-        ab, ac, bc = b - a, c - a, c - b
-        cross = np.cross(ab, ac)
-        double_area = np.sqrt(np.einsum("ij,ij->i", cross, cross))
-        sq = [np.einsum("ij,ij->i", e, e) for e in (ab, ac, bc)]
+        # planar per-axis columns: (F,) operations beat (F, 3) ones (and np.cross) here
+        corner = [v[self.faces[:, i]] for i in range(3)]
+        ab = [corner[1][:, k] - corner[0][:, k] for k in range(3)]
+        ac = [corner[2][:, k] - corner[0][:, k] for k in range(3)]
+        bc = [corner[2][:, k] - corner[1][:, k] for k in range(3)]
+        del corner
+        cross = [ab[1] * ac[2] - ab[2] * ac[1], ab[2] * ac[0] - ab[0] * ac[2],
+                 ab[0] * ac[1] - ab[1] * ac[0]]
+        double_area = np.sqrt(cross[0] * cross[0] + cross[1] * cross[1] + cross[2] * cross[2])
+        sq = [e[0] * e[0] + e[1] * e[1] + e[2] * e[2] for e in (ab, ac, bc)]
         longest_sq = np.maximum(np.maximum(sq[0], sq[1]), sq[2])
         good = double_area > 2 * DEGENERATE_AREA_REL * longest_sq
-        normal = np.zeros_like(cross)
-        np.divide(cross, double_area[:, None], out=normal, where=good[:, None])
+        normal = np.zeros((len(good), 3))
+        safe = np.where(good, double_area, 1.0)
+        for k in range(3):
+            np.divide(cross[k], safe, out=normal[:, k])
+        normal[~good] = 0.0
         perimeter = np.sqrt(sq[0]) + np.sqrt(sq[1]) + np.sqrt(sq[2])
         return FaceGeometry(normal, double_area, perimeter, good)
 

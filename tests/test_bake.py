@@ -158,7 +158,7 @@ def test_registration_does_not_depend_on_face_order(tree):
     mesh, grid = tree
     shuffled = mesh.take_faces(np.random.default_rng(3).permutation(mesh.n_faces))
     g = shuffled.face_geometry()
-    ordered = shuffled.take_faces(merge_order(g.normal, shuffled.material))
+    ordered = shuffled.take_faces(merge_order(g.normal, shuffled.material)[0])
     texs = []
     for m in (shuffled, ordered):
         sub = clip_mesh(m, grid, with_vertices=False, with_centroids=False)

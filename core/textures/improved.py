@@ -30,7 +30,7 @@ import numpy as np
 
 from .. import colorspace, quantize as q
 from ..jobs import THREADS
-from ..shading import facet_emission, isotropic_emission, safe_normalize
+from ..shading import facet_emission, isotropic_emission
 from ..surfels import MaterialTable, Surfels
 from .base import Texture, owners, segment_starts, sum_by, weighted_mean
 
@@ -92,9 +92,11 @@ class ImprovedTexture(Texture):
     # -- registration ---------------------------------------------------------------------
     @classmethod
     def register(cls, surfels: Surfels, grid, params, points: int | None = 24,
-                 merge_deg: float = DEFAULT_MERGE_DEG) -> "ImprovedTexture":
+                 merge_deg: float = DEFAULT_MERGE_DEG, face_bins=None) -> "ImprovedTexture":
+        """``face_bins``: :func:`merge_order`'s bins of the surfels' faces, when the caller
+        has them (they must be of ``merge_deg``)."""
         vox, fn = surfels.voxel, surfels.face_normals
-        face_bin, n_bins = _face_bins(fn, merge_deg)
+        face_bin, n_bins = _face_bins(fn, merge_deg) if face_bins is None else face_bins
         n_mat = len(surfels.table.ks)
         # every step below works within voxels: voxel-aligned chunks of the (voxel-sorted)
         # surfels register independently -- in THREADS threads -- and concatenate to exactly
@@ -111,8 +113,11 @@ class ImprovedTexture(Texture):
                 parts = list(pool.map(part, chunks))
         else:
             parts = [part(ab) for ab in chunks]
-        cat = [np.concatenate([p[i] for p in parts]) for i in range(10)]
+        cat = [None if parts[0][i] is None else np.concatenate([p[i] for p in parts])
+               for i in range(10)]
         voxels, kept_counts, normal, S, mat, tint, rS, r_kd, r_ks, r_n = cat
+        if tint is None:  # untextured: every tint is 1
+            tint = np.ones((len(S), 3))
         offsets = np.concatenate([[0], np.cumsum(kept_counts)]).astype(np.int64)
         return cls(grid, voxels, params, offsets, normal, S, mat, tint, surfels.table,
                    rS, r_kd, r_ks, r_n)
@@ -236,8 +241,9 @@ def _face_bins(face_normals, merge_deg):
     return face_bin, int(face_bin.max(initial=0)) + 1
 
 
-def merge_order(face_normals, material, merge_deg: float = DEFAULT_MERGE_DEG) -> np.ndarray:
-    """A face order (F,) under which registration needs no sort.
+def merge_order(face_normals, material, merge_deg: float = DEFAULT_MERGE_DEG) -> tuple:
+    """``(order (F,), face_bins)``: a face order under which registration needs no sort, and
+    the faces' merge bins in that order (for :meth:`ImprovedTexture.register`).
 
     Registration groups a voxel's surfels by (material, normal bin). The clipper returns
     pieces sorted by (voxel, face), so with faces numbered in (material, bin) order the groups
@@ -245,7 +251,15 @@ def merge_order(face_normals, material, merge_deg: float = DEFAULT_MERGE_DEG) ->
     reorders the mesh's faces by this before clipping). Stable: faces of one class keep their
     order."""
     face_bin, n_bins = _face_bins(face_normals, merge_deg)
-    return np.argsort(np.asarray(material, dtype=np.int64) * n_bins + face_bin, kind="stable")
+    key = np.asarray(material, dtype=np.int64) * n_bins + face_bin
+    n = len(key)
+    if (int(key.max(initial=0)) + 1) * max(n, 1) < 2 ** 62:
+        # distinct keys (the face index breaks ties): the unstable sort gives the stable
+        # order, ~3x faster than a stable argsort
+        order = np.argsort(key * n + np.arange(n))
+    else:
+        order = np.argsort(key, kind="stable")
+    return order, (face_bin[order], n_bins)
 
 
 def _register_part(surfels, fn_cols, face_bin, n_bins, n_mat, grid_size, table, points):
@@ -281,8 +295,7 @@ def _register_part(surfels, fn_cols, face_bin, n_bins, n_mat, grid_size, table, 
     S_o = surfels.S if order is None else surfels.S.take(order)
     gS = np.add.reduceat(S_o, starts)
     f_o = face if order is None else face.take(order)
-    g_normal = safe_normalize(np.stack(
-        [np.add.reduceat(S_o * fn_cols[c].take(f_o), starts) for c in range(3)], axis=1))
+    g_normal = _unit_rows([np.add.reduceat(S_o * fn_cols[c].take(f_o), starts) for c in range(3)])
     del f_o
     if surfels.textured:
         tint = surfels.tint if order is None else surfels.tint[order]
@@ -330,9 +343,19 @@ def _register_part(surfels, fn_cols, face_bin, n_bins, n_mat, grid_size, table, 
     r_kd = weighted_mean(rS, sum_by(rest_owner, rS_i[:, None] * kd_mean, V))
     r_ks = weighted_mean(rS, sum_by(rest_owner, rS_i * table.ks[r_mat], V))
     r_n = weighted_mean(rS, sum_by(rest_owner, rS_i * table.n[r_mat], V))
-    k_tint = np.ones((len(gS) - len(rest), 3)) if g_tint is None else g_tint[sel]
+    k_tint = None if g_tint is None else g_tint[sel]
     return (voxels, kept_counts, g_normal[sel], gS[sel], g_mat[sel], k_tint,
             rS, r_kd, r_ks, r_n)
+
+
+def _unit_rows(cols):
+    """(N, 3) unit vectors from three (N,) component columns (zero vectors stay zero)."""
+    norm = np.sqrt(cols[0] * cols[0] + cols[1] * cols[1] + cols[2] * cols[2])
+    norm[norm == 0] = 1.0
+    out = np.empty((len(norm), 3))
+    for c in range(3):
+        np.divide(cols[c], norm, out=out[:, c])
+    return out
 
 
 def _smallest_uint(x: np.ndarray) -> np.ndarray:
