@@ -5,8 +5,8 @@ Prints one JSON document with, each a median of ``runs`` runs measured in this p
 * ``targets``: the sample tree (~200k triangles) at 50^3 and 128^3: our bake time beside
   OpenVDB's C++ ``FloatGrid.createLevelSetFromPolygons`` on the same triangles and voxel
   size (target ratio <= 1.0), and the bake beside our clip alone (target <= 1.5).
-* ``scaling``: bake time for trees of ~100k, ~300k and ~1M triangles at 128^3 and the exponent
-  of a log-log fit of time against sub-polygons (target <= 1.1).
+* ``scaling``: bake time (median of 3) for trees of ~100k, ~300k and ~1M triangles at 128^3
+  and the exponent of a log-log fit of time against sub-polygons (target <= 1.1).
 * ``big``: ~1M triangles at 256^3 in a child process: seconds (target <= 30) and the child's
   peak RSS (target <= 4 GB).
 * ``load``: opening a stored 128^3 improved texture (target <= 0.2 s) beside reading the
@@ -62,7 +62,7 @@ def scaling(quick):
     for quads in sizes:
         mesh = make_tree(seed=0, polygons=quads)
         grid = Grid.from_bounds(*mesh.bounds(), 64 if quick else 128)
-        t, r = median_time(lambda: bake(mesh, grid, kind="improved", points=24), 1)
+        t, r = median_time(lambda: bake(mesh, grid, kind="improved", points=24), 1 if quick else 3)
         rows.append({"triangles": mesh.n_faces, "sub_polygons": r.stats["sub_polygons"], "bake_s": round(t, 3)})
     x = np.log([r["sub_polygons"] for r in rows])
     y = np.log([r["bake_s"] for r in rows])

@@ -18,6 +18,7 @@ from .errors import InputError
 from .grid import Grid
 from .jobs import Progress, run, scaled
 from .mesh import Mesh
+from .memory import small_pages
 from .surfels import surfels_from
 from .textures import KINDS, BasicTexture, ImprovedTexture, IsotropicTexture
 from .textures.improved import DEFAULT_MERGE_DEG, merge_order
@@ -96,53 +97,54 @@ def _fmt_bytes(n: float) -> str:
 
 def iter_bake(mesh: Mesh, grid: Grid, settings: BakeSettings):
     """Job: bake ``mesh`` on ``grid``. Returns a :class:`BakeResult`."""
-    settings.check()
-    mesh.validate()
-    n_input = mesh.n_faces
-    # back-to-back copies of two-sided faces (how real assets fake two-sidedness) would count
-    # the surface twice
-    mesh, twins = mesh.merge_twin_faces()
-    geometry = mesh.face_geometry()
-    pieces, peak = estimate_memory(mesh, grid, settings, geometry)
-    budget = settings.memory_budget or physical_memory() // 2
-    if peak > budget:
-        raise InputError(
-            f"this bake would need about {_fmt_bytes(peak)} (~{pieces:.3g} sub-polygons on a "
-            f"{'x'.join(map(str, grid.dims))} grid), over the budget of {_fmt_bytes(budget)}; "
-            f"lower the resolution or raise the memory budget")
-    if settings.kind == "improved":
-        # faces numbered in merge order: the clipper's (voxel, face) order is then already
-        # registration's grouping, which skips a sort of every piece
-        order, face_bins = merge_order(geometry.normal, mesh.material, settings.merge_deg)
-        mesh, geometry = mesh.take_faces(order), geometry.take(order)
-    else:
-        face_bins = None
-    t0 = time.perf_counter()
-    # piece outlines let textures be averaged over each piece (core.surfels)
-    textured = mesh.uvs is not None and any(m.image is not None for m in mesh.materials)
-    # (centroids are only needed for textured pieces without outlines, which never happens here)
-    sub = yield from scaled(iter_clip(mesh, grid, with_vertices=textured, with_centroids=False,
-                                      validate=False, geometry=geometry),
-                            0.0, 0.8)
-    t1 = time.perf_counter()
-    yield Progress(0.8, "registering micro-surfaces")
-    surfels = surfels_from(sub, mesh, one_sided=settings.one_sided)
-    if len(surfels) == 0:
-        raise InputError("nothing to bake: no face of the mesh has visible area inside the grid")
-    params = dict(settings.params(), grid=grid.to_dict(), facet_size=mesh.facet_size(geometry.area))
-    if settings.kind == "improved":
-        tex = ImprovedTexture.register(surfels, grid, params, points=settings.points,
-                                       merge_deg=settings.merge_deg, face_bins=face_bins)
-    elif settings.kind == "basic":
-        tex = BasicTexture.register(surfels, grid, params, n_dirs=settings.points or 24, m=settings.m)
-    else:
-        tex = IsotropicTexture.register(surfels, grid, params)
-    t2 = time.perf_counter()
-    yield Progress(1.0, "baked")
-    stats = dict(sub.summary(), points=tex.n_points,
-                 seconds={"clip": t1 - t0, "register": t2 - t1, "total": t2 - t0})
-    stats.update(active_voxels=tex.n_voxels, polygons=n_input, twin_faces=twins)
-    return BakeResult(tex, stats)
+    with small_pages():  # see core.memory
+        settings.check()
+        mesh.validate()
+        n_input = mesh.n_faces
+        # back-to-back copies of two-sided faces (how real assets fake two-sidedness) would count
+        # the surface twice
+        mesh, twins = mesh.merge_twin_faces()
+        geometry = mesh.face_geometry()
+        pieces, peak = estimate_memory(mesh, grid, settings, geometry)
+        budget = settings.memory_budget or physical_memory() // 2
+        if peak > budget:
+            raise InputError(
+                f"this bake would need about {_fmt_bytes(peak)} (~{pieces:.3g} sub-polygons on a "
+                f"{'x'.join(map(str, grid.dims))} grid), over the budget of {_fmt_bytes(budget)}; "
+                f"lower the resolution or raise the memory budget")
+        if settings.kind == "improved":
+            # faces numbered in merge order: the clipper's (voxel, face) order is then already
+            # registration's grouping, which skips a sort of every piece
+            order, face_bins = merge_order(geometry.normal, mesh.material, settings.merge_deg)
+            mesh, geometry = mesh.take_faces(order), geometry.take(order)
+        else:
+            face_bins = None
+        t0 = time.perf_counter()
+        # piece outlines let textures be averaged over each piece (core.surfels)
+        textured = mesh.uvs is not None and any(m.image is not None for m in mesh.materials)
+        # (centroids are only needed for textured pieces without outlines, which never happens here)
+        sub = yield from scaled(iter_clip(mesh, grid, with_vertices=textured, with_centroids=False,
+                                          validate=False, geometry=geometry),
+                                0.0, 0.8)
+        t1 = time.perf_counter()
+        yield Progress(0.8, "registering micro-surfaces")
+        surfels = surfels_from(sub, mesh, one_sided=settings.one_sided)
+        if len(surfels) == 0:
+            raise InputError("nothing to bake: no face of the mesh has visible area inside the grid")
+        params = dict(settings.params(), grid=grid.to_dict(), facet_size=mesh.facet_size(geometry.area))
+        if settings.kind == "improved":
+            tex = ImprovedTexture.register(surfels, grid, params, points=settings.points,
+                                           merge_deg=settings.merge_deg, face_bins=face_bins)
+        elif settings.kind == "basic":
+            tex = BasicTexture.register(surfels, grid, params, n_dirs=settings.points or 24, m=settings.m)
+        else:
+            tex = IsotropicTexture.register(surfels, grid, params)
+        t2 = time.perf_counter()
+        yield Progress(1.0, "baked")
+        stats = dict(sub.summary(), points=tex.n_points,
+                     seconds={"clip": t1 - t0, "register": t2 - t1, "total": t2 - t0})
+        stats.update(active_voxels=tex.n_voxels, polygons=n_input, twin_faces=twins)
+        return BakeResult(tex, stats)
 
 
 def bake(mesh: Mesh, grid: Grid, settings: BakeSettings | None = None, **kw) -> BakeResult:

@@ -37,6 +37,7 @@ import numpy as np
 from .grid import Grid
 from .jobs import THREADS, Progress, run
 from .mesh import FaceGeometry, Mesh
+from .memory import small_pages
 from .tolerances import PIECE_AREA_REL, SNAP_VOXEL
 
 #: Faces clipped per batch: bounds the padded arrays (a few MB per batch, cache-friendly).
@@ -162,82 +163,84 @@ def iter_clip(mesh: Mesh, grid: Grid, with_vertices: bool = True, with_centroids
     ``with_centroids=False`` skips the piece centroids (``centroid_bary`` is then None): the
     bake needs them only for textured meshes clipped without vertices, which it never does.
     ``geometry``: ``mesh.face_geometry()`` when the caller has it."""
-    if validate:  # callers that validated already (the bake) skip the second pass
-        mesh.validate()
-    geometry = mesh.face_geometry() if geometry is None else geometry
-    double_area, normals, good = geometry.double_area, geometry.normal, geometry.good
-    good_idx = np.flatnonzero(good)
-    dims = np.asarray(grid.dims, dtype=np.int64)
+    with small_pages():  # see core.memory
+        if validate:  # callers that validated already (the bake) skip the second pass
+            mesh.validate()
+        geometry = mesh.face_geometry() if geometry is None else geometry
+        double_area, normals, good = geometry.double_area, geometry.normal, geometry.good
+        good_idx = np.flatnonzero(good)
+        dims = np.asarray(grid.dims, dtype=np.int64)
 
-    parts = []
-    outside = 0
-    nbatch = max(1, -(-len(good_idx) // BATCH_FACES))
+        parts = []
+        outside = 0
+        nbatch = max(1, -(-len(good_idx) // BATCH_FACES))
 
-    def work(b):
-        faces = good_idx[b * BATCH_FACES:(b + 1) * BATCH_FACES]
-        u = grid.to_voxel_units(mesh.vertices[mesh.faces[faces]])
-        nearest = np.round(u)
-        u = np.where(np.abs(u - nearest) <= SNAP_VOXEL, nearest, u)
-        return _clip_batch(u, faces, dims, with_vertices, mesh.n_faces, with_centroids)
+        def work(b):
+            faces = good_idx[b * BATCH_FACES:(b + 1) * BATCH_FACES]
+            u = grid.to_voxel_units(mesh.vertices[mesh.faces[faces]])
+            nearest = np.round(u)
+            u = np.where(np.abs(u - nearest) <= SNAP_VOXEL, nearest, u)
+            return _clip_batch(u, faces, dims, with_vertices, mesh.n_faces, with_centroids)
 
-    # batches are independent: THREADS workers clip them (NumPy releases the GIL in its
-    # loops); results are taken in batch order, so the output does not depend on THREADS
-    threads = max(1, min(THREADS, nbatch))
-    pool = ThreadPoolExecutor(threads) if threads > 1 else None
-    try:
-        pending = deque()
-        for b in range(nbatch):
-            if pool is None:
-                piece, n_out = work(b)
-            else:
-                while len(pending) < 2 * threads and b + len(pending) < nbatch:
-                    pending.append(pool.submit(work, b + len(pending)))
-                piece, n_out = pending.popleft().result()
-            parts.append(piece)
-            outside += n_out
-            yield Progress((b + 1) / nbatch, f"clipping faces {min((b + 1) * BATCH_FACES, len(good_idx))}/{len(good_idx)}")
-    finally:
-        if pool is not None:
-            pool.shutdown(wait=True, cancel_futures=True)
+        # batches are independent: THREADS workers clip them (NumPy releases the GIL in its
+        # loops); results are taken in batch order, so the output does not depend on THREADS
+        threads = max(1, min(THREADS, nbatch))
+        pool = ThreadPoolExecutor(threads) if threads > 1 else None
+        try:
+            pending = deque()
+            for b in range(nbatch):
+                if pool is None:
+                    piece, n_out = work(b)
+                else:
+                    while len(pending) < 2 * threads and b + len(pending) < nbatch:
+                        pending.append(pool.submit(work, b + len(pending)))
+                    piece, n_out = pending.popleft().result()
+                parts.append(piece)
+                outside += n_out
+                done = min((b + 1) * BATCH_FACES, len(good_idx))
+                yield Progress((b + 1) / nbatch, f"clipping faces {done}/{len(good_idx)}")
+        finally:
+            if pool is not None:
+                pool.shutdown(wait=True, cancel_futures=True)
 
-    # every batch comes sorted by (voxel, face) and holds later faces than the one before:
-    # a stable sort of the concatenated keys merges the runs (timsort), far cheaper than a
-    # sort from scratch
-    nf = max(mesh.n_faces, 1)
-    key = np.concatenate([p[0] for p in parts])
-    order = np.argsort(key, kind="stable")
-    key = key[order]
-    voxel = key // nf
-    face = key - voxel * nf
-    del key
-    area = np.concatenate([p[1] for p in parts])[order]
-    area *= double_area[face]
-    c12 = np.concatenate([p[2] for p in parts])[order] if with_centroids else None
-    offsets = vbary = None
-    if with_vertices:
-        counts = np.concatenate([p[3] for p in parts])
-        verts = np.concatenate([p[4] for p in parts])
-        starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
-        counts = counts[order]
-        # gather each piece's vertex rows in the new order
-        rows = np.repeat(starts[order] - np.concatenate([[0], np.cumsum(counts)[:-1]]), counts)
-        vbary = verts[rows + np.arange(int(counts.sum()))]
-        offsets = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
-    del parts, order
-    return SubPolygons(
-        grid=grid,
-        voxel=voxel,
-        area=area,
-        face=face,
-        face_normals=normals,
-        centroid_b12=c12,
-        vertex_offsets=offsets,
-        vertex_bary=vbary,
-        n_faces=mesh.n_faces,
-        dropped_faces=int((~good).sum()),
-        outside_faces=int(outside),
-        area_in=float(0.5 * double_area[good].sum()),
-    )
+        # every batch comes sorted by (voxel, face) and holds later faces than the one before:
+        # a stable sort of the concatenated keys merges the runs (timsort), far cheaper than a
+        # sort from scratch
+        nf = max(mesh.n_faces, 1)
+        key = np.concatenate([p[0] for p in parts])
+        order = np.argsort(key, kind="stable")
+        key = key[order]
+        voxel = key // nf
+        face = key - voxel * nf
+        del key
+        area = np.concatenate([p[1] for p in parts])[order]
+        area *= double_area[face]
+        c12 = np.concatenate([p[2] for p in parts])[order] if with_centroids else None
+        offsets = vbary = None
+        if with_vertices:
+            counts = np.concatenate([p[3] for p in parts])
+            verts = np.concatenate([p[4] for p in parts])
+            starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+            counts = counts[order]
+            # gather each piece's vertex rows in the new order
+            rows = np.repeat(starts[order] - np.concatenate([[0], np.cumsum(counts)[:-1]]), counts)
+            vbary = verts[rows + np.arange(int(counts.sum()))]
+            offsets = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+        del parts, order
+        return SubPolygons(
+            grid=grid,
+            voxel=voxel,
+            area=area,
+            face=face,
+            face_normals=normals,
+            centroid_b12=c12,
+            vertex_offsets=offsets,
+            vertex_bary=vbary,
+            n_faces=mesh.n_faces,
+            dropped_faces=int((~good).sum()),
+            outside_faces=int(outside),
+            area_in=float(0.5 * double_area[good].sum()),
+        )
 
 
 def _clip_batch(u: np.ndarray, faces: np.ndarray, dims: np.ndarray, with_vertices: bool,

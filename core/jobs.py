@@ -53,3 +53,19 @@ def scaled(job: Generator, lo: float, hi: float):
             yield Progress(lo + (hi - lo) * p.fraction, p.message)
     except StopIteration as stop:
         return stop.value
+
+
+def map_blocks(fn: Callable, n: int, block: int) -> list:
+    """``[fn(start, stop)]`` over consecutive blocks of ``range(n)``, in THREADS threads.
+
+    For whole-array work on long per-face or per-piece arrays: a block's temporaries stay in
+    cache (on the 2-core machine a 1M-face pass in 16k blocks runs ~1.5x faster than in one
+    piece, before threads), and NumPy releases the GIL in its loops. Results come back in
+    block order, so they do not depend on THREADS."""
+    bounds = [(a, min(a + block, n)) for a in range(0, n, block)] or [(0, 0)]
+    if len(bounds) == 1 or THREADS == 1:
+        return [fn(a, b) for a, b in bounds]
+    from concurrent.futures import ThreadPoolExecutor
+
+    with ThreadPoolExecutor(min(THREADS, len(bounds))) as pool:
+        return list(pool.map(lambda ab: fn(*ab), bounds))

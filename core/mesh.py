@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .errors import InputError
+from .jobs import map_blocks
 from .tolerances import DEGENERATE_AREA_REL
 
 
@@ -93,30 +94,16 @@ class Mesh:
         return 0.5 * self.face_geometry().double_area
 
     def face_geometry(self) -> "FaceGeometry":
-        """Per-triangle normal, area, perimeter and degeneracy, from one gather of the corners.
+        """Per-triangle normal, area, perimeter and degeneracy.
 
         The one definition of a face's normal and of a degenerate face: the clipper, the bake
-        and registration all read these."""
-        v = self.vertices
-        # planar per-axis columns: (F,) operations beat (F, 3) ones (and np.cross) here
-        corner = [v[self.faces[:, i]] for i in range(3)]
-        ab = [corner[1][:, k] - corner[0][:, k] for k in range(3)]
-        ac = [corner[2][:, k] - corner[0][:, k] for k in range(3)]
-        bc = [corner[2][:, k] - corner[1][:, k] for k in range(3)]
-        del corner
-        cross = [ab[1] * ac[2] - ab[2] * ac[1], ab[2] * ac[0] - ab[0] * ac[2],
-                 ab[0] * ac[1] - ab[1] * ac[0]]
-        double_area = np.sqrt(cross[0] * cross[0] + cross[1] * cross[1] + cross[2] * cross[2])
-        sq = [e[0] * e[0] + e[1] * e[1] + e[2] * e[2] for e in (ab, ac, bc)]
-        longest_sq = np.maximum(np.maximum(sq[0], sq[1]), sq[2])
-        good = double_area > 2 * DEGENERATE_AREA_REL * longest_sq
-        normal = np.zeros((len(good), 3))
-        safe = np.where(good, double_area, 1.0)
-        for k in range(3):
-            np.divide(cross[k], safe, out=normal[:, k])
-        normal[~good] = 0.0
-        perimeter = np.sqrt(sq[0]) + np.sqrt(sq[1]) + np.sqrt(sq[2])
-        return FaceGeometry(normal, double_area, perimeter, good)
+        and registration all read these. Computed in blocks of faces (core.jobs.map_blocks)."""
+        parts = map_blocks(lambda a, b: _face_geometry(self.vertices, self.faces[a:b]),
+                           len(self.faces), FACE_BLOCK)
+        if len(parts) == 1:
+            return parts[0]
+        return FaceGeometry(*(np.concatenate([getattr(p, f) for p in parts])
+                              for f in ("normal", "double_area", "perimeter", "good")))
 
     def take_faces(self, idx: np.ndarray) -> "Mesh":
         """The mesh with faces ``idx`` (a subset, a reordering), vertices and materials shared."""
@@ -195,14 +182,14 @@ class Mesh:
             raise InputError(f"faces must be an (F, 3) array of triangles, got shape {f.shape}")
         if len(f) == 0:
             raise InputError("the mesh is empty: it has no faces")
-        bad = ~np.all(np.isfinite(v), axis=1)
-        if bad.any():
+        if not np.isfinite(v).all():  # (the detail only on failure: one pass when clean)
+            bad = ~np.all(np.isfinite(v), axis=1)
             used_bad = np.isin(f, np.flatnonzero(bad)).any(axis=1).sum()
             raise InputError(
                 f"the mesh has NaN or infinite coordinates in {int(bad.sum())} vertices "
                 f"(used by {int(used_bad)} faces)")
-        out = (f < 0) | (f >= len(v))
-        if out.any():
+        if f.min() < 0 or f.max() >= len(v):
+            out = (f < 0) | (f >= len(v))
             raise InputError(
                 f"{int(out.any(axis=1).sum())} faces have vertex indices outside 0..{len(v) - 1}")
         m = self.material
@@ -237,6 +224,32 @@ class Mesh:
                 uvs.append(m.uvs if m.uvs is not None else np.zeros((len(m.faces), 3, 2)))
         return Mesh(np.concatenate(verts), np.concatenate(faces), np.concatenate(mats),
                     np.concatenate(uvs) if any_uv else None, table)
+
+
+#: Faces per block of per-face work (temporaries of a block stay in the core's cache).
+FACE_BLOCK = 1 << 14
+
+
+def _face_geometry(v: np.ndarray, faces: np.ndarray) -> FaceGeometry:
+    # planar per-axis columns: (F,) operations beat (F, 3) ones (and np.cross) here
+    corner = [v[faces[:, i]] for i in range(3)]
+    ab = [corner[1][:, k] - corner[0][:, k] for k in range(3)]
+    ac = [corner[2][:, k] - corner[0][:, k] for k in range(3)]
+    bc = [corner[2][:, k] - corner[1][:, k] for k in range(3)]
+    del corner
+    cross = [ab[1] * ac[2] - ab[2] * ac[1], ab[2] * ac[0] - ab[0] * ac[2],
+             ab[0] * ac[1] - ab[1] * ac[0]]
+    double_area = np.sqrt(cross[0] * cross[0] + cross[1] * cross[1] + cross[2] * cross[2])
+    sq = [e[0] * e[0] + e[1] * e[1] + e[2] * e[2] for e in (ab, ac, bc)]
+    longest_sq = np.maximum(np.maximum(sq[0], sq[1]), sq[2])
+    good = double_area > 2 * DEGENERATE_AREA_REL * longest_sq
+    normal = np.empty((len(good), 3))
+    safe = np.where(good, double_area, 1.0)
+    for k in range(3):
+        np.divide(cross[k], safe, out=normal[:, k])
+    normal[~good] = 0.0
+    perimeter = np.sqrt(sq[0]) + np.sqrt(sq[1]) + np.sqrt(sq[2])
+    return FaceGeometry(normal, double_area, perimeter, good)
 
 
 def triangulate(polygons: list | np.ndarray) -> tuple:
@@ -293,10 +306,14 @@ def _mix64(z):
 def _vertex_hashes(vertices: np.ndarray) -> np.ndarray:
     """(V,) uint64 hash of each vertex's coordinate bits (-0.0 and 0.0 agree)."""
     bits = np.ascontiguousarray(np.asarray(vertices, dtype=np.float64) + 0.0).view(np.uint64)
-    with np.errstate(over="ignore"):
-        h = _mix64(bits[:, 0])
-        h = _mix64(h ^ bits[:, 1])
-        return _mix64(h ^ bits[:, 2])
+
+    def block(a, b):
+        with np.errstate(over="ignore"):
+            h = _mix64(bits[a:b, 0])
+            h = _mix64(h ^ bits[a:b, 1])
+            return _mix64(h ^ bits[a:b, 2])
+
+    return np.concatenate(map_blocks(block, len(bits), FACE_BLOCK))
 
 
 def _position_ids(vertices: np.ndarray) -> np.ndarray:

@@ -29,7 +29,8 @@ from functools import cached_property
 import numpy as np
 
 from .. import colorspace, quantize as q
-from ..jobs import THREADS
+from ..jobs import THREADS, map_blocks
+from ..mesh import FACE_BLOCK
 from ..shading import facet_emission, isotropic_emission
 from ..surfels import MaterialTable, Surfels
 from .base import Texture, owners, segment_starts, sum_by, weighted_mean
@@ -230,15 +231,32 @@ def _voxel_chunks(vox, size):
 
 
 def _face_bins(face_normals, merge_deg):
-    """``(bin (F,) int64, number of bins)``: the merge bin of each face's normal."""
+    """``(bin (F,) int64, number of bins)``: the merge bin of each face's normal (a cell of
+    the octahedral map, as core.quantize folds it)."""
     if merge_deg > 0:
         cells = int(np.ceil(180.0 / merge_deg))
-        code = np.rint((q._to_oct(face_normals) * 0.5 + 0.5) * cells).astype(np.int64)
-        return code[:, 0] * (cells + 1) + code[:, 1], (cells + 1) ** 2
+        parts = map_blocks(lambda a, b: _oct_cells(face_normals[a:b], cells),
+                           len(face_normals), FACE_BLOCK)
+        return np.concatenate(parts), (cells + 1) ** 2
     # only identical normals merge
     _, face_bin = np.unique(face_normals, axis=0, return_inverse=True)
     face_bin = face_bin.reshape(-1).astype(np.int64)
     return face_bin, int(face_bin.max(initial=0)) + 1
+
+
+def _oct_cells(n, cells):
+    """Linear cell of each normal on a (cells + 1)^2 lattice over the octahedral map; per-axis
+    columns (faster than core.quantize's (..., 3) form, same arithmetic)."""
+    x, y, z = n[:, 0], n[:, 1], n[:, 2]
+    s = np.abs(x) + np.abs(y) + np.abs(z)
+    s[s == 0] = 1.0
+    px, py = x / s, y / s
+    lower = z < 0
+    fx = np.where(lower, (1.0 - np.abs(py)) * np.where(px >= 0, 1.0, -1.0), px)
+    fy = np.where(lower, (1.0 - np.abs(px)) * np.where(py >= 0, 1.0, -1.0), py)
+    cx = np.rint((fx * 0.5 + 0.5) * cells).astype(np.int64)
+    cy = np.rint((fy * 0.5 + 0.5) * cells).astype(np.int64)
+    return cx * (cells + 1) + cy
 
 
 def merge_order(face_normals, material, merge_deg: float = DEFAULT_MERGE_DEG) -> tuple:
