@@ -308,17 +308,22 @@ def _register_part(surfels, fn_cols, face_bin, n_bins, n_mat, grid_size, table, 
         new_group[1:] = ~same
     del nbin
     starts = np.flatnonzero(new_group)
+    # group sums by bincount over group ids: ~4x faster than np.add.reduceat here
+    gid = np.cumsum(new_group) - 1
     del new_group
+    G = len(starts)
+
+    def group_sum(w):
+        return np.bincount(gid, weights=w, minlength=G)
 
     S_o = surfels.S if order is None else surfels.S.take(order)
-    gS = np.add.reduceat(S_o, starts)
+    gS = group_sum(S_o)
     f_o = face if order is None else face.take(order)
-    g_normal = _unit_rows([np.add.reduceat(S_o * fn_cols[c].take(f_o), starts) for c in range(3)])
+    g_normal = _unit_rows([group_sum(S_o * fn_cols[c].take(f_o)) for c in range(3)])
     del f_o
     if surfels.textured:
         tint = surfels.tint if order is None else surfels.tint[order]
-        g_tint = np.stack([np.add.reduceat(S_o * tint[:, c], starts) for c in range(3)],
-                          axis=1) / gS[:, None]
+        g_tint = np.stack([group_sum(S_o * tint[:, c]) for c in range(3)], axis=1) / gS[:, None]
         del tint
     else:
         g_tint = None  # all ones
