@@ -19,7 +19,7 @@ from .grid import Grid
 from .jobs import Progress, run, scaled
 from .mesh import Mesh
 from .memory import small_pages
-from .surfels import surfels_from
+from .surfels import TEXTURE_BLOCK, surfels_from
 from .textures import KINDS, BasicTexture, ImprovedTexture, IsotropicTexture
 from .textures.improved import DEFAULT_MERGE_DEG, merge_order
 
@@ -64,26 +64,41 @@ def physical_memory() -> int:
         return 8 << 30
 
 
+#: Peak bytes per (estimated) sub-polygon and per (estimated) active voxel, from the bake's
+#: measured peak RSS (README, Performance): the tree at 50^3, 128^3 and 256^3 and a sparse
+#: 256^3 mesh needed 76-130 B per estimated piece beside ~150 B per active voxel; the basic
+#: type adds its dense spheres, ~110-144 B per voxel and direction.
+PIECE_BYTES = 130.0
+VOXEL_BYTES = 150.0
+BASIC_BYTES_PER_DIRECTION = 144.0
+#: Per face: its geometry, the twin-merged and merge-ordered copies of the mesh's arrays.
+FACE_BYTES = 300.0
+
+
 def estimate_memory(mesh: Mesh, grid: Grid, settings: BakeSettings, geometry=None) -> tuple:
     """(estimated sub-polygons, estimated peak bytes) of baking ``mesh`` on ``grid``.
 
     A triangle of area A and perimeter P in voxels of edge h is cut into about
     1 + P/h + 2A/h^2 pieces (a crossing grows with length along one axis, a face with its
-    area); each piece costs ~ 400 bytes through clipping and registration; the basic type adds
-    its dense spheres per active voxel. ``geometry``: ``mesh.face_geometry()`` when the caller
-    has it.
+    area; 1.2-1.3x the true count on the sample trees). Active voxels are bounded by the pieces
+    and the grid, which overestimates them (the tree at 128^3: 1.36M for 364k). Measured
+    peak RSS over estimate: 1.3-2.8x for the tree (100k-1M triangles, 50^3-256^3), a sparse
+    256^3 bake and both real assets (littlePlant textured), 4.2x for basic:24 -- refusals stay
+    on the safe side. ``geometry``:
+    ``mesh.face_geometry()`` when the caller has it.
     """
     g = mesh.face_geometry() if geometry is None else geometry
     area, perimeter = float(g.area.sum()), float(g.perimeter.sum())
     h = grid.h
     pieces = float(len(mesh.faces) + perimeter / h + 2.0 * area / h ** 2)
     voxels = min(pieces, float(grid.size))
-    peak = pieces * 400.0 + min(len(mesh.faces), BATCH_FACES) * 2000.0
+    peak = (pieces * PIECE_BYTES + voxels * VOXEL_BYTES + len(mesh.faces) * FACE_BYTES
+            + min(len(mesh.faces), BATCH_FACES) * 2000.0)
     if mesh.uvs is not None and any(m.image is not None for m in mesh.materials):
-        peak += pieces * 8 * 32.0  # piece outlines (~8 barycentric vertices) for texture means
+        # piece outlines (~8 barycentric vertices) and the texture sampling blocks
+        peak += pieces * 8 * 32.0 + TEXTURE_BLOCK * 64.0
     if settings.kind == "basic":
-        d = settings.points or 24
-        peak += voxels * d * 8 * 9 * 2
+        peak += voxels * (settings.points or 24) * BASIC_BYTES_PER_DIRECTION
     return pieces, peak
 
 

@@ -435,6 +435,18 @@ def test_memory_budget_refuses_before_allocating(monkeypatch):
     assert "raise the memory budget" in msg
 
 
+@pytest.mark.parametrize("res", [8, 20, 64])
+@pytest.mark.parametrize("which", ["tree", "flakes"])
+def test_memory_estimate_bounds_the_pieces(res, which):
+    """The estimate's piece count bounds the clip's, so its peak stays on the safe side."""
+    mesh = make_tree(polygons=3000) if which == "tree" else make_flakes(n=2000, orientation="random")
+    grid = Grid.from_bounds(*mesh.bounds(), res)
+    pieces, peak = estimate_memory(mesh, grid, BakeSettings())
+    got = len(clip_mesh(mesh, grid, with_vertices=False, with_centroids=False))
+    assert got <= pieces <= 2.0 * got
+    assert peak > pieces * 130.0
+
+
 def test_back_to_back_twins_count_once():
     """Real assets fake two-sidedness with reversed copies of each face: a two-sided quad and
     its twin bake to exactly the single quad's density (the twin is dropped and counted); with
