@@ -66,7 +66,8 @@ def bake_settings(settings):
     return BakeSettings(kind=settings.texture_type,
                         points=int(settings.points) or None,
                         m=float(settings.m) or None,
-                        one_sided=not settings.two_sided).check()
+                        one_sided=not settings.two_sided,
+                        sheets=bool(settings.sheets)).check()
 
 
 def iter_bake_selected(objects, depsgraph, settings, prefix: str):

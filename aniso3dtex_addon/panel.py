@@ -44,6 +44,7 @@ class ANISO3DTEX_PT_main(bpy.types.Panel):
         sub.active = s.texture_type == "basic"
         sub.prop(s, "m")
         col.prop(s, "two_sided")
+        col.prop(s, "sheets")
         col.prop(s, "output_folder")
         layout.operator("aniso3dtex.bake", icon="RENDER_STILL")
 

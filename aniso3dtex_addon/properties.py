@@ -55,6 +55,11 @@ class Aniso3DTexSettings(bpy.types.PropertyGroup):
         name="Two-sided", default=True,
         description="Faces reflect and block light on both sides, as Blender renders them. "
                     "Turn off for closed meshes (one-sided: back faces are ignored)")
+    sheets: BoolProperty(
+        name="Sheet-Aware Shadows", default=False,
+        description="Store which share of each voxel belongs to one continuous surface, so that "
+                    "previews do not let a solid wall, pot or trunk shadow itself (off: the "
+                    "method's independent scatterers, which darken opaque surfaces)")
     output_folder: StringProperty(
         name="Output Folder", default="//aniso3dtex/", subtype="DIR_PATH", **_REL_PATH,
         description="Folder for the baked PREFIX.vdb and PREFIX.a3t ('//' = beside the .blend)")

@@ -182,12 +182,14 @@ def write_side_by_side(path, panels, labels):
 # -- the comparison -----------------------------------------------------------------------
 
 def compare(mesh, scene, types=DEFAULT_TYPES, resolution=50, spp=256, out_dir=None,
-            samples=1, gamma=1.0, seed=0, cycles_image=None, grid=None, hotspot=None) -> dict:
+            samples=1, gamma=1.0, seed=0, cycles_image=None, grid=None, hotspot=None,
+            sheets=False) -> dict:
     """Render ``mesh`` in Cycles and each baked texture type with the ray marcher.
 
     ``scene`` is a scene dict (or a path to scene.json, or None for :func:`default_scene`);
     ``types`` strings like 'improved:24'; ``hotspot``: None, a facet size, or 'auto' (the
-    mesh's ``facet_size()``) for the renderer's eye/shadow correlation correction; returns the
+    mesh's ``facet_size()``) for the renderer's eye/shadow correlation correction; ``sheets``
+    bakes with core.sheets' per-voxel sheet share (the renderer's sheet correction); returns the
     JSON-able result dict. The float
     images are in ``result['_images']`` (not serialised) when ``out_dir`` is None.
     """
@@ -202,6 +204,7 @@ def compare(mesh, scene, types=DEFAULT_TYPES, resolution=50, spp=256, out_dir=No
     if hotspot == "auto":
         hotspot = mesh.facet_size()
     result = {"faces": int(mesh.n_faces), "resolution": resolution, "spp": spp, "hotspot": hotspot,
+              "sheets": bool(sheets),
               "image_size": list(scene["camera"]["resolution"]), "types": {}}
     stats = {}
     if cycles_image is None:
@@ -218,7 +221,7 @@ def compare(mesh, scene, types=DEFAULT_TYPES, resolution=50, spp=256, out_dir=No
     for t in types:
         kind, points = parse_type(t)
         b0 = time.perf_counter()
-        baked = bake_type(mesh_d, kind, points, resolution, grid=grid)
+        baked = bake_type(mesh_d, kind, points, resolution, grid=grid, sheets=sheets)
         b1 = time.perf_counter()
         img = render_texture(baked.texture, scene, samples=samples, gamma=gamma, hotspot=hotspot)
         r1 = time.perf_counter()
@@ -263,6 +266,8 @@ def main(argv=None):
     p.add_argument("--gamma", type=float, default=1.0)
     p.add_argument("--hotspot", default=None,
                    help="facet size (scene units) or 'auto' for the eye/shadow correlation correction")
+    p.add_argument("--sheets", action="store_true",
+                   help="bake with the sheet share per voxel (the renderer's sheet correction)")
     p.add_argument("--size", type=int, nargs=2, metavar=("W", "H"),
                    help="override the image size of the scene")
     p.add_argument("--scale", type=float, default=1.0)
@@ -279,7 +284,7 @@ def main(argv=None):
         scene["camera"]["resolution"] = list(a.size)
     hotspot = a.hotspot if a.hotspot in (None, "auto") else float(a.hotspot)
     res = compare(mesh, scene, a.types, a.resolution, a.spp, a.out, samples=a.samples,
-                  gamma=a.gamma, hotspot=hotspot)
+                  gamma=a.gamma, hotspot=hotspot, sheets=a.sheets)
     res.pop("_images", None)
     res["mesh"] = a.mesh
     print(json.dumps(res, indent=2))

@@ -219,6 +219,9 @@ def add_bake(sub) -> None:
                    help="improved: points kept per voxel ('all' keeps every one); basic: sphere directions (default 24)")
     p.add_argument("--m", type=float, default=None, help="basic: interpolation exponent (default: measured per N)")
     p.add_argument("--one-sided", action="store_true", help="treat every face as one-sided (closed meshes)")
+    p.add_argument("--sheets", action="store_true",
+                   help="store each voxel's sheet share: renders then do not let a surface shadow "
+                        "itself (solid walls, pots, trunks; README, Sheet correction)")
     p.add_argument("--merge-deg", type=float, default=None,
                    help="improved: merge normals closer than this many degrees (default 0.5)")
     p.add_argument("--memory-budget", type=float, default=None, metavar="GiB",
@@ -234,7 +237,8 @@ def cmd_bake(args) -> int:
     from .store import save
 
     with _stdout_for(args.json) as out:
-        settings = BakeSettings(kind=args.type, points=args.points, m=args.m, one_sided=args.one_sided)
+        settings = BakeSettings(kind=args.type, points=args.points, m=args.m, one_sided=args.one_sided,
+                                sheets=args.sheets)
         if args.merge_deg is not None:
             settings.merge_deg = args.merge_deg
         if args.memory_budget is not None:

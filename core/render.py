@@ -11,7 +11,9 @@ loops are over traversal steps and ray chunks. Per frame:
    found by an exact 3D DDA started at every active voxel at once through a dense grid of
    ``gamma * density_at(light dirs)``. The walk starts at the centre, so the voxel's own
    half path (centre to exit, half its chord) is included; it stops at the grid's edge or at
-   a point light.
+   a point light. A texture baked with ``sheets`` (core.sheets) counts only ``1 - phi`` of the
+   voxel's own half path: the share phi of its density belongs to the shaded facet's own sheet,
+   which cannot shadow it (an opaque wall is lit, not self-shadowed by e^-0.5).
 2. Emission ``j = sum_lights radiance(view, L, E * T_light) + ambient(view, world)``.
 3. Eye rays: an exact 3D DDA through dense arrays of (sigma, j) cropped to the active
    voxels' bounding box; per segment of length l (voxel units) core.shading's formula
@@ -200,15 +202,23 @@ def light_transmittance(texture, light, gamma=1.0, frame=None) -> np.ndarray:
     walk = _Walk(p, L, t_end, frame.dims)
     tau = np.zeros(V, dtype=np.float32)
     acc = np.zeros(V, dtype=np.float32)
-    while len(walk):
-        lin, seg = walk.step()
-        acc += table[lin] * seg
+    # the first step is the voxel's own half path; with sheets (core.sheets) a facet is not
+    # shadowed by its own sheet's share phi of that density
+    lin, seg = walk.step()
+    sheet = getattr(texture, "sheet", None)
+    own = 1.0 if sheet is None else (1.0 - sheet).astype(np.float32)
+    acc += table[lin] * seg * own
+    while True:
         stop = walk.done() | (acc > OPAQUE_TAU)
         keep = walk.retire(stop)
         if keep is not None:
             tau[walk.ids[stop]] = acc[stop]
             walk.keep(keep)
             acc = acc[keep]
+        if not len(walk):
+            break
+        lin, seg = walk.step()
+        acc += table[lin] * seg
     return np.exp(-tau.astype(np.float64))
 
 

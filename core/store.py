@@ -26,13 +26,13 @@ import uuid
 
 import numpy as np
 
-from . import sidecar, vdb
+from . import quantize, sidecar, vdb
 from .errors import FormatError, InputError
 from .grid import Grid
 
 VDB_EXT = ".vdb"
 SIDECAR_EXT = ".a3t"
-RESERVED = ("voxels",)
+RESERVED = ("voxels", "sheet")
 
 
 def paths(prefix) -> tuple:
@@ -54,6 +54,9 @@ def save(prefix, texture) -> dict:
         if name in arrays:
             raise InputError(f"texture arrays may not use the reserved name {name!r}")
     V = len(voxels)
+    sheet = getattr(texture, "sheet", None)
+    if sheet is not None:  # optional, every kind: core.sheets' phi as 8-bit unorm
+        arrays["sheet"] = quantize.unorm_encode(np.clip(sheet, 0.0, 1.0), 8)
     density = np.asarray(texture.isotropic_density(), dtype=np.float32)
     color = np.asarray(texture.mean_color(), dtype=np.float32)
     params = dict(texture.params)
@@ -131,13 +134,20 @@ def load(prefix, *, verify_vdb: bool = False):
     if kind is None:
         raise FormatError(f"{paths(prefix)[1]}: unknown texture kind {header['kind']!r} "
                           f"(known: {', '.join(sorted(textures.KINDS))})")
+    sheet = arrays.pop("sheet", None)
+    if sheet is not None and (sheet.shape != (len(voxels),) or sheet.dtype != np.uint8):
+        raise FormatError(f"{paths(prefix)[1]}: array 'sheet' must be ({len(voxels)},) uint8, "
+                          f"got {sheet.shape} {sheet.dtype}")
     check = getattr(kind, "check_arrays", None)
     try:
         if check is not None:
             check(arrays, len(voxels), header["params"])
     except ValueError as e:
         raise FormatError(f"{paths(prefix)[1]}: {e}") from None
-    return kind.from_arrays(grid, voxels, arrays, header["params"])
+    texture = kind.from_arrays(grid, voxels, arrays, header["params"])
+    if sheet is not None:
+        texture.sheet = quantize.unorm_decode(sheet, 8, np.float64)
+    return texture
 
 
 def info(prefix) -> dict:

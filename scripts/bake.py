@@ -56,6 +56,8 @@ def parse_args(argv: list) -> argparse.Namespace:
     p.add_argument("--points", type=int, default=24, help="improved: normals kept (0 = all); basic: directions")
     p.add_argument("--m", type=float, default=0.0, help="basic: interpolation exponent (0 = measured default)")
     p.add_argument("--one-sided", action="store_true", help="closed meshes: back faces are ignored")
+    p.add_argument("--sheets", action="store_true",
+                   help="store each voxel's sheet share (surfaces do not shadow themselves)")
     p.add_argument("--preview", action="store_true", help="also render NAME_preview.png from the scene camera")
     p.add_argument("--preview-size", type=int, nargs=2, metavar=("W", "H"), default=None,
                    help="preview size (default: 25%% of the render resolution)")
@@ -145,6 +147,7 @@ def main(argv: list) -> int:
     if args.points < 0 or args.m < 0:
         raise ScriptError("--points and --m must be >= 0")
     s.points, s.m, s.two_sided = args.points, args.m, not args.one_sided
+    s.sheets = args.sheets
 
     _run(bpy.ops.aniso3dtex.bake)
     print(f"{PROG}: {s.last_message}")

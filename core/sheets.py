@@ -1,0 +1,122 @@
+"""Sheets: which pieces in a voxel belong to one continuous surface.
+
+The textures model a voxel's micro-surfaces as independent scatterers, so a facet's light is
+attenuated by the whole voxel's density on its way out of the voxel. A facet is never behind
+its own surface, though: an opaque wall crossing a voxel shadows itself by ~e^-0.5 in that
+model where it is fully lit in reality (README, Fidelity: the decorativePlant pot at 0.43 of
+Cycles' luminance). The renderer's optional sheet correction (core.render) removes from each
+voxel's own light path the share of its density that belongs to the shaded facet's sheet.
+
+A *sheet* is a set of faces joined edge to edge with a dihedral angle below ``SMOOTH_DEG``
+(a tessellated wall, a leaf's triangles, a pot's curved side), on positions welded by value
+(split vertices at UV seams still join). Leaves meeting a stem at a crease are separate
+sheets, so overlapping leaves of one connected plant still shadow each other. Per active
+voxel the bake stores ``phi = sum_s S_s^2 / (sum_s S_s)^2`` over the sheets s crossing it (S:
+area in the voxel): the area-weighted mean share of a facet's own sheet, 1 for a single
+sheet, ~1/k for k similar sheets.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from .jobs import map_blocks
+from .mesh import FaceGeometry, Mesh, _position_ids
+
+#: Faces meeting at a smaller dihedral angle continue one sheet. 65 deg keeps a hexagonal
+#: branch (60 deg between sides; a convex body never shadows its own lit side) and a pot's
+#: rim in one sheet; measured sheets: the sample tree's 100k leaves stay 2 triangles each,
+#: decorativePlant's pot is 3 sheets, its 38k leaf triangles ~2,700 sheets (30 deg: 4,300).
+SMOOTH_DEG = 65.0
+
+
+def face_sheets(mesh: Mesh, geometry: FaceGeometry | None = None,
+                smooth_deg: float = SMOOTH_DEG) -> np.ndarray:
+    """(F,) int64 sheet id of each face (ids are the smallest face index of the sheet)."""
+    g = mesh.face_geometry() if geometry is None else geometry
+    F = mesh.n_faces
+    if F == 0:
+        return np.zeros(0, dtype=np.int64)
+    vid = _position_ids(mesh.vertices)[mesh.faces]  # (F, 3) welded corner ids
+    a = vid.reshape(-1)
+    b = np.roll(vid, -1, axis=1).reshape(-1)
+    lo, hi = np.minimum(a, b), np.maximum(a, b)
+    edge_face = np.repeat(np.arange(F), 3)
+    n_ids = int(vid.max()) + 1
+    key = lo * n_ids + hi
+    order = np.argsort(key)  # the order of the faces on one edge does not matter
+    key, edge_face = key[order], edge_face[order]
+    # consecutive faces on one edge (a manifold edge has two; a fan of more chains them)
+    same = (key[1:] == key[:-1]) & (lo[order][1:] != hi[order][1:])
+    f1, f2 = edge_face[:-1][same], edge_face[1:][same]
+    ok = g.good[f1] & g.good[f2]
+    cos = np.abs(np.einsum("ij,ij->i", g.normal[f1], g.normal[f2]))
+    keep = ok & (cos >= np.cos(np.radians(smooth_deg)))
+    return _components(F, f1[keep], f2[keep])
+
+
+def _components(n: int, u: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """Connected components of the graph on ``n`` nodes with edges (u, w): each node's label
+    is the smallest node of its component. Hooking roots onto the smaller root, then pointer
+    jumping to the roots, until no edge joins two roots (a few rounds, each O(n + edges))."""
+    parent = np.arange(n)
+    while len(u):
+        pu, pw = parent[u], parent[w]
+        join = pu != pw
+        if not join.any():
+            break
+        u, w, pu, pw = u[join], w[join], pu[join], pw[join]
+        np.minimum.at(parent, np.maximum(pu, pw), np.minimum(pu, pw))
+        while True:
+            up = parent[parent]
+            if np.array_equal(up, parent):
+                break
+            parent = up
+    return parent
+
+
+def own_fraction(voxel: np.ndarray, face: np.ndarray, S: np.ndarray, sheet: np.ndarray,
+                 n_voxels: int) -> np.ndarray:
+    """(V,) phi per active voxel from voxel-sorted pieces (voxel, face, S), ``sheet`` per face.
+
+    Voxels crossed by one sheet (detected by the sheets' min == max) need no grouping; the
+    others group their pieces by (voxel, sheet) with one sort. Runs on voxel-aligned blocks
+    (core.jobs.map_blocks), each independent."""
+    if len(voxel) == 0:
+        return np.zeros(0)
+    starts = np.flatnonzero(np.concatenate([[True], voxel[1:] != voxel[:-1]]))
+    if len(starts) != n_voxels:
+        raise ValueError(f"pieces cover {len(starts)} voxels, expected {n_voxels}")
+    bounds = np.append(starts, len(voxel))
+    step = max(1, n_voxels // max(1, -(-len(voxel) // PIECE_BLOCK)))
+
+    def block(a, b):  # voxels a:b
+        lo, hi = bounds[a], bounds[b]
+        return _own_fraction(starts[a:b] - lo, face[lo:hi], S[lo:hi], sheet)
+
+    return np.concatenate(map_blocks(block, n_voxels, step))
+
+
+#: Pieces per block of :func:`own_fraction` (about; blocks end between voxels).
+PIECE_BLOCK = 1 << 17
+
+
+def _own_fraction(starts, face, S, sheet):
+    n = len(starts)
+    s = sheet[face]
+    phi = np.ones(n)
+    mixed = np.minimum.reduceat(s, starts) != np.maximum.reduceat(s, starts)
+    if not mixed.any():
+        return phi
+    owner = np.repeat(np.arange(n), np.diff(np.append(starts, len(face))))
+    rows = np.flatnonzero(mixed[owner])
+    key = owner[rows] * (int(sheet.max()) + 1) + s[rows]  # < V * F: fits int64
+    order = np.argsort(key)
+    key, w = key[order], S[rows][order]
+    new = np.concatenate([[True], key[1:] != key[:-1]])
+    g_area = np.bincount(np.cumsum(new) - 1, weights=w)
+    g_owner = key[new] // (int(sheet.max()) + 1)
+    tot = np.bincount(g_owner, weights=g_area, minlength=n)
+    sq = np.bincount(g_owner, weights=g_area * g_area, minlength=n)
+    m = np.flatnonzero(mixed)
+    phi[m] = sq[m] / np.where(tot[m] > 0, tot[m] ** 2, 1.0)
+    return phi

@@ -1,0 +1,219 @@
+"""Sheets (core.sheets) and the renderer's sheet correction: a surface does not shadow itself."""
+from __future__ import annotations
+
+import math
+import os
+
+import numpy as np
+import pytest
+
+from core import store
+from core.bake import bake
+from core.clip import clip_mesh
+from core.errors import FormatError
+from core.grid import Grid
+from core.mesh import Material, Mesh
+from core.render import light_transmittance, render
+from core.samples import make_tree
+from core.scene import load_scene
+from core.sheets import SMOOTH_DEG, _components, face_sheets, own_fraction
+
+E_SUN = 3.0
+
+
+def grid_plane(n=4, z=0.5, size=1.0, x0=0.0):
+    """An n x n grid of quads (2n^2 triangles) in the plane z, normal +Z."""
+    xs = np.linspace(x0, x0 + size, n + 1)
+    X, Y = np.meshgrid(xs, np.linspace(0.0, size, n + 1), indexing="ij")
+    v = np.column_stack([X.ravel(), Y.ravel(), np.full(X.size, z)])
+    idx = np.arange((n + 1) ** 2).reshape(n + 1, n + 1)
+    a, b, c, d = idx[:-1, :-1], idx[1:, :-1], idx[1:, 1:], idx[:-1, 1:]
+    f = np.concatenate([np.stack([a, b, c], -1).reshape(-1, 3), np.stack([a, c, d], -1).reshape(-1, 3)])
+    return v, f
+
+
+def mesh_of(parts, two_sided=False):
+    verts, faces, off = [], [], 0
+    for v, f in parts:
+        verts.append(v)
+        faces.append(f + off)
+        off += len(v)
+    return Mesh(np.concatenate(verts), np.concatenate(faces), None, None,
+                [Material("white", kd=(1.0, 1.0, 1.0), two_sided=two_sided)])
+
+
+def box_mesh():
+    """A unit cube, 12 triangles, outward normals (90 deg creases)."""
+    v = np.array([[x, y, z] for x in (0, 1) for y in (0, 1) for z in (0, 1)], float)
+    quads = [(0, 1, 3, 2), (4, 6, 7, 5), (0, 4, 5, 1), (2, 3, 7, 6), (0, 2, 6, 4), (1, 5, 7, 3)]
+    f = np.array([t for a, b, c, d in quads for t in ((a, b, c), (a, c, d))])
+    return Mesh(v, f)
+
+
+def prism_mesh(sides=6):
+    """The side faces of a regular prism: neighbours meet at 360/sides degrees."""
+    t = np.linspace(0, 2 * np.pi, sides, endpoint=False)
+    ring = np.column_stack([np.cos(t), np.sin(t)])
+    v = np.concatenate([np.column_stack([ring, np.zeros(sides)]), np.column_stack([ring, np.ones(sides)])])
+    f = []
+    for i in range(sides):
+        j = (i + 1) % sides
+        f += [(i, j, sides + j), (i, sides + j, sides + i)]
+    return Mesh(v, np.array(f))
+
+
+# -- which faces form a sheet ---------------------------------------------------------------
+
+def test_tessellated_plane_is_one_sheet_and_separate_planes_are_two():
+    one = mesh_of([grid_plane(5)])
+    assert len(np.unique(face_sheets(one))) == 1
+    two = mesh_of([grid_plane(3), grid_plane(3, z=0.7)])
+    s = face_sheets(two)
+    assert len(np.unique(s)) == 2 and len(np.unique(s[:18])) == 1
+
+
+def test_split_vertices_at_a_seam_still_join():
+    v, f = grid_plane(2)
+    # duplicate every vertex per face (as OBJ seams do): positions still weld
+    mesh = Mesh(v[f.reshape(-1)], np.arange(3 * len(f)).reshape(-1, 3))
+    assert len(np.unique(face_sheets(mesh))) == 1
+
+
+def test_creases_split_sheets_by_the_dihedral_angle():
+    assert len(np.unique(face_sheets(box_mesh()))) == 6  # 90 deg > SMOOTH_DEG
+    assert SMOOTH_DEG > 60.0
+    assert len(np.unique(face_sheets(prism_mesh(6)))) == 1  # 60 deg sides: one convex sheet
+    assert len(np.unique(face_sheets(prism_mesh(6), smooth_deg=30.0))) == 6
+
+
+def test_components_label_is_the_smallest_node():
+    # two chains given in scrambled order and a singleton
+    u = np.array([5, 3, 1, 7, 8])
+    w = np.array([3, 1, 0, 8, 6])
+    lab = _components(10, u, w)
+    assert lab.tolist() == [0, 0, 2, 0, 4, 0, 6, 6, 6, 9]
+
+
+def test_leaves_of_the_sample_tree_are_two_triangle_sheets():
+    tree = make_tree(polygons=2000)
+    s = face_sheets(tree)
+    leaves = tree.material > 0
+    _, counts = np.unique(s[leaves], return_counts=True)
+    assert np.all(counts == 2)
+
+
+# -- phi per voxel --------------------------------------------------------------------------
+
+def test_phi_one_sheet_is_one_and_k_sheets_share_by_area():
+    # in one unit voxel: a tessellated wall alone, then with a second, half-size parallel sheet
+    wall = grid_plane(4, z=0.3, size=1.0)
+    half = grid_plane(2, z=0.7, size=np.sqrt(0.5))
+    grid = Grid((0.0, 0.0, 0.0), 1.0, (1, 1, 1))
+    for parts, want in (([wall], 1.0), ([wall, half], (1.0 + 0.25) / 1.5 ** 2)):
+        mesh = mesh_of(parts)
+        sub = clip_mesh(mesh, grid, with_vertices=False)
+        phi = own_fraction(sub.voxel, sub.face, sub.area, face_sheets(mesh), sub.active_voxels)
+        assert phi == pytest.approx([want], rel=1e-9)
+
+
+def test_phi_matches_a_brute_force_count_on_a_tree():
+    tree = make_tree(polygons=1500)
+    grid = Grid.from_bounds(*tree.bounds(), 12)
+    sub = clip_mesh(tree, grid, with_vertices=False)
+    sheet = face_sheets(tree)
+    phi = own_fraction(sub.voxel, sub.face, sub.area, sheet, sub.active_voxels)
+    for i, v in enumerate(np.unique(sub.voxel)[::7]):
+        sel = sub.voxel == v
+        per = {}
+        for s_id, a in zip(sheet[sub.face[sel]], sub.area[sel]):
+            per[s_id] = per.get(s_id, 0.0) + a
+        areas = np.array(list(per.values()))
+        k = int(np.searchsorted(np.unique(sub.voxel), v))
+        assert phi[k] == pytest.approx((areas ** 2).sum() / areas.sum() ** 2, rel=1e-9)
+
+
+# -- the renderer ---------------------------------------------------------------------------
+
+def sun_scene(direction=(0, 0, 1), res=16):
+    return {"camera": {"type": "orthographic", "location": [0.5, 0.5, 10.0], "look_at": [0.5, 0.5, 0.0],
+                       "up": [0, 1, 0], "ortho_scale": 1.0, "resolution": [res, res]},
+            "lights": [{"type": "sun", "direction": list(direction), "strength": E_SUN}],
+            "world": [0, 0, 0]}
+
+
+def test_a_wall_is_not_shadowed_by_itself():
+    """One opaque wall filling a voxel, lit along its normal: the exp model attenuates its light
+    by its own half path, e^-(1/2); with sheets the whole share is its own, so it is fully lit."""
+    mesh = mesh_of([grid_plane(4, z=0.5)])
+    grid = Grid((0.0, 0.0, 0.0), 1.0, (1, 1, 1))
+    sun = load_scene(sun_scene()).lights[0]
+    plain = bake(mesh, grid, kind="improved").texture
+    sheets = bake(mesh, grid, kind="improved", sheets=True).texture
+    assert plain.sheet is None and sheets.sheet == pytest.approx([1.0])
+    assert light_transmittance(plain, sun) == pytest.approx([math.exp(-0.5)], rel=1e-6)
+    assert light_transmittance(sheets, sun) == pytest.approx([1.0], abs=1e-12)
+    img = render(sheets, sun_scene())
+    # coverage (the eye side is unchanged) x the unshadowed facet's Kd E / pi
+    want = E_SUN / math.pi * (1 - math.exp(-1.0))
+    assert img[..., :3].mean() == pytest.approx(want, rel=1e-4)
+    assert img[..., 3].mean() == pytest.approx(1 - math.exp(-1.0), rel=1e-4)
+
+
+@pytest.mark.parametrize("kind", ["improved", "basic", "isotropic"])
+def test_other_sheets_still_shadow(kind):
+    """Two walls in two voxels, sun from above: the upper one is fully lit, the lower one is
+    shadowed by the upper one's voxel (a different voxel: no correction) exactly as without
+    sheets but for its own half path."""
+    mesh = mesh_of([grid_plane(4, z=0.5), grid_plane(4, z=1.5)])
+    grid = Grid((0.0, 0.0, 0.0), 1.0, (1, 1, 2))
+    sun = load_scene(sun_scene()).lights[0]
+    plain = bake(mesh, grid, kind=kind).texture
+    sheets = bake(mesh, grid, kind=kind, sheets=True).texture
+    T0, T1 = light_transmittance(plain, sun), light_transmittance(sheets, sun)
+    rho = plain.density_at(np.tile([[0.0, 0.0, 1.0]], (2, 1)))  # per voxel toward the sun
+    assert T1[1] == pytest.approx(1.0, abs=1e-12)
+    assert T1[0] == pytest.approx(math.exp(-rho[1]), rel=1e-6)  # the upper voxel, whole
+    assert T0[0] == pytest.approx(math.exp(-rho[1] - 0.5 * rho[0]), rel=1e-6)
+
+
+def test_random_leaves_barely_change():
+    """Many small separate leaves per voxel: phi ~ 1/k, so the correction is their own share."""
+    tree = make_tree(polygons=3000)
+    grid = Grid.from_bounds(*tree.bounds(), 10)
+    sun = load_scene(sun_scene((0.3, -0.4, 0.87))).lights[0]
+    plain = bake(tree, grid).texture
+    sheets = bake(tree, grid, sheets=True).texture
+    T0, T1 = light_transmittance(plain, sun), light_transmittance(sheets, sun)
+    assert np.all(T1 >= T0 - 1e-12)
+    crowded = np.diff(plain.offsets) >= 8
+    assert np.median(T1[crowded] / T0[crowded]) < 1.15
+
+
+# -- storage and settings -------------------------------------------------------------------
+
+def test_sheet_share_round_trips_and_is_checked(tmp_path):
+    tree = make_tree(polygons=1000)
+    grid = Grid.from_bounds(*tree.bounds(), 10)
+    for kind in ("improved", "basic", "isotropic"):
+        tex = bake(tree, grid, kind=kind, sheets=True).texture
+        prefix = os.path.join(tmp_path, kind)
+        store.save(prefix, tex)
+        back = store.load(prefix)
+        assert np.max(np.abs(back.sheet - tex.sheet)) <= 0.5 / 255 + 1e-12
+        assert back.params["sheets"] is True
+    plain = bake(tree, grid).texture
+    store.save(os.path.join(tmp_path, "plain"), plain)
+    assert store.load(os.path.join(tmp_path, "plain")).sheet is None
+    # a sheet array of the wrong length is a format error naming it
+    tex = bake(tree, grid, sheets=True).texture
+    tex.sheet = tex.sheet[:-1]
+    with pytest.raises(FormatError, match="sheet"):
+        store.save(os.path.join(tmp_path, "bad"), tex)
+        store.load(os.path.join(tmp_path, "bad"))
+
+
+def test_cli_bake_sheets(tmp_path, cli):
+    out = os.path.join(tmp_path, "t")
+    r = cli("bake", "sample:flakes-random", "--resolution", "8", "--sheets", "--out", out)
+    assert r.returncode == 0, r.stderr
+    assert store.load(out).sheet is not None
