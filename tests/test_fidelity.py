@@ -97,8 +97,8 @@ def cloud_runs():
     """Cycles + every type for the random cloud (top, side) and the horizontal one."""
     clouds = {"random": diffuse_only(make_flakes(RANDOM_N, "random", seed=1, edge=RANDOM_EDGE)),
               "horizontal": diffuse_only(make_flakes(10000, "horizontal", seed=2, edge=0.01))}
-    types = ("isotropic",) + DIRECTIONAL
-    baked = {(c, t): bake_type(m, *_split(t), FLAKE_RES).texture
+    types = ("isotropic",) + DIRECTIONAL + ("improved:24+sheets",)
+    baked = {(c, t): bake_type(m, *_split(t), FLAKE_RES, sheets=t.endswith("+sheets")).texture
              for c, m in clouds.items() for t in types}
     runs = {}
     for cloud, views in (("random", ("top", "side")), ("horizontal", ("top", "oblique"))):
@@ -113,11 +113,14 @@ def cloud_runs():
 def _split(t):
     from bench.compare import parse_type
 
-    return parse_type(t)
+    return parse_type(t.removesuffix("+sheets"))
 
 
 @pytest.mark.parametrize("view", ["top", "side"])
 @pytest.mark.parametrize("kind", ["improved:24", "improved:all", "basic:42",
+                                  # separate flakes: the sheet correction only drops each
+                                  # flake's own share (~1/100 of the voxel's density)
+                                  "improved:24+sheets",
                                   pytest.param("basic:26", marks=pytest.mark.xfail(
                                       strict=True, reason=(
                                           "basic's shading sphere snaps each normal to the "
