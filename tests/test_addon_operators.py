@@ -155,6 +155,27 @@ def test_preview_hotspot_brightens(tree_bake, addon):
     assert hot[..., :3].sum() > 1.02 * plain[..., :3].sum()
 
 
+def test_sheet_aware_shadows_reach_the_bake_and_brighten_the_preview(addon, tmp_path):
+    """The Sheet-Aware Shadows bake setting stores the sheet share, and the preview of that
+    bake is brighter (surfaces stop shadowing themselves) with the same coverage."""
+    _open_tree()
+    shots = []
+    for on in (False, True):
+        s = _settings(tmp_path / str(on), sheets=on)
+        assert bpy.ops.aniso3dtex.bake("INVOKE_DEFAULT") == {"FINISHED"}
+        tex = store.load(s.last_prefix)
+        assert (tex.sheet is not None) == on and tex.params["sheets"] == on
+        s.preview_mode, s.preview_width, s.preview_height = "SIZE", 24, 24
+        assert bpy.ops.aniso3dtex.preview("INVOKE_DEFAULT") == {"FINISHED"}
+        px = np.empty(24 * 24 * 4, np.float32)
+        bpy.data.images[addon["image"].PREVIEW_NAME].pixels.foreach_get(px)
+        shots.append(px.reshape(24, 24, 4))
+    plain, sheets = shots
+    np.testing.assert_allclose(sheets[..., 3], plain[..., 3], atol=1e-6)
+    # 16 voxels across: many leaves share a voxel, so each one's own share is small (+2 %)
+    assert sheets[..., :3].sum() > 1.01 * plain[..., :3].sum()
+
+
 def test_preview_needs_a_bake():
     _open_tree()
     assert not bpy.ops.aniso3dtex.preview.poll()
