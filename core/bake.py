@@ -19,7 +19,7 @@ from .grid import Grid
 from .jobs import Progress, run, scaled
 from .mesh import Mesh
 from .memory import small_pages
-from .sheets import face_sheets, own_fraction
+from .sheets import face_sheets, voxel_sheets
 from .surfels import TEXTURE_BLOCK, surfels_from
 from .textures import KINDS, BasicTexture, ImprovedTexture, IsotropicTexture
 from .textures.improved import DEFAULT_MERGE_DEG, merge_order
@@ -32,7 +32,7 @@ class BakeSettings:
     m: float | None = None  # basic interpolation exponent (None = measured default)
     one_sided: bool = False
     merge_deg: float = DEFAULT_MERGE_DEG
-    sheets: bool = False  # store core.sheets' phi per voxel (the renderer's sheet correction)
+    sheets: bool = False  # store core.sheets.VoxelSheets (the renderer's sheet correction)
     memory_budget: int | None = None  # bytes; None = half the physical memory
 
     def check(self) -> "BakeSettings":
@@ -158,8 +158,8 @@ def iter_bake(mesh: Mesh, grid: Grid, settings: BakeSettings):
             tex = IsotropicTexture.register(surfels, grid, params)
         if settings.sheets:
             yield Progress(0.95, "finding sheets")
-            tex.sheet = own_fraction(surfels.voxel, surfels.face, surfels.S,
-                                     face_sheets(mesh, geometry), tex.n_voxels)
+            tex.sheets = voxel_sheets(surfels.voxel, surfels.face, surfels.S,
+                                      face_sheets(mesh, geometry), tex.n_voxels)
         t2 = time.perf_counter()
         yield Progress(1.0, "baked")
         stats = dict(sub.summary(), points=tex.n_points,

@@ -12,8 +12,10 @@ loops are over traversal steps and ray chunks. Per frame:
    ``gamma * density_at(light dirs)``. The walk starts at the centre, so the voxel's own
    half path (centre to exit, half its chord) is included; it stops at the grid's edge or at
    a point light. A texture baked with ``sheets`` (core.sheets) counts only ``1 - phi`` of the
-   voxel's own half path: the share phi of its density belongs to the shaded facet's own sheet,
-   which cannot shadow it (an opaque wall is lit, not self-shadowed by e^-0.5).
+   voxel's own half path -- the share phi of its density belongs to the shaded facet's own
+   sheet, which cannot shadow it (an opaque wall is lit, not self-shadowed by e^-0.5) -- and,
+   within ``SHEET_REACH`` voxels, ``1 - share_here * share_there`` of neighbours whose main
+   sheet is the voxel's own.
 2. Emission ``j = sum_lights radiance(view, L, E * T_light) + ambient(view, world)``.
 3. Eye rays: an exact 3D DDA through dense arrays of (sigma, j) cropped to the active
    voxels' bounding box; per segment of length l (voxel units) core.shading's formula
@@ -52,6 +54,12 @@ from .scene import load_scene
 OPAQUE_T = 1e-4
 #: Light optical depth beyond which a light walk stops (exp(-12) ~ 6e-6: nothing left).
 OPAQUE_TAU = 12.0
+#: Sheet correction: how far (voxel units, from the voxel centre) a light path still drops the
+#: density of its own surface in neighbour voxels. A surface smeared over its voxel reaches
+#: ~1 voxel into the next ones; beyond that a sheet met again is a real occluder (a pot's far
+#: wall). Measured on the decorativePlant pot (luminance ratio to Cycles): 1.5 -> 0.789,
+#: 2.5 -> 0.797, 4 -> 0.801 (own voxel only: 0.703).
+SHEET_REACH = 2.0
 #: Rays traced together (bounds memory: ~100 bytes per ray in flight).
 DEFAULT_CHUNK = 1 << 17
 #: Compact the in-flight arrays once this fraction of them has finished.
@@ -202,12 +210,19 @@ def light_transmittance(texture, light, gamma=1.0, frame=None) -> np.ndarray:
     walk = _Walk(p, L, t_end, frame.dims)
     tau = np.zeros(V, dtype=np.float32)
     acc = np.zeros(V, dtype=np.float32)
+    sheets = getattr(texture, "sheets", None)
     # the first step is the voxel's own half path; with sheets (core.sheets) a facet is not
-    # shadowed by its own sheet's share phi of that density
+    # shadowed by its own sheet's share phi of it, nor, within SHEET_REACH voxels, by the share
+    # of a neighbour whose main sheet is its voxel's main sheet (the surface continuing)
     lin, seg = walk.step()
-    sheet = getattr(texture, "sheet", None)
-    own = 1.0 if sheet is None else (1.0 - sheet).astype(np.float32)
-    acc += table[lin] * seg * own
+    if sheets is None:
+        acc += table[lin] * seg
+    else:
+        acc += table[lin] * seg * (1.0 - sheets.phi).astype(np.float32)
+        main = np.full(len(table), -1, dtype=np.int64)
+        main[frame.lin] = sheets.main
+        share = frame.dense(sheets.main_share)
+        own_main, own_share = sheets.main, sheets.main_share.astype(np.float32)
     while True:
         stop = walk.done() | (acc > OPAQUE_TAU)
         keep = walk.retire(stop)
@@ -217,8 +232,14 @@ def light_transmittance(texture, light, gamma=1.0, frame=None) -> np.ndarray:
             acc = acc[keep]
         if not len(walk):
             break
+        near = walk.t < SHEET_REACH
         lin, seg = walk.step()
-        acc += table[lin] * seg
+        if sheets is None or not near.any():
+            acc += table[lin] * seg
+        else:
+            ids = walk.ids
+            same = near & (main[lin] == own_main[ids])
+            acc += table[lin] * seg * np.where(same, 1.0 - own_share[ids] * share[lin], 1.0)
     return np.exp(-tau.astype(np.float64))
 
 

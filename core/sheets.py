@@ -4,18 +4,26 @@ The textures model a voxel's micro-surfaces as independent scatterers, so a face
 attenuated by the whole voxel's density on its way out of the voxel. A facet is never behind
 its own surface, though: an opaque wall crossing a voxel shadows itself by ~e^-0.5 in that
 model where it is fully lit in reality (README, Fidelity: the decorativePlant pot at 0.43 of
-Cycles' luminance). The renderer's optional sheet correction (core.render) removes from each
-voxel's own light path the share of its density that belongs to the shaded facet's sheet.
+Cycles' luminance). The renderer's optional sheet correction (core.render) removes from the
+light paths the density that belongs to the shaded facet's own sheet nearby.
 
 A *sheet* is a set of faces joined edge to edge with a dihedral angle below ``SMOOTH_DEG``
 (a tessellated wall, a leaf's triangles, a pot's curved side), on positions welded by value
 (split vertices at UV seams still join). Leaves meeting a stem at a crease are separate
 sheets, so overlapping leaves of one connected plant still shadow each other. Per active
-voxel the bake stores ``phi = sum_s S_s^2 / (sum_s S_s)^2`` over the sheets s crossing it (S:
-area in the voxel): the area-weighted mean share of a facet's own sheet, 1 for a single
-sheet, ~1/k for k similar sheets.
+voxel the bake stores (:class:`VoxelSheets`):
+
+* ``phi = sum_s S_s^2 / (sum_s S_s)^2`` over the sheets s crossing it (S: area in the
+  voxel): the area-weighted mean share of a facet's own sheet, 1 for a single sheet, ~1/k
+  for k similar sheets -- what the voxel's own half path loses;
+* the voxel's *main* sheet (largest S) and its share ``S_main / sum_s S_s``: a neighbour
+  voxel whose main sheet is the same continues the surface, and the correction also drops
+  ``share_here * share_there`` of that neighbour's density (a surface smeared over a voxel
+  reaches into the next ones).
 """
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -74,15 +82,25 @@ def _components(n: int, u: np.ndarray, w: np.ndarray) -> np.ndarray:
     return parent
 
 
-def own_fraction(voxel: np.ndarray, face: np.ndarray, S: np.ndarray, sheet: np.ndarray,
-                 n_voxels: int) -> np.ndarray:
-    """(V,) phi per active voxel from voxel-sorted pieces (voxel, face, S), ``sheet`` per face.
+@dataclass
+class VoxelSheets:
+    """Per active voxel: own-sheet share ``phi``, main sheet id, and the main sheet's share."""
+
+    phi: np.ndarray  # (V,) float64 in (0, 1]
+    main: np.ndarray  # (V,) int64 sheet id (core.sheets.face_sheets) of the largest sheet
+    main_share: np.ndarray  # (V,) float64 in (0, 1]
+
+
+def voxel_sheets(voxel: np.ndarray, face: np.ndarray, S: np.ndarray, sheet: np.ndarray,
+                 n_voxels: int) -> VoxelSheets:
+    """:class:`VoxelSheets` from voxel-sorted pieces (voxel, face, S), ``sheet`` per face.
 
     Voxels crossed by one sheet (detected by the sheets' min == max) need no grouping; the
     others group their pieces by (voxel, sheet) with one sort. Runs on voxel-aligned blocks
     (core.jobs.map_blocks), each independent."""
     if len(voxel) == 0:
-        return np.zeros(0)
+        z = np.zeros(0)
+        return VoxelSheets(z, np.zeros(0, dtype=np.int64), z)
     starts = np.flatnonzero(np.concatenate([[True], voxel[1:] != voxel[:-1]]))
     if len(starts) != n_voxels:
         raise ValueError(f"pieces cover {len(starts)} voxels, expected {n_voxels}")
@@ -91,32 +109,42 @@ def own_fraction(voxel: np.ndarray, face: np.ndarray, S: np.ndarray, sheet: np.n
 
     def block(a, b):  # voxels a:b
         lo, hi = bounds[a], bounds[b]
-        return _own_fraction(starts[a:b] - lo, face[lo:hi], S[lo:hi], sheet)
+        return _voxel_sheets(starts[a:b] - lo, face[lo:hi], S[lo:hi], sheet)
 
-    return np.concatenate(map_blocks(block, n_voxels, step))
+    parts = map_blocks(block, n_voxels, step)
+    return VoxelSheets(*(np.concatenate([p[i] for p in parts]) for i in range(3)))
 
 
-#: Pieces per block of :func:`own_fraction` (about; blocks end between voxels).
+#: Pieces per block of :func:`voxel_sheets` (about; blocks end between voxels).
 PIECE_BLOCK = 1 << 17
 
 
-def _own_fraction(starts, face, S, sheet):
+def _voxel_sheets(starts, face, S, sheet):
     n = len(starts)
     s = sheet[face]
-    phi = np.ones(n)
+    phi, share = np.ones(n), np.ones(n)
+    main = s[starts].copy()
     mixed = np.minimum.reduceat(s, starts) != np.maximum.reduceat(s, starts)
     if not mixed.any():
-        return phi
+        return phi, main, share
     owner = np.repeat(np.arange(n), np.diff(np.append(starts, len(face))))
     rows = np.flatnonzero(mixed[owner])
-    key = owner[rows] * (int(sheet.max()) + 1) + s[rows]  # < V * F: fits int64
+    n_ids = int(sheet.max()) + 1
+    key = owner[rows] * n_ids + s[rows]  # < V * F: fits int64
     order = np.argsort(key)
     key, w = key[order], S[rows][order]
     new = np.concatenate([[True], key[1:] != key[:-1]])
     g_area = np.bincount(np.cumsum(new) - 1, weights=w)
-    g_owner = key[new] // (int(sheet.max()) + 1)
+    g_owner, g_sheet = np.divmod(key[new], n_ids)
     tot = np.bincount(g_owner, weights=g_area, minlength=n)
     sq = np.bincount(g_owner, weights=g_area * g_area, minlength=n)
     m = np.flatnonzero(mixed)
-    phi[m] = sq[m] / np.where(tot[m] > 0, tot[m] ** 2, 1.0)
-    return phi
+    safe = np.where(tot[m] > 0, tot[m], 1.0)
+    phi[m] = sq[m] / safe ** 2
+    # the main sheet: the largest group of each voxel (ties: the smallest sheet id)
+    best = np.lexsort((g_sheet, -g_area, g_owner))
+    first = best[np.concatenate([[True], g_owner[best][1:] != g_owner[best][:-1]])]
+    owners = g_owner[first]  # every mixed voxel once
+    main[owners] = g_sheet[first]
+    share[owners] = g_area[first] / np.where(tot[owners] > 0, tot[owners], 1.0)
+    return phi, main, share

@@ -29,10 +29,11 @@ import numpy as np
 from . import quantize, sidecar, vdb
 from .errors import FormatError, InputError
 from .grid import Grid
+from .sheets import VoxelSheets
 
 VDB_EXT = ".vdb"
 SIDECAR_EXT = ".a3t"
-RESERVED = ("voxels", "sheet")
+RESERVED = ("voxels", "sheet_phi", "sheet_main", "sheet_share")
 
 
 def paths(prefix) -> tuple:
@@ -54,9 +55,9 @@ def save(prefix, texture) -> dict:
         if name in arrays:
             raise InputError(f"texture arrays may not use the reserved name {name!r}")
     V = len(voxels)
-    sheet = getattr(texture, "sheet", None)
-    if sheet is not None:  # optional, every kind: core.sheets' phi as 8-bit unorm
-        arrays["sheet"] = quantize.unorm_encode(np.clip(sheet, 0.0, 1.0), 8)
+    sheets = getattr(texture, "sheets", None)
+    if sheets is not None:  # optional, every kind: core.sheets.VoxelSheets
+        arrays.update(_sheet_arrays(sheets))
     density = np.asarray(texture.isotropic_density(), dtype=np.float32)
     color = np.asarray(texture.mean_color(), dtype=np.float32)
     params = dict(texture.params)
@@ -134,10 +135,7 @@ def load(prefix, *, verify_vdb: bool = False):
     if kind is None:
         raise FormatError(f"{paths(prefix)[1]}: unknown texture kind {header['kind']!r} "
                           f"(known: {', '.join(sorted(textures.KINDS))})")
-    sheet = arrays.pop("sheet", None)
-    if sheet is not None and (sheet.shape != (len(voxels),) or sheet.dtype != np.uint8):
-        raise FormatError(f"{paths(prefix)[1]}: array 'sheet' must be ({len(voxels)},) uint8, "
-                          f"got {sheet.shape} {sheet.dtype}")
+    sheets = _sheets_from(arrays, len(voxels), paths(prefix)[1])
     check = getattr(kind, "check_arrays", None)
     try:
         if check is not None:
@@ -145,9 +143,34 @@ def load(prefix, *, verify_vdb: bool = False):
     except ValueError as e:
         raise FormatError(f"{paths(prefix)[1]}: {e}") from None
     texture = kind.from_arrays(grid, voxels, arrays, header["params"])
-    if sheet is not None:
-        texture.sheet = quantize.unorm_decode(sheet, 8, np.float64)
+    texture.sheets = sheets
     return texture
+
+
+_SHEET_DTYPES = {"sheet_phi": np.uint8, "sheet_main": np.uint32, "sheet_share": np.uint8}
+
+
+def _sheet_arrays(sheets) -> dict:
+    if int(sheets.main.max(initial=0)) >= 2 ** 32:
+        raise InputError("more than 2^32 faces: sheet ids do not fit the file's uint32")
+    return {"sheet_phi": quantize.unorm_encode(np.clip(sheets.phi, 0.0, 1.0), 8),
+            "sheet_main": sheets.main.astype(np.uint32),
+            "sheet_share": quantize.unorm_encode(np.clip(sheets.main_share, 0.0, 1.0), 8)}
+
+
+def _sheets_from(arrays, n_voxels, path):
+    """Pop the optional sheet arrays (all three or none) -> VoxelSheets or None."""
+    got = {k: arrays.pop(k) for k in list(_SHEET_DTYPES) if k in arrays}
+    if not got:
+        return None
+    for name, dtype in _SHEET_DTYPES.items():
+        a = got.get(name)
+        if a is None or a.shape != (n_voxels,) or a.dtype != dtype:
+            raise FormatError(f"{path}: array {name!r} must be ({n_voxels},) {np.dtype(dtype).name}"
+                              + ("" if a is None else f", got {a.shape} {a.dtype}"))
+    return VoxelSheets(quantize.unorm_decode(got["sheet_phi"], 8, np.float64),
+                       got["sheet_main"].astype(np.int64),
+                       quantize.unorm_decode(got["sheet_share"], 8, np.float64))
 
 
 def info(prefix) -> dict:

@@ -164,7 +164,7 @@ def test_sheet_aware_shadows_reach_the_bake_and_brighten_the_preview(addon, tmp_
         s = _settings(tmp_path / str(on), sheets=on)
         assert bpy.ops.aniso3dtex.bake("INVOKE_DEFAULT") == {"FINISHED"}
         tex = store.load(s.last_prefix)
-        assert (tex.sheet is not None) == on and tex.params["sheets"] == on
+        assert (tex.sheets is not None) == on and tex.params["sheets"] == on
         s.preview_mode, s.preview_width, s.preview_height = "SIZE", 24, 24
         assert bpy.ops.aniso3dtex.preview("INVOKE_DEFAULT") == {"FINISHED"}
         px = np.empty(24 * 24 * 4, np.float32)

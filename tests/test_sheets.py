@@ -16,7 +16,8 @@ from core.mesh import Material, Mesh
 from core.render import light_transmittance, render
 from core.samples import make_tree
 from core.scene import load_scene
-from core.sheets import SMOOTH_DEG, _components, face_sheets, own_fraction
+from core.render import SHEET_REACH
+from core.sheets import SMOOTH_DEG, _components, face_sheets, voxel_sheets
 
 E_SUN = 3.0
 
@@ -112,24 +113,28 @@ def test_phi_one_sheet_is_one_and_k_sheets_share_by_area():
     for parts, want in (([wall], 1.0), ([wall, half], (1.0 + 0.25) / 1.5 ** 2)):
         mesh = mesh_of(parts)
         sub = clip_mesh(mesh, grid, with_vertices=False)
-        phi = own_fraction(sub.voxel, sub.face, sub.area, face_sheets(mesh), sub.active_voxels)
-        assert phi == pytest.approx([want], rel=1e-9)
+        vs = voxel_sheets(sub.voxel, sub.face, sub.area, face_sheets(mesh), sub.active_voxels)
+        assert vs.phi == pytest.approx([want], rel=1e-9)
+        assert vs.main_share == pytest.approx([1.0 / (1.0 + 0.5 * (len(parts) - 1))], rel=1e-9)
+        assert vs.main[0] == 0  # the wall (faces 0..) is the larger sheet
 
 
-def test_phi_matches_a_brute_force_count_on_a_tree():
+def test_phi_and_main_sheet_match_a_brute_force_count_on_a_tree():
     tree = make_tree(polygons=1500)
     grid = Grid.from_bounds(*tree.bounds(), 12)
     sub = clip_mesh(tree, grid, with_vertices=False)
     sheet = face_sheets(tree)
-    phi = own_fraction(sub.voxel, sub.face, sub.area, sheet, sub.active_voxels)
-    for i, v in enumerate(np.unique(sub.voxel)[::7]):
-        sel = sub.voxel == v
+    vs = voxel_sheets(sub.voxel, sub.face, sub.area, sheet, sub.active_voxels)
+    voxels = np.unique(sub.voxel)
+    for k in range(0, len(voxels), 7):
+        sel = sub.voxel == voxels[k]
         per = {}
         for s_id, a in zip(sheet[sub.face[sel]], sub.area[sel]):
             per[s_id] = per.get(s_id, 0.0) + a
-        areas = np.array(list(per.values()))
-        k = int(np.searchsorted(np.unique(sub.voxel), v))
-        assert phi[k] == pytest.approx((areas ** 2).sum() / areas.sum() ** 2, rel=1e-9)
+        ids, areas = np.array(list(per.keys())), np.array(list(per.values()))
+        assert vs.phi[k] == pytest.approx((areas ** 2).sum() / areas.sum() ** 2, rel=1e-9)
+        assert vs.main_share[k] == pytest.approx(areas.max() / areas.sum(), rel=1e-9)
+        assert per[vs.main[k]] == pytest.approx(areas.max(), rel=1e-12)
 
 
 # -- the renderer ---------------------------------------------------------------------------
@@ -149,7 +154,7 @@ def test_a_wall_is_not_shadowed_by_itself():
     sun = load_scene(sun_scene()).lights[0]
     plain = bake(mesh, grid, kind="improved").texture
     sheets = bake(mesh, grid, kind="improved", sheets=True).texture
-    assert plain.sheet is None and sheets.sheet == pytest.approx([1.0])
+    assert plain.sheets is None and sheets.sheets.phi == pytest.approx([1.0])
     assert light_transmittance(plain, sun) == pytest.approx([math.exp(-0.5)], rel=1e-6)
     assert light_transmittance(sheets, sun) == pytest.approx([1.0], abs=1e-12)
     img = render(sheets, sun_scene())
@@ -176,6 +181,67 @@ def test_other_sheets_still_shadow(kind):
     assert T0[0] == pytest.approx(math.exp(-rho[1] - 0.5 * rho[0]), rel=1e-6)
 
 
+def oblique_wall(n_vox=6, slope=0.5):
+    """A tessellated plane z = 0.5 + slope * x across n_vox voxels in x (one sheet)."""
+    xs = np.linspace(0.0, n_vox, 4 * n_vox + 1)
+    ys = np.linspace(0.0, 1.0, 5)
+    X, Y = np.meshgrid(xs, ys, indexing="ij")
+    v = np.column_stack([X.ravel(), Y.ravel(), 0.5 + slope * X.ravel() / n_vox])
+    nx, ny = len(xs), len(ys)
+    idx = np.arange(nx * ny).reshape(nx, ny)
+    a, b, c, d = idx[:-1, :-1], idx[1:, :-1], idx[1:, 1:], idx[:-1, 1:]
+    f = np.concatenate([np.stack([a, b, c], -1).reshape(-1, 3), np.stack([a, c, d], -1).reshape(-1, 3)])
+    return v, f
+
+
+def test_a_surface_continuing_into_the_next_voxels_does_not_shadow_itself():
+    """A plane lit at a grazing angle: its light path from each voxel centre runs through the
+    next voxels the same plane crosses. Near ones (main sheet = own) lose the shared share;
+    with one sheet everywhere the light is (almost) unattenuated."""
+    mesh = mesh_of([oblique_wall()])
+    grid = Grid((0.0, 0.0, 0.0), 1.0, (6, 1, 1))
+    sun = load_scene(sun_scene((0.95, 0.0, 0.31))).lights[0]  # along the plane, slightly above
+    plain = bake(mesh, grid).texture
+    tex = bake(mesh, grid, sheets=True).texture
+    assert np.all(tex.sheets.phi == 1.0) and len(np.unique(tex.sheets.main)) == 1
+    T0, T1 = light_transmittance(plain, sun), light_transmittance(tex, sun)
+    assert np.all(T1[:-1] > T0[:-1] + 0.25)  # every voxel with neighbours toward the light
+    assert np.all(T1 > 0.999)
+    # the own voxel alone recovers less: switch the neighbours off by giving them other ids
+    own_only = bake(mesh, grid, sheets=True).texture
+    own_only.sheets.main = np.arange(tex.n_voxels)
+    T2 = light_transmittance(own_only, sun)
+    assert np.all(T2[:-2] < T1[:-2] - 0.05)
+
+
+def test_the_same_sheet_far_away_still_shadows():
+    """A U-shaped sheet (two parallel walls joined by a smooth bend far to the side): beyond
+    SHEET_REACH voxels the other arm is an occluder like any other."""
+    gap = int(SHEET_REACH) + 2  # voxels between the arms
+    lower = grid_plane(4, z=0.5)
+    upper = grid_plane(4, z=0.5 + gap)
+    # join them with a smooth half-cylinder off the grid (x > 1), so the arms are one sheet
+    t = np.linspace(-np.pi / 2, np.pi / 2, 24)
+    cx, cz, r = 1.0, 0.5 + gap / 2, gap / 2
+    ring = np.column_stack([cx + r * np.cos(t), cz + r * np.sin(t)])
+    ring[0], ring[-1] = (1.0, 0.5), (1.0, 0.5 + gap)  # exactly on the arms' edges: they weld
+    ys = np.linspace(0.0, 1.0, 5)
+    v = np.array([[x, y, z] for x, z in ring for y in ys])
+    idx = np.arange(len(v)).reshape(len(ring), len(ys))
+    a, b, c, d = idx[:-1, :-1], idx[1:, :-1], idx[1:, 1:], idx[:-1, 1:]
+    f = np.concatenate([np.stack([a, b, c], -1).reshape(-1, 3), np.stack([a, c, d], -1).reshape(-1, 3)])
+    mesh = mesh_of([lower, upper, (v, f)], two_sided=True)
+    assert len(np.unique(face_sheets(mesh))) == 1
+    grid = Grid((0.0, 0.0, 0.0), 1.0, (1, 1, gap + 1))
+    sun = load_scene(sun_scene()).lights[0]
+    tex = bake(mesh, grid, sheets=True).texture
+    T = light_transmittance(tex, sun)
+    k = tex.grid.unravel(tex.voxels)[:, 2]
+    rho_up = tex.density_at(np.array([[0.0, 0.0, 1.0]] * tex.n_voxels))[k == gap][0]
+    assert T[k == gap][0] == pytest.approx(1.0, abs=1e-12)  # the top arm: its own sheet
+    assert T[k == 0][0] == pytest.approx(math.exp(-rho_up), rel=1e-5)  # shadowed by it
+
+
 def test_random_leaves_barely_change():
     """Many small separate leaves per voxel: phi ~ 1/k, so the correction is their own share."""
     tree = make_tree(polygons=3000)
@@ -191,24 +257,26 @@ def test_random_leaves_barely_change():
 
 # -- storage and settings -------------------------------------------------------------------
 
-def test_sheet_share_round_trips_and_is_checked(tmp_path):
+def test_sheet_arrays_round_trip_and_are_checked(tmp_path):
     tree = make_tree(polygons=1000)
     grid = Grid.from_bounds(*tree.bounds(), 10)
     for kind in ("improved", "basic", "isotropic"):
         tex = bake(tree, grid, kind=kind, sheets=True).texture
         prefix = os.path.join(tmp_path, kind)
         store.save(prefix, tex)
-        back = store.load(prefix)
-        assert np.max(np.abs(back.sheet - tex.sheet)) <= 0.5 / 255 + 1e-12
-        assert back.params["sheets"] is True
+        back = store.load(prefix).sheets
+        assert np.max(np.abs(back.phi - tex.sheets.phi)) <= 0.5 / 255 + 1e-12
+        assert np.max(np.abs(back.main_share - tex.sheets.main_share)) <= 0.5 / 255 + 1e-12
+        assert np.array_equal(back.main, tex.sheets.main)
+        assert store.load(prefix).params["sheets"] is True
     plain = bake(tree, grid).texture
     store.save(os.path.join(tmp_path, "plain"), plain)
-    assert store.load(os.path.join(tmp_path, "plain")).sheet is None
-    # a sheet array of the wrong length is a format error naming it
+    assert store.load(os.path.join(tmp_path, "plain")).sheets is None
+    # an array of the wrong length is a format error naming it
     tex = bake(tree, grid, sheets=True).texture
-    tex.sheet = tex.sheet[:-1]
-    with pytest.raises(FormatError, match="sheet"):
-        store.save(os.path.join(tmp_path, "bad"), tex)
+    tex.sheets.main = tex.sheets.main[:-1]
+    store.save(os.path.join(tmp_path, "bad"), tex)
+    with pytest.raises(FormatError, match="sheet_main"):
         store.load(os.path.join(tmp_path, "bad"))
 
 
@@ -216,4 +284,4 @@ def test_cli_bake_sheets(tmp_path, cli):
     out = os.path.join(tmp_path, "t")
     r = cli("bake", "sample:flakes-random", "--resolution", "8", "--sheets", "--out", out)
     assert r.returncode == 0, r.stderr
-    assert store.load(out).sheet is not None
+    assert store.load(out).sheets is not None

@@ -22,9 +22,9 @@ class Texture:
         self.grid = grid
         self.voxels = np.asarray(voxels, dtype=np.int64)  # (V,) sorted linear indices
         self.params = dict(params)
-        #: (V,) or None: per voxel, the area-weighted share of a facet's own sheet in the
-        #: voxel's density (core.sheets), for the renderer's sheet correction; baked on request
-        self.sheet = None
+        #: core.sheets.VoxelSheets or None: which share of each voxel's density belongs to one
+        #: continuous surface, for the renderer's sheet correction; baked on request
+        self.sheets = None
 
     @property
     def n_voxels(self) -> int:
