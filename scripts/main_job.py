@@ -10,8 +10,9 @@ bakes the improved and basic types at 24 points and renders each preview from th
 camera and sun; (2) bench/compare.py renders the polygons in Cycles from the same camera and
 light, bakes isotropic / basic / improved and ray-marches them, and writes the side-by-side
 image; (3) a stats table (sizes on disk, seconds, errors against Cycles) goes to
-``out/stats.md`` and ``out/stats.json``, with a row for the improved type rendered with the
-hot-spot correction. It prints where everything is.
+``out/stats.md`` and ``out/stats.json``, with rows for the improved type rendered with the
+hot-spot correction and baked with sheets (both optional corrections). It prints where
+everything is.
 """
 from __future__ import annotations
 
@@ -85,6 +86,10 @@ def main(argv) -> int:
     hot = compare(mesh, scene, ("improved:24",), a.resolution, a.spp, None, cycles_image=ref,
                   hotspot="auto")
     res["types"]["improved:24 hot-spot"] = hot["types"]["improved:24"]
+    # ... and baked with sheets, rendered with both optional corrections
+    both = compare(mesh, scene, ("improved:24",), a.resolution, a.spp, None, cycles_image=ref,
+                   hotspot="auto", sheets=True)
+    res["types"]["improved:24 sheets + hot-spot"] = both["types"]["improved:24"]
 
     rows = ["| type | files on disk (bytes) | bake s | render s | lum bias % | alpha bias % | RGB RMSE | alpha RMSE |",
             "|---|---|---|---|---|---|---|---|"]
