@@ -96,7 +96,7 @@ def main(argv) -> int:
     for t, m in res["types"].items():
         kind = t.split(":")[0]
         size = sum(files[kind].values()) - sum(v for k, v in files[kind].items() if k.endswith(".png")) \
-            if kind in files else "-"
+            if kind in files and "sheets" not in t else "-"  # (the sheets bake is not saved)
         full = m["full"]
         rows.append(f"| {t} | {size} | {m['bake_seconds']} | {m['render_seconds']} | "
                     f"{full.get('luminance_bias_pct', float('nan')):.1f} | {full.get('alpha_bias_pct', float('nan')):.1f} | "
