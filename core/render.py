@@ -232,9 +232,12 @@ def light_transmittance(texture, light, gamma=1.0, frame=None) -> np.ndarray:
             acc = acc[keep]
         if not len(walk):
             break
-        near = walk.t < SHEET_REACH
+        if sheets is not None:  # rays only move on: once none is near, none will be
+            near = (walk.t < SHEET_REACH) & (walk.t_end >= 0)  # (frozen rays: t_end -1)
+            if not near.any():
+                sheets = None
         lin, seg = walk.step()
-        if sheets is None or not near.any():
+        if sheets is None:
             acc += table[lin] * seg
         else:
             ids = walk.ids
