@@ -116,9 +116,11 @@ def iter_bake_selected(objects, depsgraph, settings, prefix: str):
                     os.rmdir(d)
 
 
-def iter_preview(prefix: str, scene, samples: int, gamma: float, hotspot: bool = False):
+def iter_preview(prefix: str, scene, samples: int, gamma: float, hotspot: bool = False,
+                 occlusion: int = 0):
     """Job: load the bake at ``prefix`` and render ``scene``; returns (H, W, 4) float32.
-    ``hotspot`` turns on the renderer's correlation correction with the bake's facet size."""
+    ``hotspot`` turns on the renderer's correlation correction with the bake's facet size;
+    ``occlusion`` shadows the world light through that many directions (0: unshadowed)."""
     from ..core import render, store
 
     yield Progress(0.0, "loading texture")
@@ -130,7 +132,7 @@ def iter_preview(prefix: str, scene, samples: int, gamma: float, hotspot: bool =
             raise InputError("this bake recorded no leaf size for the hot-spot correction: bake again")
     yield Progress(0.05, "rendering")
     pixels = yield from scaled(render.iter_render(texture, scene, samples=samples, gamma=gamma,
-                                                  hotspot=size), 0.05, 1.0)
+                                                  hotspot=size, occlusion=occlusion), 0.05, 1.0)
     return pixels
 
 
@@ -313,7 +315,7 @@ class ANISO3DTEX_OT_preview(_JobOperator, bpy.types.Operator):
         d, self._warnings = scene_export.scene_dict(context.scene, res)
         scene = load_scene(d)
         return iter_preview(prefix, scene, int(settings.preview_samples), float(settings.gamma),
-                            bool(settings.hotspot))
+                            bool(settings.hotspot), int(settings.world_occlusion))
 
     def done(self, context, pixels):
         img = image.array_to_image(pixels, image.PREVIEW_NAME)

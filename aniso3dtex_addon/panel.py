@@ -58,6 +58,7 @@ class ANISO3DTEX_PT_main(bpy.types.Panel):
         col.prop(s, "preview_samples")
         col.prop(s, "gamma")
         col.prop(s, "hotspot")
+        col.prop(s, "world_occlusion")
         row = layout.row(align=True)
         row.operator("aniso3dtex.preview", icon="IMAGE_DATA")
         row.operator("aniso3dtex.import_volume", icon="VOLUME_DATA")

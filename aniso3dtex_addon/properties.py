@@ -80,6 +80,11 @@ class Aniso3DTexSettings(bpy.types.PropertyGroup):
                           description="Brighten where leaves seen by the camera are lit through the same "
                                       "gaps (finite-leaf eye/shadow correlation; uses the leaf size the "
                                       "bake measured). Off: the method's independent attenuation")
+    world_occlusion: IntProperty(
+        name="World Shadows", default=14, min=0, max=256,
+        description="Directions through which the world (background) light is shadowed by the "
+                    "texture itself; 0 lights every voxel fully (fast, too bright inside dense "
+                    "foliage), 6 or more: each direction costs about one sun's shadow")
     # -- last bake (written by the operators) -------------------------------------------
     last_prefix: StringProperty(name="Last Prefix", subtype="FILE_PATH",
                                 description="Absolute PREFIX of the last bake (PREFIX.vdb, PREFIX.a3t)")

@@ -107,12 +107,12 @@ def parse_type(t: str) -> tuple:
 
 # -- the ray marcher side -----------------------------------------------------------------
 
-def render_texture(texture, scene_dict, samples=1, gamma=1.0, hotspot=None):
+def render_texture(texture, scene_dict, samples=1, gamma=1.0, hotspot=None, occlusion=0):
     from core.render import render
     from core.scene import load_scene
 
     return np.asarray(render(texture, load_scene(scene_dict), samples=samples, gamma=gamma,
-                             hotspot=hotspot), dtype=np.float32)
+                             hotspot=hotspot, occlusion=occlusion), dtype=np.float32)
 
 
 def bake_type(mesh, kind, points, resolution, grid=None, **kw):
@@ -183,13 +183,14 @@ def write_side_by_side(path, panels, labels):
 
 def compare(mesh, scene, types=DEFAULT_TYPES, resolution=50, spp=256, out_dir=None,
             samples=1, gamma=1.0, seed=0, cycles_image=None, grid=None, hotspot=None,
-            sheets=False) -> dict:
+            sheets=False, occlusion=0) -> dict:
     """Render ``mesh`` in Cycles and each baked texture type with the ray marcher.
 
     ``scene`` is a scene dict (or a path to scene.json, or None for :func:`default_scene`);
     ``types`` strings like 'improved:24'; ``hotspot``: None, a facet size, or 'auto' (the
     mesh's ``facet_size()``) for the renderer's eye/shadow correlation correction; ``sheets``
-    bakes with core.sheets' per-voxel sheet share (the renderer's sheet correction); returns the
+    bakes with core.sheets' per-voxel sheet share (the renderer's sheet correction);
+    ``occlusion`` shadows the world light through that many directions; returns the
     JSON-able result dict. The float
     images are in ``result['_images']`` (not serialised) when ``out_dir`` is None.
     """
@@ -204,7 +205,7 @@ def compare(mesh, scene, types=DEFAULT_TYPES, resolution=50, spp=256, out_dir=No
     if hotspot == "auto":
         hotspot = mesh.facet_size()
     result = {"faces": int(mesh.n_faces), "resolution": resolution, "spp": spp, "hotspot": hotspot,
-              "sheets": bool(sheets),
+              "sheets": bool(sheets), "occlusion": int(occlusion),
               "image_size": list(scene["camera"]["resolution"]), "types": {}}
     stats = {}
     if cycles_image is None:
@@ -223,7 +224,8 @@ def compare(mesh, scene, types=DEFAULT_TYPES, resolution=50, spp=256, out_dir=No
         b0 = time.perf_counter()
         baked = bake_type(mesh_d, kind, points, resolution, grid=grid, sheets=sheets)
         b1 = time.perf_counter()
-        img = render_texture(baked.texture, scene, samples=samples, gamma=gamma, hotspot=hotspot)
+        img = render_texture(baked.texture, scene, samples=samples, gamma=gamma, hotspot=hotspot,
+                             occlusion=occlusion)
         r1 = time.perf_counter()
         m = metrics(ref, img)
         m.update(bake_seconds=round(b1 - b0, 3), render_seconds=round(r1 - b1, 3),
@@ -268,6 +270,8 @@ def main(argv=None):
                    help="facet size (scene units) or 'auto' for the eye/shadow correlation correction")
     p.add_argument("--sheets", action="store_true",
                    help="bake with the sheet share per voxel (the renderer's sheet correction)")
+    p.add_argument("--occlusion", type=int, default=0, metavar="K",
+                   help="shadow the world light through K directions (0: unshadowed)")
     p.add_argument("--size", type=int, nargs=2, metavar=("W", "H"),
                    help="override the image size of the scene")
     p.add_argument("--scale", type=float, default=1.0)
@@ -284,7 +288,7 @@ def main(argv=None):
         scene["camera"]["resolution"] = list(a.size)
     hotspot = a.hotspot if a.hotspot in (None, "auto") else float(a.hotspot)
     res = compare(mesh, scene, a.types, a.resolution, a.spp, a.out, samples=a.samples,
-                  gamma=a.gamma, hotspot=hotspot, sheets=a.sheets)
+                  gamma=a.gamma, hotspot=hotspot, sheets=a.sheets, occlusion=a.occlusion)
     res.pop("_images", None)
     res["mesh"] = a.mesh
     print(json.dumps(res, indent=2))

@@ -315,6 +315,9 @@ def add_render(sub) -> None:
     p.add_argument("--hotspot", metavar="SIZE", default=None,
                    help="correct for eye/shadow correlation of facets of this size (scene units), "
                         "or 'auto' for the size the bake measured (default: off, the method's model)")
+    p.add_argument("--occlusion", type=int, default=0, metavar="K",
+                   help="shadow the world light through K directions (6-4096; 14 is a good "
+                        "choice; default 0: the world light is unshadowed)")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     p.set_defaults(func=cmd_render)
 
@@ -349,7 +352,8 @@ def cmd_render(args) -> int:
         scene = load_scene(args.scene)
         texture = load(args.prefix)
         img, stats = render_timed(texture, scene, samples=args.samples, gamma=args.gamma,
-                                  hotspot=hotspot_size(args.hotspot, texture))
+                                  hotspot=hotspot_size(args.hotspot, texture),
+                                  occlusion=args.occlusion)
         save_image(args.out, img)
         summary = {"prefix": args.prefix, "out": args.out, "resolution": list(scene.resolution),
                    "seconds": stats["seconds"], "rays": stats["rays"], "samples": stats["samples"],

@@ -48,7 +48,8 @@ import numpy as np
 
 from .errors import InputError
 from .jobs import Progress, run, scaled
-from .scene import load_scene
+from .directions import MAX_DIRECTIONS, direction_set
+from .scene import Light, load_scene
 
 #: A ray whose transmittance falls below this is opaque: it stops (its remainder < 1e-4).
 OPAQUE_T = 1e-4
@@ -101,6 +102,7 @@ class _Walk:
         self.t = np.zeros(len(p), dtype=np.float32)
         self.t_end = np.asarray(t_end, dtype=np.float32)
         self.ids = np.arange(len(p))
+        self.last = int(np.prod(pad)) - 1
 
     def __len__(self):
         return len(self.ids)
@@ -115,8 +117,11 @@ class _Walk:
         tn = np.minimum(np.minimum(tx, ty), tz)
         seg = np.minimum(tn, self.t_end) - self.t
         np.maximum(seg, 0.0, out=seg)
-        lin = self.lin
-        self.lin = lin + np.where(ax, self.sx, np.where(ay, self.sy, self.sz))
+        # a ray leaving through an exact edge or corner (ties: zero-length steps) may take one
+        # step past the border before its exit distance stops it; past the last voxel that is
+        # beyond the array, so clip: the first and last cells are border, zero
+        lin = np.clip(self.lin, 0, self.last)
+        self.lin = self.lin + np.where(ax, self.sx, np.where(ay, self.sy, self.sz))
         np.add(tx, self.dx, out=tx, where=ax)
         np.add(ty, self.dy, out=ty, where=ay)
         np.add(tz, self.dz, out=tz, where=az)
@@ -256,17 +261,42 @@ def hotspot_depth(sigma_eye, sigma_light, tau_light, view, light, facet_voxels):
     return np.minimum(np.where(half_sin > 0, shared, np.inf), tau_light)
 
 
-def iter_frame(texture, scene, gamma=1.0, hotspot=None):
+def world_occlusion(texture, view, directions, gamma=1.0, frame=None) -> np.ndarray:
+    """(V,) share of the uniform world's light that reaches each voxel's facets seen along
+    ``view``: the world as len(directions) suns of equal irradiance, each shadowed by its light
+    transmittance, over the same suns unshadowed (so open space is exactly 1, and each facet's
+    own cosines weigh the directions)."""
+    frame = frame or _Frame(texture)
+    V = texture.n_voxels
+    lit, open_ = np.zeros(V), np.zeros(V)
+    one = np.ones((V, 3))
+    for d in np.asarray(directions, dtype=np.float64):
+        sun = Light("sun", direction=tuple(d), strength=1.0)
+        L = np.broadcast_to(d, (V, 3))
+        j = texture.radiance(view, L, one).sum(axis=1)
+        T = light_transmittance(texture, sun, gamma, frame)
+        lit += j * T
+        open_ += j
+    return np.where(open_ > 0, lit / np.where(open_ > 0, open_, 1.0), 1.0)
+
+
+def iter_frame(texture, scene, gamma=1.0, hotspot=None, occlusion=0):
     """Job: the per-voxel quantities of one frame: ``(frame, sigma (V,), emission (V, 3),
     boosted)``. ``boosted`` lists ``(j (V, 3), H (V,))`` per light when ``hotspot`` (facet size
     in scene units) is given -- that light's emission and its shared depth, kept apart because
     the march scales each by exp(min(H, tau_eye)); otherwise it is empty and every light is in
-    ``emission``."""
+    ``emission``. ``occlusion`` > 0 shadows the world light through that many directions
+    (:func:`world_occlusion`); 0 leaves it unshadowed."""
     frame = _Frame(texture)
     cam = scene.camera
     view = cam.view_dirs(frame.centres)
     sigma = gamma * texture.density_at(view)
-    emission = texture.ambient(view, np.asarray(scene.world, dtype=np.float64))
+    world = np.asarray(scene.world, dtype=np.float64)
+    emission = texture.ambient(view, world)
+    if occlusion and world.any() and texture.n_voxels:
+        yield Progress(0.0, f"world light: {occlusion} directions")
+        emission = emission * world_occlusion(texture, view, direction_set(occlusion), gamma,
+                                              frame)[:, None]
     boosted = []
     n = max(1, len(scene.lights))
     for i, light in enumerate(scene.lights):
@@ -345,11 +375,13 @@ def _march(table, p, d, t_end, dims):
     return Lout, Tout
 
 
-def iter_render(texture, scene, samples=1, gamma=1.0, chunk=DEFAULT_CHUNK, hotspot=None):
+def iter_render(texture, scene, samples=1, gamma=1.0, chunk=DEFAULT_CHUNK, hotspot=None,
+                occlusion=0):
     """Job: render ``texture`` with ``scene`` (a Scene, dict or path). Returns (H, W, 4) float32,
     linear, premultiplied alpha, top row first. ``hotspot``: the facets' size in scene units
     turns on the eye/shadow correlation correction (module docstring); None: the method's
-    independent attenuations."""
+    independent attenuations. ``occlusion``: directions (6..4096) through which the world
+    light is shadowed; 0: unshadowed."""
     scene = load_scene(scene)
     if isinstance(samples, bool) or int(samples) != samples or samples < 1:
         raise InputError(f"samples must be an integer >= 1, got {samples!r}")
@@ -360,12 +392,16 @@ def iter_render(texture, scene, samples=1, gamma=1.0, chunk=DEFAULT_CHUNK, hotsp
         raise InputError(f"chunk must be >= 1, got {chunk!r}")
     if hotspot is not None and not (np.isfinite(hotspot) and hotspot > 0):
         raise InputError(f"hotspot (facet size) must be a positive number, got {hotspot!r}")
+    if isinstance(occlusion, bool) or int(occlusion) != occlusion or \
+            not (occlusion == 0 or 6 <= occlusion <= MAX_DIRECTIONS):
+        raise InputError(f"occlusion must be 0 (off) or 6..{MAX_DIRECTIONS} directions, "
+                         f"got {occlusion!r}")
     chunk = int(chunk)
     cam = scene.camera
     W, H = cam.width, cam.height
     world = np.asarray(scene.world, dtype=np.float32)
     frame, sigma, emission, boosted = yield from scaled(
-        iter_frame(texture, scene, gamma, hotspot), 0.0, 0.3)
+        iter_frame(texture, scene, gamma, hotspot, int(occlusion)), 0.0, 0.3)
     table = np.zeros((int(np.prod(frame.pad)), 4 + 4 * len(boosted)), dtype=np.float32)
     table[frame.lin, 0] = sigma
     table[frame.lin, 1:4] = emission
@@ -396,17 +432,19 @@ def iter_render(texture, scene, samples=1, gamma=1.0, chunk=DEFAULT_CHUNK, hotsp
 
 
 def render(texture, scene, samples=1, gamma=1.0, chunk=DEFAULT_CHUNK, on_progress=None,
-           hotspot=None):
+           hotspot=None, occlusion=0):
     """Synchronous :func:`iter_render`."""
     return run(iter_render(texture, scene, samples=samples, gamma=gamma, chunk=chunk,
-                           hotspot=hotspot), on_progress)
+                           hotspot=hotspot, occlusion=occlusion), on_progress)
 
 
-def render_timed(texture, scene, samples=1, gamma=1.0, chunk=DEFAULT_CHUNK, hotspot=None) -> tuple:
+def render_timed(texture, scene, samples=1, gamma=1.0, chunk=DEFAULT_CHUNK, hotspot=None,
+                 occlusion=0) -> tuple:
     """(image, stats dict: seconds, rays, samples) — for the CLI and the benchmark."""
     scene = load_scene(scene)
     t0 = time.perf_counter()
-    img = render(texture, scene, samples=samples, gamma=gamma, chunk=chunk, hotspot=hotspot)
+    img = render(texture, scene, samples=samples, gamma=gamma, chunk=chunk, hotspot=hotspot,
+                 occlusion=occlusion)
     seconds = time.perf_counter() - t0
     rays = scene.camera.width * scene.camera.height * int(samples)
     return img, {"seconds": round(seconds, 4), "rays": rays, "samples": int(samples),

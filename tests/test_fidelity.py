@@ -221,3 +221,36 @@ def test_cycles_back_to_back_twin_faces_are_not_self_shadowed():
     for q, rgb in zip(quads, [(1, 0, 0), (0, 1, 0), (0, 0, 1), (1, 1, 1)]):
         np.testing.assert_allclose(q.mean((0, 1)), 0.8 * np.array(rgb), atol=2e-3)
     assert stats["twin_faces_dropped"] == 2
+
+
+# -- world light ------------------------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def world_lit_cloud():
+    """The random cloud lit by a uniform grey world only: Cycles and improved:24 with the world
+    light unshadowed (0) and shadowed through 14 directions; foreground luminance (our
+    background term W * T taken out: Cycles' film is transparent)."""
+    cloud = diffuse_only(make_flakes(RANDOM_N, "random", seed=1, edge=RANDOM_EDGE))
+    W = 0.5
+    scene = {"camera": _ortho(*VIEWS["top"]), "lights": [], "world": [W, W, W]}
+    ref = render_polygons(cloud, scene, spp=SPP, seed=3)
+    tex = bake_type(cloud, "improved", 24, FLAKE_RES).texture
+    from bench.compare import LUMA
+
+    out = {"cycles": float((ref[..., :3] @ LUMA).mean())}
+    for k in (0, 14):
+        img = render_texture(tex, scene, occlusion=k)
+        out[k] = float(((img[..., :3] - W * (1.0 - img[..., 3:4])) @ LUMA).mean())
+    return out
+
+
+def test_world_light_shadowed_through_14_directions_matches_cycles(world_lit_cloud):
+    """Measured -0.3 % (42 directions: 0.0 %; 6: -2.0 %)."""
+    r = world_lit_cloud
+    assert abs(r[14] / r["cycles"] - 1.0) < 0.02, r
+
+
+def test_unshadowed_world_light_is_too_bright(world_lit_cloud):
+    """Every voxel lit by the whole sky: +23 % on this cloud (+144 % inside the sample tree)."""
+    r = world_lit_cloud
+    assert r[0] / r["cycles"] - 1.0 > 0.15, r

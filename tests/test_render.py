@@ -332,3 +332,60 @@ def test_facet_size_of_a_leaf_quad():
     """Mesh.facet_size: sqrt(2 A) area-weighted, i.e. sqrt(area) for a quad of two triangles."""
     m = square(0.1, 0.5)
     assert m.facet_size() == pytest.approx(0.1)
+
+
+def test_light_walk_through_exact_corners():
+    """Suns along exact diagonals make rays leave through voxel corners (three-way ties): they
+    used to step one voxel past the padded border and index past the array (IndexError at 33^3).
+    Now they read the zero border, and T is continuous in the direction."""
+    from core.directions import direction_set
+    from core.scene import Light
+
+    mesh = make_flakes(3000, "random", seed=33)
+    tex = bake(mesh, Grid.from_bounds(*mesh.bounds(), 33)).texture
+    for d in direction_set(14)[6:]:  # the eight diagonals
+        T = light_transmittance(tex, Light("sun", direction=tuple(d), strength=1.0))
+        d2 = d + 1e-5
+        T2 = light_transmittance(tex, Light("sun", direction=tuple(d2 / np.linalg.norm(d2)),
+                                            strength=1.0))
+        assert np.all((T > 0) & (T <= 1))
+        assert np.max(np.abs(T - T2)) < 1e-3
+
+
+def test_world_occlusion_open_space_and_under_a_roof():
+    """A lone wall baked with sheets sees the whole sky (occlusion factor 1, its own sheet not
+    counted); the same wall under an opaque stack of flakes loses the upper hemisphere."""
+    from core.render import _Frame, world_occlusion
+    from core.directions import direction_set
+
+    wall = square(1.0, 0.5, two_sided=True)
+    grid = Grid((0.0, 0.0, 0.0), 1.0, (1, 1, 1))
+    up = np.array([[0.0, 0.0, 1.0]])
+    alone = bake(wall, grid, kind="improved", sheets=True).texture
+    f = world_occlusion(alone, up, direction_set(14))
+    assert f == pytest.approx([1.0], abs=1e-12)
+    plain = bake(wall, grid, kind="improved").texture
+    assert world_occlusion(plain, up, direction_set(14))[0] < 0.8  # shadowed by itself
+    # a roof: ten opaque layers, 9 voxels wide, above a wall in the middle voxel
+    from core.mesh import Mesh
+
+    floor = square(1.0, 0.5, centre=(4.5, 4.5), two_sided=True)
+    layers = [square(9.0, 1.5 + z, centre=(4.5, 4.5), two_sided=True) for z in range(10)]
+    parts = [floor] + layers
+    v = np.concatenate([m.vertices for m in parts])
+    faces = np.concatenate([m.faces + 4 * i for i, m in enumerate(parts)])
+    roofed = Mesh(v, faces, None, None, wall.materials)
+    tex = bake(roofed, Grid((0.0, 0.0, 0.0), 1.0, (9, 9, 11)), kind="improved", sheets=True).texture
+    view = np.tile(up, (tex.n_voxels, 1))
+    occ = world_occlusion(tex, view, direction_set(14))
+    ijk = tex.grid.unravel(tex.voxels)
+    under = np.flatnonzero((ijk[:, 2] == 0))[0]
+    top = np.flatnonzero((ijk[:, 2] == 10) & (ijk[:, 0] == 4) & (ijk[:, 1] == 4))[0]
+    assert occ[under] < 0.1 and occ[top] > 0.9
+
+
+@pytest.mark.parametrize("bad", [3, -1, 5000, 2.5, True])
+def test_world_occlusion_rejects_bad_counts(bad):
+    tex = bake(square(0.5, 0.5), Grid((0, 0, 0), 1.0, (1, 1, 1)), kind="improved").texture
+    with pytest.raises(InputError, match="occlusion"):
+        render(tex, top_down((0.5, 0.5), 1.0, world=(0.1, 0.1, 0.1)), occlusion=bad)
