@@ -36,7 +36,11 @@ _saved = None
 
 @contextmanager
 def small_pages():
-    """NumPy's huge-page advice off inside (nestable, from any thread)."""
+    """NumPy's huge-page advice off inside (nestable, from any thread).
+
+    Held by a job generator, it stays off between the job's steps too (while Blender's UI and
+    other add-ons run) and is restored to the value it found when the job ends or is closed;
+    a change someone else makes meanwhile is overwritten then."""
     global _depth, _saved
     if _SET is None:
         yield

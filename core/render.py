@@ -224,7 +224,9 @@ def light_transmittance(texture, light, gamma=1.0, frame=None) -> np.ndarray:
         acc += table[lin] * seg
     else:
         acc += table[lin] * seg * (1.0 - sheets.phi).astype(np.float32)
-        main = np.full(len(table), -1, dtype=np.int64)
+        # ids in the narrowest dtype (a dense copy per light pass; -1: no voxel)
+        main = np.full(len(table), -1, dtype=np.int32 if sheets.main.max(initial=0) < 2 ** 31 - 1
+                       else np.int64)
         main[frame.lin] = sheets.main
         share = frame.dense(sheets.main_share)
         own_main, own_share = sheets.main, sheets.main_share.astype(np.float32)

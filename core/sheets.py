@@ -7,9 +7,11 @@ model where it is fully lit in reality (README, Fidelity: the decorativePlant po
 Cycles' luminance). The renderer's optional sheet correction (core.render) removes from the
 light paths the density that belongs to the shaded facet's own sheet nearby.
 
-A *sheet* is a set of faces joined edge to edge with a dihedral angle below ``SMOOTH_DEG``
-(a tessellated wall, a leaf's triangles, a pot's curved side), on positions welded by value
-(split vertices at UV seams still join). Leaves meeting a stem at a crease are separate
+A *sheet* is a set of faces joined across manifold edges (two faces) with a dihedral angle
+below ``SMOOTH_DEG`` (a tessellated wall, a leaf's triangles, a pot's curved side), on
+positions welded by value (split vertices at UV seams still join); winding is compared along
+the shared edge, so inconsistently wound neighbours still join and a surface folded back
+onto itself does not. Leaves meeting a stem at a crease are separate
 sheets, so overlapping leaves of one connected plant still shadow each other. Per active
 voxel the bake stores (:class:`VoxelSheets`):
 
@@ -33,7 +35,7 @@ from .mesh import FaceGeometry, Mesh, _position_ids
 #: Faces meeting at a smaller dihedral angle continue one sheet. 65 deg keeps a hexagonal
 #: branch (60 deg between sides; a convex body never shadows its own lit side) and a pot's
 #: rim in one sheet; measured sheets: the sample tree's 100k leaves stay 2 triangles each,
-#: decorativePlant's pot is 3 sheets, its 38k leaf triangles ~2,700 sheets (30 deg: 4,300).
+#: decorativePlant's pot is 4 sheets, its 38k leaf triangles ~4,500 sheets.
 SMOOTH_DEG = 65.0
 
 
@@ -47,18 +49,25 @@ def face_sheets(mesh: Mesh, geometry: FaceGeometry | None = None,
     vid = _position_ids(mesh.vertices)[mesh.faces]  # (F, 3) welded corner ids
     a = vid.reshape(-1)
     b = np.roll(vid, -1, axis=1).reshape(-1)
-    lo, hi = np.minimum(a, b), np.maximum(a, b)
-    edge_face = np.repeat(np.arange(F), 3)
+    forward = a < b  # the direction the face's winding runs along the edge
     n_ids = int(vid.max()) + 1
-    key = lo * n_ids + hi
-    order = np.argsort(key)  # the order of the faces on one edge does not matter
-    key, edge_face = key[order], edge_face[order]
-    # consecutive faces on one edge (a manifold edge has two; a fan of more chains them)
-    same = (key[1:] == key[:-1]) & (lo[order][1:] != hi[order][1:])
-    f1, f2 = edge_face[:-1][same], edge_face[1:][same]
-    ok = g.good[f1] & g.good[f2]
-    cos = np.abs(np.einsum("ij,ij->i", g.normal[f1], g.normal[f2]))
-    keep = ok & (cos >= np.cos(np.radians(smooth_deg)))
+    key = np.minimum(a, b) * n_ids + np.maximum(a, b)
+    key[a == b] = -1  # a degenerate edge joins nothing
+    order = np.argsort(key, kind="stable")
+    key, edge_face, forward = key[order], order // 3, forward[order]
+    # manifold edges only (exactly two faces): where three or more faces meet, which of them
+    # continue each other is not defined by the edge, and no pairing is taken
+    first = np.concatenate([[True], key[1:] != key[:-1]])
+    starts = np.flatnonzero(first)
+    count = np.diff(np.append(starts, len(key)))
+    two = starts[(count == 2) & (key[starts] >= 0)]
+    f1, f2 = edge_face[two], edge_face[two + 1]
+    # consistently wound neighbours run the shared edge in opposite directions; where they run
+    # it the same way one of them is flipped, so compare its reversed normal. A fold back onto
+    # itself (a thin shell's rim, a knife edge) then has cos ~ -1 and splits the sheet.
+    sign = np.where(forward[two] != forward[two + 1], 1.0, -1.0)
+    cos = sign * np.einsum("ij,ij->i", g.normal[f1], g.normal[f2])
+    keep = g.good[f1] & g.good[f2] & (cos >= np.cos(np.radians(smooth_deg)))
     return _components(F, f1[keep], f2[keep])
 
 
@@ -107,9 +116,11 @@ def voxel_sheets(voxel: np.ndarray, face: np.ndarray, S: np.ndarray, sheet: np.n
     bounds = np.append(starts, len(voxel))
     step = max(1, n_voxels // max(1, -(-len(voxel) // PIECE_BLOCK)))
 
+    n_ids = int(sheet.max(initial=0)) + 1
+
     def block(a, b):  # voxels a:b
         lo, hi = bounds[a], bounds[b]
-        return _voxel_sheets(starts[a:b] - lo, face[lo:hi], S[lo:hi], sheet)
+        return _voxel_sheets(starts[a:b] - lo, face[lo:hi], S[lo:hi], sheet, n_ids)
 
     parts = map_blocks(block, n_voxels, step)
     return VoxelSheets(*(np.concatenate([p[i] for p in parts]) for i in range(3)))
@@ -119,7 +130,7 @@ def voxel_sheets(voxel: np.ndarray, face: np.ndarray, S: np.ndarray, sheet: np.n
 PIECE_BLOCK = 1 << 17
 
 
-def _voxel_sheets(starts, face, S, sheet):
+def _voxel_sheets(starts, face, S, sheet, n_ids):
     n = len(starts)
     s = sheet[face]
     phi, share = np.ones(n), np.ones(n)
@@ -129,7 +140,6 @@ def _voxel_sheets(starts, face, S, sheet):
         return phi, main, share
     owner = np.repeat(np.arange(n), np.diff(np.append(starts, len(face))))
     rows = np.flatnonzero(mixed[owner])
-    n_ids = int(sheet.max()) + 1
     key = owner[rows] * n_ids + s[rows]  # < V * F: fits int64
     order = np.argsort(key)
     key, w = key[order], S[rows][order]

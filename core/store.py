@@ -57,7 +57,7 @@ def save(prefix, texture) -> dict:
     V = len(voxels)
     sheets = getattr(texture, "sheets", None)
     if sheets is not None:  # optional, every kind: core.sheets.VoxelSheets
-        arrays.update(_sheet_arrays(sheets))
+        arrays.update(_sheet_arrays(sheets, V))
     density = np.asarray(texture.isotropic_density(), dtype=np.float32)
     color = np.asarray(texture.mean_color(), dtype=np.float32)
     params = dict(texture.params)
@@ -150,9 +150,17 @@ def load(prefix, *, verify_vdb: bool = False):
 _SHEET_DTYPES = {"sheet_phi": np.uint8, "sheet_main": np.uint32, "sheet_share": np.uint8}
 
 
-def _sheet_arrays(sheets) -> dict:
-    if int(sheets.main.max(initial=0)) >= 2 ** 32:
-        raise InputError("more than 2^32 faces: sheet ids do not fit the file's uint32")
+def _sheet_arrays(sheets, n_voxels) -> dict:
+    for name in ("phi", "main", "main_share"):
+        a = np.asarray(getattr(sheets, name))
+        if a.shape != (n_voxels,):
+            raise InputError(f"texture sheets.{name} has shape {a.shape}, expected ({n_voxels},)")
+    for name in ("phi", "main_share"):
+        a = np.asarray(getattr(sheets, name))
+        if not np.all((a >= 0) & (a <= 1)):  # (NaN fails too)
+            raise InputError(f"texture sheets.{name} must lie in [0, 1]")
+    if n_voxels and (sheets.main.min() < 0 or sheets.main.max() >= 2 ** 32):
+        raise InputError("texture sheets.main must be sheet ids in 0 .. 2^32 - 1")
     return {"sheet_phi": quantize.unorm_encode(np.clip(sheets.phi, 0.0, 1.0), 8),
             "sheet_main": sheets.main.astype(np.uint32),
             "sheet_share": quantize.unorm_encode(np.clip(sheets.main_share, 0.0, 1.0), 8)}

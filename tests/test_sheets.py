@@ -87,6 +87,28 @@ def test_creases_split_sheets_by_the_dihedral_angle():
     assert len(np.unique(face_sheets(prism_mesh(6), smooth_deg=30.0))) == 6
 
 
+def test_a_fold_back_splits_and_winding_does_not():
+    quad = np.array([[0, 0, 0], [0, 1, 0], [1, 0.5, 0], [-1, 0.5, 0.0]], float)
+    consistent = Mesh(quad, np.array([[0, 1, 2], [1, 0, 3]]))
+    flipped = Mesh(quad, np.array([[0, 1, 2], [0, 1, 3]]))  # the second wound the other way
+    assert face_sheets(consistent).tolist() == [0, 0]
+    assert face_sheets(flipped).tolist() == [0, 0]
+    # the second triangle folded back over the first (175 deg): the two sides of a thin blade
+    fold = Mesh(np.array([[0, 0, 0], [0, 1, 0], [1, 0.5, 0], [1, 0.5, 0.05]], float),
+                np.array([[0, 1, 2], [1, 0, 3]]))
+    assert face_sheets(fold).tolist() == [0, 1]
+
+
+def test_edges_of_three_faces_join_nothing():
+    """Where three faces share an edge which two continue each other is undefined: none join,
+    whatever the face order."""
+    v = np.array([[0, 0, 0], [0, 1, 0], [1, 0.5, 0], [-1, 0.5, 0.0], [-1, 0.5, 0.2]], float)
+    f = np.array([[0, 1, 2], [1, 0, 3], [1, 0, 4]])
+    for perm in ([0, 1, 2], [2, 0, 1], [1, 2, 0]):
+        s = face_sheets(Mesh(v, f[perm]))
+        assert len(np.unique(s)) == 3
+
+
 def test_components_label_is_the_smallest_node():
     # two chains given in scrambled order and a singleton
     u = np.array([5, 3, 1, 7, 8])
@@ -272,12 +294,26 @@ def test_sheet_arrays_round_trip_and_are_checked(tmp_path):
     plain = bake(tree, grid).texture
     store.save(os.path.join(tmp_path, "plain"), plain)
     assert store.load(os.path.join(tmp_path, "plain")).sheets is None
-    # an array of the wrong length is a format error naming it
-    tex = bake(tree, grid, sheets=True).texture
-    tex.sheets.main = tex.sheets.main[:-1]
-    store.save(os.path.join(tmp_path, "bad"), tex)
+    # bad sheets are refused before anything is written
+    from core.errors import InputError
+
+    for name, bad in (("main", lambda t: t.sheets.main[:-1]), ("phi", lambda t: t.sheets.phi * np.nan),
+                      ("main", lambda t: t.sheets.main - 10 ** 9)):
+        tex = bake(tree, grid, sheets=True).texture
+        setattr(tex.sheets, name, bad(tex))
+        with pytest.raises(InputError, match=f"sheets.{name}"):
+            store.save(os.path.join(tmp_path, "bad"), tex)
+        assert not os.path.exists(os.path.join(tmp_path, "bad.a3t"))
+    # a file whose sheet array is truncated is a format error naming it
+    from core import sidecar
+
+    prefix = os.path.join(tmp_path, "improved")
+    header, arrays = sidecar.read_sidecar(prefix + ".a3t")
+    arrays["sheet_main"] = arrays["sheet_main"][:-1]
+    tmp = sidecar.prepare_sidecar(prefix + ".a3t", header, arrays)
+    sidecar.commit(tmp, prefix + ".a3t")
     with pytest.raises(FormatError, match="sheet_main"):
-        store.load(os.path.join(tmp_path, "bad"))
+        store.load(prefix)
 
 
 def test_cli_bake_sheets(tmp_path, cli):

@@ -232,7 +232,7 @@ def _voxel_chunks(vox, size):
 
 def _face_bins(face_normals, merge_deg):
     """``(bin (F,) int64, number of bins)``: the merge bin of each face's normal (a cell of
-    the octahedral map, as core.quantize folds it)."""
+    the octahedral map, as core.quantize folds it), in blocks of faces."""
     if merge_deg > 0:
         cells = int(np.ceil(180.0 / merge_deg))
         parts = map_blocks(lambda a, b: _oct_cells(face_normals[a:b], cells),
@@ -245,18 +245,9 @@ def _face_bins(face_normals, merge_deg):
 
 
 def _oct_cells(n, cells):
-    """Linear cell of each normal on a (cells + 1)^2 lattice over the octahedral map; per-axis
-    columns (faster than core.quantize's (..., 3) form, same arithmetic)."""
-    x, y, z = n[:, 0], n[:, 1], n[:, 2]
-    s = np.abs(x) + np.abs(y) + np.abs(z)
-    s[s == 0] = 1.0
-    px, py = x / s, y / s
-    lower = z < 0
-    fx = np.where(lower, (1.0 - np.abs(py)) * np.where(px >= 0, 1.0, -1.0), px)
-    fy = np.where(lower, (1.0 - np.abs(px)) * np.where(py >= 0, 1.0, -1.0), py)
-    cx = np.rint((fx * 0.5 + 0.5) * cells).astype(np.int64)
-    cy = np.rint((fy * 0.5 + 0.5) * cells).astype(np.int64)
-    return cx * (cells + 1) + cy
+    """Linear cell of each normal on a (cells + 1)^2 lattice over the octahedral map."""
+    code = np.rint((q._to_oct(n) * 0.5 + 0.5) * cells).astype(np.int64)
+    return code[:, 0] * (cells + 1) + code[:, 1]
 
 
 def merge_order(face_normals, material, merge_deg: float = DEFAULT_MERGE_DEG) -> tuple:
