@@ -53,7 +53,7 @@ def face_sheets(mesh: Mesh, geometry: FaceGeometry | None = None,
     n_ids = int(vid.max()) + 1
     key = np.minimum(a, b) * n_ids + np.maximum(a, b)
     key[a == b] = -1  # a degenerate edge joins nothing
-    order = np.argsort(key, kind="stable")
+    order = np.argsort(key)  # (a pair's order does not matter: both sides are symmetric)
     key, edge_face, forward = key[order], order // 3, forward[order]
     # manifold edges only (exactly two faces): where three or more faces meet, which of them
     # continue each other is not defined by the edge, and no pairing is taken
@@ -151,9 +151,12 @@ def _voxel_sheets(starts, face, S, sheet, n_ids):
     m = np.flatnonzero(mixed)
     safe = np.where(tot[m] > 0, tot[m], 1.0)
     phi[m] = sq[m] / safe ** 2
-    # the main sheet: the largest group of each voxel (ties: the smallest sheet id)
-    best = np.lexsort((g_sheet, -g_area, g_owner))
-    first = best[np.concatenate([[True], g_owner[best][1:] != g_owner[best][:-1]])]
+    # the main sheet: the largest group of each voxel (ties: the smallest sheet id -- groups
+    # come sorted by (voxel, sheet), so the first maximum of each voxel's run)
+    o_starts = np.flatnonzero(np.concatenate([[True], g_owner[1:] != g_owner[:-1]]))
+    o_count = np.diff(np.append(o_starts, len(g_owner)))
+    at_max = np.flatnonzero(g_area == np.repeat(np.maximum.reduceat(g_area, o_starts), o_count))
+    first = at_max[np.concatenate([[True], g_owner[at_max][1:] != g_owner[at_max][:-1]])]
     owners = g_owner[first]  # every mixed voxel once
     main[owners] = g_sheet[first]
     share[owners] = g_area[first] / np.where(tot[owners] > 0, tot[owners], 1.0)
