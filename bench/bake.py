@@ -4,7 +4,8 @@ Prints one JSON document with, each a median of ``runs`` runs measured in this p
 
 * ``targets``: the sample tree (~200k triangles) at 50^3 and 128^3: our bake time beside
   OpenVDB's C++ ``FloatGrid.createLevelSetFromPolygons`` on the same triangles and voxel
-  size (target ratio <= 1.0), and the bake beside our clip alone (target <= 1.5).
+  size (target ratio <= 1.0), the bake beside our clip alone (target <= 1.5), and the bake
+  with the optional sheets beside the plain one.
 * ``scaling``: bake time (median of 3) for trees of ~100k, ~300k and ~1M triangles at 128^3
   and the exponent of a log-log fit of time against sub-polygons (target <= 1.1).
 * ``big``: ~1M triangles at 256^3 in a child process: seconds (target <= 30) and the child's
@@ -50,9 +51,12 @@ def targets(quick):
         # the clip exactly as the bake runs it (no outlines, no centroids for untextured meshes)
         t_clip = median_time(lambda: clip_mesh(mesh, grid, with_vertices=False, with_centroids=False), runs)[0]
         t_vdb = openvdb_time(mesh, grid, runs)
+        # the optional sheet correction's share of the bake (core.sheets)
+        t_sheets = median_time(lambda: bake(mesh, grid, kind="improved", points=24, sheets=True), runs)[0]
         out.append({"resolution": res, "triangles": mesh.n_faces, "sub_polygons": r.stats["sub_polygons"],
                     "bake_s": round(t_bake, 3), "clip_s": round(t_clip, 3), "openvdb_s": round(t_vdb, 3),
-                    "bake_over_openvdb": round(t_bake / t_vdb, 3), "bake_over_clip": round(t_bake / t_clip, 3)})
+                    "bake_over_openvdb": round(t_bake / t_vdb, 3), "bake_over_clip": round(t_bake / t_clip, 3),
+                    "bake_with_sheets_s": round(t_sheets, 3), "sheets_over_bake": round(t_sheets / t_bake, 3)})
     return out
 
 

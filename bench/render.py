@@ -4,7 +4,8 @@ The tree (``core.samples.make_tree(seed=0)``, 100,000 quads) is baked at 128^3 (
 24 points) and rendered at 512x512, one ray per pixel, one sun with shadows, black world,
 perspective camera framing the tree. ``--quick`` (the CI smoke check): 64^3 and 128x128.
 Prints one JSON document: bake and render seconds (median of ``runs``), rays/s, the
-per-phase split (per-voxel shading incl. light transmittance, eye rays).
+per-phase split (per-voxel shading incl. light transmittance, eye rays), and ``options``: the
+render of a bake with sheets, and a grey world unshadowed and shadowed through 14 directions.
 
     .venv/bin/python bench/render.py [--quick] [--runs N]
 """
@@ -64,6 +65,13 @@ def run(quick: bool = False, runs: int | None = None) -> dict:
         times.append(time.perf_counter() - t0)
     t = statistics.median(times)
     rays = size * size
+    # the optional corrections in the same run: a bake with sheets, and a grey world shadowed
+    # through 14 directions (the add-on's default) beside the same scene unshadowed
+    tex_sheets = bake(mesh, grid, kind="improved", points=24, sheets=True).texture
+    t_sheets = statistics.median(_times(lambda: render(tex_sheets, scene), runs))
+    grey = load_scene(dict(tree_scene(mesh, size), world=[0.05, 0.05, 0.05]))
+    t_world0 = statistics.median(_times(lambda: render(tex, grey), runs))
+    t_world14 = statistics.median(_times(lambda: render(tex, grey, occlusion=14), 1))
     # the reference in the same run: Cycles rendering the polygons, 64 spp (quick: 16)
     from bench.cycles_reference import render_polygons
 
@@ -83,7 +91,20 @@ def run(quick: bool = False, runs: int | None = None) -> dict:
         "cycles_spp": 16 if quick else 64, "cycles_seconds": round(cyc["seconds"], 4),
         "ours_over_cycles": round(t / cyc["seconds"], 3),
         "coverage": round(float(img[..., 3].mean()), 4),
+        "options": {"sheets_render_s": round(t_sheets, 4), "sheets_over_plain": round(t_sheets / t, 3),
+                    "grey_world_unshadowed_s": round(t_world0, 4),
+                    "grey_world_occlusion14_s": round(t_world14, 4),
+                    "occlusion14_over_unshadowed": round(t_world14 / t_world0, 3)},
     }
+
+
+def _times(fn, runs):
+    out = []
+    for _ in range(runs):
+        t0 = time.perf_counter()
+        fn()
+        out.append(time.perf_counter() - t0)
+    return out
 
 
 def main(argv=None) -> int:
