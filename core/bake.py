@@ -101,6 +101,8 @@ def estimate_memory(mesh: Mesh, grid: Grid, settings: BakeSettings, geometry=Non
         peak += pieces * 8 * 32.0 + TEXTURE_BLOCK * 64.0
     if settings.kind == "basic":
         peak += voxels * (settings.points or 24) * BASIC_BYTES_PER_DIRECTION
+    if settings.sheets:  # core.sheets: ~8 int64 arrays over the 3F face edges
+        peak += len(mesh.faces) * 3 * 8 * 8.0
     return pieces, peak
 
 
