@@ -81,10 +81,11 @@ class Aniso3DTexSettings(bpy.types.PropertyGroup):
                                       "gaps (finite-leaf eye/shadow correlation; uses the leaf size the "
                                       "bake measured). Off: the method's independent attenuation")
     world_occlusion: IntProperty(
-        name="World Shadows", default=14, min=0, max=256,
+        name="World Shadows", default=0, min=0, max=256,
         description="Directions through which the world (background) light is shadowed by the "
-                    "texture itself; 0 lights every voxel fully (fast, too bright inside dense "
-                    "foliage), 6 or more: each direction costs about one sun's shadow")
+                    "texture itself (14 is a good choice; each costs about one sun's shadow). "
+                    "0: the world lights every voxel fully, the method's uniform ambient term "
+                    "(fast, too bright inside dense foliage)")
     # -- last bake (written by the operators) -------------------------------------------
     last_prefix: StringProperty(name="Last Prefix", subtype="FILE_PATH",
                                 description="Absolute PREFIX of the last bake (PREFIX.vdb, PREFIX.a3t)")
