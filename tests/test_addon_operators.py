@@ -136,20 +136,24 @@ def test_preview(tree_bake, addon):
     assert px[16:, :, 1].sum() > px[16:, :, 0].sum()  # green dominates red in the crown
 
 
+def _preview(addon, settings, size=24):
+    """Render Preview at size x size; the image's pixels (bottom row first)."""
+    settings.preview_mode, settings.preview_width, settings.preview_height = "SIZE", size, size
+    assert bpy.ops.aniso3dtex.preview("INVOKE_DEFAULT") == {"FINISHED"}
+    px = np.empty(size * size * 4, np.float32)
+    bpy.data.images[addon["image"].PREVIEW_NAME].pixels.foreach_get(px)
+    return px.reshape(size, size, 4)
+
+
 def test_preview_hotspot_brightens(tree_bake, addon):
     """The Hot-Spot Correction setting renders with the bake's measured facet size: brighter
     (less self-shadowing of finite leaves), same coverage."""
-    scene = _open_tree()
-    s = scene.aniso3dtex
+    s = _open_tree().aniso3dtex
     s.last_prefix = tree_bake["prefix"]
-    s.preview_mode, s.preview_width, s.preview_height = "SIZE", 24, 24
     shots = []
     for on in (False, True):
         s.hotspot = on
-        assert bpy.ops.aniso3dtex.preview("INVOKE_DEFAULT") == {"FINISHED"}
-        px = np.empty(24 * 24 * 4, np.float32)
-        bpy.data.images[addon["image"].PREVIEW_NAME].pixels.foreach_get(px)
-        shots.append(px.reshape(24, 24, 4))
+        shots.append(_preview(addon, s))
     plain, hot = shots
     np.testing.assert_allclose(hot[..., 3], plain[..., 3], atol=1e-6)
     assert hot[..., :3].sum() > 1.02 * plain[..., :3].sum()
@@ -165,15 +169,41 @@ def test_sheet_aware_shadows_reach_the_bake_and_brighten_the_preview(addon, tmp_
         assert bpy.ops.aniso3dtex.bake("INVOKE_DEFAULT") == {"FINISHED"}
         tex = store.load(s.last_prefix)
         assert (tex.sheets is not None) == on and tex.params["sheets"] == on
-        s.preview_mode, s.preview_width, s.preview_height = "SIZE", 24, 24
-        assert bpy.ops.aniso3dtex.preview("INVOKE_DEFAULT") == {"FINISHED"}
-        px = np.empty(24 * 24 * 4, np.float32)
-        bpy.data.images[addon["image"].PREVIEW_NAME].pixels.foreach_get(px)
-        shots.append(px.reshape(24, 24, 4))
+        shots.append(_preview(addon, s))
     plain, sheets = shots
     np.testing.assert_allclose(sheets[..., 3], plain[..., 3], atol=1e-6)
     # 16 voxels across: many leaves share a voxel, so each one's own share is small (+2 %)
     assert sheets[..., :3].sum() > 1.01 * plain[..., :3].sum()
+
+
+def test_world_shadows_darken_a_world_lit_preview(tree_bake, addon):
+    """With a grey world and no sun, World Shadows shadow the world light: darker, same
+    coverage; 0 is the uniform ambient term."""
+    scene = _open_tree()
+    for o in [o for o in scene.objects if o.type == "LIGHT"]:
+        bpy.data.objects.remove(o)
+    world = scene.world or bpy.data.worlds.new("grey")
+    scene.world = world
+    world.color = (0.5, 0.5, 0.5)
+    for node in (world.node_tree.nodes if world.node_tree else ()):
+        if node.type == "BACKGROUND":
+            node.inputs["Color"].default_value = (0.5, 0.5, 0.5, 1.0)
+            node.inputs["Strength"].default_value = 1.0
+    world_rgb = addon["scene_export"].world_color(world, [])
+    assert world_rgb == pytest.approx([0.5] * 3)
+    s = scene.aniso3dtex
+    s.last_prefix = tree_bake["prefix"]
+    shots = []
+    for k in (0, 14):
+        s.world_occlusion = k
+        shots.append(_preview(addon, s))
+    open_, shadowed = shots
+    np.testing.assert_allclose(shadowed[..., 3], open_[..., 3], atol=1e-6)
+    fg = [img[..., :3] - 0.5 * (1.0 - img[..., 3:4]) for img in shots]  # the tree's own light
+    assert fg[1].sum() < 0.8 * fg[0].sum()
+    s.world_occlusion = 3  # 1..5 directions are refused with one clear message
+    with pytest.raises(RuntimeError, match="occlusion"):
+        bpy.ops.aniso3dtex.preview()
 
 
 def test_preview_needs_a_bake():
