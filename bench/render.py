@@ -71,7 +71,7 @@ def run(quick: bool = False, runs: int | None = None) -> dict:
     t_sheets = statistics.median(_times(lambda: render(tex_sheets, scene), runs))
     grey = load_scene(dict(tree_scene(mesh, size), world=[0.05, 0.05, 0.05]))
     t_world0 = statistics.median(_times(lambda: render(tex, grey), runs))
-    t_world14 = statistics.median(_times(lambda: render(tex, grey, occlusion=14), 1))
+    t_world14 = statistics.median(_times(lambda: render(tex, grey, occlusion=14), runs))
     # the reference in the same run: Cycles rendering the polygons, 64 spp (quick: 16)
     from bench.cycles_reference import render_polygons
 
