@@ -61,7 +61,8 @@ class ImprovedTexture(Texture):
         super().__init__(grid, voxels, params)
         self.offsets = offsets  # (V+1,) int64
         self.normal, self.S = normal, S  # (P, 3), (P,)
-        self.material, self.tint, self.table = material, tint, table  # (P,), (P, 3), MaterialTable
+        # (P,), (P, 3) or None (untextured: every tint 1), MaterialTable
+        self.material, self.tint, self.table = material, tint, table
         self.rS, self.r_kd, self.r_ks, self.r_n = rS, r_kd, r_ks, r_n  # remainder, per voxel
 
     # a point's coefficients are its material's (points never mix materials), times its tint;
@@ -72,11 +73,13 @@ class ImprovedTexture(Texture):
 
     @cached_property
     def kd(self):
-        return self.table.kd[self.material] * self.tint
+        kd = self.table.kd[self.material]
+        return kd if self.tint is None else kd * self.tint
 
     @cached_property
     def kd_back(self):
-        return self.table.kd_back[self.material] * self.tint
+        kd = self.table.kd_back[self.material]
+        return kd if self.tint is None else kd * self.tint
 
     @cached_property
     def ks(self):
@@ -117,8 +120,6 @@ class ImprovedTexture(Texture):
         cat = [None if parts[0][i] is None else np.concatenate([p[i] for p in parts])
                for i in range(10)]
         voxels, kept_counts, normal, S, mat, tint, rS, r_kd, r_ks, r_n = cat
-        if tint is None:  # untextured: every tint is 1
-            tint = np.ones((len(S), 3))
         offsets = np.concatenate([[0], np.cumsum(kept_counts)]).astype(np.int64)
         return cls(grid, voxels, params, offsets, normal, S, mat, tint, surfels.table,
                    rS, r_kd, r_ks, r_n)
@@ -191,7 +192,8 @@ class ImprovedTexture(Texture):
             "normal": q.oct_encode(self.normal, 16, precise=True),
             "S": q.to_float16(self.S),
             "material": _smallest_uint(self.material),
-            "tint": colorspace.encode8(self.tint),
+            "tint": (np.full((len(self.S), 3), colorspace.encode8(1.0), dtype=np.uint8)
+                     if self.tint is None else colorspace.encode8(self.tint)),
             "rS": self.rS.astype(np.float32),
             "r_kd": colorspace.encode8(self.r_kd),
             "r_ks": q.unorm_encode(np.clip(self.r_ks, 0, 1), 8),
