@@ -41,9 +41,12 @@ def test_script_blender_style_arguments(run_py, tmp_path):
     # `blender --background FILE --python scripts/bake.py -- ARGS`: only what follows `--` is ours
     out = tmp_path / "o"
     r = run_py(SCRIPT, "--ignored-by-us", "--", TREE, "--objects", "tree", "--resolution", "8",
-               "--type", "isotropic", "--out", str(out), cwd=tmp_path)
+               "--type", "isotropic", "--sheets", "--out", str(out), cwd=tmp_path)
     assert r.returncode == 0, r.stdout + r.stderr
     assert (out / "tree.vdb").is_file() and (out / "tree.a3t").is_file()
+    import core.store
+
+    assert core.store.load(out / "tree").sheets is not None  # --sheets reached the bake
 
 
 @pytest.mark.parametrize("args, fragment", [
