@@ -36,7 +36,8 @@ is multiplied by exp(H): exact at the hot spot (theta = 0: one path), vanishing 
 facets.
 
 Each ray's DDA runs in float32 from its entry point into the box (float64 up to there), so
-distances stay small and exact to ~1e-6 of a voxel. Dense arrays carry a one-voxel border
+distances stay small: exact to ~1e-6 of a voxel over short paths, drifting by ~0.004 voxel
+along a 1,024-cell diagonal (hence ``MAX_BOX_AXIS``). Dense arrays carry a one-voxel border
 of empty voxels: a ray that rounds one step past the edge reads zeros and then stops on its
 exit distance, so no per-step bounds test is needed.
 """
@@ -61,6 +62,10 @@ OPAQUE_TAU = 12.0
 #: wall). Measured on the decorativePlant pot (luminance ratio to Cycles): 1.5 -> 0.789,
 #: 2.5 -> 0.797, 4 -> 0.801 (own voxel only: 0.703).
 SHEET_REACH = 2.0
+#: Longest box axis the float32 DDA walks (voxels): along a diagonal its distances drift by
+#: ~0.004 voxel at 1,024 cells and ~0.34 at 4,096 (a review's measurement), still below the one
+#: cell a ray may step past the border before it stops.
+MAX_BOX_AXIS = 4096
 #: Rays traced together (bounds memory: ~100 bytes per ray in flight).
 DEFAULT_CHUNK = 1 << 17
 #: Compact the in-flight arrays once this fraction of them has finished.
@@ -117,9 +122,10 @@ class _Walk:
         tn = np.minimum(np.minimum(tx, ty), tz)
         seg = np.minimum(tn, self.t_end) - self.t
         np.maximum(seg, 0.0, out=seg)
-        # a ray leaving through an exact edge or corner (ties: zero-length steps) may take one
-        # step past the border before its exit distance stops it; past the last voxel that is
-        # beyond the array, so clip: the first and last cells are border, zero
+        # a ray ending on a border cell through an exact edge or corner (ties) is frozen one
+        # step past it, keeping that index until the next compaction (with zero-length
+        # segments); past the last cell that is beyond the array, so clip: the first and last
+        # cells are border, zero
         lin = np.clip(self.lin, 0, self.last)
         self.lin = self.lin + np.where(ax, self.sx, np.where(ay, self.sy, self.sz))
         np.add(tx, self.dx, out=tx, where=ax)
@@ -182,6 +188,9 @@ class _Frame:
         ijk = grid.unravel(texture.voxels)
         self.lo = ijk.min(axis=0) if len(ijk) else np.zeros(3, np.int64)
         self.dims = (ijk.max(axis=0) + 1 - self.lo) if len(ijk) else np.ones(3, np.int64)
+        if self.dims.max() > MAX_BOX_AXIS:
+            raise InputError(f"the texture's active voxels span {int(self.dims.max())} voxels along "
+                             f"an axis; the renderer supports at most {MAX_BOX_AXIS}")
         self.local = ijk - self.lo  # (V, 3) voxel coords in the box
         pad = self.dims + 2
         self.pad = pad
@@ -275,7 +284,8 @@ def world_occlusion(texture, view, directions, gamma=1.0, frame=None) -> np.ndar
     for d in np.asarray(directions, dtype=np.float64):
         sun = Light("sun", direction=tuple(d), strength=1.0)
         L = np.broadcast_to(d, (V, 3))
-        j = texture.radiance(view, L, one).sum(axis=1)
+        # diffuse weights: the world term it scales (texture.ambient) is diffuse only
+        j = texture.radiance(view, L, one, specular=False).sum(axis=1)
         T = light_transmittance(texture, sun, gamma, frame)
         lit += j * T
         open_ += j
@@ -385,17 +395,16 @@ def iter_render(texture, scene, samples=1, gamma=1.0, chunk=DEFAULT_CHUNK, hotsp
     independent attenuations. ``occlusion``: directions (6..4096) through which the world
     light is shadowed; 0: unshadowed."""
     scene = load_scene(scene)
-    if isinstance(samples, bool) or int(samples) != samples or samples < 1:
+    if not (_is_int(samples) and samples >= 1):
         raise InputError(f"samples must be an integer >= 1, got {samples!r}")
     samples = int(samples)
     if not (np.isfinite(gamma) and gamma >= 0):
         raise InputError(f"gamma must be a finite number >= 0, got {gamma!r}")
-    if int(chunk) < 1:
+    if not (_is_int(chunk) and chunk >= 1):
         raise InputError(f"chunk must be >= 1, got {chunk!r}")
     if hotspot is not None and not (np.isfinite(hotspot) and hotspot > 0):
         raise InputError(f"hotspot (facet size) must be a positive number, got {hotspot!r}")
-    if isinstance(occlusion, bool) or int(occlusion) != occlusion or \
-            not (occlusion == 0 or 6 <= occlusion <= MAX_DIRECTIONS):
+    if not (_is_int(occlusion) and (occlusion == 0 or 6 <= occlusion <= MAX_DIRECTIONS)):
         raise InputError(f"occlusion must be 0 (off) or 6..{MAX_DIRECTIONS} directions, "
                          f"got {occlusion!r}")
     chunk = int(chunk)
@@ -431,6 +440,13 @@ def iter_render(texture, scene, samples=1, gamma=1.0, chunk=DEFAULT_CHUNK, hotsp
     img = np.concatenate([rgb, (1.0 - trans)[:, None]], axis=1)
     img = img.reshape(H * W, samples, 4).mean(axis=1)
     return np.ascontiguousarray(img.reshape(H, W, 4), dtype=np.float32)
+
+
+def _is_int(value) -> bool:
+    """A whole number (not a bool, a string, None, NaN or infinity)."""
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+        return False
+    return bool(np.isfinite(value)) and float(value) == int(value)
 
 
 def render(texture, scene, samples=1, gamma=1.0, chunk=DEFAULT_CHUNK, on_progress=None,

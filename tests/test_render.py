@@ -389,3 +389,39 @@ def test_world_occlusion_rejects_bad_counts(bad):
     tex = bake(square(0.5, 0.5), Grid((0, 0, 0), 1.0, (1, 1, 1)), kind="improved").texture
     with pytest.raises(InputError, match="occlusion"):
         render(tex, top_down((0.5, 0.5), 1.0, world=(0.1, 0.1, 0.1)), occlusion=bad)
+
+
+@pytest.mark.parametrize("bad", [None, float("nan"), float("inf"), "3"])
+def test_render_counts_reject_non_numbers(bad):
+    tex = bake(square(0.5, 0.5), Grid((0, 0, 0), 1.0, (1, 1, 1)), kind="improved").texture
+    scene = top_down((0.5, 0.5), 1.0, world=(0.1, 0.1, 0.1))
+    for kw in ("occlusion", "samples", "chunk"):
+        with pytest.raises(InputError, match=kw):
+            render(tex, scene, **{kw: bad})
+
+
+def test_world_occlusion_weighs_diffuse_light_only():
+    """The factor scales the diffuse world term, so a shiny facet's factor must not follow its
+    specular lobe (a review found 0.995 / 0.037 from the two sides with ks = 1, n = 200)."""
+    from core.directions import direction_set
+    from core.mesh import Mesh
+    from core.render import world_occlusion
+
+    def floor_and_wall(ks, n):
+        floor = square(1.0, 0.5, centre=(1.5, 0.5))
+        wall_v = np.array([[1.0, 0, 0], [1.0, 1, 0], [1.0, 1, 3], [1.0, 0, 3]], float)
+        v = np.concatenate([floor.vertices, wall_v, wall_v + [0.01, 0, 0]])
+        f = np.array([[0, 1, 2], [0, 2, 3], [4, 5, 6], [4, 6, 7], [8, 10, 9], [8, 11, 10]])
+        mats = [Material("m", kd=(1, 1, 1), ks=ks, n=n, two_sided=False)]
+        return Mesh(v, f, None, None, mats)
+
+    grid = Grid((0.0, 0.0, 0.0), 1.0, (3, 1, 3))
+    factors = []
+    for ks, n in ((0.0, 1.0), (1.0, 200.0)):
+        tex = bake(floor_and_wall(ks, n), grid, kind="improved").texture
+        k = np.flatnonzero(tex.voxels == tex.grid.ravel(np.array([[1, 0, 0]])))[0]
+        for view in ([0.6, 0.0, 0.8], [-0.6, 0.0, 0.8]):
+            v = np.tile(np.asarray(view) / np.linalg.norm(view), (tex.n_voxels, 1))
+            factors.append(world_occlusion(tex, v, direction_set(26))[k])
+    np.testing.assert_allclose(factors, factors[0], rtol=1e-9)
+    assert factors[0] < 0.95  # the wall does shadow part of the sky

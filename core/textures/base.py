@@ -44,9 +44,11 @@ class Texture:
         """(V, 3) one direction per voxel -> (V,) projected-area density."""
         raise NotImplementedError
 
-    def radiance(self, view: np.ndarray, light: np.ndarray, irradiance: np.ndarray) -> np.ndarray:
+    def radiance(self, view: np.ndarray, light: np.ndarray, irradiance: np.ndarray,
+                 specular: bool = True) -> np.ndarray:
         """(V, 3) RGB emitted toward ``view`` per unit voxel length, lit from ``light`` with
-        ``irradiance`` (V, 3) (already attenuated on its way to the voxel)."""
+        ``irradiance`` (V, 3) (already attenuated on its way to the voxel); ``specular=False``:
+        the diffuse part only (what weighs the world's directions, core.render)."""
         raise NotImplementedError
 
     def ambient(self, view: np.ndarray, world: np.ndarray) -> np.ndarray:

@@ -109,11 +109,12 @@ class BasicTexture(Texture):
         w = self._weights(dirs @ self.dirs.T)  # (V, D)
         return np.einsum("vd,vd->v", self.rho, w) / w.sum(axis=1)
 
-    def radiance(self, view, light, irradiance):
+    def radiance(self, view, light, irradiance, specular=True):
         cv = view @ self.dirs.T
         cl = light @ self.dirs.T
         ldotv = np.einsum("vk,vk->v", light, view)[:, None]
-        e = facet_emission(self.S, cv, cl, ldotv, self.kd, self.ks, self.n, irradiance[:, None, :])
+        ks = self.ks if specular else 0.0
+        e = facet_emission(self.S, cv, cl, ldotv, self.kd, ks, self.n, irradiance[:, None, :])
         return e.sum(axis=1)
 
     def ambient(self, view, world):

@@ -153,11 +153,12 @@ class ImprovedTexture(Texture):
         kd = np.where(flip[:, None], self.kd_back, self.kd)
         return sign, cv * sign, kd
 
-    def radiance(self, view, light, irradiance):
+    def radiance(self, view, light, irradiance, specular=True):
         sign, cv, kd = self._facing(view)
         cl = sign * np.einsum("pk,pk->p", self.normal, light[self.owner])
         ldotv = np.einsum("vk,vk->v", light, view)
-        e = facet_emission(self.S, cv, cl, ldotv[self.owner], kd, self.ks, self.n, irradiance[self.owner])
+        ks = self.ks if specular else 0.0
+        e = facet_emission(self.S, cv, cl, ldotv[self.owner], kd, ks, self.n, irradiance[self.owner])
         out = sum_by(self.owner, e, self.n_voxels)
         return out + isotropic_emission(self.rS, ldotv, self.r_kd, irradiance)
 

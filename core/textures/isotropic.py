@@ -49,7 +49,7 @@ class IsotropicTexture(Texture):
     def density_at(self, dirs):
         return self.S / 4.0
 
-    def radiance(self, view, light, irradiance):
+    def radiance(self, view, light, irradiance, specular=True):  # (diffuse only)
         ldotv = np.einsum("vk,vk->v", light, view)
         return isotropic_emission(self.S, ldotv, self.kd, irradiance)
 
