@@ -63,6 +63,10 @@ def parse_args(argv: list) -> argparse.Namespace:
                    help="preview size (default: 25%% of the render resolution)")
     p.add_argument("--samples", type=int, default=1, help="preview rays per pixel")
     p.add_argument("--gamma", type=float, default=1.0, help="preview density correction")
+    p.add_argument("--hotspot", action="store_true",
+                   help="preview with the hot-spot correction (the bake's measured leaf size)")
+    p.add_argument("--occlusion", type=int, default=0, metavar="K",
+                   help="preview: shadow the world light through K directions (0: unshadowed)")
     p.add_argument("--import-volume", action="store_true",
                    help="add a Volume object and save the .blend as NAME_volume.blend")
     return p.parse_args(argv)
@@ -146,6 +150,8 @@ def main(argv: list) -> int:
     s.texture_type = args.type
     if args.points < 0 or args.m < 0:
         raise ScriptError("--points and --m must be >= 0")
+    if not (args.occlusion == 0 or 6 <= args.occlusion <= 256):  # checked before baking
+        raise ScriptError(f"--occlusion must be 0 or 6..256 directions, got {args.occlusion}")
     s.points, s.m, s.two_sided = args.points, args.m, not args.one_sided
     s.sheets = args.sheets
 
@@ -159,6 +165,7 @@ def main(argv: list) -> int:
             s.preview_mode = "SIZE"
             s.preview_width, s.preview_height = args.preview_size
         s.preview_samples, s.gamma = args.samples, args.gamma
+        s.hotspot, s.world_occlusion = args.hotspot, args.occlusion
         _run(bpy.ops.aniso3dtex.preview)
         img = bpy.data.images["Aniso3DTex Preview"]
         path = s.last_prefix + "_preview.png"

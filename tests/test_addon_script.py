@@ -26,7 +26,7 @@ def test_script_bakes_and_previews(run_py, tmp_path):
     out = tmp_path / "out"
     r = run_py(SCRIPT, TREE, "--objects", "tree", "--resolution", "16", "--type", "improved",
                "--points", "24", "--out", str(out), "--preview", "--preview-size", "32", "32",
-               cwd=tmp_path)
+               "--hotspot", "--occlusion", "14", cwd=tmp_path)
     assert r.returncode == 0, r.stdout + r.stderr
     for name in ("tree.vdb", "tree.a3t", "tree_preview.png"):
         path = out / name
@@ -54,6 +54,7 @@ def test_script_blender_style_arguments(run_py, tmp_path):
     (["--objects", "camera"], "not a mesh"),
     (["--objects", "tree", "--type", "basic", "--points", "3"], "at least 6 directions"),
     (["--objects"], "expected at least one argument"),
+    (["--objects", "tree", "--preview", "--occlusion", "3"], "occlusion"),
 ])
 def test_script_errors(run_py, tmp_path, args, fragment):
     r = run_py(SCRIPT, TREE, *args, "--resolution", "8", "--out", str(tmp_path / "o"), cwd=tmp_path)
