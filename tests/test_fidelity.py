@@ -254,3 +254,49 @@ def test_unshadowed_world_light_is_too_bright(world_lit_cloud):
     """Every voxel lit by the whole sky: +23 % on this cloud (+144 % inside the sample tree)."""
     r = world_lit_cloud
     assert r[0] / r["cycles"] - 1.0 > 0.15, r
+
+
+# -- a solid surface: the sheet correction ------------------------------------------------------
+
+def _tube(r=0.3, h=0.6, seg=48, rings=12):
+    """An open one-sided tube (outward normals): one opaque wall per eye ray."""
+    from core.mesh import Material, Mesh
+
+    t = np.linspace(0, 2 * np.pi, seg, endpoint=False)
+    z = np.linspace(-h / 2, h / 2, rings + 1)
+    v = np.array([[r * np.cos(a), r * np.sin(a), zz] for zz in z for a in t])
+    f = [(i * seg + j, i * seg + (j + 1) % seg, (i + 1) * seg + (j + 1) % seg) for i in range(rings)
+         for j in range(seg)]
+    f += [(i * seg + j, (i + 1) * seg + (j + 1) % seg, (i + 1) * seg + j) for i in range(rings)
+          for j in range(seg)]
+    return Mesh(v, np.array(f), None, None, [Material("white", kd=(0.8, 0.8, 0.8), two_sided=False)])
+
+
+@pytest.fixture(scope="module")
+def tube_runs():
+    from bench.compare import LUMA
+
+    tube = _tube()
+    scene = {"camera": {"type": "orthographic", "location": [0, -3, 0], "look_at": [0, 0, 0],
+                        "up": [0, 0, 1], "ortho_scale": 0.8, "resolution": [IMAGE, IMAGE]},
+             "lights": [{"type": "sun", "direction": [0.5, -0.6, 0.62], "strength": 3.0}],
+             "world": [0, 0, 0]}
+    ref = render_polygons(tube, scene, spp=32, seed=1)
+    covered = ref[..., 3] > 0.999
+    out = {}
+    for sheets in (False, True):
+        img = render_texture(bake_type(tube, "improved", 24, FLAKE_RES, sheets=sheets).texture, scene)
+        lum = (img[..., :3] @ LUMA)[covered].mean() / (ref[..., :3] @ LUMA)[covered].mean()
+        out[sheets] = {"lum": float(lum), "alpha": float(img[..., 3][covered].mean())}
+    return out
+
+
+def test_solid_wall_is_not_self_shadowed_with_sheets(tube_runs):
+    """On the pixels where Cycles sees the tube, luminance per coverage: with sheets the wall is
+    lit like Cycles' (measured 1.00); the exp model alone shadows it by its own smeared density
+    (0.57). Coverage is the exp model's 1 - e^-1 for one wall crossing either way (the eye-side
+    limit the README describes)."""
+    with_sheets, plain = tube_runs[True], tube_runs[False]
+    assert with_sheets["lum"] / with_sheets["alpha"] == pytest.approx(1.0, abs=0.05)
+    assert plain["lum"] / plain["alpha"] < 0.65
+    assert with_sheets["alpha"] == pytest.approx(1 - np.exp(-1.0), abs=0.02)
