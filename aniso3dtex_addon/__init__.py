@@ -39,6 +39,7 @@ def unregister():
     from . import jobs
 
     jobs.RUNNING.clear()
+    operators.clear_preview_cache()
     properties.unregister()
     for cls in reversed(classes):
         if getattr(cls, "is_registered", False):

@@ -121,10 +121,10 @@ def iter_preview(prefix: str, scene, samples: int, gamma: float, hotspot: bool =
     """Job: load the bake at ``prefix`` and render ``scene``; returns (H, W, 4) float32.
     ``hotspot`` turns on the renderer's correlation correction with the bake's facet size;
     ``occlusion`` shadows the world light through that many directions (0: unshadowed)."""
-    from ..core import render, store
+    from ..core import render
 
     yield Progress(0.0, "loading texture")
-    texture = store.load(prefix)
+    texture, cache = _loaded(prefix)
     size = None
     if hotspot:
         size = texture.params.get("facet_size")
@@ -132,8 +132,35 @@ def iter_preview(prefix: str, scene, samples: int, gamma: float, hotspot: bool =
             raise InputError("this bake recorded no leaf size for the hot-spot correction: bake again")
     yield Progress(0.05, "rendering")
     pixels = yield from scaled(render.iter_render(texture, scene, samples=samples, gamma=gamma,
-                                                  hotspot=size, occlusion=occlusion), 0.05, 1.0)
+                                                  hotspot=size, occlusion=occlusion,
+                                                  cache=cache), 0.05, 1.0)
     return pixels
+
+
+#: The last bake a preview loaded and its light transmittances (core.render's cache): light
+#: walks do not depend on the camera, so re-previews of one bake from new viewpoints skip
+#: them. Keyed on the sidecar's path, size and mtime, so a new bake replaces it.
+_PREVIEW_CACHE: dict = {}
+
+
+def _loaded(prefix: str) -> tuple:
+    from ..core import store
+
+    path = store.paths(prefix)[1]
+    try:
+        st = os.stat(path)
+        key = (os.path.abspath(path), st.st_size, st.st_mtime_ns)
+    except OSError:
+        key = None  # store.load names the problem
+    if key is None or _PREVIEW_CACHE.get("key") != key:
+        _PREVIEW_CACHE.clear()
+        texture = store.load(prefix)
+        _PREVIEW_CACHE.update(key=key, texture=texture, cache={})
+    return _PREVIEW_CACHE["texture"], _PREVIEW_CACHE["cache"]
+
+
+def clear_preview_cache():
+    _PREVIEW_CACHE.clear()
 
 
 # -- the operator machinery ----------------------------------------------------------------------

@@ -43,6 +43,7 @@ exit distance, so no per-step bounds test is needed.
 """
 from __future__ import annotations
 
+import json
 import time
 
 import numpy as np
@@ -272,7 +273,20 @@ def hotspot_depth(sigma_eye, sigma_light, tau_light, view, light, facet_voxels):
     return np.minimum(np.where(half_sin > 0, shared, np.inf), tau_light)
 
 
-def world_occlusion(texture, view, directions, gamma=1.0, frame=None) -> np.ndarray:
+def cached_transmittance(texture, light, gamma=1.0, frame=None, cache=None) -> np.ndarray:
+    """:func:`light_transmittance`, kept in ``cache`` (a dict the caller owns, for one texture
+    it does not change) under the light and gamma: it depends on neither the camera nor the
+    world, so previews of one bake from new viewpoints skip every light walk."""
+    if cache is None:
+        return light_transmittance(texture, light, gamma, frame)
+    key = ("T", json.dumps(light.to_dict(), sort_keys=True), float(gamma))
+    T = cache.get(key)
+    if T is None:
+        T = cache[key] = light_transmittance(texture, light, gamma, frame)
+    return T
+
+
+def world_occlusion(texture, view, directions, gamma=1.0, frame=None, cache=None) -> np.ndarray:
     """(V,) share of the uniform world's light that reaches each voxel's facets seen along
     ``view``: the world as len(directions) suns of equal irradiance, each shadowed by its light
     transmittance, over the same suns unshadowed (so open space is exactly 1, and each facet's
@@ -286,19 +300,20 @@ def world_occlusion(texture, view, directions, gamma=1.0, frame=None) -> np.ndar
         L = np.broadcast_to(d, (V, 3))
         # diffuse weights: the world term it scales (texture.ambient) is diffuse only
         j = texture.radiance(view, L, one, specular=False).sum(axis=1)
-        T = light_transmittance(texture, sun, gamma, frame)
+        T = cached_transmittance(texture, sun, gamma, frame, cache)
         lit += j * T
         open_ += j
     return np.where(open_ > 0, lit / np.where(open_ > 0, open_, 1.0), 1.0)
 
 
-def iter_frame(texture, scene, gamma=1.0, hotspot=None, occlusion=0):
+def iter_frame(texture, scene, gamma=1.0, hotspot=None, occlusion=0, cache=None):
     """Job: the per-voxel quantities of one frame: ``(frame, sigma (V,), emission (V, 3),
     boosted)``. ``boosted`` lists ``(j (V, 3), H (V,))`` per light when ``hotspot`` (facet size
     in scene units) is given -- that light's emission and its shared depth, kept apart because
     the march scales each by exp(min(H, tau_eye)); otherwise it is empty and every light is in
     ``emission``. ``occlusion`` > 0 shadows the world light through that many directions
-    (:func:`world_occlusion`); 0 leaves it unshadowed."""
+    (:func:`world_occlusion`); 0 leaves it unshadowed. ``cache``: see
+    :func:`cached_transmittance`."""
     frame = _Frame(texture)
     cam = scene.camera
     view = cam.view_dirs(frame.centres)
@@ -308,14 +323,14 @@ def iter_frame(texture, scene, gamma=1.0, hotspot=None, occlusion=0):
     if occlusion and world.any() and texture.n_voxels:
         yield Progress(0.0, f"world light: {occlusion} directions")
         emission = emission * world_occlusion(texture, view, direction_set(occlusion), gamma,
-                                              frame)[:, None]
+                                              frame, cache)[:, None]
     boosted = []
     n = max(1, len(scene.lights))
     for i, light in enumerate(scene.lights):
         yield Progress(i / n, f"light {i + 1} of {len(scene.lights)}: transmittance")
         L, dist = light.toward(frame.centres)
         E = np.broadcast_to(light.irradiance(dist), (texture.n_voxels, 3))
-        T = light_transmittance(texture, light, gamma, frame)
+        T = cached_transmittance(texture, light, gamma, frame, cache)
         j = texture.radiance(view, L, E * T[:, None])
         if hotspot is None:
             emission = emission + j
@@ -388,12 +403,13 @@ def _march(table, p, d, t_end, dims):
 
 
 def iter_render(texture, scene, samples=1, gamma=1.0, chunk=DEFAULT_CHUNK, hotspot=None,
-                occlusion=0):
+                occlusion=0, cache=None):
     """Job: render ``texture`` with ``scene`` (a Scene, dict or path). Returns (H, W, 4) float32,
     linear, premultiplied alpha, top row first. ``hotspot``: the facets' size in scene units
     turns on the eye/shadow correlation correction (module docstring); None: the method's
     independent attenuations. ``occlusion``: directions (6..4096) through which the world
-    light is shadowed; 0: unshadowed."""
+    light is shadowed; 0: unshadowed. ``cache``: a dict kept between renders of this texture
+    (:func:`cached_transmittance`)."""
     scene = load_scene(scene)
     if not (_is_int(samples) and samples >= 1):
         raise InputError(f"samples must be an integer >= 1, got {samples!r}")
@@ -412,7 +428,7 @@ def iter_render(texture, scene, samples=1, gamma=1.0, chunk=DEFAULT_CHUNK, hotsp
     W, H = cam.width, cam.height
     world = np.asarray(scene.world, dtype=np.float32)
     frame, sigma, emission, boosted = yield from scaled(
-        iter_frame(texture, scene, gamma, hotspot, int(occlusion)), 0.0, 0.3)
+        iter_frame(texture, scene, gamma, hotspot, int(occlusion), cache), 0.0, 0.3)
     table = np.zeros((int(np.prod(frame.pad)), 4 + 4 * len(boosted)), dtype=np.float32)
     table[frame.lin, 0] = sigma
     table[frame.lin, 1:4] = emission
@@ -450,10 +466,10 @@ def _is_int(value) -> bool:
 
 
 def render(texture, scene, samples=1, gamma=1.0, chunk=DEFAULT_CHUNK, on_progress=None,
-           hotspot=None, occlusion=0):
+           hotspot=None, occlusion=0, cache=None):
     """Synchronous :func:`iter_render`."""
     return run(iter_render(texture, scene, samples=samples, gamma=gamma, chunk=chunk,
-                           hotspot=hotspot, occlusion=occlusion), on_progress)
+                           hotspot=hotspot, occlusion=occlusion, cache=cache), on_progress)
 
 
 def render_timed(texture, scene, samples=1, gamma=1.0, chunk=DEFAULT_CHUNK, hotspot=None,

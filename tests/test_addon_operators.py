@@ -206,6 +206,33 @@ def test_world_shadows_darken_a_world_lit_preview(tree_bake, addon):
         bpy.ops.aniso3dtex.preview()
 
 
+def test_repeated_previews_reuse_the_loaded_bake_and_its_light_walks(tree_bake, addon):
+    """A second preview of the same bake from another viewpoint loads nothing and walks no
+    light (core.render's transmittance cache), and renders what a fresh load renders."""
+    ops = addon["operators"]
+    # the add-on reaches the core inside its own package (not the top-level ``core``)
+    render_mod = importlib.import_module(f"{ops.__package__.rsplit('.', 1)[0]}.core.render")
+    scene = _open_tree()
+    s = scene.aniso3dtex
+    s.last_prefix = tree_bake["prefix"]
+    ops.clear_preview_cache()
+    first = _preview(addon, s)
+    walks = []
+    real = render_mod.light_transmittance
+    render_mod.light_transmittance = lambda *a, **k: walks.append(1) or real(*a, **k)
+    try:
+        scene.camera.location.x += 0.5
+        moved = _preview(addon, s)
+        assert walks == []
+        ops.clear_preview_cache()  # a fresh load: the walks run again, same image
+        fresh = _preview(addon, s)
+        assert walks
+    finally:
+        render_mod.light_transmittance = real
+    np.testing.assert_array_equal(moved, fresh)
+    assert not np.array_equal(first, moved)
+
+
 def test_preview_needs_a_bake():
     _open_tree()
     assert not bpy.ops.aniso3dtex.preview.poll()

@@ -425,3 +425,29 @@ def test_world_occlusion_weighs_diffuse_light_only():
             factors.append(world_occlusion(tex, v, direction_set(26))[k])
     np.testing.assert_allclose(factors, factors[0], rtol=1e-9)
     assert factors[0] < 0.95  # the wall does shadow part of the sky
+
+
+def test_transmittance_cache_skips_the_light_walks(monkeypatch):
+    """A cache kept between renders of one texture: the same image, and the second render from
+    a new viewpoint walks no light (light and world directions are view-independent)."""
+    import core.render as R
+
+    mesh = make_flakes(2000, "random", seed=5)
+    tex = bake(mesh, Grid.from_bounds(*mesh.bounds(), 12)).texture
+    scene = persp([0.3, -3, 0.5], [0, 0, 0], world=(0.2, 0.2, 0.2))
+    other = persp([-2, -2, 1], [0, 0, 0], world=(0.2, 0.2, 0.2))
+    cache = {}
+    plain = render(tex, scene, occlusion=14)
+    first = render(tex, scene, occlusion=14, cache=cache)
+    np.testing.assert_array_equal(first, plain)
+    assert len(cache) == 16  # the sun, the point light and 14 world directions
+    walks = []
+    real = R.light_transmittance
+    monkeypatch.setattr(R, "light_transmittance", lambda *a, **k: walks.append(1) or real(*a, **k))
+    again = render(tex, other, occlusion=14, cache=cache)
+    assert walks == []
+    np.testing.assert_array_equal(again, render(tex, other, occlusion=14))
+    # another gamma is another entry per light
+    walks.clear()
+    render(tex, other, gamma=2.0, cache=cache)
+    assert len(walks) == 2 and len(cache) == 18
