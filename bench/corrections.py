@@ -2,13 +2,14 @@
 
 For each case -- the two CC0 real assets (``../shared/data/real``, centimetres, Y-up) in
 :func:`bench.compare.default_scene` and the sample tree in ``bench/scenes/tree_side.json`` --
-Cycles renders the polygons once (256^2, 64 spp), and improved:24 at 50^3 is rendered plain,
+Cycles renders the polygons once (256^2, 64 spp), and improved:24 (50^3 unless
+``--resolution``) is rendered plain,
 with the sheet correction (bake ``sheets``), with the hot-spot correction, and with both:
 luminance and alpha bias (%) and RGB RMSE. The pot of decorativePlant alone adds its
 luminance ratio on the pixels Cycles covers fully. ``--world`` instead lights every case by
 a grey world only and compares the world light unshadowed and shadowed through 14 directions.
 
-    .venv/bin/python bench/corrections.py [--quick] [--world] [--assets DIR]
+    .venv/bin/python bench/corrections.py [--quick] [--world] [--assets DIR] [--resolution N]
 
 ``--quick``: the tree only, 96^2, 16 spp.
 """
@@ -62,38 +63,40 @@ def _row(result, world=None, ref=None):
     return row
 
 
-def run(quick=False, world=False, assets=ASSETS) -> dict:
+def run(quick=False, world=False, assets=ASSETS, resolution=50) -> dict:
     size, spp = (96, 16) if quick else (256, 64)
-    out = {"bench": "corrections", "quick": quick, "type": TYPE, "resolution": 50, "spp": spp,
+    out = {"bench": "corrections", "quick": quick, "type": TYPE, "resolution": resolution, "spp": spp,
            "image": [size, size], "lighting": "grey world only" if world else "scene sun",
            "cases": {}}
     W = 0.5
     for name, mesh, scene in cases(assets, quick, size):
         if world:
             scene = dict(scene, lights=[], world=[W, W, W])
-        base = compare(mesh, scene, (TYPE,), 50, spp, None)
+        base = compare(mesh, scene, (TYPE,), resolution, spp, None)
         ref = base["_images"]["polygons"]
         rows = {}
         for cond, kw in (WORLD_CONDITIONS if world else CONDITIONS).items():
-            r = base if not kw else compare(mesh, scene, (TYPE,), 50, spp, None, cycles_image=ref, **kw)
+            r = base if not kw else compare(mesh, scene, (TYPE,), resolution, spp, None,
+                                            cycles_image=ref, **kw)
             rows[cond] = _row(r, W if world else None, ref)
         out["cases"][name] = {"cycles_seconds": base["cycles_seconds"], **rows}
         if name == "decorativePlant" and not world:
-            out["cases"]["decorativePlant pot"] = _pot(mesh, scene, spp)
+            out["cases"]["decorativePlant pot"] = _pot(mesh, scene, spp, resolution)
     return out
 
 
-def _pot(mesh, scene, spp):
-    """The pot alone, on the whole plant's 50^3 grid: luminance ratio on fully covered pixels."""
-    grid = Grid.from_bounds(*mesh.bounds(), 50)
+def _pot(mesh, scene, spp, resolution):
+    """The pot alone, on the whole plant's grid: luminance ratio on fully covered pixels."""
+    grid = Grid.from_bounds(*mesh.bounds(), resolution)
     pot_i = next(i for i, m in enumerate(mesh.materials) if m.name == "PotMat")
     pot = mesh.take_faces(np.flatnonzero(mesh.material == pot_i))
-    base = compare(pot, scene, (TYPE,), 50, spp, None, grid=grid)
+    base = compare(pot, scene, (TYPE,), resolution, spp, None, grid=grid)
     ref = base["_images"]["polygons"]
     mask = ref[..., 3] > 0.999
     out = {"pixels": int(mask.sum())}
     for cond, kw in (("plain", {}), ("sheets", {"sheets": True})):
-        r = base if not kw else compare(pot, scene, (TYPE,), 50, spp, None, grid=grid, cycles_image=ref, **kw)
+        r = base if not kw else compare(pot, scene, (TYPE,), resolution, spp, None, grid=grid,
+                                        cycles_image=ref, **kw)
         img = r["_images"][TYPE]
         out[f"{cond}_luminance_ratio"] = round(float((img[..., :3] @ LUMA)[mask].mean()
                                                      / (ref[..., :3] @ LUMA)[mask].mean()), 3)
@@ -105,8 +108,9 @@ def main(argv=None) -> int:
     p.add_argument("--quick", action="store_true", help="the tree only, 96^2, 16 spp")
     p.add_argument("--world", action="store_true", help="grey world only: world-light shadows")
     p.add_argument("--assets", default=ASSETS, help=f"folder of the real assets (default {ASSETS})")
+    p.add_argument("--resolution", type=int, default=50, help="voxels along the longest axis")
     a = p.parse_args(argv)
-    print(json.dumps(run(a.quick, a.world, a.assets), indent=1))
+    print(json.dumps(run(a.quick, a.world, a.assets, a.resolution), indent=1))
     return 0
 
 
