@@ -1,7 +1,8 @@
 """The add-on's settings: one PropertyGroup on every Scene, ``scene.aniso3dtex``.
 
-Bake settings (grid size, texture type, points, m, two-sided, output folder), preview
-settings (size, samples, gamma) and the last bake's results. The results (``last_*``) are
+Bake settings (grid size, texture type, points, m, two-sided, sheet-aware shadows, output
+folder), preview settings (size, samples, gamma, hot-spot correction, world shadows) and the
+last bake's results. The results (``last_*``) are
 written by the operators and shown as plain labels in the panel (read-only for the user);
 they are saved with the .blend so Render Preview and Import as Volume find the last bake
 after reopening the file.

@@ -66,7 +66,7 @@ def run(quick: bool = False, runs: int | None = None) -> dict:
     t = statistics.median(times)
     rays = size * size
     # the optional corrections in the same run: a bake with sheets, and a grey world shadowed
-    # through 14 directions (the add-on's default) beside the same scene unshadowed
+    # through 14 directions (the recommended setting) beside the same scene unshadowed
     tex_sheets = bake(mesh, grid, kind="improved", points=24, sheets=True).texture
     t_sheets = statistics.median(_times(lambda: render(tex_sheets, scene), runs))
     grey = load_scene(dict(tree_scene(mesh, size), world=[0.05, 0.05, 0.05]))
