@@ -25,6 +25,7 @@ if ROOT not in sys.path:
 
 import numpy as np  # noqa: E402
 
+from bench.timing import median_time  # noqa: E402
 from core.bake import bake  # noqa: E402
 from core.grid import Grid  # noqa: E402
 from core.jobs import run as run_job  # noqa: E402
@@ -68,10 +69,10 @@ def run(quick: bool = False, runs: int | None = None) -> dict:
     # the optional corrections in the same run: a bake with sheets, and a grey world shadowed
     # through 14 directions (the recommended setting) beside the same scene unshadowed
     tex_sheets = bake(mesh, grid, kind="improved", points=24, sheets=True).texture
-    t_sheets = statistics.median(_times(lambda: render(tex_sheets, scene), runs))
+    t_sheets = median_time(lambda: render(tex_sheets, scene), runs)[0]
     grey = load_scene(dict(tree_scene(mesh, size), world=[0.05, 0.05, 0.05]))
-    t_world0 = statistics.median(_times(lambda: render(tex, grey), runs))
-    t_world14 = statistics.median(_times(lambda: render(tex, grey, occlusion=14), runs))
+    t_world0 = median_time(lambda: render(tex, grey), runs)[0]
+    t_world14 = median_time(lambda: render(tex, grey, occlusion=14), runs)[0]
     # the reference in the same run: Cycles rendering the polygons, 64 spp (quick: 16)
     from bench.cycles_reference import render_polygons
 
@@ -96,15 +97,6 @@ def run(quick: bool = False, runs: int | None = None) -> dict:
                     "grey_world_occlusion14_s": round(t_world14, 4),
                     "occlusion14_over_unshadowed": round(t_world14 / t_world0, 3)},
     }
-
-
-def _times(fn, runs):
-    out = []
-    for _ in range(runs):
-        t0 = time.perf_counter()
-        fn()
-        out.append(time.perf_counter() - t0)
-    return out
 
 
 def main(argv=None) -> int:

@@ -62,7 +62,22 @@ def map_blocks(fn: Callable, n: int, block: int) -> list:
     cache (on the 2-core machine a 1M-face pass in 16k blocks runs ~1.5x faster than in one
     piece, before threads), and NumPy releases the GIL in its loops. Results come back in
     block order, so they do not depend on THREADS."""
-    bounds = [(a, min(a + block, n)) for a in range(0, n, block)] or [(0, 0)]
+    return _map_ranges(fn, [(a, min(a + block, n)) for a in range(0, n, block)] or [(0, 0)])
+
+
+def map_runs(fn: Callable, keys, block: int) -> list:
+    """:func:`map_blocks` over blocks of about ``block`` rows of the sorted ``keys``, each cut
+    between runs of equal keys (voxel-aligned blocks of voxel-sorted pieces: work within a
+    voxel never straddles two blocks)."""
+    import numpy as np
+
+    n = len(keys)
+    cuts = np.searchsorted(keys, keys[np.arange(block, n, block)], side="left") if n > block else []
+    bounds = np.unique(np.concatenate([[0], cuts, [n]])).astype(int)
+    return _map_ranges(fn, [(int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:])] or [(0, 0)])
+
+
+def _map_ranges(fn: Callable, bounds: list) -> list:
     if len(bounds) == 1 or THREADS == 1:
         return [fn(a, b) for a, b in bounds]
     from concurrent.futures import ThreadPoolExecutor

@@ -29,7 +29,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .jobs import map_blocks
+from .jobs import map_runs
 from .mesh import FaceGeometry, Mesh, _position_ids
 
 #: Faces meeting at a smaller dihedral angle continue one sheet. 65 deg keeps a hexagonal
@@ -106,24 +106,22 @@ def voxel_sheets(voxel: np.ndarray, face: np.ndarray, S: np.ndarray, sheet: np.n
 
     Voxels crossed by one sheet (detected by the sheets' min == max) need no grouping; the
     others group their pieces by (voxel, sheet) with one sort. Runs on voxel-aligned blocks
-    (core.jobs.map_blocks), each independent."""
+    (core.jobs.map_runs), each independent."""
     if len(voxel) == 0:
         z = np.zeros(0)
         return VoxelSheets(z, np.zeros(0, dtype=np.int64), z)
-    starts = np.flatnonzero(np.concatenate([[True], voxel[1:] != voxel[:-1]]))
-    if len(starts) != n_voxels:
-        raise ValueError(f"pieces cover {len(starts)} voxels, expected {n_voxels}")
-    bounds = np.append(starts, len(voxel))
-    step = max(1, n_voxels // max(1, -(-len(voxel) // PIECE_BLOCK)))
-
     n_ids = int(sheet.max(initial=0)) + 1
 
-    def block(a, b):  # voxels a:b
-        lo, hi = bounds[a], bounds[b]
-        return _voxel_sheets(starts[a:b] - lo, face[lo:hi], S[lo:hi], sheet, n_ids)
+    def block(a, b):  # pieces a:b, whole voxels
+        v = voxel[a:b]
+        starts = np.flatnonzero(np.concatenate([[True], v[1:] != v[:-1]]))
+        return _voxel_sheets(starts, face[a:b], S[a:b], sheet, n_ids)
 
-    parts = map_blocks(block, n_voxels, step)
-    return VoxelSheets(*(np.concatenate([p[i] for p in parts]) for i in range(3)))
+    parts = map_runs(block, voxel, PIECE_BLOCK)
+    out = VoxelSheets(*(np.concatenate([p[i] for p in parts]) for i in range(3)))
+    if len(out.phi) != n_voxels:
+        raise ValueError(f"pieces cover {len(out.phi)} voxels, expected {n_voxels}")
+    return out
 
 
 #: Pieces per block of :func:`voxel_sheets` (about; blocks end between voxels).

@@ -23,13 +23,12 @@ points and max(0, N_i.V) for one-sided ones -- the method's sum S_i |V.N_i| over
 """
 from __future__ import annotations
 
-from concurrent.futures import ThreadPoolExecutor
 from functools import cached_property
 
 import numpy as np
 
 from .. import colorspace, quantize as q
-from ..jobs import THREADS, map_blocks
+from ..jobs import map_blocks, map_runs
 from ..mesh import FACE_BLOCK
 from ..shading import facet_emission, isotropic_emission
 from ..surfels import MaterialTable, Surfels
@@ -105,18 +104,10 @@ class ImprovedTexture(Texture):
         # every step below works within voxels: voxel-aligned chunks of the (voxel-sorted)
         # surfels register independently -- in THREADS threads -- and concatenate to exactly
         # the result of one pass
-        chunks = _voxel_chunks(vox, REGISTER_CHUNK)
         fn_cols = [np.ascontiguousarray(fn[:, c]) for c in range(3)]
         args = (fn_cols, face_bin, n_bins, n_mat, grid.size, surfels.table, points)
-
-        def part(ab):
-            return _register_part(surfels.slice(*ab), *args)
-
-        if len(chunks) > 1 and THREADS > 1:
-            with ThreadPoolExecutor(min(THREADS, len(chunks))) as pool:
-                parts = list(pool.map(part, chunks))
-        else:
-            parts = [part(ab) for ab in chunks]
+        parts = map_runs(lambda a, b: _register_part(surfels.slice(a, b), *args), vox,
+                         REGISTER_CHUNK)
         cat = [None if parts[0][i] is None else np.concatenate([p[i] for p in parts])
                for i in range(10)]
         voxels, kept_counts, normal, S, mat, tint, rS, r_kd, r_ks, r_n = cat
@@ -221,16 +212,6 @@ class ImprovedTexture(Texture):
 #: Surfels registered per chunk (chunks end at voxel boundaries).
 REGISTER_CHUNK = 1 << 17
 
-
-
-def _voxel_chunks(vox, size):
-    """(start, stop) ranges of about ``size`` rows of the sorted ``vox``, cut between voxels."""
-    n = len(vox)
-    if n <= size:
-        return [(0, n)]
-    cuts = np.searchsorted(vox, vox[np.arange(size, n, size)], side="left")
-    bounds = np.unique(np.concatenate([[0], cuts, [n]]))
-    return [(int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:])]
 
 
 def _face_bins(face_normals, merge_deg):
