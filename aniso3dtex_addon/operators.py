@@ -67,7 +67,8 @@ def bake_settings(settings):
                         points=int(settings.points) or None,
                         m=float(settings.m) or None,
                         one_sided=not settings.two_sided,
-                        sheets=bool(settings.sheets)).check()
+                        sheets=bool(settings.sheets),
+                        model=str(settings.model).lower()).check()
 
 
 def iter_bake_selected(objects, depsgraph, settings, prefix: str):

@@ -61,6 +61,13 @@ class Aniso3DTexSettings(bpy.types.PropertyGroup):
         description="Store which share of each voxel belongs to one continuous surface, so that "
                     "previews do not let a solid wall, pot or trunk shadow itself (off: the "
                     "method's independent scatterers, which darken opaque surfaces)")
+    model: EnumProperty(
+        name="Shadow Model", default="CORRELATED",
+        items=(("CORRELATED", "Correlated", "Store each voxel's measured clumping: opaque sheets "
+                "cover once and are not shadowed by themselves, finite leaves share shadows "
+                "with the view (the default)"),
+               ("PLAIN", "Plain", "The method's independent exp(-rho) attenuations")),
+        description="How baked voxels attenuate light and view")
     output_folder: StringProperty(
         name="Output Folder", default="//aniso3dtex/", subtype="DIR_PATH", **_REL_PATH,
         description="Folder for the baked PREFIX.vdb and PREFIX.a3t ('//' = beside the .blend)")

@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .clip import BATCH_FACES, iter_clip
+from .correlation import voxel_correlation
 from .errors import InputError
 from .grid import Grid
 from .jobs import Progress, run, scaled
@@ -25,6 +26,10 @@ from .textures import KINDS, BasicTexture, ImprovedTexture, IsotropicTexture
 from .textures.improved import DEFAULT_MERGE_DEG, merge_order
 
 
+#: The renderer's attenuation models (core.correlation): the default first.
+MODELS = ("correlated", "plain")
+
+
 @dataclass
 class BakeSettings:
     kind: str = "improved"
@@ -33,6 +38,9 @@ class BakeSettings:
     one_sided: bool = False
     merge_deg: float = DEFAULT_MERGE_DEG
     sheets: bool = False  # store core.sheets.VoxelSheets (the renderer's sheet correction)
+    #: "correlated": store core.correlation's per-voxel clumping (the default renderer model);
+    #: "plain": the method's independent exp(-rho) attenuations, nothing more
+    model: str = "correlated"
     memory_budget: int | None = None  # bytes; None = half the physical memory
 
     def check(self) -> "BakeSettings":
@@ -44,13 +52,16 @@ class BakeSettings:
             raise InputError(f"the basic type needs at least 6 directions, got {self.points}")
         if self.m is not None and not (np.isfinite(self.m) and self.m > 0):
             raise InputError(f"m must be a positive number, got {self.m!r}")
+        if self.model not in MODELS:
+            raise InputError(f"unknown model {self.model!r}; choose one of {', '.join(MODELS)}")
         if not (np.isfinite(self.merge_deg) and 0 <= self.merge_deg < 90):
             raise InputError(f"merge tolerance must be in [0, 90) degrees, got {self.merge_deg!r}")
         return self
 
     def params(self) -> dict:
         return {"kind": self.kind, "points": self.points, "m": self.m,
-                "one_sided": self.one_sided, "merge_deg": self.merge_deg, "sheets": self.sheets}
+                "one_sided": self.one_sided, "merge_deg": self.merge_deg, "sheets": self.sheets,
+                "model": self.model}
 
 
 @dataclass
@@ -101,7 +112,7 @@ def estimate_memory(mesh: Mesh, grid: Grid, settings: BakeSettings, geometry=Non
         peak += pieces * 8 * 32.0 + TEXTURE_BLOCK * 64.0
     if settings.kind == "basic":
         peak += voxels * (settings.points or 24) * BASIC_BYTES_PER_DIRECTION
-    if settings.sheets:  # core.sheets: ~8 int64 arrays over the 3F face edges
+    if settings.sheets or settings.model == "correlated":  # core.sheets: ~8 int64 arrays over the 3F face edges
         peak += len(mesh.faces) * 3 * 8 * 8.0
     return pieces, peak
 
@@ -158,10 +169,17 @@ def iter_bake(mesh: Mesh, grid: Grid, settings: BakeSettings):
             tex = BasicTexture.register(surfels, grid, params, n_dirs=settings.points or 24, m=settings.m)
         else:
             tex = IsotropicTexture.register(surfels, grid, params)
-        if settings.sheets:
+        sheet = None
+        if settings.sheets or settings.model == "correlated":
             yield Progress(0.95, "finding sheets")
-            tex.sheets = voxel_sheets(surfels.voxel, surfels.face, surfels.S,
-                                      face_sheets(mesh, geometry), tex.n_voxels)
+            sheet = face_sheets(mesh, geometry)
+        if settings.sheets:
+            tex.sheets = voxel_sheets(surfels.voxel, surfels.face, surfels.S, sheet, tex.n_voxels)
+        if settings.model == "correlated":
+            sheet_area = np.bincount(sheet, weights=geometry.area, minlength=mesh.n_faces) / grid.h ** 2
+            tex.correlation = voxel_correlation(surfels.voxel, surfels.face, surfels.S,
+                                                surfels.two_sided, surfels.face_normals, sheet,
+                                                sheet_area, tex.n_voxels)
         t2 = time.perf_counter()
         yield Progress(1.0, "baked")
         stats = dict(sub.summary(), points=tex.n_points,

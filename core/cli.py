@@ -222,6 +222,10 @@ def add_bake(sub) -> None:
     p.add_argument("--sheets", action="store_true",
                    help="store each voxel's sheet share: renders then do not let a surface shadow "
                         "itself (solid walls, pots, trunks; README, Sheet correction)")
+    p.add_argument("--model", choices=["correlated", "plain"], default="correlated",
+                   help="correlated (default): store each voxel's measured clumping, so renders "
+                        "count opaque sheets once and finite leaves' shared shadows; plain: the "
+                        "method's independent exp(-rho) attenuations (docs, Fidelity)")
     p.add_argument("--merge-deg", type=float, default=None,
                    help="improved: merge normals closer than this many degrees (default 0.5)")
     p.add_argument("--memory-budget", type=float, default=None, metavar="GiB",
@@ -238,7 +242,7 @@ def cmd_bake(args) -> int:
 
     with _stdout_for(args.json) as out:
         settings = BakeSettings(kind=args.type, points=args.points, m=args.m, one_sided=args.one_sided,
-                                sheets=args.sheets)
+                                sheets=args.sheets, model=args.model)
         if args.merge_deg is not None:
             settings.merge_deg = args.merge_deg
         if args.memory_budget is not None:

@@ -218,6 +218,11 @@ def light_transmittance(texture, light, gamma=1.0, frame=None) -> np.ndarray:
         return np.zeros(0)
     L, dist = light.toward(frame.centres)
     rho = gamma * texture.density_at(L)
+    corr = getattr(texture, "correlation", None)
+    if corr is not None:  # core.correlation: the voxels' own clumping toward the light
+        omega = corr.interpolate(L)
+        own_depth = own_light_depth(rho, omega, L)
+        rho = rho * omega
     table = frame.dense(rho)
     p = frame.local + 0.5
     _, t_out = _box_entry(p, L, frame.dims)
@@ -230,10 +235,18 @@ def light_transmittance(texture, light, gamma=1.0, frame=None) -> np.ndarray:
     # shadowed by its own sheet's share phi of it, nor, within SHEET_REACH voxels, by the share
     # of a neighbour whose main sheet is its voxel's main sheet (the surface continuing)
     lin, seg = walk.step()
-    if sheets is None:
+    if corr is not None:
+        # the own facets' front-most share replaces the mean of their paths to the voxel's
+        # exit (half the mean chord, 1 / (2 A)); the rest of the centre's half path stays:
+        # averaged over the voxel's points, the depth to anything beyond is the centre's
+        # -- at the density of the voxel's other sheets, 1 - phi (its own never shadows it)
+        excess = np.maximum(seg - 0.5 / np.abs(L).sum(axis=1), 0.0) * (1.0 - corr.phi)
+        acc += (own_depth + table[lin] * excess).astype(np.float32)
+    elif sheets is None:
         acc += table[lin] * seg
     else:
         acc += table[lin] * seg * (1.0 - sheets.phi).astype(np.float32)
+    if sheets is not None:
         # ids in the narrowest dtype (a dense copy per light pass; -1: no voxel)
         main = np.full(len(table), -1, dtype=np.int32 if sheets.main.max(initial=0) < 2 ** 31 - 1
                        else np.int64)
@@ -261,6 +274,21 @@ def light_transmittance(texture, light, gamma=1.0, frame=None) -> np.ndarray:
             same = near & (main[lin] == own_main[ids])
             acc += table[lin] * seg * np.where(same, 1.0 - own_share[ids] * share[lin], 1.0)
     return np.exp(-tau.astype(np.float64))
+
+
+def own_light_depth(rho, omega, light):
+    """(V,) optical depth that a voxel's own pieces put between its facets and ``light``
+    (V, 3) under the correlation model (core.correlation): -ln of the share of the facets'
+    projected area toward the light that is front-most, (1 - T) / nbar with nbar = rho / A the
+    exp model's mean depth over the voxel (A: the unit cube's projected area) and
+    T = exp(-omega nbar) the measured transmittance. Poisson facets (omega 1) give
+    (1 - e^-nbar) / nbar, about the plain model's exp(-nbar / 2); one sheet gives 0."""
+    nbar = rho / np.abs(light).sum(axis=1)
+    x = omega * nbar
+    small = x < 1e-6
+    lit = np.where(small, omega * (1.0 - 0.5 * x), -np.expm1(-x) / np.where(small, 1.0, nbar))
+    # (union <= sum: lit <= 1; an interpolated omega may overshoot it)
+    return -np.log(np.clip(np.where(nbar > 0, lit, 1.0), 1e-300, 1.0))
 
 
 def hotspot_depth(sigma_eye, sigma_light, tau_light, view, light, facet_voxels):
@@ -318,8 +346,13 @@ def iter_frame(texture, scene, gamma=1.0, hotspot=None, occlusion=0, cache=None)
     cam = scene.camera
     view = cam.view_dirs(frame.centres)
     sigma = gamma * texture.density_at(view)
+    corr = getattr(texture, "correlation", None)
+    # core.correlation: the voxel's measured extinction toward the eye is omega times the exp
+    # model's; emission scales with it, so the radiance per unit coverage is unchanged
+    eye = np.ones(texture.n_voxels) if corr is None else corr.interpolate(view)
+    sigma = sigma * eye
     world = np.asarray(scene.world, dtype=np.float64)
-    emission = texture.ambient(view, world)
+    emission = texture.ambient(view, world) * eye[:, None]
     if occlusion and world.any() and texture.n_voxels:
         yield Progress(0.0, f"world light: {occlusion} directions")
         emission = emission * world_occlusion(texture, view, direction_set(occlusion), gamma,
@@ -331,13 +364,17 @@ def iter_frame(texture, scene, gamma=1.0, hotspot=None, occlusion=0, cache=None)
         L, dist = light.toward(frame.centres)
         E = np.broadcast_to(light.irradiance(dist), (texture.n_voxels, 3))
         T = cached_transmittance(texture, light, gamma, frame, cache)
-        j = texture.radiance(view, L, E * T[:, None])
-        if hotspot is None:
+        j = texture.radiance(view, L, E * T[:, None]) * eye[:, None]
+        if hotspot is None and corr is None:
             emission = emission + j
         else:
             tau_light = -np.log(np.maximum(T, np.exp(-OPAQUE_TAU - 1.0)))
-            H = hotspot_depth(sigma, gamma * texture.density_at(L), tau_light, view, L,
-                              hotspot / frame.grid.h)
+            size = corr.size if hotspot is None else hotspot / frame.grid.h
+            H = hotspot_depth(sigma, gamma * texture.density_at(L) * (1.0 if corr is None else
+                                                                       corr.interpolate(L)),
+                              tau_light, view, L, size)
+            if corr is not None:  # a facet's own sheet is no obstacle to it (own_light_depth)
+                H = H * (1.0 - corr.phi)
             boosted.append((j, H))
     yield Progress(1.0, "per-voxel shading done")
     return frame, sigma, emission, boosted

@@ -29,11 +29,13 @@ import numpy as np
 from . import quantize, sidecar, vdb
 from .errors import FormatError, InputError
 from .grid import Grid
+from .correlation import VoxelCorrelation
 from .sheets import VoxelSheets
 
 VDB_EXT = ".vdb"
 SIDECAR_EXT = ".a3t"
-RESERVED = ("voxels", "sheet_phi", "sheet_main", "sheet_share")
+RESERVED = ("voxels", "sheet_phi", "sheet_main", "sheet_share", "corr_omega", "corr_phi",
+            "corr_size")
 
 
 def paths(prefix) -> tuple:
@@ -58,6 +60,9 @@ def save(prefix, texture) -> dict:
     sheets = getattr(texture, "sheets", None)
     if sheets is not None:  # optional, every kind: core.sheets.VoxelSheets
         arrays.update(_sheet_arrays(sheets, V))
+    corr = getattr(texture, "correlation", None)
+    if corr is not None:  # optional, every kind: core.correlation.VoxelCorrelation
+        arrays.update(corr.to_arrays(V))
     density = np.asarray(texture.isotropic_density(), dtype=np.float32)
     color = np.asarray(texture.mean_color(), dtype=np.float32)
     params = dict(texture.params)
@@ -136,6 +141,10 @@ def load(prefix, *, verify_vdb: bool = False):
         raise FormatError(f"{paths(prefix)[1]}: unknown texture kind {header['kind']!r} "
                           f"(known: {', '.join(sorted(textures.KINDS))})")
     sheets = _sheets_from(arrays, len(voxels), paths(prefix)[1])
+    try:
+        corr = VoxelCorrelation.from_arrays(arrays, len(voxels))
+    except ValueError as e:
+        raise FormatError(f"{paths(prefix)[1]}: {e}") from None
     check = getattr(kind, "check_arrays", None)
     try:
         if check is not None:
@@ -144,6 +153,7 @@ def load(prefix, *, verify_vdb: bool = False):
         raise FormatError(f"{paths(prefix)[1]}: {e}") from None
     texture = kind.from_arrays(grid, voxels, arrays, header["params"])
     texture.sheets = sheets
+    texture.correlation = corr
     return texture
 
 

@@ -58,6 +58,9 @@ def parse_args(argv: list) -> argparse.Namespace:
     p.add_argument("--one-sided", action="store_true", help="closed meshes: back faces are ignored")
     p.add_argument("--sheets", action="store_true",
                    help="store each voxel's sheet share (surfaces do not shadow themselves)")
+    p.add_argument("--model", choices=["correlated", "plain"], default="correlated",
+                   help="correlated (default): measured per-voxel clumping; plain: the method's "
+                        "independent exp(-rho) attenuations")
     p.add_argument("--preview", action="store_true", help="also render NAME_preview.png from the scene camera")
     p.add_argument("--preview-size", type=int, nargs=2, metavar=("W", "H"), default=None,
                    help="preview size (default: 25%% of the render resolution)")
@@ -154,6 +157,7 @@ def main(argv: list) -> int:
         raise ScriptError(f"--occlusion must be 0 or 6..256 directions, got {args.occlusion}")
     s.points, s.m, s.two_sided = args.points, args.m, not args.one_sided
     s.sheets = args.sheets
+    s.model = args.model.upper()
 
     _run(bpy.ops.aniso3dtex.bake)
     print(f"{PROG}: {s.last_message}")

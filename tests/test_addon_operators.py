@@ -145,15 +145,19 @@ def _preview(addon, settings, size=24):
     return px.reshape(size, size, 4)
 
 
-def test_preview_hotspot_brightens(tree_bake, addon):
-    """The Hot-Spot Correction setting renders with the bake's measured facet size: brighter
-    (less self-shadowing of finite leaves), same coverage."""
-    s = _open_tree().aniso3dtex
-    s.last_prefix = tree_bake["prefix"]
+def test_preview_hotspot_brightens(addon, tmp_path):
+    """On a bake of the method's plain model, the Hot-Spot Correction setting renders with the
+    bake's measured facet size: brighter (less self-shadowing of finite leaves), same
+    coverage."""
+    _open_tree()
+    s = _settings(tmp_path, model="PLAIN")
+    assert bpy.ops.aniso3dtex.bake("INVOKE_DEFAULT") == {"FINISHED"}
+    assert store.load(s.last_prefix).correlation is None
     shots = []
     for on in (False, True):
         s.hotspot = on
         shots.append(_preview(addon, s))
+    s.model = "CORRELATED"
     plain, hot = shots
     np.testing.assert_allclose(hot[..., 3], plain[..., 3], atol=1e-6)
     assert hot[..., :3].sum() > 1.02 * plain[..., :3].sum()
@@ -165,15 +169,25 @@ def test_sheet_aware_shadows_reach_the_bake_and_brighten_the_preview(addon, tmp_
     _open_tree()
     shots = []
     for on in (False, True):
-        s = _settings(tmp_path / str(on), sheets=on)
+        s = _settings(tmp_path / str(on), sheets=on, model="PLAIN")
         assert bpy.ops.aniso3dtex.bake("INVOKE_DEFAULT") == {"FINISHED"}
         tex = store.load(s.last_prefix)
         assert (tex.sheets is not None) == on and tex.params["sheets"] == on
         shots.append(_preview(addon, s))
+    s.model = "CORRELATED"
     plain, sheets = shots
     np.testing.assert_allclose(sheets[..., 3], plain[..., 3], atol=1e-6)
     # 16 voxels across: many leaves share a voxel, so each one's own share is small (+2 %)
     assert sheets[..., :3].sum() > 1.01 * plain[..., :3].sum()
+
+
+def test_the_default_model_stores_correlation_data_and_plain_is_one_setting_away(tree_bake, addon):
+    """The default Shadow Model bakes core.correlation's per-voxel data; PLAIN (checked in
+    test_preview_hotspot_brightens) bakes none."""
+    tex = store.load(tree_bake["prefix"])
+    assert bpy.context.scene.aniso3dtex.bl_rna.properties["model"].default == "CORRELATED"
+    assert tex.params["model"] == "correlated" and tex.correlation is not None
+    assert tex.correlation.omega.shape == (tex.n_voxels, 7)
 
 
 def test_world_shadows_darken_a_world_lit_preview(tree_bake, addon):

@@ -284,19 +284,29 @@ def tube_runs():
     ref = render_polygons(tube, scene, spp=32, seed=1)
     covered = ref[..., 3] > 0.999
     out = {}
-    for sheets in (False, True):
-        img = render_texture(bake_type(tube, "improved", 24, FLAKE_RES, sheets=sheets).texture, scene)
+    for name, kw in (("plain", {"model": "plain"}), ("sheets", {"model": "plain", "sheets": True}),
+                     ("correlated", {})):
+        img = render_texture(bake_type(tube, "improved", 24, FLAKE_RES, **kw).texture, scene)
         lum = (img[..., :3] @ LUMA)[covered].mean() / (ref[..., :3] @ LUMA)[covered].mean()
-        out[sheets] = {"lum": float(lum), "alpha": float(img[..., 3][covered].mean())}
+        out[name] = {"lum": float(lum), "alpha": float(img[..., 3][covered].mean())}
     return out
 
 
 def test_solid_wall_is_not_self_shadowed_with_sheets(tube_runs):
     """On the pixels where Cycles sees the tube, luminance per coverage: with sheets the wall is
     lit like Cycles' (measured 1.00); the exp model alone shadows it by its own smeared density
-    (0.57). Coverage is the exp model's 1 - e^-1 for one wall crossing either way (the eye-side
-    limit the README describes)."""
-    with_sheets, plain = tube_runs[True], tube_runs[False]
+    (0.57). Coverage is the exp model's 1 - e^-1 for one wall crossing either way."""
+    with_sheets, plain = tube_runs["sheets"], tube_runs["plain"]
     assert with_sheets["lum"] / with_sheets["alpha"] == pytest.approx(1.0, abs=0.05)
     assert plain["lum"] / plain["alpha"] < 0.65
     assert with_sheets["alpha"] == pytest.approx(1 - np.exp(-1.0), abs=0.02)
+    assert plain["alpha"] == pytest.approx(1 - np.exp(-1.0), abs=0.02)
+
+
+def test_solid_wall_default_model_covers_once_and_is_lit(tube_runs):
+    """The default (correlated) model: the wall is lit like Cycles' per unit coverage (measured
+    0.97) and covers far more than the exp model's 1 - e^-1 (measured 0.90 on the pixels Cycles
+    covers fully): each voxel's wall piece blocks its own share of the cross-section once."""
+    r = tube_runs["correlated"]
+    assert r["lum"] / r["alpha"] == pytest.approx(1.0, abs=0.05)
+    assert r["alpha"] > 0.85

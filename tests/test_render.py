@@ -41,7 +41,7 @@ def test_single_facet_thin_limit():
     the footprint-averaged radiance is coverage x Kd E / pi and alpha the projected area."""
     side = 0.1
     S = side * side
-    tex = bake(square(side, 0.5), Grid((0, 0, 0), 1.0, (1, 1, 1)), kind="improved", points=None).texture
+    tex = bake(square(side, 0.5), Grid((0, 0, 0), 1.0, (1, 1, 1)), kind="improved", points=None, model="plain").texture
     img = render(tex, top_down((0.5, 0.5), 1.0))  # the image is exactly the voxel's footprint
     rgb, alpha = img[..., :3].mean(axis=(0, 1)), float(img[..., 3].mean())
     thin = S * E_SUN / math.pi
@@ -61,7 +61,7 @@ def flake_layer(nx=4, nz=10, per_voxel=30, e_rel=0.1, h=0.1, seed=1):
     mesh = make_flakes(nx * nx * nz * per_voxel, orientation="horizontal", seed=seed,
                        box=box, edge=e_rel * h)
     grid = Grid((-box[0] / 2, -box[1] / 2, -box[2] / 2), h, (nx, nx, nz))
-    return bake(mesh, grid, kind="improved", points=24).texture
+    return bake(mesh, grid, kind="improved", points=24, model="plain").texture
 
 
 @pytest.fixture(scope="module")
@@ -163,7 +163,7 @@ def persp(location, look_at, res=24, world=(0, 0, 0)):
 @pytest.mark.parametrize("kind", ["isotropic", "basic", "improved"])
 def test_all_types_render(random_flakes, kind):
     mesh, grid = random_flakes
-    tex = bake(mesh, grid, kind=kind, points=24).texture
+    tex = bake(mesh, grid, kind=kind, points=24, model="plain").texture
     img = render(tex, persp([0, -2.5, 0.5], [0, 0, 0]))
     assert img.shape == (24, 24, 4) and img.dtype == np.float32
     assert np.all(np.isfinite(img))
@@ -174,7 +174,7 @@ def test_all_types_render(random_flakes, kind):
 
 def test_camera_inside_and_looking_away(random_flakes):
     mesh, grid = random_flakes
-    tex = bake(mesh, grid, kind="improved", points=24).texture
+    tex = bake(mesh, grid, kind="improved", points=24, model="plain").texture
     inside = render(tex, persp([0.05, 0.02, 0.01], [0, 1, 0]))
     assert np.all(np.isfinite(inside)) and inside[..., 3].max() > 0
     world = (0.1, 0.2, 0.3)
@@ -193,7 +193,7 @@ def test_camera_inside_and_looking_away(random_flakes):
 
 def test_samples_jitter_deterministic(random_flakes):
     mesh, grid = random_flakes
-    tex = bake(mesh, grid, kind="isotropic").texture
+    tex = bake(mesh, grid, kind="isotropic", model="plain").texture
     a = render(tex, persp([0, -2.5, 0.5], [0, 0, 0], res=16), samples=4)
     b = render(tex, persp([0, -2.5, 0.5], [0, 0, 0], res=16), samples=4)
     one = render(tex, persp([0, -2.5, 0.5], [0, 0, 0], res=16))
@@ -209,7 +209,7 @@ def test_samples_jitter_deterministic(random_flakes):
 
 
 def test_gamma_scales_extinction():
-    tex = bake(square(0.1, 0.5), Grid((0, 0, 0), 1.0, (1, 1, 1)), kind="improved").texture
+    tex = bake(square(0.1, 0.5), Grid((0, 0, 0), 1.0, (1, 1, 1)), kind="improved", model="plain").texture
     a2 = render(tex, top_down((0.5, 0.5), 1.0), gamma=2.0)[..., 3].mean()
     assert a2 == pytest.approx(1 - math.exp(-0.02), rel=1e-4)
     assert render(tex, top_down((0.5, 0.5), 1.0), gamma=0.0)[..., 3].max() == 0.0
@@ -250,7 +250,7 @@ def test_cli_render(tmp_path, capsys, random_flakes):
     from core.store import save
 
     mesh, grid = random_flakes
-    save(str(tmp_path / "fl"), bake(mesh, grid, kind="improved").texture)
+    save(str(tmp_path / "fl"), bake(mesh, grid, kind="improved", model="plain").texture)
     (tmp_path / "scene.json").write_text(json.dumps(persp([0, -2.5, 0.5], [0, 0, 0], res=16)))
     out = tmp_path / "img.npy"
     rc = cli.main(["render", str(tmp_path / "fl"), "--scene", str(tmp_path / "scene.json"),
@@ -319,7 +319,7 @@ def test_cli_render_hotspot(tmp_path, capsys, random_flakes):
     from core.store import save
 
     mesh, grid = random_flakes
-    save(str(tmp_path / "fl"), bake(mesh, grid, kind="improved").texture)
+    save(str(tmp_path / "fl"), bake(mesh, grid, kind="improved", model="plain").texture)
     (tmp_path / "scene.json").write_text(json.dumps(persp([0, -2.5, 0.5], [0, 0, 0], res=12)))
     args = ["render", str(tmp_path / "fl"), "--scene", str(tmp_path / "scene.json"),
             "--out", str(tmp_path / "img.npy")]
@@ -342,7 +342,7 @@ def test_light_walk_through_exact_corners():
     from core.scene import Light
 
     mesh = make_flakes(3000, "random", seed=33)
-    tex = bake(mesh, Grid.from_bounds(*mesh.bounds(), 33)).texture
+    tex = bake(mesh, Grid.from_bounds(*mesh.bounds(), 33), model="plain").texture
     for d in direction_set(14)[6:]:  # the eight diagonals
         T = light_transmittance(tex, Light("sun", direction=tuple(d), strength=1.0))
         d2 = d + 1e-5
@@ -361,10 +361,10 @@ def test_world_occlusion_open_space_and_under_a_roof():
     wall = square(1.0, 0.5, two_sided=True)
     grid = Grid((0.0, 0.0, 0.0), 1.0, (1, 1, 1))
     up = np.array([[0.0, 0.0, 1.0]])
-    alone = bake(wall, grid, kind="improved", sheets=True).texture
+    alone = bake(wall, grid, kind="improved", sheets=True, model="plain").texture
     f = world_occlusion(alone, up, direction_set(14))
     assert f == pytest.approx([1.0], abs=1e-12)
-    plain = bake(wall, grid, kind="improved").texture
+    plain = bake(wall, grid, kind="improved", model="plain").texture
     assert world_occlusion(plain, up, direction_set(14))[0] < 0.8  # shadowed by itself
     # a roof: ten opaque layers, 9 voxels wide, above a wall in the middle voxel
     from core.mesh import Mesh
@@ -375,7 +375,7 @@ def test_world_occlusion_open_space_and_under_a_roof():
     v = np.concatenate([m.vertices for m in parts])
     faces = np.concatenate([m.faces + 4 * i for i, m in enumerate(parts)])
     roofed = Mesh(v, faces, None, None, wall.materials)
-    tex = bake(roofed, Grid((0.0, 0.0, 0.0), 1.0, (9, 9, 11)), kind="improved", sheets=True).texture
+    tex = bake(roofed, Grid((0.0, 0.0, 0.0), 1.0, (9, 9, 11)), kind="improved", sheets=True, model="plain").texture
     view = np.tile(up, (tex.n_voxels, 1))
     occ = world_occlusion(tex, view, direction_set(14))
     ijk = tex.grid.unravel(tex.voxels)
@@ -386,14 +386,14 @@ def test_world_occlusion_open_space_and_under_a_roof():
 
 @pytest.mark.parametrize("bad", [3, -1, 5000, 2.5, True])
 def test_world_occlusion_rejects_bad_counts(bad):
-    tex = bake(square(0.5, 0.5), Grid((0, 0, 0), 1.0, (1, 1, 1)), kind="improved").texture
+    tex = bake(square(0.5, 0.5), Grid((0, 0, 0), 1.0, (1, 1, 1)), kind="improved", model="plain").texture
     with pytest.raises(InputError, match="occlusion"):
         render(tex, top_down((0.5, 0.5), 1.0, world=(0.1, 0.1, 0.1)), occlusion=bad)
 
 
 @pytest.mark.parametrize("bad", [None, float("nan"), float("inf"), "3"])
 def test_render_counts_reject_non_numbers(bad):
-    tex = bake(square(0.5, 0.5), Grid((0, 0, 0), 1.0, (1, 1, 1)), kind="improved").texture
+    tex = bake(square(0.5, 0.5), Grid((0, 0, 0), 1.0, (1, 1, 1)), kind="improved", model="plain").texture
     scene = top_down((0.5, 0.5), 1.0, world=(0.1, 0.1, 0.1))
     for kw in ("occlusion", "samples", "chunk"):
         with pytest.raises(InputError, match=kw):
@@ -418,7 +418,7 @@ def test_world_occlusion_weighs_diffuse_light_only():
     grid = Grid((0.0, 0.0, 0.0), 1.0, (3, 1, 3))
     factors = []
     for ks, n in ((0.0, 1.0), (1.0, 200.0)):
-        tex = bake(floor_and_wall(ks, n), grid, kind="improved").texture
+        tex = bake(floor_and_wall(ks, n), grid, kind="improved", model="plain").texture
         k = np.flatnonzero(tex.voxels == tex.grid.ravel(np.array([[1, 0, 0]])))[0]
         for view in ([0.6, 0.0, 0.8], [-0.6, 0.0, 0.8]):
             v = np.tile(np.asarray(view) / np.linalg.norm(view), (tex.n_voxels, 1))
@@ -433,7 +433,7 @@ def test_transmittance_cache_skips_the_light_walks(monkeypatch):
     import core.render as R
 
     mesh = make_flakes(2000, "random", seed=5)
-    tex = bake(mesh, Grid.from_bounds(*mesh.bounds(), 12)).texture
+    tex = bake(mesh, Grid.from_bounds(*mesh.bounds(), 12), model="plain").texture
     scene = persp([0.3, -3, 0.5], [0, 0, 0], world=(0.2, 0.2, 0.2))
     other = persp([-2, -2, 1], [0, 0, 0], world=(0.2, 0.2, 0.2))
     cache = {}

@@ -174,8 +174,8 @@ def test_a_wall_is_not_shadowed_by_itself():
     mesh = mesh_of([grid_plane(4, z=0.5)])
     grid = Grid((0.0, 0.0, 0.0), 1.0, (1, 1, 1))
     sun = load_scene(sun_scene()).lights[0]
-    plain = bake(mesh, grid, kind="improved").texture
-    sheets = bake(mesh, grid, kind="improved", sheets=True).texture
+    plain = bake(mesh, grid, kind="improved", model="plain").texture
+    sheets = bake(mesh, grid, kind="improved", sheets=True, model="plain").texture
     assert plain.sheets is None and sheets.sheets.phi == pytest.approx([1.0])
     assert light_transmittance(plain, sun) == pytest.approx([math.exp(-0.5)], rel=1e-6)
     assert light_transmittance(sheets, sun) == pytest.approx([1.0], abs=1e-12)
@@ -194,8 +194,8 @@ def test_other_sheets_still_shadow(kind):
     mesh = mesh_of([grid_plane(4, z=0.5), grid_plane(4, z=1.5)])
     grid = Grid((0.0, 0.0, 0.0), 1.0, (1, 1, 2))
     sun = load_scene(sun_scene()).lights[0]
-    plain = bake(mesh, grid, kind=kind).texture
-    sheets = bake(mesh, grid, kind=kind, sheets=True).texture
+    plain = bake(mesh, grid, kind=kind, model="plain").texture
+    sheets = bake(mesh, grid, kind=kind, sheets=True, model="plain").texture
     T0, T1 = light_transmittance(plain, sun), light_transmittance(sheets, sun)
     rho = plain.density_at(np.tile([[0.0, 0.0, 1.0]], (2, 1)))  # per voxel toward the sun
     assert T1[1] == pytest.approx(1.0, abs=1e-12)
@@ -223,14 +223,14 @@ def test_a_surface_continuing_into_the_next_voxels_does_not_shadow_itself():
     mesh = mesh_of([oblique_wall()])
     grid = Grid((0.0, 0.0, 0.0), 1.0, (6, 1, 1))
     sun = load_scene(sun_scene((0.95, 0.0, 0.31))).lights[0]  # along the plane, slightly above
-    plain = bake(mesh, grid).texture
-    tex = bake(mesh, grid, sheets=True).texture
+    plain = bake(mesh, grid, model="plain").texture
+    tex = bake(mesh, grid, sheets=True, model="plain").texture
     assert np.all(tex.sheets.phi == 1.0) and len(np.unique(tex.sheets.main)) == 1
     T0, T1 = light_transmittance(plain, sun), light_transmittance(tex, sun)
     assert np.all(T1[:-1] > T0[:-1] + 0.25)  # every voxel with neighbours toward the light
     assert np.all(T1 > 0.999)
     # the own voxel alone recovers less: switch the neighbours off by giving them other ids
-    own_only = bake(mesh, grid, sheets=True).texture
+    own_only = bake(mesh, grid, sheets=True, model="plain").texture
     own_only.sheets.main = np.arange(tex.n_voxels)
     T2 = light_transmittance(own_only, sun)
     assert np.all(T2[:-2] < T1[:-2] - 0.05)
@@ -256,7 +256,7 @@ def test_the_same_sheet_far_away_still_shadows():
     assert len(np.unique(face_sheets(mesh))) == 1
     grid = Grid((0.0, 0.0, 0.0), 1.0, (1, 1, gap + 1))
     sun = load_scene(sun_scene()).lights[0]
-    tex = bake(mesh, grid, sheets=True).texture
+    tex = bake(mesh, grid, sheets=True, model="plain").texture
     T = light_transmittance(tex, sun)
     k = tex.grid.unravel(tex.voxels)[:, 2]
     rho_up = tex.density_at(np.array([[0.0, 0.0, 1.0]] * tex.n_voxels))[k == gap][0]
@@ -269,8 +269,8 @@ def test_random_leaves_barely_change():
     tree = make_tree(polygons=3000)
     grid = Grid.from_bounds(*tree.bounds(), 10)
     sun = load_scene(sun_scene((0.3, -0.4, 0.87))).lights[0]
-    plain = bake(tree, grid).texture
-    sheets = bake(tree, grid, sheets=True).texture
+    plain = bake(tree, grid, model="plain").texture
+    sheets = bake(tree, grid, sheets=True, model="plain").texture
     T0, T1 = light_transmittance(plain, sun), light_transmittance(sheets, sun)
     assert np.all(T1 >= T0 - 1e-12)
     crowded = np.diff(plain.offsets) >= 8
@@ -283,7 +283,7 @@ def test_sheet_arrays_round_trip_and_are_checked(tmp_path):
     tree = make_tree(polygons=1000)
     grid = Grid.from_bounds(*tree.bounds(), 10)
     for kind in ("improved", "basic", "isotropic"):
-        tex = bake(tree, grid, kind=kind, sheets=True).texture
+        tex = bake(tree, grid, kind=kind, sheets=True, model="plain").texture
         prefix = os.path.join(tmp_path, kind)
         store.save(prefix, tex)
         back = store.load(prefix).sheets
@@ -291,7 +291,7 @@ def test_sheet_arrays_round_trip_and_are_checked(tmp_path):
         assert np.max(np.abs(back.main_share - tex.sheets.main_share)) <= 0.5 / 255 + 1e-12
         assert np.array_equal(back.main, tex.sheets.main)
         assert store.load(prefix).params["sheets"] is True
-    plain = bake(tree, grid).texture
+    plain = bake(tree, grid, model="plain").texture
     store.save(os.path.join(tmp_path, "plain"), plain)
     assert store.load(os.path.join(tmp_path, "plain")).sheets is None
     # bad sheets are refused before anything is written
@@ -299,7 +299,7 @@ def test_sheet_arrays_round_trip_and_are_checked(tmp_path):
 
     for name, bad in (("main", lambda t: t.sheets.main[:-1]), ("phi", lambda t: t.sheets.phi * np.nan),
                       ("main", lambda t: t.sheets.main - 10 ** 9)):
-        tex = bake(tree, grid, sheets=True).texture
+        tex = bake(tree, grid, sheets=True, model="plain").texture
         setattr(tex.sheets, name, bad(tex))
         with pytest.raises(InputError, match=f"sheets.{name}"):
             store.save(os.path.join(tmp_path, "bad"), tex)

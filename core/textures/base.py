@@ -25,6 +25,9 @@ class Texture:
         #: core.sheets.VoxelSheets or None: which share of each voxel's density belongs to one
         #: continuous surface, for the renderer's sheet correction; baked on request
         self.sheets = None
+        #: core.correlation.VoxelCorrelation or None (the plain model): each voxel's own
+        #: clumping per direction pair, for the renderer's default model; baked by default
+        self.correlation = None
 
     @property
     def n_voxels(self) -> int:

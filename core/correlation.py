@@ -1,0 +1,180 @@
+"""Correlation data: how far each voxel's own pieces are from the independent scatterers of
+the exp(-rho) model, measured per direction bin at bake time.
+
+The method attenuates by exp(-rho l): exact for many small facets placed independently. Real
+pieces are not independent: an opaque sheet crossing a voxel covers its cross-section *once*
+(its points never overlap each other), so a wall that fills a voxel lets nothing through
+where exp(-1) lets 37 % through, and a facet of it is never behind its own sheet where
+exp(-rho/2) shadows it. Per active voxel and per direction pair d_k (the 3 axes and the 4
+cube diagonals of core.directions' 14-set; a pair's two directions cross the same rays) the
+bake measures, from the voxel's pieces grouped by sheet (core.sheets: faces joined across
+smooth manifold edges):
+
+* each sheet's coverage of the voxel's cross-section toward d_k,
+  ``u_s = max(sum S max(0, N.d), sum S max(0, -N.d)) / A_k`` (A_k = |dx|+|dy|+|dz|: the unit
+  cube's projected area) -- the projected area of a height field toward d, and of a closed
+  body its silhouette (front faces = back faces), capped at ``1 - T_SHEET_MIN``;
+* the voxel's transmittance with its sheets independent of each other and each opaque where
+  it lies: ``T_k = prod_s (1 - u_s)`` -- the Boolean model of sheets (a Poisson cloud of small
+  flakes gives T -> exp(-sum u_s), the exp model; one flat sheet gives 1 - u);
+* its *clumping index* ``omega_k = -ln T_k / nbar_k``, nbar_k = rho(d_k) / A_k the mean
+  optical depth the exp model gives along d_k (the forestry clumping index of Nilson 1971:
+  T = exp(-omega G LAI); 1 for independent scatterers, > 1 for regular ones like a sheet,
+  < 1 for a sheet folded over itself in the voxel).
+
+The renderer (core.render) uses omega(V) * rho(V) as the voxel's extinction (eye and light
+paths), scales emission by the same omega (so the radiance per unit coverage is unchanged),
+and lights a voxel's own facets by the share of their projected area that is front-most
+toward the light, ``(1 - T) / nbar`` ((1 - e^-tau) / tau for Poisson, 1 for one sheet:
+a facet is never shadowed by its own sheet), instead of exp(-rho) over half a chord.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .directions import direction_set
+from .jobs import map_runs
+
+def pair_directions() -> np.ndarray:
+    """(7, 3): one direction of each antipodal pair of the 14-set (core.directions): the 3
+    axes, then the 4 diagonals with x > 0. Omega is the same for d and -d (the same rays)."""
+    d = direction_set(14)
+    return np.vstack([d[:3], d[6:][d[6:, 0] > 0]])
+
+
+#: A sheet never covers more than this share of a cross-section (T >= T_SHEET_MIN): the
+#: piece areas are exact, but a wall lying exactly in a voxel face plane must not give
+#: infinite depth. exp(-5.5): a ray through it keeps 0.4 %.
+T_SHEET_MIN = 2.0 ** -8
+#: Stored omega range (log2, uint8 code): 1/8 .. 8.
+OMEGA_LOG2 = 3.0
+
+
+@dataclass
+class VoxelCorrelation:
+    """Per active voxel: clumping index per direction pair (V, 7) float64."""
+
+    omega: np.ndarray
+    phi: np.ndarray  # (V,) own-sheet share of the density (core.sheets' phi)
+    size: np.ndarray  # (V,) area-weighted mean sqrt(sheet area), voxel units
+
+    def interpolate(self, dirs: np.ndarray) -> np.ndarray:
+        """(V,) omega toward one direction per voxel (V, 3): weights |d.d_k|^INTERP_M over the
+        pairs, normalised, on log omega (a product of transmittances stays a product)."""
+        c = np.abs(np.asarray(dirs, dtype=np.float64) @ pair_directions().T)  # (V, 7)
+        w = c ** INTERP_M
+        lw = np.einsum("vk,vk->v", w, np.log(self.omega)) / w.sum(axis=1)
+        return np.exp(lw)
+
+    def to_arrays(self, n_voxels: int) -> dict:
+        """The stored arrays (10 bytes a voxel): omega as uint8 codes of log2 omega over
+        [-OMEGA_LOG2, OMEGA_LOG2] (steps of 1.6 %), phi as unorm8, size as float16."""
+        from . import quantize
+
+        if self.omega.shape != (n_voxels, 7) or self.phi.shape != (n_voxels,) \
+                or self.size.shape != (n_voxels,):
+            raise ValueError(f"correlation arrays do not match {n_voxels} voxels")
+        x = np.clip(np.log2(self.omega) / OMEGA_LOG2, -1.0, 1.0)
+        return {"corr_omega": np.rint((x * 0.5 + 0.5) * 255.0).astype(np.uint8),
+                "corr_phi": quantize.unorm_encode(np.clip(self.phi, 0.0, 1.0), 8),
+                "corr_size": quantize.to_float16(self.size)}
+
+    @classmethod
+    def from_arrays(cls, arrays: dict, n_voxels: int):
+        """Pop the optional arrays (all three or none) -> VoxelCorrelation or None; ValueError
+        naming a misshapen one."""
+        from . import quantize
+
+        want = {"corr_omega": ((n_voxels, 7), np.uint8), "corr_phi": ((n_voxels,), np.uint8),
+                "corr_size": ((n_voxels,), np.float16)}
+        got = {k: arrays.pop(k) for k in list(want) if k in arrays}
+        if not got:
+            return None
+        for name, (shape, dtype) in want.items():
+            a = got.get(name)
+            if a is None or a.shape != shape or a.dtype != dtype:
+                raise ValueError(f"array {name!r} must be {shape} {np.dtype(dtype).name}"
+                                 + ("" if a is None else f", got {a.shape} {a.dtype}"))
+        omega = 2.0 ** ((got["corr_omega"].astype(np.float64) / 255.0 * 2.0 - 1.0) * OMEGA_LOG2)
+        size = quantize.from_float16(got["corr_size"], np.float64)
+        if not np.all(np.isfinite(size) & (size >= 0)):
+            raise ValueError("array 'corr_size' must hold finite sizes >= 0")
+        return cls(omega, quantize.unorm_decode(got["corr_phi"], 8, np.float64), size)
+
+
+#: Interpolation exponent over the 7 pairs (45-55 deg apart): the basic type's measured
+#: exponent for the 14-direction set (core.textures.basic.DEFAULT_M[14]).
+INTERP_M = 6.0
+#: Pieces per block (about; blocks end between voxels).
+PIECE_BLOCK = 1 << 17
+
+
+def voxel_correlation(voxel: np.ndarray, face: np.ndarray, S: np.ndarray, two_sided: np.ndarray,
+                      face_normals: np.ndarray, sheet: np.ndarray, sheet_area: np.ndarray,
+                      n_voxels: int) -> VoxelCorrelation:
+    """:class:`VoxelCorrelation` from voxel-sorted pieces (voxel, face, S: relative area, alpha
+    included; ``two_sided`` per piece), ``face_normals``, ``sheet`` (core.sheets.face_sheets)
+    and ``sheet_area`` (relative) per face.
+
+    A sheet's coverage toward d is estimated from two sums over its pieces, the area S and the
+    area vector sum S N: ``u = (|sum S N . d| + (sum S - |sum S N|) / 4) / A`` -- exact for a
+    flat piece of sheet (its projected area), the mean silhouette of a closed body (Cauchy:
+    area / 4) when the vector sum vanishes, and in between for a curved sheet. The exp
+    model's depth nbar_k = max(rho(d_k), rho(-d_k)) / A_k from the same two sums: a two-sided
+    sheet counts |sum S N . d| + (sum S - |sum S N|) / 2 (its residual's mean |cos| is 1/2), a
+    one-sided one its coverage (front faces only: a closed body's silhouette both ways)."""
+    V = n_voxels
+    if len(voxel) == 0:
+        return VoxelCorrelation(np.ones((0, 7)), np.ones(0), np.zeros(0))
+    dirs = pair_directions()
+    area = np.abs(dirs).sum(axis=1)  # (7,) projected area of the unit cube
+    n_ids = int(sheet.max(initial=0)) + 1
+    s_face = sheet[face]
+    n_cols = [np.ascontiguousarray(face_normals[:, c]) for c in range(3)]
+
+    def block(a, b):
+        v = voxel[a:b]
+        starts = np.flatnonzero(np.concatenate([[True], v[1:] != v[:-1]]))
+        n = len(starts)
+        owner = np.repeat(np.arange(n), np.diff(np.append(starts, len(v))))
+        key = owner * n_ids + s_face[a:b]
+        if np.any(key[1:] < key[:-1]):  # the voxels' pieces come in face order: group sheets
+            order = np.argsort(key, kind="stable")
+            key, f, w, two = key[order], face[a:b][order], S[a:b][order], two_sided[a:b][order]
+        else:
+            f, w, two = face[a:b], S[a:b], two_sided[a:b]
+        new = np.concatenate([[True], key[1:] != key[:-1]])
+        gid = np.cumsum(new) - 1
+        G = int(gid[-1]) + 1
+        g_owner = key[new] // n_ids
+        g_S = np.bincount(gid, weights=w, minlength=G)
+        gx, gy, gz = (np.bincount(gid, weights=w * col[f], minlength=G) for col in n_cols)
+        residual = g_S - np.sqrt(gx * gx + gy * gy + gz * gz)
+        np.maximum(residual, 0.0, out=residual)
+        residual *= 0.25
+        # a two-sided sheet's residual counts twice in the exp model's depth (mean |cos| 1/2)
+        extra = np.bincount(gid, weights=w * two, minlength=G) * residual / np.where(g_S > 0, g_S, 1.0)
+        tau, nbar = np.empty((n, 7)), np.empty((n, 7))
+        for k, (dx, dy, dz) in enumerate(dirs):  # column by column: (G,) contiguous work
+            u = np.abs(gx * dx + gy * dy + gz * dz)
+            u += residual
+            u *= 1.0 / area[k]
+            nbar[:, k] = np.bincount(g_owner, weights=u + extra * (1.0 / area[k]), minlength=n)
+            np.minimum(u, 1.0 - T_SHEET_MIN, out=u)
+            np.negative(u, out=u)
+            tau[:, k] = -np.bincount(g_owner, weights=np.log1p(u, out=u), minlength=n)
+        tot = np.bincount(g_owner, weights=g_S, minlength=n)
+        safe = np.where(tot > 0, tot, 1.0)
+        phi = np.bincount(g_owner, weights=g_S * g_S, minlength=n) / safe ** 2
+        size = np.bincount(g_owner, weights=g_S * np.sqrt(sheet_area[key[new] % n_ids]),
+                           minlength=n) / safe
+        return tau, nbar, np.where(tot > 0, phi, 1.0), size
+
+    parts = map_runs(block, voxel, PIECE_BLOCK)
+    tau, nbar, phi, size = (np.concatenate([p[i] for p in parts]) for i in range(4))
+    if len(tau) != V:
+        raise ValueError(f"pieces cover {len(tau)} voxels, expected {V}")
+    omega = np.where(nbar > 0, tau / np.where(nbar > 0, nbar, 1.0), 1.0)
+    return VoxelCorrelation(np.clip(omega, 2.0 ** -OMEGA_LOG2, 2.0 ** OMEGA_LOG2), phi, size)
