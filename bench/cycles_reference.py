@@ -6,14 +6,16 @@ premultiplied RGBA, top row first -- the same layout as ``core.render.render``.
 The Cycles setup follows the method's ground-truth note (method.md):
 
 * Materials: Diffuse BSDF only (colour = ``kd``, times the image through UV 'UVMap' when the
-  material has one, image alpha mixes with a Transparent BSDF; two-sided materials with a
+  material has one, image alpha mixes with a Transparent BSDF -- the image goes to Blender
+  premultiplied, as Blender holds float images; two-sided materials with a
   paler ``kd_back`` pick the colour with Geometry.Backfacing). Specular terms are dropped:
   compare against textures baked from :func:`diffuse_only` copies of the mesh.
 * Direct light only: ``max_bounces = 0`` (and every per-type bounce limit 0). With zero
   bounces Cycles still evaluates next-event estimation at the first hit, which is exactly
   direct lighting; transparent bounces stay allowed (``transparent_max_bounces``) so image
   alpha cut-outs let light and camera rays through.
-* Geometry: faces lying exactly on an earlier face (back-to-back twins of real assets) are
+* Geometry: flat-shaded (geometric normals; faces built in bulk would otherwise be
+  smooth). Faces lying exactly on an earlier face (back-to-back twins of real assets) are
   dropped (:func:`merge_twin_faces`): Cycles would shadow each copy by its twin.
 * World: the scene's ``world`` colour (default black) as a uniform Background.
 * Film: transparent (alpha = coverage); pixel filter a 1-px box (the pixel's area average,
@@ -103,7 +105,7 @@ def _diffuse_material(mat, name):
     tex = None
     if image is not None:
         tex = nodes.new("ShaderNodeTexImage")
-        tex.image = bm_mod.image_to_blender(image, f"{name}_kd")
+        tex.image = bm_mod.image_to_blender(_premultiplied(image), f"{name}_kd")
         tex.interpolation = "Linear"
         uv = nodes.new("ShaderNodeUVMap")
         uv.uv_map = "UVMap"
@@ -150,6 +152,18 @@ def _diffuse_material(mat, name):
         bm.use_backface_culling = True
     links.new(shader, out.inputs["Surface"])
     return bm
+
+
+def _premultiplied(image):
+    """The image with its colour times its alpha: Blender holds float images premultiplied, so
+    straight pixels given to a float buffer come back from the Image Texture node divided by
+    their alpha (a texel of alpha 0.5 rendered twice as bright)."""
+    px = np.asarray(image, dtype=np.float32)
+    if px.shape[-1] != 4:
+        return px
+    out = px.copy()
+    out[..., :3] *= px[..., 3:4]
+    return out
 
 
 def _replace_materials(obj, mesh):
@@ -406,6 +420,10 @@ def render_polygons(mesh, scene_dict, spp: int = 256, seed: int = 0, stats: dict
         if stats is not None:
             stats["twin_faces_dropped"] = dropped
     obj = bm_mod.mesh_to_object(mesh, "polygons", collection=scene.collection)
+    # geometric normals: faces built through foreach_set are smooth-shaded (no sharp_face
+    # attribute), which would interpolate vertex normals across shared vertices
+    obj.data.polygons.foreach_set("use_smooth", np.zeros(len(obj.data.polygons), dtype=bool))
+    obj.data.update()
     _replace_materials(obj, mesh)
     with tempfile.TemporaryDirectory(prefix="a3t_cycles_") as tmp:
         path = os.path.join(tmp, "render.exr")
