@@ -11,7 +11,9 @@ as a scene whose graph transforms are applied and whose geometries are joined in
 :class:`~core.mesh.Mesh`.
 
 Colours: OBJ ``Kd`` and glTF ``baseColorFactor`` are taken as linear (Blender's importers
-do the same); texture images are sRGB files and are converted to linear float32 RGBA.
+do the same); texture images are sRGB files and are converted to linear float32 RGBA. MTL
+materials are built as Blender's OBJ importer builds them (``map_Kd`` replaces ``Kd``,
+``map_d``'s alpha is the cut-out; see :func:`_blender_material`).
 """
 from __future__ import annotations
 
@@ -95,15 +97,27 @@ def load_mesh(path, *, scale: float = 1.0, y_up: bool = False) -> Mesh:
 
 # ----------------------------------------------------------------------------------- OBJ
 
+#: Principled BSDF -> Phong, the add-on's convention (aniso3dtex_addon.blender_mesh, whose
+#: gatherer reads Blender materials the same way): F0 = 0.08 x Specular IOR Level at IOR 1.5.
+F0_AT_LEVEL_1 = 0.08
+
+
+def _phong_n(roughness: float) -> float:
+    """Phong exponent of a Principled roughness, n = 2 / r^2 - 2 (Walter et al. 2007)."""
+    r = max(float(roughness), 1e-3)
+    return max(2.0 / (r * r) - 2.0, 0.0)
+
+
 def _parse_mtl(path: Path) -> dict:
-    """Materials of an MTL file by name (missing file: warn and return none)."""
+    """Materials of an MTL file by name (missing file: warn and return none), built as
+    Blender's OBJ importer builds them (:func:`_blender_material`)."""
     try:
         text = path.read_text(encoding="utf-8", errors="replace")
     except OSError:
         warnings.warn(f"{path.name}: material library not found, using default materials",
                       stacklevel=4)
         return {}
-    out, cur = {}, None
+    fields, cur = {}, None
     for line in text.splitlines():
         parts = line.split()
         if not parts or parts[0].startswith("#"):
@@ -112,30 +126,81 @@ def _parse_mtl(path: Path) -> dict:
         try:
             if key == "newmtl":
                 name = line.split(None, 1)[1].strip() if len(parts) > 1 else "default"
-                cur = out[name] = Material(name=name, kd=(0.8, 0.8, 0.8), ks=0.0, n=1.0)
+                cur = fields[name] = {}
             elif cur is None:
                 continue
-            elif key == "Kd":
-                cur.kd = tuple(float(x) for x in (parts[1:4] * 3)[:3])
-            elif key == "Ks":
-                ks = [float(x) for x in parts[1:4]]
-                cur.ks = ks[0] if len(set(ks)) == 1 else float(np.mean(ks))
-            elif key == "Ns":
-                cur.n = float(parts[1])
-            elif key == "map_Kd" and len(parts) > 1:
-                cur.image = path.parent / parts[-1].replace("\\", "/")  # resolved below
+            elif key in ("Kd", "Ks"):
+                cur[key] = tuple(float(x) for x in (parts[1:4] * 3)[:3])
+            elif key in ("Ns", "d"):
+                cur[key] = float(parts[1])
+            elif key == "illum":
+                cur[key] = int(float(parts[1]))
+            elif key in ("map_Kd", "map_d") and len(parts) > 1:
+                cur[key] = path.parent / parts[-1].replace("\\", "/")
         except (ValueError, IndexError):
             raise InputError(f"{path.name}: cannot parse material line '{line.strip()}'") from None
-    for m in out.values():
-        if isinstance(m.image, Path):
-            img_path = m.image
+    images = {}
+
+    def load(img_path: Path, name: str):
+        if img_path not in images:
             if not img_path.is_file():
                 warnings.warn(f"{path.name}: texture '{img_path.name}' of material "
-                              f"'{m.name}' not found", stacklevel=4)
-                m.image = None
+                              f"'{name}' not found", stacklevel=5)
+                images[img_path] = None
             else:
-                m.image = _read_image(img_path)
-    return out
+                images[img_path] = _read_image(img_path)
+        return images[img_path]
+
+    return {name: _blender_material(name, f, load) for name, f in fields.items()}
+
+
+def _blender_material(name: str, f: dict, load) -> Material:
+    """One MTL material as Blender's OBJ importer (``wm.obj_import``) builds its Principled
+    BSDF, read back through the add-on's Principled -> Phong convention, so a CLI bake of an
+    OBJ matches the add-on's bake of the same OBJ imported into Blender:
+
+    * ``map_Kd`` feeds Base Color alone: ``Kd`` is ignored when the map is there (kd = 1);
+    * ``map_d`` feeds Alpha from that image's *alpha channel* (a mask without one is opaque);
+      without ``map_d`` Alpha is the constant ``d`` (default 1) and ``map_Kd``'s own alpha is
+      not used; ``Tr`` is ignored;
+    * Specular IOR Level = mean(``Ks``); without ``Ks``, 1 for ``illum`` 2 and 0 otherwise;
+      ks = 0.08 x level;
+    * Roughness = 1 - sqrt(clamp(``Ns``, 0, 1000) / 1000) (1 without ``Ns``); n = 2/r^2 - 2.
+
+    ``load(path, name)`` reads an image (None when missing). A constant alpha below 1 on an
+    untextured material becomes a 1x1 image (it needs the mesh's UVs to count)."""
+    kd = f.get("Kd", (0.8, 0.8, 0.8))
+    if "Ks" in f:
+        level = float(np.mean(f["Ks"]))
+    else:
+        level = 1.0 if f.get("illum") == 2 else 0.0
+    ns = float(np.clip(f.get("Ns", 0.0), 0.0, 1000.0))
+    roughness = 1.0 - np.sqrt(ns / 1000.0) if "Ns" in f else 1.0
+    mat = Material(name=name, kd=tuple(kd), ks=F0_AT_LEVEL_1 * max(level, 0.0), n=_phong_n(roughness))
+    color = load(f["map_Kd"], name) if "map_Kd" in f else None
+    mask = load(f["map_d"], name) if "map_d" in f else None
+    if color is not None:
+        mat.kd = (1.0, 1.0, 1.0)
+        image = color.copy()
+    elif mask is not None or f.get("d", 1.0) < 1.0:
+        image = np.ones((1, 1, 4) if mask is None else mask.shape, dtype=np.float32)
+    else:
+        return mat
+    if mask is not None:
+        image[..., 3] = _resampled(mask[..., 3], image.shape[:2])
+    else:
+        image[..., 3] = float(np.clip(f.get("d", 1.0), 0.0, 1.0))
+    mat.image = image
+    return mat
+
+
+def _resampled(channel: np.ndarray, shape: tuple) -> np.ndarray:
+    """``channel`` (h, w) at ``shape`` by nearest texel (a map_d of another size)."""
+    if channel.shape == tuple(shape):
+        return channel
+    rows = (np.arange(shape[0]) + 0.5) * channel.shape[0] // shape[0]
+    cols = (np.arange(shape[1]) + 0.5) * channel.shape[1] // shape[1]
+    return channel[rows.astype(np.int64)[:, None], cols.astype(np.int64)[None, :]]
 
 
 _WS = np.zeros(256, dtype=bool)
@@ -419,8 +484,10 @@ def write_obj(mesh: Mesh, path) -> Path:
 
     Positions are written with 17 significant digits (exact round trip). Faces are grouped by
     material (stable, so a mesh already grouped keeps its face order), one ``usemtl`` per
-    group. With UVs each triangle corner gets its own ``vt``. The MTL holds Kd, Ks (grey), Ns;
-    texture images are saved as sRGB PNGs beside it and referenced by ``map_Kd``. ``kd_back``
+    group. With UVs each triangle corner gets its own ``vt``. The MTL holds Kd, Ks (grey), Ns
+    as Blender's importer reads them (:func:`_blender_material`); texture images, times kd,
+    are saved as sRGB PNGs beside it and referenced by ``map_Kd`` (and ``map_d`` when their
+    alpha is not all 1). ``kd_back``
     has no MTL field and is written as a comment only. Both files are written atomically.
     """
     path = Path(path)
@@ -432,19 +499,27 @@ def write_obj(mesh: Mesh, path) -> Path:
 
     mtl = ["# aniso3dtex material library"]
     for name, m in zip(names, mesh.materials):
+        # written for Blender's importer (read back the same way, see _blender_material):
+        # Ks is the Specular IOR Level, Ns the roughness's 1000 (1 - r)^2
+        ns = 1000.0 * (1.0 - np.sqrt(2.0 / (max(float(m.n), 0.0) + 2.0))) ** 2
         mtl += ["", f"newmtl {name}", "Kd %.9g %.9g %.9g" % tuple(m.kd),
-                "Ks %.9g %.9g %.9g" % ((m.ks,) * 3), f"Ns {m.n:.9g}", "d 1", "illum 2"]
+                "Ks %.9g %.9g %.9g" % ((m.ks / F0_AT_LEVEL_1,) * 3), f"Ns {ns:.9g}", "d 1",
+                "illum 2"]
         if m.kd_back is not None:
             mtl.append("# kd_back %.9g %.9g %.9g" % tuple(m.kd_back))
         if m.image is not None:
             from PIL import Image
 
             tex = f"{path.stem}_{name}.png"
-            srgb = linear_to_srgb(np.asarray(m.image)[..., :4])
+            px = np.array(m.image, dtype=np.float32)[..., :4]
+            px[..., :3] *= np.asarray(m.kd, dtype=np.float32)[:3]  # map_Kd replaces Kd
+            srgb = linear_to_srgb(px)
             buf = io.BytesIO()
-            Image.fromarray(np.round(srgb * 255).astype(np.uint8), "RGBA").save(buf, "PNG")
+            Image.fromarray(np.round(np.clip(srgb, 0, 1) * 255).astype(np.uint8), "RGBA").save(buf, "PNG")
             _atomic_write(path.parent / tex, buf.getvalue())
             mtl.append(f"map_Kd {tex}")
+            if px.shape[-1] == 4 and float(px[..., 3].min()) < 1.0:
+                mtl.append(f"map_d {tex}")
 
     order = np.argsort(mesh.material, kind="stable")
     faces = mesh.faces[order] + 1

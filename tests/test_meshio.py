@@ -50,7 +50,9 @@ def test_round_trip_uvs_and_image(tmp_path):
     assert np.allclose(back.uvs, m.uvs[order])
     assert [x.name for x in back.materials] == ["a_b", "tex"]
     assert back.materials[1].image.shape == (2, 3, 4)
-    assert np.allclose(back.materials[1].image[..., 0], 1.0, atol=1e-6)
+    # map_Kd replaces Kd on reading (Blender's importer), so the written image carries kd
+    assert back.materials[1].kd == (1.0, 1.0, 1.0)
+    assert np.allclose(back.materials[1].image[..., 0], 0.8, atol=2e-3)
 
 
 @needs_real
@@ -60,7 +62,11 @@ def test_decorative_plant():
     names = {x.name: x for x in m.materials}
     assert set(names) == {"Branches", "GroundMat", "Leaves", "PotMat", "Wood"}
     assert names["Leaves"].kd == pytest.approx((0.35, 0.45, 0.26))
-    assert names["PotMat"].ks == pytest.approx(0.3) and names["PotMat"].n == pytest.approx(20)
+    # as Blender's importer builds it (Specular IOR Level = Ks 0.3, Roughness = 1 -
+    # sqrt(Ns / 1000)) through the add-on's Principled -> Phong convention
+    r = 1 - np.sqrt(20 / 1000)
+    assert names["PotMat"].ks == pytest.approx(0.08 * 0.3)
+    assert names["PotMat"].n == pytest.approx(2 / r**2 - 2)
     assert m.n_faces == 2 * 31714  # all quads, fan-triangulated
     lo, hi = m.bounds()
     assert 0.9 < hi[2] - lo[2] < 1.2  # about a metre tall once in metres, Z-up
