@@ -451,3 +451,116 @@ def test_transmittance_cache_skips_the_light_walks(monkeypatch):
     walks.clear()
     render(tex, other, gamma=2.0, cache=cache)
     assert len(walks) == 2 and len(cache) == 18
+
+
+# -- the default model: core.correlation --------------------------------------------------------
+
+def _cross(h=1.0):
+    """Two two-sided unit squares in one unit voxel: z = 0.5 and, crossing it, x = 0.5 (two
+    sheets: they share no edge)."""
+    a = square(1.0, 0.5, two_sided=True)
+    v = np.array([[0.5, 0, 0], [0.5, 1, 0], [0.5, 1, 1], [0.5, 0, 1]], float)
+    return Mesh(np.vstack([a.vertices, v]), np.vstack([a.faces, a.faces + 4]), None, None,
+                a.materials)
+
+
+def test_correlation_of_sheets_is_their_boolean_coverage():
+    """omega = -ln T / nbar per direction pair, T the product over sheets of (1 - coverage):
+    a voxel-filling wall seen along its normal lets T_SHEET_MIN through (omega = -ln of it,
+    where exp(-1) would let 37 % through), edge-on it is empty (omega 1); two crossing walls
+    along a diagonal: each covers |N.d| / A of the cube's projected area A = sqrt(3)."""
+    from core.correlation import T_SHEET_MIN, pair_directions
+
+    grid = Grid((0, 0, 0), 1.0, (1, 1, 1))
+    wall = bake(square(1.0, 0.5, two_sided=True), grid).texture.correlation
+    assert wall.omega[0, 2] == pytest.approx(-np.log(T_SHEET_MIN), rel=0.01)  # along z
+    assert wall.omega[0, 0] == pytest.approx(1.0) and wall.omega[0, 1] == pytest.approx(1.0)
+    assert wall.phi[0] == pytest.approx(1.0) and wall.size[0] == pytest.approx(1.0)
+    cross = bake(_cross(), grid).texture.correlation
+    d = pair_directions()[3]  # (1, 1, 1) / sqrt(3)
+    A = np.abs(d).sum()
+    u = abs(d[2]) / A  # each wall: projected area |N.d| over the cube's A
+    nbar = 2 * u
+    assert cross.omega[0, 3] == pytest.approx(-2 * np.log1p(-u) / nbar, rel=0.02)
+    assert cross.phi[0] == pytest.approx(0.5)
+
+
+def test_correlated_wall_is_opaque_and_lit_by_itself_unshadowed():
+    """A white wall filling its voxel, seen and lit along its normal: the plain model gives
+    alpha 1 - e^-1 and light e^-1/2; the default model covers it (1 - T_SHEET_MIN along the
+    exact pair direction, 0.99 as interpolated) and lights it by its front-most share (~1:
+    its own sheet does not shadow it)."""
+    grid = Grid((0, 0, 0), 1.0, (1, 1, 1))
+    scene = top_down((0.5, 0.5), 1.0)
+    plain = render(bake(square(1.0, 0.5), grid, model="plain").texture, scene)
+    tex = bake(square(1.0, 0.5), grid).texture
+    corr = render(tex, scene)
+    a_p, a_c = float(plain[..., 3].mean()), float(corr[..., 3].mean())
+    assert a_p == pytest.approx(1 - math.exp(-1), rel=1e-3)
+    # omega toward the view is interpolated over the pairs (4.6 here, 5.5 exactly along z)
+    omega = float(tex.correlation.interpolate(np.array([[0.0, 0.0, 1.0]]))[0])
+    assert a_c == pytest.approx(1 - math.exp(-omega), abs=1e-3) and a_c > 0.985
+    assert float(plain[..., 0].mean()) == pytest.approx(a_p * E_SUN / math.pi * math.exp(-0.5), rel=1e-3)
+    # lit by the front-most share (1 - e^-omega) / nbar, nbar = 1: the same 1 - e^-omega
+    assert float(corr[..., 0].mean()) == pytest.approx(a_c * a_c * E_SUN / math.pi, rel=1e-3)
+
+
+def test_own_light_depth_is_the_poisson_mean_and_zero_for_one_sheet():
+    """omega 1: the mean over a slab of depth nbar of exp(-depth), (1 - e^-nbar) / nbar; one
+    sheet (T = 1 - nbar, omega = -ln(1 - nbar) / nbar): 0."""
+    from core.render import own_light_depth
+
+    L = np.array([[0.0, 0.0, 1.0]] * 3)
+    rho = np.array([0.2, 1.0, 3.0])
+    got = own_light_depth(rho, np.ones(3), L)
+    np.testing.assert_allclose(np.exp(-got), -np.expm1(-rho) / rho, rtol=1e-12)
+    u = np.array([0.1, 0.5, 0.9])
+    np.testing.assert_allclose(own_light_depth(u, -np.log1p(-u) / u, L), 0.0, atol=1e-12)
+
+
+def test_poisson_flakes_keep_the_exp_model():
+    """Tiny random flakes are the exp model's independent scatterers: omega ~ 1 in every
+    direction (the Boolean product of many small coverages is exp(-sum)), and the default
+    render differs from the plain one by under 1 %."""
+    mesh = make_flakes(20000, "random", seed=4, edge=0.004)
+    grid = Grid.from_bounds(*mesh.bounds(), 12)
+    corr = bake(mesh, grid).texture
+    assert np.median(corr.correlation.omega) == pytest.approx(1.0, abs=0.01)
+    scene = {"camera": {"type": "orthographic", "location": [0, 0, 3], "look_at": [0, 0, 0],
+                        "up": [0, 1, 0], "ortho_scale": 1.2, "resolution": [32, 32]},
+             "lights": [{"type": "sun", "direction": [0.3, -0.5, 0.8], "strength": 3.0}],
+             "world": [0, 0, 0]}
+    a, b = render(corr, scene), render(bake(mesh, grid, model="plain").texture, scene)
+    assert a[..., :3].mean() == pytest.approx(b[..., :3].mean(), rel=0.01)
+    assert a[..., 3].mean() == pytest.approx(b[..., 3].mean(), rel=0.01)
+
+
+def test_correlation_arrays_round_trip_and_are_checked(tmp_path):
+    """The default bake stores 10 bytes a voxel (omega codes, phi, size); load gives them back
+    within their quantisation; a plain bake stores none; a misshapen array is a FormatError."""
+    from core import sidecar, store
+    from core.errors import FormatError
+
+    mesh = make_flakes(500, "random", seed=1, edge=0.1)
+    grid = Grid.from_bounds(*mesh.bounds(), 8)
+    tex = bake(mesh, grid).texture
+    assert tex.params["model"] == "correlated"
+    store.save(str(tmp_path / "c"), tex)
+    back = store.load(str(tmp_path / "c")).correlation
+    np.testing.assert_allclose(back.omega, tex.correlation.omega, rtol=0.02)
+    np.testing.assert_allclose(back.phi, tex.correlation.phi, atol=1 / 255)
+    np.testing.assert_allclose(back.size, tex.correlation.size, rtol=1e-3)
+    plain = bake(mesh, grid, model="plain").texture
+    assert plain.correlation is None
+    store.save(str(tmp_path / "p"), plain)
+    assert store.load(str(tmp_path / "p")).correlation is None
+    header, arrays = sidecar.read_sidecar(str(tmp_path / "c.a3t"))
+    arrays["corr_omega"] = arrays["corr_omega"][:, :6]
+    with pytest.raises(FormatError, match="corr_omega"):
+        from core.correlation import VoxelCorrelation
+        try:
+            VoxelCorrelation.from_arrays(arrays, tex.n_voxels)
+        except ValueError as e:
+            raise FormatError(str(e)) from None
+    with pytest.raises(InputError, match="unknown model"):
+        bake(mesh, grid, model="exact")
