@@ -1,4 +1,4 @@
-"""What the default model's correlation data (core.correlation) costs: bake time and file bytes.
+"""The default model's correlation data (core.correlation): its cost, and its bias term by term.
 
 For the sample tree (100k quads) and every real asset in ``../shared/data/real`` (cm, Y-up),
 at 50^3 and 128^3, improved:24 is baked with ``model="correlated"`` (the default) and with
@@ -7,8 +7,17 @@ at 50^3 and 128^3, improved:24 is baked with ``model="correlated"`` (the default
 and of the stored pair's bytes (.vdb + .a3t). Budget: both ratios <= 1.25.
 
     .venv/bin/python bench/correlation.py [--quick]
+    .venv/bin/python bench/correlation.py --terms [--spp 32] [--assets tree bush ...]
 
 ``--quick``: the tree only (10k quads), 32^3 and 50^3, one run.
+
+``--terms``: luminance and coverage bias (%) against Cycles of improved:24 with the model's
+terms added one at a time (core.render.CORRELATION_TERMS): none (= the plain model), "eye"
+(omega on the eye side), + "light" (omega on light paths, the own facets' front-most share),
++ "hotspot" (the shared eye/light depth of finite sheets) -- on the flake clouds (random and
+horizontal, flake/voxel 0.1 and 0.33, top and side; horizontal "side" is 30 deg above the
+horizon, edge-on flakes being invisible) and on bench/fidelity_real.py's near and far views
+(its cached Cycles references).
 """
 from __future__ import annotations
 
@@ -23,7 +32,6 @@ if ROOT not in sys.path:
 
 import statistics  # noqa: E402
 
-from bench.timing import main as bench_main  # noqa: E402
 from core import store  # noqa: E402
 from core.bake import bake  # noqa: E402
 from core.grid import Grid  # noqa: E402
@@ -76,5 +84,96 @@ def run(quick: bool = False) -> dict:
     return out
 
 
+TERM_SETS = {"plain": (), "eye": ("eye",), "eye+light": ("eye", "light"),
+             "eye+light+hotspot": ("eye", "light", "hotspot")}
+SUN = {"type": "sun", "direction": [0.3, -0.5, 0.8], "strength": 3.0, "color": [1, 1, 1]}
+#: cloud -> (flakes, edge m, voxels along the 1 m box): flake/voxel 0.1 and 0.33
+CLOUDS = {"random 0.1": (40000, 0.005, 20), "random 0.33": (32000, 0.01, 32),
+          "horizontal 0.1": (10000, 0.01, 10), "horizontal 0.33": (8000, 0.02, 16)}
+
+
+def _cloud_scene(orientation, view, size):
+    import numpy as np
+
+    v = np.array((0, 0, 1) if view == "top" else (0, -1, 0) if orientation == "random"
+                 else (0, -np.cos(np.radians(30)), np.sin(np.radians(30))), float)
+    up = [0, 1, 0] if abs(v[2]) > 0.99 else [0, 0, 1]
+    cam = {"type": "orthographic", "location": (3.0 * v).tolist(), "look_at": [0, 0, 0],
+           "up": up, "ortho_scale": 1.1 if view == "top" or orientation == "random" else 1.45,
+           "resolution": [size, size]}
+    return {"camera": cam, "lights": [SUN], "world": [0, 0, 0]}
+
+
+def _with_terms(terms, fn):
+    import core.render as R
+
+    saved = R.CORRELATION_TERMS
+    R.CORRELATION_TERMS = tuple(terms)
+    try:
+        return fn()
+    finally:
+        R.CORRELATION_TERMS = saved
+
+
+def term_clouds(spp, size=96):
+    from bench.compare import metrics, render_texture
+    from bench.cycles_reference import diffuse_only, render_polygons
+    from core.samples import make_flakes
+
+    out = {}
+    for cloud, (n, edge, res) in CLOUDS.items():
+        orientation = cloud.split()[0]
+        mesh = diffuse_only(make_flakes(n, orientation, seed=1, edge=edge))
+        tex = bake(mesh, Grid.from_bounds(*mesh.bounds(), res)).texture
+        for view in ("top", "side"):
+            scene = _cloud_scene(orientation, view, size)
+            ref = render_polygons(mesh, scene, spp=spp, seed=3)
+            row = {}
+            for name, terms in TERM_SETS.items():
+                m = _with_terms(terms, lambda: metrics(ref, render_texture(tex, scene)))["full"]
+                row[name] = [round(m["luminance_bias_pct"], 2), round(m["alpha_bias_pct"], 2)]
+            out[f"{cloud} {view}"] = row
+    return out
+
+
+def term_assets(assets, spp, out_dir):
+    from bench import fidelity_real
+
+    out = {}
+    for name, terms in TERM_SETS.items():
+        doc = _with_terms(terms, lambda: fidelity_real.run(
+            assets, types=("improved:24",), spp=spp, out_dir=out_dir, sweep=(),
+            log=lambda *a: print(*a, file=sys.stderr)))
+        for r in doc["rows"]:
+            key = f"{r['asset']} {r['view']} {r['resolution']}^3"
+            out.setdefault(key, {})[name] = [round(r["luminance_bias_pct"], 2),
+                                             round(r["coverage_bias_pct"], 2)]
+    return out
+
+
+def main(argv=None) -> int:
+    import argparse
+    import json
+
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--quick", action="store_true", help="the cost on the tree only, small")
+    p.add_argument("--terms", action="store_true", help="the bias term by term instead of the cost")
+    p.add_argument("--spp", type=int, default=32)
+    p.add_argument("--assets", nargs="+", default=None, help="fidelity_real assets (default all)")
+    p.add_argument("--out", default=None, help="fidelity_real's output and Cycles cache folder")
+    a = p.parse_args(argv)
+    if not a.terms:
+        print(json.dumps(run(a.quick), indent=2))
+        return 0
+    from bench import fidelity_real
+
+    doc = {"bench": "correlation terms", "type": "improved:24", "spp": a.spp,
+           "columns": "[luminance bias %, coverage bias %]", "terms": list(TERM_SETS),
+           "clouds": term_clouds(a.spp),
+           "assets": term_assets(a.assets or fidelity_real.ASSETS, a.spp, a.out)}
+    print(json.dumps(doc, indent=1))
+    return 0
+
+
 if __name__ == "__main__":
-    raise SystemExit(bench_main(run, __doc__))
+    raise SystemExit(main())

@@ -63,6 +63,11 @@ OPAQUE_TAU = 12.0
 #: wall). Measured on the decorativePlant pot (luminance ratio to Cycles): 1.5 -> 0.789,
 #: 2.5 -> 0.797, 4 -> 0.801 (own voxel only: 0.703).
 SHEET_REACH = 2.0
+#: The correlated model's terms (core.correlation) a render applies: "eye" (omega on the eye
+#: side), "light" (omega on light paths and the own facets' front-most share), "hotspot" (the
+#: shared eye/light depth of finite sheets). All by default; bench/correlation.py drops some
+#: to attribute the bias term by term.
+CORRELATION_TERMS = ("eye", "light", "hotspot")
 #: Longest box axis the float32 DDA walks (voxels): along a diagonal its distances drift by
 #: ~0.004 voxel at 1,024 cells and ~0.34 at 4,096 (a review's measurement), still below the one
 #: cell a ray may step past the border before it stops.
@@ -219,6 +224,8 @@ def light_transmittance(texture, light, gamma=1.0, frame=None) -> np.ndarray:
     L, dist = light.toward(frame.centres)
     rho = gamma * texture.density_at(L)
     corr = getattr(texture, "correlation", None)
+    if "light" not in CORRELATION_TERMS:
+        corr = None
     if corr is not None:  # core.correlation: the voxels' own clumping toward the light
         omega = corr.interpolate(L)
         own_depth = own_light_depth(rho, omega, L)
@@ -349,7 +356,8 @@ def iter_frame(texture, scene, gamma=1.0, hotspot=None, occlusion=0, cache=None)
     corr = getattr(texture, "correlation", None)
     # core.correlation: the voxel's measured extinction toward the eye is omega times the exp
     # model's; emission scales with it, so the radiance per unit coverage is unchanged
-    eye = np.ones(texture.n_voxels) if corr is None else corr.interpolate(view)
+    eye = (np.ones(texture.n_voxels) if corr is None or "eye" not in CORRELATION_TERMS
+           else corr.interpolate(view))
     sigma = sigma * eye
     world = np.asarray(scene.world, dtype=np.float64)
     emission = texture.ambient(view, world) * eye[:, None]
@@ -365,7 +373,7 @@ def iter_frame(texture, scene, gamma=1.0, hotspot=None, occlusion=0, cache=None)
         E = np.broadcast_to(light.irradiance(dist), (texture.n_voxels, 3))
         T = cached_transmittance(texture, light, gamma, frame, cache)
         j = texture.radiance(view, L, E * T[:, None]) * eye[:, None]
-        if hotspot is None and corr is None:
+        if hotspot is None and (corr is None or "hotspot" not in CORRELATION_TERMS):
             emission = emission + j
         else:
             tau_light = -np.log(np.maximum(T, np.exp(-OPAQUE_TAU - 1.0)))

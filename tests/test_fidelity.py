@@ -6,6 +6,8 @@ baked textures from the same scene. Sizes are small so the file runs in about a 
 """
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -310,3 +312,54 @@ def test_solid_wall_default_model_covers_once_and_is_lit(tube_runs):
     r = tube_runs["correlated"]
     assert r["lum"] / r["alpha"] == pytest.approx(1.0, abs=0.05)
     assert r["alpha"] > 0.85
+
+
+# -- the default (correlated) model on real foliage: the far view at CI size -----------------
+
+REAL = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "real"
+
+
+@pytest.fixture(scope="module")
+def real_far_runs():
+    """bench/fidelity_real.py's far view (50^3, 96^2) at 32 spp: Cycles, the plain model and the
+    default model, improved:24, for two shared real assets and the sample tree."""
+    from bench.fidelity_real import VIEWS, framed_scene
+    from core.cli import read_mesh
+
+    far = VIEWS["far"]
+    out = {}
+    for name in ("decorativePlant", "littlePlant", "tree"):
+        path = "sample:tree" if name == "tree" else str(REAL / name / f"{name}.obj")
+        mesh = diffuse_only(read_mesh(path, scale=1.0 if name == "tree" else 0.01,
+                                      y_up=name != "tree"))
+        scene = framed_scene(mesh, far["size"], far["distance"])
+        ref = render_polygons(mesh, scene, spp=32, seed=3)
+        out[name] = {model: metrics(ref, render_texture(
+            bake_type(mesh, "improved", 24, far["resolution"], model=model).texture, scene))["full"]
+            for model in ("plain", "correlated")}
+    return out
+
+
+@pytest.mark.parametrize("name", ["decorativePlant", "littlePlant", "tree"])
+def test_default_model_is_closer_to_cycles_than_the_plain_one(real_far_runs, name):
+    """Luminance: the plain model's -35..-50 % (opaque sheets shadowing themselves, finite leaves'
+    correlated shadows) shrinks to under half of it."""
+    r = real_far_runs[name]
+    plain, corr = r["plain"]["luminance_bias_pct"], r["correlated"]["luminance_bias_pct"]
+    assert abs(corr) < 0.5 * abs(plain), r
+
+
+def test_default_model_holds_the_targets_on_the_sample_tree(real_far_runs):
+    """Measured -1.4 % luminance, +2.9 % coverage (plain: -25 %, +1.6 %)."""
+    m = real_far_runs["tree"]["correlated"]
+    assert abs(m["luminance_bias_pct"]) <= 5.0 and abs(m["alpha_bias_pct"]) <= 3.0, m
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "not reached yet (docs/fidelity.md): coverage +9 % / -5 % (closed two-sided bodies split "
+    "across voxels count twice on the eye side; sheets folded or clumped inside a voxel), "
+    "luminance -13 % / -19 %"))
+@pytest.mark.parametrize("name", ["decorativePlant", "littlePlant"])
+def test_default_model_holds_the_targets_on_real_assets(real_far_runs, name):
+    m = real_far_runs[name]["correlated"]
+    assert abs(m["luminance_bias_pct"]) <= 5.0 and abs(m["alpha_bias_pct"]) <= 3.0, m
