@@ -177,9 +177,11 @@ def iter_bake(mesh: Mesh, grid: Grid, settings: BakeSettings):
             tex.sheets = voxel_sheets(surfels.voxel, surfels.face, surfels.S, sheet, tex.n_voxels)
         if settings.model == "correlated":
             sheet_area = np.bincount(sheet, weights=geometry.area, minlength=mesh.n_faces) / grid.h ** 2
-            tex.correlation = voxel_correlation(surfels.voxel, surfels.face, surfels.S,
-                                                surfels.two_sided, surfels.face_normals, sheet,
-                                                sheet_area, tex.n_voxels)
+            two = np.array([m.two_sided and not settings.one_sided for m in mesh.materials],
+                           dtype=bool)[mesh.material] if mesh.n_faces else np.zeros(0, bool)
+            tex.correlation = voxel_correlation(surfels.voxel, surfels.face, surfels.S, two,
+                                                surfels.face_normals, sheet, sheet_area,
+                                                tex.n_voxels)
         t2 = time.perf_counter()
         yield Progress(1.0, "baked")
         stats = dict(sub.summary(), points=tex.n_points,

@@ -111,12 +111,13 @@ INTERP_M = 6.0
 PIECE_BLOCK = 1 << 17
 
 
-def voxel_correlation(voxel: np.ndarray, face: np.ndarray, S: np.ndarray, two_sided: np.ndarray,
+def voxel_correlation(voxel: np.ndarray, face: np.ndarray, S: np.ndarray, face_two_sided: np.ndarray,
                       face_normals: np.ndarray, sheet: np.ndarray, sheet_area: np.ndarray,
                       n_voxels: int) -> VoxelCorrelation:
     """:class:`VoxelCorrelation` from voxel-sorted pieces (voxel, face, S: relative area, alpha
-    included; ``two_sided`` per piece), ``face_normals``, ``sheet`` (core.sheets.face_sheets)
-    and ``sheet_area`` (relative) per face.
+    included), and per face ``face_two_sided``, ``face_normals``, ``sheet``
+    (core.sheets.face_sheets) and ``sheet_area`` (relative). A sheet is taken as two-sided
+    when its first piece in the voxel is (sheets rarely mix the two).
 
     A sheet's coverage toward d is estimated from two sums over its pieces, the area S and the
     area vector sum S N: ``u = (|sum S N . d| + (sum S - |sum S N|) / 4) / A`` -- exact for a
@@ -142,9 +143,9 @@ def voxel_correlation(voxel: np.ndarray, face: np.ndarray, S: np.ndarray, two_si
         key = owner * n_ids + s_face[a:b]
         if np.any(key[1:] < key[:-1]):  # the voxels' pieces come in face order: group sheets
             order = np.argsort(key, kind="stable")
-            key, f, w, two = key[order], face[a:b][order], S[a:b][order], two_sided[a:b][order]
+            key, f, w = key[order], face[a:b][order], S[a:b][order]
         else:
-            f, w, two = face[a:b], S[a:b], two_sided[a:b]
+            f, w = face[a:b], S[a:b]
         new = np.concatenate([[True], key[1:] != key[:-1]])
         gid = np.cumsum(new) - 1
         G = int(gid[-1]) + 1
@@ -155,7 +156,7 @@ def voxel_correlation(voxel: np.ndarray, face: np.ndarray, S: np.ndarray, two_si
         np.maximum(residual, 0.0, out=residual)
         residual *= 0.25
         # a two-sided sheet's residual counts twice in the exp model's depth (mean |cos| 1/2)
-        extra = np.bincount(gid, weights=w * two, minlength=G) * residual / np.where(g_S > 0, g_S, 1.0)
+        extra = np.where(face_two_sided[f[new]], residual, 0.0)
         tau, nbar = np.empty((n, 7)), np.empty((n, 7))
         for k, (dx, dy, dz) in enumerate(dirs):  # column by column: (G,) contiguous work
             u = np.abs(gx * dx + gy * dy + gz * dz)
