@@ -363,3 +363,37 @@ def test_default_model_holds_the_targets_on_the_sample_tree(real_far_runs):
 def test_default_model_holds_the_targets_on_real_assets(real_far_runs, name):
     m = real_far_runs[name]["correlated"]
     assert abs(m["luminance_bias_pct"]) <= 5.0 and abs(m["alpha_bias_pct"]) <= 3.0, m
+
+
+# -- the default model on flake clouds of two flake/voxel ratios -------------------------------
+
+@pytest.fixture(scope="module")
+def ratio_cloud_runs():
+    """bench/correlation.py's clouds (flake/voxel 0.1 and 0.33, random and horizontal; the
+    random 0.1 cloud is the one above), top and side, at 96^2 and 32 spp; the ray marcher with
+    4 jittered samples a pixel (one sample a pixel aliases these sparse clouds' voxel columns
+    by a few %)."""
+    from bench.correlation import CLOUDS, _cloud_scene
+
+    runs = {}
+    for cloud in ("random 0.33", "horizontal 0.1", "horizontal 0.33"):
+        n, edge, res = CLOUDS[cloud]
+        orientation = cloud.split()[0]
+        mesh = diffuse_only(make_flakes(n, orientation, seed=1, edge=edge))
+        tex = bake_type(mesh, "improved", 24, res).texture
+        for view in ("top", "side"):
+            scene = _cloud_scene(orientation, view, IMAGE)
+            ref = render_polygons(mesh, scene, spp=32, seed=3)
+            runs[cloud, view] = metrics(ref, render_texture(tex, scene, samples=4))["full"]
+    return runs
+
+
+@pytest.mark.parametrize("cloud,view", [
+    ("random 0.33", "top"), ("random 0.33", "side"), ("horizontal 0.1", "top"),
+    ("horizontal 0.1", "side"), ("horizontal 0.33", "side"),
+    pytest.param("horizontal 0.33", "top", marks=pytest.mark.xfail(strict=True, reason=(
+        "measured +4.1 % luminance, +2.6 % coverage (plain: -3.8 %, +2.7 %): the hot-spot "
+        "term over-counts parallel flakes a third of a voxel wide; docs/fidelity.md")))])
+def test_default_model_on_flake_clouds_within_2pct(ratio_cloud_runs, cloud, view):
+    m = ratio_cloud_runs[cloud, view]
+    assert abs(m["luminance_bias_pct"]) <= 2.0 and abs(m["alpha_bias_pct"]) <= 2.0, m
