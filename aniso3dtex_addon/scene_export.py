@@ -1,5 +1,5 @@
 """The active camera, sun and point lights and the world colour -> the scene dict of
-``core.scene`` (README "## scene.json").
+``core.scene`` (docs/format.md#scenejson).
 
 Camera: ``location`` is the camera's world position, ``look_at`` = location + forward (the
 camera looks along its local -Z), ``up`` its local +Y, both in world space. The core takes

@@ -1,4 +1,4 @@
-"""Measure the basic type's interpolation exponent m (method §3.1, the rho(V) formula).
+"""Measure the basic type's interpolation exponent m (docs/method.md#313-rendering-from-the-spheres, rho(V)).
 
 For the sample tree (``make_tree(seed=0)``, 100,000 quads) at 50^3 it bakes the exact
 density (improved type, all points, merge tolerance 0: rho(V) = sum S_i c_i over the

@@ -29,7 +29,7 @@ align
 
 ``--tree-k K --jitter J`` runs align/noshadow/hotspot on the K-subdivided tree instead; the bake
 (independent of the light) is reused across the lighting conditions of one mesh. Results are
-in the README, "Fidelity against Cycles" (sample tree).
+in docs/fidelity.md#the-sample-trees-bias-where-it-comes-from.
 """
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""The renderer's optional corrections against Cycles: one JSON document, README's tables.
+"""The renderer's optional corrections against Cycles: one JSON document, the tables of docs/fidelity.md.
 
 For each case -- the two CC0 real assets (``../shared/data/real``, centimetres, Y-up) in
 :func:`bench.compare.default_scene` and the sample tree in ``bench/scenes/tree_side.json`` --

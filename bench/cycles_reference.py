@@ -3,7 +3,7 @@
 ``render_polygons(mesh, scene_dict, spp=256, seed=0)`` -> (H, W, 4) float32, linear,
 premultiplied RGBA, top row first -- the same layout as ``core.render.render``.
 
-The Cycles setup follows the method's ground-truth note (method.md):
+The Cycles setup follows the method's ground-truth note (docs/method.md#58-the-ground-truth):
 
 * Materials: Diffuse BSDF only (colour = ``kd``, times the image through UV 'UVMap' when the
   material has one, image alpha mixes with a Transparent BSDF; two-sided materials with a
@@ -30,7 +30,7 @@ orthographic ``ortho_scale`` = the image height in world units (core.scene's con
 Lights: sun with its local -Z axis along ``-direction`` (``direction`` points toward the
 sun), ``angle = 0`` (sharp), ``strength`` = irradiance [W/m^2] on a surface facing it. Point
 light with ``energy = power`` [W], ``shadow_soft_size = 0``. The measured radiometric
-constants are in the README ("Fidelity against Cycles") and checked by
+constants are in docs/fidelity.md#conventions-measured-in-cycles and checked by
 tests/test_fidelity.py.
 """
 from __future__ import annotations

@@ -67,7 +67,7 @@ def physical_memory() -> int:
 
 
 #: Peak bytes per (estimated) sub-polygon and per (estimated) active voxel, from the bake's
-#: measured peak RSS (README, Performance): the tree at 50^3, 128^3 and 256^3 and a sparse
+#: measured peak RSS (docs/performance.md#memory-estimate): the tree at 50^3, 128^3 and 256^3 and a sparse
 #: 256^3 mesh needed 76-130 B per estimated piece beside ~150 B per active voxel; the basic
 #: type adds its dense spheres, ~110-144 B per voxel and direction.
 PIECE_BYTES = 130.0

@@ -221,7 +221,7 @@ def add_bake(sub) -> None:
     p.add_argument("--one-sided", action="store_true", help="treat every face as one-sided (closed meshes)")
     p.add_argument("--sheets", action="store_true",
                    help="store each voxel's sheet share: renders then do not let a surface shadow "
-                        "itself (solid walls, pots, trunks; README, Sheet correction)")
+                        "itself (solid walls, pots, trunks; docs/method.md, sheet correction)")
     p.add_argument("--merge-deg", type=float, default=None,
                    help="improved: merge normals closer than this many degrees (default 0.5)")
     p.add_argument("--memory-budget", type=float, default=None, metavar="GiB",

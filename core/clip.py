@@ -1,4 +1,4 @@
-"""Exact clipping of triangles against the voxel grid (method §3.1.2, steps 0-1).
+"""Exact clipping of triangles against the voxel grid (docs/method.md#312-baking, steps 0-1).
 
 Every triangle is cut along the grid planes into convex sub-polygons that each lie in one
 voxel. The cut runs axis by axis (x, then y, then z): a polygon spanning k slabs of that

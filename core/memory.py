@@ -6,7 +6,7 @@ each first touch of such an array may compact memory to find a free 2 MB page; t
 allocates and frees hundreds of short-lived arrays of that size, and on the 2-core machine
 that compaction was 0.44 s of system time in a 0.75 s registration (5.7M pieces). With the
 advice off the same bake ran 3.3-3.4 s instead of 3.9-4.1 s (1M triangles, 128^3), 0.60-0.64 s
-instead of 0.65-0.78 s (200k triangles, 128^3, A/B in one process); see README, Performance.
+instead of 0.65-0.78 s (200k triangles, 128^3, A/B in one process); see docs/performance.md#the-bake-what-made-it-fast.
 
 NumPy reads its documented switch (``NUMPY_MADVISE_HUGEPAGE``) only at import, before an
 add-on runs, so the core turns the advice off around its own work with NumPy's runtime

@@ -27,7 +27,7 @@ Hot-spot (eye/shadow correlation) correction, optional (``hotspot`` = the facets
 scene units; off by default, the method's model). exp(-tau_eye) * exp(-tau_light) treats the
 two paths as independent, which holds for facets much smaller than their separation; a leaf
 near the shading point that blocks the light also tends to block the view of that point, so
-given that the point is seen it is more likely lit (README: this is the sample tree's -21%).
+given that the point is seen it is more likely lit (docs/fidelity.md: the sample tree's -21%).
 The paths through a point separate at 2 s sin(theta/2) at distance s (theta: the angle between
 view and light); an obstacle of size l blocks both while that is below ~l, so they share
 optical depth H = sqrt(sigma_eye sigma_light) * l / (4 sin(theta/2)), at most either path's

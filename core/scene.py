@@ -1,8 +1,8 @@
 """scene.json: the camera, the lights and the world colour a render uses.
 
 Parsing validates every field and reports a bad one as ``InputError`` with one line that
-names it (``scene.json: lights[1].power: must be a finite number``). The README section
-"scene.json" documents the format; in short::
+names it (``scene.json: lights[1].power: must be a finite number``). docs/format.md#scenejson
+documents the format; in short::
 
     {"camera": {"type": "perspective", "location": [x, y, z], "look_at": [x, y, z],
                 "up": [0, 0, 1], "fov_y_deg": 40.0, "resolution": [W, H]},

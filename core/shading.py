@@ -4,7 +4,7 @@ Units (Blender's). A sun of strength E [W/m^2] lights a surface facing it with i
 a white Lambertian surface then has radiance E/pi. Colours are linear RGB.
 
 The volume model. A voxel of edge h holding micro-surfaces of relative areas S_i = A_i / h^2
-(method §3.1.2) is a medium whose extinction per unit path length *in voxel units* along a
+(docs/method.md#312-baking) is a medium whose extinction per unit path length *in voxel units* along a
 ray that leaves toward direction V (unit, pointing at the eye or the light) is the projected
 area density
 
@@ -29,7 +29,7 @@ specular lobe normalised ((n+2)/2, so Ks is an albedo) and given the same projec
 factor (N.-E) as the diffuse term: then a thick layer of facets all facing the eye and the
 light shows exactly a facet's own radiance (j / rho = L_i), and a thin one shows it times
 its coverage S (N.V) -- what Cycles shows for the same polygons. The method's own B formula
-multiplies by rho once more; that would count the projected area twice (method.md, notes).
+multiplies by rho once more; that would count the projected area twice (docs/method.md#57-radiometry).
 
 Isotropic media (the classic texel, and the improved type's remainder) hold facets whose
 normals are spread uniformly over the sphere: their density is S/4 for one-sided and S/2

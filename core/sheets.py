@@ -3,7 +3,7 @@
 The textures model a voxel's micro-surfaces as independent scatterers, so a facet's light is
 attenuated by the whole voxel's density on its way out of the voxel. A facet is never behind
 its own surface, though: an opaque wall crossing a voxel shadows itself by ~e^-0.5 in that
-model where it is fully lit in reality (README, Fidelity: the decorativePlant pot at 0.43 of
+model where it is fully lit in reality (docs/fidelity.md#real-assets: the decorativePlant pot at 0.43 of
 Cycles' luminance). The renderer's optional sheet correction (core.render) removes from the
 light paths the density that belongs to the shaded facet's own sheet nearby.
 

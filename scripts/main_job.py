@@ -1,8 +1,8 @@
-"""The main job (README's first command): the sample tree from .blend to baked textures,
+"""The main job (the README's first command): the sample tree from .blend to baked textures,
 previews, a Cycles reference and the comparison, all in ``out/``.
 
     .venv/bin/python scripts/main_job.py [--blend sample_blends/tree.blend] [--object tree]
-        [--out out] [--resolution 50] [--size 256 256] [--spp 64]
+        [--out out] [--resolution 50] [--size 256 256] [--spp 64] [--docs-image auto|none|PATH]
     blender --background --python scripts/main_job.py -- [same options]
 
 Steps: (1) the add-on's Bake Selected (through scripts/bake.py, as an artist's headless run)
@@ -11,14 +11,16 @@ camera and sun; (2) bench/compare.py renders the polygons in Cycles from the sam
 light, bakes isotropic / basic / improved and ray-marches them, and writes the side-by-side
 image; (3) a stats table (sizes on disk, seconds, errors against Cycles) goes to
 ``out/stats.md`` and ``out/stats.json``, with rows for the improved type rendered with the
-hot-spot correction and baked with sheets (both optional corrections). It prints where
-everything is.
+hot-spot correction and baked with sheets (both optional corrections). A run with the
+documented settings also refreshes docs/images/compare.png, the README's picture. It prints
+where everything is.
 """
 from __future__ import annotations
 
 import argparse
 import json
 import os
+import shutil
 import sys
 import time
 
@@ -43,7 +45,36 @@ def parse(argv):
     p.add_argument("--resolution", type=int, default=50)
     p.add_argument("--size", type=int, nargs=2, default=(256, 256), metavar=("W", "H"))
     p.add_argument("--spp", type=int, default=64, help="Cycles samples per pixel")
+    p.add_argument("--docs-image", default="auto", metavar="PATH",
+                   help="also write compare.png here; 'auto' (default): docs/images/compare.png "
+                        "when the run uses the documented settings, 'none': nowhere")
     return p.parse_args(argv)
+
+
+def docs_image_target(a):
+    """Where the run refreshes the README's picture, or None. Only a run with the documented
+    settings may replace the committed image, so a quick or test run never shrinks it."""
+    if a.docs_image == "none":
+        return None
+    if a.docs_image != "auto":
+        return os.path.abspath(a.docs_image)
+    defaults = parse(["main_job.py"])
+    same = (os.path.abspath(a.blend) == os.path.abspath(defaults.blend) and a.object == defaults.object
+            and a.resolution == defaults.resolution and a.spp == defaults.spp
+            and tuple(a.size) == tuple(defaults.size))
+    return os.path.join(ROOT, "docs", "images", "compare.png") if same else None
+
+
+def copy_atomically(src: str, dst: str) -> None:
+    """dst gets src's bytes whole or not at all (temp file beside it, then rename)."""
+    os.makedirs(os.path.dirname(dst), exist_ok=True)
+    tmp = f"{dst}.tmp{os.getpid()}"
+    try:
+        shutil.copyfile(src, tmp)
+        os.replace(tmp, dst)
+    finally:
+        if os.path.exists(tmp):
+            os.remove(tmp)
 
 
 def main(argv) -> int:
@@ -115,6 +146,10 @@ def main(argv) -> int:
     print(f"main: side-by-side (polygons | isotropic | basic | improved | difference): "
           f"{os.path.join(a.out, 'compare.png')}")
     print(f"main: stats in {os.path.join(a.out, 'stats.md')} and stats.json")
+    target = docs_image_target(a)
+    if target:
+        copy_atomically(os.path.join(a.out, "compare.png"), target)
+        print(f"main: the README's picture refreshed: {target}")
     return 0
 
 

@@ -2,7 +2,7 @@
 
 Each file: an empty factory scene with the sample object(s), a perspective camera framing
 them (sensor fit Vertical, 40 degree field of view), a sun of strength 3, Cycles, a black
-world and a transparent film: the reference setup of docs/method.md. flakes.blend holds
+world and a transparent film: the reference setup of docs/method.md#58-the-ground-truth. flakes.blend holds
 the random flakes and, beside them (hidden from render), the horizontal ones.
 
 Run either way:

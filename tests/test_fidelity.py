@@ -1,4 +1,4 @@
-"""Fidelity against Cycles (the ground truth of method.md): conventions, flake clouds.
+"""Fidelity against Cycles (the ground truth of docs/method.md#58-the-ground-truth): conventions, flake clouds.
 
 Cycles renders the polygons (bench.cycles_reference: Diffuse BSDF, direct light only, black
 world, transparent film, 1-px box filter) and the ray marcher (core.render) renders the
@@ -127,7 +127,7 @@ def _split(t):
                                           "nearest of N directions: for random flakes that "
                                           "alone darkens the mean by 3.5% (top) and 5.0% "
                                           "(side) at N=26, 1.0% / 0.9% at N=42 "
-                                          "(README, Fidelity against Cycles)")))])
+                                          "(docs/fidelity.md#flake-clouds)")))])
 def test_random_cloud_mean_luminance_and_coverage_within_2pct(cloud_runs, view, kind):
     m = cloud_runs["random", view][kind]["full"]
     assert abs(m["alpha_bias_pct"]) < 2.0, m
@@ -170,7 +170,7 @@ def _ratios(runs):
     strict=True, reason="measured +11.7% (0.407 vs Cycles 0.365; N=42: +2.2%): interpolating "
                         "the density sphere (m=12) between 26 lattice directions, 45 degrees "
                         "apart, overestimates the horizontal flakes' |cos| lobe at 30 "
-                        "degrees elevation; see README"))])
+                        "degrees elevation; see docs/fidelity.md#flake-clouds"))])
 def test_horizontal_flakes_coverage_ratio_oblique_over_top(cloud_runs, kind):
     """Horizontal flakes seen at 30 degrees elevation against from above: the directional
     types reproduce Cycles' coverage ratio within 10%."""
@@ -295,7 +295,7 @@ def test_solid_wall_is_not_self_shadowed_with_sheets(tube_runs):
     """On the pixels where Cycles sees the tube, luminance per coverage: with sheets the wall is
     lit like Cycles' (measured 1.00); the exp model alone shadows it by its own smeared density
     (0.57). Coverage is the exp model's 1 - e^-1 for one wall crossing either way (the eye-side
-    limit the README describes)."""
+    limit docs/method.md#62-sheet-correction describes)."""
     with_sheets, plain = tube_runs[True], tube_runs[False]
     assert with_sheets["lum"] / with_sheets["alpha"] == pytest.approx(1.0, abs=0.05)
     assert plain["lum"] / plain["alpha"] < 0.65

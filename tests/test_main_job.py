@@ -14,8 +14,9 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def test_main_job_writes_everything_it_promises(run_py, tmp_path):
     out = tmp_path / "out"
+    picture = tmp_path / "docs" / "images" / "compare.png"
     r = run_py(str(ROOT / "scripts" / "main_job.py"), "--out", str(out), "--resolution", "12",
-               "--size", "24", "24", "--spp", "4", cwd=tmp_path)
+               "--size", "24", "24", "--spp", "4", "--docs-image", str(picture), cwd=tmp_path)
     assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
     for kind in ("improved", "basic"):
         for name in ("tree.vdb", "tree.a3t", "tree_preview.png"):
@@ -35,6 +36,26 @@ def test_main_job_writes_everything_it_promises(run_py, tmp_path):
     table = (out / "stats.md").read_text()
     assert "| improved:24 |" in table and "lum bias" in table
     assert str(out / "compare.png") in r.stdout  # it says where things are
+    assert picture.read_bytes() == (out / "compare.png").read_bytes()  # the README's picture
+    assert not list(picture.parent.glob("*.tmp*"))  # written through a temp file, renamed
+
+
+def test_only_the_documented_run_refreshes_the_readme_picture():
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("main_job_for_test", ROOT / "scripts" / "main_job.py")
+    job = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(job)
+    committed = ROOT / "docs" / "images" / "compare.png"
+    assert committed.is_file()  # the README shows it
+    assert job.docs_image_target(job.parse(["main_job.py"])) == str(committed)
+    same_blend = job.parse(["main_job.py", "--blend", str(ROOT / "sample_blends" / ".." / "sample_blends" / "tree.blend")])
+    assert job.docs_image_target(same_blend) == str(committed)  # the same file, however named
+    for quick in (["--resolution", "12"], ["--size", "24", "24"], ["--spp", "4"],
+                  ["--object", "other"], ["--docs-image", "none"]):
+        assert job.docs_image_target(job.parse(["main_job.py", *quick])) is None, quick
+    assert job.docs_image_target(job.parse(["main_job.py", "--docs-image", "x.png"])) \
+        == str(Path("x.png").resolve())
 
 
 def test_main_job_bad_blend_is_one_line(run_py, tmp_path):

@@ -1,6 +1,6 @@
 """The three texture types, side by side behind one interface (``base.Texture``):
-``isotropic`` (the classic scalar texel), ``basic`` (fixed-direction spheres, method §3.1)
-and ``improved`` (the pieces' own normals, method §3.2)."""
+``isotropic`` (the classic scalar texel), ``basic`` (fixed-direction spheres, docs/method.md#31-the-basic-type)
+and ``improved`` (the pieces' own normals, docs/method.md#32-the-improved-type)."""
 from .base import Texture
 from .basic import BasicTexture
 from .improved import ImprovedTexture

@@ -1,4 +1,4 @@
-"""The basic type (method §3.1): a density sphere and a shading sphere of fixed directions.
+"""The basic type (docs/method.md#31-the-basic-type): a density sphere and a shading sphere of fixed directions.
 
 Registration. Two-sided surfels become two one-sided micro-surfaces (+N front colour, -N
 back colour; method notes). Density sphere: rho_p = sum S max(0, N.N_p) for every direction
@@ -8,7 +8,7 @@ and S-weighted Kd, Ks, n.
 Density toward any V interpolates the sphere with normalised weights (method note):
 rho(V) = sum rho_i w_i / sum w_i, w_i = max(0, V.N_i)^m. ``DEFAULT_M`` holds the m measured
 to minimise the density-weighted relative interpolation error against the exact projected area on the
-sample tree at 50^3 (``bench/basic_m.py`` re-measures it; table in the README); other N use
+sample tree at 50^3 (``bench/basic_m.py`` re-measures it; table in docs/method.md#55-interpolation-exponent-m-basic-type); other N use
 the rule m = c N (m ~ 1 / spacing^2) fitted to that table.
 """
 from __future__ import annotations
@@ -24,7 +24,7 @@ from .base import Texture, segment_starts, weighted_mean
 #: Interpolation exponent m per direction count, measured by ``bench/basic_m.py``: the m of
 #: the sweep 1..96 with the least density-weighted relative error sum|rho_interp - rho_exact| /
 #: sum rho_exact against the exact projected area (improved type, all points), over 500
-#: random directions in all 30,255 active voxels of the sample tree at 50^3 (README table).
+#: random directions in all 30,255 active voxels of the sample tree at 50^3 (docs/method.md, 5.5).
 DEFAULT_M = {6: 2.0, 14: 6.0, 24: 12.0, 26: 12.0, 42: 24.0, 162: 64.0}
 
 #: Micro-surfaces processed per block when projecting onto the sphere (bounds memory).

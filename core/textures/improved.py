@@ -1,4 +1,4 @@
-"""The improved type (method §3.2): one point per distinct micro-surface normal.
+"""The improved type (docs/method.md#32-the-improved-type): one point per distinct micro-surface normal.
 
 Registration. Surfels of a voxel whose normals fall in the same bin of an octahedral lattice
 and that share a material merge into one point: S summed, normal the S-weighted mean,
