@@ -183,14 +183,15 @@ def write_side_by_side(path, panels, labels):
 
 def compare(mesh, scene, types=DEFAULT_TYPES, resolution=50, spp=256, out_dir=None,
             samples=1, gamma=1.0, seed=0, cycles_image=None, grid=None, hotspot=None,
-            sheets=False, occlusion=0) -> dict:
+            sheets=False, occlusion=0, model="correlated") -> dict:
     """Render ``mesh`` in Cycles and each baked texture type with the ray marcher.
 
     ``scene`` is a scene dict (or a path to scene.json, or None for :func:`default_scene`);
     ``types`` strings like 'improved:24'; ``hotspot``: None, a facet size, or 'auto' (the
     mesh's ``facet_size()``) for the renderer's eye/shadow correlation correction; ``sheets``
     bakes with core.sheets' per-voxel sheet share (the renderer's sheet correction);
-    ``occlusion`` shadows the world light through that many directions; returns the
+    ``occlusion`` shadows the world light through that many directions; ``model`` is the bake's
+    (core.bake.MODELS: "correlated", the default, or the method's "plain"); returns the
     JSON-able result dict. The float
     images are in ``result['_images']`` (not serialised) when ``out_dir`` is None.
     """
@@ -205,7 +206,7 @@ def compare(mesh, scene, types=DEFAULT_TYPES, resolution=50, spp=256, out_dir=No
     if hotspot == "auto":
         hotspot = mesh.facet_size()
     result = {"faces": int(mesh.n_faces), "resolution": resolution, "spp": spp, "hotspot": hotspot,
-              "sheets": bool(sheets), "occlusion": int(occlusion),
+              "sheets": bool(sheets), "occlusion": int(occlusion), "model": model,
               "image_size": list(scene["camera"]["resolution"]), "types": {}}
     stats = {}
     if cycles_image is None:
@@ -222,7 +223,7 @@ def compare(mesh, scene, types=DEFAULT_TYPES, resolution=50, spp=256, out_dir=No
     for t in types:
         kind, points = parse_type(t)
         b0 = time.perf_counter()
-        baked = bake_type(mesh_d, kind, points, resolution, grid=grid, sheets=sheets)
+        baked = bake_type(mesh_d, kind, points, resolution, grid=grid, sheets=sheets, model=model)
         b1 = time.perf_counter()
         img = render_texture(baked.texture, scene, samples=samples, gamma=gamma, hotspot=hotspot,
                              occlusion=occlusion)
@@ -268,6 +269,8 @@ def main(argv=None):
     p.add_argument("--gamma", type=float, default=1.0)
     p.add_argument("--hotspot", default=None,
                    help="facet size (scene units) or 'auto' for the eye/shadow correlation correction")
+    p.add_argument("--model", choices=["correlated", "plain"], default="correlated",
+                   help="the bake's model (default correlated; plain: the method's exp model)")
     p.add_argument("--sheets", action="store_true",
                    help="bake with the sheet share per voxel (the renderer's sheet correction)")
     p.add_argument("--occlusion", type=int, default=0, metavar="K",
@@ -288,7 +291,8 @@ def main(argv=None):
         scene["camera"]["resolution"] = list(a.size)
     hotspot = a.hotspot if a.hotspot in (None, "auto") else float(a.hotspot)
     res = compare(mesh, scene, a.types, a.resolution, a.spp, a.out, samples=a.samples,
-                  gamma=a.gamma, hotspot=hotspot, sheets=a.sheets, occlusion=a.occlusion)
+                  gamma=a.gamma, hotspot=hotspot, sheets=a.sheets, occlusion=a.occlusion,
+                  model=a.model)
     res.pop("_images", None)
     res["mesh"] = a.mesh
     print(json.dumps(res, indent=2))

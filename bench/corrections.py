@@ -3,8 +3,9 @@
 For each case -- the two CC0 real assets (``../shared/data/real``, centimetres, Y-up) in
 :func:`bench.compare.default_scene` and the sample tree in ``bench/scenes/tree_side.json`` --
 Cycles renders the polygons once (256^2, 64 spp), and improved:24 (50^3 unless
-``--resolution``) is rendered plain,
-with the sheet correction (bake ``sheets``), with the hot-spot correction, and with both:
+``--resolution``) is rendered with the method's plain model (bake ``model="plain"``), with
+the sheet correction (bake ``sheets``), with the hot-spot correction, with both, and with the
+default correlated model (core.correlation), alone and with sheets:
 luminance and alpha bias (%) and RGB RMSE. The pot of decorativePlant alone adds its
 luminance ratio on the pixels Cycles covers fully. ``--world`` instead lights every case by
 a grey world only and compares the world light unshadowed and shadowed through 14 directions.
@@ -30,10 +31,15 @@ from bench.compare import LUMA, compare, default_scene, load_mesh_spec  # noqa: 
 from core.grid import Grid  # noqa: E402
 
 ASSETS = os.path.join(os.path.dirname(ROOT), "shared", "data", "real")
+#: on the method's plain model (bake ``model="plain"``) unless a condition names the model;
+#: "correlated" is the default model (core.correlation)
 CONDITIONS = {"plain": {}, "sheets": {"sheets": True}, "hotspot": {"hotspot": "auto"},
-              "sheets+hotspot": {"sheets": True, "hotspot": "auto"}}
+              "sheets+hotspot": {"sheets": True, "hotspot": "auto"},
+              "correlated": {"model": "correlated"},
+              "correlated+sheets": {"model": "correlated", "sheets": True}}
 WORLD_CONDITIONS = {"unshadowed": {}, "occlusion14": {"occlusion": 14},
-                    "occlusion14+sheets": {"occlusion": 14, "sheets": True}}
+                    "occlusion14+sheets": {"occlusion": 14, "sheets": True},
+                    "occlusion14+correlated": {"occlusion": 14, "model": "correlated"}}
 TYPE = "improved:24"
 
 
@@ -72,12 +78,12 @@ def run(quick=False, world=False, assets=ASSETS, resolution=50) -> dict:
     for name, mesh, scene in cases(assets, quick, size):
         if world:
             scene = dict(scene, lights=[], world=[W, W, W])
-        base = compare(mesh, scene, (TYPE,), resolution, spp, None)
+        base = compare(mesh, scene, (TYPE,), resolution, spp, None, model="plain")
         ref = base["_images"]["polygons"]
         rows = {}
         for cond, kw in (WORLD_CONDITIONS if world else CONDITIONS).items():
             r = base if not kw else compare(mesh, scene, (TYPE,), resolution, spp, None,
-                                            cycles_image=ref, **kw)
+                                            cycles_image=ref, **{"model": "plain", **kw})
             rows[cond] = _row(r, W if world else None, ref)
         out["cases"][name] = {"cycles_seconds": base["cycles_seconds"], **rows}
         if name == "decorativePlant" and not world:
@@ -90,13 +96,14 @@ def _pot(mesh, scene, spp, resolution):
     grid = Grid.from_bounds(*mesh.bounds(), resolution)
     pot_i = next(i for i, m in enumerate(mesh.materials) if m.name == "PotMat")
     pot = mesh.take_faces(np.flatnonzero(mesh.material == pot_i))
-    base = compare(pot, scene, (TYPE,), resolution, spp, None, grid=grid)
+    base = compare(pot, scene, (TYPE,), resolution, spp, None, grid=grid, model="plain")
     ref = base["_images"]["polygons"]
     mask = ref[..., 3] > 0.999
     out = {"pixels": int(mask.sum())}
-    for cond, kw in (("plain", {}), ("sheets", {"sheets": True})):
+    for cond, kw in (("plain", {}), ("sheets", {"sheets": True}),
+                     ("correlated", {"model": "correlated"})):
         r = base if not kw else compare(pot, scene, (TYPE,), resolution, spp, None, grid=grid,
-                                        cycles_image=ref, **kw)
+                                        cycles_image=ref, **{"model": "plain", **kw})
         img = r["_images"][TYPE]
         out[f"{cond}_luminance_ratio"] = round(float((img[..., :3] @ LUMA)[mask].mean()
                                                      / (ref[..., :3] @ LUMA)[mask].mean()), 3)
