@@ -4,7 +4,8 @@ For the sample tree (100k quads) and every real asset in ``../shared/data/real``
 at 50^3 and 128^3, improved:24 is baked with ``model="correlated"`` (the default) and with
 ``model="plain"`` (the method's model: no correlation data), alternately in this process
 (medians of ``runs`` each), and both are saved: the ratios correlated / plain of bake seconds
-and of the stored pair's bytes (.vdb + .a3t). Budget: both ratios <= 1.25.
+and of the stored pair's bytes (.vdb + .a3t) (budget: both <= 1.25), and of the render
+time (256^2, bench/compare.py's default framing, one sun; not budgeted).
 
     .venv/bin/python bench/correlation.py [--quick]
     .venv/bin/python bench/correlation.py --terms [--spp 32] [--assets tree bush ...]
@@ -68,6 +69,17 @@ def measure(mesh, res, runs):
             sizes = store.save(os.path.join(d, model), r.texture)
             out[f"{model}_bytes"] = int(sum(sizes.values()))
             out[f"{model}_seconds"] = round(statistics.median(times[model]), 4)
+    from bench.compare import default_scene
+    from core.render import render
+
+    scene = default_scene(mesh, size=(256, 256))
+    rt = {"plain": [], "correlated": []}
+    for _ in range(runs):
+        for model in rt:
+            t0 = time.perf_counter()
+            render(results[model].texture, scene)
+            rt[model].append(time.perf_counter() - t0)
+    out["render_ratio"] = round(statistics.median(rt["correlated"]) / statistics.median(rt["plain"]), 3)
     out["time_ratio"] = round(out["correlated_seconds"] / out["plain_seconds"], 3)
     out["bytes_ratio"] = round(out["correlated_bytes"] / out["plain_bytes"], 3)
     out["within_budget"] = out["time_ratio"] <= BUDGET and out["bytes_ratio"] <= BUDGET
