@@ -179,9 +179,13 @@ def iter_bake(mesh: Mesh, grid: Grid, settings: BakeSettings):
             sheet_area = np.bincount(sheet, weights=geometry.area, minlength=mesh.n_faces) / grid.h ** 2
             two = np.array([m.two_sided and not settings.one_sided for m in mesh.materials],
                            dtype=bool)[mesh.material] if mesh.n_faces else np.zeros(0, bool)
+            # each sheet's flatness |sum A N| / sum A: 1 flat, 0 closed
+            vec = np.stack([np.bincount(sheet, weights=geometry.area * geometry.normal[:, c],
+                                        minlength=mesh.n_faces) for c in range(3)], 1)
+            flat = np.linalg.norm(vec, axis=1) / np.where(sheet_area > 0, sheet_area * grid.h ** 2, 1.0)
             tex.correlation = voxel_correlation(surfels.voxel, surfels.face, surfels.S, two,
                                                 surfels.face_normals, sheet, sheet_area,
-                                                tex.n_voxels)
+                                                tex.n_voxels, flat)
         t2 = time.perf_counter()
         yield Progress(1.0, "baked")
         stats = dict(sub.summary(), points=tex.n_points,

@@ -1,32 +1,26 @@
 """Correlation data: how far each voxel's own pieces are from the independent scatterers of
-the exp(-rho) model, measured per direction bin at bake time.
+the exp(-rho) model, measured per direction pair at bake time (docs/method.md, section 6.0).
 
 The method attenuates by exp(-rho l): exact for many small facets placed independently. Real
-pieces are not independent: an opaque sheet crossing a voxel covers its cross-section *once*
-(its points never overlap each other), so a wall that fills a voxel lets nothing through
-where exp(-1) lets 37 % through, and a facet of it is never behind its own sheet where
-exp(-rho/2) shadows it. Per active voxel and per direction pair d_k (the 3 axes and the 4
-cube diagonals of core.directions' 14-set; a pair's two directions cross the same rays) the
-bake measures, from the voxel's pieces grouped by sheet (core.sheets: faces joined across
-smooth manifold edges):
+pieces are not: an opaque sheet crossing a voxel covers its cross-section once (a wall filling
+a voxel lets nothing through where exp(-1) lets 37 % through), and a facet is never behind its
+own flat sheet (where exp(-rho/2) shadows it). Per active voxel and per direction pair d_k (the
+3 axes and 4 diagonals of core.directions' 14-set; d and -d cross the same rays), from the
+voxel's pieces grouped by sheet (core.sheets):
 
-* each sheet's coverage of the voxel's cross-section toward d_k,
-  ``u_s = max(sum S max(0, N.d), sum S max(0, -N.d)) / A_k`` (A_k = |dx|+|dy|+|dz|: the unit
-  cube's projected area) -- the projected area of a height field toward d, and of a closed
-  body its silhouette (front faces = back faces), capped at ``1 - T_SHEET_MIN``;
-* the voxel's transmittance with its sheets independent of each other and each opaque where
-  it lies: ``T_k = prod_s (1 - u_s)`` -- the Boolean model of sheets (a Poisson cloud of small
-  flakes gives T -> exp(-sum u_s), the exp model; one flat sheet gives 1 - u);
-* its *clumping index* ``omega_k = -ln T_k / nbar_k``, nbar_k = rho(d_k) / A_k the mean
-  optical depth the exp model gives along d_k (the forestry clumping index of Nilson 1971:
-  T = exp(-omega G LAI); 1 for independent scatterers, > 1 for regular ones like a sheet,
-  < 1 for a sheet folded over itself in the voxel).
+* a sheet's coverage of the cross-section, ``u = (|sum S N.d| + (sum S - |sum S N|) / 4) / A``
+  (A = |dx|+|dy|+|dz|, the unit cube's projected area): a flat piece's projected area, a closed
+  body's mean silhouette (Cauchy) when its area vector vanishes; capped at 1 - T_SHEET_MIN;
+* the voxel's transmittance with its sheets opaque and independent of each other (the Boolean
+  model), ``T = prod (1 - u)``: Poisson flakes give exp(-sum u), the exp model;
+* the clumping index ``omega = -ln T / nbar`` (nbar: the exp model's mean depth rho / A from
+  the same sums): Nilson's canopy clumping index, 1 for independent scatterers.
 
-The renderer (core.render) uses omega(V) * rho(V) as the voxel's extinction (eye and light
-paths), scales emission by the same omega (so the radiance per unit coverage is unchanged),
-and lights a voxel's own facets by the share of their projected area that is front-most
-toward the light, ``(1 - T) / nbar`` ((1 - e^-tau) / tau for Poisson, 1 for one sheet:
-a facet is never shadowed by its own sheet), instead of exp(-rho) over half a chord.
+and per voxel ``phi``, the share of a facet's own sheet in the voxel's area weighted by the
+sheet's flatness |sum A N| / sum A (a flat sheet never stands between its facets and the eye or
+the light; a curved one can), and ``size``, the area-weighted mean sqrt(area) of its sheets in
+voxels. core.render uses them (omega toward eye and light, the own facets' front-most share
+(1 - T) / nbar toward the light, the hot-spot term's facet size and 1 - phi).
 """
 from __future__ import annotations
 
@@ -36,6 +30,7 @@ import numpy as np
 
 from .directions import direction_set
 from .jobs import map_runs
+
 
 def pair_directions() -> np.ndarray:
     """(7, 3): one direction of each antipodal pair of the 14-set (core.directions): the 3
@@ -57,7 +52,7 @@ class VoxelCorrelation:
     """Per active voxel: clumping index per direction pair (V, 7) float64."""
 
     omega: np.ndarray
-    phi: np.ndarray  # (V,) own-sheet share of the density (core.sheets' phi)
+    phi: np.ndarray  # (V,) own-sheet share of the area, weighted by the sheet's flatness
     size: np.ndarray  # (V,) area-weighted mean sqrt(sheet area), voxel units
 
     def interpolate(self, dirs: np.ndarray) -> np.ndarray:
@@ -113,10 +108,11 @@ PIECE_BLOCK = 1 << 17
 
 def voxel_correlation(voxel: np.ndarray, face: np.ndarray, S: np.ndarray, face_two_sided: np.ndarray,
                       face_normals: np.ndarray, sheet: np.ndarray, sheet_area: np.ndarray,
-                      n_voxels: int) -> VoxelCorrelation:
+                      n_voxels: int, sheet_flat: np.ndarray | None = None) -> VoxelCorrelation:
     """:class:`VoxelCorrelation` from voxel-sorted pieces (voxel, face, S: relative area, alpha
     included), and per face ``face_two_sided``, ``face_normals``, ``sheet``
-    (core.sheets.face_sheets) and ``sheet_area`` (relative). A sheet is taken as two-sided
+    (core.sheets.face_sheets); per sheet ``sheet_area`` (relative) and ``sheet_flat`` (|sum A N|
+    / sum A; None: every sheet flat). A sheet is taken as two-sided
     when its first piece in the voxel is (sheets rarely mix the two).
 
     A sheet's coverage toward d is estimated from two sums over its pieces, the area S and the
@@ -168,7 +164,10 @@ def voxel_correlation(voxel: np.ndarray, face: np.ndarray, S: np.ndarray, face_t
             tau[:, k] = -np.bincount(g_owner, weights=np.log1p(u, out=u), minlength=n)
         tot = np.bincount(g_owner, weights=g_S, minlength=n)
         safe = np.where(tot > 0, tot, 1.0)
-        phi = np.bincount(g_owner, weights=g_S * g_S, minlength=n) / safe ** 2
+        # a flat own sheet never stands between a facet and the eye or the light; a curved one
+        # (a blade, a pot) can beyond the voxel, so it counts as the others do by 1 - flatness
+        fl = 1.0 if sheet_flat is None else sheet_flat[key[new] % n_ids]
+        phi = np.bincount(g_owner, weights=g_S * g_S * fl, minlength=n) / safe ** 2
         size = np.bincount(g_owner, weights=g_S * np.sqrt(sheet_area[key[new] % n_ids]),
                            minlength=n) / safe
         return tau, nbar, np.where(tot > 0, phi, 1.0), size
