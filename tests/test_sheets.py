@@ -321,3 +321,18 @@ def test_cli_bake_sheets(tmp_path, cli):
     r = cli("bake", "sample:flakes-random", "--resolution", "8", "--sheets", "--out", out)
     assert r.returncode == 0, r.stderr
     assert store.load(out).sheets is not None
+
+
+def test_cli_bake_default_model_and_model_plain(tmp_path, cli):
+    """The CLI bakes the correlated model by default; ``--model plain`` is the method's model
+    (no correlation arrays); a wrong name is a one-line error."""
+    for args, stored in (((), True), (("--model", "plain"), False)):
+        out = os.path.join(tmp_path, "m" + str(len(args)))
+        r = cli("bake", "sample:flakes-random", "--resolution", "8", *args, "--out", out)
+        assert r.returncode == 0, r.stderr
+        tex = store.load(out)
+        assert (tex.correlation is not None) == stored
+        assert tex.params["model"] == ("correlated" if stored else "plain")
+    r = cli("bake", "sample:flakes-random", "--resolution", "8", "--model", "exact",
+            "--out", os.path.join(tmp_path, "x"))
+    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1, r.stderr
