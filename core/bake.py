@@ -169,29 +169,39 @@ def iter_bake(mesh: Mesh, grid: Grid, settings: BakeSettings):
             tex = BasicTexture.register(surfels, grid, params, n_dirs=settings.points or 24, m=settings.m)
         else:
             tex = IsotropicTexture.register(surfels, grid, params)
-        sheet = None
+        sheet = joins = None
         if settings.sheets or settings.model == "correlated":
             yield Progress(0.95, "finding sheets")
-            sheet = face_sheets(mesh, geometry)
+            sheet, joins = face_sheets(mesh, geometry, with_joins=True)
         if settings.sheets:
             tex.sheets = voxel_sheets(surfels.voxel, surfels.face, surfels.S, sheet, tex.n_voxels)
         if settings.model == "correlated":
-            sheet_area = np.bincount(sheet, weights=geometry.area, minlength=mesh.n_faces) / grid.h ** 2
-            two = np.array([m.two_sided and not settings.one_sided for m in mesh.materials],
-                           dtype=bool)[mesh.material] if mesh.n_faces else np.zeros(0, bool)
-            # each sheet's flatness |sum A N| / sum A: 1 flat, 0 closed
-            vec = np.stack([np.bincount(sheet, weights=geometry.area * geometry.normal[:, c],
-                                        minlength=mesh.n_faces) for c in range(3)], 1)
-            flat = np.linalg.norm(vec, axis=1) / np.where(sheet_area > 0, sheet_area * grid.h ** 2, 1.0)
-            tex.correlation = voxel_correlation(surfels.voxel, surfels.face, surfels.S, two,
-                                                surfels.face_normals, sheet, sheet_area,
-                                                tex.n_voxels, flat)
+            tex.correlation = _correlation(mesh, geometry, grid, surfels, sheet, joins,
+                                           settings.one_sided, tex.n_voxels)
         t2 = time.perf_counter()
         yield Progress(1.0, "baked")
         stats = dict(sub.summary(), points=tex.n_points,
                      seconds={"clip": t1 - t0, "register": t2 - t1, "total": t2 - t0})
         stats.update(active_voxels=tex.n_voxels, polygons=n_input, twin_faces=twins)
         return BakeResult(tex, stats)
+
+
+def _correlation(mesh, geometry, grid, surfels, sheet, joins, one_sided, n_voxels):
+    """core.correlation's data: per sheet its flatness |sum A N| / sum A and its size
+    4 A / P in voxels (P: the faces' perimeters less the edges they share)."""
+    F = mesh.n_faces
+    area = geometry.area
+    s_area = np.bincount(sheet, weights=area, minlength=F)
+    vec = np.stack([np.bincount(sheet, weights=area * geometry.normal[:, c], minlength=F)
+                    for c in range(3)], 1)
+    safe = np.where(s_area > 0, s_area, 1.0)
+    flat = np.linalg.norm(vec, axis=1) / safe
+    perimeter = np.bincount(sheet, weights=geometry.perimeter - 2.0 * joins, minlength=F)
+    size = 4.0 * s_area / np.where(perimeter > 0, perimeter, np.inf) / grid.h
+    two = (np.array([m.two_sided and not one_sided for m in mesh.materials], dtype=bool)[mesh.material]
+           if F else np.zeros(0, dtype=bool))
+    return voxel_correlation(surfels.voxel, surfels.face, surfels.S, two, surfels.face_normals,
+                             sheet, size, n_voxels, flat)
 
 
 def bake(mesh: Mesh, grid: Grid, settings: BakeSettings | None = None, **kw) -> BakeResult:

@@ -18,8 +18,9 @@ voxel's pieces grouped by sheet (core.sheets):
 
 and per voxel ``phi``, the share of a facet's own sheet in the voxel's area weighted by the
 sheet's flatness |sum A N| / sum A (a flat sheet never stands between its facets and the eye or
-the light; a curved one can), and ``size``, the area-weighted mean sqrt(area) of its sheets in
-voxels. core.render uses them (omega toward eye and light, the own facets' front-most share
+the light; a curved one can), and ``size``, the area-weighted mean size of its sheets in
+voxels (the hydraulic diameter 4 area / perimeter: a square leaf's edge, twice a strip's
+width). core.render uses them (omega toward eye and light, the own facets' front-most share
 (1 - T) / nbar toward the light, the hot-spot term's facet size and 1 - phi).
 """
 from __future__ import annotations
@@ -53,7 +54,7 @@ class VoxelCorrelation:
 
     omega: np.ndarray
     phi: np.ndarray  # (V,) own-sheet share of the area, weighted by the sheet's flatness
-    size: np.ndarray  # (V,) area-weighted mean sqrt(sheet area), voxel units
+    size: np.ndarray  # (V,) area-weighted mean sheet size 4 A / P, voxel units
 
     def interpolate(self, dirs: np.ndarray) -> np.ndarray:
         """(V,) omega toward one direction per voxel (V, 3): weights |d.d_k|^INTERP_M over the
@@ -107,11 +108,11 @@ PIECE_BLOCK = 1 << 17
 
 
 def voxel_correlation(voxel: np.ndarray, face: np.ndarray, S: np.ndarray, face_two_sided: np.ndarray,
-                      face_normals: np.ndarray, sheet: np.ndarray, sheet_area: np.ndarray,
+                      face_normals: np.ndarray, sheet: np.ndarray, sheet_size: np.ndarray,
                       n_voxels: int, sheet_flat: np.ndarray | None = None) -> VoxelCorrelation:
     """:class:`VoxelCorrelation` from voxel-sorted pieces (voxel, face, S: relative area, alpha
     included), and per face ``face_two_sided``, ``face_normals``, ``sheet``
-    (core.sheets.face_sheets); per sheet ``sheet_area`` (relative) and ``sheet_flat`` (|sum A N|
+    (core.sheets.face_sheets); per sheet ``sheet_size`` (voxels) and ``sheet_flat`` (|sum A N|
     / sum A; None: every sheet flat). A sheet is taken as two-sided
     when its first piece in the voxel is (sheets rarely mix the two).
 
@@ -168,7 +169,7 @@ def voxel_correlation(voxel: np.ndarray, face: np.ndarray, S: np.ndarray, face_t
         # (a blade, a pot) can beyond the voxel, so it counts as the others do by 1 - flatness
         fl = 1.0 if sheet_flat is None else sheet_flat[key[new] % n_ids]
         phi = np.bincount(g_owner, weights=g_S * g_S * fl, minlength=n) / safe ** 2
-        size = np.bincount(g_owner, weights=g_S * np.sqrt(sheet_area[key[new] % n_ids]),
+        size = np.bincount(g_owner, weights=g_S * sheet_size[key[new] % n_ids],
                            minlength=n) / safe
         return tau, nbar, np.where(tot > 0, phi, 1.0), size
 

@@ -40,12 +40,15 @@ SMOOTH_DEG = 65.0
 
 
 def face_sheets(mesh: Mesh, geometry: FaceGeometry | None = None,
-                smooth_deg: float = SMOOTH_DEG) -> np.ndarray:
-    """(F,) int64 sheet id of each face (ids are the smallest face index of the sheet)."""
+                smooth_deg: float = SMOOTH_DEG, with_joins: bool = False):
+    """(F,) int64 sheet id of each face (ids are the smallest face index of the sheet).
+    ``with_joins``: also ``(F,)`` the length of the edges each face shares with a later face
+    of its sheet (the sheet's perimeter is its faces' perimeters less twice their sum)."""
     g = mesh.face_geometry() if geometry is None else geometry
     F = mesh.n_faces
     if F == 0:
-        return np.zeros(0, dtype=np.int64)
+        z = np.zeros(0, dtype=np.int64)
+        return (z, np.zeros(0)) if with_joins else z
     vid = _position_ids(mesh.vertices)[mesh.faces]  # (F, 3) welded corner ids
     a = vid.reshape(-1)
     b = np.roll(vid, -1, axis=1).reshape(-1)
@@ -68,7 +71,13 @@ def face_sheets(mesh: Mesh, geometry: FaceGeometry | None = None,
     sign = np.where(forward[two] != forward[two + 1], 1.0, -1.0)
     cos = sign * np.einsum("ij,ij->i", g.normal[f1], g.normal[f2])
     keep = g.good[f1] & g.good[f2] & (cos >= np.cos(np.radians(smooth_deg)))
-    return _components(F, f1[keep], f2[keep])
+    sheet = _components(F, f1[keep], f2[keep])
+    if not with_joins:
+        return sheet
+    e = order[two[keep]]  # the joined edges: edge e runs from corner e % 3 of face e // 3
+    f, c = np.divmod(e, 3)
+    seg = mesh.vertices[mesh.faces[f, c]] - mesh.vertices[mesh.faces[f, (c + 1) % 3]]
+    return sheet, np.bincount(f, weights=np.sqrt(np.einsum("ij,ij->i", seg, seg)), minlength=F)
 
 
 def _components(n: int, u: np.ndarray, w: np.ndarray) -> np.ndarray:
