@@ -23,6 +23,13 @@ loops are over traversal steps and ray chunks. Per frame:
    Rays step in lockstep; finished or opaque (T < ``OPAQUE_T``) rays are dropped as they go.
    The background adds ``world * T``; alpha is ``1 − T`` (premultiplied).
 
+The default correlated model (a texture with ``correlation``, core.correlation; docs/method.md
+section 6.0): the eye-side extinction and the emission are omega(view) times the exp model's;
+light walks use omega(L) rho(L); a voxel's own facets are lit by their front-most share
+(:func:`own_light_depth`) plus the rest of the centre's half path at the other sheets' density
+(1 - phi); and the hot-spot term below is on, with each voxel's sheet size and 1 - phi.
+``CORRELATION_TERMS`` lists the terms applied. A texture without it is the method's model.
+
 Hot-spot (eye/shadow correlation) correction, optional (``hotspot`` = the facets' size in
 scene units; off by default, the method's model). exp(-tau_eye) * exp(-tau_light) treats the
 two paths as independent, which holds for facets much smaller than their separation; a leaf

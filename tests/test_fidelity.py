@@ -351,15 +351,16 @@ def test_default_model_is_closer_to_cycles_than_the_plain_one(real_far_runs, nam
 
 
 def test_default_model_holds_the_targets_on_the_sample_tree(real_far_runs):
-    """Measured -1.4 % luminance, +2.9 % coverage (plain: -25 %, +1.6 %)."""
+    """Measured (bench/correlation.py --terms, the same view) -1.6 % luminance, +2.9 % coverage
+    (plain: -23.9 %, +2.1 %)."""
     m = real_far_runs["tree"]["correlated"]
     assert abs(m["luminance_bias_pct"]) <= 5.0 and abs(m["alpha_bias_pct"]) <= 3.0, m
 
 
 @pytest.mark.xfail(strict=True, reason=(
-    "not reached yet (docs/fidelity.md): coverage +9 % / -5 % (closed two-sided bodies split "
-    "across voxels count twice on the eye side; sheets folded or clumped inside a voxel), "
-    "luminance -13 % / -19 %"))
+    "not reached yet (docs/fidelity.md): coverage +9.4 % / -5.0 % (closed two-sided bodies "
+    "split across voxels count twice on the eye side; sheets clumped inside a voxel), "
+    "luminance -5.6 % / -14.8 %"))
 @pytest.mark.parametrize("name", ["decorativePlant", "littlePlant"])
 def test_default_model_holds_the_targets_on_real_assets(real_far_runs, name):
     m = real_far_runs[name]["correlated"]
