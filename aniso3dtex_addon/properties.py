@@ -87,7 +87,8 @@ class Aniso3DTexSettings(bpy.types.PropertyGroup):
     hotspot: BoolProperty(name="Hot-Spot Correction", default=False,
                           description="Brighten where leaves seen by the camera are lit through the same "
                                       "gaps (finite-leaf eye/shadow correlation; uses the leaf size the "
-                                      "bake measured). Off: the method's independent attenuation")
+                                      "bake measured) -- for bakes of the Plain shadow model; the "
+                                      "Correlated model always includes it, per voxel")
     world_occlusion: IntProperty(
         name="World Shadows", default=0, min=0, max=256,
         description="Directions through which the world (background) light is shadowed by the "

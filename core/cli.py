@@ -317,8 +317,9 @@ def add_render(sub) -> None:
     p.add_argument("--gamma", type=_gamma, default=1.0, metavar="G",
                    help="density -> attenuation factor (method's gamma, default 1)")
     p.add_argument("--hotspot", metavar="SIZE", default=None,
-                   help="correct for eye/shadow correlation of facets of this size (scene units), "
-                        "or 'auto' for the size the bake measured (default: off, the method's model)")
+                   help="plain-model bakes: correct for eye/shadow correlation of facets of this "
+                        "size (scene units), or 'auto' for the size the bake measured (default: "
+                        "off; the default correlated bakes always include it, per voxel)")
     p.add_argument("--occlusion", type=int, default=0, metavar="K",
                    help="shadow the world light through K directions (6-4096; 14 is a good "
                         "choice; default 0: the world light is unshadowed)")

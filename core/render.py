@@ -380,11 +380,14 @@ def iter_frame(texture, scene, gamma=1.0, hotspot=None, occlusion=0, cache=None)
         E = np.broadcast_to(light.irradiance(dist), (texture.n_voxels, 3))
         T = cached_transmittance(texture, light, gamma, frame, cache)
         j = texture.radiance(view, L, E * T[:, None]) * eye[:, None]
-        if hotspot is None and (corr is None or "hotspot" not in CORRELATION_TERMS):
+        corr_hot = corr is not None and "hotspot" in CORRELATION_TERMS
+        if hotspot is None and not corr_hot:
             emission = emission + j
         else:
             tau_light = -np.log(np.maximum(T, np.exp(-OPAQUE_TAU - 1.0)))
-            size = corr.size if hotspot is None else hotspot / frame.grid.h
+            # the correlated model's own term: each voxel's sheet size (``hotspot`` is for
+            # bakes of the plain model)
+            size = corr.size if corr_hot else hotspot / frame.grid.h
             H = hotspot_depth(sigma, gamma * texture.density_at(L) * (1.0 if corr is None else
                                                                        corr.interpolate(L)),
                               tau_light, view, L, size)

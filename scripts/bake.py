@@ -67,7 +67,8 @@ def parse_args(argv: list) -> argparse.Namespace:
     p.add_argument("--samples", type=int, default=1, help="preview rays per pixel")
     p.add_argument("--gamma", type=float, default=1.0, help="preview density correction")
     p.add_argument("--hotspot", action="store_true",
-                   help="preview with the hot-spot correction (the bake's measured leaf size)")
+                   help="with --model plain: preview with the hot-spot correction (the bake's "
+                        "measured leaf size; the correlated model always includes it)")
     p.add_argument("--occlusion", type=int, default=0, metavar="K",
                    help="preview: shadow the world light through K directions (0: unshadowed)")
     p.add_argument("--import-volume", action="store_true",
