@@ -10,8 +10,9 @@ bakes the improved and basic types at 24 points and renders each preview from th
 camera and sun; (2) bench/compare.py renders the polygons in Cycles from the same camera and
 light, bakes isotropic / basic / improved and ray-marches them, and writes the side-by-side
 image; (3) a stats table (sizes on disk, seconds, errors against Cycles) goes to
-``out/stats.md`` and ``out/stats.json``, with rows for the improved type rendered with the
-hot-spot correction and baked with sheets (both optional corrections). A run with the
+``out/stats.md`` and ``out/stats.json``, with rows for the improved type baked with the method's
+plain model, alone, rendered with the hot-spot correction, and baked with sheets too (the
+plain model's optional corrections; the other rows are the default correlated model). A run with the
 documented settings also refreshes docs/images/compare.png, the README's picture. It prints
 where everything is.
 """
@@ -109,17 +110,20 @@ def main(argv) -> int:
         json.dump(scene, f, indent=2)
     res = compare(mesh, scene, TYPES, a.resolution, a.spp, a.out)
     res.pop("_images", None)
-    # the same improved bake with the renderer's optional hot-spot correction, against the
-    # same Cycles image
+    # the improved type baked with the method's plain model, alone and with the renderer's
+    # optional hot-spot correction, against the same Cycles image
     import numpy as np
 
     ref = np.load(os.path.join(a.out, "polygons.npy"))
+    plain = compare(mesh, scene, ("improved:24",), a.resolution, a.spp, None, cycles_image=ref,
+                    model="plain")
+    res["types"]["improved:24 plain"] = plain["types"]["improved:24"]
     hot = compare(mesh, scene, ("improved:24",), a.resolution, a.spp, None, cycles_image=ref,
-                  hotspot="auto")
+                  hotspot="auto", model="plain")
     res["types"]["improved:24 hot-spot"] = hot["types"]["improved:24"]
     # ... and baked with sheets, rendered with both optional corrections
     both = compare(mesh, scene, ("improved:24",), a.resolution, a.spp, None, cycles_image=ref,
-                   hotspot="auto", sheets=True)
+                   hotspot="auto", sheets=True, model="plain")
     res["types"]["improved:24 sheets + hot-spot"] = both["types"]["improved:24"]
 
     rows = ["| type | files on disk (bytes) | bake s | render s | lum bias % | alpha bias % | RGB RMSE | alpha RMSE |",
@@ -127,7 +131,7 @@ def main(argv) -> int:
     for t, m in res["types"].items():
         kind = t.split(":")[0]
         size = sum(files[kind].values()) - sum(v for k, v in files[kind].items() if k.endswith(".png")) \
-            if kind in files and "sheets" not in t else "-"  # (the sheets bake is not saved)
+            if kind in files and " " not in t else "-"  # (the plain-model bakes are not saved)
         full = m["full"]
         rows.append(f"| {t} | {size} | {m['bake_seconds']} | {m['render_seconds']} | "
                     f"{full.get('luminance_bias_pct', float('nan')):.1f} | {full.get('alpha_bias_pct', float('nan')):.1f} | "

@@ -24,10 +24,10 @@ def test_main_job_writes_everything_it_promises(run_py, tmp_path):
     assert (out / "compare.png").stat().st_size > 0
     stats = json.loads((out / "stats.json").read_text())
     types = stats["compare"]["types"]
-    assert set(types) == {"isotropic", "basic:24", "improved:24", "improved:24 hot-spot",
-                          "improved:24 sheets + hot-spot"}
-    # the corrections only brighten: same coverage, more light
-    plain = types["improved:24"]
+    assert set(types) == {"isotropic", "basic:24", "improved:24", "improved:24 plain",
+                          "improved:24 hot-spot", "improved:24 sheets + hot-spot"}
+    # the plain model's corrections only brighten: same coverage, more light
+    plain = types["improved:24 plain"]
     hot, both = types["improved:24 hot-spot"], types["improved:24 sheets + hot-spot"]
     assert hot["mean_alpha"] == plain["mean_alpha"] and hot["mean_luminance"] > plain["mean_luminance"]
     assert both["mean_alpha"] == plain["mean_alpha"] and both["mean_luminance"] > hot["mean_luminance"]
