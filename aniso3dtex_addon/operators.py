@@ -297,6 +297,8 @@ class ANISO3DTEX_OT_bake(_JobOperator, bpy.types.Operator):
         msg = (f"Baked {s.last_polygons} polygons into {s.last_active_voxels} active voxels "
                f"({dims} grid) in {s.last_seconds:.2f} s: {out['prefix']}.vdb "
                f"({_mb(s.last_vdb_bytes)}), .a3t ({_mb(s.last_a3t_bytes)})")
+        if st.get("double_layer_faces"):  # core.shells
+            msg += f"; {st['double_layer_faces']} faces in thin double layers counted once"
         s.last_message = msg
         self.report({"INFO"}, msg)
         return {"FINISHED"}

@@ -20,6 +20,7 @@ from .jobs import Progress, run, scaled
 from .mesh import Mesh
 from .memory import small_pages
 from .sheets import face_sheets, voxel_sheets
+from .shells import find_shells
 from .surfels import TEXTURE_BLOCK, surfels_from
 from .textures import KINDS, BasicTexture, ImprovedTexture, IsotropicTexture
 from .textures.improved import DEFAULT_MERGE_DEG, merge_order
@@ -33,6 +34,7 @@ class BakeSettings:
     one_sided: bool = False
     merge_deg: float = DEFAULT_MERGE_DEG
     sheets: bool = False  # store core.sheets.VoxelSheets (the renderer's sheet correction)
+    shells: bool = True  # thin two-layer shells count once (core.shells)
     memory_budget: int | None = None  # bytes; None = half the physical memory
 
     def check(self) -> "BakeSettings":
@@ -50,7 +52,8 @@ class BakeSettings:
 
     def params(self) -> dict:
         return {"kind": self.kind, "points": self.points, "m": self.m,
-                "one_sided": self.one_sided, "merge_deg": self.merge_deg, "sheets": self.sheets}
+                "one_sided": self.one_sided, "merge_deg": self.merge_deg, "sheets": self.sheets,
+                "shells": self.shells}
 
 
 @dataclass
@@ -131,11 +134,16 @@ def iter_bake(mesh: Mesh, grid: Grid, settings: BakeSettings):
                 f"this bake would need about {_fmt_bytes(peak)} (~{pieces:.3g} sub-polygons on a "
                 f"{'x'.join(map(str, grid.dims))} grid), over the budget of {_fmt_bytes(budget)}; "
                 f"lower the resolution or raise the memory budget")
+        two_sided = np.array([bool(m.two_sided) and not settings.one_sided for m in mesh.materials])
+        ts = time.perf_counter()
+        shells = find_shells(mesh, geometry, grid.h, two_sided & bool(settings.shells))
+        shell_seconds = time.perf_counter() - ts
         if settings.kind == "improved":
             # faces numbered in merge order: the clipper's (voxel, face) order is then already
             # registration's grouping, which skips a sort of every piece
             order, face_bins = merge_order(geometry.normal, mesh.material, settings.merge_deg)
             mesh, geometry = mesh.take_faces(order), geometry.take(order)
+            shells.weight = shells.weight[order]
         else:
             face_bins = None
         t0 = time.perf_counter()
@@ -148,6 +156,8 @@ def iter_bake(mesh: Mesh, grid: Grid, settings: BakeSettings):
         t1 = time.perf_counter()
         yield Progress(0.8, "registering micro-surfaces")
         surfels = surfels_from(sub, mesh, one_sided=settings.one_sided)
+        if shells.faces:
+            surfels.S = surfels.S * shells.weight[surfels.face]
         if len(surfels) == 0:
             raise InputError("nothing to bake: no face of the mesh has visible area inside the grid")
         params = dict(settings.params(), grid=grid.to_dict(), facet_size=mesh.facet_size(geometry.area))
@@ -165,8 +175,10 @@ def iter_bake(mesh: Mesh, grid: Grid, settings: BakeSettings):
         t2 = time.perf_counter()
         yield Progress(1.0, "baked")
         stats = dict(sub.summary(), points=tex.n_points,
-                     seconds={"clip": t1 - t0, "register": t2 - t1, "total": t2 - t0})
-        stats.update(active_voxels=tex.n_voxels, polygons=n_input, twin_faces=twins)
+                     seconds={"shells": shell_seconds, "clip": t1 - t0, "register": t2 - t1,
+                              "total": t2 - t0 + shell_seconds})
+        stats.update(active_voxels=tex.n_voxels, polygons=n_input, twin_faces=twins,
+                     **shells.stats())
         return BakeResult(tex, stats)
 
 

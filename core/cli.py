@@ -222,6 +222,8 @@ def add_bake(sub) -> None:
     p.add_argument("--sheets", action="store_true",
                    help="store each voxel's sheet share: renders then do not let a surface shadow "
                         "itself (solid walls, pots, trunks; README, Sheet correction)")
+    p.add_argument("--no-shells", action="store_true",
+                   help="count both layers of thin two-layer shells (default: once; core.shells)")
     p.add_argument("--merge-deg", type=float, default=None,
                    help="improved: merge normals closer than this many degrees (default 0.5)")
     p.add_argument("--memory-budget", type=float, default=None, metavar="GiB",
@@ -238,7 +240,7 @@ def cmd_bake(args) -> int:
 
     with _stdout_for(args.json) as out:
         settings = BakeSettings(kind=args.type, points=args.points, m=args.m, one_sided=args.one_sided,
-                                sheets=args.sheets)
+                                sheets=args.sheets, shells=not args.no_shells)
         if args.merge_deg is not None:
             settings.merge_deg = args.merge_deg
         if args.memory_budget is not None:
@@ -260,7 +262,8 @@ def cmd_bake(args) -> int:
         summary = {
             "mesh": args.mesh, "type": args.type, "points_setting": args.points,
             "polygons": stats["polygons"], "dropped_faces": stats["dropped_faces"],
-            "twin_faces": stats["twin_faces"],
+            "twin_faces": stats["twin_faces"], "double_layer_faces": stats["double_layer_faces"],
+            "double_layer_area": stats["double_layer_area"],
             "sub_polygons": stats["sub_polygons"], "active_voxels": stats["active_voxels"],
             "points": stats["points"], "grid": grid.to_dict(),
             "seconds": {"load": round((t1 - t0) - stats["seconds"]["total"], 4),

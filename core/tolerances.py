@@ -13,3 +13,15 @@ DEGENERATE_AREA_REL = 1e-14
 #: A clipped piece whose barycentric area is at most this fraction of its parent face is a
 #: touching contact (an edge or vertex on a voxel face), not a piece, and is dropped.
 PIECE_AREA_REL = 1e-13
+
+#: Two opposite-facing layers whose corners all lie within this distance (in voxel units) of
+#: each other's plane are one thin shell (core.shells) and count once. The volume model
+#: cannot resolve structure far below a voxel: a leaf built as two layers a millimetre apart
+#: is one surface at voxel scale (third-party foliage: ~0.01-0.05 voxel from 50^3 to 256^3),
+#: while the walls of a pot or a trunk (several millimetres, ~0.5 voxel at 128^3) stay two.
+SHELL_GAP_VOXEL = 0.1
+
+#: ...and whose normals are opposite within this angle: the two layers of a curved leaf are
+#: parallel triangle for triangle to a few degrees; cards crossing at a wider angle never
+#: pair (they also fail the plane distance away from their crossing line).
+SHELL_ANGLE_DEG = 15.0

@@ -79,7 +79,9 @@ def tree_exact(tree):
 def test_improved_all_points_equals_brute_force(tree, tree_exact):
     mesh, grid = tree
     dirs, exact, sub = tree_exact
-    tex = bake(mesh, grid, kind="improved", points=None, merge_deg=0).texture
+    # the registration's arithmetic against the clipper: without core.shells' weights (a few
+    # of the tree's random leaves happen to lie on each other, opposite-facing)
+    tex = bake(mesh, grid, kind="improved", points=None, merge_deg=0, shells=False).texture
     assert set(tex.voxels.tolist()) == set(exact)
     # several voxels: the most crowded, the one with most bark, and a spread of others
     counts = np.bincount(np.searchsorted(tex.voxels, sub.voxel), minlength=tex.n_voxels)
@@ -104,8 +106,8 @@ def test_improved_all_points_equals_brute_force(tree, tree_exact):
 @pytest.mark.parametrize("K", [1, 3, 6, 24, None])
 def test_reducing_points_conserves_area(tree, K):
     mesh, grid = tree
-    full = bake(mesh, grid, kind="improved", points=None, merge_deg=0).texture
-    tex = bake(mesh, grid, kind="improved", points=K, merge_deg=0).texture
+    full = bake(mesh, grid, kind="improved", points=None, merge_deg=0, shells=False).texture
+    tex = bake(mesh, grid, kind="improved", points=K, merge_deg=0, shells=False).texture
     assert np.array_equal(tex.voxels, full.voxels)
     np.testing.assert_allclose(tex.total_area(), full.total_area(), rtol=1e-9)
     counts = np.diff(tex.offsets)

@@ -1,0 +1,238 @@
+"""Thin shells: two opposite-facing layers closer than a fraction of a voxel count once.
+
+Real assets build a two-sided leaf as a thin shell: a front layer and a back layer, each with
+its own vertices and triangles, facing away from each other and a millimetre (or nothing)
+apart. At voxel scale the two layers are one surface seen from either side, but each layer is
+itself a two-sided face, so the texture would hold the surface twice (twice the density, a
+coverage far above Cycles'). ``Mesh.merge_twin_faces`` catches exact twins (same corners);
+this module catches the rest, whatever the triangulation of each layer.
+
+Detection, on faces (vectorised): faces of two-sided materials are binned by centroid in
+grids of a few cell sizes (one per factor 2 of triangle size, so large faces find small
+ones); for each candidate pair within reach, the pair is a *double layer* when the normals
+are opposite within ``SHELL_ANGLE_DEG``, every corner of each face lies within
+``SHELL_GAP_VOXEL`` voxels of the other's plane, and the footprints overlap. The overlap is
+measured, not assumed: the area of face i intersected with face j projected onto i's plane
+(two triangles clipped exactly), so layers triangulated differently overlap partially per
+triangle and exactly in sum.
+
+Effect: each face i keeps the weight ``1 - c_i / 2`` on its area, c_i the share of its area
+overlapped by the other layer (at most 1). Over a shell the two layers then add up to one
+two-sided surface: twins weigh 1/2 each, and a differently triangulated pair loses exactly the
+overlap area once (sum_i A_i c_i / 2 = the overlap). Faces that merely cross (two cards in an
+X) fail the plane test and keep their weight. One-sided materials are left alone: their layers
+already count from their own side only, which is the shell.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .tolerances import SHELL_ANGLE_DEG, SHELL_GAP_VOXEL
+
+#: Query faces per block of candidate pairs (bounds memory: ~27 cells x faces per cell).
+QUERY_BLOCK = 1 << 12
+
+
+@dataclass
+class Shells:
+    """Per-face area weights of a mesh (see the module docstring)."""
+
+    weight: np.ndarray  # (F,) float64 in [0.5, 1]
+    faces: int  # faces with some overlap (``double_layer_faces``)
+    area: float  # overlap area counted once, scene units^2 (``double_layer_area``)
+
+    def stats(self) -> dict:
+        return {"double_layer_faces": int(self.faces), "double_layer_area": float(self.area)}
+
+
+def find_shells(mesh, geometry, h: float, two_sided: np.ndarray) -> Shells:
+    """Double layers of ``mesh`` on a grid of voxel edge ``h``.
+
+    ``geometry``: ``mesh.face_geometry()``; ``two_sided``: (T,) bool per material (after the
+    bake's one-sided override)."""
+    F = mesh.n_faces
+    weight = np.ones(F)
+    cand = np.flatnonzero(geometry.good & np.asarray(two_sided, bool)[mesh.material])
+    if len(cand) < 2:
+        return Shells(weight, 0, 0.0)
+    tri = mesh.vertices[mesh.faces[cand]]  # (C, 3, 3)
+    normal = geometry.normal[cand]
+    area = geometry.area[cand]
+    centre = tri.mean(axis=1)
+    reach = np.linalg.norm(tri - centre[:, None, :], axis=2).max(axis=1)
+    gap = SHELL_GAP_VOXEL * h
+    cos_tol = np.cos(np.radians(SHELL_ANGLE_DEG))
+    covered = np.zeros(len(cand))
+    for qi, bj in _candidate_pairs(centre, reach, normal, cos_tol):
+        ok = np.einsum("pk,pk->p", normal[qi], normal[bj]) < -cos_tol
+        qi, bj = qi[ok], bj[ok]
+        ok = (_max_plane_distance(tri[bj], centre[qi], normal[qi]) <= gap) & \
+             (_max_plane_distance(tri[qi], centre[bj], normal[bj]) <= gap)
+        qi, bj = qi[ok], bj[ok]
+        if not len(qi):
+            continue
+        o = overlap_area(tri[qi], normal[qi], tri[bj])
+        np.add.at(covered, qi, o)
+        np.add.at(covered, bj, o)
+    c = np.minimum(covered / area, 1.0)
+    weight[cand] = 1.0 - 0.5 * c
+    return Shells(weight, int(np.count_nonzero(c > 0)), float(0.5 * (area * c).sum()))
+
+
+#: Reach ratio between successive levels of the candidate search (smaller: tighter cells,
+#: more levels; sqrt 2 measured ~2x faster than 2 on decorativePlant).
+LEVEL_RATIO = 2.0 ** 0.5
+#: Bin edge of the normals' grid over [-1, 1]^3 (4 bins a side).
+NORMAL_BIN = 0.5
+
+
+def _candidate_pairs(centre, reach, normal, cos_tol):
+    """Yield (i, j) index arrays of face pairs whose centroids lie within reach_i + reach_j
+    and whose normals may be opposite within the angle of ``cos_tol``, each unordered pair
+    once.
+
+    Faces are put in levels by reach (a factor ``LEVEL_RATIO`` each). For each level L, the
+    faces of level <= L go into a grid of cell 2 r_L (r_L the largest reach of level L)
+    times a grid of normals -- into every normal bin within the tolerance of their normal
+    -- and each face of level L looks in the 27 cells around its own, in the bin of its
+    reversed normal only: Sum_L 27 |level L| look-ups in all."""
+    r0 = max(float(np.quantile(reach, 0.5)), 1e-12)
+    level = np.maximum(np.ceil(np.log(np.maximum(reach / r0, 1.0)) / np.log(LEVEL_RATIO)), 0).astype(np.int64)
+    lo = centre.min(axis=0)
+    offsets = np.stack(np.meshgrid(*[np.arange(-1, 2)] * 3, indexing="ij"), -1).reshape(-1, 3)
+    reversed_bin = _normal_bin(-normal)
+    delta = np.sqrt(2.0 - 2.0 * cos_tol)  # chord of the tolerance angle
+    k = int(round(2.0 / NORMAL_BIN))
+    nbins = k ** 3
+    lo_b = np.clip(np.floor((normal - delta + 1.0) / NORMAL_BIN), 0, k - 1).astype(np.int64)
+    hi_b = np.clip(np.floor((normal + delta + 1.0) / NORMAL_BIN), 0, k - 1).astype(np.int64)
+    # entries: (face, normal bin) for each bin the face's tolerance box touches
+    ent_face, ent_bin = [], []
+    side = int(np.ceil(2.0 * delta / NORMAL_BIN)) + 1  # bins a side of a tolerance box
+    for d in np.ndindex(side, side, side):
+        b = lo_b + np.array(d)
+        ok = np.all(b <= hi_b, axis=1)
+        ent_face.append(np.flatnonzero(ok))
+        ent_bin.append((b[ok, 0] * k + b[ok, 1]) * k + b[ok, 2])
+    ent_face = np.concatenate(ent_face)
+    ent_bin = np.concatenate(ent_bin)
+    centre_k = [np.ascontiguousarray(centre[:, a]) for a in range(3)]
+    rel = centre - lo
+    for L in np.unique(level):
+        cell = 2.0 * r0 * LEVEL_RATIO ** L
+        dims = np.floor((centre.max(axis=0) - lo) / cell).astype(np.int64) + 3
+        big = np.flatnonzero(level == L)
+        # the (cell, normal bin) keys level L looks up; entries elsewhere are never read
+        bcell = np.unique(_key(np.floor((centre[big] - lo) / cell).astype(np.int64), dims)
+                          * nbins + reversed_bin[big])
+        looked = np.unique((bcell // nbins)[:, None] + _key(offsets, dims)[None] - _key(np.zeros(3, np.int64), dims))
+        face_cell = _key(np.floor(rel / cell).astype(np.int64), dims)
+        wanted = (level <= L) & np.isin(face_cell, looked)
+        sel = wanted[ent_face]
+        f_e = ent_face[sel]
+        key = face_cell[f_e] * nbins + ent_bin[sel]
+        order = np.argsort(key)
+        skey, sface = key[order], f_e[order]
+        for s0 in range(0, len(big), QUERY_BLOCK):
+            q = big[s0:s0 + QUERY_BLOCK]
+            qijk = np.floor((centre[q] - lo) / cell).astype(np.int64)
+            nk = _key(qijk[:, None, :] + offsets[None], dims) * nbins + reversed_bin[q][:, None]
+            # faces of one cell share their 27 look-ups
+            uk, inv = np.unique(nk, return_inverse=True)
+            start = np.searchsorted(skey, uk, side="left")[inv.ravel()]
+            stop = np.searchsorted(skey, uk, side="right")[inv.ravel()]
+            n = stop - start
+            total = int(n.sum())
+            slot = np.repeat(np.arange(len(n)) // 27, n)  # the level-L face of each candidate
+            other = sface[np.repeat(start - np.cumsum(n) + n, n) + np.arange(total)]
+            # each unordered pair once: a smaller face meets a level-L face only here; two
+            # level-L faces meet twice (keep i < j)
+            keep = (level[other] < L) | (q[slot] < other)
+            slot, other = slot[keep], other[keep]
+            # per axis: (M,) temporaries instead of (M, 3) gathers
+            d2 = np.zeros(len(other))
+            for a in range(3):
+                da = centre_k[a][q][slot] - centre_k[a][other]
+                d2 += da * da
+            lim = reach[q][slot] + reach[other]
+            near = d2 <= lim * lim
+            yield q[slot[near]], other[near]
+
+
+def _normal_bin(n):
+    k = int(round(2.0 / NORMAL_BIN))
+    b = np.clip(np.floor((n + 1.0) / NORMAL_BIN), 0, k - 1).astype(np.int64)
+    return (b[:, 0] * k + b[:, 1]) * k + b[:, 2]
+
+
+def _key(ijk, dims):
+    ijk = ijk + 1  # neighbours of cell 0 are at -1
+    return (ijk[..., 0] * (dims[1] + 2) + ijk[..., 1]) * (dims[2] + 2) + ijk[..., 2]
+
+
+def _max_plane_distance(tri, point, normal):
+    """(P,) largest distance of ``tri``'s corners (P, 3, 3) from the plane (point, normal)."""
+    return np.abs(np.einsum("pck,pk->pc", tri - point[:, None, :], normal)).max(axis=1)
+
+
+def overlap_area(tri_a, normal_a, tri_b):
+    """(P,) area of triangle a intersected with triangle b projected onto a's plane."""
+    u = tri_a[:, 1] - tri_a[:, 0]
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    v = np.cross(normal_a, u)  # (u, v, n) right-handed: a is counter-clockwise in (u, v)
+    o = tri_a[:, 0]
+
+    def flat(t):
+        d = t - o[:, None, :]
+        return np.stack([np.einsum("pck,pk->pc", d, u), np.einsum("pck,pk->pc", d, v)], -1)
+
+    return clipped_area(flat(tri_b), flat(tri_a))
+
+
+def clipped_area(subject, clip):
+    """(P,) area of 2-D triangles ``subject`` (P, 3, 2) inside counter-clockwise triangles
+    ``clip`` (P, 3, 2): Sutherland-Hodgman against the three edges, on fixed-width arrays."""
+    P = len(subject)
+    poly = np.zeros((P, 6, 2))
+    poly[:, :3] = subject
+    count = np.full(P, 3)
+    for e in range(3):
+        a, b = clip[:, e], clip[:, (e + 1) % 3]
+        poly, count = _clip_half_plane(poly, count, a, b)
+    idx = np.arange(poly.shape[1])
+    nxt = np.where(idx[None] + 1 < count[:, None], idx[None] + 1, 0)
+    q = np.take_along_axis(poly, nxt[..., None].repeat(2, axis=2), axis=1)
+    valid = idx[None] < count[:, None]
+    cross = poly[..., 0] * q[..., 1] - poly[..., 1] * q[..., 0]
+    return 0.5 * np.abs(np.where(valid, cross, 0.0).sum(axis=1))
+
+
+def _clip_half_plane(poly, count, a, b):
+    """Keep the part of each polygon left of the line a -> b (the inside of a CCW edge)."""
+    P, M = poly.shape[:2]
+    idx = np.arange(M)
+    valid = idx[None] < count[:, None]
+    nxt = np.where(idx[None] + 1 < count[:, None], idx[None] + 1, 0)
+    q = np.take_along_axis(poly, nxt[..., None].repeat(2, axis=2), axis=1)
+    e = (b - a)[:, None, :]
+
+    def side(p):
+        d = p - a[:, None, :]
+        return e[..., 0] * d[..., 1] - e[..., 1] * d[..., 0]
+
+    sp, sq = side(poly), side(q)
+    inp, inq = sp >= 0, sq >= 0
+    t = np.where(sp != sq, sp / np.where(sp != sq, sp - sq, 1.0), 0.0)
+    cut = poly + t[..., None] * (q - poly)
+    out = np.zeros((P, 2 * M, 2))
+    out[:, 0::2] = poly
+    out[:, 1::2] = cut
+    keep = np.zeros((P, 2 * M), dtype=bool)
+    keep[:, 0::2] = valid & inp
+    keep[:, 1::2] = valid & (inp != inq)
+    order = np.argsort(~keep, axis=1, kind="stable")
+    out = np.take_along_axis(out, order[..., None].repeat(2, axis=2), axis=1)[:, :M]
+    new_count = np.minimum(keep.sum(axis=1), M)
+    return out, new_count
