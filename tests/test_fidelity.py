@@ -116,18 +116,18 @@ def _split(t):
     return parse_type(t.removesuffix("+sheets"))
 
 
-@pytest.mark.parametrize("view", ["top", "side"])
-@pytest.mark.parametrize("kind", ["improved:24", "improved:all", "basic:42",
-                                  # separate flakes: the sheet correction only drops each
-                                  # flake's own share (~1/100 of the voxel's density)
-                                  "improved:24+sheets",
-                                  pytest.param("basic:26", marks=pytest.mark.xfail(
-                                      strict=True, reason=(
-                                          "basic's shading sphere snaps each normal to the "
-                                          "nearest of N directions: for random flakes that "
-                                          "alone darkens the mean by 3.5% (top) and 5.0% "
-                                          "(side) at N=26, 1.0% / 0.9% at N=42 "
-                                          "(README, Fidelity against Cycles)")))])
+@pytest.mark.parametrize("view,kind", [
+    (view, kind) for view in ("top", "side")
+    for kind in ("improved:24", "improved:all", "basic:42",
+                 # separate flakes: the sheet correction only drops each flake's own share
+                 # (~1/100 of the voxel's density)
+                 "improved:24+sheets")] + [
+    ("side", "basic:26"),
+    pytest.param("top", "basic:26", marks=pytest.mark.xfail(strict=True, reason=(
+        "basic:26 spreads each normal over lattice neighbours 45 degrees apart for shading: "
+        "+3.8% from above (+1.7% from the side, -3.4% / -5.0% when it snapped each normal "
+        "to the nearest direction); basic:42 +1.6% / +1.6% (README, Fidelity against "
+        "Cycles)")))])
 def test_random_cloud_mean_luminance_and_coverage_within_2pct(cloud_runs, view, kind):
     m = cloud_runs["random", view][kind]["full"]
     assert abs(m["alpha_bias_pct"]) < 2.0, m

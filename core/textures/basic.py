@@ -2,14 +2,24 @@
 
 Registration. Two-sided surfels become two one-sided micro-surfaces (+N front colour, -N
 back colour; method notes). Density sphere: rho_p = sum S max(0, N.N_p) for every direction
-p. Shading sphere: each micro-surface goes to the direction nearest its normal, which sums S
-and S-weighted Kd, Ks, n.
+p. Shading sphere: each micro-surface is spread over the directions with the weights that
+interpolate density, u_p(N) = max(0, N.N_p)^m / sum_q max(0, N.N_q)^m, which sums S u_p and
+S u_p-weighted Kd, Ks, n per direction (with the axes sets and m = 2 a normal on a direction
+stays whole on it).
 
 Density toward any V interpolates the sphere with normalised weights (method note):
 rho(V) = sum rho_i w_i / sum w_i, w_i = max(0, V.N_i)^m. ``DEFAULT_M`` holds the m measured
 to minimise the density-weighted relative interpolation error against the exact projected area on the
 sample tree at 50^3 (``bench/basic_m.py`` re-measures it; table in the README); other N use
 the rule m = c N (m ~ 1 / spacing^2) fitted to that table.
+
+Emission toward V is that density times the mean radiance of the shading sphere's facets as
+seen from V (each weighted by its projected area S_p max(0, N_p.V)), so density and emission
+describe the same micro-surfaces: wherever the interpolated density is not zero some facet
+of the spread faces V (a normal N with N.N_p > 0 feeds both rho_p and the facet at N_p). The
+earlier snapping of each normal to its nearest direction left horizontal flakes black from
+the side: with no direction on the z axis, the snapped facets of +-Z were never lit and seen
+at once there, while the interpolated density was not zero.
 """
 from __future__ import annotations
 
@@ -44,6 +54,14 @@ def default_m(n_dirs: int) -> float:
     return float(max(1.0, c * n_dirs))
 
 
+def spread_weights(cos_pos: np.ndarray, m: float) -> np.ndarray:
+    """(M, D) shares of each micro-surface per direction from its clamped cosines (M, D): the
+    density's interpolation weights max(0, N.N_p)^m, normalised (a normal lies within 90
+    degrees of some direction of every set, so the sum is positive)."""
+    w = np.power(cos_pos, m)
+    return w / w.sum(axis=1, keepdims=True)
+
+
 class BasicTexture(Texture):
     kind = "basic"
     SCHEMA = {"dirs": ("D", 3), "rho": ("V", "D"), "S": ("V", "D"), "kd": ("V", "D", 3),
@@ -74,25 +92,24 @@ class BasicTexture(Texture):
         V, D = len(voxels), len(dirs)
         owner = np.repeat(np.arange(V), np.diff(np.append(starts, len(vox))))
         rho = np.zeros((V, D))
-        nearest = np.empty(len(vox), dtype=np.int64)
+        sums = np.zeros((6, V, D))  # S, S kd (3), S ks, S n: the shading sphere
         for b in range(0, len(vox), BLOCK):
             sl = slice(b, b + BLOCK)
-            c = normal[sl] @ dirs.T
-            nearest[sl] = np.argmax(c, axis=1)
-            w = S[sl, None] * np.maximum(c, 0.0)
+            c = np.maximum(normal[sl] @ dirs.T, 0.0)
             own = owner[sl]
             seg = segment_starts(own)
-            rho[own[seg]] += np.add.reduceat(w, seg, axis=0)
-        key = owner * D + nearest
-        size = V * D
-
-        def acc(weights):
-            return np.bincount(key, weights=weights, minlength=size).reshape(V, D)
-
-        sS = acc(S)
-        skd = np.stack([acc(S * kd[:, c]) for c in range(3)], axis=-1)
+            rows = own[seg]
+            w = S[sl, None] * c
+            rho[rows] += np.add.reduceat(w, seg, axis=0)
+            u = spread_weights(c, m)
+            su = S[sl, None] * u
+            sums[0, rows] += np.add.reduceat(su, seg, axis=0)
+            for k, values in enumerate((kd[sl, 0], kd[sl, 1], kd[sl, 2], ks[sl], n[sl])):
+                sums[k + 1, rows] += np.add.reduceat(su * values[:, None], seg, axis=0)
+        sS = sums[0]
+        skd = np.moveaxis(sums[1:4], 0, -1)
         return cls(grid, voxels, dict(params, m=m), dirs, m, rho, sS,
-                   weighted_mean(sS, skd), weighted_mean(sS, acc(S * ks)), weighted_mean(sS, acc(S * n)))
+                   weighted_mean(sS, skd), weighted_mean(sS, sums[4]), weighted_mean(sS, sums[5]))
 
     @property
     def n_points(self):
@@ -109,17 +126,26 @@ class BasicTexture(Texture):
         w = self._weights(dirs @ self.dirs.T)  # (V, D)
         return np.einsum("vd,vd->v", self.rho, w) / w.sum(axis=1)
 
-    def radiance(self, view, light, irradiance, specular=True):
+    def _seen(self, view):
+        """(cosines (V, D), density toward view / projected area of the shading facets (V,)):
+        the factor that turns the facets' emission into the density's (module docstring)."""
         cv = view @ self.dirs.T
+        seen = np.einsum("vd,vd->v", self.S, np.maximum(cv, 0.0))
+        scale = self.density_at(view) / np.where(seen > 0, seen, 1.0)
+        return cv, np.where(seen > 0, scale, 0.0)
+
+    def radiance(self, view, light, irradiance, specular=True):
+        cv, scale = self._seen(view)
         cl = light @ self.dirs.T
         ldotv = np.einsum("vk,vk->v", light, view)[:, None]
         ks = self.ks if specular else 0.0
         e = facet_emission(self.S, cv, cl, ldotv, self.kd, ks, self.n, irradiance[:, None, :])
-        return e.sum(axis=1)
+        return e.sum(axis=1) * scale[:, None]
 
     def ambient(self, view, world):
-        cv = np.maximum(view @ self.dirs.T, 0.0)
-        return np.einsum("vd,vdc->vc", self.S * cv, self.kd) * np.asarray(world, dtype=np.float64)
+        cv, scale = self._seen(view)
+        e = np.einsum("vd,vdc->vc", self.S * np.maximum(cv, 0.0), self.kd)
+        return e * (scale[:, None] * np.asarray(world, dtype=np.float64))
 
     def isotropic_density(self):
         return self.S.sum(axis=1) / 4.0
