@@ -182,25 +182,32 @@ def _blender_material(name: str, f: dict, load) -> Material:
     if color is not None:
         mat.kd = (1.0, 1.0, 1.0)
         image = color.copy()
+        if mask is not None and mask.shape[:2] != image.shape[:2]:
+            # both on the finer texel grid of the two (same UVs): neither map loses detail
+            h, w = max(image.shape[0], mask.shape[0]), max(image.shape[1], mask.shape[1])
+            image, mask = _on_grid(image, h, w).copy(), _on_grid(mask, h, w)
     elif mask is not None or f.get("d", 1.0) < 1.0:
         image = np.ones((1, 1, 4) if mask is None else mask.shape, dtype=np.float32)
     else:
         return mat
     if mask is not None:
-        image[..., 3] = _resampled(mask[..., 3], image.shape[:2])
+        image[..., 3] = mask[..., 3]
     else:
         image[..., 3] = float(np.clip(f.get("d", 1.0), 0.0, 1.0))
     mat.image = image
     return mat
 
 
-def _resampled(channel: np.ndarray, shape: tuple) -> np.ndarray:
-    """``channel`` (h, w) at ``shape`` by nearest texel (a map_d of another size)."""
-    if channel.shape == tuple(shape):
-        return channel
-    rows = (np.arange(shape[0]) + 0.5) * channel.shape[0] // shape[0]
-    cols = (np.arange(shape[1]) + 0.5) * channel.shape[1] // shape[1]
-    return channel[rows.astype(np.int64)[:, None], cols.astype(np.int64)[None, :]]
+def _on_grid(img: np.ndarray, h: int, w: int) -> np.ndarray:
+    """``img`` (H, W, C) bilinearly sampled (Repeat, as Blender) at the texel centres of an
+    (h, w) grid; itself when it is that size (the add-on's gatherer does the same)."""
+    from .surfels import sample_image
+
+    if img.shape[:2] == (h, w):
+        return img
+    x, y = np.meshgrid((np.arange(w) + 0.5) / w, 1.0 - (np.arange(h) + 0.5) / h)
+    uv = np.column_stack([x.ravel(), y.ravel()])
+    return sample_image(img, uv).reshape(h, w, img.shape[2]).astype(np.float32)
 
 
 _WS = np.zeros(256, dtype=bool)

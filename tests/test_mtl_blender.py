@@ -196,3 +196,28 @@ def test_real_asset_materials_match_blender_importer(asset):
     pytest.importorskip("bpy")
     path = REAL / asset / f"{asset}.obj"
     _assert_like_blender(_materials(path), _blender_materials(path))
+
+
+def test_map_d_of_another_size_goes_on_the_finer_grid(tmp_path):
+    """A 2x2 colour map and an 8x8 cut-out: both on the 8x8 grid, each texel's colour the
+    colour map sampled bilinearly there, its alpha the mask's own."""
+    from PIL import Image
+
+    c = np.zeros((2, 2, 3), np.uint8)
+    c[:, 0] = (255, 0, 0)
+    c[:, 1] = (0, 0, 255)
+    Image.fromarray(c, "RGB").save(tmp_path / "c.png")
+    a = np.zeros((8, 8, 4), np.uint8)
+    a[..., :3] = 255
+    a[:, :4, 3] = 255  # left half opaque
+    Image.fromarray(a, "RGBA").save(tmp_path / "a.png")
+    (tmp_path / "m.mtl").write_text("newmtl m\nKd 0.5 0.5 0.5\nmap_Kd c.png\nmap_d a.png\n")
+    (tmp_path / "m.obj").write_text("mtllib m.mtl\nv 0 0 0\nv 1 0 0\nv 1 1 0\nvt 0 0\nvt 1 0\n"
+                                    "vt 1 1\nusemtl m\nf 1/1 2/2 3/3\n")
+    m = load_mesh(tmp_path / "m.obj").materials[0]
+    assert m.image.shape == (8, 8, 4)
+    assert np.all(m.image[:, :4, 3] == 1.0) and np.all(m.image[:, 4:, 3] == 0.0)
+    # the outermost texel columns sit within a quarter texel of the red / blue centres
+    # (Repeat wraps between them): red dominates at column 1, blue at column 6
+    assert np.all(m.image[:, 1, 0] > m.image[:, 1, 2])
+    assert np.all(m.image[:, 6, 2] > m.image[:, 6, 0])
