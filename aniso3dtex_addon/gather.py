@@ -1,42 +1,66 @@
-"""Selected Blender objects -> the core's ``Mesh``, in bulk (bpy side).
+"""Selected Blender objects -> the core's ``Mesh``, in bulk (bpy side), as Cycles renders them.
 
-Geometry: each object is evaluated (modifiers applied) with
-``obj.evaluated_get(depsgraph).to_mesh()`` and released with ``to_mesh_clear()``. Triangles
-come from ``calc_loop_triangles()``; vertex positions, triangle corners, loop indices,
-material indices and UVs are read with ``foreach_get`` into NumPy arrays, and the object's
-``matrix_world`` is applied in NumPy (no per-vertex Python loop anywhere). A mirrored object
-(negative determinant) gets its triangle winding reversed so normals stay outward. The
-objects are joined with ``Mesh.concatenate``.
+Geometry is what the evaluated depsgraph draws (``depsgraph.object_instances``): each
+selected object's own evaluated geometry, and every instance it makes -- particle systems,
+Geometry Nodes instances that are not realized, an Empty instancing a collection, nested
+ones too (an instance belongs to the selection when its top-level instancer, the
+``parent`` of the depsgraph instance, is selected). An instancer whose own geometry is not
+rendered (particle emitter or instancer with *Show Instancer: Render* off,
+``show_instancer_for_render``) is left out as Cycles leaves it out. The depsgraph is the
+viewport's: a particle system showing fewer particles in the viewport than in renders gives
+a warning.
 
-Materials (one core ``Material`` per material slot; an empty slot or no slot at all gives a
-neutral grey 0.8) invert the mapping of :mod:`.blender_mesh`:
+Each distinct instanced geometry (keyed by its original object and its evaluated data) is
+read once -- ``to_mesh()``, ``calc_loop_triangles()``, ``foreach_get`` into NumPy -- and its
+instances are placed in blocks: the stacked (n, 4, 4) instance matrices times the (V, 4)
+homogeneous positions. A mirrored instance (negative determinant) gets its winding reversed.
+No Python loop runs over vertices or faces; the one Python loop is over the depsgraph's
+instances (a matrix each).
 
-* Principled BSDF (the one linked to the active Material Output's Surface, else the first in
-  the tree): Base Color -> ``kd``; Specular IOR Level ``l`` -> ``ks = 0.08 * l``; Roughness
-  ``r`` -> Phong ``n = 2 / r**2 - 2`` (Walter et al. 2007; r = 1 gives n = 0).
-* Diffuse BSDF: Color -> ``kd``, ``ks = 0``.
-* A colour socket may be fed by an Image Texture node (its pixels become ``image``), a Mix
-  node (MULTIPLY of a colour and a texture -> ``kd`` times ``image``; MIX with a constant
-  factor -> the blended colour), an RGB node, or a Mix whose Factor is the Geometry node's
-  *Backfacing* output: A -> ``kd`` (front), B -> ``kd_back``. Anything else falls back to the
-  socket's own value and adds a warning.
+Materials (one core ``Material`` per material slot of each distinct geometry; an empty slot or
+no slot at all gives a neutral grey 0.8) invert the mapping of :mod:`.blender_mesh`, starting
+at the active Material Output's Surface:
+
+* Principled BSDF: Base Color -> ``kd``; Specular IOR Level ``l`` -> ``ks = 0.08 * l``;
+  Roughness ``r`` -> Phong ``n = 2 / r**2 - 2`` (Walter et al. 2007; r = 1 gives n = 0).
+  Diffuse and Translucent BSDF: Color -> ``kd``, ``ks = 0``.
+* Mix Shader: the factor-weighted blend of the two shaders (colour, ks; n of the heavier
+  side). The factor is its value, or, when an Image Texture feeds it, the mean of that image
+  (its alpha, or its luminance for the Color output) -- one blend for the whole material, not
+  a per-texel one. Two colours sharing one texture blend exactly; a textured and a plain
+  colour keep the texture, scaled to the blend's mean colour (a warning). A Transparent BSDF
+  on one side makes the factor an opacity: an image feeding the factor becomes the cut-out
+  alpha.
+* A node group is followed through its output into the group, and back out through its
+  inputs (nested up to :data:`MAX_DEPTH` links).
+* A colour socket may be fed by an Image Texture (its pixels become ``image``), a Mix node
+  (MULTIPLY of colours, textures or colour attributes; MIX with a constant factor; MIX by the
+  Geometry node's *Backfacing*: A -> ``kd`` front, B -> ``kd_back``), an RGB node, or a
+  Color Attribute / Attribute node: the mesh's colour attribute becomes the per-corner
+  ``Mesh.colors`` of that material's faces (point or corner domain, linear colour).
+* Alpha: Principled Alpha fed by the base-colour texture's Alpha keeps the image alpha; fed
+  by another image (a separate opacity map; its Alpha, or its luminance through Color) that
+  image is resampled onto the base-colour texture's texels (or becomes the texture, white,
+  when the colour is plain) and is the cut-out. Otherwise the image alpha is set to 1.
 * Image pixels are read with ``image.pixels.foreach_get`` into (H, W, 4) float32, flipped to
   top row first. Float images hold linear values already; byte images hold the file's
   encoded values, so an sRGB-encoded byte image is decoded with the sRGB curve (other
   non-linear colour spaces are approximated as sRGB, with a warning); 'Non-Color' and linear
-  spaces are taken as they are. Image alpha counts (as coverage) only when the texture's
-  Alpha output is linked to the BSDF's Alpha, as in Blender's render; otherwise it is set
-  to 1.
+  spaces are taken as they are.
+* Whatever is not read gives ONE warning per material naming it and what was used instead.
 * ``two_sided`` is the caller's setting (Blender renders faces two-sided), and off for a
   material with Backface Culling on.
 """
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import numpy as np
 
 from ..core.colorspace import srgb_to_linear
 from ..core.errors import InputError
 from ..core.mesh import Material, Mesh
+from ..core.surfels import sample_image
 from .blender_mesh import ks_from_level, n_from_roughness
 
 NEUTRAL = (0.8, 0.8, 0.8)
@@ -44,6 +68,44 @@ LINEAR_SPACES = ("Non-Color", "Raw", "Linear", "Linear Rec.709", "Linear Rec.202
                  "Linear CIE-XYZ E", "Linear CIE-XYZ D65", "Linear FilmLight E-Gamut",
                  "ACES2065-1", "ACEScg", "Generic Data", "Linear DCI-P3 D65")
 SRGB_SPACES = ("sRGB", "sRGB 2.2", "Rec.1886", "Display P3")
+#: Object types whose evaluated geometry Cycles renders as triangles.
+GEOMETRY_TYPES = ("MESH", "CURVE", "SURFACE", "FONT", "META")
+#: Node links followed from a BSDF input before giving up (reroutes and groups count).
+MAX_DEPTH = 16
+#: Blender's colour -> float conversion (scene-linear Rec.709 luminance).
+LUMINANCE = np.array([0.2126, 0.7152, 0.0722])
+#: Vertices transformed per block when placing instances (bounds the temporaries).
+PLACE_BLOCK = 1 << 20
+
+
+# -- what can be baked ---------------------------------------------------------------------------
+
+def _makes_instances(obj) -> bool:
+    if obj.instance_type == "COLLECTION":
+        return obj.instance_collection is not None
+    if obj.instance_type in ("VERTS", "FACES"):
+        return True
+    if any(m.type == "NODES" and m.show_render for m in getattr(obj, "modifiers", ())):
+        return True
+    return any(p.settings.render_type in ("OBJECT", "COLLECTION")
+               for p in getattr(obj, "particle_systems", ()))
+
+
+def bakeable(obj) -> bool:
+    """Whether ``obj`` can contribute geometry: a mesh with faces, or an object that may make
+    instances (collection instance, particles, Geometry Nodes), or a curve/text/metaball."""
+    if obj is None:
+        return False
+    if obj.type == "MESH" and len(obj.data.polygons) > 0:
+        return True
+    if obj.type in GEOMETRY_TYPES and obj.type != "MESH":
+        return True
+    return obj.type in ("MESH", "EMPTY") and _makes_instances(obj)
+
+
+def bake_objects(objects) -> list:
+    """The objects of ``objects`` that can be baked (:func:`bakeable`), in name order."""
+    return sorted((o for o in objects if bakeable(o)), key=lambda o: o.name)
 
 
 def mesh_objects(objects) -> list:
@@ -55,36 +117,102 @@ def has_faces(obj) -> bool:
     return obj is not None and obj.type == "MESH" and len(obj.data.polygons) > 0
 
 
-def gather(objects, depsgraph, two_sided: bool = True) -> tuple:
-    """``(Mesh, warnings)`` of the mesh objects in ``objects``, joined, in world space.
+# -- gathering -----------------------------------------------------------------------------------
 
-    Raises InputError when there is no mesh object or none of them has a face.
+@dataclass
+class _Source:
+    """One distinct geometry read from Blender, in its object space."""
+
+    co: np.ndarray  # (V, 3) float64
+    faces: np.ndarray  # (F, 3) int64
+    material: np.ndarray  # (F,) int32
+    uvs: np.ndarray | None  # (F, 3, 2)
+    colors: np.ndarray | None  # (F, 3, 3)
+    materials: list
+
+
+def _hides_self(ob) -> bool:
+    """An instancer whose own geometry Cycles does not render (Show Instancer: Render off)."""
+    original = ob.original
+    if original.show_instancer_for_render:
+        return False
+    return bool(ob.is_instancer or len(getattr(original, "particle_systems", ())) or
+                _makes_instances(original))
+
+
+def gather(objects, depsgraph, two_sided: bool = True, stats: dict | None = None) -> tuple:
+    """``(Mesh, warnings)`` of what ``objects`` render as (their geometry and instances),
+    joined, in world space. ``stats`` (a dict) receives ``instances`` (placed instanced
+    geometries), ``sources`` (distinct geometries read) and ``objects``.
+
+    Raises InputError when nothing selected has faces.
     """
-    objs = mesh_objects(objects)
+    objs = bake_objects(objects)
     if not objs:
-        raise InputError("no mesh object selected: select the meshes to bake")
+        raise InputError("no mesh object selected: select the meshes (or their instancers) to bake")
+    selected = {o.as_pointer() for o in objs}
     warnings: list = []
-    cache: dict = {}
-    meshes, empty = [], []
-    for obj in objs:
-        m = gather_object(obj, depsgraph, two_sided, cache, warnings)
-        if m is None:
-            empty.append(obj.name)
-        else:
-            meshes.append(m)
+    cache: dict = {"notes": {}}
+    sources: dict = {}
+    matrices: dict = {}
+    hidden, n_instances, contributed = [], 0, set()
+    for inst in depsgraph.object_instances:
+        ob = inst.object
+        if ob.type not in GEOMETRY_TYPES:
+            continue
+        top = inst.parent if inst.is_instance else ob
+        if top is None or top.original.as_pointer() not in selected:
+            continue
+        if not inst.is_instance and _hides_self(ob):
+            hidden.append(ob.original.name)
+            continue
+        data = ob.data
+        key = (ob.original.as_pointer(), 0 if data is None else data.as_pointer(),
+               "" if data is None else data.name)
+        if key not in sources:
+            sources[key] = _read_geometry(ob, two_sided, cache)
+            matrices[key] = []
+        if sources[key] is None:
+            continue
+        matrices[key].append(np.array(inst.matrix_world, dtype=np.float64))
+        contributed.add(top.original.name)
+        n_instances += inst.is_instance
+    warnings.extend(_particle_warnings(objs))
+    meshes = [_place(sources[k], np.stack(m)) for k, m in matrices.items() if m]
+    empty = sorted(o.name for o in objs if o.name not in contributed and o.name not in hidden)
     if not meshes:
+        if hidden:
+            raise InputError(f"nothing to bake: {', '.join(sorted(set(hidden)))} is not rendered "
+                             f"(Show Instancer for Render off) and makes no instance with faces")
         raise InputError(f"the selected mesh objects have no faces: {', '.join(empty)}")
     if empty:
         warnings.append(f"skipped objects without faces: {', '.join(empty)}")
+    for name, notes in cache["notes"].items():
+        warnings.append(f"material {name!r}: {'; '.join(dict.fromkeys(notes))}")
+    if stats is not None:
+        stats.update(instances=int(n_instances), sources=len(meshes), objects=len(objs))
     return Mesh.concatenate(meshes), warnings
 
 
-def gather_object(obj, depsgraph, two_sided=True, cache=None, warnings=None):
-    """One evaluated object as a world-space ``Mesh``; None when it has no faces."""
-    cache = {} if cache is None else cache
-    warnings = [] if warnings is None else warnings
-    ev = obj.evaluated_get(depsgraph)
-    me = ev.to_mesh()
+def _particle_warnings(objs) -> list:
+    out = []
+    for o in objs:
+        for p in getattr(o, "particle_systems", ()):
+            s = p.settings
+            if s.render_type not in ("OBJECT", "COLLECTION"):
+                continue
+            fewer = s.display_percentage < 100 or (
+                s.child_type != "NONE" and s.child_percent != s.rendered_child_count)
+            if fewer:
+                out.append(f"particle system {p.name!r} of {o.name!r} shows fewer particles in the "
+                           f"viewport than in renders: the bake takes the viewport's (set its "
+                           f"Viewport Display Amount to 100% and children to the render count)")
+    return out
+
+
+def _read_geometry(ob, two_sided, cache):
+    """The evaluated object ``ob``'s geometry as a :class:`_Source`; None without faces."""
+    me = ob.to_mesh()
     try:
         if me is None:
             return None
@@ -106,82 +234,159 @@ def gather_object(obj, depsgraph, two_sided=True, cache=None, warnings=None):
         if layer is not None and len(me.loops):
             uv = np.empty(len(me.loops) * 2, dtype=np.float32)
             layer.uv.foreach_get("vector", uv)
-            uvs = uv.reshape(-1, 2)[loops].reshape(nt, 3, 2)
-        mw = np.array(ev.matrix_world, dtype=np.float64)  # (4, 4), row-major like mathutils
-        verts = co.reshape(-1, 3).astype(np.float64) @ mw[:3, :3].T + mw[:3, 3]
-        faces = tris.reshape(nt, 3)
-        if np.linalg.det(mw[:3, :3]) < 0:  # mirrored: keep normals pointing the same way
-            faces = faces[:, ::-1]
-            if uvs is not None:
-                uvs = uvs[:, ::-1]
-        materials = [material_from_blender(slot.material, two_sided, cache, warnings)
-                     for slot in ev.material_slots] or [Material("default", NEUTRAL, two_sided=two_sided)]
-        mat_index = np.clip(mat_index, 0, len(materials) - 1)
-        return Mesh(verts, faces, mat_index, uvs, materials)
+            uvs = uv.reshape(-1, 2)[loops].reshape(nt, 3, 2).astype(np.float64)
+        slots = [s.material for s in ob.material_slots] or list(me.materials)
+        reads = [_read_material(m, two_sided, cache) for m in slots]
+        if not reads:
+            reads = [(Material("default", NEUTRAL, two_sided=two_sided), None)]
+        mat_index = np.clip(mat_index, 0, len(reads) - 1)
+        colors = _corner_colours(me, ob, reads, mat_index, tris.reshape(nt, 3),
+                                 loops.reshape(nt, 3), cache)
+        return _Source(co.reshape(-1, 3).astype(np.float64), tris.reshape(nt, 3).astype(np.int64),
+                       mat_index, uvs, colors, [m for m, _ in reads])
     finally:
-        ev.to_mesh_clear()
+        ob.to_mesh_clear()
+
+
+def _corner_colours(me, ob, reads, mat_index, tris, loops, cache):
+    """(F, 3, 3) per-corner colours of the faces whose material reads a colour attribute
+    (1 elsewhere), or None when no material does."""
+    wanted = [(i, attr) for i, (_, attr) in enumerate(reads) if attr is not None]
+    if not wanted:
+        return None
+    out = np.ones((len(tris), 3, 3))
+    for i, name in wanted:
+        mat = reads[i][0].name
+        attrs = me.color_attributes
+        attr = attrs.get(name) if name else (attrs.get(attrs.default_color_name)
+                                             if attrs.default_color_name else attrs.active_color)
+        sel = mat_index == i
+        if attr is None:
+            what = f"colour attribute {name!r}" if name else "a colour attribute"
+            _note(cache, mat, f"{what} not found on {ob.original.name!r}, using black as Cycles does")
+            out[sel] = 0.0
+            continue
+        if attr.domain not in ("POINT", "CORNER"):
+            _note(cache, mat, f"colour attribute {attr.name!r} on the {attr.domain.lower()} "
+                              f"domain not read, using white")
+            continue
+        flat = np.empty(len(attr.data) * 4, dtype=np.float32)
+        attr.data.foreach_get("color", flat)  # scene-linear whatever the storage
+        rgba = flat.reshape(-1, 4)
+        idx = tris if attr.domain == "POINT" else loops
+        out[sel] = rgba[idx[sel], :3]
+    return out
+
+
+def _place(src: _Source, mats: np.ndarray) -> Mesh:
+    """The mesh of ``src`` placed by each (4, 4) matrix of ``mats`` (n, 4, 4), in blocks."""
+    n, nv, nf = len(mats), len(src.co), len(src.faces)
+    verts = np.empty((n, nv, 3))
+    homo = np.concatenate([src.co, np.ones((nv, 1))], axis=1)  # (V, 4)
+    step = max(1, PLACE_BLOCK // max(nv, 1))
+    for a in range(0, n, step):
+        b = min(n, a + step)
+        # (k, 4, 4) x (V, 4)^T -> (k, 4, V): every instance of the block in one matmul
+        verts[a:b] = np.matmul(mats[a:b, :3, :], homo.T).transpose(0, 2, 1)
+    mirrored = np.linalg.det(mats[:, :3, :3]) < 0
+    faces = np.broadcast_to(src.faces, (n, nf, 3)).copy()
+    if mirrored.any():  # keep normals pointing the same way
+        faces[mirrored] = faces[mirrored][:, :, ::-1]
+    faces += (np.arange(n, dtype=np.int64) * nv)[:, None, None]
+    uvs = colors = None
+    if src.uvs is not None:
+        uvs = np.broadcast_to(src.uvs, (n, nf, 3, 2)).copy()
+        if mirrored.any():
+            uvs[mirrored] = uvs[mirrored][:, :, ::-1]
+        uvs = uvs.reshape(-1, 3, 2)
+    if src.colors is not None:
+        colors = np.broadcast_to(src.colors, (n, nf, 3, 3)).copy()
+        if mirrored.any():
+            colors[mirrored] = colors[mirrored][:, :, ::-1]
+        colors = colors.reshape(-1, 3, 3)
+    return Mesh(verts.reshape(-1, 3), faces.reshape(-1, 3), np.tile(src.material, n), uvs,
+                src.materials, colors)
 
 
 # -- materials --------------------------------------------------------------------------------
 
+def _note(cache, mat_name, text) -> None:
+    cache.setdefault("notes", {}).setdefault(mat_name, []).append(text)
+
+
 def material_from_blender(bmat, two_sided=True, cache=None, warnings=None) -> Material:
-    """A core Material from a Blender material (see the module docstring); cached by name."""
+    """A core Material from a Blender material (see the module docstring); cached by name.
+    What is not read is appended to ``warnings`` as one line for the material."""
     cache = {} if cache is None else cache
-    warnings = [] if warnings is None else warnings
-    if bmat is None:
-        return Material("default", NEUTRAL, two_sided=two_sided)
-    key = (bmat.name, two_sided)
-    if key in cache:
-        return cache[key]
-    sided = bool(two_sided and not getattr(bmat, "use_backface_culling", False))
-    mat = Material(bmat.name, tuple(float(c) for c in bmat.diffuse_color[:3]), 0.0, 1.0, sided)
-    nt = bmat.node_tree
-    shader = _surface_shader(nt) if nt is not None else None
-    if shader is None:
-        if nt is not None:
-            warnings.append(f"material {bmat.name!r}: no Principled or Diffuse BSDF, using its viewport colour")
-    else:
-        color_input = "Base Color" if shader.type == "BSDF_PRINCIPLED" else "Color"
-        front, back = _front_back(shader.inputs[color_input], bmat.name, warnings)
-        mat.kd = front.rgb
-        if back is not None and back.rgb != front.rgb:
-            mat.kd_back = back.rgb
-        image = front.image if front.image is not None else (back.image if back is not None else None)
-        if image is not None:
-            px = image_pixels(image, warnings)
-            if px is not None:
-                alpha = shader.inputs.get("Alpha")
-                if not (alpha is not None and alpha.is_linked and _upstream_image(alpha) is image):
-                    px[..., 3] = 1.0
-                mat.image = px
-        if shader.type == "BSDF_PRINCIPLED":
-            mat.ks = ks_from_level(_value(shader.inputs["Specular IOR Level"]))
-            mat.n = n_from_roughness(_value(shader.inputs["Roughness"]))
-    cache[key] = mat
+    before = {k: list(v) for k, v in cache.get("notes", {}).items()}
+    mat, _ = _read_material(bmat, two_sided, cache)
+    if warnings is not None:
+        for name, notes in cache.get("notes", {}).items():
+            new = notes[len(before.get(name, [])):]
+            if new:
+                warnings.append(f"material {name!r}: {'; '.join(dict.fromkeys(new))}")
     return mat
 
 
+@dataclass
 class _Colour:
-    __slots__ = ("rgb", "image")
+    """rgb x image x colour attribute (each factor optional)."""
 
-    def __init__(self, rgb, image=None):
-        self.rgb = tuple(float(c) for c in rgb[:3])
-        self.image = image
+    rgb: tuple
+    image: object = None  # bpy Image
+    attribute: str | None = None  # colour attribute name ('' = the mesh's default)
+
+    def __post_init__(self):
+        self.rgb = tuple(float(c) for c in tuple(self.rgb)[:3])
 
 
-def _surface_shader(nt):
-    outs = [n for n in nt.nodes if n.type == "OUTPUT_MATERIAL"]
+@dataclass
+class _Shader:
+    front: _Colour
+    back: _Colour | None = None
+    ks: float = 0.0
+    n: float = 1.0
+    alpha: tuple | None = None  # (bpy Image, 'ALPHA' | 'COLOR'): the cut-out source
+
+
+def _read_material(bmat, two_sided, cache) -> tuple:
+    """``(Material, colour attribute name or None)``, cached by (name, two_sided)."""
+    if bmat is None:
+        return Material("default", NEUTRAL, two_sided=two_sided), None
+    key = ("material", bmat.name, two_sided)
+    if key in cache:
+        return cache[key]
+    sided = bool(two_sided and not getattr(bmat, "use_backface_culling", False))
+    viewport = tuple(float(c) for c in bmat.diffuse_color[:3])
+    mat = Material(bmat.name, viewport, 0.0, 1.0, sided)
+    attribute = None
+    nt = bmat.node_tree
+    surface = _surface_socket(nt) if nt is not None else None
+    if surface is None:
+        if nt is not None:
+            _note(cache, bmat.name, "no shader linked to the Material Output, using its viewport colour")
+    else:
+        sh = _shader(surface, (), bmat.name, cache, viewport, 0)
+        mat.kd, mat.ks, mat.n = sh.front.rgb, sh.ks, sh.n
+        if sh.back is not None and (sh.back.rgb != sh.front.rgb or sh.back.image is not sh.front.image):
+            mat.kd_back = sh.back.rgb
+            if sh.back.image is not sh.front.image:
+                _note(cache, bmat.name, "front and back textures differ, using the front's")
+        attribute = sh.front.attribute
+        image = sh.front.image if sh.front.image is not None else (
+            sh.back.image if sh.back is not None else None)
+        mat.image = _rgba(image, sh.alpha, bmat.name, cache)
+    cache[key] = (mat, attribute)
+    return cache[key]
+
+
+def _surface_socket(nt):
+    outs = [n for n in nt.nodes if n.type == "OUTPUT_MATERIAL" and n.target in ("ALL", "CYCLES")]
     outs.sort(key=lambda n: not n.is_active_output)
     for out in outs:
         surf = out.inputs.get("Surface")
-        if surf is not None and surf.is_linked:
-            node = _from(surf)
-            if node is not None and node.type in ("BSDF_PRINCIPLED", "BSDF_DIFFUSE"):
-                return node
-    for kind in ("BSDF_PRINCIPLED", "BSDF_DIFFUSE"):
-        for n in nt.nodes:
-            if n.type == kind:
-                return n
+        if surf is not None and _link(surf) is not None:
+            return surf
     return None
 
 
@@ -192,19 +397,205 @@ def _link(socket):
     return None
 
 
-def _from(socket):
-    """The node feeding ``socket`` (through reroutes), or None."""
-    link = _link(socket)
-    node = None if link is None else link.from_node
-    while node is not None and node.type == "REROUTE":
-        link = _link(node.inputs[0])
-        node = None if link is None else link.from_node
-    return node
+def _from(socket, stack=()):
+    """``(node, output socket, stack)`` feeding ``socket`` through reroutes and node groups
+    (``stack``: the group nodes entered), or ``(None, None, stack)``."""
+    for _ in range(MAX_DEPTH):
+        link = _link(socket)
+        if link is None:
+            return None, None, stack
+        node, out = link.from_node, link.from_socket
+        if node.type == "REROUTE":
+            socket = node.inputs[0]
+        elif node.type == "GROUP" and node.node_tree is not None:
+            inner = [n for n in node.node_tree.nodes if n.type == "GROUP_OUTPUT"]
+            inner.sort(key=lambda n: not n.is_active_output)
+            if not inner:
+                return None, None, stack
+            target = next((s for s in inner[0].inputs if s.identifier == out.identifier), None)
+            if target is None:
+                return None, None, stack
+            socket, stack = target, stack + (node,)
+        elif node.type == "GROUP_INPUT" and stack:
+            group = stack[-1]
+            socket = next((s for s in group.inputs if s.identifier == out.identifier), None)
+            stack = stack[:-1]
+            if socket is None:
+                return None, None, stack
+        else:
+            return node, out, stack
+    return None, None, stack
 
 
 def _value(socket) -> float:
     """A float input's value (its default when linked: the link is not evaluated)."""
     return float(socket.default_value)
+
+
+def _shader(socket, stack, mat, cache, viewport, depth) -> _Shader:
+    """What the shader feeding ``socket`` reflects (see the module docstring)."""
+    node, out, stack = _from(socket, stack)
+    if node is None:
+        _note(cache, mat, "no shader node found, using the viewport colour")
+        return _Shader(_Colour(viewport))
+    kind = node.type
+    if kind == "BSDF_PRINCIPLED":
+        front, back = _front_back(node.inputs["Base Color"], stack, mat, cache)
+        sh = _Shader(front, back, ks_from_level(_value(node.inputs["Specular IOR Level"])),
+                     n_from_roughness(_value(node.inputs["Roughness"])))
+        sh.alpha = _alpha_source(node.inputs["Alpha"], stack, mat, cache)
+        return sh
+    if kind in ("BSDF_DIFFUSE", "BSDF_TRANSLUCENT"):
+        front, back = _front_back(node.inputs["Color"], stack, mat, cache)
+        return _Shader(front, back)
+    if kind == "MIX_SHADER" and depth < MAX_DEPTH:
+        a_sock, b_sock = node.inputs[1], node.inputs[2]
+        na = _from(a_sock, stack)[0]
+        nb = _from(b_sock, stack)[0]
+        fac = node.inputs[0]
+        if (na is not None and na.type == "BSDF_TRANSPARENT") != (nb is not None and nb.type == "BSDF_TRANSPARENT"):
+            # transparent on one side: the factor is the opacity of the other shader
+            opaque = b_sock if na is not None and na.type == "BSDF_TRANSPARENT" else a_sock
+            sh = _shader(opaque, stack, mat, cache, viewport, depth + 1)
+            src = _alpha_source(fac, stack, mat, cache, constant_note=False)
+            if src is not None:
+                if opaque is a_sock:  # fac 1 = transparent: the opacity is 1 - fac
+                    _note(cache, mat, "opacity from an inverted factor (Transparent on the "
+                                      "bottom socket) not read, using the image as opacity")
+                sh.alpha = src
+            elif _link(fac) is None:
+                t = float(fac.default_value)
+                opacity = t if opaque is b_sock else 1.0 - t
+                if opacity < 1.0:
+                    _note(cache, mat, f"constant opacity {opacity:.2f} of a Mix with Transparent "
+                                      f"not read, opaque")
+            return sh
+        t = _factor(fac, stack, mat, cache)
+        sa = _shader(a_sock, stack, mat, cache, viewport, depth + 1)
+        sb = _shader(b_sock, stack, mat, cache, viewport, depth + 1)
+        return _blend_shaders(sa, sb, t, mat, cache)
+    if kind == "BSDF_TRANSPARENT":
+        _note(cache, mat, "a Transparent BSDF alone renders nothing; baked opaque in its colour")
+        return _Shader(_Colour(node.inputs["Color"].default_value))
+    colour = node.inputs.get("Base Color") or node.inputs.get("Color")
+    if colour is not None and colour.type == "RGBA":
+        _note(cache, mat, f"{node.bl_idname} read as a diffuse surface of its {colour.name}")
+        front, back = _front_back(colour, stack, mat, cache)
+        return _Shader(front, back)
+    _note(cache, mat, f"{node.bl_idname} not read, using the viewport colour")
+    return _Shader(_Colour(viewport))
+
+
+def _factor(fac, stack, mat, cache) -> float:
+    """A Mix Shader's factor: its value, or the mean of the image feeding it."""
+    if _link(fac) is None:
+        return min(max(float(fac.default_value), 0.0), 1.0)
+    node, out, _ = _from(fac, stack)
+    if node is not None and node.type == "TEX_IMAGE" and node.image is not None:
+        px = image_pixels(node.image, cache=cache, mat=mat)
+        if px is not None:
+            v = px[..., 3] if out.name == "Alpha" else px[..., :3] @ LUMINANCE
+            return float(np.clip(v, 0.0, 1.0).mean())
+    what = node.bl_idname if node is not None else "a link"
+    _note(cache, mat, f"Mix Shader factor from {what} not read, using 0.5")
+    return 0.5
+
+
+def _blend_shaders(a: _Shader, b: _Shader, t: float, mat, cache) -> _Shader:
+    if t <= 0.0:
+        return a
+    if t >= 1.0:
+        return b
+    front = _blend(a.front, b.front, t, mat, cache)
+    back = None
+    if a.back is not None or b.back is not None:
+        back = _blend(a.back or a.front, b.back or b.front, t, mat, cache)
+    alpha = a.alpha or b.alpha
+    if a.alpha is not None and b.alpha is not None and a.alpha != b.alpha:
+        _note(cache, mat, "two shaders with different opacity maps mixed, using the first's")
+    return _Shader(front, back, (1 - t) * a.ks + t * b.ks, a.n if t < 0.5 else b.n, alpha)
+
+
+def _blend(a: _Colour, b: _Colour, t: float, mat, cache) -> _Colour:
+    rgb = tuple((1 - t) * x + t * y for x, y in zip(a.rgb, b.rgb))
+    if a.image is b.image and a.attribute == b.attribute:
+        return _Colour(rgb, a.image, a.attribute)  # exact: the shared factor comes out
+    if a.attribute != b.attribute:
+        keep = a if a.attribute is not None else b
+        _note(cache, mat, "a colour attribute mixed with another colour, using the attribute's side")
+        return keep
+    # one texture, or two different ones: keep one texture, scaled to the blend's mean colour
+    keep = a if a.image is not None else b
+    ma, mb = (_mean_rgb(c.image, cache, mat) for c in (a, b))
+    mk = _mean_rgb(keep.image, cache, mat)
+    mean = (1 - t) * np.asarray(a.rgb) * ma + t * np.asarray(b.rgb) * mb
+    scaled = np.where(mk > 0, mean / np.maximum(mk, 1e-12), mean)
+    _note(cache, mat, f"Mix Shader of {'two textures' if a.image is not None and b.image is not None else 'a texture and a colour'} "
+                      f"approximated by {keep.image.name!r} scaled to the mix's mean colour")
+    return _Colour(tuple(scaled), keep.image, keep.attribute)
+
+
+def _mean_rgb(image, cache, mat) -> np.ndarray:
+    if image is None:
+        return np.ones(3)
+    px = image_pixels(image, cache=cache, mat=mat)
+    if px is None:
+        return np.ones(3)
+    return px[..., :3].reshape(-1, 3).mean(axis=0).astype(np.float64)
+
+
+def _alpha_source(socket, stack, mat, cache, constant_note=True):
+    """(image, 'ALPHA' | 'COLOR') feeding an alpha/opacity input, or None (opaque)."""
+    if _link(socket) is None:
+        if constant_note and float(socket.default_value) < 1.0:
+            _note(cache, mat, f"constant Alpha {float(socket.default_value):.2f} not read, opaque")
+        return None
+    node, out, _ = _from(socket, stack)
+    if node is not None and node.type == "TEX_IMAGE" and node.image is not None:
+        return node.image, ("ALPHA" if out.name == "Alpha" else "COLOR")
+    what = node.bl_idname if node is not None else "a link"
+    _note(cache, mat, f"Alpha fed by {what} not read, opaque")
+    return None
+
+
+def _rgba(image, alpha, mat, cache):
+    """The Material image: the colour texture's pixels with the cut-out ``alpha`` in A."""
+    px = None if image is None else image_pixels(image, cache=cache, mat=mat)
+    if alpha is None:
+        if px is None:
+            return None
+        px = px.copy()
+        px[..., 3] = 1.0
+        return px
+    a_img, channel = alpha
+    apx = image_pixels(a_img, cache=cache, mat=mat)
+    if apx is None:
+        return px
+    a = apx[..., 3] if channel == "ALPHA" else np.clip(apx[..., :3] @ LUMINANCE, 0.0, 1.0)
+    if px is None:  # a plain colour with an opacity map: a white texture carrying the alpha
+        out = np.ones(apx.shape[:2] + (4,), np.float32)
+        out[..., 3] = a
+        return out
+    out = px.copy()
+    if a_img is image or a.shape == px.shape[:2]:
+        out[..., 3] = a
+        return out
+    # resample the opacity map onto the colour texture's texel centres (same UVs)
+    h, w = px.shape[:2]
+    x, y = np.meshgrid((np.arange(w) + 0.5) / w, 1.0 - (np.arange(h) + 0.5) / h)
+    uv = np.column_stack([x.ravel(), y.ravel()])
+    out[..., 3] = sample_image(a[..., None], uv).reshape(h, w)
+    return out
+
+
+def _front_back(socket, stack, mat, cache):
+    """(front, back or None) colours feeding a BSDF colour input."""
+    node, _, inner = _from(socket, stack)
+    if node is not None and _is_mix(node):
+        fac, a, b = _mix_sockets(node)
+        if _is_backfacing(fac, inner) and node.blend_type == "MIX":
+            return _colour(a, inner, mat, cache), _colour(b, inner, mat, cache)
+    return _colour(socket, stack, mat, cache), None
 
 
 def _mix_sockets(node):
@@ -220,68 +611,87 @@ def _is_mix(node) -> bool:
     return (node.bl_idname == "ShaderNodeMix" and node.data_type == "RGBA") or node.bl_idname == "ShaderNodeMixRGB"
 
 
-def _is_backfacing(fac) -> bool:
-    link = _link(fac)
-    return link is not None and link.from_node.type == "NEW_GEOMETRY" and link.from_socket.name == "Backfacing"
+def _is_backfacing(fac, stack) -> bool:
+    node, out, _ = _from(fac, stack)
+    return node is not None and node.type == "NEW_GEOMETRY" and out.name == "Backfacing"
 
 
-def _front_back(socket, mat_name, warnings):
-    """(front, back or None) colours feeding a BSDF colour input."""
-    node = _from(socket)
-    if node is not None and _is_mix(node):
-        fac, a, b = _mix_sockets(node)
-        if _is_backfacing(fac) and node.blend_type == "MIX":
-            return _colour(a, mat_name, warnings), _colour(b, mat_name, warnings)
-    return _colour(socket, mat_name, warnings), None
-
-
-def _colour(socket, mat_name, warnings, depth=0) -> _Colour:
-    node = _from(socket)
-    if node is None or depth > 8:
+def _colour(socket, stack, mat, cache, depth=0) -> _Colour:
+    node, out, inner = _from(socket, stack)
+    if node is None or depth > MAX_DEPTH:
         return _Colour(socket.default_value)
     if node.type == "TEX_IMAGE":
         if node.image is None:
-            warnings.append(f"material {mat_name!r}: Image Texture node without an image")
+            _note(cache, mat, "Image Texture node without an image, magenta as Blender renders it")
+            return _Colour((1.0, 0.0, 1.0))
+        if image_pixels(node.image, cache=cache, mat=mat) is None:
             return _Colour((1.0, 0.0, 1.0))  # Blender renders a missing image magenta
         return _Colour((1.0, 1.0, 1.0), node.image)
     if node.type == "RGB":
         return _Colour(node.outputs[0].default_value)
+    if node.type == "VERTEX_COLOR" and out.name == "Color":
+        return _Colour((1.0, 1.0, 1.0), attribute=node.layer_name)
+    if node.type == "ATTRIBUTE" and node.attribute_type == "GEOMETRY" and out.name == "Color":
+        return _Colour((1.0, 1.0, 1.0), attribute=node.attribute_name)
     if _is_mix(node):
         fac, a, b = _mix_sockets(node)
-        ca, cb = _colour(a, mat_name, warnings, depth + 1), _colour(b, mat_name, warnings, depth + 1)
-        image = ca.image if ca.image is not None else cb.image
-        if ca.image is not None and cb.image is not None and ca.image is not cb.image:
-            warnings.append(f"material {mat_name!r}: two image textures mixed, using {ca.image.name!r}")
-        t = 1.0 if fac.is_linked else float(fac.default_value)
+        ca, cb = _colour(a, inner, mat, cache, depth + 1), _colour(b, inner, mat, cache, depth + 1)
+        t = 1.0 if _link(fac) is not None else float(fac.default_value)
         if node.blend_type == "MULTIPLY":
+            if _link(fac) is not None:
+                _note(cache, mat, "a Multiply with a linked factor read at factor 1")
+            image, attribute = ca.image or cb.image, ca.attribute if ca.attribute is not None else cb.attribute
+            if ca.image is not None and cb.image is not None and ca.image is not cb.image:
+                _note(cache, mat, f"two image textures multiplied, using {ca.image.name!r}")
+            if ca.attribute is not None and cb.attribute is not None and ca.attribute != cb.attribute:
+                _note(cache, mat, f"two colour attributes multiplied, using {ca.attribute!r}")
+            textured = cb.image is not None or cb.attribute is not None
+            if textured and t < 1.0:
+                _note(cache, mat, f"a Multiply by a texture at factor {t:.2f} read at factor 1")
+                t = 1.0
             rgb = tuple(x * ((1 - t) + t * y) for x, y in zip(ca.rgb, cb.rgb))
-            return _Colour(rgb, image)
-        if node.blend_type == "MIX" and not fac.is_linked:
-            if image is not None and 0.0 < t < 1.0:
-                warnings.append(f"material {mat_name!r}: texture mixed with a colour, taking the texture")
-                return _Colour(ca.rgb if ca.image is not None else cb.rgb, image)
+            return _Colour(rgb, image, attribute)
+        if node.blend_type == "MIX" and _link(fac) is None:
+            if t <= 0.0:
+                return ca
+            if t >= 1.0:
+                return cb
+            if ca.image is cb.image and ca.attribute == cb.attribute:
+                return _Colour(tuple((1 - t) * x + t * y for x, y in zip(ca.rgb, cb.rgb)),
+                               ca.image, ca.attribute)
             side = cb if t >= 0.5 else ca
-            rgb = tuple((1 - t) * x + t * y for x, y in zip(ca.rgb, cb.rgb))
-            return _Colour(rgb if image is None else side.rgb, side.image)
-    warnings.append(f"material {mat_name!r}: unsupported {node.bl_idname} feeding "
-                    f"{socket.name}, using the socket's value")
+            _note(cache, mat, f"a texture mixed with a colour at {t:.2f}, using the "
+                              f"{'B' if side is cb else 'A'} input")
+            return side
+    _note(cache, mat, f"{node.bl_idname} feeding {socket.name} not read, using the socket's value")
     return _Colour(socket.default_value)
-
-
-def _upstream_image(socket):
-    node = _from(socket)
-    return node.image if node is not None and node.type == "TEX_IMAGE" else None
 
 
 # -- images -----------------------------------------------------------------------------------
 
-def image_pixels(image, warnings=None):
+def image_pixels(image, warnings=None, cache=None, mat=None):
     """(H, W, 4) float32 linear RGBA, top row first, of a Blender image; None if it has no
-    pixels (missing file)."""
-    warnings = [] if warnings is None else warnings
+    pixels (missing file). ``cache`` keeps one read per image; problems go to ``warnings``
+    or, with ``mat``, to that material's one warning."""
+    key = ("image", image.name)
+    if cache is not None and key in cache:
+        return cache[key]
+    problems: list = []
+    px = _read_pixels(image, problems)
+    for p in problems:
+        if mat is not None and cache is not None:
+            _note(cache, mat, p)
+        elif warnings is not None:
+            warnings.append(p)
+    if cache is not None:
+        cache[key] = px
+    return px
+
+
+def _read_pixels(image, problems):
     w, h = (int(v) for v in image.size)
     if w == 0 or h == 0:
-        warnings.append(f"image {image.name!r} has no pixels (missing file?); ignored")
+        problems.append(f"image {image.name!r} has no pixels (missing file?); ignored")
         return None
     ch = int(image.channels)
     flat = np.empty(w * h * ch, dtype=np.float32)
@@ -295,6 +705,6 @@ def image_pixels(image, warnings=None):
     space = image.colorspace_settings.name
     if not image.is_float and not image.colorspace_settings.is_data and space not in LINEAR_SPACES:
         if space not in SRGB_SPACES:
-            warnings.append(f"image {image.name!r}: colour space {space!r} decoded as sRGB")
+            problems.append(f"image {image.name!r}: colour space {space!r} decoded as sRGB")
         px[..., :3] = srgb_to_linear(px[..., :3])
     return px

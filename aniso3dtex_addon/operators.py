@@ -14,6 +14,7 @@ one ERROR report and ``{'CANCELLED'}``; the message is also kept in
 from __future__ import annotations
 
 import contextlib
+import json
 import os
 import time
 
@@ -38,13 +39,67 @@ def _mb(n: float) -> str:
 
 # -- the jobs ----------------------------------------------------------------------------------
 
-def bake_prefix(context, settings) -> str:
-    """Absolute PREFIX for a bake of the selection: output folder / active object's name."""
-    objs = gather.mesh_objects(context.selected_objects)
+def bake_source(context):
+    """The object a bake of the selection is named after: the active one if it can be baked,
+    else the first bakeable selected object (None if there is none)."""
+    objs = gather.bake_objects(context.selected_objects)
     active = context.active_object
-    base = active if active in objs else (objs[0] if objs else None)
+    return active if active in objs else (objs[0] if objs else None)
+
+
+def bake_prefix(context, settings) -> str:
+    """Absolute PREFIX for a bake of the selection: output folder / source object's name."""
+    base = bake_source(context)
     name = properties.safe_name(base.name if base is not None else "bake")
     return os.path.join(properties.output_folder(settings), name)
+
+
+# -- renamed objects: the previous pair of files -----------------------------------------------
+
+def _fingerprint(path: str):
+    st = os.stat(path)
+    return [st.st_size, st.st_mtime_ns]
+
+
+def remember_bake(obj, prefix: str, files) -> None:
+    """Record on ``obj`` the files its bake just wrote, with their size and mtime."""
+    record = {"prefix": os.path.abspath(prefix), "files": {}}
+    for path in files:
+        with contextlib.suppress(OSError):
+            record["files"][os.path.abspath(path)] = _fingerprint(path)
+    setattr(obj, properties.OBJECT_RECORD, json.dumps(record))
+
+
+def forget_renamed_bake(obj, prefix: str) -> tuple:
+    """After ``obj`` was baked to ``prefix``: if its previous bake went to the same folder under
+    another name (the object was renamed), delete that bake's files. ``(removed, kept)``.
+
+    Only files this add-on recorded writing are candidates, and each only while its size and
+    modification time are still the ones recorded: a file rewritten since (another object now
+    baked under the old name, a user's copy) is kept. A bake into another folder is never
+    touched (that is a deliberate second copy)."""
+    raw = getattr(obj, properties.OBJECT_RECORD, "")
+    try:
+        record = json.loads(raw) if raw else {}
+        old, files = str(record.get("prefix", "")), dict(record.get("files", {}))
+    except (ValueError, TypeError, AttributeError):
+        return [], []
+    new = os.path.abspath(prefix)
+    if not old or old == new or os.path.dirname(old) != os.path.dirname(new):
+        return [], []
+    removed, kept = [], []
+    for path, fp in files.items():
+        try:
+            same = _fingerprint(path) == list(fp)
+        except OSError:
+            continue  # already gone
+        if same and os.path.dirname(path) == os.path.dirname(old):
+            with contextlib.suppress(OSError):
+                os.unlink(path)
+                removed.append(path)
+                continue
+        kept.append(path)
+    return removed, kept
 
 
 def _check_writable(folder: str) -> None:
@@ -67,7 +122,8 @@ def bake_settings(settings):
                         points=int(settings.points) or None,
                         m=float(settings.m) or None,
                         one_sided=not settings.two_sided,
-                        sheets=bool(settings.sheets)).check()
+                        sheets=bool(settings.sheets),
+                        memory_budget=properties.memory_budget_bytes(settings)).check()
 
 
 def iter_bake_selected(objects, depsgraph, settings, prefix: str):
@@ -85,7 +141,9 @@ def iter_bake_selected(objects, depsgraph, settings, prefix: str):
     created, written, complete = [], [], False
     try:
         yield Progress(0.0, "gathering meshes")
-        mesh, warnings = gather.gather(objects, depsgraph, two_sided=settings.two_sided)
+        counts: dict = {}
+        mesh, warnings = gather.gather(objects, depsgraph, two_sided=settings.two_sided,
+                                       stats=counts)
         lo, hi = mesh.validate().bounds()
         if settings.size_mode == "VOXEL_SIZE":
             grid = Grid.from_voxel_size(lo, hi, settings.voxel_size)
@@ -105,7 +163,8 @@ def iter_bake_selected(objects, depsgraph, settings, prefix: str):
         yield Progress(1.0, "saved")
         complete = True
         return {"prefix": prefix, "files": sizes, "stats": result.stats, "grid": grid,
-                "warnings": warnings, "seconds": time.perf_counter() - t0}
+                "warnings": warnings, "seconds": time.perf_counter() - t0,
+                "instances": counts.get("instances", 0)}
     finally:
         if not complete:
             for path in written:
@@ -259,7 +318,9 @@ class ANISO3DTEX_OT_bake(_JobOperator, bpy.types.Operator):
 
     bl_idname = "aniso3dtex.bake"
     bl_label = "Bake Selected"
-    bl_options = {"REGISTER"}
+    # one undo step when the bake finishes (a modal run pushes it on FINISHED only): undo
+    # restores the Last Bake fields; the files on disk stay
+    bl_options = {"REGISTER", "UNDO"}
     job_name = "Aniso3DTex bake"
     busy_message = "A bake is already running"
 
@@ -267,8 +328,9 @@ class ANISO3DTEX_OT_bake(_JobOperator, bpy.types.Operator):
     def poll(cls, context):
         if not cls.poll_idle():
             return False
-        if not any(gather.has_faces(o) for o in context.selected_objects):
-            cls.poll_message_set("Select a mesh object with faces")
+        if not any(gather.bakeable(o) for o in context.selected_objects):
+            cls.poll_message_set("Select a mesh object with faces, or an instancer of meshes "
+                                 "(particles, Geometry Nodes, collection instance)")
             return False
         return True
 
@@ -277,24 +339,41 @@ class ANISO3DTEX_OT_bake(_JobOperator, bpy.types.Operator):
         prefix = bake_prefix(context, settings)
         _check_writable(os.path.dirname(prefix))
         bake_settings(settings)  # bad settings fail before any work
-        objects = [o for o in context.selected_objects if o.type == "MESH"]
+        objects = gather.bake_objects(context.selected_objects)
+        self._source = bake_source(context)
         return iter_bake_selected(objects, context.evaluated_depsgraph_get(), settings, prefix)
 
     def done(self, context, out):
         s = context.scene.aniso3dtex
         st = out["stats"]
         sizes = {os.path.splitext(p)[1]: n for p, n in out["files"].items()}
-        s.last_prefix = out["prefix"]
+        s.last_prefix = properties.stored_path(out["prefix"], context)
         s.last_polygons = int(st.get("polygons", 0))
+        s.last_instances = int(out.get("instances", 0))
         s.last_active_voxels = int(st.get("active_voxels", 0))
         s.last_points = int(st.get("points", 0))
         s.last_vdb_bytes = float(sizes.get(".vdb", 0))
         s.last_a3t_bytes = float(sizes.get(".a3t", 0))
         s.last_seconds = float(out["seconds"])
+        source = getattr(self, "_source", None)
+        try:
+            s.last_object = source
+        except (ReferenceError, TypeError):
+            source = None
+        if source is not None:
+            removed, kept = forget_renamed_bake(source, out["prefix"])
+            if removed:
+                self.report({"INFO"}, f"removed the previous bake of {source.name!r} (renamed "
+                                      f"since): {', '.join(os.path.basename(p) for p in removed)}")
+            if kept:
+                self.report({"WARNING"}, f"kept the previous bake of {source.name!r} (changed "
+                                         f"since it was written): {', '.join(kept)}")
+            remember_bake(source, out["prefix"], out["files"])
         for w in out["warnings"]:
             self.report({"WARNING"}, w)
         dims = "x".join(str(d) for d in out["grid"].dims)
-        msg = (f"Baked {s.last_polygons} polygons into {s.last_active_voxels} active voxels "
+        inst = f" ({s.last_instances} instances)" if s.last_instances else ""
+        msg = (f"Baked {s.last_polygons} polygons{inst} into {s.last_active_voxels} active voxels "
                f"({dims} grid) in {s.last_seconds:.2f} s: {out['prefix']}.vdb "
                f"({_mb(s.last_vdb_bytes)}), .a3t ({_mb(s.last_a3t_bytes)})")
         s.last_message = msg
@@ -305,7 +384,7 @@ class ANISO3DTEX_OT_bake(_JobOperator, bpy.types.Operator):
 def _last_bake(settings) -> str:
     from ..core import store
 
-    prefix = settings.last_prefix
+    prefix = properties.last_prefix(settings)
     if not prefix:
         raise InputError("nothing baked yet: run Bake Selected first")
     missing = [p for p in store.paths(prefix) if not os.path.isfile(p)]
@@ -320,7 +399,8 @@ class ANISO3DTEX_OT_preview(_JobOperator, bpy.types.Operator):
 
     bl_idname = "aniso3dtex.preview"
     bl_label = "Render Preview"
-    bl_options = {"REGISTER"}
+    # an undo step for the preview image it creates or updates
+    bl_options = {"REGISTER", "UNDO"}
     job_name = "Aniso3DTex preview"
     busy_message = "A preview is already rendering"
 

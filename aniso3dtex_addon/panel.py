@@ -46,6 +46,7 @@ class ANISO3DTEX_PT_main(bpy.types.Panel):
         col.prop(s, "two_sided")
         col.prop(s, "sheets")
         col.prop(s, "output_folder")
+        col.prop(s, "memory_budget")
         layout.operator("aniso3dtex.bake", icon="RENDER_STILL")
 
         col = layout.column(heading="Preview")
@@ -70,6 +71,8 @@ class ANISO3DTEX_PT_main(bpy.types.Panel):
             box.label(text=f"Prefix: {os.path.basename(s.last_prefix)}")
             box.label(text=f"Folder: {os.path.dirname(s.last_prefix)}")
             box.label(text=f"Polygons: {s.last_polygons:,}")
+            if s.last_instances:
+                box.label(text=f"Instances: {s.last_instances:,}")
             box.label(text=f"Active voxels: {s.last_active_voxels:,}")
             box.label(text=f"Points stored: {s.last_points:,}")
             box.label(text=f"Files: .vdb {_size(s.last_vdb_bytes)}, .a3t {_size(s.last_a3t_bytes)}")

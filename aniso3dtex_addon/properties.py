@@ -1,7 +1,7 @@
 """The add-on's settings: one PropertyGroup on every Scene, ``scene.aniso3dtex``.
 
 Bake settings (grid size, texture type, points, m, two-sided, sheet-aware shadows, output
-folder), preview settings (size, samples, gamma, hot-spot correction, world shadows) and the
+folder, memory budget), preview settings (size, samples, gamma, hot-spot correction, world shadows) and the
 last bake's results. The results (``last_*``) are
 written by the operators and shown as plain labels in the panel (read-only for the user);
 they are saved with the .blend so Render Preview and Import as Volume find the last bake
@@ -34,6 +34,7 @@ class Aniso3DTexSettings(bpy.types.PropertyGroup):
     # -- grid ---------------------------------------------------------------------------
     size_mode: EnumProperty(
         name="Grid Size", default="RESOLUTION",
+        description="How the voxel grid is sized: by a resolution or by a voxel edge length",
         items=(("RESOLUTION", "Resolution", "Voxels along the longest axis of the selection"),
                ("VOXEL_SIZE", "Voxel Size", "Edge of one voxel in scene units")))
     resolution: IntProperty(
@@ -64,15 +65,23 @@ class Aniso3DTexSettings(bpy.types.PropertyGroup):
     output_folder: StringProperty(
         name="Output Folder", default="//aniso3dtex/", subtype="DIR_PATH", **_REL_PATH,
         description="Folder for the baked PREFIX.vdb and PREFIX.a3t ('//' = beside the .blend)")
+    memory_budget: FloatProperty(
+        name="Memory Budget", default=0.0, min=0.0, soft_max=256.0, precision=1,
+        description="Most memory a bake may use, in GiB (0: half the physical memory). A bake "
+                    "whose estimated peak exceeds it is refused before it starts")
     # -- preview ------------------------------------------------------------------------
     preview_mode: EnumProperty(
         name="Preview Size", default="PERCENT",
+        description="How the preview image is sized: a percentage of the render resolution or "
+                    "an explicit size",
         items=(("PERCENT", "Percent", "A percentage of the scene's render resolution"),
                ("SIZE", "Size", "An explicit width and height")))
     preview_percent: IntProperty(name="Preview %", default=25, min=1, max=100, subtype="PERCENTAGE",
                                  description="Preview size as a percentage of the render resolution")
-    preview_width: IntProperty(name="Width", default=256, min=1, max=8192)
-    preview_height: IntProperty(name="Height", default=256, min=1, max=8192)
+    preview_width: IntProperty(name="Width", default=256, min=1, max=8192,
+                               description="Preview image width in pixels")
+    preview_height: IntProperty(name="Height", default=256, min=1, max=8192,
+                                description="Preview image height in pixels")
     preview_samples: IntProperty(name="Samples", default=1, min=1, max=64,
                                  description="Jittered rays per pixel")
     gamma: FloatProperty(name="Gamma", default=1.0, min=0.01, soft_max=4.0,
@@ -88,25 +97,47 @@ class Aniso3DTexSettings(bpy.types.PropertyGroup):
                     "0: the world lights every voxel fully, the method's uniform ambient term "
                     "(fast, too bright inside dense foliage)")
     # -- last bake (written by the operators) -------------------------------------------
-    last_prefix: StringProperty(name="Last Prefix", subtype="FILE_PATH",
-                                description="Absolute PREFIX of the last bake (PREFIX.vdb, PREFIX.a3t)")
-    last_polygons: IntProperty(name="Polygons")
-    last_active_voxels: IntProperty(name="Active Voxels")
-    last_points: IntProperty(name="Points Stored")
-    last_vdb_bytes: FloatProperty(name="VDB Bytes")  # float: files may exceed 2 GiB
-    last_a3t_bytes: FloatProperty(name="Sidecar Bytes")
-    last_seconds: FloatProperty(name="Seconds")
+    last_prefix: StringProperty(
+        name="Last Prefix", subtype="FILE_PATH", **_REL_PATH,
+        description="PREFIX of the last bake (PREFIX.vdb, PREFIX.a3t); relative to the .blend "
+                    "('//') when the Relative Paths preference is on and the .blend is saved")
+    last_object: PointerProperty(
+        name="Last Object", type=bpy.types.Object,
+        description="The object the last bake was named after (its source)")
+    last_polygons: IntProperty(name="Polygons", description="Polygons the last bake read")
+    last_instances: IntProperty(
+        name="Instances", description="Instanced geometries (particles, Geometry Nodes, "
+                                      "collection instances) the last bake read")
+    last_active_voxels: IntProperty(name="Active Voxels",
+                                    description="Voxels holding geometry in the last bake")
+    last_points: IntProperty(name="Points Stored",
+                             description="Registered normals stored by the last bake")
+    # float: files may exceed 2 GiB
+    last_vdb_bytes: FloatProperty(name="VDB Bytes", description="Size of the last bake's .vdb file")
+    last_a3t_bytes: FloatProperty(name="Sidecar Bytes",
+                                  description="Size of the last bake's .a3t sidecar file")
+    last_seconds: FloatProperty(name="Seconds", description="Wall-clock time of the last bake")
     last_message: StringProperty(name="Last Message", description="The last operator's outcome")
 
 
 classes = (Aniso3DTexSettings,)
 
 
+#: Per object: the files its last bake wrote (see :func:`..operators.forget_renamed_bake`).
+OBJECT_RECORD = "aniso3dtex_last_bake"
+
+
 def register():
     bpy.types.Scene.aniso3dtex = PointerProperty(type=Aniso3DTexSettings)
+    setattr(bpy.types.Object, OBJECT_RECORD, StringProperty(
+        name="Aniso3DTex Last Bake", options={"HIDDEN"},
+        description="The files this object's last bake wrote, with their sizes and times (JSON), "
+                    "so that baking it again under a new name replaces them"))
 
 
 def unregister():
+    if hasattr(bpy.types.Object, OBJECT_RECORD):
+        delattr(bpy.types.Object, OBJECT_RECORD)
     if hasattr(bpy.types.Scene, "aniso3dtex"):
         del bpy.types.Scene.aniso3dtex
 
@@ -134,6 +165,29 @@ def output_folder(settings) -> str:
                              f"save the .blend or choose an absolute folder")
         path = os.path.join(os.path.dirname(bpy.data.filepath), path)
     return os.path.normpath(path)
+
+
+def last_prefix(settings) -> str:
+    """The last bake's absolute PREFIX ('' when nothing was baked)."""
+    raw = settings.last_prefix
+    return os.path.normpath(bpy.path.abspath(raw)) if raw else ""
+
+
+def stored_path(path: str, context) -> str:
+    """``path`` as the add-on stores it: relative to the .blend ('//') when Blender's Relative
+    Paths preference is on and the .blend is saved (on the same drive), else absolute."""
+    if bpy.data.filepath and context.preferences.filepaths.use_relative_paths:
+        try:
+            return bpy.path.relpath(path)
+        except ValueError:  # another drive (Windows): no relative form
+            pass
+    return path
+
+
+def memory_budget_bytes(settings) -> int | None:
+    """The bake's memory budget in bytes; None: the core's default (half the physical memory)."""
+    gib = float(settings.memory_budget)
+    return int(gib * 2 ** 30) if gib > 0 else None
 
 
 def preview_resolution(settings, scene) -> tuple:

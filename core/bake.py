@@ -141,8 +141,9 @@ def iter_bake(mesh: Mesh, grid: Grid, settings: BakeSettings):
         t0 = time.perf_counter()
         # piece outlines let textures be averaged over each piece (core.surfels)
         textured = mesh.uvs is not None and any(m.image is not None for m in mesh.materials)
-        # (centroids are only needed for textured pieces without outlines, which never happens here)
-        sub = yield from scaled(iter_clip(mesh, grid, with_vertices=textured, with_centroids=False,
+        # centroids: where per-corner colours are read (core.surfels); nothing else needs them
+        sub = yield from scaled(iter_clip(mesh, grid, with_vertices=textured,
+                                          with_centroids=mesh.colors is not None,
                                           validate=False, geometry=geometry),
                                 0.0, 0.8)
         t1 = time.perf_counter()

@@ -9,6 +9,8 @@ Shapes and dtypes:
     faces    : (F, 3) int64     vertex indices per triangle
     material : (F,)   int32     index into ``materials``
     uvs      : (F, 3, 2) float64 or None   UV per triangle corner (seams need per-corner UVs)
+    colors   : (F, 3, 3) float64 or None   linear RGB factor per triangle corner (Blender's
+               colour attributes), interpolated over the face and multiplied into the colour
 """
 from __future__ import annotations
 
@@ -69,6 +71,7 @@ class Mesh:
     material: np.ndarray | None = None
     uvs: np.ndarray | None = None
     materials: list = field(default_factory=lambda: [Material()])
+    colors: np.ndarray | None = None
 
     def __post_init__(self):
         self.vertices = np.ascontiguousarray(self.vertices, dtype=np.float64)
@@ -80,6 +83,8 @@ class Mesh:
             self.uvs = np.ascontiguousarray(self.uvs, dtype=np.float64)
         if not self.materials:
             self.materials = [Material()]
+        if self.colors is not None:
+            self.colors = np.ascontiguousarray(self.colors, dtype=np.float64)
 
     @property
     def n_faces(self) -> int:
@@ -108,7 +113,8 @@ class Mesh:
     def take_faces(self, idx: np.ndarray) -> "Mesh":
         """The mesh with faces ``idx`` (a subset, a reordering), vertices and materials shared."""
         return Mesh(self.vertices, self.faces[idx], self.material[idx],
-                    None if self.uvs is None else self.uvs[idx], self.materials)
+                    None if self.uvs is None else self.uvs[idx], self.materials,
+                    None if self.colors is None else self.colors[idx])
 
     def total_area(self) -> float:
         return float(self.face_areas().sum())
@@ -204,6 +210,8 @@ class Mesh:
                 raise InputError(f"uvs must be (F, 3, 2) = ({len(f)}, 3, 2), got {self.uvs.shape}")
             if not np.all(np.isfinite(self.uvs)):
                 raise InputError(f"{int((~np.isfinite(self.uvs)).any(axis=(1, 2)).sum())} faces have NaN or infinite UVs")
+        if self.colors is not None and self.colors.shape != (len(f), 3, 3):
+            raise InputError(f"colors must be (F, 3, 3) = ({len(f)}, 3, 3), got {self.colors.shape}")
         return self
 
     @staticmethod
@@ -214,6 +222,7 @@ class Mesh:
         verts, faces, mats, uvs, table = [], [], [], [], []
         offset = 0
         any_uv = any(m.uvs is not None for m in meshes)
+        any_colour = any(m.colors is not None for m in meshes)
         for m in meshes:
             verts.append(m.vertices)
             faces.append(m.faces + offset)
@@ -222,8 +231,11 @@ class Mesh:
             offset += len(m.vertices)
             if any_uv:
                 uvs.append(m.uvs if m.uvs is not None else np.zeros((len(m.faces), 3, 2)))
+        colours = [m.colors if m.colors is not None else np.ones((len(m.faces), 3, 3))
+                   for m in meshes] if any_colour else None
         return Mesh(np.concatenate(verts), np.concatenate(faces), np.concatenate(mats),
-                    np.concatenate(uvs) if any_uv else None, table)
+                    np.concatenate(uvs) if any_uv else None, table,
+                    np.concatenate(colours) if any_colour else None)
 
 
 #: Faces per block of per-face work (temporaries of a block stay in the core's cache).

@@ -142,6 +142,9 @@ def surfels_from(sub: SubPolygons, mesh: Mesh, one_sided: bool = False) -> Surfe
         tint[sel] = rgb
         if alpha is not None:
             S[sel] *= alpha
+    if mesh.colors is not None:  # per-corner colours: linear over the face, exact at the centroid
+        rgb = np.einsum("pi,pij->pj", sub.centroid_bary, mesh.colors[sub.face])
+        tint = rgb if tint is None else tint * rgb
     keep = S > 0  # fully transparent pieces hold nothing
     if keep.all():  # the usual case: no copies
         return Surfels(sub.voxel, S, sub.face, sub.face_normals, face_mat, tint, table)

@@ -4,11 +4,13 @@ Two ways to run it, same options:
 
     blender --background FILE.blend --python scripts/bake.py -- --objects A B --out DIR \\
         [--resolution 50 | --voxel-size H] [--type improved] [--points 24] [--preview]
+        [--memory-budget GIB]
     .venv/bin/python scripts/bake.py FILE.blend --objects A B --out DIR [...]   # bpy module
 
 It registers the add-on from this checkout (the repo root imported as the package
 ``aniso3dtex``, whatever the folder is called; an already enabled installed copy is used as
-is), selects the named objects, and runs the add-on's operators: Bake Selected writes
+is), selects the named objects (meshes, or instancers of meshes: particle emitters, Geometry
+Nodes objects, an Empty instancing a collection), and runs the add-on's operators: Bake Selected writes
 DIR/NAME.vdb and DIR/NAME.a3t (NAME = the first object's name), --preview renders
 DIR/NAME_preview.png from the scene camera, --import-volume adds a Volume object and
 saves the .blend as DIR/NAME_volume.blend. Prints where the files went; exit code 0 on success,
@@ -47,7 +49,8 @@ def _argv(argv: list) -> list:
 def parse_args(argv: list) -> argparse.Namespace:
     p = _Parser(prog="bake.py", description=__doc__.split("\n")[0])
     p.add_argument("blend", nargs="?", help="the .blend to open (omit when Blender already opened it)")
-    p.add_argument("--objects", nargs="+", required=True, metavar="NAME", help="mesh objects to bake")
+    p.add_argument("--objects", nargs="+", required=True, metavar="NAME",
+                   help="objects to bake (meshes and instancers; their instances count)")
     p.add_argument("--out", required=True, metavar="DIR", help="output folder (created if missing)")
     size = p.add_mutually_exclusive_group()
     size.add_argument("--resolution", type=int, default=None, help="voxels along the longest axis (default 50)")
@@ -58,6 +61,8 @@ def parse_args(argv: list) -> argparse.Namespace:
     p.add_argument("--one-sided", action="store_true", help="closed meshes: back faces are ignored")
     p.add_argument("--sheets", action="store_true",
                    help="store each voxel's sheet share (surfaces do not shadow themselves)")
+    p.add_argument("--memory-budget", type=float, default=0.0, metavar="GIB",
+                   help="most memory the bake may use, in GiB (default 0: half the physical memory)")
     p.add_argument("--preview", action="store_true", help="also render NAME_preview.png from the scene camera")
     p.add_argument("--preview-size", type=int, nargs=2, metavar=("W", "H"), default=None,
                    help="preview size (default: 25%% of the render resolution)")
@@ -89,6 +94,14 @@ def load_addon():
     return module
 
 
+def _addon_module(name: str):
+    """The add-on's module ``aniso3dtex_addon.<name>``, whichever copy is registered."""
+    import bpy
+
+    package = bpy.types.ANISO3DTEX_OT_bake.__module__.rsplit(".", 1)[0]
+    return importlib.import_module(f"{package}.{name}")
+
+
 def _run(op) -> None:
     """Run an operator; its ERROR report (raised by bpy as RuntimeError) becomes ScriptError."""
     try:
@@ -113,6 +126,7 @@ def main(argv: list) -> int:
             raise ScriptError(f"no such .blend file: {args.blend}")
         bpy.ops.wm.open_mainfile(filepath=os.path.abspath(args.blend))
     load_addon()
+    gather = _addon_module("gather")
     scene = bpy.context.scene
     view_layer = bpy.context.view_layer
     objs = []
@@ -122,10 +136,11 @@ def main(argv: list) -> int:
             meshes = sorted(o.name for o in scene.objects if o.type == "MESH")
             raise ScriptError(f"no object named {name!r} in the scene (mesh objects: "
                               f"{', '.join(meshes) or 'none'})")
-        if obj.type != "MESH":
-            raise ScriptError(f"object {name!r} is a {obj.type.lower()}, not a mesh")
-        if len(obj.data.polygons) == 0:
-            raise ScriptError(f"object {name!r} has no faces")
+        if not gather.bakeable(obj):
+            if obj.type == "MESH":
+                raise ScriptError(f"object {name!r} has no faces and makes no instances")
+            raise ScriptError(f"object {name!r} is a {obj.type.lower()}, not a mesh or an "
+                              f"instancer of meshes")
         objs.append(obj)
     for o in view_layer.objects:
         o.select_set(False)
@@ -152,13 +167,17 @@ def main(argv: list) -> int:
         raise ScriptError("--points and --m must be >= 0")
     if not (args.occlusion == 0 or 6 <= args.occlusion <= 256):  # checked before baking
         raise ScriptError(f"--occlusion must be 0 or 6..256 directions, got {args.occlusion}")
+    if not (args.memory_budget >= 0):
+        raise ScriptError(f"--memory-budget must be >= 0 GiB, got {args.memory_budget}")
+    s.memory_budget = args.memory_budget
     s.points, s.m, s.two_sided = args.points, args.m, not args.one_sided
     s.sheets = args.sheets
 
     _run(bpy.ops.aniso3dtex.bake)
+    prefix = os.path.normpath(bpy.path.abspath(s.last_prefix))
     print(f"{PROG}: {s.last_message}")
     for ext in (".vdb", ".a3t"):
-        print(f"{PROG}: wrote {s.last_prefix}{ext}")
+        print(f"{PROG}: wrote {prefix}{ext}")
 
     if args.preview:
         if args.preview_size:
@@ -168,14 +187,14 @@ def main(argv: list) -> int:
         s.hotspot, s.world_occlusion = args.hotspot, args.occlusion
         _run(bpy.ops.aniso3dtex.preview)
         img = bpy.data.images["Aniso3DTex Preview"]
-        path = s.last_prefix + "_preview.png"
+        path = prefix + "_preview.png"
         img.filepath_raw = path
         img.file_format = "PNG"
         img.save()
         print(f"{PROG}: wrote {path}")
     if args.import_volume:
         _run(bpy.ops.aniso3dtex.import_volume)
-        path = s.last_prefix + "_volume.blend"
+        path = prefix + "_volume.blend"
         bpy.ops.wm.save_as_mainfile(filepath=path, copy=True)
         print(f"{PROG}: {s.last_message}; wrote {path}")
     return 0
