@@ -150,36 +150,47 @@ def gather(objects, depsgraph, two_sided: bool = True, stats: dict | None = None
     objs = bake_objects(objects)
     if not objs:
         raise InputError("no mesh object selected: select the meshes (or their instancers) to bake")
-    selected = {o.as_pointer() for o in objs}
+    # evaluated pointers: the depsgraph's instances name their top-level instancer evaluated
+    selected = {o.evaluated_get(depsgraph).as_pointer() for o in objs}
     warnings: list = []
     cache: dict = {"notes": {}}
     sources: dict = {}
     matrices: dict = {}
     hidden, n_instances, contributed = [], 0, set()
-    for inst in depsgraph.object_instances:
-        ob = inst.object
-        if ob.type not in GEOMETRY_TYPES:
-            continue
-        top = inst.parent if inst.is_instance else ob
-        if top is None or top.original.as_pointer() not in selected:
-            continue
-        if not inst.is_instance and _hides_self(ob):
-            hidden.append(ob.original.name)
-            continue
+    for inst in depsgraph.object_instances:  # the one loop over instances: keep it lean
+        is_instance = inst.is_instance
+        if is_instance:
+            top = inst.parent
+            top_ptr = 0 if top is None else top.as_pointer()
+            if top_ptr not in selected:
+                continue
+            ob = inst.object
+            if ob.type not in GEOMETRY_TYPES:
+                continue
+        else:
+            ob = inst.object
+            top_ptr = ob.as_pointer()
+            if top_ptr not in selected or ob.type not in GEOMETRY_TYPES:
+                continue
+            if _hides_self(ob):
+                hidden.append(ob.original.name)
+                continue
         data = ob.data
-        key = (ob.original.as_pointer(), 0 if data is None else data.as_pointer(),
-               "" if data is None else data.name)
-        if key not in sources:
-            sources[key] = _read_geometry(ob, two_sided, cache)
-            matrices[key] = []
-        if sources[key] is None:
+        if data is None:
             continue
-        matrices[key].append(np.array(inst.matrix_world, dtype=np.float64))
-        contributed.add(top.original.name)
-        n_instances += inst.is_instance
+        key = (ob.original.as_pointer(), data.as_pointer())
+        placed = matrices.get(key)
+        if placed is None:
+            sources[key] = _read_geometry(ob, two_sided, cache)
+            placed = matrices[key] = []
+        if sources[key] is not None:
+            placed.append(np.array(inst.matrix_world, dtype=np.float64))
+            contributed.add(top_ptr)
+            n_instances += is_instance
     warnings.extend(_particle_warnings(objs))
     meshes = [_place(sources[k], np.stack(m)) for k, m in matrices.items() if m]
-    empty = sorted(o.name for o in objs if o.name not in contributed and o.name not in hidden)
+    empty = sorted(o.name for o in objs if o.name not in hidden and
+                   o.evaluated_get(depsgraph).as_pointer() not in contributed)
     if not meshes:
         if hidden:
             raise InputError(f"nothing to bake: {', '.join(sorted(set(hidden)))} is not rendered "

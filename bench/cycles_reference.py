@@ -420,3 +420,18 @@ def render_polygons(mesh, scene_dict, spp: int = 256, seed: int = 0, stats: dict
     if img.shape[:2] != (H, W):
         raise RuntimeError(f"Cycles wrote {img.shape[:2]}, expected {(H, W)}")
     return img
+
+
+def render_blender_scene(scene, W: int, H: int, spp: int = 16, seed: int = 0,
+                         quiet: bool = True) -> np.ndarray:
+    """Render the bpy ``scene`` as it is -- its own objects, instances and materials, camera
+    and lights -- with this module's Cycles conventions (:func:`_setup_render`: direct light
+    only, transparent film, box filter, Standard view); (H, W, 4) float32 linear premultiplied
+    RGBA, top row first. The scene's render settings are changed."""
+    _setup_render(scene, W, H, spp, seed)
+    with tempfile.TemporaryDirectory(prefix="a3t_cycles_") as tmp:
+        path = os.path.join(tmp, "render.exr")
+        scene.render.filepath = path
+        with _quiet(quiet):
+            _import_bpy().ops.render.render(write_still=True, scene=scene.name)
+        return _read_exr(path, W, H)

@@ -1,0 +1,297 @@
+"""Instances are geometry: the scenes foliage is made with, built with bpy, baked through the
+add-on, and previewed against Cycles rendering the same Blender scene (64^2, 16 spp, the
+project's Cycles conventions from bench.cycles_reference): particle instances on an emitter
+that is not rendered, Geometry Nodes instances not realized, an Empty instancing a
+collection (nested instances inside)."""
+from __future__ import annotations
+
+import importlib
+import math
+import os
+
+import numpy as np
+import pytest
+
+bpy = pytest.importorskip("bpy")
+
+from bench.cycles_reference import render_blender_scene  # noqa: E402
+from bench.instances import build_forest  # noqa: E402
+
+#: The preview's coverage against Cycles' (relative), the issue's bound for these scenes.
+COVERAGE_REL = 0.15
+RES = 64
+
+
+@pytest.fixture(scope="module")
+def addon(extension):
+    extension.register()
+    mods = {name: importlib.import_module(f"{extension.__name__}.aniso3dtex_addon.{name}")
+            for name in ("operators", "gather")}
+    yield mods
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    extension.unregister()
+
+
+@pytest.fixture(autouse=True)
+def factory(addon):
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    yield
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+
+
+def _select_only(*objs):
+    for o in bpy.context.view_layer.objects:
+        o.select_set(False)
+    for o in objs:
+        o.select_set(True)
+    bpy.context.view_layer.objects.active = objs[0]
+
+
+def _mesh_object(name, verts, faces, collection=None):
+    me = bpy.data.meshes.new(name)
+    me.from_pydata(verts, [], faces)
+    me.update()
+    obj = bpy.data.objects.new(name, me)
+    (collection or bpy.context.scene.collection).objects.link(obj)
+    return obj
+
+
+def _leaf(size=0.25):
+    """A leaf quad in a collection that is not in the scene (a source, not rendered itself)."""
+    parts = bpy.data.collections.new("parts")
+    s = size / 2
+    return _mesh_object("leaf", [(-s, 0, 0), (s, 0, 0), (s, 0, size), (-s, 0, size)],
+                        [(0, 1, 2, 3)], parts)
+
+
+def _particle_ball(count=300, show_emitter=False):
+    bpy.ops.mesh.primitive_ico_sphere_add(subdivisions=2, radius=1.0)
+    emitter = bpy.context.active_object
+    emitter.name = "emitter"
+    ps = emitter.modifiers.new("leaves", "PARTICLE_SYSTEM").particle_system
+    st = ps.settings
+    st.type = "HAIR"
+    st.count = count
+    st.hair_length = 0.3
+    st.render_type = "OBJECT"
+    st.instance_object = _leaf()
+    st.particle_size = 1.0
+    st.use_advanced_hair = True
+    st.use_rotations = True
+    st.rotation_mode = "NOR"
+    st.phase_factor_random = 2.0
+    st.rotation_factor_random = 1.0
+    emitter.show_instancer_for_render = show_emitter
+    bpy.context.view_layer.update()
+    return emitter
+
+
+def _camera_and_sun(lo, hi):
+    """An orthographic camera framing [lo, hi] from -Y, and a sun from the front-left-top."""
+    scene = bpy.context.scene
+    centre = (np.asarray(lo) + np.asarray(hi)) / 2
+    cam = bpy.data.cameras.new("camera")
+    cam.type = "ORTHO"
+    cam.ortho_scale = float(max(hi[0] - lo[0], hi[2] - lo[2])) * 1.2
+    cam.clip_end = 1000.0
+    cam_obj = bpy.data.objects.new("camera", cam)
+    scene.collection.objects.link(cam_obj)
+    cam_obj.location = (centre[0], lo[1] - 10.0, centre[2])
+    cam_obj.rotation_euler = (math.pi / 2, 0.0, 0.0)  # local -Z along +Y, +Y up
+    scene.camera = cam_obj
+    sun = bpy.data.lights.new("sun", "SUN")
+    sun.energy = 3.0
+    sun.angle = 0.0
+    sun_obj = bpy.data.objects.new("sun", sun)
+    scene.collection.objects.link(sun_obj)
+    from mathutils import Vector
+
+    sun_obj.rotation_euler = Vector((-0.4, -0.8, 0.45)).to_track_quat("Z", "Y").to_euler()
+    scene.render.resolution_x = scene.render.resolution_y = RES
+    scene.render.resolution_percentage = 100
+    bpy.context.view_layer.update()
+
+
+def _bake_and_preview(tmp_path, resolution=32):
+    s = bpy.context.scene.aniso3dtex
+    s.output_folder = str(tmp_path) + os.sep
+    s.resolution = resolution
+    s.preview_mode, s.preview_width, s.preview_height = "SIZE", RES, RES
+    s.preview_samples = 4
+    assert bpy.ops.aniso3dtex.bake() == {"FINISHED"}, s.last_message
+    report = s.last_message
+    assert bpy.ops.aniso3dtex.preview() == {"FINISHED"}, s.last_message
+    img = bpy.data.images["Aniso3DTex Preview"]
+    px = np.empty(RES * RES * 4, np.float32)
+    img.pixels.foreach_get(px)
+    return s, float(px.reshape(-1, 4)[:, 3].mean()), report
+
+
+def _cycles_coverage():
+    img = render_blender_scene(bpy.context.scene, RES, RES, spp=16)
+    return float(img[..., 3].mean())
+
+
+def _frame(addon, objs):
+    mesh, _ = addon["gather"].gather(objs, bpy.context.evaluated_depsgraph_get())
+    lo, hi = mesh.bounds()
+    _camera_and_sun(lo, hi)
+    return mesh
+
+
+def _assert_gathered_is_what_cycles_renders(addon, mesh, cycles):
+    """Cycles rendering the gathered triangles covers what it covers rendering the scene
+    (the gather is exact; what remains between preview and Cycles is the method's). Resets
+    the scene (render_polygons starts from an empty one)."""
+    from bench.cycles_reference import render_polygons
+
+    scene_export = importlib.import_module(addon["gather"].__name__.rsplit(".", 1)[0] + ".scene_export")
+    d, _ = scene_export.scene_dict(bpy.context.scene, (RES, RES))
+    got = float(render_polygons(mesh, d, spp=16)[..., 3].mean())
+    assert got == pytest.approx(cycles, rel=0.01)
+
+
+def _assert_coverage(preview, cycles):
+    assert cycles > 0.05, cycles  # the scene is in view
+    assert abs(preview - cycles) <= COVERAGE_REL * cycles, (preview, cycles)
+
+
+# -- particles on an emitter that is not rendered -----------------------------------------------
+
+def test_particle_instances_without_the_hidden_emitter(addon, tmp_path):
+    emitter = _particle_ball(count=600, show_emitter=False)
+    _select_only(emitter)
+    mesh = _frame(addon, [emitter])
+    assert mesh.n_faces == 600 * 2  # the leaves only: the emitter's 80 faces are not rendered
+    s, preview, report = _bake_and_preview(tmp_path)
+    assert s.last_polygons == 1200 and s.last_instances == 600
+    assert "(600 instances)" in report
+    cycles = _cycles_coverage()
+    _assert_coverage(preview, cycles)
+    _assert_gathered_is_what_cycles_renders(addon, mesh, cycles)
+
+
+def test_shown_emitter_is_baked_with_its_particles(addon):
+    emitter = _particle_ball(count=50, show_emitter=True)
+    mesh, warnings = addon["gather"].gather([emitter], bpy.context.evaluated_depsgraph_get())
+    assert mesh.n_faces == 50 * 2 + 80 and warnings == []
+
+
+def test_viewport_particle_amount_below_render_warns(addon):
+    emitter = _particle_ball(count=50)
+    emitter.particle_systems[0].settings.display_percentage = 20
+    bpy.context.view_layer.update()
+    mesh, warnings = addon["gather"].gather([emitter], bpy.context.evaluated_depsgraph_get())
+    assert 0 < mesh.n_faces < 50 * 2  # the viewport shows ~20 %
+    assert len(warnings) == 1 and "Viewport Display Amount" in warnings[0]
+
+
+# -- Geometry Nodes instances, not realized -----------------------------------------------------
+
+def test_geometry_nodes_instances_match_the_realized_geometry(addon):
+    meshes = {}
+    for realized in (False, True):
+        bpy.ops.wm.read_factory_settings(use_empty=True)
+        forest = build_forest(trees=3, leaves=40, realized=realized)
+        stats = {}
+        meshes[realized], warnings = addon["gather"].gather(
+            [forest], bpy.context.evaluated_depsgraph_get(), stats=stats)
+        assert warnings == []
+        if not realized:  # 3 trunks + 3 x 40 leaves, nested instances of a Geometry Nodes tree
+            assert stats["instances"] == 3 + 3 * 40 and stats["sources"] == 2
+    inst, real = meshes[False], meshes[True]
+    assert inst.n_faces == real.n_faces == 3 * (40 * 2 + 8)
+    np.testing.assert_allclose(inst.total_area(), real.total_area(), rtol=1e-5)
+    for a, b in zip(inst.bounds(), real.bounds()):
+        np.testing.assert_allclose(a, b, atol=1e-5)
+    # the same triangles (as sets of centroids), not only the same totals
+    ci = np.sort(np.round(inst.triangles().mean(axis=1), 4).view("f8,f8,f8").ravel())
+    cr = np.sort(np.round(real.triangles().mean(axis=1), 4).view("f8,f8,f8").ravel())
+    assert np.array_equal(ci, cr)
+
+
+def test_geometry_nodes_instances_preview_against_cycles(addon, tmp_path):
+    forest = build_forest(trees=3, leaves=150)
+    _select_only(forest)
+    _frame(addon, [forest])
+    s, preview, report = _bake_and_preview(tmp_path)
+    assert s.last_instances == 3 + 3 * 150
+    _assert_coverage(preview, _cycles_coverage())
+
+
+def test_mirrored_instances_keep_their_normals(addon):
+    """A mirror S flips a surface's handedness: the gatherer reverses the winding so the
+    triangle's right-handed normal is the mirrored normal S n, not -S n."""
+    normals = []
+    for sx in (1.0, -1.0):
+        bpy.ops.wm.read_factory_settings(use_empty=True)
+        forest = build_forest(trees=2, leaves=5)
+        forest.scale = (sx, 1.0, 1.0)
+        bpy.context.view_layer.update()
+        mesh, _ = addon["gather"].gather([forest], bpy.context.evaluated_depsgraph_get())
+        normals.append(mesh.face_geometry().normal)
+    plain, mirrored = normals
+    assert len(plain) == len(mirrored) == 2 * (5 * 2 + 8)
+    np.testing.assert_allclose(mirrored, plain * np.array([-1.0, 1.0, 1.0]), atol=1e-5)
+
+
+# -- an Empty instancing a collection --------------------------------------------------------------
+
+def _collection_trees():
+    """Two Empties instancing a collection that holds a Geometry Nodes tree (nested)."""
+    forest = build_forest(trees=1, leaves=120)
+    bpy.data.objects.remove(forest)
+    parts = bpy.data.collections["forest parts"]
+    leaf = bpy.data.objects["leaf"]
+    parts.objects.unlink(leaf)
+    bpy.data.collections.new("leaf source").objects.link(leaf)
+    empties = []
+    for i, (x, rz) in enumerate(((0.0, 0.0), (1.8, 0.7))):
+        e = bpy.data.objects.new(f"tree_instance_{i}", None)
+        e.instance_type = "COLLECTION"
+        e.instance_collection = parts
+        e.location = (x, 0.0, 0.0)
+        e.rotation_euler = (0.0, 0.0, rz)
+        bpy.context.scene.collection.objects.link(e)
+        empties.append(e)
+    bpy.context.view_layer.update()
+    return empties
+
+
+def test_collection_instance_empty_polls_bakes_and_matches_cycles(addon, tmp_path):
+    empties = _collection_trees()
+    _select_only(*empties)
+    assert bpy.ops.aniso3dtex.bake.poll()  # not greyed out for Empties
+    mesh = _frame(addon, empties)
+    s, preview, report = _bake_and_preview(tmp_path)
+    assert s.last_polygons == 2 * (120 * 2 + 8) and s.last_instances == 2 * (1 + 120)
+    assert os.path.basename(bpy.path.abspath(s.last_prefix)) == "tree_instance_0"
+    cycles = _cycles_coverage()
+    _assert_coverage(preview, cycles)
+    _assert_gathered_is_what_cycles_renders(addon, mesh, cycles)
+
+
+def test_only_selected_instancers_count(addon):
+    empties = _collection_trees()
+    stats = {}
+    mesh, _ = addon["gather"].gather(empties[:1], bpy.context.evaluated_depsgraph_get(), stats=stats)
+    assert mesh.n_faces == 120 * 2 + 8 and stats["instances"] == 121
+
+
+def test_empty_instancing_nothing_polls_false(addon):
+    e = bpy.data.objects.new("lonely", None)
+    bpy.context.scene.collection.objects.link(e)
+    _select_only(e)
+    assert not bpy.ops.aniso3dtex.bake.poll()
+
+
+def test_script_bakes_a_collection_instance(addon, run_py, tmp_path):
+    _collection_trees()
+    blend = tmp_path / "trees.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(blend))
+    script = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "scripts", "bake.py")
+    r = run_py(script, str(blend), "--objects", "tree_instance_0", "tree_instance_1",
+               "--resolution", "8", "--out", str(tmp_path / "o"), cwd=tmp_path)
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert "(242 instances)" in r.stdout
+    assert (tmp_path / "o" / "tree_instance_0.vdb").is_file()
