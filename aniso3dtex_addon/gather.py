@@ -410,11 +410,13 @@ def _link(socket):
 
 def _from(socket, stack=()):
     """``(node, output socket, stack)`` feeding ``socket`` through reroutes and node groups
-    (``stack``: the group nodes entered), or ``(None, None, stack)``."""
+    (``stack``: the group nodes entered). When nothing feeds it: ``(None, the unlinked input
+    the chain ended at -- whose value counts --, stack)``; ``(None, None, stack)`` when the
+    chain cannot be followed."""
     for _ in range(MAX_DEPTH):
         link = _link(socket)
         if link is None:
-            return None, None, stack
+            return None, socket, stack
         node, out = link.from_node, link.from_socket
         if node.type == "REROUTE":
             socket = node.inputs[0]
@@ -436,6 +438,12 @@ def _from(socket, stack=()):
         else:
             return node, out, stack
     return None, None, stack
+
+
+def _constant(socket, stack):
+    """The value reaching a float input when no node feeds it (through groups), else None."""
+    node, out, _ = _from(socket, stack)
+    return float(out.default_value) if node is None and out is not None else None
 
 
 def _value(socket) -> float:
@@ -474,8 +482,8 @@ def _shader(socket, stack, mat, cache, viewport, depth) -> _Shader:
                     _note(cache, mat, "opacity from an inverted factor (Transparent on the "
                                       "bottom socket) not read, using the image as opacity")
                 sh.alpha = src
-            elif _link(fac) is None:
-                t = float(fac.default_value)
+            elif _constant(fac, stack) is not None:
+                t = _constant(fac, stack)
                 opacity = t if opaque is b_sock else 1.0 - t
                 if opacity < 1.0:
                     _note(cache, mat, f"constant opacity {opacity:.2f} of a Mix with Transparent "
@@ -499,9 +507,9 @@ def _shader(socket, stack, mat, cache, viewport, depth) -> _Shader:
 
 def _factor(fac, stack, mat, cache) -> float:
     """A Mix Shader's factor: its value, or the mean of the image feeding it."""
-    if _link(fac) is None:
-        return min(max(float(fac.default_value), 0.0), 1.0)
     node, out, _ = _from(fac, stack)
+    if node is None and out is not None:
+        return min(max(float(out.default_value), 0.0), 1.0)
     if node is not None and node.type == "TEX_IMAGE" and node.image is not None:
         px = image_pixels(node.image, cache=cache, mat=mat)
         if px is not None:
@@ -557,11 +565,11 @@ def _mean_rgb(image, cache, mat) -> np.ndarray:
 
 def _alpha_source(socket, stack, mat, cache, constant_note=True):
     """(image, 'ALPHA' | 'COLOR') feeding an alpha/opacity input, or None (opaque)."""
-    if _link(socket) is None:
-        if constant_note and float(socket.default_value) < 1.0:
-            _note(cache, mat, f"constant Alpha {float(socket.default_value):.2f} not read, opaque")
-        return None
     node, out, _ = _from(socket, stack)
+    if node is None and out is not None:
+        if constant_note and float(out.default_value) < 1.0:
+            _note(cache, mat, f"constant Alpha {float(out.default_value):.2f} not read, opaque")
+        return None
     if node is not None and node.type == "TEX_IMAGE" and node.image is not None:
         return node.image, ("ALPHA" if out.name == "Alpha" else "COLOR")
     what = node.bl_idname if node is not None else "a link"
@@ -630,7 +638,7 @@ def _is_backfacing(fac, stack) -> bool:
 def _colour(socket, stack, mat, cache, depth=0) -> _Colour:
     node, out, inner = _from(socket, stack)
     if node is None or depth > MAX_DEPTH:
-        return _Colour(socket.default_value)
+        return _Colour((out or socket).default_value)
     if node.type == "TEX_IMAGE":
         if node.image is None:
             _note(cache, mat, "Image Texture node without an image, magenta as Blender renders it")
@@ -647,9 +655,11 @@ def _colour(socket, stack, mat, cache, depth=0) -> _Colour:
     if _is_mix(node):
         fac, a, b = _mix_sockets(node)
         ca, cb = _colour(a, inner, mat, cache, depth + 1), _colour(b, inner, mat, cache, depth + 1)
-        t = 1.0 if _link(fac) is not None else float(fac.default_value)
+        t = _constant(fac, inner)
+        linked = t is None
+        t = 1.0 if linked else t
         if node.blend_type == "MULTIPLY":
-            if _link(fac) is not None:
+            if linked:
                 _note(cache, mat, "a Multiply with a linked factor read at factor 1")
             image, attribute = ca.image or cb.image, ca.attribute if ca.attribute is not None else cb.attribute
             if ca.image is not None and cb.image is not None and ca.image is not cb.image:
@@ -662,7 +672,7 @@ def _colour(socket, stack, mat, cache, depth=0) -> _Colour:
                 t = 1.0
             rgb = tuple(x * ((1 - t) + t * y) for x, y in zip(ca.rgb, cb.rgb))
             return _Colour(rgb, image, attribute)
-        if node.blend_type == "MIX" and _link(fac) is None:
+        if node.blend_type == "MIX" and not linked:
             if t <= 0.0:
                 return ca
             if t >= 1.0:

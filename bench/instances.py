@@ -149,7 +149,8 @@ def _child(variant: str, trees: int, leaves: int, resolution: int) -> dict:
     gather = import_module(f"{ext.__name__}.aniso3dtex_addon.gather")
     forest = build_forest(trees, leaves, realized=(variant == "realized"))
     for o in bpy.context.view_layer.objects:
-        o.select_set(o is forest)
+        o.select_set(False)
+    forest.select_set(True)
     bpy.context.view_layer.objects.active = forest
     s = bpy.context.scene.aniso3dtex
     out = tempfile.mkdtemp(prefix="a3t_inst_")

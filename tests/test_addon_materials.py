@@ -1,0 +1,381 @@
+"""Node materials the gatherer reads (aniso3dtex_addon.gather): Mix Shader (constant and
+texture factors, Principled + Translucent), a separate opacity map, a Color Attribute (per
+corner and per point), a node group, and the one warning per material for what is not read.
+Each material is built with bpy on a small mesh and checked in the gathered Mesh and, where
+it changes the bake, in the baked texture."""
+from __future__ import annotations
+
+import importlib
+import os
+
+import numpy as np
+import pytest
+
+bpy = pytest.importorskip("bpy")
+
+from core.bake import bake  # noqa: E402
+from core.grid import Grid  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def gather(extension):
+    extension.register()
+    yield importlib.import_module(f"{extension.__name__}.aniso3dtex_addon.gather")
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    extension.unregister()
+
+
+@pytest.fixture(autouse=True)
+def factory(gather):
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    yield
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+
+
+def _quads(n=2, name="quads"):
+    """``n`` unit quads side by side in the XY plane, UV-mapped each to the whole [0, 1]^2."""
+    verts, faces = [], []
+    for i in range(n):
+        verts += [(i, 0, 0), (i + 1, 0, 0), (i + 1, 1, 0), (i, 1, 0)]
+        faces.append(tuple(range(4 * i, 4 * i + 4)))
+    me = bpy.data.meshes.new(name)
+    me.from_pydata(verts, [], faces)
+    uv = me.uv_layers.new(name="UVMap")
+    uv.uv.foreach_set("vector", np.tile([0, 0, 1, 0, 1, 1, 0, 1], n).astype(np.float32))
+    me.update()
+    obj = bpy.data.objects.new(name, me)
+    bpy.context.scene.collection.objects.link(obj)
+    return obj
+
+
+def _material(name):
+    mat = bpy.data.materials.new(name)
+    if mat.node_tree is None:
+        mat.use_nodes = True
+    nt = mat.node_tree
+    nt.nodes.clear()
+    out = nt.nodes.new("ShaderNodeOutputMaterial")
+    return mat, nt, out
+
+
+def _image(name, rgba, non_color=False):
+    """A float image from (H, W, 4) linear RGBA, top row first."""
+    rgba = np.asarray(rgba, np.float32)
+    h, w = rgba.shape[:2]
+    img = bpy.data.images.new(name, width=w, height=h, alpha=True, float_buffer=True)
+    if non_color:
+        img.colorspace_settings.name = "Non-Color"
+    img.pixels.foreach_set(np.ascontiguousarray(rgba[::-1]).ravel())
+    return img
+
+
+def _tex(nt, img):
+    node = nt.nodes.new("ShaderNodeTexImage")
+    node.image = img
+    return node
+
+
+def _gather(gather, obj):
+    bpy.context.view_layer.update()
+    return gather.gather([obj], bpy.context.evaluated_depsgraph_get())
+
+
+def _opaque_share(mesh):
+    """The baked area over the mesh's (two-sided surfels count both sides)."""
+    grid = Grid.from_bounds(*mesh.bounds(), 8)
+    S = bake(mesh, grid, kind="isotropic").texture.S.sum() * grid.h ** 2
+    return S / (2.0 * mesh.total_area())
+
+
+def _principled(nt, rgb):
+    p = nt.nodes.new("ShaderNodeBsdfPrincipled")
+    p.inputs["Base Color"].default_value = (*rgb, 1.0)
+    return p
+
+
+# -- Mix Shader ---------------------------------------------------------------------------------
+
+def test_mix_of_principled_and_translucent_blends_the_colours(gather):
+    obj = _quads(1)
+    mat, nt, out = _material("leaf mix")
+    p = _principled(nt, (0.8, 0.0, 0.0))
+    p.inputs["Specular IOR Level"].default_value = 0.5
+    tr = nt.nodes.new("ShaderNodeBsdfTranslucent")
+    tr.inputs["Color"].default_value = (0.0, 0.4, 0.0, 1.0)
+    mix = nt.nodes.new("ShaderNodeMixShader")
+    mix.inputs["Fac"].default_value = 0.25
+    nt.links.new(p.outputs["BSDF"], mix.inputs[1])
+    nt.links.new(tr.outputs["BSDF"], mix.inputs[2])
+    nt.links.new(mix.outputs["Shader"], out.inputs["Surface"])
+    obj.data.materials.append(mat)
+    mesh, warnings = _gather(gather, obj)
+    m = mesh.materials[0]
+    assert warnings == []
+    assert m.kd == pytest.approx((0.6, 0.1, 0.0))
+    assert m.ks == pytest.approx(0.75 * 0.04)  # Specular 0.5 -> 0.04, weighted by 1 - 0.25
+
+
+def test_mix_shader_sharing_a_texture_keeps_it_exactly(gather):
+    obj = _quads(1)
+    mat, nt, out = _material("shared texture")
+    img = _image("leaf", np.full((4, 4, 4), [0.5, 0.5, 0.5, 1.0]))
+    p, tr = _principled(nt, (1, 1, 1)), nt.nodes.new("ShaderNodeBsdfTranslucent")
+    for bsdf, socket in ((p, "Base Color"), (tr, "Color")):
+        mul = nt.nodes.new("ShaderNodeMix")
+        mul.data_type, mul.blend_type = "RGBA", "MULTIPLY"
+        mul.inputs["Factor"].default_value = 1.0
+        nt.links.new(_tex(nt, img).outputs["Color"], mul.inputs[6])
+        mul.inputs[7].default_value = (0.2, 0.6, 0.2, 1.0) if bsdf is p else (0.6, 0.6, 0.2, 1.0)
+        nt.links.new(mul.outputs[2], bsdf.inputs[socket])
+    mix = nt.nodes.new("ShaderNodeMixShader")
+    mix.inputs["Fac"].default_value = 0.5
+    nt.links.new(p.outputs["BSDF"], mix.inputs[1])
+    nt.links.new(tr.outputs["BSDF"], mix.inputs[2])
+    nt.links.new(mix.outputs["Shader"], out.inputs["Surface"])
+    obj.data.materials.append(mat)
+    mesh, warnings = _gather(gather, obj)
+    m = mesh.materials[0]
+    assert warnings == []
+    assert m.kd == pytest.approx((0.4, 0.6, 0.2)) and m.image is not None
+    np.testing.assert_allclose(m.image[..., :3], 0.5)
+
+
+def test_mix_shader_texture_factor_is_the_image_mean(gather):
+    obj = _quads(1)
+    mat, nt, out = _material("texture factor")
+    fac = np.zeros((4, 4, 4), np.float32)
+    fac[..., 3] = 1.0
+    fac[:1, :, :3] = 1.0  # a quarter white: mean luminance 0.25
+    img = _image("factor", fac, non_color=True)
+    a, b = _principled(nt, (1, 0, 0)), _principled(nt, (0, 0, 1))
+    mix = nt.nodes.new("ShaderNodeMixShader")
+    nt.links.new(_tex(nt, img).outputs["Color"], mix.inputs["Fac"])
+    nt.links.new(a.outputs["BSDF"], mix.inputs[1])
+    nt.links.new(b.outputs["BSDF"], mix.inputs[2])
+    nt.links.new(mix.outputs["Shader"], out.inputs["Surface"])
+    obj.data.materials.append(mat)
+    mesh, warnings = _gather(gather, obj)
+    assert warnings == []
+    assert mesh.materials[0].kd == pytest.approx((0.75, 0.0, 0.25), abs=1e-5)
+
+
+def test_mix_with_transparent_by_an_image_is_a_cut_out(gather):
+    obj = _quads(1)
+    mat, nt, out = _material("cut-out")
+    alpha = np.ones((4, 4, 4), np.float32)
+    alpha[:, :2, 3] = 0.0  # left half transparent
+    img = _image("card", alpha)
+    p = _principled(nt, (0.2, 0.5, 0.1))
+    tr = nt.nodes.new("ShaderNodeBsdfTransparent")
+    mix = nt.nodes.new("ShaderNodeMixShader")
+    nt.links.new(_tex(nt, img).outputs["Alpha"], mix.inputs["Fac"])
+    nt.links.new(tr.outputs["BSDF"], mix.inputs[1])
+    nt.links.new(p.outputs["BSDF"], mix.inputs[2])
+    nt.links.new(mix.outputs["Shader"], out.inputs["Surface"])
+    obj.data.materials.append(mat)
+    mesh, warnings = _gather(gather, obj)
+    m = mesh.materials[0]
+    assert warnings == [] and m.kd == pytest.approx((0.2, 0.5, 0.1))
+    np.testing.assert_array_equal(m.image[..., 3], alpha[..., 3])
+    assert _opaque_share(mesh) == pytest.approx(0.5, rel=0.1)  # half the quad is opaque
+
+
+# -- a separate opacity map ----------------------------------------------------------------------
+
+def test_separate_opacity_map_is_honoured(gather):
+    obj = _quads(1)
+    mat, nt, out = _material("opacity map")
+    colour = _image("colour", np.full((8, 8, 4), [0.2, 0.6, 0.1, 1.0]))
+    opacity = np.ones((4, 4, 4), np.float32)
+    opacity[:, :, :3] = 0.0
+    opacity[:, 3:, :3] = 1.0  # a quarter opaque (white in a black map), through Color
+    omap = _image("opacity", opacity, non_color=True)
+    p = _principled(nt, (1, 1, 1))
+    nt.links.new(_tex(nt, colour).outputs["Color"], p.inputs["Base Color"])
+    nt.links.new(_tex(nt, omap).outputs["Color"], p.inputs["Alpha"])
+    nt.links.new(p.outputs["BSDF"], out.inputs["Surface"])
+    obj.data.materials.append(mat)
+    mesh, warnings = _gather(gather, obj)
+    m = mesh.materials[0]
+    assert warnings == []
+    assert m.image.shape == (8, 8, 4)  # the colour texture's texels carry the resampled map
+    np.testing.assert_allclose(m.image[..., :3], np.broadcast_to([0.2, 0.6, 0.1], (8, 8, 3)), atol=1e-6)
+    assert m.image[..., 3].mean() == pytest.approx(0.25, abs=0.07)
+    # (bilinear with Repeat, as Blender samples: the first column blends with the last)
+    assert m.image[:, 1:5, 3].max() == 0.0 and m.image[:, 6:, 3].min() >= 0.75
+    assert _opaque_share(mesh) == pytest.approx(0.25, abs=0.07)  # not 1 (+300 % if ignored)
+
+
+def test_opacity_map_on_a_plain_colour(gather):
+    obj = _quads(1)
+    mat, nt, out = _material("plain with opacity")
+    opacity = np.ones((2, 2, 4), np.float32)
+    opacity[0, :, 3] = 0.0
+    p = _principled(nt, (0.3, 0.3, 0.3))
+    nt.links.new(_tex(nt, _image("o", opacity)).outputs["Alpha"], p.inputs["Alpha"])
+    nt.links.new(p.outputs["BSDF"], out.inputs["Surface"])
+    obj.data.materials.append(mat)
+    mesh, warnings = _gather(gather, obj)
+    m = mesh.materials[0]
+    assert warnings == [] and m.kd == pytest.approx((0.3, 0.3, 0.3))
+    np.testing.assert_array_equal(m.image[..., 3], opacity[..., 3])
+    np.testing.assert_array_equal(m.image[..., :3], 1.0)
+
+
+# -- Color Attribute ---------------------------------------------------------------------------
+
+@pytest.mark.parametrize("domain", ["CORNER", "POINT"])
+def test_color_attribute_becomes_per_corner_colour(gather, domain):
+    obj = _quads(2)
+    me = obj.data
+    attr = me.color_attributes.new("Col", "FLOAT_COLOR", domain)
+    n = len(me.loops) if domain == "CORNER" else len(me.vertices)
+    rgba = np.zeros((n, 4), np.float32)
+    rgba[:, 3] = 1.0
+    rgba[: n // 2, 0] = 1.0  # the first quad red, the second green
+    rgba[n // 2:, 1] = 1.0
+    attr.data.foreach_set("color", rgba.ravel())
+    mat, nt, out = _material("vertex colours")
+    p = _principled(nt, (1, 1, 1))
+    vc = nt.nodes.new("ShaderNodeVertexColor")
+    vc.layer_name = "Col"
+    nt.links.new(vc.outputs["Color"], p.inputs["Base Color"])
+    nt.links.new(p.outputs["BSDF"], out.inputs["Surface"])
+    me.materials.append(mat)
+    mesh, warnings = _gather(gather, obj)
+    assert warnings == [] and mesh.colors is not None and mesh.colors.shape == (4, 3, 3)
+    red = mesh.triangles().mean(axis=1)[:, 0] < 1.0
+    np.testing.assert_allclose(mesh.colors[red], np.broadcast_to([1, 0, 0], (2, 3, 3)))
+    np.testing.assert_allclose(mesh.colors[~red], np.broadcast_to([0, 1, 0], (2, 3, 3)))
+    grid = Grid.from_bounds(*mesh.bounds(), 8)
+    tex = bake(mesh, grid, kind="isotropic").texture
+    kd = tex.kd.reshape(-1, 3)
+    assert kd[:, 0].max() == pytest.approx(1.0) and kd[:, 1].max() == pytest.approx(1.0)
+    assert kd[:, 2].max() == 0.0  # no blue anywhere: the colours came from the attribute
+
+
+def test_color_attribute_through_attribute_node_times_a_colour(gather):
+    obj = _quads(1)
+    attr = obj.data.color_attributes.new("tint", "BYTE_COLOR", "CORNER")
+    attr.data.foreach_set("color", np.tile([0.5, 0.5, 0.5, 1.0], 4).astype(np.float32))
+    mat, nt, out = _material("tinted")
+    p = _principled(nt, (1, 1, 1))
+    node = nt.nodes.new("ShaderNodeAttribute")
+    node.attribute_name = "tint"
+    mul = nt.nodes.new("ShaderNodeMix")
+    mul.data_type, mul.blend_type = "RGBA", "MULTIPLY"
+    mul.inputs["Factor"].default_value = 1.0
+    nt.links.new(node.outputs["Color"], mul.inputs[6])
+    mul.inputs[7].default_value = (0.2, 0.4, 0.6, 1.0)
+    nt.links.new(mul.outputs[2], p.inputs["Base Color"])
+    nt.links.new(p.outputs["BSDF"], out.inputs["Surface"])
+    obj.data.materials.append(mat)
+    mesh, warnings = _gather(gather, obj)
+    assert warnings == []
+    assert mesh.materials[0].kd == pytest.approx((0.2, 0.4, 0.6))
+    np.testing.assert_allclose(mesh.colors, 0.5, atol=5e-3)  # byte storage (sRGB), read linear
+
+
+def test_missing_color_attribute_is_black_with_one_warning(gather):
+    obj = _quads(1)
+    mat, nt, out = _material("missing attribute")
+    p = _principled(nt, (1, 1, 1))
+    vc = nt.nodes.new("ShaderNodeVertexColor")
+    vc.layer_name = "nope"
+    nt.links.new(vc.outputs["Color"], p.inputs["Base Color"])
+    nt.links.new(p.outputs["BSDF"], out.inputs["Surface"])
+    obj.data.materials.append(mat)
+    mesh, warnings = _gather(gather, obj)
+    assert len(warnings) == 1 and "'missing attribute'" in warnings[0] and "black" in warnings[0]
+    np.testing.assert_array_equal(mesh.colors, 0.0)
+
+
+# -- node groups ---------------------------------------------------------------------------------
+
+def test_node_group_feeding_base_color_is_followed(gather):
+    obj = _quads(1)
+    group = bpy.data.node_groups.new("leaf colour", "ShaderNodeTree")
+    group.interface.new_socket("Tint", in_out="INPUT", socket_type="NodeSocketColor")
+    group.interface.new_socket("Color", in_out="OUTPUT", socket_type="NodeSocketColor")
+    gin, gout = group.nodes.new("NodeGroupInput"), group.nodes.new("NodeGroupOutput")
+    mul = group.nodes.new("ShaderNodeMix")
+    mul.data_type, mul.blend_type = "RGBA", "MULTIPLY"
+    mul.inputs["Factor"].default_value = 1.0
+    rgb = group.nodes.new("ShaderNodeRGB")
+    rgb.outputs[0].default_value = (0.5, 1.0, 0.5, 1.0)
+    group.links.new(gin.outputs["Tint"], mul.inputs[6])
+    group.links.new(rgb.outputs[0], mul.inputs[7])
+    group.links.new(mul.outputs[2], gout.inputs["Color"])
+    mat, nt, out = _material("grouped")
+    node = nt.nodes.new("ShaderNodeGroup")
+    node.node_tree = group
+    node.inputs["Tint"].default_value = (0.4, 0.2, 0.8, 1.0)
+    p = _principled(nt, (1, 1, 1))
+    nt.links.new(node.outputs["Color"], p.inputs["Base Color"])
+    nt.links.new(p.outputs["BSDF"], out.inputs["Surface"])
+    obj.data.materials.append(mat)
+    mesh, warnings = _gather(gather, obj)
+    assert warnings == []
+    assert mesh.materials[0].kd == pytest.approx((0.2, 0.2, 0.4))
+
+
+def test_shader_inside_a_node_group(gather):
+    obj = _quads(1)
+    group = bpy.data.node_groups.new("leaf shader", "ShaderNodeTree")
+    group.interface.new_socket("Shader", in_out="OUTPUT", socket_type="NodeSocketShader")
+    gout = group.nodes.new("NodeGroupOutput")
+    diff = group.nodes.new("ShaderNodeBsdfDiffuse")
+    diff.inputs["Color"].default_value = (0.1, 0.3, 0.05, 1.0)
+    group.links.new(diff.outputs["BSDF"], gout.inputs["Shader"])
+    mat, nt, out = _material("grouped shader")
+    node = nt.nodes.new("ShaderNodeGroup")
+    node.node_tree = group
+    nt.links.new(node.outputs["Shader"], out.inputs["Surface"])
+    obj.data.materials.append(mat)
+    mesh, warnings = _gather(gather, obj)
+    assert warnings == [] and mesh.materials[0].kd == pytest.approx((0.1, 0.3, 0.05))
+
+
+# -- what is not read ----------------------------------------------------------------------------
+
+def test_what_is_not_read_gives_one_warning_naming_the_material(gather):
+    obj = _quads(1)
+    mat, nt, out = _material("fancy leaf")
+    a, b = _principled(nt, (1, 0, 0)), _principled(nt, (0, 1, 0))
+    b.inputs["Alpha"].default_value = 0.5
+    fresnel = nt.nodes.new("ShaderNodeFresnel")
+    noise = nt.nodes.new("ShaderNodeTexNoise")
+    nt.links.new(noise.outputs["Color"], a.inputs["Base Color"])
+    mix = nt.nodes.new("ShaderNodeMixShader")
+    nt.links.new(fresnel.outputs["Fac"], mix.inputs["Fac"])
+    nt.links.new(a.outputs["BSDF"], mix.inputs[1])
+    nt.links.new(b.outputs["BSDF"], mix.inputs[2])
+    nt.links.new(mix.outputs["Shader"], out.inputs["Surface"])
+    obj.data.materials.append(mat)
+    mesh, warnings = _gather(gather, obj)
+    assert len(warnings) == 1, warnings
+    w = warnings[0]
+    assert w.startswith("material 'fancy leaf':")
+    assert "factor from ShaderNodeFresnel" in w and "0.5" in w
+    assert "ShaderNodeTexNoise" in w and "constant Alpha 0.50" in w
+    # what was used: the noise socket's own value blended half-half with green
+    value = np.array(a.inputs["Base Color"].default_value[:3])
+    assert mesh.materials[0].kd == pytest.approx(tuple(0.5 * value + 0.5 * np.array([0, 1, 0])))
+
+
+def test_bake_operator_reports_the_material_warning(gather, tmp_path):
+    obj = _quads(1)
+    mat, nt, out = _material("glowing")
+    em = nt.nodes.new("ShaderNodeEmission")
+    nt.links.new(em.outputs["Emission"], out.inputs["Surface"])
+    obj.data.materials.append(mat)
+    for o in bpy.context.view_layer.objects:
+        o.select_set(False)
+    obj.select_set(True)
+    bpy.context.view_layer.objects.active = obj
+    s = bpy.context.scene.aniso3dtex
+    s.output_folder, s.resolution = str(tmp_path) + os.sep, 4
+    bpy.context.view_layer.update()
+    mesh, warnings = gather.gather([obj], bpy.context.evaluated_depsgraph_get())
+    assert len(warnings) == 1 and "'glowing'" in warnings[0] and "ShaderNodeEmission" in warnings[0]
+    assert bpy.ops.aniso3dtex.bake() == {"FINISHED"}
