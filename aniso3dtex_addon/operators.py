@@ -58,12 +58,12 @@ def bake_prefix(context, settings) -> str:
 
 def _fingerprint(path: str):
     st = os.stat(path)
-    return [st.st_size, st.st_mtime_ns]
+    return [st.st_size, st.st_mtime_ns, st.st_ino]  # store.save renames a new file in
 
 
 def remember_bake(obj, prefix: str, files) -> None:
     """Record on ``obj`` the files its bake just wrote, with their size and mtime."""
-    record = {"prefix": os.path.abspath(prefix), "files": {}}
+    record = {"prefix": os.path.abspath(prefix), "name": obj.name, "files": {}}
     for path in files:
         with contextlib.suppress(OSError):
             record["files"][os.path.abspath(path)] = _fingerprint(path)
@@ -74,31 +74,39 @@ def forget_renamed_bake(obj, prefix: str) -> tuple:
     """After ``obj`` was baked to ``prefix``: if its previous bake went to the same folder under
     another name (the object was renamed), delete that bake's files. ``(removed, kept)``.
 
-    Only files this add-on recorded writing are candidates, and each only while its size and
-    modification time are still the ones recorded: a file rewritten since (another object now
-    baked under the old name, a user's copy) is kept. A bake into another folder is never
-    touched (that is a deliberate second copy)."""
+    Renamed means: the name recorded at that bake is no longer any object's (a duplicate
+    carries its original's record, and the original still has the name). Only files this
+    add-on recorded writing are candidates, and each only while its size and
+    modification time are still the ones recorded, and the pair goes together or not at all:
+    a file rewritten since (another object now baked under the old name, a user's edit) keeps
+    both. A bake into another folder is never touched (that is a deliberate second copy)."""
     raw = getattr(obj, properties.OBJECT_RECORD, "")
     try:
         record = json.loads(raw) if raw else {}
         old, files = str(record.get("prefix", "")), dict(record.get("files", {}))
+        old_name = str(record.get("name", ""))
     except (ValueError, TypeError, AttributeError):
         return [], []
     new = os.path.abspath(prefix)
     if not old or old == new or os.path.dirname(old) != os.path.dirname(new):
         return [], []
-    removed, kept = [], []
+    if not old_name or old_name == obj.name or old_name in bpy.data.objects:
+        return [], []  # not renamed: a copy (Shift+D copies the record) or another object's name
+    present = {}
     for path, fp in files.items():
+        with contextlib.suppress(OSError):
+            present[path] = _fingerprint(path) == list(fp) and os.path.dirname(path) == os.path.dirname(old)
+    if not present:
+        return [], []
+    if not all(present.values()):  # the pair together or not at all
+        return [], sorted(present)
+    removed, kept = [], []
+    for path in sorted(present):
         try:
-            same = _fingerprint(path) == list(fp)
+            os.unlink(path)
+            removed.append(path)
         except OSError:
-            continue  # already gone
-        if same and os.path.dirname(path) == os.path.dirname(old):
-            with contextlib.suppress(OSError):
-                os.unlink(path)
-                removed.append(path)
-                continue
-        kept.append(path)
+            kept.append(path)
     return removed, kept
 
 
@@ -314,7 +322,9 @@ class _JobOperator:
 
 
 class ANISO3DTEX_OT_bake(_JobOperator, bpy.types.Operator):
-    """Bake the selected mesh objects into an anisotropic 3D texture (PREFIX.vdb + PREFIX.a3t)"""
+    """Bake the selected objects as Cycles renders them (meshes, and the instances of selected
+    particle systems, Geometry Nodes and collection instances) into an anisotropic 3D texture
+    (PREFIX.vdb + PREFIX.a3t)"""
 
     bl_idname = "aniso3dtex.bake"
     bl_label = "Bake Selected"

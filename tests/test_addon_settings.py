@@ -1,0 +1,256 @@
+"""The add-on's small things: every property has a tooltip, the memory budget (panel setting
+and ``scripts/bake.py --memory-budget``), an undo step for Bake, Last Bake paths relative to
+the .blend (moving the project folder keeps the bake usable), and a renamed object's second
+bake replacing its first pair of files (and never touching files the add-on did not write)."""
+from __future__ import annotations
+
+import importlib
+import os
+import shutil
+import sys
+from pathlib import Path
+
+import pytest
+
+bpy = pytest.importorskip("bpy")
+
+ROOT = Path(__file__).resolve().parents[1]
+SCRIPT = str(ROOT / "scripts" / "bake.py")
+TREE = ROOT / "sample_blends" / "tree.blend"
+
+
+@pytest.fixture(scope="module")
+def addon(extension):
+    extension.register()
+    yield extension
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    extension.unregister()
+
+
+@pytest.fixture(autouse=True)
+def factory(addon):
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    yield
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+
+
+@pytest.fixture
+def relative_paths():
+    """Set Blender's Relative Paths preference for a test; restore it after."""
+    prefs = bpy.context.preferences.filepaths
+    before = prefs.use_relative_paths
+    yield lambda on: setattr(prefs, "use_relative_paths", on)
+    prefs.use_relative_paths = before
+
+
+def _plane(name="plant"):
+    me = bpy.data.meshes.new(name)
+    me.from_pydata([(0, 0, 0), (1, 0, 0), (1, 1, 0), (0, 1, 0.5)], [], [(0, 1, 2, 3)])
+    me.update()
+    obj = bpy.data.objects.new(name, me)
+    bpy.context.scene.collection.objects.link(obj)
+    return obj
+
+
+def _select(obj):
+    for o in bpy.context.view_layer.objects:
+        o.select_set(False)
+    obj.select_set(True)
+    bpy.context.view_layer.objects.active = obj
+
+
+def _bake(out, resolution=6):
+    s = bpy.context.scene.aniso3dtex
+    s.output_folder = str(out) + os.sep
+    s.resolution = resolution
+    assert bpy.ops.aniso3dtex.bake() == {"FINISHED"}, s.last_message
+    return s
+
+
+# -- tooltips -------------------------------------------------------------------------------------
+
+def test_every_property_and_operator_has_a_tooltip(addon):
+    pkg = sys.modules[addon.__name__ + ".aniso3dtex_addon"]
+    properties = sys.modules[addon.__name__ + ".aniso3dtex_addon.properties"]
+    missing, walked = [], 0
+    for cls in pkg.classes:
+        if issubclass(cls, bpy.types.Panel):
+            continue
+        rna = cls.bl_rna
+        if issubclass(cls, bpy.types.Operator):
+            module, name = cls.bl_idname.split(".")
+            rna = getattr(getattr(bpy.ops, module), name).get_rna_type()  # its own properties
+            walked += 1
+            if not rna.description.strip():
+                missing.append(cls.__name__)
+        for prop in rna.properties:
+            if prop.identifier in ("rna_type", "name"):  # Blender's own (PropertyGroup.name)
+                continue
+            walked += 1
+            if not prop.description.strip():
+                missing.append(f"{cls.__name__}.{prop.identifier}")
+            for item in getattr(prop, "enum_items", ()):
+                if not item.description.strip():
+                    missing.append(f"{cls.__name__}.{prop.identifier}[{item.identifier}]")
+    record = bpy.types.Object.bl_rna.properties[properties.OBJECT_RECORD]
+    walked += 1
+    if not record.description.strip():
+        missing.append(f"Object.{properties.OBJECT_RECORD}")
+    assert walked > 25  # the settings were walked, not an empty list
+    assert missing == []
+
+
+# -- memory budget --------------------------------------------------------------------------------
+
+def test_memory_budget_setting_refuses_a_bake(addon, tmp_path):
+    obj = _plane()
+    _select(obj)
+    s = bpy.context.scene.aniso3dtex
+    s.output_folder, s.resolution = str(tmp_path) + os.sep, 64
+    s.memory_budget = 1e-6  # ~1 kB
+    with pytest.raises(RuntimeError, match="over the budget of"):
+        bpy.ops.aniso3dtex.bake()
+    assert "memory budget" in s.last_message and list(tmp_path.iterdir()) == []
+    s.memory_budget = 4.0
+    assert bpy.ops.aniso3dtex.bake() == {"FINISHED"}
+
+
+def test_panel_shows_the_memory_budget(addon):
+    panel = sys.modules[addon.__name__ + ".aniso3dtex_addon.panel"]
+    import inspect
+
+    assert '"memory_budget"' in inspect.getsource(panel.ANISO3DTEX_PT_main.draw)
+
+
+def test_script_memory_budget(run_py, tmp_path):
+    r = run_py(SCRIPT, str(TREE), "--objects", "tree", "--resolution", "16", "--memory-budget",
+               "0.00001", "--out", str(tmp_path / "o"), cwd=tmp_path)
+    assert r.returncode == 2 and "over the budget of 10.5 KiB" in r.stderr, r.stderr
+    r = run_py(SCRIPT, str(TREE), "--objects", "tree", "--resolution", "8", "--memory-budget",
+               "-1", "--out", str(tmp_path / "o"), cwd=tmp_path)
+    assert r.returncode == 2 and "--memory-budget must be >= 0" in r.stderr
+    r = run_py(SCRIPT, str(TREE), "--objects", "tree", "--resolution", "8", "--memory-budget",
+               "8", "--out", str(tmp_path / "o"), cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    assert (tmp_path / "o" / "tree.vdb").is_file()
+
+
+# -- undo --------------------------------------------------------------------------------------------
+
+def test_bake_pushes_an_undo_step(addon, tmp_path):
+    """Undo right after a bake goes back to the state before it (not further): the bake
+    pushed its own step. (Python calls push undo only when asked, like the UI does.)"""
+    obj = _plane()
+    _select(obj)
+    s = bpy.context.scene.aniso3dtex
+    s.output_folder, s.resolution = str(tmp_path) + os.sep, 7
+    bpy.ops.ed.undo_push(message="resolution 7")
+    bpy.context.scene.aniso3dtex.resolution = 6
+    assert bpy.ops.aniso3dtex.bake("EXEC_DEFAULT", True) == {"FINISHED"}
+    assert bpy.context.scene.aniso3dtex.last_prefix
+    bpy.ops.ed.undo()
+    s = bpy.context.scene.aniso3dtex  # undo replaced the scene's data
+    assert s.resolution == 7 and s.last_prefix == ""
+    bpy.ops.ed.redo()
+    assert bpy.context.scene.aniso3dtex.last_prefix
+
+
+# -- relative paths -------------------------------------------------------------------------------------
+
+def test_last_bake_is_relative_and_survives_moving_the_project(addon, tmp_path, relative_paths):
+    relative_paths(True)
+    project = tmp_path / "project"
+    project.mkdir()
+    _select(_plane())
+    bpy.ops.wm.save_as_mainfile(filepath=str(project / "scene.blend"))
+    s = bpy.context.scene.aniso3dtex
+    s.output_folder, s.resolution = "//aniso3dtex/", 6
+    assert bpy.ops.aniso3dtex.bake() == {"FINISHED"}, s.last_message
+    assert s.last_prefix == "//aniso3dtex" + os.sep + "plant" or s.last_prefix == "//aniso3dtex/plant"
+    assert (project / "aniso3dtex" / "plant.vdb").is_file()
+    bpy.ops.wm.save_mainfile()
+    moved = tmp_path / "moved"
+    shutil.copytree(project, moved)
+    shutil.rmtree(project)
+    bpy.ops.wm.open_mainfile(filepath=str(moved / "scene.blend"))
+    s = bpy.context.scene.aniso3dtex
+    assert s.last_prefix.startswith("//")
+    assert bpy.ops.aniso3dtex.import_volume() == {"FINISHED"}, s.last_message
+    assert str(moved) in s.last_message  # the moved files were found
+
+
+def test_last_bake_is_absolute_when_the_preference_is_off(addon, tmp_path, relative_paths):
+    relative_paths(False)
+    _select(_plane())
+    bpy.ops.wm.save_as_mainfile(filepath=str(tmp_path / "scene.blend"))
+    s = _bake("//out")
+    assert s.last_prefix == str(tmp_path / "out" / "plant")
+
+
+def test_unsaved_blend_stores_absolute_paths(addon, tmp_path, relative_paths):
+    relative_paths(True)
+    _select(_plane())
+    s = _bake(tmp_path)
+    assert s.last_prefix == str(tmp_path / "plant")
+
+
+# -- renaming and baking again --------------------------------------------------------------------------
+
+def _pair(folder, name):
+    return [folder / f"{name}.vdb", folder / f"{name}.a3t"]
+
+
+def test_renamed_object_replaces_its_previous_files(addon, tmp_path):
+    obj = _plane("plant")
+    _select(obj)
+    _bake(tmp_path)
+    assert all(p.is_file() for p in _pair(tmp_path, "plant"))
+    obj.name = "shrub"
+    s = _bake(tmp_path)
+    assert all(p.is_file() for p in _pair(tmp_path, "shrub"))
+    assert not any(p.exists() for p in _pair(tmp_path, "plant"))
+    assert s.last_object == obj
+    # baking under the same name again removes nothing
+    _bake(tmp_path)
+    assert all(p.is_file() for p in _pair(tmp_path, "shrub"))
+
+
+def test_files_changed_since_are_kept(addon, tmp_path):
+    obj = _plane("plant")
+    _select(obj)
+    _bake(tmp_path)
+    (tmp_path / "plant.a3t").write_bytes(b"somebody else's file")  # not what the add-on wrote
+    obj.name = "shrub"
+    _bake(tmp_path)
+    assert all(p.is_file() for p in _pair(tmp_path, "plant"))  # the pair stays together
+
+
+def test_a_copy_or_another_folder_never_removes_files(addon, tmp_path):
+    obj = _plane("plant")
+    _select(obj)
+    _bake(tmp_path)
+    copy = obj.copy()  # a duplicate carries the record, the original keeps its name
+    copy.name = "plant_copy"
+    bpy.context.scene.collection.objects.link(copy)
+    _select(copy)
+    _bake(tmp_path)
+    assert all(p.is_file() for p in _pair(tmp_path, "plant") + _pair(tmp_path, "plant_copy"))
+    obj.name = "renamed"
+    _select(obj)
+    _bake(tmp_path / "elsewhere")  # a deliberate copy in another folder
+    assert all(p.is_file() for p in _pair(tmp_path, "plant"))
+
+
+def test_another_object_baked_under_the_old_name_keeps_its_files(addon, tmp_path):
+    first = _plane("plant")
+    _select(first)
+    _bake(tmp_path)
+    first.name = "shrub"
+    second = _plane("plant")  # takes the free name and bakes over plant.*
+    _select(second)
+    _bake(tmp_path)
+    second.name = "plant_b"  # so the first's recorded name is free again
+    _select(first)
+    _bake(tmp_path)
+    # plant.* were rewritten by the second object: not the first's to remove
+    assert all(p.is_file() for p in _pair(tmp_path, "plant"))
