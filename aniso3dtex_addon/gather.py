@@ -132,12 +132,19 @@ class _Source:
 
 
 def _hides_self(ob) -> bool:
-    """An instancer whose own geometry Cycles does not render (Show Instancer: Render off)."""
+    """An instancer whose own geometry Cycles does not render (Show Instancer: Render off).
+
+    As Blender decides it (BKE_object_visibility): the setting counts for an object with a
+    particle system, an instancing type, or Geometry Nodes output holding instances."""
     original = ob.original
     if original.show_instancer_for_render:
         return False
-    return bool(ob.is_instancer or len(getattr(original, "particle_systems", ())) or
-                _makes_instances(original))
+    if len(getattr(original, "particle_systems", ())) or original.instance_type != "NONE":
+        return True
+    geometry = getattr(ob, "evaluated_geometry", None)  # Blender 4.3+
+    if geometry is None:
+        return _makes_instances(original)
+    return geometry().instances_pointcloud() is not None
 
 
 def gather(objects, depsgraph, two_sided: bool = True, stats: dict | None = None) -> tuple:

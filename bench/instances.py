@@ -1,10 +1,12 @@
 """Benchmark baking instances against the same geometry realized (the add-on, headless bpy).
 
-A forest built with Geometry Nodes: ``trees`` tree positions (the forest object's vertices),
+Two scenes. ``forest``: a forest built with Geometry Nodes: ``trees`` tree positions (the forest object's vertices),
 each an instance of one tree object (a trunk plus ``leaves`` leaf quads that the tree's own
 Geometry Nodes instance on random points, not realized): nested instances, 200 x 250 =
 50,000 leaves by default. The reference is the same node tree with a Realize Instances node
-at its end, so both bakes see exactly the same triangles.
+at its end, so both bakes see exactly the same triangles. ``bush``: 9 copies of the shared
+real asset ``bush`` (40k triangles of textured cut-out leaf cards, as shipped) instanced by
+Geometry Nodes, against the same copies realized.
 
 Each variant runs in its own child process (scene built, then Bake Selected through the
 operator), twice, alternating, so both are measured under the same load; the JSON gives the
@@ -131,7 +133,54 @@ def build_forest(trees: int = 200, leaves: int = 250, realized: bool = False, se
     return forest
 
 
-def _child(variant: str, trees: int, leaves: int, resolution: int) -> dict:
+def build_asset_grid(mesh, count: int = 16, realized: bool = False, spacing: float | None = None):
+    """``count`` copies of a core Mesh (a real asset) on a square grid by Geometry Nodes
+    (Instance on Points of the asset object, kept in a collection outside the scene), each
+    turned about Z; with ``realized`` the same node tree ends in Realize Instances. Returns
+    the instancer object."""
+    import bpy
+    import numpy as np
+
+    from bench.cycles_reference import _blender_mesh_module
+
+    parts = bpy.data.collections.new("asset parts")
+    asset = _blender_mesh_module().mesh_to_object(mesh, "asset", collection=parts)
+    lo, hi = mesh.bounds()
+    step = spacing or float(max(hi[0] - lo[0], hi[1] - lo[1])) * 0.8
+    side = int(np.ceil(np.sqrt(count)))
+    spots = [(step * (i % side), step * (i // side), 0.0) for i in range(count)]
+    grid = _mesh_object(bpy, "plants", spots, [], bpy.context.scene.collection)
+    ng, gin, gout = _group(bpy, "plants")
+    iop = ng.nodes.new("GeometryNodeInstanceOnPoints")
+    info = ng.nodes.new("GeometryNodeObjectInfo")
+    info.inputs["Object"].default_value = asset
+    _socket(info.inputs, "As Instance", "BOOLEAN").default_value = True
+    ng.links.new(gin.outputs[0], iop.inputs["Points"])
+    ng.links.new(_socket(info.outputs, "Geometry"), iop.inputs["Instance"])
+    ng.links.new(_random_vector(ng, (0, 0, 0), (0, 0, 6.2832), 3), iop.inputs["Rotation"])
+    last = iop.outputs["Instances"]
+    if realized:
+        real = ng.nodes.new("GeometryNodeRealizeInstances")
+        ng.links.new(last, real.inputs[0])
+        last = real.outputs[0]
+    ng.links.new(last, gout.inputs[0])
+    grid.modifiers.new("plants", "NODES").node_group = ng
+    bpy.context.view_layer.update()
+    return grid
+
+
+def real_asset(name: str = "bush"):
+    """A shared real asset (../shared/data/real beside the project) as a core Mesh in metres,
+    Z up, textured as shipped; None when the folder is missing."""
+    from pathlib import Path
+
+    from core.meshio import load_mesh
+
+    path = Path(ROOT).parent / "shared" / "data" / "real" / name / f"{name}.obj"
+    return load_mesh(path, scale=0.01, y_up=True) if path.is_file() else None
+
+
+def _child(variant: str, trees: int, leaves: int, resolution: int, asset: str = "") -> dict:
     """One measured bake in this process (run as a child)."""
     import resource
     import time
@@ -147,7 +196,10 @@ def _child(variant: str, trees: int, leaves: int, resolution: int) -> dict:
     from importlib import import_module
 
     gather = import_module(f"{ext.__name__}.aniso3dtex_addon.gather")
-    forest = build_forest(trees, leaves, realized=(variant == "realized"))
+    if asset:
+        forest = build_asset_grid(real_asset(asset), trees, realized=(variant == "realized"))
+    else:
+        forest = build_forest(trees, leaves, realized=(variant == "realized"))
     for o in bpy.context.view_layer.objects:
         o.select_set(False)
     forest.select_set(True)
@@ -178,15 +230,14 @@ def _command(code: str) -> list:
     return [sys.executable, "-c", code]
 
 
-def run(quick: bool) -> dict:
-    trees, leaves, res = (20, 50, 32) if quick else (200, 250, 64)
-    repeats = 1 if quick else 2
+def _compare(trees: int, leaves: int, res: int, repeats: int, asset: str = "") -> dict:
+    """Instanced against realized, alternating child processes; medians and the ratio."""
     results = {"instanced": [], "realized": []}
     for _ in range(repeats):
         for variant in ("instanced", "realized"):
             code = (f"import sys; sys.path.insert(0, {ROOT!r}); import json; "
-                    f"from bench.instances import _child; "
-                    f"print('RESULT', json.dumps(_child({variant!r}, {trees}, {leaves}, {res})))")
+                    f"from bench.instances import _child; print('RESULT', json.dumps("
+                    f"_child({variant!r}, {trees}, {leaves}, {res}, {asset!r})))")
             r = subprocess.run(_command(code), capture_output=True, text=True, cwd=ROOT,
                                timeout=1800)
             line = [ln for ln in r.stdout.splitlines() if ln.startswith("RESULT ")]
@@ -201,11 +252,21 @@ def run(quick: bool) -> dict:
                 "polygons": rows[0]["polygons"], "instances": rows[0]["instances"]}
 
     inst, real = summary(results["instanced"]), summary(results["realized"])
-    return {"scene": {"trees": trees, "leaves_per_tree": leaves, "resolution": res,
-                      "repeats": repeats},
-            "instanced": inst, "realized": real,
+    return {"instanced": inst, "realized": real,
             "instanced_over_realized": round(inst["bake_s"] / real["bake_s"], 3),
             "target_ratio": 2.0}
+
+
+def run(quick: bool) -> dict:
+    trees, leaves, res = (20, 50, 32) if quick else (200, 250, 64)
+    repeats = 1 if quick else 3
+    out = {"forest": {"trees": trees, "leaves_per_tree": leaves, "resolution": res,
+                      "repeats": repeats, **_compare(trees, leaves, res, repeats)}}
+    if real_asset("bush") is not None:  # the shared real asset, textured cut-out cards
+        copies = 1 if quick else 9
+        out["bush"] = {"copies": copies, "resolution": res, "repeats": repeats,
+                       **_compare(copies, 0, res, repeats, asset="bush")}
+    return out
 
 
 if __name__ == "__main__":

@@ -219,6 +219,25 @@ def test_geometry_nodes_instances_preview_against_cycles(addon, tmp_path):
     _assert_coverage(preview, _cycles_coverage())
 
 
+def test_hidden_instancer_geometry_is_left_out_only_for_instancers(addon):
+    """Show Instancer for Render off hides a Geometry Nodes object's own faces when it makes
+    instances (the tree's trunk), not when it makes none, as Cycles decides."""
+    build_forest(trees=1, leaves=4)
+    tree = bpy.data.objects["tree"]  # trunk (4 quads) + 4 leaf instances by Geometry Nodes
+    bpy.context.scene.collection.objects.link(tree)
+    tree.show_instancer_for_render = False
+    plain = _mesh_object("plain", [(0, 0, 0), (1, 0, 0), (0, 1, 0)], [(0, 1, 2)])
+    plain.modifiers.new("nodes", "NODES").node_group = bpy.data.node_groups["forest"].copy()
+    plain.modifiers["nodes"].node_group = None  # an empty modifier: passes the mesh through
+    plain.show_instancer_for_render = False
+    bpy.context.view_layer.update()
+    dg = bpy.context.evaluated_depsgraph_get()
+    mesh, warnings = addon["gather"].gather([tree], dg)
+    assert mesh.n_faces == 4 * 2  # the leaves, not the trunk's 8 triangles
+    mesh, warnings = addon["gather"].gather([plain], dg)
+    assert mesh.n_faces == 1
+
+
 def test_mirrored_instances_keep_their_normals(addon):
     """A mirror S flips a surface's handedness: the gatherer reverses the winding so the
     triangle's right-handed normal is the mirrored normal S n, not -S n."""
@@ -295,3 +314,51 @@ def test_script_bakes_a_collection_instance(addon, run_py, tmp_path):
     assert r.returncode == 0, r.stdout + r.stderr
     assert "(242 instances)" in r.stdout
     assert (tmp_path / "o" / "tree_instance_0.vdb").is_file()
+
+
+# -- shared real assets as collection instances ------------------------------------------------------
+
+def _asset_instances(real_assets, name, copies=2):
+    """``copies`` Empties instancing a collection that holds a shared real asset (as shipped:
+    textures, cut-outs), side by side and turned."""
+    from bench.cycles_reference import _blender_mesh_module
+    from core.meshio import load_mesh
+
+    mesh = load_mesh(real_assets / name / f"{name}.obj", scale=0.01, y_up=True)
+    parts = bpy.data.collections.new(f"{name} source")
+    _blender_mesh_module().mesh_to_object(mesh, name, collection=parts)
+    lo, hi = mesh.bounds()
+    empties = []
+    for i in range(copies):
+        e = bpy.data.objects.new(f"{name}_{i}", None)
+        e.instance_type = "COLLECTION"
+        e.instance_collection = parts
+        e.location = (i * 0.7 * float(hi[0] - lo[0]), 0.0, 0.0)
+        e.rotation_euler = (0.0, 0.0, 0.9 * i)
+        bpy.context.scene.collection.objects.link(e)
+        empties.append(e)
+    bpy.context.view_layer.update()
+    return mesh, empties
+
+
+def test_real_textured_asset_instances_match_cycles(addon, tmp_path, real_assets):
+    source, empties = _asset_instances(real_assets, "littlePlant")
+    _select_only(*empties)
+    mesh = _frame(addon, empties)
+    assert mesh.n_faces == 2 * source.n_faces
+    s, preview, report = _bake_and_preview(tmp_path)
+    assert s.last_instances == 2
+    cycles = _cycles_coverage()
+    _assert_coverage(preview, cycles)
+    _assert_gathered_is_what_cycles_renders(addon, mesh, cycles)
+
+
+def test_real_cut_out_asset_instances_gather_what_cycles_renders(addon, real_assets):
+    """The bush's leaf cards are cut out by their texture's alpha: the gathered instances
+    (geometry, UVs, alpha read back from the Principled material) cover in Cycles what the
+    Blender scene covers."""
+    source, empties = _asset_instances(real_assets, "bush")
+    mesh = _frame(addon, empties)
+    assert mesh.n_faces == 2 * source.n_faces
+    assert any(m.image is not None and m.image[..., 3].min() < 0.5 for m in mesh.materials)
+    _assert_gathered_is_what_cycles_renders(addon, mesh, _cycles_coverage())
