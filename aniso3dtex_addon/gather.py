@@ -39,9 +39,10 @@ at the active Material Output's Surface:
   Color Attribute / Attribute node: the mesh's colour attribute becomes the per-corner
   ``Mesh.colors`` of that material's faces (point or corner domain, linear colour).
 * Alpha: Principled Alpha fed by the base-colour texture's Alpha keeps the image alpha; fed
-  by another image (a separate opacity map; its Alpha, or its luminance through Color) that
-  image is resampled onto the base-colour texture's texels (or becomes the texture, white,
-  when the colour is plain) and is the cut-out. Otherwise the image alpha is set to 1.
+  by another image (a separate opacity map; its Alpha, or its luminance through Color) the
+  two are resampled (bilinear, Repeat) onto the finer texel grid of the two, the map in A
+  (with a plain colour the map becomes a white texture carrying it). Otherwise the image
+  alpha is set to 1.
 * Image pixels are read with ``image.pixels.foreach_get`` into (H, W, 4) float32, flipped to
   top row first. Float images hold linear values already; byte images hold the file's
   encoded values, so an sRGB-encoded byte image is decoded with the sRGB curve (other
@@ -602,16 +603,26 @@ def _rgba(image, alpha, mat, cache):
         out = np.ones(apx.shape[:2] + (4,), np.float32)
         out[..., 3] = a
         return out
-    out = px.copy()
     if a_img is image or a.shape == px.shape[:2]:
+        out = px.copy()
         out[..., 3] = a
         return out
-    # resample the opacity map onto the colour texture's texel centres (same UVs)
-    h, w = px.shape[:2]
+    # both on the finer texel grid of the two (same UVs): neither map loses detail
+    h, w = max(px.shape[0], a.shape[0]), max(px.shape[1], a.shape[1])
+    out = np.empty((h, w, 4), np.float32)
+    out[..., :3] = _resampled(px[..., :3], h, w)
+    out[..., 3] = _resampled(a[..., None], h, w)[..., 0]
+    return out
+
+
+def _resampled(img, h, w):
+    """``img`` (H, W, C) bilinearly sampled (Repeat, as Blender) at the texel centres of an
+    (h, w) grid; itself when it is that size."""
+    if img.shape[:2] == (h, w):
+        return img
     x, y = np.meshgrid((np.arange(w) + 0.5) / w, 1.0 - (np.arange(h) + 0.5) / h)
     uv = np.column_stack([x.ravel(), y.ravel()])
-    out[..., 3] = sample_image(a[..., None], uv).reshape(h, w)
-    return out
+    return sample_image(img, uv).reshape(h, w, img.shape[2]).astype(np.float32)
 
 
 def _front_back(socket, stack, mat, cache):

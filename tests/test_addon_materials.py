@@ -198,12 +198,31 @@ def test_separate_opacity_map_is_honoured(gather):
     mesh, warnings = _gather(gather, obj)
     m = mesh.materials[0]
     assert warnings == []
-    assert m.image.shape == (8, 8, 4)  # the colour texture's texels carry the resampled map
+    assert m.image.shape == (8, 8, 4)  # the finer grid (the colour's) carries the resampled map
     np.testing.assert_allclose(m.image[..., :3], np.broadcast_to([0.2, 0.6, 0.1], (8, 8, 3)), atol=1e-6)
     assert m.image[..., 3].mean() == pytest.approx(0.25, abs=0.07)
     # (bilinear with Repeat, as Blender samples: the first column blends with the last)
     assert m.image[:, 1:5, 3].max() == 0.0 and m.image[:, 6:, 3].min() >= 0.75
     assert _opaque_share(mesh) == pytest.approx(0.25, abs=0.07)  # not 1 (+300 % if ignored)
+
+
+def test_fine_opacity_map_is_not_blurred_by_a_coarse_colour_texture(gather):
+    obj = _quads(1)
+    mat, nt, out = _material("fine cut-out")
+    opacity = np.zeros((16, 16, 4), np.float32)
+    opacity[:, 8:] = 1.0  # the right half opaque, sharp at 16 texels
+    p = _principled(nt, (1, 1, 1))
+    nt.links.new(_tex(nt, _image("coarse", np.full((2, 2, 4), [0.5, 0.5, 0.5, 1.0]))).outputs["Color"],
+                 p.inputs["Base Color"])
+    nt.links.new(_tex(nt, _image("fine", opacity)).outputs["Alpha"], p.inputs["Alpha"])
+    nt.links.new(p.outputs["BSDF"], out.inputs["Surface"])
+    obj.data.materials.append(mat)
+    mesh, warnings = _gather(gather, obj)
+    m = mesh.materials[0]
+    assert warnings == [] and m.image.shape == (16, 16, 4)
+    np.testing.assert_array_equal(m.image[..., 3], opacity[..., 3])
+    np.testing.assert_allclose(m.image[..., :3], 0.5)
+    assert _opaque_share(mesh) == pytest.approx(0.5, abs=0.03)
 
 
 def test_opacity_map_on_a_plain_colour(gather):
@@ -379,3 +398,74 @@ def test_bake_operator_reports_the_material_warning(gather, tmp_path):
     mesh, warnings = gather.gather([obj], bpy.context.evaluated_depsgraph_get())
     assert len(warnings) == 1 and "'glowing'" in warnings[0] and "ShaderNodeEmission" in warnings[0]
     assert bpy.ops.aniso3dtex.bake() == {"FINISHED"}
+
+
+# -- against Cycles: a separate opacity map on leaf cards ------------------------------------------
+
+def test_opacity_map_cuts_the_preview_as_it_cuts_cycles(gather, tmp_path):
+    """Cards cut out by an opacity map of their own (a disc, through Color): the map takes
+    from the preview's coverage the share it takes from Cycles' render of the scene (the
+    method's own coverage bias on random cards cancels in the ratio)."""
+    from bench.cycles_reference import render_blender_scene
+
+    rng = np.random.default_rng(3)
+    n, size = 60, 0.3
+    verts, faces = [], []
+    for i in range(n):
+        c = rng.uniform(-0.5, 0.5, 3)
+        q, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+        corners = [c + size / 2 * (sx * q[:, 0] + sy * q[:, 1]) for sx, sy in ((-1, -1), (1, -1), (1, 1), (-1, 1))]
+        verts += [tuple(p) for p in corners]
+        faces.append(tuple(range(4 * i, 4 * i + 4)))
+    me = bpy.data.meshes.new("cards")
+    me.from_pydata(verts, [], faces)
+    uv = me.uv_layers.new(name="UVMap")
+    uv.uv.foreach_set("vector", np.tile([0, 0, 1, 0, 1, 1, 0, 1], n).astype(np.float32))
+    me.update()
+    cards = bpy.data.objects.new("cards", me)
+    bpy.context.scene.collection.objects.link(cards)
+    yy, xx = np.mgrid[0:32, 0:32]
+    disc = (((xx + 0.5) / 32 - 0.5) ** 2 + ((yy + 0.5) / 32 - 0.5) ** 2 < 0.45 ** 2).astype(np.float32)
+    omap = np.ones((32, 32, 4), np.float32)
+    omap[..., :3] = disc[..., None]
+    mat, nt, out = _material("disc cards")
+    p = _principled(nt, (1, 1, 1))
+    nt.links.new(_tex(nt, _image("green", np.full((8, 8, 4), [0.1, 0.5, 0.1, 1.0]))).outputs["Color"],
+                 p.inputs["Base Color"])
+    nt.links.new(_tex(nt, _image("disc", omap, non_color=True)).outputs["Color"], p.inputs["Alpha"])
+    nt.links.new(p.outputs["BSDF"], out.inputs["Surface"])
+    me.materials.append(mat)
+    scene = bpy.context.scene
+    cam = bpy.data.cameras.new("camera")
+    cam.type, cam.ortho_scale = "ORTHO", 1.6
+    cam_obj = bpy.data.objects.new("camera", cam)
+    scene.collection.objects.link(cam_obj)
+    cam_obj.location, cam_obj.rotation_euler = (0.0, -5.0, 0.0), (np.pi / 2, 0.0, 0.0)
+    scene.camera = cam_obj
+    sun_obj = bpy.data.objects.new("sun", bpy.data.lights.new("sun", "SUN"))
+    scene.collection.objects.link(sun_obj)
+    scene.render.resolution_x = scene.render.resolution_y = 64
+    for o in bpy.context.view_layer.objects:
+        o.select_set(False)
+    cards.select_set(True)
+    bpy.context.view_layer.objects.active = cards
+    s = scene.aniso3dtex
+    s.output_folder, s.resolution = str(tmp_path) + os.sep, 32
+    s.preview_mode, s.preview_width, s.preview_height, s.preview_samples = "SIZE", 64, 64, 4
+    bpy.context.view_layer.update()
+
+    def coverages():
+        assert bpy.ops.aniso3dtex.bake() == {"FINISHED"}, s.last_message
+        assert bpy.ops.aniso3dtex.preview() == {"FINISHED"}, s.last_message
+        px = np.empty(64 * 64 * 4, np.float32)
+        bpy.data.images["Aniso3DTex Preview"].pixels.foreach_get(px)
+        return (float(px.reshape(-1, 4)[:, 3].mean()),
+                float(render_blender_scene(scene, 64, 64, spp=16)[..., 3].mean()))
+
+    preview, cycles = coverages()
+    p.inputs["Alpha"].links[0].is_muted = True  # the map ignored: whole cards
+    preview_full, cycles_full = coverages()
+    assert cycles_full > 1.15 * cycles  # the scene can tell an ignored map apart (ratio 1 vs < 0.87)
+    # the map removes from the preview the share of coverage it removes in Cycles
+    assert preview / preview_full == pytest.approx(cycles / cycles_full, rel=0.1), \
+        (preview, preview_full, cycles, cycles_full)
