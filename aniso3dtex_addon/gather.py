@@ -6,9 +6,10 @@ Geometry Nodes instances that are not realized, an Empty instancing a collection
 ones too (an instance belongs to the selection when its top-level instancer, the
 ``parent`` of the depsgraph instance, is selected). An instancer whose own geometry is not
 rendered (particle emitter or instancer with *Show Instancer: Render* off,
-``show_instancer_for_render``) is left out as Cycles leaves it out. The depsgraph is the
-viewport's: a particle system showing fewer particles in the viewport than in renders gives
-a warning.
+``show_instancer_for_render``) is left out as Cycles leaves it out, and so is an object
+hidden from render inside an instanced collection. The depsgraph is the viewport's: what
+differs between viewport and render (particle amounts, modifiers, objects of an instanced
+collection hidden only in the viewport) gives a warning.
 
 Each distinct instanced geometry (keyed by its original object and its evaluated data) is
 read once -- ``to_mesh()``, ``calc_loop_triangles()``, ``foreach_get`` into NumPy -- and its
@@ -165,6 +166,8 @@ def gather(objects, depsgraph, two_sided: bool = True, stats: dict | None = None
     sources: dict = {}
     matrices: dict = {}
     hidden, n_instances, contributed = [], 0, set()
+    skip, unseen = _collection_visibility(objs, depsgraph)
+    read: list = []  # the original objects whose geometry was read
     for inst in depsgraph.object_instances:  # the one loop over instances: keep it lean
         is_instance = inst.is_instance
         if is_instance:
@@ -187,15 +190,23 @@ def gather(objects, depsgraph, two_sided: bool = True, stats: dict | None = None
         if data is None:
             continue
         key = (ob.original.as_pointer(), data.as_pointer())
+        if is_instance and top_ptr in skip and key[0] in skip[top_ptr]:
+            continue  # hidden from render inside an instanced collection
         placed = matrices.get(key)
         if placed is None:
             sources[key] = _read_geometry(ob, two_sided, cache)
             placed = matrices[key] = []
+            read.append(ob.original)
         if sources[key] is not None:
             placed.append(np.array(inst.matrix_world, dtype=np.float64))
             contributed.add(top_ptr)
             n_instances += is_instance
     warnings.extend(_particle_warnings(objs))
+    warnings.extend(_modifier_warnings(objs, read))
+    if unseen:
+        warnings.append(f"objects hidden in the viewport inside an instanced collection are "
+                        f"rendered by Cycles but not baked: {', '.join(sorted(unseen))} (show "
+                        f"them in the viewport to bake them)")
     meshes = [_place(sources[k], np.stack(m)) for k, m in matrices.items() if m]
     empty = sorted(o.name for o in objs if o.name not in hidden and
                    o.evaluated_get(depsgraph).as_pointer() not in contributed)
@@ -211,6 +222,56 @@ def gather(objects, depsgraph, two_sided: bool = True, stats: dict | None = None
     if stats is not None:
         stats.update(instances=int(n_instances), sources=len(meshes), objects=len(objs))
     return Mesh.concatenate(meshes), warnings
+
+
+def _collection_visibility(objs, depsgraph) -> tuple:
+    """What the viewport's depsgraph gets wrong about instanced collections, as Blender
+    decides render visibility there: ``({top instancer: original objects to skip}, names of
+    objects rendered but absent from the viewport)``. Inside an instanced collection an
+    object is rendered unless it or a collection above it (up to the instanced one) is
+    hidden from render; the viewport depsgraph instead drops those hidden in the viewport."""
+    skip, unseen = {}, set()
+
+    def walk(coll, out, hide_r, hide_v, depth):
+        if depth > MAX_DEPTH:
+            return
+        hide_r, hide_v = hide_r or coll.hide_render, hide_v or coll.hide_viewport
+        for o in coll.objects:
+            r, v = hide_r or o.hide_render, hide_v or o.hide_viewport
+            if r:
+                out.add(o.as_pointer())
+            elif v:
+                unseen.add(o.name)
+            if o.instance_type == "COLLECTION" and o.instance_collection is not None:
+                walk(o.instance_collection, out, r, v, depth + 1)
+        for child in coll.children:
+            walk(child, out, hide_r, hide_v, depth + 1)
+
+    for o in objs:
+        if o.instance_type == "COLLECTION" and o.instance_collection is not None:
+            out: set = set()
+            walk(o.instance_collection, out, False, False, 0)
+            if out:
+                skip[o.evaluated_get(depsgraph).as_pointer()] = out
+    return skip, unseen
+
+
+def _modifier_warnings(objs, read) -> list:
+    """Modifiers that differ between viewport and render on what was baked (the depsgraph is
+    the viewport's): one warning naming them."""
+    names, seen = [], set()
+    for o in list(objs) + list(read):
+        if o.name in seen:
+            continue
+        seen.add(o.name)
+        for m in getattr(o, "modifiers", ()):
+            levels = getattr(m, "levels", None), getattr(m, "render_levels", None)
+            if m.show_viewport != m.show_render or (None not in levels and levels[0] != levels[1]):
+                names.append(f"{o.name}: {m.name}")
+    if not names:
+        return []
+    return [f"modifiers differ between viewport and render, the bake takes the viewport's: "
+            f"{', '.join(names)}"]
 
 
 def _particle_warnings(objs) -> list:

@@ -362,3 +362,45 @@ def test_real_cut_out_asset_instances_gather_what_cycles_renders(addon, real_ass
     assert mesh.n_faces == 2 * source.n_faces
     assert any(m.image is not None and m.image[..., 3].min() < 0.5 for m in mesh.materials)
     _assert_gathered_is_what_cycles_renders(addon, mesh, _cycles_coverage())
+
+
+# -- visibility inside an instanced collection --------------------------------------------------
+
+def _two_quads_collection():
+    col = bpy.data.collections.new("pair")
+    a = _mesh_object("A", [(-1.5, 0, -0.5), (-0.5, 0, -0.5), (-0.5, 0, 0.5), (-1.5, 0, 0.5)], [(0, 1, 2, 3)], col)
+    b = _mesh_object("B", [(0.5, 0, -0.5), (1.5, 0, -0.5), (1.5, 0, 0.5), (0.5, 0, 0.5)], [(0, 1, 2, 3)], col)
+    e = bpy.data.objects.new("pair_instance", None)
+    e.instance_type, e.instance_collection = "COLLECTION", col
+    bpy.context.scene.collection.objects.link(e)
+    return e, a, b
+
+
+def test_object_hidden_from_render_in_an_instanced_collection_is_left_out(addon):
+    e, a, b = _two_quads_collection()
+    b.hide_render = True
+    bpy.context.view_layer.update()
+    mesh, warnings = addon["gather"].gather([e], bpy.context.evaluated_depsgraph_get())
+    assert mesh.n_faces == 2 and warnings == []  # A only, as Cycles renders it
+    assert mesh.bounds()[1][0] == pytest.approx(-0.5)
+    _camera_and_sun(np.array([-1.5, 0, -0.5]), np.array([1.5, 0, 0.5]))
+    _assert_gathered_is_what_cycles_renders(addon, mesh, _cycles_coverage())
+
+
+def test_object_hidden_in_the_viewport_in_an_instanced_collection_is_named(addon):
+    e, a, b = _two_quads_collection()
+    b.hide_viewport = True  # Cycles renders it; the viewport's depsgraph does not have it
+    bpy.context.view_layer.update()
+    mesh, warnings = addon["gather"].gather([e], bpy.context.evaluated_depsgraph_get())
+    assert mesh.n_faces == 2
+    assert len(warnings) == 1 and "B" in warnings[0] and "hidden in the viewport" in warnings[0]
+
+
+def test_modifier_differing_between_viewport_and_render_is_named(addon):
+    forest = build_forest(trees=1, leaves=2)
+    tree = bpy.data.objects["tree"]  # an instanced source, not selected
+    sub = tree.modifiers.new("smooth", "SUBSURF")
+    sub.levels, sub.render_levels = 0, 2
+    bpy.context.view_layer.update()
+    mesh, warnings = addon["gather"].gather([forest], bpy.context.evaluated_depsgraph_get())
+    assert len(warnings) == 1 and "tree: smooth" in warnings[0] and "viewport" in warnings[0]
