@@ -110,15 +110,6 @@ def bake_objects(objects) -> list:
     return sorted((o for o in objects if bakeable(o)), key=lambda o: o.name)
 
 
-def mesh_objects(objects) -> list:
-    """The mesh objects among ``objects``, in a stable (name) order."""
-    return sorted((o for o in objects if o is not None and o.type == "MESH"), key=lambda o: o.name)
-
-
-def has_faces(obj) -> bool:
-    return obj is not None and obj.type == "MESH" and len(obj.data.polygons) > 0
-
-
 # -- gathering -----------------------------------------------------------------------------------
 
 @dataclass
@@ -217,6 +208,11 @@ def gather(objects, depsgraph, two_sided: bool = True, stats: dict | None = None
         raise InputError(f"the selected mesh objects have no faces: {', '.join(empty)}")
     if empty:
         warnings.append(f"skipped objects without faces: {', '.join(empty)}")
+    idle = sorted({o.name for o in objs if o.name in hidden and
+                   o.evaluated_get(depsgraph).as_pointer() not in contributed})
+    if idle:
+        warnings.append(f"skipped {', '.join(idle)}: not rendered (Show Instancer for Render "
+                        f"off) and no instance with faces")
     for name, notes in cache["notes"].items():
         warnings.append(f"material {name!r}: {'; '.join(dict.fromkeys(notes))}")
     if stats is not None:

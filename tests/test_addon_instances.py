@@ -16,6 +16,7 @@ bpy = pytest.importorskip("bpy")
 
 from bench.cycles_reference import render_blender_scene  # noqa: E402
 from bench.instances import build_forest  # noqa: E402
+from core.errors import InputError  # noqa: E402
 
 #: The preview's coverage against Cycles' (relative), the issue's bound for these scenes.
 COVERAGE_REL = 0.15
@@ -404,3 +405,16 @@ def test_modifier_differing_between_viewport_and_render_is_named(addon):
     bpy.context.view_layer.update()
     mesh, warnings = addon["gather"].gather([forest], bpy.context.evaluated_depsgraph_get())
     assert len(warnings) == 1 and "tree: smooth" in warnings[0] and "viewport" in warnings[0]
+
+
+def test_hidden_emitter_without_particles_is_named_not_silent(addon):
+    emitter = _particle_ball(count=0)
+    other = _mesh_object("other", [(0, 0, 0), (1, 0, 0), (0, 1, 0)], [(0, 1, 2)])
+    bpy.context.view_layer.update()
+    dg = bpy.context.evaluated_depsgraph_get()
+    mesh, warnings = addon["gather"].gather([emitter, other], dg)
+    assert mesh.n_faces == 1
+    assert warnings == ["skipped emitter: not rendered (Show Instancer for Render off) and no "
+                        "instance with faces"]
+    with pytest.raises(InputError, match="not rendered"):
+        addon["gather"].gather([emitter], dg)
