@@ -187,7 +187,7 @@ def stored_path(path: str, context) -> str:
 def memory_budget_bytes(settings) -> int | None:
     """The bake's memory budget in bytes; None: the core's default (half the physical memory)."""
     gib = float(settings.memory_budget)
-    return int(gib * 2 ** 30) if gib > 0 else None
+    return int(gib * 2 ** 30) if 0 < gib < float("inf") else None
 
 
 def preview_resolution(settings, scene) -> tuple:

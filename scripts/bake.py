@@ -167,8 +167,8 @@ def main(argv: list) -> int:
         raise ScriptError("--points and --m must be >= 0")
     if not (args.occlusion == 0 or 6 <= args.occlusion <= 256):  # checked before baking
         raise ScriptError(f"--occlusion must be 0 or 6..256 directions, got {args.occlusion}")
-    if not (args.memory_budget >= 0):
-        raise ScriptError(f"--memory-budget must be >= 0 GiB, got {args.memory_budget}")
+    if not 0 <= args.memory_budget < float("inf"):
+        raise ScriptError(f"--memory-budget must be a finite number of GiB >= 0, got {args.memory_budget}")
     s.memory_budget = args.memory_budget
     s.points, s.m, s.two_sided = args.points, args.m, not args.one_sided
     s.sheets = args.sheets

@@ -128,7 +128,7 @@ def test_script_memory_budget(run_py, tmp_path):
     assert r.returncode == 2 and "over the budget of 10.5 KiB" in r.stderr, r.stderr
     r = run_py(SCRIPT, str(TREE), "--objects", "tree", "--resolution", "8", "--memory-budget",
                "-1", "--out", str(tmp_path / "o"), cwd=tmp_path)
-    assert r.returncode == 2 and "--memory-budget must be >= 0" in r.stderr
+    assert r.returncode == 2 and "--memory-budget must be a finite number of GiB >= 0" in r.stderr
     r = run_py(SCRIPT, str(TREE), "--objects", "tree", "--resolution", "8", "--memory-budget",
                "8", "--out", str(tmp_path / "o"), cwd=tmp_path)
     assert r.returncode == 0, r.stderr
