@@ -3,7 +3,7 @@
 ``render_polygons(mesh, scene_dict, spp=256, seed=0)`` -> (H, W, 4) float32, linear,
 premultiplied RGBA, top row first -- the same layout as ``core.render.render``.
 
-The Cycles setup follows the method's ground-truth note (method.md):
+The Cycles setup follows the method's ground-truth note (docs/method.md#58-the-ground-truth):
 
 * Materials: Diffuse BSDF only (colour = ``kd``, times the image through UV 'UVMap' when the
   material has one, image alpha mixes with a Transparent BSDF -- the image goes to Blender
@@ -32,7 +32,7 @@ orthographic ``ortho_scale`` = the image height in world units (core.scene's con
 Lights: sun with its local -Z axis along ``-direction`` (``direction`` points toward the
 sun), ``angle = 0`` (sharp), ``strength`` = irradiance [W/m^2] on a surface facing it. Point
 light with ``energy = power`` [W], ``shadow_soft_size = 0``. The measured radiometric
-constants are in the README ("Fidelity against Cycles") and checked by
+constants are in docs/fidelity.md#conventions-measured-in-cycles and checked by
 tests/test_fidelity.py.
 """
 from __future__ import annotations
@@ -438,3 +438,18 @@ def render_polygons(mesh, scene_dict, spp: int = 256, seed: int = 0, stats: dict
     if img.shape[:2] != (H, W):
         raise RuntimeError(f"Cycles wrote {img.shape[:2]}, expected {(H, W)}")
     return img
+
+
+def render_blender_scene(scene, W: int, H: int, spp: int = 16, seed: int = 0,
+                         quiet: bool = True) -> np.ndarray:
+    """Render the bpy ``scene`` as it is -- its own objects, instances and materials, camera
+    and lights -- with this module's Cycles conventions (:func:`_setup_render`: direct light
+    only, transparent film, box filter, Standard view); (H, W, 4) float32 linear premultiplied
+    RGBA, top row first. The scene's render settings are changed."""
+    _setup_render(scene, W, H, spp, seed)
+    with tempfile.TemporaryDirectory(prefix="a3t_cycles_") as tmp:
+        path = os.path.join(tmp, "render.exr")
+        scene.render.filepath = path
+        with _quiet(quiet):
+            _import_bpy().ops.render.render(write_still=True, scene=scene.name)
+        return _read_exr(path, W, H)

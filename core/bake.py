@@ -70,7 +70,7 @@ def physical_memory() -> int:
 
 
 #: Peak bytes per (estimated) sub-polygon and per (estimated) active voxel, from the bake's
-#: measured peak RSS (README, Performance): the tree at 50^3, 128^3 and 256^3 and a sparse
+#: measured peak RSS (docs/performance.md#memory-estimate): the tree at 50^3, 128^3 and 256^3 and a sparse
 #: 256^3 mesh needed 76-130 B per estimated piece beside ~150 B per active voxel; the basic
 #: type adds its dense spheres, ~110-144 B per voxel and direction.
 PIECE_BYTES = 130.0
@@ -149,8 +149,9 @@ def iter_bake(mesh: Mesh, grid: Grid, settings: BakeSettings):
         t0 = time.perf_counter()
         # piece outlines let textures be averaged over each piece (core.surfels)
         textured = mesh.uvs is not None and any(m.image is not None for m in mesh.materials)
-        # (centroids are only needed for textured pieces without outlines, which never happens here)
-        sub = yield from scaled(iter_clip(mesh, grid, with_vertices=textured, with_centroids=False,
+        # centroids: where per-corner colours are read (core.surfels); nothing else needs them
+        sub = yield from scaled(iter_clip(mesh, grid, with_vertices=textured,
+                                          with_centroids=mesh.colors is not None,
                                           validate=False, geometry=geometry),
                                 0.0, 0.8)
         t1 = time.perf_counter()
