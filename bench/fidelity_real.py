@@ -19,7 +19,8 @@ bias and coverage (mean alpha) bias in % of Cycles' mean, alpha and RGB RMSE on 
 box-downsampled images, bake and render seconds. The sweep adds the near view of one asset
 at 32^3 and 256^3 (``--sweep-types``, improved:24 by default).
 
-Cycles references dominate the time, so they are cached in ``OUT/cycles/`` under a key made
+Cycles references dominate the time, so they are cached in ``OUT/cycles/`` (or ``--cache``;
+comparing options, point several runs at one cache) under a key made
 of the asset, view, spp, image size and a hash of everything that changes the picture (the
 scene, the mesh and its materials, and bench/cycles_reference.py's source). Seconds are
 wall-clock on whatever machine runs this (the speed figures of record come from bench/bake.py
@@ -207,11 +208,11 @@ def bake_and_render(mesh_d, scene, type_str, resolution, bake_opts, render_opts)
 
 def run(assets=ASSETS, views=("near", "far"), types=TYPES, spp=64, quick=False, out_dir=None,
         sweep_asset="bush", sweep=(32, 256), sweep_types=("improved:24",), bake_opts=None,
-        render_opts=None, real_dir=REAL, log=print) -> dict:
+        render_opts=None, real_dir=REAL, log=print, cache_dir=None) -> dict:
     from bench.cycles_reference import diffuse_only
 
     out_dir = out_dir or os.path.join(ROOT, "out", "fidelity_real")
-    cache_dir = os.path.join(out_dir, "cycles")
+    cache_dir = cache_dir or os.path.join(out_dir, "cycles")
     table = QUICK_VIEWS if quick else VIEWS
     bake_opts, render_opts = dict(bake_opts or {}), dict(render_opts or {})
     doc = {"bench": "fidelity_real", "quick": quick, "spp": spp, "bake_options": bake_opts,
@@ -297,6 +298,8 @@ def main(argv=None) -> int:
     p.add_argument("--render-opt", action="append", default=[], metavar="KEY=VALUE")
     p.add_argument("--real", default=REAL, help="folder of the real assets")
     p.add_argument("--out", default=None, help="output folder (default out/fidelity_real)")
+    p.add_argument("--cache", default=None,
+                   help="folder of the cached Cycles references (default OUT/cycles)")
     p.add_argument("--json", action="store_true", help="print the JSON document, not the table")
     a = p.parse_args(argv)
     for t in a.types + a.sweep_types:
@@ -315,7 +318,7 @@ def main(argv=None) -> int:
         render_opts["plain"] = True
     log = (lambda s: print(s, file=sys.stderr, flush=True))
     doc = run(a.assets, a.views, a.types, a.spp, a.quick, a.out, a.sweep_asset,
-              tuple(a.sweep), tuple(a.sweep_types), bake_opts, render_opts, a.real, log)
+              tuple(a.sweep), tuple(a.sweep_types), bake_opts, render_opts, a.real, log, a.cache)
     print(json.dumps(doc, indent=1) if a.json else markdown(doc))
     return 0
 
