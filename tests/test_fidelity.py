@@ -100,7 +100,11 @@ def cloud_runs():
     clouds = {"random": diffuse_only(make_flakes(RANDOM_N, "random", seed=1, edge=RANDOM_EDGE)),
               "horizontal": diffuse_only(make_flakes(10000, "horizontal", seed=2, edge=0.01))}
     types = ("isotropic",) + DIRECTIONAL + ("improved:24+sheets",)
-    baked = {(c, t): bake_type(m, *_split(t), FLAKE_RES, sheets=t.endswith("+sheets")).texture
+    # the basic rows measure its shading sphere, on the method's plain model (with the default
+    # correlated one basic:42 is +2.3 % from above and the side: its +1.6 % plus the model's
+    # +0.7 %, docs/fidelity.md#the-default-model-correlated-against-cycles)
+    baked = {(c, t): bake_type(m, *_split(t), FLAKE_RES, sheets=t.endswith("+sheets"),
+                               model="plain" if t.startswith("basic") else "correlated").texture
              for c, m in clouds.items() for t in types}
     runs = {}
     for cloud, views in (("random", ("top", "side")), ("horizontal", ("top", "oblique"))):
