@@ -361,9 +361,9 @@ def test_default_model_holds_the_targets_on_the_sample_tree(real_far_runs):
 
 
 @pytest.mark.xfail(strict=True, reason=(
-    "not reached yet (docs/fidelity.md): coverage +9.4 % / -5.0 % (closed two-sided bodies "
-    "split across voxels count twice on the eye side; sheets clumped inside a voxel), "
-    "luminance -5.6 % / -14.8 %"))
+    "not reached yet (docs/fidelity.md): coverage +7.2 % / -5.0 % (closed two-sided bodies "
+    "split across voxels count twice on the eye side; sheets placed uniformly inside a voxel), "
+    "luminance -5.1 % / -14.8 %"))
 @pytest.mark.parametrize("name", ["decorativePlant", "littlePlant"])
 def test_default_model_holds_the_targets_on_real_assets(real_far_runs, name):
     m = real_far_runs[name]["correlated"]
