@@ -139,10 +139,10 @@ def iter_bake(mesh: Mesh, grid: Grid, settings: BakeSettings):
         else:
             face_bins = None
         t0 = time.perf_counter()
-        # piece outlines let textures be averaged over each piece (core.surfels)
+        # textures are averaged over each piece's UV footprint: its centroid and second
+        # moments (core.surfels); outlines are never needed
         textured = mesh.uvs is not None and any(m.image is not None for m in mesh.materials)
-        # (centroids are only needed for textured pieces without outlines, which never happens here)
-        sub = yield from scaled(iter_clip(mesh, grid, with_vertices=textured, with_centroids=False,
+        sub = yield from scaled(iter_clip(mesh, grid, with_vertices=False, with_centroids=textured,
                                           validate=False, geometry=geometry),
                                 0.0, 0.8)
         t1 = time.perf_counter()

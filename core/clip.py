@@ -21,8 +21,8 @@ Boundary rule (documented, tested)
 
 Fast path
     Most faces of fine geometry lie inside one voxel; those skip clipping entirely.
-    With ``with_centroids=False`` (the bake) the last axis builds no pieces: a piece's area is
-    the difference of the polygon's areas below its slab's two planes (see
+    The last axis builds no pieces: a piece's area (and, ``with_centroids``, its centroid and
+    second moments) is the difference of the polygon's below its slab's two planes (see
     :func:`_last_axis_areas`); with vertices the polygons are still cut, but the areas come
     from the same differences, so ``with_vertices`` never changes the result.
 """
@@ -88,7 +88,10 @@ class SubPolygons:
     normal         : (M, 3) float64 unit normal of the parent face (derived on access from
                      ``face_normals``, so it costs no memory until asked for)
     centroid_bary  : (M, 3) float64 area centroid in the parent's barycentric coordinates
-                     (derived on access from the stored (b1, b2) ``centroid_b12``)
+    second_b12     : (M, 3) float64 central second moments per unit area (b1 b1, b1 b2, b2 b2)
+                     of the piece in its parent's (b1, b2) coordinates (both derived on access
+                     from the stored ``moments_b12``: what a texture lookup needs of a piece's
+                     shape when its outline is not kept)
     vertex_offsets : (M+1,) int64 or None   piece i's vertices are rows offsets[i]:offsets[i+1]
     vertex_bary    : (T, 3) float64 or None barycentric coordinates of the pieces' vertices
     """
@@ -98,7 +101,7 @@ class SubPolygons:
     area: np.ndarray
     face: np.ndarray
     face_normals: np.ndarray  # (F, 3) unit normal of every mesh face (0 for dropped ones)
-    centroid_b12: np.ndarray | None  # (M, 2) float64 (None: clipped with_centroids=False)
+    moments_b12: np.ndarray | None  # (M, 5) centroid (b1, b2), second_b12 (None: with_centroids=False)
     vertex_offsets: np.ndarray | None
     vertex_bary: np.ndarray | None
     n_faces: int  # faces in the input mesh
@@ -112,10 +115,14 @@ class SubPolygons:
 
     @property
     def centroid_bary(self) -> np.ndarray | None:
-        c = self.centroid_b12
+        c = self.moments_b12
         if c is None:  # clipped with_centroids=False
             return None
-        return np.column_stack([1.0 - c[:, 0] - c[:, 1], c])
+        return np.column_stack([1.0 - c[:, 0] - c[:, 1], c[:, :2]])
+
+    @property
+    def second_b12(self) -> np.ndarray | None:
+        return None if self.moments_b12 is None else self.moments_b12[:, 2:]
 
     def __len__(self) -> int:
         return int(len(self.voxel))
@@ -160,8 +167,8 @@ def iter_clip(mesh: Mesh, grid: Grid, with_vertices: bool = True, with_centroids
               validate: bool = True, geometry: FaceGeometry | None = None):
     """Generator form of :func:`clip_mesh`: yields Progress per batch, returns SubPolygons.
 
-    ``with_centroids=False`` skips the piece centroids (``centroid_bary`` is then None): the
-    bake needs them only for textured meshes clipped without vertices, which it never does.
+    ``with_centroids=False`` skips the piece centroids and second moments (``centroid_bary``
+    and ``second_b12`` are then None): the bake needs them only for textured meshes.
     ``geometry``: ``mesh.face_geometry()`` when the caller has it."""
     with small_pages():  # see core.memory
         if validate:  # callers that validated already (the bake) skip the second pass
@@ -233,7 +240,7 @@ def iter_clip(mesh: Mesh, grid: Grid, with_vertices: bool = True, with_centroids
             area=area,
             face=face,
             face_normals=normals,
-            centroid_b12=c12,
+            moments_b12=c12,
             vertex_offsets=offsets,
             vertex_bary=vbary,
             n_faces=mesh.n_faces,
@@ -269,7 +276,9 @@ def _clip_batch(u: np.ndarray, faces: np.ndarray, dims: np.ndarray, with_vertice
     out_voxel = [(s_ijk[:, 0] * dims[1] + s_ijk[:, 1]) * dims[2] + s_ijk[:, 2]]
     out_face = [faces[single]]
     out_area = [np.full(n_single, 0.5)]
-    out_centroid = [np.full((n_single, 2), 1.0 / 3.0)] if with_centroids else []
+    # the whole triangle's centroid and central second moments in (b1, b2)
+    out_centroid = ([np.tile([1 / 3, 1 / 3, 1 / 18, -1 / 36, 1 / 18], (n_single, 1))]
+                    if with_centroids else [])
     out_counts = [np.full(n_single, 3, dtype=np.int64)]
     out_verts = [np.tile(np.eye(3), (n_single, 1))] if with_vertices else []
 
@@ -289,11 +298,13 @@ def _clip_batch(u: np.ndarray, faces: np.ndarray, dims: np.ndarray, with_vertice
         for axis in range(3):
             args = (b1, b2, count, parent, cell, np.ascontiguousarray(coef[:, :, axis]),
                     int(dims[axis]))
-            if axis == 2 and not with_centroids:
-                # the last axis needs only the pieces' areas: differences of areas below planes
-                bary_area, a_parent, a_cell = _last_axis_areas(*args)
-                keep = 2.0 * bary_area > PIECE_AREA_REL
+            if axis == 2:
+                # the last axis builds no pieces for their areas and moments: differences of
+                # the polygons' parts below its planes
+                bary_area, a_parent, a_cell, mom = _last_axis_areas(*args, moments=with_centroids)
+                keep = 2.0 * bary_area > PIECE_AREA_REL  # fraction of the parent (area 1/2 here)
                 bary_area, a_parent, a_cell = bary_area[keep], a_parent[keep], a_cell[keep]
+                centroid = None if mom is None else mom[keep]
                 if with_vertices:  # the polygons too, matched to the areas' pieces by key
                     b1, b2, count, parent, cell = _split_axis(*args)
                     k_area = a_cell * m + a_parent
@@ -303,16 +314,11 @@ def _clip_batch(u: np.ndarray, faces: np.ndarray, dims: np.ndarray, with_vertice
                     if not np.array_equal(k_poly[pos], k_area):
                         raise AssertionError("clip: an area piece without its polygon")
                     b1, b2, count = b1[pos], b2[pos], count[pos]
-                parent, cell, centroid = a_parent, a_cell, None
+                else:
+                    count = np.zeros(len(a_parent), dtype=np.int64)  # unknown, unused
+                parent, cell = a_parent, a_cell
                 break
             b1, b2, count, parent, cell = _split_axis(*args)
-        else:
-            bary_area, centroid = _bary_area_centroid(b1, b2, with_centroids)
-            keep = 2.0 * bary_area > PIECE_AREA_REL  # fraction of the parent (area 1/2 here)
-            b1, b2, count, parent, cell = b1[keep], b2[keep], count[keep], parent[keep], cell[keep]
-            bary_area = bary_area[keep]
-            if with_centroids:
-                centroid = centroid[keep]
         out_voxel.append(cell)
         out_face.append(faces[multi][parent])
         out_area.append(bary_area)
@@ -423,18 +429,33 @@ def _split_axis(b1, b2, count, parent, cell, coef, n):
     return b1, b2, count, parent, cell
 
 
-def _last_axis_areas(b1, b2, count, parent, cell, coef, n):
+def _tri_terms(u1, u2, v1, v2, moments):
+    """Shoelace terms of the triangles (0, u, v): twice the signed area ``cr`` and, with
+    ``moments``, ``cr (u + v)`` (2) and ``cr (u u' + v v' + (u + v)(u + v)')`` (11, 12, 22),
+    whose sums over a polygon's fan are 6x its first and 24x its second moments about 0."""
+    cr = u1 * v2 - u2 * v1
+    if not moments:
+        return [cr]
+    s1, s2 = u1 + v1, u2 + v2
+    return [cr, cr * s1, cr * s2, cr * (u1 * u1 + v1 * v1 + s1 * s1),
+            cr * (u1 * u2 + v1 * v2 + s1 * s2), cr * (u2 * u2 + v2 * v2 + s2 * s2)]
+
+
+def _last_axis_areas(b1, b2, count, parent, cell, coef, n, moments=False):
     """Barycentric areas of the per-slab pieces along the last axis, without their polygons.
 
-    Returns (area, parent, cell * n + slab) per piece (zero-area ones included). The piece of
-    slab j is A(j + 1) - A(j), A(k) the area of the polygon's part with x <= k: the shoelace
-    sum about the polygon's vertex 0 of the edges' parts below the plane plus the closing
-    segment on the plane (from the exit crossing to the entry crossing; a convex polygon has
-    one of each). The polygon's own area stands for A above its top and for the grid's upper
-    plane when it ends there, 0 below its bottom, so a face's pieces add up to its area
-    exactly but for the rounding of the differences (a polygon in one slab is its whole
-    area)."""
+    Returns (area, parent, cell * n + slab, moments) per piece (zero-area ones included). The
+    piece of slab j is A(j + 1) - A(j), A(k) the area of the polygon's part with x <= k: the
+    shoelace sum about the polygon's vertex 0 of the edges' parts below the plane plus the
+    closing segment on the plane (from the exit crossing to the entry crossing; a convex
+    polygon has one of each). The polygon's own area stands for A above its top and for the
+    grid's upper plane when it ends there, 0 below its bottom, so a face's pieces add up to its
+    area exactly but for the rounding of the differences (a polygon in one slab is its whole
+    area). With ``moments`` the first and second moments are differenced the same way:
+    ``moments`` is then (M, 5) barycentric area centroid (b1, b2) and central second moments
+    (b1 b1, b1 b2, b2 b2) per unit area, else None."""
     npoly, width = b1.shape
+    nt = 6 if moments else 1
     c = coef[parent]
     x = c[:, :1] + c[:, 1:2] * b1 + c[:, 2:3] * b2
     del c
@@ -448,29 +469,39 @@ def _last_axis_areas(b1, b2, count, parent, cell, coef, n):
     # most slabs first: the polygons a plane cuts are then always a prefix (views, no gathers)
     order = np.argsort(-nslab, kind="stable")
     x, mn, mx, lo, nslab = x[order], mn[order], mx[order], lo[order], nslab[order]
-    # vertices about vertex 0, and twice the signed area of each edge's triangle with vertex 0
-    # (their sum: twice the polygon's signed area); the last edge ends at vertex 0, whose
-    # relative coordinates are 0, so its term is 0
+    # vertices about vertex 0, and each edge's shoelace terms with vertex 0 (their sum: the
+    # polygon's); the last edge ends at vertex 0, whose relative coordinates are 0, so its
+    # terms are 0
     e1 = b1[order]
     e1 -= e1[:, :1]
     e2 = b2[order]
     e2 -= e2[:, :1]
-    cr = np.empty_like(e1)
-    np.multiply(e1[:, :-1], e2[:, 1:], out=cr[:, :-1])
-    cr[:, :-1] -= e2[:, :-1] * e1[:, 1:]
-    cr[:, -1] = 0.0
+    # prefix sums of the edges' terms, (width + 1, npoly) each (edge-major: every step one
+    # contiguous pass): a run of edges is two lookups. Edges 0 and width - 1 touch vertex 0:
+    # their terms are 0.
+    e1T, e2T = np.ascontiguousarray(e1.T), np.ascontiguousarray(e2.T)
+    prefix = np.zeros((nt, width + 1, npoly))
+    for j in range(1, width - 1):
+        for k, t in enumerate(_tri_terms(e1T[j], e2T[j], e1T[j + 1], e2T[j + 1], moments)):
+            np.add(prefix[k, j], t, out=prefix[k, j + 1])
+    prefix[:, width] = prefix[:, width - 1]
+    del e1T, e2T
     smax = int(nslab[0]) if npoly else 1
-    acc = np.empty((npoly, smax + 1))
-    acc[:, 0] = 0.0
-    acc[:, 1:] = _rowsum(cr)[:, None]
+    # the terms below planes lo .. lo + nslab of each polygon, flat (O(pieces), not
+    # O(polygons x the most slabs)): polygon p's at off[p] .. off[p] + nslab[p]; 0 below its
+    # bottom, its whole terms at and above its top (the planes it spans overwrite them)
+    off = np.cumsum(nslab + 1) - (nslab + 1)
+    acc = np.empty((nt, int((nslab + 1).sum())))
+    for k in range(nt):
+        acc[k] = np.repeat(prefix[k, width], nslab + 1)
+    acc[:, off] = 0.0
 
     def below(rows, plane):
-        # twice the signed area of the part of polygons ``rows`` (a prefix slice or an index
-        # array) with x <= plane
+        # shoelace terms of the part of polygons ``rows`` (a prefix slice or an index array)
+        # with x <= plane, (nt, len(rows))
         d = x[rows] - plane[:, None]
         b = d <= 0
         bn = np.empty_like(b); bn[:, :-1] = b[:, 1:]; bn[:, -1] = b[:, 0]
-        s = _rowsum(np.where(b & bn, cr[rows], 0.0))
         ex = b & ~bn
         en = bn & ~b
         r = np.arange(len(d))
@@ -478,6 +509,19 @@ def _last_axis_areas(b1, b2, count, parent, cell, coef, n):
         ie = _rowfirst(ex)
         ii = _rowfirst(en)
         has = ex[r, ie]
+        # the edges wholly below: the cyclic run from vertex ii + 1 to vertex ie (a convex
+        # polygon's padding repeats vertex 0, so it adds no transitions), summed from the
+        # prefix sums; without a crossing the polygon is all below or all above
+        start = ii + 1
+        start[start == width] = 0
+        wrap = ie < start
+        all_below = b[:, 0] & ~has
+        s = []
+        for pre in prefix:
+            whole = pre[width, g]
+            v = pre[ie, g] - pre[start, g]
+            v += np.where(wrap, whole, 0.0)
+            s.append(np.where(has, v, np.where(all_below, whole, 0.0)))
         xs = []
         for i in (ie, ii):
             i1 = i + 1
@@ -489,28 +533,37 @@ def _last_axis_areas(b1, b2, count, parent, cell, coef, n):
             m1, m2 = e1[g, i1], e2[g, i1]
             xs.append((a1, a2, a1 + t * (m1 - a1), a2 + t * (m2 - a2), m1, m2))
         (a1, a2, p1, p2, _, _), (_, _, q1, q2, c1, c2) = xs
-        extra = (a1 * p2 - a2 * p1) + (q1 * c2 - q2 * c1) + (p1 * q2 - p2 * q1)
-        return s + np.where(has, extra, 0.0)
+        extra = [sum(parts) for parts in zip(_tri_terms(a1, a2, p1, p2, moments),
+                                              _tri_terms(q1, q2, c1, c2, moments),
+                                              _tri_terms(p1, p2, q1, q2, moments))]
+        return np.stack([sk + np.where(has, ek, 0.0) for sk, ek in zip(s, extra)])
 
     low = np.flatnonzero(mn < lo)  # parts below the grid (lo == 0 there)
     if len(low):
-        acc[low, 0] = below(low, lo[low].astype(np.float64))
+        acc[:, off[low]] = below(low, lo[low].astype(np.float64))
     for j in range(1, smax):
         n_go = int(np.count_nonzero(nslab > j))
-        acc[:n_go, j] = below(slice(0, n_go), (lo[:n_go] + j).astype(np.float64))
+        acc[:, off[:n_go] + j] = below(slice(0, n_go), (lo[:n_go] + j).astype(np.float64))
     high = np.flatnonzero(mx > lo + nslab)  # parts above the grid
     if len(high):
-        acc[high, nslab[high]] = below(high, (lo[high] + nslab[high]).astype(np.float64))
-    if smax == 1:  # every polygon in one slab
-        rr, jj = np.arange(npoly), np.zeros(npoly, dtype=np.int64)
-        piece = acc[:, 1] - acc[:, 0]
-    else:
-        cols = np.arange(smax + 1)[None, :]
-        acc = np.where(cols > nslab[:, None], acc[np.arange(npoly), nslab][:, None], acc)
-        rr, jj = np.nonzero(cols[:, :smax] < nslab[:, None])
-        piece = np.diff(acc, axis=1)[rr, jj]
+        acc[:, off[high] + nslab[high]] = below(high, (lo[high] + nslab[high]).astype(np.float64))
+    # piece j of polygon p: the terms below its upper plane minus those below its lower one
+    rr = np.repeat(np.arange(npoly), nslab)
+    jj = np.arange(len(rr)) - np.repeat(np.cumsum(nslab) - nslab, nslab)
+    pos = off[rr] + jj
+    piece = acc[:, pos + 1] - acc[:, pos]
     src = order[rr]
-    return np.abs(0.5 * piece), parent[src], cell[src] * n + lo[rr] + jj
+    mom = None
+    if moments:
+        with np.errstate(invalid="ignore", divide="ignore"):
+            inv = 1.0 / piece[0]
+            c1 = piece[1] * inv / 3.0
+            c2 = piece[2] * inv / 3.0
+            mom = np.column_stack([c1 + b1[src, 0], c2 + b2[src, 0],
+                                   piece[3] * inv / 12.0 - c1 * c1,
+                                   piece[4] * inv / 12.0 - c1 * c2,
+                                   piece[5] * inv / 12.0 - c2 * c2])
+    return np.abs(0.5 * piece[0]), parent[src], cell[src] * n + lo[rr] + jj, mom
 
 
 def _stack_padded(parts, alive=None):
@@ -613,22 +666,3 @@ def _split(b1, b2, count, coef, plane, below=True, above=True):
             out.append(o)
         sides.append((out[0], out[1], k))
     return sides
-
-
-def _bary_area_centroid(b1, b2, with_centroids=True):
-    """Area in barycentric (b1, b2) space, where the whole parent triangle has area 1/2, and
-    the area centroid (b1, b2), of padded polygons (padding repeats vertex 0).
-
-    Shoelace sums about vertex 0 (the fan from it): the edges into and within the padding
-    are degenerate and add nothing."""
-    e1 = b1[:, 1:] - b1[:, :1]
-    e2 = b2[:, 1:] - b2[:, :1]
-    cr = e1[:, :-1] * e2[:, 1:] - e1[:, 1:] * e2[:, :-1]  # twice the fan triangles' areas
-    area2 = _rowsum(cr)
-    if not with_centroids:
-        return np.abs(0.5 * area2), None
-    with np.errstate(invalid="ignore", divide="ignore"):
-        inv = 1.0 / (3.0 * area2)
-        c1 = b1[:, 0] + _rowsum((e1[:, :-1] + e1[:, 1:]) * cr) * inv
-        c2 = b2[:, 0] + _rowsum((e2[:, :-1] + e2[:, 1:]) * cr) * inv
-    return np.abs(0.5 * area2), np.column_stack([c1, c2])

@@ -2,11 +2,10 @@
 
 A *surfel* is one sub-polygon seen as a micro-surface: its voxel, relative area S = A / h^2
 (scaled by the base-colour image's alpha, so cut-out leaf cards count only where opaque),
-unit normal, front and back diffuse colours (material colour times texture: its alpha-weighted
-mean over the piece when the pieces' outlines are known -- the bake clips with them for
-textured meshes -- else one sample at the piece's UV centroid), Ks, Phong n, and whether it is two-sided (a leaf: seen and shading from
-both sides, +N with the front colour and -N with the back colour) or one-sided (a closed
-surface: only +N exists). ``--one-sided`` makes every surfel one-sided.
+unit normal, front and back diffuse colours (material colour times texture: its
+alpha-weighted mean over the piece's UV footprint, core.texture_lookup), Ks, Phong n, and
+whether it is two-sided (a leaf: seen and shading from both sides, +N with the front colour
+and -N with the back colour) or one-sided (a closed surface: only +N exists). ``--one-sided`` makes every surfel one-sided.
 """
 from __future__ import annotations
 
@@ -15,7 +14,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from .clip import SubPolygons
+from .jobs import map_blocks
 from .mesh import Mesh
+from .texture_lookup import MipPyramid, piece_means
 
 
 class Surfels:
@@ -119,7 +120,9 @@ class MaterialTable:
 
 
 def surfels_from(sub: SubPolygons, mesh: Mesh, one_sided: bool = False) -> Surfels:
-    """Surfels of the clipped pieces ``sub`` of ``mesh``."""
+    """Surfels of the clipped pieces ``sub`` of ``mesh``. Textured meshes need the pieces'
+    centroids and second moments (clipped ``with_centroids``): each piece's texture factor is
+    the image's mean over its UV footprint (core.texture_lookup)."""
     mats = mesh.materials
     table = MaterialTable.of(mats, one_sided)
     face_mat = mesh.material[sub.face]
@@ -131,12 +134,9 @@ def surfels_from(sub: SubPolygons, mesh: Mesh, one_sided: bool = False) -> Surfe
         sel = np.flatnonzero(face_mat == mi)
         if not len(sel):
             continue
-        if sub.vertex_bary is not None:
-            rgb, alpha = piece_texture_mean(sub, sel, mesh.uvs, mat.image)
-        else:  # no piece outlines: one sample at the area centroid
-            uv = np.einsum("pi,pij->pj", sub.centroid_bary[sel], mesh.uvs[sub.face[sel]])
-            texel = sample_image(mat.image, uv)
-            rgb, alpha = texel[:, :3], (texel[:, 3] if texel.shape[1] == 4 else None)
+        if sub.moments_b12 is None:
+            raise ValueError("textured pieces need their moments; clip with_centroids=True")
+        rgb, alpha = texture_means(sub, sel, mesh, mat.image)
         if tint is None:
             tint = np.ones((len(face_mat), 3))
         tint[sel] = rgb
@@ -149,80 +149,30 @@ def surfels_from(sub: SubPolygons, mesh: Mesh, one_sided: bool = False) -> Surfe
                    None if tint is None else tint[keep], table)
 
 
-#: Most subdivisions per fan-triangle edge when averaging a texture over a piece (L^2
-#: samples). 4 keeps a 200,000-card tree with a 256^2 leaf texture at ~5 s of registration;
-#: the mean is then a 16-point stratified estimate for triangles spanning many texels.
-MAX_TEXTURE_SUBDIV = 4
-
-#: Texture samples evaluated per block (bounds memory).
-TEXTURE_BLOCK = 1 << 20
+#: Pieces looked up per block (bounds the footprints' and taps' temporaries; blocks run in
+#: core.jobs.THREADS threads).
+TEXTURE_BLOCK = 1 << 15
 
 
-def _subdiv_points(L: int) -> np.ndarray:
-    """(L^2, 3) barycentric centroids of the L^2 equal sub-triangles of a triangle."""
-    pts = [((i + 1 / 3) / L, (j + 1 / 3) / L) for i in range(L) for j in range(L - i)]
-    pts += [((i + 2 / 3) / L, (j + 2 / 3) / L) for i in range(L) for j in range(L - 1 - i)]
-    a = np.array(pts)
-    return np.column_stack([1.0 - a.sum(axis=1), a[:, 0], a[:, 1]])
+def texture_means(sub: SubPolygons, sel: np.ndarray, mesh: Mesh, image: np.ndarray):
+    """(rgb (P, 3) alpha-weighted mean colour, alpha (P,) mean or None for RGB images) of
+    ``image`` over the UV footprints of pieces ``sel`` of ``sub`` (clipped with centroids)
+    of ``mesh``."""
+    uvs, triangles = mesh.uvs, mesh.vertices[mesh.faces]
+    pyramid = MipPyramid(image)
+    mom = sub.moments_b12
+    grid = sub.grid
 
+    def block(a, b):
+        s = sel[a:b]
+        c = mom[s]
+        face = sub.face[s]
+        bary = np.column_stack([1.0 - c[:, 0] - c[:, 1], c[:, 0], c[:, 1]])
+        tri_vox = grid.to_voxel_units(triangles[face])
+        ijk = np.stack(np.unravel_index(sub.voxel[s], grid.dims), axis=1).astype(np.float64)
+        return piece_means(pyramid, uvs[face], bary, c[:, 2:], tri_vox, ijk)
 
-def piece_texture_mean(sub: SubPolygons, sel: np.ndarray, uvs: np.ndarray, image: np.ndarray):
-    """Area means over each piece ``sel`` of the image: (P, 3) alpha-weighted colour (the
-    colour of the opaque part) and (P,) mean alpha (None for RGB images).
-
-    Each piece is fan-triangulated (it is convex); each fan triangle is cut into L^2 equal
-    sub-triangles, L = its longest UV edge in texels (1..``MAX_TEXTURE_SUBDIV``), and the image
-    is sampled bilinearly (as Blender's Image Texture node does) at their centroids, weighted
-    by the fan triangle's area. (A box-filtered mip level would need fewer samples but bleeds
-    across colour edges and the wrap-around.)
-    """
-    h, w = image.shape[:2]
-    off = sub.vertex_offsets
-    start, count = off[sel], off[sel + 1] - off[sel]
-    ntri = count - 2
-    piece = np.repeat(np.arange(len(sel)), ntri)
-    local = np.arange(int(ntri.sum())) - np.repeat(np.cumsum(ntri) - ntri, ntri)
-    base = start[piece]
-    bary = sub.vertex_bary[np.stack([base, base + local + 1, base + local + 2], axis=1)]  # (T,3,3)
-    # fan triangle area in barycentric space (proportional to world area within one face)
-    d1, d2 = bary[:, 1] - bary[:, 0], bary[:, 2] - bary[:, 0]
-    weight = np.abs(d1[:, 1] * d2[:, 2] - d1[:, 2] * d2[:, 1])
-    tri_uv = np.einsum("tci,tij->tcj", bary, uvs[sub.face[sel][piece]])  # (T, 3, 2)
-    extent = (np.abs(tri_uv - np.roll(tri_uv, 1, axis=1)) * [w, h]).max(axis=(1, 2))
-    L = np.clip(np.ceil(extent), 1, MAX_TEXTURE_SUBDIV).astype(np.int64)
-    C = image.shape[2]
-    acc = np.zeros((len(sel), 4))
-    for lv in np.unique(L):
-        sp = _subdiv_points(int(lv))  # (Q, 3)
-        group = np.flatnonzero(L == lv)
-        step = max(1, TEXTURE_BLOCK // len(sp))
-        for b in range(0, len(group), step):
-            t = group[b:b + step]
-            uv = np.einsum("qc,tcj->tqj", sp, tri_uv[t]).reshape(-1, 2)
-            texel = sample_image(image, uv).reshape(len(t), len(sp), C)
-            a = texel[..., 3] if C == 4 else np.ones(texel.shape[:2])
-            vals = np.concatenate([texel[..., :3] * a[..., None], a[..., None]], axis=-1).mean(axis=1)
-            for c in range(4):
-                acc[:, c] += np.bincount(piece[t], weights=vals[:, c] * weight[t], minlength=len(sel))
-    wsum = np.bincount(piece, weights=weight, minlength=len(sel))
-    wsum = np.where(wsum > 0, wsum, 1.0)
-    mean_a = acc[:, 3] / wsum
-    rgb = acc[:, :3] / np.where(acc[:, 3:] > 0, acc[:, 3:], 1.0)
-    return rgb, (mean_a if C == 4 else None)
-
-
-def sample_image(image: np.ndarray, uv: np.ndarray) -> np.ndarray:
-    """Bilinear lookup of (H, W, C) ``image`` (top row first) at (P, 2) UVs, repeating
-    outside [0, 1] as Blender's Image Texture node does by default."""
-    h, w = image.shape[:2]
-    x = np.mod(uv[:, 0], 1.0) * w - 0.5
-    y = np.mod(1.0 - uv[:, 1], 1.0) * h - 0.5
-    x0, y0 = np.floor(x), np.floor(y)
-    fx, fy = (x - x0)[:, None], (y - y0)[:, None]
-    x0 = x0.astype(np.int64) % w
-    y0 = y0.astype(np.int64) % h
-    x1, y1 = (x0 + 1) % w, (y0 + 1) % h
-    img = np.asarray(image, dtype=np.float64)
-    top = img[y0, x0] * (1 - fx) + img[y0, x1] * fx
-    bottom = img[y1, x0] * (1 - fx) + img[y1, x1] * fx
-    return top * (1 - fy) + bottom * fy
+    parts = map_blocks(block, len(sel), TEXTURE_BLOCK)
+    rgb = np.concatenate([p[0] for p in parts])
+    alpha = None if parts[0][1] is None else np.concatenate([p[1] for p in parts])
+    return rgb, alpha

@@ -13,3 +13,9 @@ DEGENERATE_AREA_REL = 1e-14
 #: A clipped piece whose barycentric area is at most this fraction of its parent face is a
 #: touching contact (an edge or vertex on a voxel face), not a piece, and is dropped.
 PIECE_AREA_REL = 1e-13
+
+#: A piece's texture mean (core.texture_lookup) against the image's exhaustive average over
+#: its UV footprint: mean absolute error of alpha and of (alpha-weighted) colour, on real
+#: textures and where hard colour edges run through the pieces (issue 12's targets).
+TEXTURE_MEAN_ABS = 0.01
+TEXTURE_MEAN_ABS_EDGE = 0.03

@@ -15,6 +15,7 @@ from core.grid import Grid
 from core.mesh import Material, Mesh
 from core.samples import make_flakes, make_tree
 from core.textures import BasicTexture, ImprovedTexture, IsotropicTexture
+from core.tolerances import TEXTURE_MEAN_ABS_EDGE
 
 INV_PI = 1.0 / np.pi
 
@@ -311,7 +312,10 @@ def test_texture_colour_one_voxel_per_half():
     for kind in ("isotropic", "improved", "basic"):
         tex = bake(mesh, grid, kind=kind, points=6 if kind == "basic" else 24).texture
         assert tex.n_voxels == 2
-        np.testing.assert_allclose(tex.mean_color(), [[1, 0, 0], [0, 0, 1]], atol=1e-9, err_msg=kind)
+        # (core.texture_lookup keeps each piece's taps inside its face and voxel: only the
+        # filter's tails reach across the edge)
+        np.testing.assert_allclose(tex.mean_color(), [[1, 0, 0], [0, 0, 1]],
+                                   atol=TEXTURE_MEAN_ABS_EDGE / 10, err_msg=kind)
 
 
 def test_texture_colour_straddling_voxel_is_centred_mix():
@@ -328,10 +332,10 @@ def test_texture_colour_straddling_voxel_area_weighted():
     grid = Grid((0.0, 0.0, 0.0), 0.75, (3, 2, 1))
     tex = bake(mesh, grid, kind="isotropic").texture
     i = int(np.flatnonzero(tex.voxels == grid.ravel([1, 0, 0]))[0])
-    # the texture is averaged over each piece: a stratified 4 x 4 sub-triangle estimate per fan
-    # triangle (core.surfels.MAX_TEXTURE_SUBDIV), so within ~1/(2*4*4) at a hard colour edge;
-    # one sample at the piece's centroid would give pure blue here
-    np.testing.assert_allclose(tex.mean_color()[i], [1 / 3, 0, 2 / 3], atol=0.03)
+    # the texture is averaged over each piece's UV footprint (core.texture_lookup), to
+    # TEXTURE_MEAN_ABS_EDGE at a hard colour edge; one sample at the piece's centroid would
+    # give pure blue here
+    np.testing.assert_allclose(tex.mean_color()[i], [1 / 3, 0, 2 / 3], atol=TEXTURE_MEAN_ABS_EDGE)
     np.testing.assert_allclose(tex.mean_color()[0], [1, 0, 0], atol=1e-6)
 
 

@@ -1,0 +1,213 @@
+"""Benchmark textured bakes against OpenVDB, on the real assets as a user loads them.
+
+Every asset in ``../shared/data/real`` (loaded as ``python -m core bake X.obj --scale 0.01
+--y-up`` loads it: OBJ + MTL + images) and the sample tree, at 50^3, 128^3 and 256^3. For
+each, measured in this process, medians of ``runs``:
+
+* ``openvdb_s``: OpenVDB's ``FloatGrid.createLevelSetFromPolygons`` of the same triangles
+  and voxel size (bench.timing);
+* ``textured`` / ``untextured``: the improved bake (24 points) as shipped and with every
+  image dropped, then the write (``store.save``): clip, register, write seconds, their sum
+  ``crw_s`` and ``over_openvdb`` = crw_s / openvdb_s (target <= 1.0, stretch 0.5);
+* ``load_s``: reading the OBJ + MTL + images, reported beside the bake.
+
+``rss``: peak RSS (ru_maxrss of a child process) of the 128^3 bake of each textured asset,
+textured and untextured, and their ratio (target <= 1.3). ``scaling``: a textured sample
+tree (its leaves UV-mapped to the bush's ``leaf.png``, with alpha cut-outs; its bark's UVs
+repeating) of ~100k, ~300k and ~1M triangles at 128^3, and the exponent of a log-log fit of
+bake time against sub-polygons (target <= 1.1), beside the untextured exponent.
+
+    .venv/bin/python bench/textured.py [--quick]
+
+Absolute seconds depend on the machine's load; the ratios are what to compare.
+"""
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import replace
+from pathlib import Path
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+if ROOT not in sys.path:
+    sys.path.insert(0, ROOT)
+
+import numpy as np  # noqa: E402
+
+from bench.timing import main as bench_main, median_time, openvdb_level_set  # noqa: E402
+from core import store  # noqa: E402
+from core.bake import bake  # noqa: E402
+from core.grid import Grid  # noqa: E402
+from core.mesh import Mesh  # noqa: E402
+
+REAL = Path(ROOT).parent / "shared" / "data" / "real"
+
+
+def assets(quick: bool) -> list:
+    """(name, spec) of every real asset (an OBJ per folder) and the sample tree."""
+    found = sorted(p for p in REAL.glob("*/*.obj")) if REAL.is_dir() else []
+    if quick:
+        found = [p for p in found if p.stem == "littlePlant"]
+    return [(p.stem, str(p)) for p in found] + [("sample:tree", "sample:tree")]
+
+
+def load(spec: str, quick: bool = False):
+    """(mesh, seconds) as the CLI loads ``spec`` (real assets: cm, Y-up)."""
+    from core.cli import build_sample, read_mesh
+
+    t0 = time.perf_counter()
+    if spec.startswith("sample:"):
+        mesh = build_sample("tree", size=10_000 if quick else None)
+    else:
+        mesh = read_mesh(spec, 0.01, True)
+    return mesh, time.perf_counter() - t0
+
+
+def untextured(mesh: Mesh) -> Mesh:
+    """``mesh`` with its images dropped (material colours kept)."""
+    return Mesh(mesh.vertices, mesh.faces, mesh.material, mesh.uvs,
+                [replace(m, image=None) for m in mesh.materials])
+
+
+def is_textured(mesh: Mesh) -> bool:
+    return mesh.uvs is not None and any(m.image is not None for m in mesh.materials)
+
+
+def bake_and_write(mesh, grid, runs):
+    """Median seconds {clip, register, write, crw, bake}, and the result's stats."""
+    rows, stats = [], None
+    with tempfile.TemporaryDirectory() as d:
+        for _ in range(runs):
+            t0 = time.perf_counter()
+            r = bake(mesh, grid, kind="improved", points=24)
+            t1 = time.perf_counter()
+            store.save(os.path.join(d, "t"), r.texture)
+            t2 = time.perf_counter()
+            s = r.stats["seconds"]
+            rows.append((s["clip"], s["register"], t2 - t1, s["clip"] + s["register"] + t2 - t1, t1 - t0))
+            stats = r.stats
+    med = np.median(np.array(rows), axis=0)
+    return dict(zip(("clip_s", "register_s", "write_s", "crw_s", "bake_s"),
+                    (round(float(v), 4) for v in med))), stats
+
+
+def timings(quick: bool) -> list:
+    runs = 1 if quick else 3
+    out = []
+    for name, spec in assets(quick):
+        mesh, t_load = load(spec, quick)
+        for res in ((32,) if quick else (50, 128, 256)):
+            grid = Grid.from_bounds(*mesh.bounds(), res)
+            t_vdb = median_time(openvdb_level_set(mesh, grid), runs)[0]
+            row = {"asset": name, "resolution": res, "triangles": mesh.n_faces,
+                   "textured_asset": is_textured(mesh), "load_s": round(t_load, 4),
+                   "openvdb_s": round(t_vdb, 4)}
+            variants = [("textured", mesh)] if is_textured(mesh) else []
+            variants.append(("untextured", untextured(mesh)))
+            for label, m in variants:
+                t, stats = bake_and_write(m, grid, runs)
+                t["over_openvdb"] = round(t["crw_s"] / t_vdb, 3)
+                t["sub_polygons"] = stats["sub_polygons"]
+                row[label] = t
+            out.append(row)
+            print(json.dumps(row), file=sys.stderr, flush=True)  # progress for long runs
+    return out
+
+
+_CHILD = """
+import sys, json, resource
+sys.path.insert(0, {root!r})
+from bench.textured import load, untextured, textured_tree
+from core.grid import Grid
+from core.bake import bake
+spec, strip, res = {spec!r}, {strip!r}, {res!r}
+mesh = textured_tree({quads}) if spec == "textured_tree" else load(spec)[0]
+if strip:
+    mesh = untextured(mesh)
+before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+bake(mesh, Grid.from_bounds(*mesh.bounds(), res), kind="improved", points=24)
+print(json.dumps({{"before_MB": before / 1024, "peak_MB": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}}))
+"""
+
+
+def child_rss(spec, strip, res, quads=0):
+    code = _CHILD.format(root=ROOT, spec=spec, strip=strip, res=res, quads=quads)
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    if proc.returncode != 0:
+        return {"error": proc.stderr.strip().splitlines()[-1:]}
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def rss(quick: bool) -> list:
+    res = 32 if quick else 128
+    rows = []
+    specs = [(n, s) for n, s in assets(quick) if not s.startswith("sample:")]
+    specs.append(("textured_tree", "textured_tree"))
+    for name, spec in specs:
+        quads = 10_000 if quick else 100_000
+        tex, plain = child_rss(spec, False, res, quads), child_rss(spec, True, res, quads)
+        if "error" in tex or "error" in plain:
+            rows.append({"asset": name, "textured": tex, "untextured": plain})
+            continue
+        rows.append({"asset": name, "resolution": res, "textured_peak_MB": round(tex["peak_MB"], 1),
+                     "untextured_peak_MB": round(plain["peak_MB"], 1),
+                     "after_load_MB": round(plain["before_MB"], 1),
+                     "ratio": round(tex["peak_MB"] / plain["peak_MB"], 3)})
+    return rows
+
+
+def textured_tree(quads: int = 100_000) -> Mesh:
+    """The sample tree with UVs: each leaf quad maps the whole of the bush's ``leaf.png``
+    (alpha cut-outs), the bark quads a 2 x 2 repeat of the same image (wrapping UVs)."""
+    from PIL import Image
+
+    from core.meshio import image_to_linear
+    from core.samples import make_tree
+
+    mesh = make_tree(seed=0, polygons=quads)
+    with Image.open(REAL / "bush" / "leaf.png") as im:
+        image = image_to_linear(im)
+    # make_tree splits quad (a, b, c, d) into (a, b, c) and (a, c, d)
+    quad_uv = np.array([[[0, 0], [1, 0], [1, 1]], [[0, 0], [1, 1], [0, 1]]], dtype=np.float64)
+    uvs = np.tile(quad_uv, (mesh.n_faces // 2, 1, 1))
+    bark = mesh.material == 0
+    uvs[bark] *= 2.0
+    mats = [replace(m, image=image) for m in mesh.materials]
+    return Mesh(mesh.vertices, mesh.faces, mesh.material, uvs, mats)
+
+
+def scaling(quick: bool) -> dict:
+    sizes = (5_000, 15_000, 50_000) if quick else (50_000, 150_000, 500_000)
+    runs = 1 if quick else 3
+    out = {}
+    for label in ("textured", "untextured"):
+        rows = []
+        for quads in sizes:
+            mesh = textured_tree(quads)
+            if label == "untextured":
+                mesh = untextured(mesh)
+            grid = Grid.from_bounds(*mesh.bounds(), 64 if quick else 128)
+            t, r = median_time(lambda: bake(mesh, grid, kind="improved", points=24), runs)
+            rows.append({"triangles": mesh.n_faces, "sub_polygons": r.stats["sub_polygons"],
+                         "bake_s": round(t, 3)})
+        x = np.log([r["sub_polygons"] for r in rows])
+        y = np.log([r["bake_s"] for r in rows])
+        out[label] = {"rows": rows, "exponent_vs_sub_polygons": round(float(np.polyfit(x, y, 1)[0]), 3)}
+    return out
+
+
+def run(quick: bool = False) -> dict:
+    return {"bench": "textured", "quick": quick, "timings": timings(quick), "rss": rss(quick),
+            "scaling": scaling(quick)}
+
+
+def main(argv=None) -> int:
+    return bench_main(run, __doc__, argv)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
