@@ -148,6 +148,7 @@ def iter_bake(mesh: Mesh, grid: Grid, settings: BakeSettings):
         t1 = time.perf_counter()
         yield Progress(0.8, "registering micro-surfaces")
         surfels = surfels_from(sub, mesh, one_sided=settings.one_sided)
+        sub.moments_b12 = None  # read by surfels_from only: freed before registration's peak
         if len(surfels) == 0:
             raise InputError("nothing to bake: no face of the mesh has visible area inside the grid")
         params = dict(settings.params(), grid=grid.to_dict(), facet_size=mesh.facet_size(geometry.area))

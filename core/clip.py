@@ -202,7 +202,7 @@ def iter_clip(mesh: Mesh, grid: Grid, with_vertices: bool = True, with_centroids
                     while len(pending) < 2 * threads and b + len(pending) < nbatch:
                         pending.append(pool.submit(work, b + len(pending)))
                     piece, n_out = pending.popleft().result()
-                parts.append(piece)
+                parts.append(list(piece))
                 outside += n_out
                 done = min((b + 1) * BATCH_FACES, len(good_idx))
                 yield Progress((b + 1) / nbatch, f"clipping faces {done}/{len(good_idx)}")
@@ -222,7 +222,18 @@ def iter_clip(mesh: Mesh, grid: Grid, with_vertices: bool = True, with_centroids
         del key
         area = np.concatenate([p[1] for p in parts])[order]
         area *= double_area[face]
-        c12 = np.concatenate([p[2] for p in parts])[order] if with_centroids else None
+        c12 = None
+        if with_centroids:  # (M, 5): scattered batch by batch, each batch's copy freed after
+            c12 = np.empty((len(order), 5))
+            where = np.empty_like(order)
+            where[order] = np.arange(len(order))
+            pos = 0
+            for p in parts:
+                k = len(p[2])
+                c12[where[pos:pos + k]] = p[2]
+                p[2] = None
+                pos += k
+            del where
         offsets = vbary = None
         if with_vertices:
             counts = np.concatenate([p[3] for p in parts])
@@ -441,7 +452,24 @@ def _tri_terms(u1, u2, v1, v2, moments):
             cr * (u1 * u2 + v1 * v2 + s1 * s2), cr * (u2 * u2 + v2 * v2 + s2 * s2)]
 
 
+#: Polygons per pass of :func:`_last_axis_areas`: bounds its prefix tables (6 per edge with
+#: moments) to a few MB.
+LAST_AXIS_CHUNK = 1 << 12
+
+
 def _last_axis_areas(b1, b2, count, parent, cell, coef, n, moments=False):
+    """:func:`_last_axis_pass` over chunks of :data:`LAST_AXIS_CHUNK` polygons."""
+    if len(b1) <= LAST_AXIS_CHUNK:
+        return _last_axis_pass(b1, b2, count, parent, cell, coef, n, moments)
+    parts = [_last_axis_pass(b1[a:a + LAST_AXIS_CHUNK], b2[a:a + LAST_AXIS_CHUNK], None,
+                             parent[a:a + LAST_AXIS_CHUNK], cell[a:a + LAST_AXIS_CHUNK], coef, n,
+                             moments)
+             for a in range(0, len(b1), LAST_AXIS_CHUNK)]
+    return tuple(None if parts[0][i] is None else np.concatenate([p[i] for p in parts])
+                 for i in range(4))
+
+
+def _last_axis_pass(b1, b2, count, parent, cell, coef, n, moments=False):
     """Barycentric areas of the per-slab pieces along the last axis, without their polygons.
 
     Returns (area, parent, cell * n + slab, moments) per piece (zero-area ones included). The
@@ -486,16 +514,7 @@ def _last_axis_areas(b1, b2, count, parent, cell, coef, n, moments=False):
             np.add(prefix[k, j], t, out=prefix[k, j + 1])
     prefix[:, width] = prefix[:, width - 1]
     del e1T, e2T
-    smax = int(nslab[0]) if npoly else 1
-    # the terms below planes lo .. lo + nslab of each polygon, flat (O(pieces), not
-    # O(polygons x the most slabs)): polygon p's at off[p] .. off[p] + nslab[p]; 0 below its
-    # bottom, its whole terms at and above its top (the planes it spans overwrite them)
-    off = np.cumsum(nslab + 1) - (nslab + 1)
-    acc = np.empty((nt, int((nslab + 1).sum())))
-    for k in range(nt):
-        acc[k] = np.repeat(prefix[k, width], nslab + 1)
-    acc[:, off] = 0.0
-
+    smax = int(nslab[0]) if npoly else 0
     def below(rows, plane):
         # shoelace terms of the part of polygons ``rows`` (a prefix slice or an index array)
         # with x <= plane, (nt, len(rows))
@@ -538,32 +557,56 @@ def _last_axis_areas(b1, b2, count, parent, cell, coef, n, moments=False):
                                               _tri_terms(p1, p2, q1, q2, moments))]
         return np.stack([sk + np.where(has, ek, 0.0) for sk, ek in zip(s, extra)])
 
+    # plane by plane, each slab's pieces as the difference of the terms below its two planes;
+    # only the last plane's terms are kept (memory O(polygons), not O(pieces x terms)). Below
+    # a polygon's bottom the terms are 0, at its top its whole terms.
+    prev = np.zeros((nt, npoly))
     low = np.flatnonzero(mn < lo)  # parts below the grid (lo == 0 there)
     if len(low):
-        acc[:, off[low]] = below(low, lo[low].astype(np.float64))
-    for j in range(1, smax):
-        n_go = int(np.count_nonzero(nslab > j))
-        acc[:, off[:n_go] + j] = below(slice(0, n_go), (lo[:n_go] + j).astype(np.float64))
+        prev[:, low] = below(low, lo[low].astype(np.float64))
+    top = prefix[:, width].copy()
     high = np.flatnonzero(mx > lo + nslab)  # parts above the grid
     if len(high):
-        acc[:, off[high] + nslab[high]] = below(high, (lo[high] + nslab[high]).astype(np.float64))
-    # piece j of polygon p: the terms below its upper plane minus those below its lower one
-    rr = np.repeat(np.arange(npoly), nslab)
-    jj = np.arange(len(rr)) - np.repeat(np.cumsum(nslab) - nslab, nslab)
-    pos = off[rr] + jj
-    piece = acc[:, pos + 1] - acc[:, pos]
-    src = order[rr]
-    mom = None
-    if moments:
-        with np.errstate(invalid="ignore", divide="ignore"):
-            inv = 1.0 / piece[0]
-            c1 = piece[1] * inv / 3.0
-            c2 = piece[2] * inv / 3.0
-            mom = np.column_stack([c1 + b1[src, 0], c2 + b2[src, 0],
-                                   piece[3] * inv / 12.0 - c1 * c1,
-                                   piece[4] * inv / 12.0 - c1 * c2,
-                                   piece[5] * inv / 12.0 - c2 * c2])
-    return np.abs(0.5 * piece[0]), parent[src], cell[src] * n + lo[rr] + jj, mom
+        top[:, high] = below(high, (lo[high] + nslab[high]).astype(np.float64))
+    total = int(nslab.sum())
+    area = np.empty(total)
+    src = np.empty(total, dtype=np.int64)
+    slab = np.empty(total, dtype=np.int64)
+    mom = np.empty((total, 5)) if moments else None
+    pos = 0
+    for j in range(1, smax + 1):
+        n_have = int(np.count_nonzero(nslab >= j))  # the polygons with a piece in slab j - 1
+        n_go = int(np.count_nonzero(nslab > j))  # those that plane lo + j cuts
+        cur = np.empty((nt, n_have))
+        if n_go:
+            cur[:, :n_go] = below(slice(0, n_go), (lo[:n_go] + j).astype(np.float64))
+        cur[:, n_go:] = top[:, n_go:n_have]
+        piece = cur - prev[:, :n_have]
+        out = slice(pos, pos + n_have)
+        area[out] = np.abs(0.5 * piece[0])
+        src[out] = order[:n_have]
+        slab[out] = lo[:n_have] + (j - 1)
+        if moments:
+            _piece_moments(piece, b1[order[:n_have], 0], b2[order[:n_have], 0], mom[out])
+        prev = cur
+        pos += n_have
+    return area, parent[src], cell[src] * n + slab, mom
+
+
+def _piece_moments(piece, v1, v2, out):
+    """Centroid (b1, b2) and central second moments per unit area of pieces from their
+    shoelace sums ``piece`` (6, N) about their polygon's vertex 0 = (v1, v2), into ``out``."""
+    with np.errstate(invalid="ignore", divide="ignore"):
+        inv = 1.0 / piece[0]
+        c1 = piece[1] * inv / 3.0
+        c2 = piece[2] * inv / 3.0
+        inv /= 12.0
+        out[:, 0] = c1 + v1
+        out[:, 1] = c2 + v2
+        out[:, 2] = piece[3] * inv - c1 * c1
+        out[:, 3] = piece[4] * inv - c1 * c2
+        out[:, 4] = piece[5] * inv - c2 * c2
+
 
 
 def _stack_padded(parts, alive=None):

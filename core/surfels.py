@@ -9,6 +9,7 @@ and -N with the back colour) or one-sided (a closed surface: only +N exists). ``
 """
 from __future__ import annotations
 
+import hashlib
 from dataclasses import dataclass
 
 import numpy as np
@@ -29,7 +30,7 @@ class Surfels:
     S         : (M,) float64 relative area
     face      : (M,) int64 parent face (indexes ``face_normals``)
     material  : (M,) int32 index into ``table``
-    tint      : (M, 3) float64 texture factor (1 untextured): kd = table kd * tint
+    tint      : (M, 3) float32 texture factor (1 untextured): kd = table kd * tint
     normal    : (M, 3) float64;  kd, kd_back : (M, 3) float64 front / back colour
     ks, n     : (M,) float64;    two_sided : (M,) bool
     """
@@ -128,6 +129,7 @@ def surfels_from(sub: SubPolygons, mesh: Mesh, one_sided: bool = False) -> Surfe
     face_mat = mesh.material[sub.face]
     tint = None
     S = sub.area / sub.grid.h ** 2
+    pyramids = {}  # one per distinct image (materials often share an atlas)
     for mi, mat in enumerate(mats):
         if mat.image is None or mesh.uvs is None:
             continue
@@ -136,9 +138,12 @@ def surfels_from(sub: SubPolygons, mesh: Mesh, one_sided: bool = False) -> Surfe
             continue
         if sub.moments_b12 is None:
             raise ValueError("textured pieces need their moments; clip with_centroids=True")
-        rgb, alpha = texture_means(sub, sel, mesh, mat.image)
-        if tint is None:
-            tint = np.ones((len(face_mat), 3))
+        key = _image_key(mat.image)
+        if key not in pyramids:
+            pyramids[key] = MipPyramid(mat.image)
+        rgb, alpha = texture_means(sub, sel, mesh, pyramids[key])
+        if tint is None:  # float32: a colour factor, half the memory of float64
+            tint = np.ones((len(face_mat), 3), dtype=np.float32)
         tint[sel] = rgb
         if alpha is not None:
             S[sel] *= alpha
@@ -151,15 +156,21 @@ def surfels_from(sub: SubPolygons, mesh: Mesh, one_sided: bool = False) -> Surfe
 
 #: Pieces looked up per block (bounds the footprints' and taps' temporaries; blocks run in
 #: core.jobs.THREADS threads).
-TEXTURE_BLOCK = 1 << 15
+TEXTURE_BLOCK = 1 << 13
 
 
-def texture_means(sub: SubPolygons, sel: np.ndarray, mesh: Mesh, image: np.ndarray):
+def _image_key(image) -> tuple:
+    """Identifies an image by content (a file loaded once per material is one image)."""
+    a = np.ascontiguousarray(image)
+    return a.shape, a.dtype.str, hashlib.blake2b(a.data, digest_size=16).digest()
+
+
+def texture_means(sub: SubPolygons, sel: np.ndarray, mesh: Mesh, image):
     """(rgb (P, 3) alpha-weighted mean colour, alpha (P,) mean or None for RGB images) of
-    ``image`` over the UV footprints of pieces ``sel`` of ``sub`` (clipped with centroids)
-    of ``mesh``."""
-    uvs, triangles = mesh.uvs, mesh.vertices[mesh.faces]
-    pyramid = MipPyramid(image)
+    ``image`` (an array or its :class:`~core.texture_lookup.MipPyramid`) over the UV
+    footprints of pieces ``sel`` of ``sub`` (clipped with centroids) of ``mesh``."""
+    uvs, vertices, faces = mesh.uvs, mesh.vertices, mesh.faces
+    pyramid = image if isinstance(image, MipPyramid) else MipPyramid(image)
     mom = sub.moments_b12
     grid = sub.grid
 
@@ -168,7 +179,7 @@ def texture_means(sub: SubPolygons, sel: np.ndarray, mesh: Mesh, image: np.ndarr
         c = mom[s]
         face = sub.face[s]
         bary = np.column_stack([1.0 - c[:, 0] - c[:, 1], c[:, 0], c[:, 1]])
-        tri_vox = grid.to_voxel_units(triangles[face])
+        tri_vox = grid.to_voxel_units(vertices[faces[face]])
         ijk = np.stack(np.unravel_index(sub.voxel[s], grid.dims), axis=1).astype(np.float64)
         return piece_means(pyramid, uvs[face], bary, c[:, 2:], tri_vox, ijk)
 

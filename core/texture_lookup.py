@@ -31,7 +31,7 @@ ROWS_FROM = 3.0
 MIN_SPACING = 1.5
 
 #: Pieces per block of lookups: their taps' temporaries stay in cache.
-BLOCK = 1 << 13
+BLOCK = 1 << 11
 
 
 class MipPyramid:
@@ -49,30 +49,16 @@ class MipPyramid:
             raise ValueError(f"texture image must be (H, W, 3|4), got {img.shape}")
         h, w = img.shape[:2]
         self.has_alpha = img.shape[2] == 4
-        pre = np.ones((h, w, 4), dtype=np.float64)
+        pre = np.ones((h, w, 4), dtype=np.float32)
         pre[..., :3] = img[..., :3]
         if self.has_alpha:
             pre[..., 3] = img[..., 3]
             pre[..., :3] *= pre[..., 3:]
-        # the summed-area table gives exact box means over any cell of the base image
-        sat = np.zeros((h + 1, w + 1, 4))
-        sat[1:, 1:] = pre.cumsum(0).cumsum(1)
-        levels, sizes = [], []
-        lh, lw = h, w
-        while True:
-            if (lh, lw) == (h, w):
-                lvl = pre
-            else:
-                ys = np.linspace(0.0, h, lh + 1)
-                xs = np.linspace(0.0, w, lw + 1)
-                cum = _sat_at(sat, ys, xs)
-                lvl = (cum[1:, 1:] - cum[:-1, 1:] - cum[1:, :-1] + cum[:-1, :-1])
-                lvl /= (h / lh) * (w / lw)
-            levels.append(lvl.reshape(-1, 4).astype(np.float32))
-            sizes.append((lh, lw))
-            if lh == 1 and lw == 1:
-                break
-            lh, lw = max(1, (lh + 1) // 2), max(1, (lw + 1) // 2)
+        levels, sizes = [pre], [(h, w)]
+        while levels[-1].shape[:2] != (1, 1):
+            levels.append(_halve(levels[-1]))
+            sizes.append(levels[-1].shape[:2])
+        levels = [lvl.reshape(-1, 4) for lvl in levels]
         self.rows = np.concatenate(levels)
         sizes = np.array(sizes, dtype=np.int64)
         self.height, self.width = sizes[:, 0], sizes[:, 1]
@@ -273,6 +259,26 @@ def piece_bounds(uvs: np.ndarray, centroid_bary: np.ndarray, tri_vox: np.ndarray
     return jinv, centroid_bary, frac, dvox
 
 
+def _halve(level: np.ndarray) -> np.ndarray:
+    """The next level: box means over cells of about 2 x 2 texels of ``level`` (H, W, 4),
+    ceil(H / 2) x ceil(W / 2) of them. Even sizes: 2 x 2 means; odd ones: cells of H / lh
+    texels, exact box means of the piecewise-constant level from its summed-area table."""
+    h, w = level.shape[:2]
+    lh, lw = (h + 1) // 2, (w + 1) // 2
+    if h % 2 == 0 and w % 2 == 0:
+        out = level[0::2, 0::2] + level[1::2, 0::2]
+        out += level[0::2, 1::2]
+        out += level[1::2, 1::2]
+        out *= np.float32(0.25)
+        return out
+    sat = np.zeros((h + 1, w + 1, 4))
+    np.cumsum(level, axis=0, dtype=np.float64, out=sat[1:, 1:])
+    np.cumsum(sat[1:, 1:], axis=1, out=sat[1:, 1:])
+    cum = _sat_at(sat, np.linspace(0.0, h, lh + 1), np.linspace(0.0, w, lw + 1))
+    out = cum[1:, 1:] - cum[:-1, 1:] - cum[1:, :-1] + cum[:-1, :-1]
+    return (out / ((h / lh) * (w / lw))).astype(np.float32)
+
+
 def _sat_at(sat, ys, xs):
     """The summed-area table ``sat`` (H+1, W+1, C) at fractional positions (bilinear: exact
     cumulative integrals of the piecewise-constant image)."""
@@ -315,7 +321,7 @@ def piece_means(pyramid: MipPyramid, uvs, centroid_bary, second_b12, tri_vox=Non
     arguments; without ``tri_vox`` and ``ijk`` the taps are not kept inside the pieces)."""
     centre, cov = piece_footprints(uvs, centroid_bary, second_b12, pyramid.size)
     bounds = None if tri_vox is None else piece_bounds(uvs, centroid_bary, tri_vox, ijk, pyramid.size)
-    m = pyramid.footprint_mean(centre, cov, bounds).astype(np.float64)
-    a = m[:, 3]
-    rgb = m[:, :3] / np.where(a > 0, a, 1.0)[:, None]
+    m = pyramid.footprint_mean(centre, cov, bounds)
+    a = m[:, 3].astype(np.float64)
+    rgb = m[:, :3] / np.where(a > 0, a, 1.0).astype(np.float32)[:, None]
     return rgb, (np.clip(a, 0.0, 1.0) if pyramid.has_alpha else None)
