@@ -5,7 +5,8 @@ A *surfel* is one sub-polygon seen as a micro-surface: its voxel, relative area 
 unit normal, front and back diffuse colours (material colour times texture: its
 alpha-weighted mean over the piece's UV footprint, core.texture_lookup), Ks, Phong n, and
 whether it is two-sided (a leaf: seen and shading from both sides, +N with the front colour
-and -N with the back colour) or one-sided (a closed surface: only +N exists). ``--one-sided`` makes every surfel one-sided.
+and -N with the back colour) or one-sided (a closed surface: only +N exists).
+``--one-sided`` makes every surfel one-sided.
 """
 from __future__ import annotations
 
@@ -147,6 +148,9 @@ def surfels_from(sub: SubPolygons, mesh: Mesh, one_sided: bool = False) -> Surfe
         tint[sel] = rgb
         if alpha is not None:
             S[sel] *= alpha
+    if mesh.colors is not None:  # per-corner colours: linear over the face, exact at the centroid
+        rgb = np.einsum("pi,pij->pj", sub.centroid_bary, mesh.colors[sub.face])
+        tint = rgb if tint is None else tint * rgb
     keep = S > 0  # fully transparent pieces hold nothing
     if keep.all():  # the usual case: no copies
         return Surfels(sub.voxel, S, sub.face, sub.face_normals, face_mat, tint, table)
