@@ -83,29 +83,29 @@ class MipPyramid:
         f = np.float32 if len(self.rows) < 2 ** 24 else np.float64
         inv = self.inv_scale[level]
         lw, lh = self.width_f[level], self.height_f[level]
-        par = np.empty((len(level), 8), dtype=f)
-        par[:, 0] = x0 * inv[:, 0] - 0.5  # level texel coordinates, texel centres at integers
-        par[:, 1] = dx * inv[:, 0]
-        par[:, 2] = y0 * inv[:, 1] - 0.5
-        par[:, 3] = dy * inv[:, 1]
-        par[:, 4], par[:, 5] = lw, 1.0 / lw
-        par[:, 6], par[:, 7] = lh, 1.0 / lh
+        par = np.empty((8, len(level)), dtype=f)  # parameter-major: repeated rows contiguous
+        par[0] = x0 * inv[:, 0] - 0.5  # level texel coordinates, texel centres at integers
+        par[1] = dx * inv[:, 0]
+        par[2] = y0 * inv[:, 1] - 0.5
+        par[3] = dy * inv[:, 1]
+        par[4], par[5] = lw, 1.0 / lw
+        par[6], par[7] = lh, 1.0 / lh
         base = np.repeat(self.base_f[level].astype(f), taps)
-        par = np.repeat(par, taps, axis=0)
+        par = np.repeat(par, taps, axis=1)
         starts = np.cumsum(taps) - taps
-        j = np.arange(len(par), dtype=f)
+        j = np.arange(par.shape[1], dtype=f)
         j -= np.repeat((starts - 0.5).astype(f), taps)
-        fx = par[:, 1] * j
-        fx += par[:, 0]
-        fy = par[:, 3] * j
-        fy += par[:, 2]
+        fx = par[1] * j
+        fx += par[0]
+        fy = par[3] * j
+        fy += par[2]
         x0 = np.floor(fx)
         y0 = np.floor(fy)
         fx -= x0
         fy -= y0
-        lw, lh = par[:, 4], par[:, 6]
-        x0 -= lw * np.floor(x0 * par[:, 5])  # wrap (repeat) into [0, lw)
-        y0 -= lh * np.floor(y0 * par[:, 7])
+        lw, lh = par[4], par[6]
+        x0 -= lw * np.floor(x0 * par[5])  # wrap (repeat) into [0, lw)
+        y0 -= lh * np.floor(y0 * par[7])
         x0[x0 >= lw] -= lw[x0 >= lw]  # rounding at the top end
         y0[y0 >= lh] -= lh[y0 >= lh]
         x1 = x0 + 1
