@@ -191,3 +191,20 @@ def texture_means(sub: SubPolygons, sel: np.ndarray, mesh: Mesh, image):
     rgb = np.concatenate([p[0] for p in parts])
     alpha = None if parts[0][1] is None else np.concatenate([p[1] for p in parts])
     return rgb, alpha
+
+
+def sample_image(image: np.ndarray, uv: np.ndarray) -> np.ndarray:
+    """Bilinear lookup of (H, W, C) ``image`` (top row first) at (P, 2) UVs, repeating
+    outside [0, 1] as Blender's Image Texture node does by default."""
+    h, w = image.shape[:2]
+    x = np.mod(uv[:, 0], 1.0) * w - 0.5
+    y = np.mod(1.0 - uv[:, 1], 1.0) * h - 0.5
+    x0, y0 = np.floor(x), np.floor(y)
+    fx, fy = (x - x0)[:, None], (y - y0)[:, None]
+    x0 = x0.astype(np.int64) % w
+    y0 = y0.astype(np.int64) % h
+    x1, y1 = (x0 + 1) % w, (y0 + 1) % h
+    img = np.asarray(image, dtype=np.float64)
+    top = img[y0, x0] * (1 - fx) + img[y0, x1] * fx
+    bottom = img[y1, x0] * (1 - fx) + img[y1, x1] * fx
+    return top * (1 - fy) + bottom * fy
