@@ -9,13 +9,17 @@ each, measured in this process, medians of ``runs``:
 * ``textured`` / ``untextured``: the improved bake (24 points) as shipped and with every
   image dropped, then the write (``store.save``): clip, register, write seconds, their sum
   ``crw_s`` and ``over_openvdb`` = crw_s / openvdb_s (target <= 1.0, stretch 0.5);
-* ``load_s``: reading the OBJ + MTL + images, reported beside the bake.
+* ``load_s``: reading the OBJ + MTL + images, reported beside the bake;
+* ``bake_write_cpu_s`` / ``openvdb_cpu_s``: CPU seconds (all threads) of the same work, and
+  their ratio ``cpu_over_openvdb_cpu`` (the shared machine's load moves it less; the bake's
+  CPU includes its mesh preparation, so it is an upper bound of clip + register + write).
 
-``rss``: peak RSS (ru_maxrss of a child process) of the 128^3 bake of each textured asset,
+``rss``: peak RSS (``VmHWM`` of a child process) of the 128^3 bake of each textured asset,
 textured and untextured, and their ratio (target <= 1.3). ``scaling``: a textured sample
 tree (its leaves UV-mapped to the bush's ``leaf.png``, with alpha cut-outs; its bark's UVs
 repeating) of ~100k, ~300k and ~1M triangles at 128^3, and the exponent of a log-log fit of
-bake time against sub-polygons (target <= 1.1), beside the untextured exponent.
+bake time against sub-polygons (target <= 1.1), beside the untextured exponent (wall and
+CPU seconds).
 
     .venv/bin/python bench/textured.py [--quick]
 
@@ -25,6 +29,7 @@ from __future__ import annotations
 
 import json
 import os
+import resource
 import subprocess
 import sys
 import tempfile
@@ -77,22 +82,45 @@ def is_textured(mesh: Mesh) -> bool:
     return mesh.uvs is not None and any(m.image is not None for m in mesh.materials)
 
 
+def cpu_seconds() -> float:
+    """This process's CPU seconds, all threads (user + system)."""
+    r = resource.getrusage(resource.RUSAGE_SELF)
+    return r.ru_utime + r.ru_stime
+
+
 def bake_and_write(mesh, grid, runs):
-    """Median seconds {clip, register, write, crw, bake}, and the result's stats."""
+    """Median seconds {clip, register, write, crw, bake, bake_write_cpu}, and the result's
+    stats. ``bake_write_cpu_s``: CPU seconds of the whole bake and write, all threads (less
+    moved by other processes' load than wall time)."""
     rows, stats = [], None
     with tempfile.TemporaryDirectory() as d:
         for _ in range(runs):
+            c0 = cpu_seconds()
             t0 = time.perf_counter()
             r = bake(mesh, grid, kind="improved", points=24)
             t1 = time.perf_counter()
             store.save(os.path.join(d, "t"), r.texture)
             t2 = time.perf_counter()
+            c1 = cpu_seconds()
             s = r.stats["seconds"]
-            rows.append((s["clip"], s["register"], t2 - t1, s["clip"] + s["register"] + t2 - t1, t1 - t0))
+            rows.append((s["clip"], s["register"], t2 - t1, s["clip"] + s["register"] + t2 - t1,
+                         t1 - t0, c1 - c0))
             stats = r.stats
     med = np.median(np.array(rows), axis=0)
-    return dict(zip(("clip_s", "register_s", "write_s", "crw_s", "bake_s"),
+    return dict(zip(("clip_s", "register_s", "write_s", "crw_s", "bake_s", "bake_write_cpu_s"),
                     (round(float(v), 4) for v in med))), stats
+
+
+def openvdb_seconds(mesh, grid, runs):
+    """(median wall seconds, median CPU seconds) of OpenVDB's level set of ``mesh``."""
+    build = openvdb_level_set(mesh, grid)
+    wall, cpu = [], []
+    for _ in range(runs):
+        c0, t0 = cpu_seconds(), time.perf_counter()
+        build()
+        wall.append(time.perf_counter() - t0)
+        cpu.append(cpu_seconds() - c0)
+    return float(np.median(wall)), float(np.median(cpu))
 
 
 def timings(quick: bool) -> list:
@@ -102,15 +130,16 @@ def timings(quick: bool) -> list:
         mesh, t_load = load(spec, quick)
         for res in ((32,) if quick else (50, 128, 256)):
             grid = Grid.from_bounds(*mesh.bounds(), res)
-            t_vdb = median_time(openvdb_level_set(mesh, grid), runs)[0]
+            t_vdb, c_vdb = openvdb_seconds(mesh, grid, runs)
             row = {"asset": name, "resolution": res, "triangles": mesh.n_faces,
                    "textured_asset": is_textured(mesh), "load_s": round(t_load, 4),
-                   "openvdb_s": round(t_vdb, 4)}
+                   "openvdb_s": round(t_vdb, 4), "openvdb_cpu_s": round(c_vdb, 4)}
             variants = [("textured", mesh)] if is_textured(mesh) else []
             variants.append(("untextured", untextured(mesh)))
             for label, m in variants:
                 t, stats = bake_and_write(m, grid, runs)
                 t["over_openvdb"] = round(t["crw_s"] / t_vdb, 3)
+                t["cpu_over_openvdb_cpu"] = round(t["bake_write_cpu_s"] / max(c_vdb, 1e-9), 3)
                 t["sub_polygons"] = stats["sub_polygons"]
                 row[label] = t
             out.append(row)
@@ -119,19 +148,32 @@ def timings(quick: bool) -> list:
 
 
 _CHILD = """
-import sys, json, resource
+import sys, json
 sys.path.insert(0, {root!r})
-from bench.textured import load, untextured, textured_tree
+from bench.textured import load, untextured, textured_tree, peak_rss_MB
 from core.grid import Grid
 from core.bake import bake
 spec, strip, res = {spec!r}, {strip!r}, {res!r}
 mesh = textured_tree({quads}) if spec == "textured_tree" else load(spec)[0]
 if strip:
     mesh = untextured(mesh)
-before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+before = peak_rss_MB()
 bake(mesh, Grid.from_bounds(*mesh.bounds(), res), kind="improved", points=24)
-print(json.dumps({{"before_MB": before / 1024, "peak_MB": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}}))
+print(json.dumps({{"before_MB": before, "peak_MB": peak_rss_MB()}}))
 """
+
+
+def peak_rss_MB() -> float:
+    """This process's peak RSS: ``VmHWM`` (ru_maxrss on Linux keeps the forking parent's
+    peak across exec, so a child of a large bench process would report the parent's)."""
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1]) / 1024
+    except OSError:
+        pass
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
 
 def child_rss(spec, strip, res, quads=0):
@@ -180,9 +222,9 @@ def textured_tree(quads: int = 100_000) -> Mesh:
     return Mesh(mesh.vertices, mesh.faces, mesh.material, uvs, mats)
 
 
-def scaling(quick: bool) -> dict:
+def scaling(quick: bool, runs: int | None = None) -> dict:
     sizes = (5_000, 15_000, 50_000) if quick else (50_000, 150_000, 500_000)
-    runs = 1 if quick else 3
+    runs = runs or (1 if quick else 3)
     out = {}
     for label in ("textured", "untextured"):
         rows = []
@@ -191,12 +233,20 @@ def scaling(quick: bool) -> dict:
             if label == "untextured":
                 mesh = untextured(mesh)
             grid = Grid.from_bounds(*mesh.bounds(), 64 if quick else 128)
-            t, r = median_time(lambda: bake(mesh, grid, kind="improved", points=24), runs)
+            walls, cpus = [], []
+            for _ in range(runs):
+                c0, t0 = cpu_seconds(), time.perf_counter()
+                r = bake(mesh, grid, kind="improved", points=24)
+                walls.append(time.perf_counter() - t0)
+                cpus.append(cpu_seconds() - c0)
             rows.append({"triangles": mesh.n_faces, "sub_polygons": r.stats["sub_polygons"],
-                         "bake_s": round(t, 3)})
+                         "bake_s": round(float(np.median(walls)), 3),
+                         "bake_cpu_s": round(float(np.median(cpus)), 3)})
         x = np.log([r["sub_polygons"] for r in rows])
-        y = np.log([r["bake_s"] for r in rows])
-        out[label] = {"rows": rows, "exponent_vs_sub_polygons": round(float(np.polyfit(x, y, 1)[0]), 3)}
+        fit = {k: round(float(np.polyfit(x, np.log([r[k] for r in rows]), 1)[0]), 3)
+               for k in ("bake_s", "bake_cpu_s")}
+        out[label] = {"rows": rows, "exponent_vs_sub_polygons": fit["bake_s"],
+                      "cpu_exponent_vs_sub_polygons": fit["bake_cpu_s"]}
     return out
 
 
