@@ -63,7 +63,8 @@ def _fingerprint(path: str):
 
 def remember_bake(obj, prefix: str, files) -> None:
     """Record on ``obj`` the files its bake just wrote, with their size and mtime."""
-    record = {"prefix": os.path.abspath(prefix), "name": obj.name, "files": {}}
+    record = {"prefix": os.path.abspath(prefix), "name": obj.name, "blend": bpy.data.filepath,
+              "files": {}}
     for path in files:
         with contextlib.suppress(OSError):
             record["files"][os.path.abspath(path)] = _fingerprint(path)
@@ -79,26 +80,35 @@ def forget_renamed_bake(obj, prefix: str) -> tuple:
     add-on recorded writing are candidates, and each only while its size and
     modification time are still the ones recorded, and the pair goes together or not at all:
     a file rewritten since (another object now baked under the old name, a user's edit) keeps
-    both. A bake into another folder is never touched (that is a deliberate second copy)."""
+    both, and so does a Volume datablock still showing one. A bake into another folder, or
+    recorded in another .blend (a Save As copy shares the record and the folder with the
+    original, which may still use the files), is never touched."""
     raw = getattr(obj, properties.OBJECT_RECORD, "")
     try:
         record = json.loads(raw) if raw else {}
         old, files = str(record.get("prefix", "")), dict(record.get("files", {}))
         old_name = str(record.get("name", ""))
+        blend = record.get("blend")
     except (ValueError, TypeError, AttributeError):
+        return [], []
+    if blend != bpy.data.filepath:  # a copy of the .blend (Save As): the original may use them
         return [], []
     new = os.path.abspath(prefix)
     if not old or old == new or os.path.dirname(old) != os.path.dirname(new):
         return [], []
     if not old_name or old_name == obj.name or old_name in bpy.data.objects:
         return [], []  # not renamed: a copy (Shift+D copies the record) or another object's name
+    from ..core import store
+
+    pair = {os.path.abspath(p) for p in store.paths(old)}  # never any other file
     present = {}
     for path, fp in files.items():
         with contextlib.suppress(OSError):
-            present[path] = _fingerprint(path) == list(fp) and os.path.dirname(path) == os.path.dirname(old)
+            present[path] = _fingerprint(path) == list(fp) and path in pair
     if not present:
         return [], []
-    if not all(present.values()):  # the pair together or not at all
+    shown = _volume_files()
+    if not all(present.values()) or shown.intersection(present):  # the pair together or not at all
         return [], sorted(present)
     removed, kept = [], []
     for path in sorted(present):
@@ -108,6 +118,15 @@ def forget_renamed_bake(obj, prefix: str) -> tuple:
         except OSError:
             kept.append(path)
     return removed, kept
+
+
+def _volume_files() -> set:
+    """Absolute paths of the files this .blend's Volume datablocks show (still needed)."""
+    out = set()
+    for v in bpy.data.volumes:
+        with contextlib.suppress(Exception):
+            out.add(os.path.normpath(bpy.path.abspath(v.filepath, library=v.library)))
+    return out
 
 
 def _check_writable(folder: str) -> None:
@@ -377,7 +396,7 @@ class ANISO3DTEX_OT_bake(_JobOperator, bpy.types.Operator):
                                       f"since): {', '.join(os.path.basename(p) for p in removed)}")
             if kept:
                 self.report({"WARNING"}, f"kept the previous bake of {source.name!r} (changed "
-                                         f"since it was written): {', '.join(kept)}")
+                                         f"since it was written, or a Volume object shows it): {', '.join(kept)}")
             remember_bake(source, out["prefix"], out["files"])
         for w in out["warnings"]:
             self.report({"WARNING"}, w)

@@ -254,3 +254,53 @@ def test_another_object_baked_under_the_old_name_keeps_its_files(addon, tmp_path
     _bake(tmp_path)
     # plant.* were rewritten by the second object: not the first's to remove
     assert all(p.is_file() for p in _pair(tmp_path, "plant"))
+
+
+def test_files_a_volume_object_still_shows_are_kept(addon, tmp_path):
+    obj = _plane("plant")
+    _select(obj)
+    _bake(tmp_path)
+    assert bpy.ops.aniso3dtex.import_volume() == {"FINISHED"}
+    obj.name = "shrub"
+    _bake(tmp_path)
+    # the Volume object still renders plant.vdb: removing it would blank the render
+    assert all(p.is_file() for p in _pair(tmp_path, "plant") + _pair(tmp_path, "shrub"))
+
+
+def test_a_save_as_copy_never_removes_the_originals_files(addon, tmp_path):
+    obj = _plane("plant")
+    _select(obj)
+    bpy.ops.wm.save_as_mainfile(filepath=str(tmp_path / "a.blend"))
+    _bake(tmp_path / "out")
+    bpy.ops.wm.save_as_mainfile(filepath=str(tmp_path / "a.blend"))
+    bpy.ops.wm.save_as_mainfile(filepath=str(tmp_path / "b.blend"))  # a.blend still uses plant.*
+    obj = bpy.data.objects["plant"]
+    obj.name = "shrub"
+    _select(obj)
+    _bake(tmp_path / "out")
+    assert all(p.is_file() for p in _pair(tmp_path / "out", "plant"))
+    # in the .blend that wrote them, a rename still replaces them
+    bpy.ops.wm.open_mainfile(filepath=str(tmp_path / "a.blend"))
+    obj = bpy.data.objects["plant"]
+    obj.name = "oak"
+    _select(obj)
+    _bake(tmp_path / "out")
+    assert not any(p.exists() for p in _pair(tmp_path / "out", "plant"))
+
+
+def test_a_forged_record_names_only_the_old_pair(addon, tmp_path):
+    """Only PREFIX.vdb / PREFIX.a3t of the recorded prefix can go, whatever the record lists."""
+    import json
+
+    operators = importlib.import_module(f"{addon.__name__}.aniso3dtex_addon.operators")
+    obj = _plane("plant")
+    _select(obj)
+    _bake(tmp_path)
+    other = tmp_path / "notes.txt"
+    other.write_text("mine")
+    record = json.loads(obj.aniso3dtex_last_bake)
+    record["files"][str(other)] = operators._fingerprint(str(other))
+    obj.aniso3dtex_last_bake = json.dumps(record)
+    obj.name = "shrub"
+    _bake(tmp_path)
+    assert other.read_text() == "mine"
