@@ -7,7 +7,8 @@ ones too (an instance belongs to the selection when its top-level instancer, the
 ``parent`` of the depsgraph instance, is selected). An instancer whose own geometry is not
 rendered (particle emitter or instancer with *Show Instancer: Render* off,
 ``show_instancer_for_render``) is left out as Cycles leaves it out, and so is an object
-hidden from render inside an instanced collection. The depsgraph is the viewport's: what
+hidden from render inside an instanced collection, and a selected object disabled in renders
+(itself, or every view-layer collection holding it) with its instances (a warning names it). The depsgraph is the viewport's: what
 differs between viewport and render (particle amounts, modifiers, objects of an instanced
 collection hidden only in the viewport) gives a warning.
 
@@ -150,6 +151,12 @@ def gather(objects, depsgraph, two_sided: bool = True, stats: dict | None = None
     objs = bake_objects(objects)
     if not objs:
         raise InputError("no mesh object selected: select the meshes (or their instancers) to bake")
+    off = _disabled_in_renders(objs, depsgraph)
+    if len(off) == len(objs):
+        raise InputError(f"nothing to bake: {', '.join(o.name for o in off)} "
+                         f"{'is' if len(off) == 1 else 'are'} disabled in renders (Cycles does "
+                         f"not render {'it' if len(off) == 1 else 'them'})")
+    objs = [o for o in objs if o not in off]
     # evaluated pointers: the depsgraph's instances name their top-level instancer evaluated
     selected = {o.evaluated_get(depsgraph).as_pointer() for o in objs}
     warnings: list = []
@@ -192,6 +199,9 @@ def gather(objects, depsgraph, two_sided: bool = True, stats: dict | None = None
             placed.append(np.array(inst.matrix_world, dtype=np.float64))
             contributed.add(top_ptr)
             n_instances += is_instance
+    if off:
+        warnings.append(f"skipped {', '.join(o.name for o in off)}: disabled in renders "
+                        f"(Cycles does not render {'it' if len(off) == 1 else 'them'})")
     warnings.extend(_particle_warnings(objs))
     warnings.extend(_modifier_warnings(objs, read))
     if unseen:
@@ -218,6 +228,22 @@ def gather(objects, depsgraph, two_sided: bool = True, stats: dict | None = None
     if stats is not None:
         stats.update(instances=int(n_instances), sources=len(meshes), objects=len(objs))
     return Mesh.concatenate(meshes), warnings
+
+
+def _disabled_in_renders(objs, depsgraph) -> list:
+    """The objects of ``objs`` Cycles does not render: *Disable in Renders* on the object, or
+    on every collection of the view layer that holds it (the viewport's depsgraph keeps them)."""
+    rendered: set = set()
+
+    def walk(lc):
+        if lc.exclude or lc.collection.hide_render:
+            return
+        rendered.update(o.as_pointer() for o in lc.collection.objects)
+        for child in lc.children:
+            walk(child)
+
+    walk(depsgraph.view_layer.layer_collection)
+    return [o for o in objs if o.hide_render or o.original.as_pointer() not in rendered]
 
 
 def _collection_visibility(objs, depsgraph) -> tuple:

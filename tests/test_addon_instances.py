@@ -418,3 +418,29 @@ def test_hidden_emitter_without_particles_is_named_not_silent(addon):
                         "instance with faces"]
     with pytest.raises(InputError, match="not rendered"):
         addon["gather"].gather([emitter], dg)
+
+
+def test_selected_object_disabled_in_renders_is_left_out_and_named(addon):
+    """A leaf source kept in the scene with Disable in Renders (or in a collection disabled
+    in renders) and box-selected with its emitter: Cycles does not render it, nor its
+    instances; the bake leaves it out and says so."""
+    e, a, b = _two_quads_collection()
+    stray = _mesh_object("stray", [(5, 0, 0), (6, 0, 0), (6, 0, 1)], [(0, 1, 2)])
+    stray.hide_render = True
+    bpy.context.view_layer.update()
+    dg = bpy.context.evaluated_depsgraph_get()
+    mesh, warnings = addon["gather"].gather([e, stray], dg)
+    assert mesh.n_faces == 4 and mesh.bounds()[1][0] < 5.0
+    assert warnings == ["skipped stray: disabled in renders (Cycles does not render it)"]
+    with pytest.raises(InputError, match="stray is disabled in renders"):
+        addon["gather"].gather([stray], dg)
+    stray.hide_render = False
+    off = bpy.data.collections.new("off")
+    bpy.context.scene.collection.children.link(off)
+    off.objects.link(e)
+    bpy.context.scene.collection.objects.unlink(e)
+    off.hide_render = True  # the instancer's collection: its instances are not rendered either
+    bpy.context.view_layer.update()
+    mesh, warnings = addon["gather"].gather([e, stray], bpy.context.evaluated_depsgraph_get())
+    assert mesh.n_faces == 1 and warnings == [f"skipped {e.name}: disabled in renders (Cycles "
+                                              f"does not render it)"]
