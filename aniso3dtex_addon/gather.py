@@ -32,7 +32,7 @@ at the active Material Output's Surface:
   a per-texel one. Two colours sharing one texture blend exactly; a textured and a plain
   colour keep the texture, scaled to the blend's mean colour (a warning). A Transparent BSDF
   on one side makes the factor an opacity: an image feeding the factor becomes the cut-out
-  alpha.
+  alpha (one minus it when the Transparent is on the bottom socket).
 * A node group is followed through its output into the group, and back out through its
   inputs (nested up to :data:`MAX_DEPTH` links).
 * A colour socket may be fed by an Image Texture (its pixels become ``image``), a Mix node
@@ -448,7 +448,8 @@ class _Shader:
     back: _Colour | None = None
     ks: float = 0.0
     n: float = 1.0
-    alpha: tuple | None = None  # (bpy Image, 'ALPHA' | 'COLOR'): the cut-out source
+    # (bpy Image, 'ALPHA' | 'COLOR'[, inverted]): the cut-out source
+    alpha: tuple | None = None
 
 
 def _read_material(bmat, two_sided, cache) -> tuple:
@@ -570,8 +571,10 @@ def _shader(socket, stack, mat, cache, viewport, depth) -> _Shader:
             src = _alpha_source(fac, stack, mat, cache, constant_note=False)
             if src is not None:
                 if opaque is a_sock:  # fac 1 = transparent: the opacity is 1 - fac
-                    _note(cache, mat, "opacity from an inverted factor (Transparent on the "
-                                      "bottom socket) not read, using the image as opacity")
+                    src = (*src[:2], True)
+                if sh.alpha is not None and sh.alpha != src:
+                    _note(cache, mat, "a cut-out Mix over a shader with its own Alpha map, "
+                                      "using the Mix's")
                 sh.alpha = src
             elif _constant(fac, stack) is not None:
                 t = _constant(fac, stack)
@@ -677,11 +680,13 @@ def _rgba(image, alpha, mat, cache):
         px = px.copy()
         px[..., 3] = 1.0
         return px
-    a_img, channel = alpha
+    a_img, channel, *inverted = alpha
     apx = image_pixels(a_img, cache=cache, mat=mat)
     if apx is None:
         return px
     a = apx[..., 3] if channel == "ALPHA" else np.clip(apx[..., :3] @ LUMINANCE, 0.0, 1.0)
+    if inverted and inverted[0]:  # a Mix with Transparent on its bottom socket
+        a = 1.0 - a
     if px is None:  # a plain colour with an opacity map: a white texture carrying the alpha
         out = np.ones(apx.shape[:2] + (4,), np.float32)
         out[..., 3] = a

@@ -180,6 +180,28 @@ def test_mix_with_transparent_by_an_image_is_a_cut_out(gather):
     assert _opaque_share(mesh) == pytest.approx(0.5, rel=0.1)  # half the quad is opaque
 
 
+def test_mix_with_transparent_on_the_bottom_inverts_the_cut_out(gather):
+    """Transparent on the bottom socket: factor 1 is transparent, the opacity is 1 - image."""
+    obj = _quads(1)
+    mat, nt, out = _material("inverted cut-out")
+    alpha = np.ones((4, 4, 4), np.float32)
+    alpha[:, :1, 3] = 0.0  # a quarter 0: that quarter shows the Principled (top socket)
+    img = _image("card", alpha)
+    p = _principled(nt, (0.2, 0.5, 0.1))
+    tr = nt.nodes.new("ShaderNodeBsdfTransparent")
+    mix = nt.nodes.new("ShaderNodeMixShader")
+    nt.links.new(_tex(nt, img).outputs["Alpha"], mix.inputs["Fac"])
+    nt.links.new(p.outputs["BSDF"], mix.inputs[1])
+    nt.links.new(tr.outputs["BSDF"], mix.inputs[2])
+    nt.links.new(mix.outputs["Shader"], out.inputs["Surface"])
+    obj.data.materials.append(mat)
+    mesh, warnings = _gather(gather, obj)
+    m = mesh.materials[0]
+    assert warnings == [] and m.kd == pytest.approx((0.2, 0.5, 0.1))
+    np.testing.assert_array_equal(m.image[..., 3], 1.0 - alpha[..., 3])
+    assert _opaque_share(mesh) == pytest.approx(0.25, rel=0.15)  # not 0.75
+
+
 # -- a separate opacity map ----------------------------------------------------------------------
 
 def test_separate_opacity_map_is_honoured(gather):
