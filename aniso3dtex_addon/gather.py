@@ -151,12 +151,9 @@ def gather(objects, depsgraph, two_sided: bool = True, stats: dict | None = None
     objs = bake_objects(objects)
     if not objs:
         raise InputError("no mesh object selected: select the meshes (or their instancers) to bake")
-    off = _disabled_in_renders(objs, depsgraph)
-    if len(off) == len(objs):
-        raise InputError(f"nothing to bake: {', '.join(o.name for o in off)} "
-                         f"{'is' if len(off) == 1 else 'are'} disabled in renders (Cycles does "
-                         f"not render {'it' if len(off) == 1 else 'them'})")
-    objs = [o for o in objs if o not in off]
+    objs, left_out = _rendered(objs, depsgraph)
+    if not objs:
+        raise InputError(f"nothing to bake: {'; '.join(left_out)}")
     # evaluated pointers: the depsgraph's instances name their top-level instancer evaluated
     selected = {o.evaluated_get(depsgraph).as_pointer() for o in objs}
     warnings: list = []
@@ -199,9 +196,7 @@ def gather(objects, depsgraph, two_sided: bool = True, stats: dict | None = None
             placed.append(np.array(inst.matrix_world, dtype=np.float64))
             contributed.add(top_ptr)
             n_instances += is_instance
-    if off:
-        warnings.append(f"skipped {', '.join(o.name for o in off)}: disabled in renders "
-                        f"(Cycles does not render {'it' if len(off) == 1 else 'them'})")
+    warnings.extend(f"skipped {note}" for note in left_out)
     warnings.extend(_particle_warnings(objs))
     warnings.extend(_modifier_warnings(objs, read))
     if unseen:
@@ -228,6 +223,30 @@ def gather(objects, depsgraph, two_sided: bool = True, stats: dict | None = None
     if stats is not None:
         stats.update(instances=int(n_instances), sources=len(meshes), objects=len(objs))
     return Mesh.concatenate(meshes), warnings
+
+
+def _rendered(objs, depsgraph) -> tuple:
+    """``(the objects of objs Cycles renders, notes naming those it does not and why)``.
+
+    Left out: objects disabled in renders, and children of a vertex/face instancer -- Blender
+    hides such an original in renders (``deg_object_hide_original``; the viewport's depsgraph
+    shows it), rendering it only where its parent instances it, which counts when the parent
+    is selected."""
+    off = _disabled_in_renders(objs, depsgraph)
+    child = [o for o in objs if o not in off and o.type != "META" and o.parent is not None
+             and o.parent.instance_type in ("VERTS", "FACES")]
+    notes = []
+    if off:
+        names = ", ".join(o.name for o in off)
+        notes.append(f"{names}: disabled in renders (Cycles does not render "
+                     f"{'it' if len(off) == 1 else 'them'})")
+    kept = [o for o in objs if o not in off and o not in child]
+    lone = [o for o in child if o.parent not in kept]
+    if lone:
+        parents = ", ".join(sorted({o.parent.name for o in lone}))
+        notes.append(f"{', '.join(o.name for o in lone)}: rendered only where {parents} "
+                     f"instances it on its vertices/faces (select {parents} to bake those)")
+    return kept, notes
 
 
 def _disabled_in_renders(objs, depsgraph) -> list:

@@ -432,7 +432,7 @@ def test_selected_object_disabled_in_renders_is_left_out_and_named(addon):
     mesh, warnings = addon["gather"].gather([e, stray], dg)
     assert mesh.n_faces == 4 and mesh.bounds()[1][0] < 5.0
     assert warnings == ["skipped stray: disabled in renders (Cycles does not render it)"]
-    with pytest.raises(InputError, match="stray is disabled in renders"):
+    with pytest.raises(InputError, match="nothing to bake: stray: disabled in renders"):
         addon["gather"].gather([stray], dg)
     stray.hide_render = False
     off = bpy.data.collections.new("off")
@@ -444,3 +444,24 @@ def test_selected_object_disabled_in_renders_is_left_out_and_named(addon):
     mesh, warnings = addon["gather"].gather([e, stray], bpy.context.evaluated_depsgraph_get())
     assert mesh.n_faces == 1 and warnings == [f"skipped {e.name}: disabled in renders (Cycles "
                                               f"does not render it)"]
+
+
+def test_child_of_a_vertex_instancer_is_baked_only_where_it_is_instanced(addon):
+    """Blender hides the child of a vertex (or face) instancer in renders and draws it only
+    at the parent's vertices; the viewport's depsgraph still shows the original."""
+    parent = _mesh_object("parent", [(0, 0, 30), (3, 0, 30)], [])
+    child = _mesh_object("child", [(0, 0, 0), (1, 0, 0), (1, 0, 1)], [(0, 1, 2)])
+    child.parent = parent
+    parent.instance_type = "VERTS"
+    bpy.context.view_layer.update()
+    dg = bpy.context.evaluated_depsgraph_get()
+    mesh, warnings = addon["gather"].gather([parent, child], dg)
+    assert mesh.n_faces == 2 and mesh.bounds()[0][2] == pytest.approx(30.0)  # not at the origin
+    assert warnings == []
+    mesh, warnings = addon["gather"].gather([parent], dg)
+    assert mesh.n_faces == 2
+    with pytest.raises(InputError, match="child: rendered only where parent instances it"):
+        addon["gather"].gather([child], dg)
+    other = _mesh_object("other", [(5, 0, 0), (6, 0, 0), (6, 0, 1)], [(0, 1, 2)])
+    mesh, warnings = addon["gather"].gather([child, other], bpy.context.evaluated_depsgraph_get())
+    assert mesh.n_faces == 1 and len(warnings) == 1 and "select parent" in warnings[0]
