@@ -210,9 +210,10 @@ def gather(objects, depsgraph, two_sided: bool = True, stats: dict | None = None
         if hidden:
             raise InputError(f"nothing to bake: {', '.join(sorted(set(hidden)))} is not rendered "
                              f"(Show Instancer for Render off) and makes no instance with faces")
-        raise InputError(f"the selected mesh objects have no faces: {', '.join(empty)}")
+        raise InputError(f"nothing to bake: {', '.join(empty)} render{'s' if len(empty) == 1 else ''} "
+                         f"no faces (no mesh with faces, nor instances of one)")
     if empty:
-        warnings.append(f"skipped objects without faces: {', '.join(empty)}")
+        warnings.append(f"skipped {', '.join(empty)}: no faces, nor instances with faces")
     idle = sorted({o.name for o in objs if o.name in hidden and
                    o.evaluated_get(depsgraph).as_pointer() not in contributed})
     if idle:

@@ -465,3 +465,24 @@ def test_child_of_a_vertex_instancer_is_baked_only_where_it_is_instanced(addon):
     other = _mesh_object("other", [(5, 0, 0), (6, 0, 0), (6, 0, 1)], [(0, 1, 2)])
     mesh, warnings = addon["gather"].gather([child, other], bpy.context.evaluated_depsgraph_get())
     assert mesh.n_faces == 1 and len(warnings) == 1 and "select parent" in warnings[0]
+
+
+@pytest.mark.parametrize("content", ["nothing", "curve", "faceless mesh", "empty"])
+def test_instancer_of_nothing_with_faces_is_one_line(addon, content):
+    parts = bpy.data.collections.new("parts")
+    if content == "curve":  # a poly line, no bevel: Cycles renders nothing of it
+        cu = bpy.data.curves.new("line", "CURVE")
+        cu.splines.new("POLY").points.add(2)
+        parts.objects.link(bpy.data.objects.new("line", cu))
+    elif content == "faceless mesh":
+        _mesh_object("points", [(0, 0, 0), (1, 0, 0)], [], parts)
+    elif content == "empty":
+        parts.objects.link(bpy.data.objects.new("marker", None))
+    e = bpy.data.objects.new("tree_instance", None)
+    e.instance_type, e.instance_collection = "COLLECTION", parts
+    bpy.context.scene.collection.objects.link(e)
+    bpy.context.view_layer.update()
+    with pytest.raises(InputError) as err:
+        addon["gather"].gather([e], bpy.context.evaluated_depsgraph_get())
+    assert str(err.value) == ("nothing to bake: tree_instance renders no faces (no mesh with "
+                              "faces, nor instances of one)")
