@@ -99,6 +99,10 @@ def estimate_memory(mesh: Mesh, grid: Grid, settings: BakeSettings, geometry=Non
     if mesh.uvs is not None and any(m.image is not None for m in mesh.materials):
         # piece outlines (~8 barycentric vertices) and the texture sampling blocks
         peak += pieces * 8 * 32.0 + TEXTURE_BLOCK * 64.0
+    if mesh.colors is not None:
+        # per-corner colours (the mesh's, twin-merged copies) and, per piece, the centroid
+        # barycentrics and the gathered (P, 3, 3) corner colours they are read from
+        peak += len(mesh.faces) * 2 * 72.0 + pieces * (24.0 + 72.0 + 24.0)
     if settings.kind == "basic":
         peak += voxels * (settings.points or 24) * BASIC_BYTES_PER_DIRECTION
     if settings.sheets:  # core.sheets: ~8 int64 arrays over the 3F face edges

@@ -60,3 +60,16 @@ def test_bake_reads_the_colour_ramp_per_voxel():
     np.testing.assert_allclose(kd[:, 0], 0.8 * x / 4, atol=1e-9)  # kd 0.8 x the colour
     np.testing.assert_allclose(kd[:, 1], 0.8, atol=1e-12)
     np.testing.assert_array_equal(kd[:, 2], 0.0)
+
+
+def test_memory_estimate_charges_the_colours():
+    """A coloured bake peaks ~1.85x the plain one (docs/performance.md#memory-estimate): the
+    estimate must grow with the colours, or a budget passes a bake that then exceeds it."""
+    from core.bake import BakeSettings, estimate_memory
+
+    mesh = _strip(40)
+    grid = Grid.from_bounds(*mesh.bounds(), 32)
+    plain = Mesh(mesh.vertices, mesh.faces)
+    pieces, coloured = estimate_memory(mesh, grid, BakeSettings().check())
+    _, base = estimate_memory(plain, grid, BakeSettings().check())
+    assert coloured - base >= pieces * 96 + len(mesh.faces) * 72
