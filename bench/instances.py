@@ -9,7 +9,7 @@ real asset ``bush`` (40k triangles of textured cut-out leaf cards, as shipped) i
 Geometry Nodes, against the same copies realized.
 
 Each variant runs in its own child process (scene built, then Bake Selected through the
-operator), twice, alternating, so both are measured under the same load; the JSON gives the
+operator), three times (once with --quick), alternating, so both are measured under the same load; the JSON gives the
 median seconds of the bake operator (gather + bake + write) and of the gather alone, the
 child's peak RSS (``ru_maxrss``), the instance and polygon counts, and the ratio
 instanced / realized (target <= 2).
