@@ -160,8 +160,9 @@ def gather(objects, depsgraph, two_sided: bool = True, stats: dict | None = None
     cache: dict = {"notes": {}}
     sources: dict = {}
     matrices: dict = {}
-    hidden, n_instances, contributed = [], 0, set()
+    hidden, n_instances, contributed = [], 0, {}
     skip, unseen = _collection_visibility(objs, depsgraph)
+    suspects: dict = {}  # key -> [(row, top)]: instances of objects hidden in a collection
     read: list = []  # the original objects whose geometry was read
     for inst in depsgraph.object_instances:  # the one loop over instances: keep it lean
         is_instance = inst.is_instance
@@ -185,17 +186,29 @@ def gather(objects, depsgraph, two_sided: bool = True, stats: dict | None = None
         if data is None:
             continue
         key = (ob.original.as_pointer(), data.as_pointer())
-        if is_instance and top_ptr in skip and key[0] in skip[top_ptr]:
-            continue  # hidden from render inside an instanced collection
         placed = matrices.get(key)
         if placed is None:
-            sources[key] = _read_geometry(ob, two_sided, cache)
             placed = matrices[key] = []
-            read.append(ob.original)
+            if is_instance and _hides_own_geometry(ob, data, depsgraph):
+                sources[key] = None  # a nested instancer's own geometry, not rendered
+            else:
+                sources[key] = _read_geometry(ob, two_sided, cache)
+                read.append(ob.original)
         if sources[key] is not None:
+            if is_instance and top_ptr in skip and key[0] in skip[top_ptr]:
+                suspects.setdefault(key, []).append((len(placed), top_ptr))
             placed.append(np.array(inst.matrix_world, dtype=np.float64))
-            contributed.add(top_ptr)
+            contributed[top_ptr] = contributed.get(top_ptr, 0) + 1
             n_instances += is_instance
+    for key, rows in suspects.items():  # once per geometry, vectorised over its instances
+        drop, top_of = _members_hidden(matrices[key], rows, skip, key[0]), dict(rows)
+        for row in sorted(drop, reverse=True):
+            del matrices[key][row]
+            top_ptr = top_of[row]
+            contributed[top_ptr] -= 1
+            if not contributed[top_ptr]:
+                del contributed[top_ptr]
+        n_instances -= len(drop)
     warnings.extend(f"skipped {note}" for note in left_out)
     warnings.extend(_particle_warnings(objs))
     warnings.extend(_modifier_warnings(objs, read))
@@ -266,33 +279,69 @@ def _disabled_in_renders(objs, depsgraph) -> list:
     return [o for o in objs if o.hide_render or o.original.as_pointer() not in rendered]
 
 
+def _hides_own_geometry(ob, data, depsgraph) -> bool:
+    """Whether the depsgraph instance ``ob`` (with ``data``) is the own geometry of a nested
+    instancer that Cycles does not render (Show Instancer for Render off) -- not one of the
+    instances it makes, which share its original object under Geometry Nodes."""
+    ev = ob.original.evaluated_get(depsgraph)
+    own = ev.data
+    return own is not None and own.as_pointer() == data.as_pointer() and _hides_self(ev)
+
+
+def _members_hidden(placed, rows, skip, original) -> list:
+    """The rows of ``placed`` (matrices) that are a hidden object's own place in an instanced
+    collection -- the viewport's depsgraph draws it, renders do not -- and not its particle
+    or Geometry Nodes instances: those matching a predicted member matrix."""
+    idx = np.array([r for r, _ in rows])
+    tops = np.array([t for _, t in rows])
+    got = np.stack([placed[r] for r in idx])
+    drop = np.zeros(len(idx), bool)
+    for top in np.unique(tops):
+        sel = tops == top
+        want = np.stack(skip[int(top)][original])  # (k, 4, 4)
+        tol = 1e-5 * max(1.0, float(np.abs(want).max()))
+        diff = np.abs(got[sel][:, None] - want[None]).max(axis=(2, 3))  # (n, k)
+        drop[sel] = (diff <= tol).any(axis=1)
+    return [int(r) for r in idx[drop]]
+
+
 def _collection_visibility(objs, depsgraph) -> tuple:
     """What the viewport's depsgraph gets wrong about instanced collections, as Blender
-    decides render visibility there: ``({top instancer: original objects to skip}, names of
-    objects rendered but absent from the viewport)``. Inside an instanced collection an
-    object is rendered unless it or a collection above it (up to the instanced one) is
-    hidden from render; the viewport depsgraph instead drops those hidden in the viewport."""
+    decides render visibility there: ``({top instancer: {original object to skip: its
+    matrices as a member}}, names of objects rendered but absent from the viewport)``. Inside
+    an instanced collection an object is rendered unless it or a collection above it (up to
+    the instanced one) is hidden from render; the viewport depsgraph instead drops those
+    hidden in the viewport. Only the hidden object's own place goes: a leaf source hidden in
+    its tree's collection still renders where a particle system or Geometry Nodes put it."""
+    from mathutils import Matrix
+
     skip, unseen = {}, set()
 
-    def walk(coll, out, hide_r, hide_v, depth):
+    def walk(coll, space, out, hide_r, hide_v, depth):
         if depth > MAX_DEPTH:
             return
         hide_r, hide_v = hide_r or coll.hide_render, hide_v or coll.hide_viewport
         for o in coll.objects:
             r, v = hide_r or o.hide_render, hide_v or o.hide_viewport
+            world = space @ o.evaluated_get(depsgraph).matrix_world
             if r:
-                out.add(o.as_pointer())
+                out.setdefault(o.as_pointer(), []).append(np.array(world, dtype=np.float64))
             elif v:
                 unseen.add(o.name)
             if o.instance_type == "COLLECTION" and o.instance_collection is not None:
-                walk(o.instance_collection, out, r, v, depth + 1)
+                inner = o.instance_collection
+                walk(inner, world @ Matrix.Translation(-inner.instance_offset), out, r, v,
+                     depth + 1)
         for child in coll.children:
-            walk(child, out, hide_r, hide_v, depth + 1)
+            walk(child, space, out, hide_r, hide_v, depth + 1)
 
     for o in objs:
         if o.instance_type == "COLLECTION" and o.instance_collection is not None:
-            out: set = set()
-            walk(o.instance_collection, out, False, False, 0)
+            out: dict = {}
+            coll = o.instance_collection
+            space = (o.evaluated_get(depsgraph).matrix_world
+                     @ Matrix.Translation(-coll.instance_offset))
+            walk(coll, space, out, False, False, 0)
             if out:
                 skip[o.evaluated_get(depsgraph).as_pointer()] = out
     return skip, unseen

@@ -486,3 +486,44 @@ def test_instancer_of_nothing_with_faces_is_one_line(addon, content):
         addon["gather"].gather([e], bpy.context.evaluated_depsgraph_get())
     assert str(err.value) == ("nothing to bake: tree_instance renders no faces (no mesh with "
                               "faces, nor instances of one)")
+
+
+def test_tree_asset_collection_with_its_leaf_source_hidden_from_render(addon):
+    """The usual tree asset: a collection holding the emitter (Show Instancer for Render off)
+    and its leaf source (hidden from render, far below), instanced by an Empty. Cycles renders
+    the leaves where the particles put them -- not the source's own place, not the emitter."""
+    asset = bpy.data.collections.new("tree asset")
+    leaf = _mesh_object("leaf", [(-0.1, 0, 0), (0.1, 0, 0), (0.1, 0, 0.2), (-0.1, 0, 0.2)],
+                        [(0, 1, 2, 3)], asset)
+    leaf.location = (0.0, 0.0, -20.0)
+    leaf.hide_render = True
+    emitter = _mesh_object("emitter", [(0, 0, 0), (2, 0, 0), (2, 0, 2), (0, 0, 2)],
+                           [(0, 1, 2, 3)], asset)
+    st = emitter.modifiers.new("leaves", "PARTICLE_SYSTEM").particle_system.settings
+    st.type, st.count, st.render_type, st.instance_object = "HAIR", 60, "OBJECT", leaf
+    st.use_advanced_hair, st.particle_size = True, 1.0
+    emitter.show_instancer_for_render = False
+    e = bpy.data.objects.new("tree_instance", None)
+    e.instance_type, e.instance_collection = "COLLECTION", asset
+    e.location = (0.5, 0.0, 0.0)
+    bpy.context.scene.collection.objects.link(e)
+    bpy.context.view_layer.update()
+    stats = {}
+    mesh, warnings = addon["gather"].gather([e], bpy.context.evaluated_depsgraph_get(), stats=stats)
+    assert warnings == [] and stats["instances"] == 60
+    assert mesh.n_faces == 60 * 2  # the leaves only
+    assert mesh.bounds()[0][2] > -1.0  # not the source at z = -20
+    _camera_and_sun(*mesh.bounds())
+    _assert_gathered_is_what_cycles_renders(addon, mesh, _cycles_coverage())
+
+
+def test_nested_geometry_nodes_instancer_not_rendered_keeps_its_instances(addon):
+    """A Geometry Nodes tree inside an instanced collection with Show Instancer for Render
+    off: its trunk (its own geometry) is not rendered, its leaf instances are."""
+    empties = _collection_trees()
+    bpy.data.objects["tree"].show_instancer_for_render = False
+    bpy.context.view_layer.update()
+    mesh, warnings = addon["gather"].gather(empties, bpy.context.evaluated_depsgraph_get())
+    assert warnings == [] and mesh.n_faces == 2 * 120 * 2  # the leaves, no trunk
+    _camera_and_sun(*mesh.bounds())
+    _assert_gathered_is_what_cycles_renders(addon, mesh, _cycles_coverage())
