@@ -6,9 +6,11 @@ Geometry Nodes instances that are not realized, an Empty instancing a collection
 ones too (an instance belongs to the selection when its top-level instancer, the
 ``parent`` of the depsgraph instance, is selected). An instancer whose own geometry is not
 rendered (particle emitter or instancer with *Show Instancer: Render* off,
-``show_instancer_for_render``) is left out as Cycles leaves it out, and so is an object
-hidden from render inside an instanced collection, and a selected object disabled in renders
-(itself, or every view-layer collection holding it) with its instances (a warning names it). The depsgraph is the viewport's: what
+``show_instancer_for_render``, at the top or nested) is left out as Cycles leaves it out,
+and so is an object hidden from render inside an instanced collection (at its own place
+there; its particle or Geometry Nodes instances stay), and a selected object disabled in
+renders (itself, or every view-layer collection holding it) with its instances (a warning
+names it). The depsgraph is the viewport's: what
 differs between viewport and render (particle amounts, modifiers, objects of an instanced
 collection hidden only in the viewport) gives a warning.
 
