@@ -80,8 +80,8 @@ def forget_renamed_bake(obj, prefix: str) -> tuple:
     add-on recorded writing are candidates, and each only while its size and
     modification time are still the ones recorded, and the pair goes together or not at all:
     a file rewritten since (another object now baked under the old name, a user's edit) keeps
-    both, and so does a Volume datablock still showing one. A bake into another folder, or
-    recorded in another .blend (a Save As copy shares the record and the folder with the
+    both, and so does one that a Volume datablock or a scene's Last Bake still uses. A bake
+    into another folder, or recorded in another .blend (a Save As copy shares the record and the folder with the
     original, which may still use the files), is never touched."""
     raw = getattr(obj, properties.OBJECT_RECORD, "")
     try:
@@ -107,8 +107,7 @@ def forget_renamed_bake(obj, prefix: str) -> tuple:
             present[path] = _fingerprint(path) == list(fp) and path in pair
     if not present:
         return [], []
-    shown = _volume_files()
-    if not all(present.values()) or shown.intersection(present):  # the pair together or not at all
+    if not all(present.values()) or _files_in_use().intersection(present):  # the pair together or not at all
         return [], sorted(present)
     removed, kept = [], []
     for path in sorted(present):
@@ -120,12 +119,20 @@ def forget_renamed_bake(obj, prefix: str) -> tuple:
     return removed, kept
 
 
-def _volume_files() -> set:
-    """Absolute paths of the files this .blend's Volume datablocks show (still needed)."""
+def _files_in_use() -> set:
+    """Absolute paths of the files this .blend still uses: those its Volume datablocks show
+    and every scene's Last Bake pair."""
+    from ..core import store
+
     out = set()
     for v in bpy.data.volumes:
         with contextlib.suppress(Exception):
             out.add(os.path.normpath(bpy.path.abspath(v.filepath, library=v.library)))
+    for sc in bpy.data.scenes:
+        settings = getattr(sc, "aniso3dtex", None)
+        prefix = properties.last_prefix(settings) if settings is not None else ""
+        if prefix:
+            out.update(os.path.abspath(p) for p in store.paths(prefix))
     return out
 
 
@@ -396,7 +403,7 @@ class ANISO3DTEX_OT_bake(_JobOperator, bpy.types.Operator):
                                       f"since): {', '.join(os.path.basename(p) for p in removed)}")
             if kept:
                 self.report({"WARNING"}, f"kept the previous bake of {source.name!r} (changed "
-                                         f"since it was written, or a Volume object shows it): {', '.join(kept)}")
+                                         f"since it was written, or still in use): {', '.join(kept)}")
             remember_bake(source, out["prefix"], out["files"])
         for w in out["warnings"]:
             self.report({"WARNING"}, w)

@@ -304,3 +304,18 @@ def test_a_forged_record_names_only_the_old_pair(addon, tmp_path):
     obj.name = "shrub"
     _bake(tmp_path)
     assert other.read_text() == "mine"
+
+
+def test_files_another_scenes_last_bake_uses_are_kept(addon, tmp_path):
+    obj = _plane("plant")
+    _select(obj)
+    _bake(tmp_path)  # the first scene's Last Bake: plant
+    first = bpy.context.scene
+    second = bpy.data.scenes.new("second")
+    second.collection.objects.link(obj)
+    bpy.context.window.scene = second
+    obj.name = "shrub"
+    _select(obj)
+    _bake(tmp_path)
+    assert os.path.basename(bpy.path.abspath(first.aniso3dtex.last_prefix)) == "plant"
+    assert all(p.is_file() for p in _pair(tmp_path, "plant"))  # Render Preview there needs them
