@@ -115,11 +115,33 @@ def test_memory_budget_setting_refuses_a_bake(addon, tmp_path):
     assert bpy.ops.aniso3dtex.bake() == {"FINISHED"}
 
 
+class _Layout:
+    """Records what a panel draws (every sub-layout shares one list of drawn properties)."""
+
+    def __init__(self, drawn):
+        self.drawn = drawn
+
+    def prop(self, data, name, **_):
+        self.drawn.append(name)
+
+    def column(self, **_):
+        return _Layout(self.drawn)
+
+    row = box = column
+
+    def operator(self, *_, **__):
+        return None
+
+    def label(self, **_):
+        return None
+
+
 def test_panel_shows_the_memory_budget(addon):
     panel = sys.modules[addon.__name__ + ".aniso3dtex_addon.panel"]
-    import inspect
-
-    assert '"memory_budget"' in inspect.getsource(panel.ANISO3DTEX_PT_main.draw)
+    drawn = []
+    fake = type("Panel", (), {"layout": _Layout(drawn)})()
+    panel.ANISO3DTEX_PT_main.draw(fake, bpy.context)
+    assert "memory_budget" in drawn and "output_folder" in drawn
 
 
 def test_script_memory_budget(run_py, tmp_path):
