@@ -139,8 +139,9 @@ def main(argv: list) -> int:
         if not gather.bakeable(obj):
             if obj.type == "MESH":
                 raise ScriptError(f"object {name!r} has no faces and makes no instances")
-            raise ScriptError(f"object {name!r} is a {obj.type.lower()}, not a mesh or an "
-                              f"instancer of meshes")
+            kind = obj.type.lower()
+            what = f"an {kind} that instances nothing" if kind == "empty" else f"a {kind}"
+            raise ScriptError(f"object {name!r} is {what}, not a mesh or an instancer of meshes")
         objs.append(obj)
     for o in view_layer.objects:
         o.select_set(False)

@@ -75,3 +75,16 @@ def test_script_missing_blend(run_py, tmp_path):
     r = run_py(SCRIPT, str(tmp_path / "missing.blend"), "--objects", "tree", "--out",
                str(tmp_path), cwd=tmp_path)
     assert "no such .blend" in _one_line_error(r)
+
+
+def test_script_names_an_empty_that_instances_nothing(run_py, tmp_path):
+    import bpy
+
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    bpy.context.scene.collection.objects.link(bpy.data.objects.new("marker", None))
+    blend = tmp_path / "marker.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(blend))
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    r = run_py(SCRIPT, str(blend), "--objects", "marker", "--out", str(tmp_path / "o"), cwd=tmp_path)
+    line = _one_line_error(r)
+    assert "object 'marker' is an empty that instances nothing, not a mesh" in line, line
