@@ -268,17 +268,18 @@ def _rendered(objs, depsgraph) -> tuple:
 def _disabled_in_renders(objs, depsgraph) -> list:
     """The objects of ``objs`` Cycles does not render: *Disable in Renders* on the object, or
     on every collection of the view layer that holds it (the viewport's depsgraph keeps them)."""
-    rendered: set = set()
+    rendered: set = set()  # the view layer's collections that render (a few, not objects)
 
     def walk(lc):
         if lc.exclude or lc.collection.hide_render:
             return
-        rendered.update(o.as_pointer() for o in lc.collection.objects)
+        rendered.add(lc.collection.as_pointer())
         for child in lc.children:
             walk(child)
 
     walk(depsgraph.view_layer.layer_collection)
-    return [o for o in objs if o.hide_render or o.original.as_pointer() not in rendered]
+    return [o for o in objs if o.hide_render or not any(
+        c.as_pointer() in rendered for c in o.original.users_collection)]
 
 
 def _hides_own_geometry(ob, data, depsgraph) -> bool:
