@@ -2,25 +2,25 @@
 
 ``iter_bake`` is the one implementation; it is a job (core.jobs) so the CLI, the headless
 script and the add-on's modal operator all drive the same code. Before anything large is
-allocated, :func:`estimate_memory` bounds the peak and the bake refuses with the estimate
+allocated, :func:`core.budget.estimate_memory` bounds the peak and the bake refuses with the estimate
 when it exceeds the budget (default half the physical memory).
 """
 from __future__ import annotations
 
-import os
 import time
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from .clip import BATCH_FACES, iter_clip
+from .budget import check_coordinates, estimate_memory, refuse_over, resolve_budget
+from .clip import iter_clip
 from .errors import InputError
 from .grid import Grid
 from .jobs import Progress, run, scaled
 from .mesh import Mesh
 from .memory import small_pages
 from .sheets import face_sheets, voxel_sheets
-from .surfels import TEXTURE_BLOCK, surfels_from
+from .surfels import surfels_from
 from .textures import KINDS, BasicTexture, ImprovedTexture, IsotropicTexture
 from .textures.improved import DEFAULT_MERGE_DEG, merge_order
 
@@ -33,7 +33,7 @@ class BakeSettings:
     one_sided: bool = False
     merge_deg: float = DEFAULT_MERGE_DEG
     sheets: bool = False  # store core.sheets.VoxelSheets (the renderer's sheet correction)
-    memory_budget: int | None = None  # bytes; None = half the physical memory
+    memory_budget: int | None = None  # bytes (> 0); None = half the physical memory
 
     def check(self) -> "BakeSettings":
         if self.kind not in KINDS:
@@ -46,6 +46,7 @@ class BakeSettings:
             raise InputError(f"m must be a positive number, got {self.m!r}")
         if not (np.isfinite(self.merge_deg) and 0 <= self.merge_deg < 90):
             raise InputError(f"merge tolerance must be in [0, 90) degrees, got {self.merge_deg!r}")
+        resolve_budget(self.memory_budget)
         return self
 
     def params(self) -> dict:
@@ -59,78 +60,17 @@ class BakeResult:
     stats: dict = field(default_factory=dict)
 
 
-def physical_memory() -> int:
-    try:
-        return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
-    except (ValueError, OSError, AttributeError):
-        return 8 << 30
-
-
-#: Peak bytes per (estimated) sub-polygon and per (estimated) active voxel, from the bake's
-#: measured peak RSS (README, Performance): the tree at 50^3, 128^3 and 256^3 and a sparse
-#: 256^3 mesh needed 76-130 B per estimated piece beside ~150 B per active voxel; the basic
-#: type adds its dense spheres, ~110-144 B per voxel and direction.
-PIECE_BYTES = 130.0
-VOXEL_BYTES = 150.0
-BASIC_BYTES_PER_DIRECTION = 144.0
-#: Per face: its geometry, the twin-merged and merge-ordered copies of the mesh's arrays.
-FACE_BYTES = 300.0
-
-
-def estimate_memory(mesh: Mesh, grid: Grid, settings: BakeSettings, geometry=None) -> tuple:
-    """(estimated sub-polygons, estimated peak bytes) of baking ``mesh`` on ``grid``.
-
-    A triangle of area A and perimeter P in voxels of edge h is cut into about
-    1 + P/h + 2A/h^2 pieces (a crossing grows with length along one axis, a face with its
-    area; 1.2-1.3x the true count on the sample trees). Active voxels are bounded by the pieces
-    and the grid, which overestimates them (the tree at 128^3: 1.36M for 364k). Measured
-    peak RSS over estimate: 1.3-2.8x for the tree (100k-1M triangles, 50^3-256^3), a sparse
-    256^3 bake and both real assets (littlePlant textured), 4.2x for basic:24 -- refusals stay
-    on the safe side. ``geometry``:
-    ``mesh.face_geometry()`` when the caller has it.
-    """
-    g = mesh.face_geometry() if geometry is None else geometry
-    area, perimeter = float(g.area.sum()), float(g.perimeter.sum())
-    h = grid.h
-    pieces = float(len(mesh.faces) + perimeter / h + 2.0 * area / h ** 2)
-    voxels = min(pieces, float(grid.size))
-    peak = (pieces * PIECE_BYTES + voxels * VOXEL_BYTES + len(mesh.faces) * FACE_BYTES
-            + min(len(mesh.faces), BATCH_FACES) * 2000.0)
-    if mesh.uvs is not None and any(m.image is not None for m in mesh.materials):
-        # piece outlines (~8 barycentric vertices) and the texture sampling blocks
-        peak += pieces * 8 * 32.0 + TEXTURE_BLOCK * 64.0
-    if settings.kind == "basic":
-        peak += voxels * (settings.points or 24) * BASIC_BYTES_PER_DIRECTION
-    if settings.sheets:  # core.sheets: ~8 int64 arrays over the 3F face edges
-        peak += len(mesh.faces) * 3 * 8 * 8.0
-    return pieces, peak
-
-
-def _fmt_bytes(n: float) -> str:
-    """Bytes with a unit that keeps three significant digits (never "0.0 GiB")."""
-    for unit, scale in (("GiB", 2**30), ("MiB", 2**20), ("KiB", 2**10)):
-        if n >= scale:
-            return f"{n / scale:.3g} {unit}"
-    return f"{n:.0f} bytes"
-
-
 def iter_bake(mesh: Mesh, grid: Grid, settings: BakeSettings):
     """Job: bake ``mesh`` on ``grid``. Returns a :class:`BakeResult`."""
     with small_pages():  # see core.memory
         settings.check()
         mesh.validate()
+        check_coordinates(mesh.vertices)
         n_input = mesh.n_faces
         # back-to-back copies of two-sided faces (how real assets fake two-sidedness) would count
         # the surface twice
         mesh, twins = mesh.merge_twin_faces()
         geometry = mesh.face_geometry()
-        pieces, peak = estimate_memory(mesh, grid, settings, geometry)
-        budget = settings.memory_budget or physical_memory() // 2
-        if peak > budget:
-            raise InputError(
-                f"this bake would need about {_fmt_bytes(peak)} (~{pieces:.3g} sub-polygons on a "
-                f"{'x'.join(map(str, grid.dims))} grid), over the budget of {_fmt_bytes(budget)}; "
-                f"lower the resolution or raise the memory budget")
         if settings.kind == "improved":
             # faces numbered in merge order: the clipper's (voxel, face) order is then already
             # registration's grouping, which skips a sort of every piece
@@ -138,6 +78,12 @@ def iter_bake(mesh: Mesh, grid: Grid, settings: BakeSettings):
             mesh, geometry = mesh.take_faces(order), geometry.take(order)
         else:
             face_bins = None
+        # estimated on the faces in the order the clipper batches them (core.budget)
+        pieces, peak = estimate_memory(mesh, grid, settings, geometry)
+        refuse_over(peak, settings.memory_budget,
+                    f"this bake (~{pieces:.3g} sub-polygons on a "
+                    f"{'x'.join(map(str, grid.dims))} grid)",
+                    "lower the resolution or raise the memory budget")
         t0 = time.perf_counter()
         # piece outlines let textures be averaged over each piece (core.surfels)
         textured = mesh.uvs is not None and any(m.image is not None for m in mesh.materials)

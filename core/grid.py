@@ -12,6 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .errors import InputError
+from .tolerances import MIN_VOXEL_REL, MIN_VOXEL_SIZE
 
 #: Largest number of voxels a grid may have (2**31 keeps indices safe in int32 grids/files).
 MAX_VOXELS = 2**31 - 1
@@ -61,16 +62,23 @@ class Grid:
         if padding < 0:
             raise InputError(f"padding must be >= 0, got {padding}")
         extent = hi - lo
-        cells = np.ceil(extent / h - 1e-9).astype(np.int64)
-        cells = np.maximum(cells, 1)
+        scale = float(max(np.abs(lo).max(), np.abs(hi).max(), extent.max()))
+        if not h >= max(MIN_VOXEL_SIZE, MIN_VOXEL_REL * scale):
+            raise InputError(
+                f"voxel size {h:.3g} is too small for a box of {extent.max():.3g} units at "
+                f"coordinates up to {scale:.3g} (at least {max(MIN_VOXEL_SIZE, MIN_VOXEL_REL * scale):.3g}); "
+                f"use a lower resolution, a larger voxel size, or --scale")
+        cells_f = np.maximum(np.ceil(extent / h - 1e-9), 1.0)  # float: no int64 overflow
+        if float(np.prod(cells_f + 2 * padding)) > MAX_VOXELS:
+            raise InputError(
+                f"a grid of {'x'.join(f'{c:.3g}' for c in cells_f + 2 * padding)} voxels "
+                f"(voxel size {h:.3g}) exceeds the limit of {MAX_VOXELS} voxels; use a lower "
+                f"resolution or a larger voxel size")
+        cells = cells_f.astype(np.int64)
         # Centre the lattice on the box so the slack is shared on both sides.
         slack = cells * h - extent
         origin = lo - slack / 2 - padding * h
         dims = cells + 2 * padding
-        if float(np.prod(dims.astype(np.float64))) > MAX_VOXELS:
-            raise InputError(
-                f"a grid of {dims.tolist()} voxels (voxel size {h:g}) exceeds the limit of "
-                f"{MAX_VOXELS} voxels; use a lower resolution or a larger voxel size")
         return cls(tuple(float(v) for v in origin), float(h), tuple(int(d) for d in dims))
 
     # -- index <-> position -------------------------------------------------------------

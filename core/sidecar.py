@@ -27,16 +27,15 @@ best-effort fsync of the directory. ``prepare_sidecar`` + ``commit`` split this 
 """
 from __future__ import annotations
 
-import contextlib
 import hashlib
 import json
 import os
 import struct
-import tempfile
 import zlib
 
 import numpy as np
 
+from . import files
 from .errors import FormatError, InputError
 
 FORMAT_VERSION = 1
@@ -48,46 +47,14 @@ DTYPES = ("|b1", "|u1", "|i1", "<u2", "<i2", "<u4", "<i4", "<u8", "<i8", "<f2", 
 ENCODINGS = ("raw", "zlib")
 _MAX_HEADER = 64 * 2**20  # a sane bound so a corrupt length cannot make us allocate terabytes
 _MAX_NDIM = 8
+#: deflate expands at most ~1032:1 (zlib's FAQ); an array declaring more than this many bytes
+#: per stored byte is refused before it is inflated.
+ZLIB_MAX_RATIO = 1032
+_ZLIB_SLACK = 64
 
 
-# -- atomic files -------------------------------------------------------------------------
-@contextlib.contextmanager
-def temp_path(path):
-    """Yield a fresh temp file name next to ``path``; remove it if the block raises."""
-    path = os.fspath(path)
-    directory = os.path.dirname(os.path.abspath(path))
-    fd, tmp = tempfile.mkstemp(prefix="." + os.path.basename(path) + ".", suffix=".tmp", dir=directory)
-    os.close(fd)
-    try:
-        yield tmp
-    except BaseException:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
-        raise
-
-
-def commit(tmp, path) -> None:
-    """Rename a fully written, fsynced temp file over ``path``; on failure remove the temp."""
-    try:
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
-        raise
-    _fsync_dir(os.path.dirname(os.path.abspath(path)))
-
-
-def _fsync_dir(directory) -> None:
-    try:
-        fd = os.open(directory, os.O_RDONLY)
-    except OSError:
-        return  # e.g. Windows: directories cannot be opened; rename durability is the OS's
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass
-    finally:
-        os.close(fd)
+# -- atomic files: core.files (kept importable here for core.vdb and older callers) ------------
+temp_path, commit = files.temp_path, files.commit
 
 
 # -- writing ------------------------------------------------------------------------------
@@ -169,25 +136,48 @@ def _write_file(tmp, header, parts, table):
 
 
 # -- reading ------------------------------------------------------------------------------
-def read_sidecar(path):
+def read_sidecar(path, check=None, budget=None):
     """Read a sidecar -> ``(header, arrays)``. Any problem raises ``FormatError`` naming the
-    file; arrays are returned only after the checksum and every table entry check out."""
+    file; arrays are returned only after the checksum and every table entry check out.
+
+    ``check(header, declared)``, if given, sees the header and the declared arrays (name ->
+    (dtype str, shape tuple)) before anything is inflated and raises to refuse them (core.store
+    checks them against the kind's schema there). The file must be a regular file; it, and the
+    arrays it declares, must fit the memory budget (bytes, None: core.budget's default)."""
+    path, data = _read(path, budget)
+    header, table = _parse(path, data)
+    _check_declared(path, header, table, len(data), check, budget)
+    return header, _inflate(path, data, table)
+
+
+def read_declared(path, check=None, budget=None):
+    """``(header, table entries)`` of a sidecar, checked like :func:`read_sidecar` but with no
+    array inflated (``info`` and the memory bench)."""
+    path, data = _read(path, budget)
+    header, table = _parse(path, data)
+    _check_declared(path, header, table, len(data), check, budget)
+    return header, table
+
+
+def read_table(path):
+    """The array table entries of a sidecar (dicts: name, dtype, shape, nbytes, ...)."""
+    return read_declared(path)[1]
+
+
+def _read(path, budget):
+    from .budget import resolve_budget
+
     path = os.fspath(path)
-    try:
-        with open(path, "rb") as f:
-            data = f.read()
-    except FileNotFoundError:
-        raise FormatError(f"{path}: sidecar file not found") from None
-    except OSError as e:
-        raise FormatError(f"{path}: cannot read sidecar: {e.strerror or e}") from None
-    return _decode(path, data)
+    data = files.read_bytes(path, "sidecar", limit=resolve_budget(budget), error=FormatError)
+    return path, data
 
 
 def _bad(path, problem):
     return FormatError(f"{path}: not a valid aniso3dtex sidecar: {problem}")
 
 
-def _decode(path, data: bytes):
+def _parse(path, data: bytes):
+    """(header, checked table entries) of the file's bytes: magic, version, checksum, JSON."""
     n = len(data)
     if n < _PREAMBLE.size:
         if data[: min(n, 8)] != MAGIC[: min(n, 8)]:
@@ -210,32 +200,58 @@ def _decode(path, data: bytes):
         doc = json.loads(bytes(body[_PREAMBLE.size: _PREAMBLE.size + hlen]).decode("utf-8"))
     except (UnicodeDecodeError, ValueError) as e:
         raise _bad(path, f"header is not valid JSON: {e}") from None
+    except RecursionError:
+        raise _bad(path, "header is nested too deeply") from None
     if not isinstance(doc, dict) or not isinstance(doc.get("header"), dict) \
             or not isinstance(doc.get("arrays"), list) or doc.get("version") != version:
         raise _bad(path, "header lacks 'version', 'header' or 'arrays', or they disagree")
     payload_start, payload_end = _PREAMBLE.size + hlen, n - _DIGEST
-    arrays = {}
+    table, names = [], set()
     for i, entry in enumerate(doc["arrays"]):
         name, dtype, shape, enc, off, length, nbytes = _check_entry(path, i, entry)
-        if name in arrays:
+        if name in names:
             raise _bad(path, f"array {name!r} appears twice")
+        names.add(name)
         if off < payload_start or off + length > payload_end:
             raise _bad(path, f"array {name!r} lies outside the payload ({off}+{length})")
-        chunk = body[off: off + length]
-        if enc == "zlib":
+        if enc == "raw" and length != nbytes:
+            raise _bad(path, f"array {name!r}: stored length {length} != {nbytes} bytes")
+        if enc == "zlib" and nbytes > ZLIB_MAX_RATIO * length + _ZLIB_SLACK:
+            raise _bad(path, f"array {name!r} declares {nbytes} bytes from {length} compressed "
+                             f"bytes, more than deflate can expand")
+        table.append({"name": name, "dtype": dtype, "shape": shape, "encoding": enc,
+                      "offset": off, "length": length, "nbytes": nbytes})
+    return doc["header"], table
+
+
+def _check_declared(path, header, table, file_bytes, check, budget):
+    """The caller's schema check, then the memory budget, on the declared arrays."""
+    if check is not None:
+        check(header, {e["name"]: (e["dtype"].str, e["shape"]) for e in table})
+    from .budget import estimate_load, refuse_over
+
+    refuse_over(estimate_load(file_bytes, table), budget, f"loading {path}",
+                "raise the memory budget or use a machine with more memory")
+
+
+def _inflate(path, data, table) -> dict:
+    body = memoryview(data)[: len(data) - _DIGEST]
+    arrays = {}
+    for e in table:
+        name, nbytes = e["name"], e["nbytes"]
+        chunk = body[e["offset"]: e["offset"] + e["length"]]
+        if e["encoding"] == "zlib":
             try:
                 d = zlib.decompressobj()
-                raw = d.decompress(chunk, nbytes + 1)
+                raw = d.decompress(chunk, nbytes + 1)  # bounded: never more than declared
                 if not d.eof or d.unused_data or len(raw) != nbytes:
                     raise zlib.error("length mismatch")
-            except zlib.error as e:
-                raise _bad(path, f"array {name!r}: compressed data is corrupt ({e})") from None
+            except zlib.error as exc:
+                raise _bad(path, f"array {name!r}: compressed data is corrupt ({exc})") from None
         else:
-            if length != nbytes:
-                raise _bad(path, f"array {name!r}: stored length {length} != {nbytes} bytes")
             raw = chunk
-        arrays[name] = np.frombuffer(bytearray(raw), dtype=dtype).reshape(shape)
-    return doc["header"], arrays
+        arrays[name] = np.frombuffer(bytearray(raw), dtype=e["dtype"]).reshape(e["shape"])
+    return arrays
 
 
 def _is_int(v):

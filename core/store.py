@@ -6,9 +6,10 @@ Texture protocol (implemented by ``core.textures``): ``kind`` (str), ``grid`` (G
 ``voxels`` ((V,) int64 sorted linear indices), ``params`` (JSON-able dict), ``to_arrays()``
 (name -> per-voxel arrays; record i belongs to voxels[i]), ``isotropic_density()`` (V,),
 ``mean_color()`` (V, 3), and ``core.textures.KINDS[kind].from_arrays(grid, voxels, arrays,
-params)``, with an optional ``check_arrays(arrays, n_voxels, params)`` that raises ValueError
-for arrays of the wrong names or shapes (a file can be intact yet inconsistent: written by a
-buggy program). An optional ``points`` attribute (directions per voxel) is recorded for ``info``.
+params)``. What a file may hold is ``core.schema``'s table: ``load`` and ``info`` check the
+declared arrays against it before inflating any, then their values (a file can be intact yet
+inconsistent: written by a buggy program, or crafted). An optional ``points`` attribute
+(directions per voxel) is recorded for ``info``.
 
 Replacing both files or neither. ``save`` writes both files to fsynced temp files in the
 target directory first; only when both are complete does it rename them — the VDB first, the
@@ -26,7 +27,7 @@ import uuid
 
 import numpy as np
 
-from . import quantize, sidecar, vdb
+from . import quantize, schema, sidecar, vdb
 from .errors import FormatError, InputError
 from .grid import Grid
 from .sheets import VoxelSheets
@@ -47,7 +48,7 @@ def new_pair_id() -> str:
 
 def save(prefix, texture) -> dict:
     """Write ``PREFIX.vdb`` and ``PREFIX.a3t``; returns {path: size in bytes}."""
-    vdb_path, a3t_path = paths(prefix)
+    vdb_path, a3t_path = paths(check_prefix(prefix))
     grid = texture.grid
     voxels = np.asarray(texture.voxels, dtype=np.int64)
     arrays = dict(texture.to_arrays())
@@ -95,59 +96,71 @@ def save(prefix, texture) -> dict:
     return sizes
 
 
-def _read_pair(prefix, verify_vdb: bool):
+def check_prefix(prefix) -> str:
+    """``prefix`` as a str if it names a file prefix (``out/tree`` -> ``out/tree.vdb`` and
+    ``out/tree.a3t``); an empty string or a folder (a trailing slash) raises InputError."""
+    text = os.fspath(prefix)
+    if not text:
+        raise InputError("the output prefix is empty; give a file prefix such as out/tree "
+                         "(writes out/tree.vdb and out/tree.a3t)")
+    if text.endswith(("/", os.sep)) or os.path.basename(text) in (".", ".."):
+        raise InputError(f"the output prefix {text!r} names a folder; add a file name: "
+                         f"{os.path.join(text, 'NAME')!r} writes NAME.vdb and NAME.a3t there")
+    return text
+
+
+def _read_pair(prefix, verify_vdb: bool, budget=None):
+    """Read and validate a pair: header, VDB metadata and the declared arrays (against the
+    kind's schema) before any array is inflated, then the arrays' values. ``load`` and
+    ``info`` both go through here, so ``info`` accepts exactly what ``load`` accepts."""
     vdb_path, a3t_path = paths(prefix)
-    header, arrays = sidecar.read_sidecar(a3t_path)
-    for key, typ in (("kind", str), ("params", dict), ("grid", dict), ("pair_id", str)):
-        if not isinstance(header.get(key), typ):
-            raise FormatError(f"{a3t_path}: sidecar header lacks a valid '{key}'")
-    try:
-        grid = Grid.from_dict(header["grid"])
-    except Exception as e:
-        raise FormatError(f"{a3t_path}: sidecar grid is invalid ({e})") from None
-    vinfo = vdb.read_vdb(vdb_path) if verify_vdb else vdb.read_vdb_metadata(vdb_path)
-    if vinfo["pair_id"] != header["pair_id"] or vinfo["grid"] != grid:
-        raise FormatError(
-            f"{vdb_path} and {a3t_path} do not belong together (pair ids {vinfo['pair_id']} vs "
-            f"{header['pair_id']}): they come from different bakes, or a save was interrupted; "
-            f"bake again")
-    voxels = arrays.pop("voxels", None)
-    if voxels is None or voxels.ndim != 1 or voxels.dtype != np.int64:
-        raise FormatError(f"{a3t_path}: sidecar lacks the (V,) int64 'voxels' array")
+    where = f"{a3t_path}: "
+    got = {}
+
+    def check(header, declared):
+        for key, typ in (("kind", str), ("params", dict), ("grid", dict), ("pair_id", str)):
+            if not isinstance(header.get(key), typ):
+                raise FormatError(f"{where}sidecar header lacks a valid '{key}'")
+        schema.check_kind(header["kind"], where)
+        try:
+            grid = Grid.from_dict(header["grid"])
+        except Exception as e:
+            raise FormatError(f"{where}sidecar grid is invalid ({e})") from None
+        vinfo = vdb.read_vdb(vdb_path) if verify_vdb else vdb.read_vdb_metadata(vdb_path)
+        if vinfo["pair_id"] != header["pair_id"] or vinfo["grid"] != grid:
+            raise FormatError(
+                f"{vdb_path} and {a3t_path} do not belong together (pair ids {vinfo['pair_id']} "
+                f"vs {header['pair_id']}): they come from different bakes, or a save was "
+                f"interrupted; bake again")
+        V = vinfo["active_voxels"]
+        if header.get("active_voxels", V) != V:
+            raise FormatError(f"{vdb_path} and {a3t_path} do not belong together: "
+                              f"{V} vs {header.get('active_voxels')!r} active voxels")
+        got.update(grid=grid, vinfo=vinfo, dims=schema.check_table(header["kind"], declared, V, where))
+
+    header, arrays = sidecar.read_sidecar(a3t_path, check, budget)
+    grid, vinfo = got["grid"], got["vinfo"]
+    voxels = arrays.pop("voxels")
     if len(voxels) and (voxels[0] < 0 or voxels[-1] >= grid.size or np.any(np.diff(voxels) <= 0)):
-        raise FormatError(f"{a3t_path}: 'voxels' are not sorted unique indices inside the grid")
-    if len(voxels) != vinfo["active_voxels"]:
-        raise FormatError(f"{vdb_path} and {a3t_path} do not belong together: "
-                          f"{vinfo['active_voxels']} vs {len(voxels)} active voxels")
+        raise FormatError(f"{where}'voxels' are not sorted unique indices inside the grid")
     if verify_vdb and not np.array_equal(vinfo["voxels"], voxels):
         raise FormatError(f"{vdb_path} and {a3t_path} do not belong together: active voxels differ")
+    schema.check_values(header["kind"], arrays, got["dims"], header["params"], where)
     return header, grid, voxels, arrays, vinfo
 
 
-def load(prefix, *, verify_vdb: bool = False):
+def load(prefix, *, verify_vdb: bool = False, budget=None):
     """Read the pair back into a texture of its kind. ``verify_vdb`` also reads every VDB
     voxel and checks the active set equals the sidecar's (the trailer checksum is always
-    checked)."""
-    header, grid, voxels, arrays, _ = _read_pair(prefix, verify_vdb)
+    checked). ``budget``: bytes the load may take (None: core.budget's default)."""
+    header, grid, voxels, arrays, _ = _read_pair(prefix, verify_vdb, budget)
     from . import textures  # lazy: the texture classes import numpy-heavy modules
 
-    kind = textures.KINDS.get(header["kind"])
-    if kind is None:
-        raise FormatError(f"{paths(prefix)[1]}: unknown texture kind {header['kind']!r} "
-                          f"(known: {', '.join(sorted(textures.KINDS))})")
-    sheets = _sheets_from(arrays, len(voxels), paths(prefix)[1])
-    check = getattr(kind, "check_arrays", None)
-    try:
-        if check is not None:
-            check(arrays, len(voxels), header["params"])
-    except ValueError as e:
-        raise FormatError(f"{paths(prefix)[1]}: {e}") from None
+    kind = textures.KINDS[header["kind"]]  # (core.schema checked the kind)
+    sheets = _sheets_from(arrays)
     texture = kind.from_arrays(grid, voxels, arrays, header["params"])
     texture.sheets = sheets
     return texture
-
-
-_SHEET_DTYPES = {"sheet_phi": np.uint8, "sheet_main": np.uint32, "sheet_share": np.uint8}
 
 
 def _sheet_arrays(sheets, n_voxels) -> dict:
@@ -166,16 +179,11 @@ def _sheet_arrays(sheets, n_voxels) -> dict:
             "sheet_share": quantize.unorm_encode(np.clip(sheets.main_share, 0.0, 1.0), 8)}
 
 
-def _sheets_from(arrays, n_voxels, path):
-    """Pop the optional sheet arrays (all three or none) -> VoxelSheets or None."""
-    got = {k: arrays.pop(k) for k in list(_SHEET_DTYPES) if k in arrays}
-    if not got:
+def _sheets_from(arrays):
+    """Pop the optional sheet arrays (core.schema: all three or none) -> VoxelSheets or None."""
+    if "sheet_phi" not in arrays:
         return None
-    for name, dtype in _SHEET_DTYPES.items():
-        a = got.get(name)
-        if a is None or a.shape != (n_voxels,) or a.dtype != dtype:
-            raise FormatError(f"{path}: array {name!r} must be ({n_voxels},) {np.dtype(dtype).name}"
-                              + ("" if a is None else f", got {a.shape} {a.dtype}"))
+    got = {k: arrays.pop(k) for k in ("sheet_phi", "sheet_main", "sheet_share")}
     return VoxelSheets(quantize.unorm_decode(got["sheet_phi"], 8, np.float64),
                        got["sheet_main"].astype(np.int64),
                        quantize.unorm_decode(got["sheet_share"], 8, np.float64))
@@ -183,7 +191,7 @@ def _sheets_from(arrays, n_voxels, path):
 
 def info(prefix) -> dict:
     """Summary for ``python -m core info PREFIX``: kind, params, grid, active voxels, points,
-    sizes and versions. Raises FormatError like ``load`` if the pair is broken."""
+    sizes and versions. Raises FormatError exactly where ``load`` would (one validation)."""
     vdb_path, a3t_path = paths(prefix)
     header, grid, voxels, arrays, vinfo = _read_pair(prefix, verify_vdb=False)
     return {

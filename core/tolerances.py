@@ -13,3 +13,17 @@ DEGENERATE_AREA_REL = 1e-14
 #: A clipped piece whose barycentric area is at most this fraction of its parent face is a
 #: touching contact (an edge or vertex on a voxel face), not a piece, and is dropped.
 PIECE_AREA_REL = 1e-13
+
+#: Largest vertex coordinate accepted (scene units). Face geometry squares and multiplies
+#: coordinates (edge lengths, areas, cross products): beyond ~1e150 they overflow to inf, and
+#: far below that a mesh is no longer anything a scene holds; 1e30 leaves every product
+#: finite with room to spare.
+MAX_COORDINATE = 1e30
+
+#: Smallest voxel edge accepted, absolute (scene units): the bake works with h^2 and h^3
+#: (areas and volumes in voxel units), which stay normal floats above ~1e-100.
+MIN_VOXEL_SIZE = 1e-100
+
+#: Smallest voxel edge accepted relative to the largest coordinate of the grid: a voxel
+#: thinner than this is not resolved by float64 positions (spacing ~2.2e-16 of the value).
+MIN_VOXEL_REL = 1e-12

@@ -50,7 +50,8 @@ import numpy as np
 from . import bundled
 from .errors import FormatError, InputError
 from .grid import Grid
-from .sidecar import commit, temp_path
+from . import files
+from .files import commit, temp_path
 
 VDB_FORMAT_VERSION = 1
 GRID_TYPES = {"density": "FloatGrid", "color": "Vec3SGrid", "index": "Int32Grid"}
@@ -222,11 +223,9 @@ def _append_trailer(tmp) -> None:
 
 def verify_trailer(path) -> int:
     """Check the checksum trailer; returns the OpenVDB data length. FormatError if bad."""
-    try:
-        with open(path, "rb") as f:
-            data = f.read()
-    except OSError as e:
-        raise FormatError(f"{path}: cannot read VDB file: {e.strerror or e}") from None
+    from .budget import resolve_budget
+
+    data = files.read_bytes(path, "VDB file", limit=resolve_budget(None), error=FormatError)
     n = len(data) - TRAILER_SIZE
     if n < 0 or data[n:n + 8] != TRAILER_MAGIC:
         raise _bad(path, "no aniso3dtex checksum trailer (truncated, or not written by aniso3dtex)")
@@ -246,8 +245,7 @@ def _bad(path, problem):
 def _open(path, metadata_only):
     vdb = _vdb()
     path = os.fspath(path)
-    if not os.path.isfile(path):
-        raise FormatError(f"{path}: VDB file not found")
+    files.check_regular(path, "VDB file", error=FormatError)  # (no FIFO, device or folder)
     verify_trailer(path)  # never hand a corrupt file to OpenVDB: it can abort the process
     try:
         if metadata_only:
@@ -292,6 +290,9 @@ def _parse_meta(path, by_name):
     pair_id = m0[META + "pair_id"]
     if not isinstance(pair_id, str):
         raise _bad(path, "metadata 'pair_id' is not a string")
+    active = m0[META + "active_voxels"]
+    if isinstance(active, bool) or not isinstance(active, int) or not 0 <= active <= grid.size:
+        raise _bad(path, f"metadata 'active_voxels' {active!r} is not a count within the grid")
     # The transform must be the one write_vdb sets.
     t = by_name["index"].transform
     expect = np.asarray(transform_matrix(grid))

@@ -8,7 +8,7 @@ import pytest
 
 import core
 import core.vdb
-from core import sidecar, store
+from core import schema, sidecar, store
 from core.errors import FormatError
 from core.grid import Grid
 
@@ -44,10 +44,16 @@ def make(seed=0, n=120, grid=None):
     return FakeTexture(grid, voxels, arrays, {"resolution": 10, "seed": seed})
 
 
+FAKE_SCHEMA = {"dens": schema.Array((schema.F2,), ("V", "P")),
+               "kd": schema.Array((schema.F2,), ("V", 3), "nonneg"),
+               "normal_oct": schema.Array((schema.U2,), ("V", 2))}
+
+
 @pytest.fixture
 def fake_kind(monkeypatch):
     mod = types.ModuleType("core.textures")
     mod.KINDS = {"fake": FakeTexture}
+    monkeypatch.setitem(schema.KINDS, "fake", FAKE_SCHEMA)
     monkeypatch.setitem(sys.modules, "core.textures", mod)
     monkeypatch.setattr(core, "textures", mod, raising=False)
 

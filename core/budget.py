@@ -1,0 +1,337 @@
+"""Memory budgets: every allocation that grows with the input is estimated, and refused with
+one line, before it happens.
+
+Four estimates, each an upper bound on the *extra* peak resident memory of one operation
+(beyond the interpreter and the inputs already in memory), checked by ``bench/memory.py``
+against the measured peak RSS on the sample tree, the real assets and adversarial inputs:
+
+* :func:`estimate_memory` -- a bake (clip, registration, sheets, and the save of the pair);
+* :func:`estimate_clip` -- the clipper alone (``python -m core clip``, ``core.clip.clip_mesh``);
+* :func:`estimate_render` -- a render: the image times its samples, the rays in flight, the
+  dense box of the active voxels and the per-voxel shading;
+* :func:`estimate_load` -- reading a texture pair, from the sizes its sidecar *declares*
+  (checked against the voxel count and the file size first), before anything is inflated.
+
+The budget is ``memory_budget`` bytes when given (it must be a finite number > 0), else half
+the physical memory (:func:`default_budget`).
+"""
+from __future__ import annotations
+
+import math
+import os
+
+import numpy as np
+
+from .errors import InputError
+from .tolerances import MAX_COORDINATE
+
+# The clipper's batch size; read from core.clip lazily (it imports this module's callers).
+_BATCH_FACES = 1 << 14
+
+
+def physical_memory() -> int:
+    try:
+        return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (ValueError, OSError, AttributeError):
+        return 8 << 30
+
+
+def default_budget() -> int:
+    return physical_memory() // 2
+
+
+def resolve_budget(budget) -> int:
+    """Bytes: ``budget`` itself if it is a finite number > 0, the default when None."""
+    if budget is None:
+        return default_budget()
+    if isinstance(budget, bool) or not isinstance(budget, (int, float, np.integer, np.floating)) \
+            or not math.isfinite(budget) or budget <= 0:
+        raise InputError(f"the memory budget must be a number of bytes > 0, got {budget!r}")
+    return int(budget)
+
+
+def fmt_bytes(n: float) -> str:
+    """Bytes with a unit that keeps three significant digits (never "0.0 GiB")."""
+    for unit, scale in (("GiB", 2**30), ("MiB", 2**20), ("KiB", 2**10)):
+        if n >= scale:
+            return f"{n / scale:.3g} {unit}"
+    return f"{n:.0f} bytes"
+
+
+def refuse_over(peak: float, budget, what: str, fix: str) -> None:
+    """Raise InputError "``what`` would need about X, over the budget of Y; ``fix``" when the
+    estimated ``peak`` exceeds ``budget`` (bytes or None for the default)."""
+    budget = resolve_budget(budget)
+    if not peak <= budget:  # (NaN refuses too)
+        raise InputError(f"{what} would need about {fmt_bytes(peak)}, over the budget of "
+                         f"{fmt_bytes(budget)}; {fix}")
+
+
+def check_coordinates(vertices, what: str = "the mesh") -> None:
+    """Refuse coordinates beyond ``MAX_COORDINATE`` before any geometry is computed on them
+    (squared lengths and areas would overflow to inf; see core.tolerances)."""
+    v = np.asarray(vertices)
+    if v.size:
+        top = float(np.max(np.abs(v)))
+        if not top <= MAX_COORDINATE:
+            raise InputError(f"{what} has coordinates up to {top:.3g}, beyond the supported "
+                             f"{MAX_COORDINATE:g}; scale it down (--scale)")
+
+
+# -- bake and clip ----------------------------------------------------------------------------
+
+#: Peak bytes per (estimated) sub-polygon and per (estimated) active voxel, from the bake's
+#: measured peak RSS (bench/memory.py): pieces carry their key, area, face, the registration's
+#: per-piece arrays and the clip's batch results; voxels the texture and the save.
+PIECE_BYTES = 130.0
+VOXEL_BYTES = 150.0
+#: The basic type's dense spheres per voxel and direction.
+BASIC_BYTES_PER_DIRECTION = 144.0
+#: Per face: its geometry, the twin-merged and merge-ordered copies of the mesh's arrays.
+FACE_BYTES = 300.0
+#: The clipper's per-batch working set per face of the batch (the padded (N, W) arrays).
+BATCH_FACE_BYTES = 2000.0
+#: The clipper's last axis (core.clip._last_axis_areas) holds, per batch, an
+#: (N polygons x (max slabs + 1)) float64 table of areas below each plane and a difference of it
+#: (plus a mask): bytes per cell of that table.
+LAST_AXIS_BYTES = 24.0
+#: The padded polygons of the first two axes: bytes per polygon entering the last one.
+COLUMN_BYTES = 200.0
+#: OpenVDB's trees in the save: a leaf node (8^3 voxels) of the three grids (float, Vec3s,
+#: int32: 512 x 20 bytes, masks, node tables; 12.3 KB measured with one voxel per leaf) per
+#: leaf holding an active voxel.
+VDB_LEAF_BYTES = 12_500.0
+#: Batches the clipper's threads work on at once (core.jobs.THREADS is at most 4).
+CONCURRENT_BATCHES = 4
+#: Piece outlines (~8 barycentric vertices of 32 bytes) and their fan triangles' barycentrics,
+#: UVs and weights when a texture is averaged over them (core.surfels.piece_texture_mean).
+OUTLINE_BYTES = 8 * 32.0 + 3 * 200.0
+#: Per texture sample of one block (core.surfels: UVs, bilinear taps and their weights;
+#: 224 measured on 2^20 samples).
+TEXTURE_SAMPLE_BYTES = 240.0
+#: core.sheets: ~8 int64 arrays over the 3F face edges.
+SHEET_FACE_BYTES = 3 * 8 * 8.0
+#: The clip command's pieces: key, area, centroid and their sorted copies.
+CLIP_PIECE_BYTES = 120.0
+
+
+def _pieces(geometry, h: float, n_faces: int) -> float:
+    """Sub-polygons of a clip: a triangle of area A and perimeter P in voxels of edge h is
+    cut into about 1 + P/h + 2A/h^2 pieces (a crossing grows with length along one axis, a
+    face with its area; 1.2-1.3x the true count on the sample trees). Computed in voxel units
+    so that tiny voxels do not underflow."""
+    area = float(np.sum(geometry.area / h / h))
+    perimeter = float(np.sum(geometry.perimeter / h))
+    return float(n_faces + perimeter + 2.0 * area)
+
+
+def _last_axis_cells(mesh, grid, good) -> float:
+    """The clipper's largest per-batch last-axis tables, summed over the batches that can be
+    in flight at once: per batch, the polygons entering the last axis (at most the xy columns
+    a triangle meets: its bounding box's, and at most its projected area + 2 (wx + wy) + 4,
+    the triangle grown by one cell each way) times the batch's largest slab count + 1.
+    Batches are formed as core.clip forms them (consecutive good faces)."""
+    good_idx = np.flatnonzero(good)
+    dims = np.asarray(grid.dims, dtype=np.float64)
+    cells = []
+    for b in range(0, len(good_idx), _BATCH_FACES):
+        faces = good_idx[b:b + _BATCH_FACES]
+        u = grid.to_voxel_units(mesh.vertices[mesh.faces[faces]])
+        umin, umax = u.min(axis=1), u.max(axis=1)
+        lo = np.floor(umin)
+        hi = np.maximum(np.ceil(umax) - 1, lo)
+        inside = np.all((umax >= 0) & (umin <= dims), axis=1)
+        single = np.all((lo == hi) & (lo >= 0) & (lo < dims), axis=1)
+        multi = inside & ~single
+        if not multi.any():
+            cells.append(0.0)
+            continue
+        n = np.clip(hi, 0, dims - 1) - np.clip(lo, 0, dims - 1) + 1
+        e1, e2 = u[:, 1] - u[:, 0], u[:, 2] - u[:, 0]
+        cz = e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]  # twice the xy-projected area
+        w = umax - umin
+        columns = np.minimum(n[:, 0] * n[:, 1], 0.5 * np.abs(cz) + 2.0 * (w[:, 0] + w[:, 1]) + 4.0)
+        # over one unit column a plane z = a x + b y + c rises |a| + |b|: its piece there
+        # spans at most floor(|a| + |b|) + 2 slabs (and never more than the face's own)
+        cx = e1[:, 1] * e2[:, 2] - e1[:, 2] * e2[:, 1]
+        cy = e1[:, 2] * e2[:, 0] - e1[:, 0] * e2[:, 2]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            rise = np.where(cz != 0, (np.abs(cx) + np.abs(cy)) / np.abs(cz), np.inf)
+        slabs = np.minimum(n[:, 2], np.floor(rise) + 2.0)
+        cells.append(float(columns[multi].sum()) * (float(slabs[multi].max()) + 1.0))
+    cells.sort(reverse=True)
+    return float(sum(cells[:CONCURRENT_BATCHES]))
+
+
+def _texture_sampling(mesh, geometry, h) -> float:
+    """Peak bytes of averaging the textures over the pieces (core.surfels): a float64 copy of
+    the largest image, and one block of samples. The pieces' fan triangles take L^2 samples each, L their UV extent in texels (1..
+    MAX_TEXTURE_SUBDIV); that extent is the face's world-to-texel map's norm times the piece's
+    size (below). Blocks hold at most TEXTURE_BLOCK samples, one level L at a time."""
+    from .surfels import MAX_TEXTURE_SUBDIV, TEXTURE_BLOCK
+
+    images = [m.image for m in mesh.materials]
+    largest = max((np.asarray(im).size for im in images if im is not None), default=0)
+    wh = np.asarray([np.asarray(im).shape[1::-1] if im is not None else (0, 0) for im in images],
+                    dtype=np.float64)
+    levels = np.empty(len(mesh.faces))
+    fans = np.empty(len(mesh.faces))
+    pieces = 1.0 + geometry.perimeter / h + geometry.area / h / h * 2.0
+    for a in range(0, len(mesh.faces), 1 << 16):
+        f = slice(a, a + (1 << 16))
+        tri = mesh.vertices[mesh.faces[f]]
+        e1, e2 = tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]
+        texel = mesh.uvs[f] * wh[mesh.material[f]][:, None, :]
+        d1, d2 = texel[:, 1] - texel[:, 0], texel[:, 2] - texel[:, 0]
+        # the map in an orthonormal frame of the face's plane: J = [d1 d2] E^-1
+        l1 = np.linalg.norm(e1, axis=1)
+        x2 = np.einsum("ij,ij->i", e2, e1) / np.where(l1 > 0, l1, 1.0)
+        y2 = np.sqrt(np.maximum(np.einsum("ij,ij->i", e2, e2) - x2 * x2, 0.0))
+        det = l1 * y2
+        with np.errstate(divide="ignore", invalid="ignore"):
+            # E^-1 = [[1/l1, -x2/(l1 y2)], [0, 1/y2]]; a row of J = D E^-1 bounds that axis' extent
+            c1 = d1 / l1[:, None]
+            c2 = (d2 - d1 * (x2 / l1)[:, None]) / y2[:, None]
+            norm = np.sqrt((c1 * c1 + c2 * c2).max(axis=1))  # J's largest row: a texel axis
+        # fan triangles of a face's pieces, by Euler's formula on the subdivision the grid
+        # planes cut it into: boundary points + 2 x interior points - 2, i.e. the planes its
+        # edges cross (sum of |du| over edges and axes, voxel units) and the grid lines its
+        # plane meets (A |n|_1 per unit area)
+        crossings = (np.abs(e1).sum(1) + np.abs(e2).sum(1) + np.abs(e2 - e1).sum(1)) / h
+        fans[f] = 1.0 + crossings + 2.0 * geometry.area[f] / h / h \
+            * np.abs(geometry.normal[f]).sum(axis=1) + 6.0
+        longest = np.sqrt(np.max([(e1 * e1).sum(1), (e2 * e2).sum(1),
+                                  ((e2 - e1) ** 2).sum(1)], axis=0))
+        # a piece's size: at most the voxel's diagonal and the face's edge; a face cut into p
+        # pieces has pieces of area A / p on average, ~2 sqrt(2 A / p) across
+        size = np.minimum(np.minimum(np.sqrt(3.0) * h, longest),
+                          2.0 * np.sqrt(2.0 * geometry.area[f] / pieces[f]))
+        extent = norm * size
+        levels[f] = np.where(det > 0, np.clip(np.ceil(extent), 1, MAX_TEXTURE_SUBDIV),
+                             MAX_TEXTURE_SUBDIV)
+    levels = np.where(np.isfinite(levels), levels, MAX_TEXTURE_SUBDIV)
+    block = 0.0
+    for lv in range(1, MAX_TEXTURE_SUBDIV + 1):
+        block = max(block, min(float(TEXTURE_BLOCK), float(fans[levels >= lv].sum()) * lv * lv))
+    return largest * 8.0 + block * TEXTURE_SAMPLE_BYTES
+
+
+def estimate_memory(mesh, grid, settings, geometry=None, pieces=None) -> tuple:
+    """(estimated sub-polygons, estimated peak bytes) of baking ``mesh`` on ``grid`` with
+    ``settings`` (core.bake.BakeSettings), the save of the pair included.
+
+    Terms: per face (geometry and the mesh copies), per piece, per active voxel (bounded by
+    the pieces and the grid, which overestimates them), the clipper's batches (per face, and
+    its last axis' N x slabs table, :func:`_last_axis_cells`), OpenVDB's leaves in the save,
+    the basic type's spheres, the piece outlines of textured meshes and the sheets' edge
+    arrays. ``mesh`` must be the mesh as it will be clipped (the bake calls this after the
+    twin merge and the merge order); ``geometry``: ``mesh.face_geometry()`` when the caller
+    has it.
+    """
+    g = mesh.face_geometry() if geometry is None else geometry
+    F = len(mesh.faces)
+    if pieces is None:
+        pieces = _pieces(g, grid.h, F)
+    voxels = min(pieces, float(grid.size))
+    # OpenVDB leaves (8^3 voxels) holding an active voxel: at most the pieces of a clip by
+    # 8-voxel cells, the grid's leaves, and the voxels
+    leaves = min(voxels, _pieces(g, 8.0 * grid.h, F),
+                 float(np.prod([-(-d // 8) for d in grid.dims], dtype=np.float64)))
+    peak = (pieces * PIECE_BYTES + voxels * VOXEL_BYTES + F * FACE_BYTES
+            + min(F, _BATCH_FACES) * BATCH_FACE_BYTES * 2
+            + _last_axis_cells(mesh, grid, g.good) * LAST_AXIS_BYTES
+            + leaves * VDB_LEAF_BYTES)
+    if mesh.uvs is not None and any(m.image is not None for m in mesh.materials):
+        peak += pieces * OUTLINE_BYTES + _texture_sampling(mesh, g, grid.h)
+    if settings.kind == "basic":
+        peak += voxels * (settings.points or 24) * BASIC_BYTES_PER_DIRECTION
+    if settings.sheets:
+        peak += F * SHEET_FACE_BYTES
+    return pieces, peak
+
+
+def estimate_clip(mesh, grid, geometry=None) -> tuple:
+    """(estimated sub-polygons, estimated peak bytes) of ``core.clip.clip_mesh`` with its
+    defaults (vertices and centroids: every axis cuts polygons, no last-axis table)."""
+    g = mesh.face_geometry() if geometry is None else geometry
+    F = len(mesh.faces)
+    pieces = _pieces(g, grid.h, F)
+    peak = (pieces * (CLIP_PIECE_BYTES + OUTLINE_BYTES) + F * FACE_BYTES
+            + min(F, _BATCH_FACES) * BATCH_FACE_BYTES * 2)
+    return pieces, peak
+
+
+def check_clip(mesh, grid, budget=None, geometry=None) -> None:
+    """Refuse a clip whose estimate exceeds the budget."""
+    check_coordinates(mesh.vertices)
+    pieces, peak = estimate_clip(mesh, grid, geometry)
+    refuse_over(peak, budget, f"this clip (~{pieces:.3g} sub-polygons on a "
+                f"{'x'.join(map(str, grid.dims))} grid)", "lower the resolution")
+
+
+# -- render -----------------------------------------------------------------------------------
+
+#: Per ray (pixel x sample): its image position (2 float64), colour and transmittance, the
+#: image before the samples are averaged, and the stratified jitter's temporaries.
+RAY_BYTES = 112.0
+#: Per ray in flight (a chunk): origins, directions, box entry, the DDA's state.
+CHUNK_RAY_BYTES = 600.0
+#: Per cell of the active voxels' padded box: the march table (4 float32 + 4 per hot-spot
+#: light) and one light pass's dense density, sheet id and sheet share.
+BOX_CELL_BYTES = 28.0
+BOX_CELL_BYTES_PER_LIGHT = 16.0
+#: Per active voxel: positions, directions, densities, emission, per light a few (V, 3).
+RENDER_VOXEL_BYTES = 400.0
+RENDER_VOXEL_BYTES_PER_LIGHT = 200.0
+#: Per stored point (improved: registered normals; basic: sphere directions).
+RENDER_POINT_BYTES = 120.0
+
+
+def estimate_render(texture, scene, samples: int = 1, chunk: int = 1 << 17,
+                    hotspot=None) -> float:
+    """Estimated peak bytes of rendering ``texture`` with ``scene`` (a core.scene.Scene)."""
+    cam = scene.camera
+    rays = float(cam.width) * float(cam.height) * float(samples)
+    V = texture.n_voxels
+    if V:
+        ijk = texture.grid.unravel(texture.voxels)
+        box = float(np.prod(ijk.max(axis=0) - ijk.min(axis=0) + 3, dtype=np.float64))
+        del ijk
+    else:
+        box = 0.0
+    lights = len(scene.lights)
+    boosted = lights if hotspot is not None else 0
+    points = getattr(texture, "n_points", 0) or 0
+    try:
+        points = float(points)
+    except (TypeError, ValueError):
+        points = 0.0
+    return (rays * RAY_BYTES + min(rays, float(chunk)) * CHUNK_RAY_BYTES
+            + box * (BOX_CELL_BYTES + 4.0 * 4 * boosted + BOX_CELL_BYTES_PER_LIGHT)
+            + V * (RENDER_VOXEL_BYTES + RENDER_VOXEL_BYTES_PER_LIGHT * lights)
+            + points * RENDER_POINT_BYTES)
+
+
+def check_render(texture, scene, samples: int = 1, chunk: int = 1 << 17, hotspot=None,
+                 budget=None) -> None:
+    cam = scene.camera
+    peak = estimate_render(texture, scene, samples, chunk, hotspot)
+    refuse_over(peak, budget, f"this render ({cam.width}x{cam.height} pixels x {samples} "
+                f"samples, {texture.n_voxels} active voxels)",
+                "lower the resolution or the samples")
+
+
+# -- load -------------------------------------------------------------------------------------
+
+#: Decoding a stored element to the texture's float64 arrays (core.textures.*.from_arrays),
+#: with the temporaries of the conversion: bytes per stored element.
+DECODED_ELEMENT_BYTES = 40.0
+
+
+def estimate_load(file_bytes: int, entries) -> float:
+    """Estimated peak bytes of loading a sidecar of ``file_bytes`` whose table ``entries``
+    (dicts with "nbytes" and "shape") declare its arrays: the file, each inflated array and
+    its copy, and the decoded texture."""
+    raw = float(sum(e["nbytes"] for e in entries))
+    elements = float(sum(math.prod(e["shape"]) for e in entries))
+    return float(file_bytes) + 2.0 * raw + elements * DECODED_ELEMENT_BYTES
