@@ -50,6 +50,26 @@ def _positive_int(text: str) -> int:
     return value
 
 
+def _budget_gib(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a number of GiB > 0, got {text!r}") from None
+    if not (value > 0 and value != float("inf")):  # (NaN fails too)
+        raise argparse.ArgumentTypeError(f"must be a finite number of GiB > 0, got {text!r}")
+    return value
+
+
+def _finite(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a number, got {text!r}") from None
+    if value != value or value in (float("inf"), float("-inf")):
+        raise argparse.ArgumentTypeError(f"must be a finite number, got {text!r}")
+    return value
+
+
 def _int(text: str) -> int:
     try:
         return int(text)
@@ -75,18 +95,17 @@ def read_mesh(spec: str, scale: float = 1.0, y_up: bool = False):
     """A mesh from a file path or ``sample:NAME``."""
     if spec.startswith(SAMPLE_PREFIX):
         return build_sample(spec[len(SAMPLE_PREFIX):])
-    if not os.path.exists(spec):
-        raise InputError(f"mesh file not found: {spec}")
-    if os.path.isdir(spec):
-        raise InputError(f"mesh path is a folder, not a file: {spec}")
+    from .files import check_regular
     from .meshio import load_mesh
+
+    check_regular(spec, "mesh file")
 
     return load_mesh(spec, scale=scale, y_up=y_up)
 
 
 def add_mesh_arguments(p) -> None:
     p.add_argument("mesh", metavar="MESH", help="mesh file (OBJ, PLY, STL, glTF) or sample:NAME")
-    p.add_argument("--scale", type=float, default=1.0,
+    p.add_argument("--scale", type=_finite, default=1.0,
                    help="multiply coordinates (0.01 for centimetre assets)")
     p.add_argument("--y-up", action="store_true", help="the file is Y-up: rotate to Blender's Z-up")
 
@@ -112,7 +131,7 @@ def clip_summary(mesh, resolution: int) -> dict:
 
     grid = Grid.from_bounds(*mesh.bounds(), resolution)
     t0 = time.perf_counter()
-    sub = clip_mesh(mesh, grid, with_vertices=False)
+    sub = clip_mesh(mesh, grid, with_vertices=False)  # (refuses over the memory budget)
     seconds = time.perf_counter() - t0
     area_in = getattr(sub, "area_in", None)
     return {
@@ -126,6 +145,13 @@ def clip_summary(mesh, resolution: int) -> dict:
         "resolution": int(resolution),
         "grid": grid.to_dict(),
     }
+
+
+def check_output(path: str) -> None:
+    """The folder ``path`` will be written in exists (checked before any work)."""
+    out_dir = os.path.dirname(os.path.abspath(path))
+    if not os.path.isdir(out_dir):
+        raise InputError(f"output folder does not exist: {out_dir}")
 
 
 def print_summary(title: str, summary: dict, as_json: bool, out) -> None:
@@ -213,18 +239,18 @@ def add_bake(sub) -> None:
     size = p.add_mutually_exclusive_group(required=True)
     size.add_argument("--resolution", type=_positive_int, metavar="N",
                       help="voxels along the mesh's longest axis")
-    size.add_argument("--voxel-size", type=float, metavar="H", help="voxel edge in scene units")
+    size.add_argument("--voxel-size", type=_finite, metavar="H", help="voxel edge in scene units")
     p.add_argument("--type", choices=["improved", "basic", "isotropic"], default="improved")
     p.add_argument("--points", type=_points, default=24, metavar="K",
                    help="improved: points kept per voxel ('all' keeps every one); basic: sphere directions (default 24)")
-    p.add_argument("--m", type=float, default=None, help="basic: interpolation exponent (default: measured per N)")
+    p.add_argument("--m", type=_finite, default=None, help="basic: interpolation exponent (default: measured per N)")
     p.add_argument("--one-sided", action="store_true", help="treat every face as one-sided (closed meshes)")
     p.add_argument("--sheets", action="store_true",
                    help="store each voxel's sheet share: renders then do not let a surface shadow "
                         "itself (solid walls, pots, trunks; README, Sheet correction)")
-    p.add_argument("--merge-deg", type=float, default=None,
+    p.add_argument("--merge-deg", type=_finite, default=None,
                    help="improved: merge normals closer than this many degrees (default 0.5)")
-    p.add_argument("--memory-budget", type=float, default=None, metavar="GiB",
+    p.add_argument("--memory-budget", type=_budget_gib, default=None, metavar="GiB",
                    help="refuse bakes estimated above this (default: half the physical memory)")
     p.add_argument("--out", required=True, metavar="PREFIX", help="writes PREFIX.vdb and PREFIX.a3t")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
@@ -234,7 +260,7 @@ def add_bake(sub) -> None:
 def cmd_bake(args) -> int:
     from .bake import BakeSettings, bake
     from .grid import Grid
-    from .store import save
+    from .store import check_prefix, save
 
     with _stdout_for(args.json) as out:
         settings = BakeSettings(kind=args.type, points=args.points, m=args.m, one_sided=args.one_sided,
@@ -242,11 +268,9 @@ def cmd_bake(args) -> int:
         if args.merge_deg is not None:
             settings.merge_deg = args.merge_deg
         if args.memory_budget is not None:
-            settings.memory_budget = int(args.memory_budget * 2**30)
+            settings.memory_budget = max(1, int(args.memory_budget * 2**30))
         settings.check()
-        out_dir = os.path.dirname(os.path.abspath(args.out))
-        if not os.path.isdir(out_dir):
-            raise InputError(f"output folder does not exist: {out_dir}")
+        check_output(check_prefix(args.out))
         t0 = time.perf_counter()
         mesh = read_mesh(args.mesh, args.scale, args.y_up)
         lo, hi = mesh.validate().bounds()
@@ -338,17 +362,13 @@ def hotspot_size(option, texture):
 
 
 def cmd_render(args) -> int:
-    from .images import SUFFIXES, save_image
+    from .images import check_image_path, save_image
     from .render import render_timed
     from .scene import load_scene
     from .store import load
 
     with _stdout_for(args.json) as out:
-        if not args.out.lower().endswith(SUFFIXES):
-            raise InputError(f"--out must end in {', '.join(SUFFIXES)}, got {args.out!r}")
-        out_dir = os.path.dirname(os.path.abspath(args.out))
-        if not os.path.isdir(out_dir):
-            raise InputError(f"output folder does not exist: {out_dir}")
+        check_output(check_image_path(args.out))
         scene = load_scene(args.scene)
         texture = load(args.prefix)
         img, stats = render_timed(texture, scene, samples=args.samples, gamma=args.gamma,
@@ -378,10 +398,19 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _warn_one_line(message, category, filename, lineno, file=None, line=None):
+    """Warnings (a texture not found, an MTL missing) as one line, never with source text."""
+    sys.stderr.write(f"{PROG}: warning: {' '.join(str(message).split())}\n")
+
+
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
+    import warnings
+
     try:
-        return args.func(args)
+        with warnings.catch_warnings():  # (restores the caller's warning display)
+            warnings.showwarning = _warn_one_line
+            return args.func(args)
     except (InputError, OSError) as exc:
         _fail(_describe(exc))
         return 2

@@ -151,8 +151,12 @@ class SubPolygons:
 
 
 def clip_mesh(mesh: Mesh, grid: Grid, with_vertices: bool = True,
-              with_centroids: bool = True) -> SubPolygons:
-    """Clip every face of ``mesh`` to ``grid``. See :func:`iter_clip`."""
+              with_centroids: bool = True, memory_budget=None) -> SubPolygons:
+    """Clip every face of ``mesh`` to ``grid``. See :func:`iter_clip`. Refuses (InputError)
+    when core.budget's estimate exceeds ``memory_budget`` (bytes; None: half the memory)."""
+    from .budget import check_clip
+
+    check_clip(mesh.validate(), grid, memory_budget)
     return run(iter_clip(mesh, grid, with_vertices, with_centroids))
 
 

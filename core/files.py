@@ -138,10 +138,11 @@ def remove_stale_temps(path) -> int:
     path = os.fspath(path)
     directory = os.path.dirname(os.path.abspath(path))
     prefix = _temp_prefix(path)
-    pattern = re.compile(re.escape(prefix) + r"(?P<host>[^.]+)\.(?P<pid>\d+)\.[^.]+" + re.escape(TEMP_SUFFIX) + "$")
+    pattern = re.compile(re.escape(prefix) + r"(?P<host>[^.]+)\.(?P<pid>\d+)\.[^.]+"
+                         + re.escape(TEMP_SUFFIX) + r"(\.\w+)?$")
     removed = 0
     try:
-        names = [n for n in os.listdir(directory) if n.startswith(prefix) and n.endswith(TEMP_SUFFIX)]
+        names = [n for n in os.listdir(directory) if n.startswith(prefix)]
     except OSError:
         return 0
     host, now = _host(), time.time()
@@ -176,16 +177,20 @@ def remove_stale_temps(path) -> int:
 
 
 @contextlib.contextmanager
-def temp_path(path):
+def temp_path(path, keep_suffix: bool = False):
     """Yield a fresh temp file name next to ``path`` (mode as the umask gives new files);
-    remove it if the block raises. Stale temps of ``path`` are removed first."""
+    remove it if the block raises. Stale temps of ``path`` are removed first. ``keep_suffix``:
+    the temp name ends in ``path``'s suffix too (writers that choose a format by it)."""
     import tempfile
 
     path = os.fspath(path)
     directory = os.path.dirname(os.path.abspath(path))
     remove_stale_temps(path)
+    ext = os.path.splitext(path)[1] if keep_suffix else ""
+    if not ext[1:].isalnum():
+        ext = ""
     fd, tmp = tempfile.mkstemp(prefix=f"{_temp_prefix(path)}{_host()}.{os.getpid()}.",
-                               suffix=TEMP_SUFFIX, dir=directory)
+                               suffix=TEMP_SUFFIX + ext, dir=directory)
     try:
         os.fchmod(fd, file_mode())
     except (OSError, AttributeError):
@@ -224,8 +229,8 @@ def fsync_dir(directory) -> None:
         os.close(fd)
 
 
-def write_atomic(path, write) -> None:
+def write_atomic(path, write, keep_suffix: bool = False) -> None:
     """``write(tmp)`` fills a temp file beside ``path``, which then replaces ``path``."""
-    with temp_path(path) as tmp:
+    with temp_path(path, keep_suffix) as tmp:
         write(tmp)
         commit(tmp, path)

@@ -14,14 +14,28 @@ Every write goes to a temporary file in the target folder and is moved into plac
 from __future__ import annotations
 
 import os
-import tempfile
 
 import numpy as np
 
 from .errors import InputError
+from .files import write_atomic
 from .colorspace import linear_to_srgb
 
 SUFFIXES = (".npy", ".png", ".exr")
+
+
+def check_image_path(path) -> str:
+    """``path`` as a str if it names an image file of a known type (``out/x.png``); a missing
+    or unknown suffix, or a bare suffix (``.png``: a hidden file), raises InputError."""
+    path = os.fspath(path)
+    stem, suffix = os.path.splitext(os.path.basename(path))
+    if suffix.lower() not in _WRITERS or path.endswith(("/", os.sep)):
+        raise InputError(f"unknown image type {suffix or '(none)'!r} for {path!r}; use "
+                         f"{', '.join(SUFFIXES)} (e.g. out/render.png)")
+    if not stem or stem.startswith("."):
+        raise InputError(f"the image path {path!r} has no file name before its suffix; "
+                         f"give one, e.g. {os.path.join(os.path.dirname(path), 'render' + suffix)!r}")
+    return path
 
 
 def check_image(img) -> np.ndarray:
@@ -40,27 +54,12 @@ def to_png_bytes_array(img: np.ndarray) -> np.ndarray:
     return np.rint(out * 255.0).astype(np.uint8)
 
 
-def _umask() -> int:
-    mask = os.umask(0o022)
-    os.umask(mask)
-    return mask
-
-
 def _atomic(path: str, write) -> str:
     folder = os.path.dirname(os.path.abspath(path))
     if not os.path.isdir(folder):
         raise InputError(f"output folder does not exist: {folder}")
-    suffix = os.path.splitext(path)[1]
-    fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=suffix, dir=folder)
-    os.close(fd)
-    try:
-        write(tmp)
-        os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; give the usual file mode
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    # temp file (umask's mode, the image's suffix for OpenImageIO) + rename; stale temps removed
+    write_atomic(path, write, keep_suffix=True)
     return path
 
 
@@ -101,10 +100,8 @@ _WRITERS = {".npy": _write_npy, ".png": _write_png, ".exr": _write_exr}
 
 def save_image(path, img) -> str:
     """Write ``img`` (H, W, 4) to ``path``; the suffix (.npy, .png, .exr) picks the format."""
-    path = os.fspath(path)
+    path = check_image_path(path)
     suffix = os.path.splitext(path)[1].lower()
-    if suffix not in _WRITERS:
-        raise InputError(f"unknown image type {suffix or '(none)'!r} for {path}; use {', '.join(SUFFIXES)}")
     img = check_image(img)
     return _atomic(path, lambda tmp: _WRITERS[suffix](img, tmp))
 

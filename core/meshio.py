@@ -18,14 +18,15 @@ from __future__ import annotations
 import io
 import os
 import re
-import tempfile
 import warnings
 from pathlib import Path
 
 import numpy as np
 
+from .budget import check_coordinates
 from .colorspace import linear_to_srgb, srgb_to_linear
 from .errors import InputError
+from .files import check_regular, read_bytes, write_atomic
 from .mesh import Material, Mesh, fan_corners
 
 #: Formats read through trimesh, by file suffix.
@@ -44,15 +45,61 @@ def image_to_linear(img) -> np.ndarray:
     return out
 
 
+#: Largest texture image read (pixels): 8192^2, 1 GiB as linear float32 RGBA. Its header's
+#: size is checked before it is decoded (PIL's own decompression-bomb limit is 2x higher and
+#: raises its own error type).
+MAX_IMAGE_PIXELS = 8192 * 8192
+#: Largest MTL file read: a material library is text of a few kB per material.
+MAX_MTL_BYTES = 64 * 2**20
+
+
 def _read_image(path: Path) -> np.ndarray | None:
     from PIL import Image
 
+    check_regular(path, "texture image")
     try:
-        with Image.open(path) as img:
-            return image_to_linear(img)
+        with warnings.catch_warnings():
+            warnings.simplefilter("error", Image.DecompressionBombWarning)
+            with Image.open(path) as img:
+                w, h = img.size  # the header only: nothing decoded yet
+                if w * h > MAX_IMAGE_PIXELS:
+                    raise InputError(f"{path.name}: texture image of {w}x{h} pixels is over the "
+                                     f"limit of {MAX_IMAGE_PIXELS} pixels (8192x8192); downscale it")
+                return image_to_linear(img)
+    except (Image.DecompressionBombError, Image.DecompressionBombWarning):
+        raise InputError(f"{path.name}: texture image is over the limit of {MAX_IMAGE_PIXELS} "
+                         f"pixels (8192x8192); downscale it") from None
     except (OSError, ValueError) as exc:
         warnings.warn(f"{path.name}: texture image not loaded ({exc})", stacklevel=3)
         return None
+
+
+def referenced_path(base: Path, ref: str) -> Path:
+    """Where a file an OBJ or MTL names (``mtllib``, ``map_Kd``) is looked for.
+
+    Relative to the referencing file's folder ``base``. A reference may go down into
+    sub-folders and up by one level (``../textures/leaf.png``, a common asset layout); an
+    absolute path, or one climbing further, is replaced by its file name in ``base`` (what
+    Blender's importer falls back to), so a file handed over cannot make us read
+    ``/dev/zero``, ``/etc/...`` or another user's files. Backslashes count as separators."""
+    ref = ref.strip().replace("\\", "/")
+    name = ref.rsplit("/", 1)[-1]
+    if not ref or ref.startswith("/") or re.match(r"^[A-Za-z]:", ref):
+        return base / name
+    parts = []
+    for part in ref.split("/"):
+        if part in ("", "."):
+            continue
+        if part == "..":
+            if parts:
+                parts.pop()
+            else:
+                parts.append(part)
+            continue
+        parts.append(part)
+    if parts.count("..") > 1 or (parts and parts[0] == ".." and len(parts) == 1):
+        return base / name
+    return base.joinpath(*parts) if parts else base / name
 
 
 def load_mesh(path, *, scale: float = 1.0, y_up: bool = False) -> Mesh:
@@ -71,8 +118,9 @@ def load_mesh(path, *, scale: float = 1.0, y_up: bool = False) -> Mesh:
     format, unreadable, or holds no faces.
     """
     path = Path(path)
-    if not path.is_file():
+    if not path.exists():
         raise InputError(f"{path}: no such file")
+    check_regular(path, "mesh file")  # (no FIFO, device or folder)
     suffix = path.suffix.lower()
     if suffix == ".obj":
         mesh = _load_obj(path)
@@ -86,7 +134,16 @@ def load_mesh(path, *, scale: float = 1.0, y_up: bool = False) -> Mesh:
     v = mesh.vertices
     if y_up:
         v = np.stack([v[:, 0], -v[:, 2], v[:, 1]], axis=1)
-    mesh.vertices = np.ascontiguousarray(v * float(scale))
+    scale = float(scale)
+    if not (np.isfinite(scale) and scale != 0):
+        raise InputError(f"scale must be a finite non-zero number, got {scale!r}")
+    with np.errstate(over="ignore"):
+        v = v * scale
+    try:
+        check_coordinates(v, path.name)
+    except InputError as exc:
+        raise InputError(f"{exc}") from None
+    mesh.vertices = np.ascontiguousarray(v)
     try:
         return mesh.validate()
     except InputError as exc:
@@ -97,12 +154,11 @@ def load_mesh(path, *, scale: float = 1.0, y_up: bool = False) -> Mesh:
 
 def _parse_mtl(path: Path) -> dict:
     """Materials of an MTL file by name (missing file: warn and return none)."""
-    try:
-        text = path.read_text(encoding="utf-8", errors="replace")
-    except OSError:
+    if not path.exists():
         warnings.warn(f"{path.name}: material library not found, using default materials",
                       stacklevel=4)
         return {}
+    text = read_bytes(path, "material library", limit=MAX_MTL_BYTES).decode("utf-8", "replace")
     out, cur = {}, None
     for line in text.splitlines():
         parts = line.split()
@@ -123,13 +179,14 @@ def _parse_mtl(path: Path) -> dict:
             elif key == "Ns":
                 cur.n = float(parts[1])
             elif key == "map_Kd" and len(parts) > 1:
-                cur.image = path.parent / parts[-1].replace("\\", "/")  # resolved below
+                cur.image = referenced_path(path.parent, parts[-1])  # read below
         except (ValueError, IndexError):
-            raise InputError(f"{path.name}: cannot parse material line '{line.strip()}'") from None
+            raise InputError(f"{path.name}: cannot parse material line "
+                             f"{line.strip()[:80]!r}") from None
     for m in out.values():
         if isinstance(m.image, Path):
             img_path = m.image
-            if not img_path.is_file():
+            if not img_path.exists():
                 warnings.warn(f"{path.name}: texture '{img_path.name}' of material "
                               f"'{m.name}' not found", stacklevel=4)
                 m.image = None
@@ -214,10 +271,7 @@ def _numbers(text: bytes, counts: np.ndarray, width: int, what: str, path: Path)
 
 
 def _load_obj(path: Path) -> Mesh:
-    try:
-        data = path.read_bytes()
-    except OSError as exc:
-        raise InputError(f"{path.name}: cannot read ({exc.strerror})") from None
+    data = read_bytes(path, "mesh file")
     if b"\0" in data[:4096]:
         raise InputError(f"{path.name}: not an OBJ text file")
     obj = _ObjText(data)
@@ -295,7 +349,7 @@ def _load_obj(path: Path) -> Mesh:
     fm = np.asarray(f_mat, dtype=np.int64)[parent]
     library = {}
     for lib in libs:
-        library.update(_parse_mtl(path.parent / lib))
+        library.update(_parse_mtl(referenced_path(path.parent, lib)))
     names = (["default"] if (fm < 0).any() else []) + mat_names
     shift = 1 if (fm < 0).any() else 0
     used = np.unique(fm + shift)
@@ -400,18 +454,11 @@ def _safe_names(materials: list) -> list:
 
 
 def _atomic_write(path: Path, data: bytes) -> None:
-    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
+    def write(tmp):
+        with open(tmp, "wb") as fh:
             fh.write(data)
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
-        raise
+
+    write_atomic(path, write)
 
 
 def write_obj(mesh: Mesh, path) -> Path:

@@ -48,6 +48,7 @@ import time
 
 import numpy as np
 
+from .budget import check_render
 from .errors import InputError
 from .jobs import Progress, run, scaled
 from .directions import MAX_DIRECTIONS, direction_set
@@ -424,6 +425,7 @@ def iter_render(texture, scene, samples=1, gamma=1.0, chunk=DEFAULT_CHUNK, hotsp
         raise InputError(f"occlusion must be 0 (off) or 6..{MAX_DIRECTIONS} directions, "
                          f"got {occlusion!r}")
     chunk = int(chunk)
+    check_render(texture, scene, int(samples), chunk, hotspot)  # before anything scales
     cam = scene.camera
     W, H = cam.width, cam.height
     world = np.asarray(scene.world, dtype=np.float32)

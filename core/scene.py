@@ -39,12 +39,16 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .errors import InputError
+from .files import read_text
 
 #: Radiant intensity [W/sr] of a point light per watt of power (Cycles: 1 / (4 pi)).
 POINT_INTENSITY_PER_WATT = 1.0 / (4.0 * math.pi)
 
-#: Largest image side accepted (guards against typos such as 1e9).
+#: Largest image side accepted (guards against typos such as 1e9; what a render of it would
+#: need is core.budget's to refuse).
 MAX_RESOLUTION = 1 << 15
+#: Largest scene.json read (a scene is a few hundred bytes; lights are few).
+MAX_SCENE_BYTES = 16 * 2**20
 
 CAMERA_TYPES = ("perspective", "orthographic")
 LIGHT_TYPES = ("sun", "point")
@@ -288,13 +292,13 @@ def load_scene(source) -> Scene:
     if isinstance(source, dict):
         return Scene.from_dict(source)
     path = os.fspath(source)
-    if not os.path.isfile(path):
-        raise InputError(f"scene file not found: {path}")
+    text = read_text(path, "scene file", limit=MAX_SCENE_BYTES)  # regular file, UTF-8
     try:
-        with open(path, encoding="utf-8") as f:
-            data = json.load(f, parse_constant=lambda c: float(c))
+        data = json.loads(text, parse_constant=lambda c: float(c))
     except json.JSONDecodeError as exc:
         raise InputError(f"{os.path.basename(path)}: not valid JSON: {exc.msg} at line {exc.lineno}") from None
+    except RecursionError:
+        raise InputError(f"{os.path.basename(path)}: not a scene: JSON nested too deeply") from None
     try:
         return Scene.from_dict(data)
     except InputError as exc:

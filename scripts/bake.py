@@ -111,6 +111,11 @@ def main(argv: list) -> int:
     if args.blend:
         if not os.path.isfile(args.blend):
             raise ScriptError(f"no such .blend file: {args.blend}")
+        with open(args.blend, "rb") as f:  # (a regular file: isfile above)
+            magic = f.read(7)
+        # plain, zstd- (Blender 3+) or gzip-compressed (older) .blend
+        if not (magic == b"BLENDER" or magic[:4] == b"\x28\xb5\x2f\xfd" or magic[:2] == b"\x1f\x8b"):
+            raise ScriptError(f"{args.blend} is not a .blend file")
         bpy.ops.wm.open_mainfile(filepath=os.path.abspath(args.blend))
     load_addon()
     scene = bpy.context.scene
