@@ -46,8 +46,8 @@ def image_to_linear(img) -> np.ndarray:
 
 
 #: Largest texture image read (pixels): 8192^2, 1 GiB as linear float32 RGBA. Its header's
-#: size is checked before it is decoded (PIL's own decompression-bomb limit is 2x higher and
-#: raises its own error type).
+#: size is checked before it is decoded (in place of PIL's decompression-bomb check, whose
+#: error would reach the user as PIL's).
 MAX_IMAGE_PIXELS = 8192 * 8192
 #: Largest MTL file read: a material library is text of a few kB per material.
 MAX_MTL_BYTES = 64 * 2**20
@@ -57,21 +57,22 @@ def _read_image(path: Path) -> np.ndarray | None:
     from PIL import Image
 
     check_regular(path, "texture image")
+    pil_limit = Image.MAX_IMAGE_PIXELS
     try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("error", Image.DecompressionBombWarning)
-            with Image.open(path) as img:
-                w, h = img.size  # the header only: nothing decoded yet
-                if w * h > MAX_IMAGE_PIXELS:
-                    raise InputError(f"{path.name}: texture image of {w}x{h} pixels is over the "
-                                     f"limit of {MAX_IMAGE_PIXELS} pixels (8192x8192); downscale it")
-                return image_to_linear(img)
-    except (Image.DecompressionBombError, Image.DecompressionBombWarning):
-        raise InputError(f"{path.name}: texture image is over the limit of {MAX_IMAGE_PIXELS} "
-                         f"pixels (8192x8192); downscale it") from None
+        Image.MAX_IMAGE_PIXELS = None  # ours, stricter, is checked on the header just below
+        with Image.open(path) as img:
+            w, h = img.size  # the header only: nothing decoded yet
+            if w * h > MAX_IMAGE_PIXELS:
+                raise InputError(f"{path.name}: texture image of {w}x{h} pixels is over the "
+                                 f"limit of {MAX_IMAGE_PIXELS} pixels (8192x8192); downscale it")
+            return image_to_linear(img)
     except (OSError, ValueError) as exc:
+        if isinstance(exc, InputError):
+            raise
         warnings.warn(f"{path.name}: texture image not loaded ({exc})", stacklevel=3)
         return None
+    finally:
+        Image.MAX_IMAGE_PIXELS = pil_limit
 
 
 def referenced_path(base: Path, ref: str) -> Path:
@@ -88,18 +89,13 @@ def referenced_path(base: Path, ref: str) -> Path:
         return base / name
     parts = []
     for part in ref.split("/"):
-        if part in ("", "."):
-            continue
-        if part == "..":
-            if parts:
-                parts.pop()
-            else:
-                parts.append(part)
-            continue
-        parts.append(part)
-    if parts.count("..") > 1 or (parts and parts[0] == ".." and len(parts) == 1):
+        if part == ".." and parts and parts[-1] != "..":
+            parts.pop()
+        elif part not in ("", "."):
+            parts.append(part)
+    if parts.count("..") > 1 or parts in ([], [".."]):
         return base / name
-    return base.joinpath(*parts) if parts else base / name
+    return base.joinpath(*parts)
 
 
 def load_mesh(path, *, scale: float = 1.0, y_up: bool = False) -> Mesh:
