@@ -193,8 +193,8 @@ def add_sample(sub) -> None:
 
 
 def cmd_sample(args) -> int:
-    if not args.out.lower().endswith(".obj"):
-        raise InputError(f"--out must name an .obj file, got {args.out!r}")
+    if not args.out.lower().endswith(".obj") or os.path.basename(args.out)[:-4] in ("", "."):
+        raise InputError(f"--out must name an .obj file (e.g. out/tree.obj), got {args.out!r}")
     from .meshio import write_obj
 
     mesh = build_sample(args.name, seed=args.seed, size=args.polygons)

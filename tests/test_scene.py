@@ -117,3 +117,21 @@ def test_bad_files(tmp_path):
     p.write_text(json.dumps(with_(["world"], [0, 0, float("nan")])))  # NaN literal in the file
     with pytest.raises(InputError, match=r"nan.json: world\[2\]"):
         load_scene(p)
+
+
+def test_hostile_files(tmp_path):
+    """Not UTF-8, nested too deeply, a FIFO, a folder: one line each, nothing blocks."""
+    import os
+
+    cases = {"latin1.json": (b'{"world": "\xe9"}', "not UTF-8"),
+             "deep.json": (b"[" * 100_000, "nested too deeply")}
+    for name, (data, needle) in cases.items():
+        (tmp_path / name).write_bytes(data)
+        with pytest.raises(InputError, match=needle) as ei:
+            load_scene(tmp_path / name)
+        assert "\n" not in str(ei.value)
+    os.mkfifo(tmp_path / "fifo.json")
+    with pytest.raises(InputError, match="FIFO"):
+        load_scene(tmp_path / "fifo.json")
+    with pytest.raises(InputError, match="folder"):
+        load_scene(tmp_path)

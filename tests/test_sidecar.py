@@ -208,3 +208,53 @@ def test_atomic_failed_mid_write_keeps_old_file(tmp_path, monkeypatch):
         sidecar.write_sidecar(p, {"other": 1}, _arrays(2))
     assert p.read_bytes() == before
     assert sorted(os.listdir(tmp_path)) == ["t.a3t"]
+
+
+def _with_table(tmp_path, edit):
+    """A copy of a valid sidecar whose array table ``edit`` changed (checksum kept valid)."""
+    p = tmp_path / "t.a3t"
+    parts, table = sidecar._encode_arrays({"a": np.zeros(1000, np.float32)}, compress=True)
+    edit(table)
+    sidecar._write_file(p, HEADER, parts, table)
+    return p
+
+
+def test_declared_size_beyond_deflates_ratio_is_refused(tmp_path):
+    """A zlib entry declaring more than deflate can expand its stored bytes to is refused from
+    the table (nothing inflated)."""
+    def edit(table):
+        table[0]["shape"] = [table[0]["length"] * 2000 // 4]
+        table[0]["nbytes"] = table[0]["shape"][0] * 4
+    msg = _expect_format_error(_with_table(tmp_path, edit))
+    assert "more than deflate can expand" in msg
+
+
+def test_check_sees_the_declared_arrays_before_inflating(tmp_path, monkeypatch):
+    p = tmp_path / "t.a3t"
+    sidecar.write_sidecar(p, HEADER, _arrays(n=20))
+    seen = {}
+
+    def check(header, declared):
+        seen.update(declared)
+        raise FormatError("refused by the schema")
+
+    monkeypatch.setattr(sidecar, "_inflate", lambda *a: pytest.fail("inflated"))
+    with pytest.raises(FormatError, match="refused by the schema"):
+        sidecar.read_sidecar(p, check)
+    assert seen["voxels"] == ("<i8", (20,)) and seen["density"] == ("<f4", (20, 26))
+
+
+def test_written_files_get_the_umask_mode(tmp_path):
+    old = os.umask(0o027)
+    try:
+        sidecar.write_sidecar(tmp_path / "t.a3t", HEADER, _arrays(n=5))
+    finally:
+        os.umask(old)
+    assert (tmp_path / "t.a3t").stat().st_mode & 0o777 == 0o640
+    assert os.listdir(tmp_path) == ["t.a3t"]
+
+
+def test_a_device_is_not_read(tmp_path):
+    os.symlink("/dev/zero", tmp_path / "z.a3t")
+    msg = _expect_format_error(tmp_path / "z.a3t")
+    assert "character device, not a regular file" in msg
