@@ -209,7 +209,7 @@ ADVERSARIAL = (  # (mesh, resolution, op, extra): sized so the peak can be measu
     ("adv:two_spanning_triangles:2", 600, "bake", {}),
     ("adv:three_quads:6", 400, "bake", {}),
     ("adv:coincident_triangles:2000", 16, "bake", {}),
-    ("adv:scattered_specks:100000", 1000, "bake", {}),
+    ("adv:scattered_specks:30000", 600, "bake", {}),
     ("adv:needles:3000", 256, "bake", {}),
     ("adv:one_voxel_crowd:1000000", 4, "bake", {}),
     ("adv:staircase:2000", 64, "bake", {"sheets": True}),

@@ -23,6 +23,7 @@ import os
 import numpy as np
 
 from .errors import InputError
+from .jobs import THREADS
 from .tolerances import MAX_COORDINATE
 
 # The clipper's batch size; read from core.clip lazily (it imports this module's callers).
@@ -101,8 +102,6 @@ COLUMN_BYTES = 200.0
 #: int32: 512 x 20 bytes, masks, node tables; 12.3 KB measured with one voxel per leaf) per
 #: leaf holding an active voxel.
 VDB_LEAF_BYTES = 12_500.0
-#: Batches the clipper's threads work on at once (core.jobs.THREADS is at most 4).
-CONCURRENT_BATCHES = 4
 #: Piece outlines (~8 barycentric vertices of 32 bytes) and their fan triangles' barycentrics,
 #: UVs and weights when a texture is averaged over them (core.surfels.piece_texture_mean).
 OUTLINE_BYTES = 8 * 32.0 + 3 * 200.0
@@ -125,42 +124,66 @@ def _pieces(geometry, h: float, n_faces: int) -> float:
     return float(n_faces + perimeter + 2.0 * area)
 
 
-def _last_axis_cells(mesh, grid, good) -> float:
-    """The clipper's largest per-batch last-axis tables, summed over the batches that can be
-    in flight at once: per batch, the polygons entering the last axis (at most the xy columns
-    a triangle meets: its bounding box's, and at most its projected area + 2 (wx + wy) + 4,
-    the triangle grown by one cell each way) times the batch's largest slab count + 1.
-    Batches are formed as core.clip forms them (consecutive good faces)."""
-    good_idx = np.flatnonzero(good)
+#: A batch whose quick last-axis bound (from face areas, perimeters and normals) stays below
+#: this is not bounded more tightly from its vertices (which costs ~8% of a bake).
+REFINE_BYTES = 32 * 2**20
+
+
+def _last_axis_cells(mesh, grid, geometry) -> float:
+    """The clipper's largest per-batch last-axis tables, summed over the batches its threads
+    hold at once: per batch, the polygons entering the last axis (at most the xy columns a
+    triangle meets: its projected area + 2 (wx + wy) + 4, the triangle grown by one cell each
+    way, and at most its bounding box's) times the batch's largest slab count + 1 (over one
+    unit column a plane z = a x + b y + c rises |a| + |b|, so its piece there spans at most
+    floor(|a| + |b|) + 2 slabs, and never more than the face's own). Batches are formed as
+    core.clip forms them (consecutive good faces).
+
+    First bounded from the face geometry alone (wx + wy <= the perimeter, the face's slabs
+    <= half the perimeter + 2); the batches where that bound is large are bounded again from
+    their vertices (faces within one voxel or outside the grid add nothing)."""
+    good_idx = np.flatnonzero(geometry.good)
+    if not len(good_idx):
+        return 0.0
+    h, dims = grid.h, np.asarray(grid.dims, dtype=np.float64)
+    n = np.abs(geometry.normal[good_idx])
+    P = geometry.perimeter[good_idx] / h
+    columns = geometry.area[good_idx] / h / h * n[:, 2] + 2.0 * P + 4.0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        rise = np.where(n[:, 2] > 0, (n[:, 0] + n[:, 1]) / n[:, 2], np.inf)
+    slabs = np.minimum(np.minimum(0.5 * P + 2.0, np.floor(rise) + 2.0), dims[2])
+    starts = np.arange(0, len(good_idx), _BATCH_FACES)
+    cells = np.add.reduceat(columns, starts) * (np.maximum.reduceat(slabs, starts) + 1.0)
+    for b in np.flatnonzero(cells * LAST_AXIS_BYTES > REFINE_BYTES):
+        cells[b] = min(cells[b], _batch_cells(mesh, grid, good_idx[starts[b]:starts[b] + _BATCH_FACES]))
+    return float(np.sort(cells)[::-1][:THREADS].sum())  # the batches held at once
+
+
+def _batch_cells(mesh, grid, faces) -> float:
+    """:func:`_last_axis_cells`'s bound for one batch, from its vertices."""
     dims = np.asarray(grid.dims, dtype=np.float64)
-    cells = []
-    for b in range(0, len(good_idx), _BATCH_FACES):
-        faces = good_idx[b:b + _BATCH_FACES]
-        u = grid.to_voxel_units(mesh.vertices[mesh.faces[faces]])
-        umin, umax = u.min(axis=1), u.max(axis=1)
-        lo = np.floor(umin)
-        hi = np.maximum(np.ceil(umax) - 1, lo)
-        inside = np.all((umax >= 0) & (umin <= dims), axis=1)
-        single = np.all((lo == hi) & (lo >= 0) & (lo < dims), axis=1)
-        multi = inside & ~single
-        if not multi.any():
-            cells.append(0.0)
-            continue
-        n = np.clip(hi, 0, dims - 1) - np.clip(lo, 0, dims - 1) + 1
-        e1, e2 = u[:, 1] - u[:, 0], u[:, 2] - u[:, 0]
-        cz = e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]  # twice the xy-projected area
-        w = umax - umin
-        columns = np.minimum(n[:, 0] * n[:, 1], 0.5 * np.abs(cz) + 2.0 * (w[:, 0] + w[:, 1]) + 4.0)
-        # over one unit column a plane z = a x + b y + c rises |a| + |b|: its piece there
-        # spans at most floor(|a| + |b|) + 2 slabs (and never more than the face's own)
-        cx = e1[:, 1] * e2[:, 2] - e1[:, 2] * e2[:, 1]
-        cy = e1[:, 2] * e2[:, 0] - e1[:, 0] * e2[:, 2]
-        with np.errstate(divide="ignore", invalid="ignore"):
-            rise = np.where(cz != 0, (np.abs(cx) + np.abs(cy)) / np.abs(cz), np.inf)
-        slabs = np.minimum(n[:, 2], np.floor(rise) + 2.0)
-        cells.append(float(columns[multi].sum()) * (float(slabs[multi].max()) + 1.0))
-    cells.sort(reverse=True)
-    return float(sum(cells[:CONCURRENT_BATCHES]))
+    u = grid.to_voxel_units(mesh.vertices[mesh.faces[faces]])
+    u0, u1, u2 = u[:, 0], u[:, 1], u[:, 2]  # (corner by corner: short-axis reductions are slow)
+    umin = np.minimum(np.minimum(u0, u1), u2)
+    umax = np.maximum(np.maximum(u0, u1), u2)
+    lo = np.floor(umin)
+    hi = np.maximum(np.ceil(umax) - 1, lo)
+    inside = np.all((umax >= 0) & (umin <= dims), axis=1)
+    single = np.all((lo == hi) & (lo >= 0) & (lo < dims), axis=1)
+    m = np.flatnonzero(inside & ~single)
+    if not len(m):
+        return 0.0
+    u0, u1, u2, lo, hi, umin, umax = u0[m], u1[m], u2[m], lo[m], hi[m], umin[m], umax[m]
+    n = np.clip(hi, 0, dims - 1) - np.clip(lo, 0, dims - 1) + 1
+    e1, e2 = u1 - u0, u2 - u0
+    cz = e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]  # twice the xy-projected area
+    w = umax - umin
+    columns = np.minimum(n[:, 0] * n[:, 1], 0.5 * np.abs(cz) + 2.0 * (w[:, 0] + w[:, 1]) + 4.0)
+    cx = e1[:, 1] * e2[:, 2] - e1[:, 2] * e2[:, 1]
+    cy = e1[:, 2] * e2[:, 0] - e1[:, 0] * e2[:, 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        rise = np.where(cz != 0, (np.abs(cx) + np.abs(cy)) / np.abs(cz), np.inf)
+    slabs = np.minimum(n[:, 2], np.floor(rise) + 2.0)
+    return float(columns.sum()) * (float(slabs.max()) + 1.0)
 
 
 def _texture_sampling(mesh, geometry, h) -> float:
@@ -239,7 +262,7 @@ def estimate_memory(mesh, grid, settings, geometry=None, pieces=None) -> tuple:
                  float(np.prod([-(-d // 8) for d in grid.dims], dtype=np.float64)))
     peak = (pieces * PIECE_BYTES + voxels * VOXEL_BYTES + F * FACE_BYTES
             + min(F, _BATCH_FACES) * BATCH_FACE_BYTES * 2
-            + _last_axis_cells(mesh, grid, g.good) * LAST_AXIS_BYTES
+            + _last_axis_cells(mesh, grid, g) * LAST_AXIS_BYTES
             + leaves * VDB_LEAF_BYTES)
     if mesh.uvs is not None and any(m.image is not None for m in mesh.materials):
         peak += pieces * OUTLINE_BYTES + _texture_sampling(mesh, g, grid.h)
