@@ -53,9 +53,9 @@ def check_regular(path, what: str = "file", error=InputError) -> os.stat_result:
     return st
 
 
-def read_bytes(path, what: str = "file", limit: int | None = None, error=InputError) -> bytes:
-    """The whole content of the regular file ``path``; at most ``limit`` bytes are accepted
-    (a larger file raises ``error`` before it is read)."""
+def read_bytes(path, what: str = "file", limit: int | None = None, error=InputError) -> bytearray:
+    """The whole content of the regular file ``path`` (a bytearray: read in place, one copy);
+    at most ``limit`` bytes are accepted (a larger file raises ``error`` before it is read)."""
     path = os.fspath(path)
     check_regular(path, what, error)
     flags = os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_CLOEXEC", 0) \
@@ -70,14 +70,18 @@ def read_bytes(path, what: str = "file", limit: int | None = None, error=InputEr
         size = st.st_size
         if limit is not None and size > limit:
             raise error(f"{path}: the {what} is {size} bytes, more than the {int(limit)} accepted")
-        parts, left = [], size
-        while left > 0:
-            chunk = os.read(fd, min(left, 1 << 24))
-            if not chunk:
-                break  # shrank while being read: what is there is what we got
-            parts.append(chunk)
-            left -= len(chunk)
-        return b"".join(parts)
+        buf = bytearray(size)  # one copy in memory, filled in place
+        view, pos = memoryview(buf), 0
+        with open(fd, "rb", buffering=0, closefd=False) as f:
+            while pos < size:
+                n = f.readinto(view[pos:])
+                if not n:
+                    break  # shrank while being read: what is there is what we got
+                pos += n
+        del view
+        if pos < size:
+            del buf[pos:]
+        return buf
     except OSError as exc:
         raise error(f"{path}: cannot read the {what} ({exc.strerror or exc})") from None
     finally:
