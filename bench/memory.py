@@ -152,15 +152,20 @@ def child(spec: dict) -> dict:
                 base = _status("VmRSS")
                 sub = clip_mesh(mesh, grid, with_vertices=False)
                 out["pieces"] = len(sub)
-        elif op in ("render", "load"):
+        elif op == "prepare":  # the texture a load or render case reads, baked in its own child
             from core.cli import build_sample
-            from core.render import render
-            from core.scene import load_scene
 
             mesh = build_sample("tree", size=spec.get("polygons", 20_000))
             grid = Grid.from_bounds(*mesh.bounds(), spec["resolution"])
-            prefix = os.path.join(tmp, "t")
-            store.save(prefix, bake(mesh, grid, BakeSettings(kind=spec.get("kind", "improved"))).texture)
+            store.save(spec["prefix"], bake(mesh, grid, BakeSettings(kind=spec.get("kind", "improved"))).texture)
+            lo, hi = mesh.bounds()
+            return {"bounds": [lo.tolist(), hi.tolist()]}
+        elif op in ("render", "load"):
+            from core.render import render
+            from core.scene import load_scene
+
+            prefix = spec["prefix"]
+            lo, hi = (np.asarray(b) for b in spec["bounds"])
             if op == "load":
                 from core import sidecar
 
@@ -171,7 +176,6 @@ def child(spec: dict) -> dict:
                 store.load(prefix)
             else:
                 tex = store.load(prefix)
-                lo, hi = mesh.bounds()
                 c = ((lo + hi) / 2).tolist()
                 size = spec["size"]
                 scene = load_scene({"camera": {"type": "orthographic", "location": [c[0], c[1] - 5, c[2]],
@@ -189,14 +193,24 @@ def child(spec: dict) -> dict:
     return out
 
 
-def run_case(spec: dict, timeout: float = 600) -> dict:
-    t0 = time.perf_counter()
+def _child(spec: dict, timeout: float) -> dict:
     p = subprocess.run([sys.executable, os.path.abspath(__file__), "--child", json.dumps(spec)],
                        capture_output=True, text=True, timeout=timeout, cwd=ROOT)
     if p.returncode != 0:
         raise RuntimeError(f"{spec}: {p.stderr.strip()[-2000:]}")
-    r = json.loads(p.stdout.strip().splitlines()[-1])
+    return json.loads(p.stdout.strip().splitlines()[-1])
+
+
+def run_case(spec: dict, timeout: float = 600) -> dict:
+    t0 = time.perf_counter()
+    with tempfile.TemporaryDirectory() as tmp:
+        if spec["op"] in ("render", "load"):  # a fresh process reads what another one baked
+            prep = dict(spec, op="prepare", prefix=os.path.join(tmp, "t"))
+            spec = dict(spec, prefix=prep["prefix"], **_child(prep, timeout))
+        r = _child(spec, timeout)
     r.update(spec)
+    r.pop("prefix", None)
+    r.pop("bounds", None)
     r["ratio"] = round(r["estimate"] / max(r["peak"], 1), 3)
     r["seconds"] = round(time.perf_counter() - t0, 2)
     for k in ("estimate", "peak", "maxrss"):
@@ -219,8 +233,8 @@ ADVERSARIAL = (  # (mesh, resolution, op, extra): sized so the peak can be measu
 
 #: The issue's inputs at full size: each must be refused (by its estimate) at once.
 REFUSALS = (
-    ("adv:two_spanning_triangles:2", 1000),
     ("adv:floor_and_wall:2", 1000),
+    ("adv:three_quads:6", 1000),  # the issue's --voxel-size 1e-3 on three unit quads
     ("adv:coincident_triangles:1000000", 16),
 )
 
@@ -270,6 +284,7 @@ def main(argv=None) -> int:
             cases.append({"op": op, "mesh": mesh, "resolution": res, "adversarial": True, **extra})
         cases.append({"op": "render", "resolution": 64, "size": 256, "samples": 4})
         cases.append({"op": "render", "resolution": 128, "size": 128, "samples": 16})
+        cases.append({"op": "render", "resolution": 64, "size": 512, "samples": 4})
         cases.append({"op": "load", "resolution": 128})
         cases.append({"op": "load", "resolution": 64, "kind": "basic"})
     rows = [run_case(c) for c in cases]

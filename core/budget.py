@@ -108,6 +108,9 @@ OUTLINE_BYTES = 8 * 32.0 + 3 * 200.0
 #: Per texture sample of one block (core.surfels: UVs, bilinear taps and their weights;
 #: 224 measured on 2^20 samples).
 TEXTURE_SAMPLE_BYTES = 240.0
+#: Loaded on first use by a bake, render or load in a fresh process: OpenVDB's library (31 MB
+#: measured), thread pools, NumPy's scratch.
+FIXED_BYTES = 40 * 2**20
 #: core.sheets: ~8 int64 arrays over the 3F face edges.
 SHEET_FACE_BYTES = 3 * 8 * 8.0
 #: The clip command's pieces: key, area, centroid and their sorted copies.
@@ -222,20 +225,26 @@ def _texture_sampling(mesh, geometry, h) -> float:
         # plane meets (A |n|_1 per unit area)
         crossings = (np.abs(e1).sum(1) + np.abs(e2).sum(1) + np.abs(e2 - e1).sum(1)) / h
         fans[f] = 1.0 + crossings + 2.0 * geometry.area[f] / h / h \
-            * np.abs(geometry.normal[f]).sum(axis=1) + 6.0
+            * np.abs(geometry.normal[f]).sum(axis=1)
         longest = np.sqrt(np.max([(e1 * e1).sum(1), (e2 * e2).sum(1),
                                   ((e2 - e1) ** 2).sum(1)], axis=0))
-        # a piece's size: at most the voxel's diagonal and the face's edge; a face cut into p
-        # pieces has pieces of area A / p on average, ~2 sqrt(2 A / p) across
+        # a fan triangle's size: at most the voxel's diagonal and the face's edge; a face cut
+        # into k fan triangles has triangles of area A / k on average, whose longest edge is
+        # ~2 sqrt(A / k) (a right isosceles triangle's hypotenuse)
         size = np.minimum(np.minimum(np.sqrt(3.0) * h, longest),
-                          2.0 * np.sqrt(2.0 * geometry.area[f] / pieces[f]))
+                          2.0 * np.sqrt(geometry.area[f] / np.maximum(fans[f], 1.0)))
         extent = norm * size
         levels[f] = np.where(det > 0, np.clip(np.ceil(extent), 1, MAX_TEXTURE_SUBDIV),
                              MAX_TEXTURE_SUBDIV)
     levels = np.where(np.isfinite(levels), levels, MAX_TEXTURE_SUBDIV)
     block = 0.0
-    for lv in range(1, MAX_TEXTURE_SUBDIV + 1):
-        block = max(block, min(float(TEXTURE_BLOCK), float(fans[levels >= lv].sum()) * lv * lv))
+    for mi, im in enumerate(images):  # core.surfels samples one material at a time
+        if im is None:
+            continue
+        of = mesh.material == mi
+        for lv in range(1, MAX_TEXTURE_SUBDIV + 1):
+            at = float(fans[of & (levels >= lv)].sum()) * lv * lv
+            block = max(block, min(float(TEXTURE_BLOCK), at))
     return largest * 8.0 + block * TEXTURE_SAMPLE_BYTES
 
 
@@ -243,7 +252,8 @@ def estimate_memory(mesh, grid, settings, geometry=None, pieces=None) -> tuple:
     """(estimated sub-polygons, estimated peak bytes) of baking ``mesh`` on ``grid`` with
     ``settings`` (core.bake.BakeSettings), the save of the pair included.
 
-    Terms: per face (geometry and the mesh copies), per piece, per active voxel (bounded by
+    Terms: a fixed part (libraries a first bake loads), per face (geometry and the mesh
+    copies), per piece, per active voxel (bounded by
     the pieces and the grid, which overestimates them), the clipper's batches (per face, and
     its last axis' N x slabs table, :func:`_last_axis_cells`), OpenVDB's leaves in the save,
     the basic type's spheres, the piece outlines of textured meshes and the sheets' edge
@@ -260,7 +270,7 @@ def estimate_memory(mesh, grid, settings, geometry=None, pieces=None) -> tuple:
     # 8-voxel cells, the grid's leaves, and the voxels
     leaves = min(voxels, _pieces(g, 8.0 * grid.h, F),
                  float(np.prod([-(-d // 8) for d in grid.dims], dtype=np.float64)))
-    peak = (pieces * PIECE_BYTES + voxels * VOXEL_BYTES + F * FACE_BYTES
+    peak = (FIXED_BYTES + pieces * PIECE_BYTES + voxels * VOXEL_BYTES + F * FACE_BYTES
             + min(F, _BATCH_FACES) * BATCH_FACE_BYTES * 2
             + _last_axis_cells(mesh, grid, g) * LAST_AXIS_BYTES
             + leaves * VDB_LEAF_BYTES)
@@ -329,7 +339,7 @@ def estimate_render(texture, scene, samples: int = 1, chunk: int = 1 << 17,
         points = float(points)
     except (TypeError, ValueError):
         points = 0.0
-    return (rays * RAY_BYTES + min(rays, float(chunk)) * CHUNK_RAY_BYTES
+    return (FIXED_BYTES + rays * RAY_BYTES + min(rays, float(chunk)) * CHUNK_RAY_BYTES
             + box * (BOX_CELL_BYTES + 4.0 * 4 * boosted + BOX_CELL_BYTES_PER_LIGHT)
             + V * (RENDER_VOXEL_BYTES + RENDER_VOXEL_BYTES_PER_LIGHT * lights)
             + points * RENDER_POINT_BYTES)
@@ -357,4 +367,4 @@ def estimate_load(file_bytes: int, entries) -> float:
     its copy, and the decoded texture."""
     raw = float(sum(e["nbytes"] for e in entries))
     elements = float(sum(math.prod(e["shape"]) for e in entries))
-    return float(file_bytes) + 2.0 * raw + elements * DECODED_ELEMENT_BYTES
+    return FIXED_BYTES + float(file_bytes) + 2.0 * raw + elements * DECODED_ELEMENT_BYTES
