@@ -22,12 +22,10 @@ import os
 
 import numpy as np
 
+from .clip import BATCH_FACES as _BATCH_FACES  # the clipper's batches, as it forms them
 from .errors import InputError
 from .jobs import THREADS
 from .tolerances import MAX_COORDINATE
-
-# The clipper's batch size; read from core.clip lazily (it imports this module's callers).
-_BATCH_FACES = 1 << 14
 
 
 def physical_memory() -> int:
@@ -96,8 +94,6 @@ BATCH_FACE_BYTES = 2000.0
 #: (N polygons x (max slabs + 1)) float64 table of areas below each plane and a difference of it
 #: (plus a mask): bytes per cell of that table.
 LAST_AXIS_BYTES = 24.0
-#: The padded polygons of the first two axes: bytes per polygon entering the last one.
-COLUMN_BYTES = 200.0
 #: OpenVDB's trees in the save: a leaf node (8^3 voxels) of the three grids (float, Vec3s,
 #: int32: 512 x 20 bytes, masks, node tables; 12.3 KB measured with one voxel per leaf) per
 #: leaf holding an active voxel.
