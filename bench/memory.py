@@ -118,6 +118,8 @@ def child(spec: dict) -> dict:
                 from core.cli import build_sample
 
                 mesh = build_sample(spec["mesh"][7:], size=spec.get("polygons"))
+                if spec.get("colors"):  # per-corner colours (what the add-on reads from Blender)
+                    mesh.colors = np.random.default_rng(1).random((mesh.n_faces, 3, 3))
             else:
                 from core.meshio import load_mesh
 
@@ -274,6 +276,7 @@ def main(argv=None) -> int:
     else:
         for res in (64, 128):
             cases.append({"op": "bake", "mesh": "sample:tree", "resolution": res})
+        cases.append({"op": "bake", "mesh": "sample:tree", "resolution": 128, "colors": True})
         for rel in REAL_ASSETS:
             path = os.path.join(REAL, rel)
             if os.path.isfile(path):

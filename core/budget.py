@@ -107,6 +107,10 @@ TEXTURE_SAMPLE_BYTES = 240.0
 #: Loaded on first use by a bake, render or load in a fresh process: OpenVDB's library (31 MB
 #: measured), thread pools, NumPy's scratch.
 FIXED_BYTES = 40 * 2**20
+#: Per-corner colours (Mesh.colors): the clip then keeps piece centroids and cuts the last
+#: axis as polygons; the centroids, the corner colours gathered per piece, their interpolation
+#: and the tint (the sample tree at 128^3: +92 MB of peak for 1.16M pieces, ~80 B each).
+COLOUR_PIECE_BYTES = 120.0
 #: core.sheets: ~8 int64 arrays over the 3F face edges.
 SHEET_FACE_BYTES = 3 * 8 * 8.0
 #: The clip command's pieces: key, area, centroid and their sorted copies.
@@ -253,7 +257,7 @@ def estimate_memory(mesh, grid, settings, geometry=None, pieces=None) -> tuple:
     the pieces and the grid, which overestimates them), the clipper's batches (per face, and
     its last axis' N x slabs table, :func:`_last_axis_cells`), OpenVDB's leaves in the save,
     the basic type's spheres, the piece outlines of textured meshes and the sheets' edge
-    arrays. ``mesh`` must be the mesh as it will be clipped (the bake calls this after the
+    arrays, per-corner colours. ``mesh`` must be the mesh as it will be clipped (the bake calls this after the
     twin merge and the merge order); ``geometry``: ``mesh.face_geometry()`` when the caller
     has it.
     """
@@ -272,6 +276,8 @@ def estimate_memory(mesh, grid, settings, geometry=None, pieces=None) -> tuple:
             + leaves * VDB_LEAF_BYTES)
     if mesh.uvs is not None and any(m.image is not None for m in mesh.materials):
         peak += pieces * OUTLINE_BYTES + _texture_sampling(mesh, g, grid.h)
+    if getattr(mesh, "colors", None) is not None:
+        peak += pieces * COLOUR_PIECE_BYTES
     if settings.kind == "basic":
         peak += voxels * (settings.points or 24) * BASIC_BYTES_PER_DIRECTION
     if settings.sheets:
