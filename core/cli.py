@@ -95,10 +95,7 @@ def read_mesh(spec: str, scale: float = 1.0, y_up: bool = False):
     """A mesh from a file path or ``sample:NAME``."""
     if spec.startswith(SAMPLE_PREFIX):
         return build_sample(spec[len(SAMPLE_PREFIX):])
-    from .files import check_regular
-    from .meshio import load_mesh
-
-    check_regular(spec, "mesh file")
+    from .meshio import load_mesh  # (a regular file only: core.files)
 
     return load_mesh(spec, scale=scale, y_up=y_up)
 
