@@ -11,21 +11,24 @@ as a scene whose graph transforms are applied and whose geometries are joined in
 :class:`~core.mesh.Mesh`.
 
 Colours: OBJ ``Kd`` and glTF ``baseColorFactor`` are taken as linear (Blender's importers
-do the same); texture images are sRGB files and are converted to linear float32 RGBA.
+do the same); texture images are sRGB files and are converted to linear float32 RGBA. MTL
+materials are built as Blender's OBJ importer builds them (``map_Kd`` replaces ``Kd``,
+``map_d``'s alpha is the cut-out; see :func:`_blender_material`).
 """
 from __future__ import annotations
 
 import io
 import os
 import re
-import tempfile
 import warnings
 from pathlib import Path
 
 import numpy as np
 
+from .budget import check_coordinates
 from .colorspace import linear_to_srgb, srgb_to_linear
 from .errors import InputError
+from .files import check_regular, read_bytes, write_atomic
 from .mesh import Material, Mesh, fan_corners
 
 #: Formats read through trimesh, by file suffix.
@@ -44,15 +47,57 @@ def image_to_linear(img) -> np.ndarray:
     return out
 
 
+#: Largest texture image read (pixels): 8192^2, 1 GiB as linear float32 RGBA. Its header's
+#: size is checked before it is decoded (in place of PIL's decompression-bomb check, whose
+#: error would reach the user as PIL's).
+MAX_IMAGE_PIXELS = 8192 * 8192
+#: Largest MTL file read: a material library is text of a few kB per material.
+MAX_MTL_BYTES = 64 * 2**20
+
+
 def _read_image(path: Path) -> np.ndarray | None:
     from PIL import Image
 
+    check_regular(path, "texture image")
+    pil_limit = Image.MAX_IMAGE_PIXELS
     try:
+        Image.MAX_IMAGE_PIXELS = None  # ours, stricter, is checked on the header just below
         with Image.open(path) as img:
+            w, h = img.size  # the header only: nothing decoded yet
+            if w * h > MAX_IMAGE_PIXELS:
+                raise InputError(f"{path.name}: texture image of {w}x{h} pixels is over the "
+                                 f"limit of {MAX_IMAGE_PIXELS} pixels (8192x8192); downscale it")
             return image_to_linear(img)
     except (OSError, ValueError) as exc:
+        if isinstance(exc, InputError):
+            raise
         warnings.warn(f"{path.name}: texture image not loaded ({exc})", stacklevel=3)
         return None
+    finally:
+        Image.MAX_IMAGE_PIXELS = pil_limit
+
+
+def referenced_path(base: Path, ref: str) -> Path:
+    """Where a file an OBJ or MTL names (``mtllib``, ``map_Kd``) is looked for.
+
+    Relative to the referencing file's folder ``base``. A reference may go down into
+    sub-folders and up by one level (``../textures/leaf.png``, a common asset layout); an
+    absolute path, or one climbing further, is replaced by its file name in ``base`` (what
+    Blender's importer falls back to), so a file handed over cannot make us read
+    ``/dev/zero``, ``/etc/...`` or another user's files. Backslashes count as separators."""
+    ref = ref.strip().replace("\\", "/")
+    name = ref.rsplit("/", 1)[-1]
+    if not ref or ref.startswith("/") or re.match(r"^[A-Za-z]:", ref):
+        return base / name
+    parts = []
+    for part in ref.split("/"):
+        if part == ".." and parts and parts[-1] != "..":
+            parts.pop()
+        elif part not in ("", "."):
+            parts.append(part)
+    if parts.count("..") > 1 or parts in ([], [".."]):
+        return base / name
+    return base.joinpath(*parts)
 
 
 def load_mesh(path, *, scale: float = 1.0, y_up: bool = False) -> Mesh:
@@ -71,8 +116,9 @@ def load_mesh(path, *, scale: float = 1.0, y_up: bool = False) -> Mesh:
     format, unreadable, or holds no faces.
     """
     path = Path(path)
-    if not path.is_file():
+    if not path.exists():
         raise InputError(f"{path}: no such file")
+    check_regular(path, "mesh file")  # (no FIFO, device or folder)
     suffix = path.suffix.lower()
     if suffix == ".obj":
         mesh = _load_obj(path)
@@ -86,7 +132,16 @@ def load_mesh(path, *, scale: float = 1.0, y_up: bool = False) -> Mesh:
     v = mesh.vertices
     if y_up:
         v = np.stack([v[:, 0], -v[:, 2], v[:, 1]], axis=1)
-    mesh.vertices = np.ascontiguousarray(v * float(scale))
+    scale = float(scale)
+    if not (np.isfinite(scale) and scale != 0):
+        raise InputError(f"scale must be a finite non-zero number, got {scale!r}")
+    with np.errstate(over="ignore"):
+        v = v * scale
+    try:
+        check_coordinates(v, path.name)
+    except InputError as exc:
+        raise InputError(f"{exc}") from None
+    mesh.vertices = np.ascontiguousarray(v)
     try:
         return mesh.validate()
     except InputError as exc:
@@ -95,15 +150,26 @@ def load_mesh(path, *, scale: float = 1.0, y_up: bool = False) -> Mesh:
 
 # ----------------------------------------------------------------------------------- OBJ
 
+#: Principled BSDF -> Phong, the add-on's convention (aniso3dtex_addon.blender_mesh, whose
+#: gatherer reads Blender materials the same way): F0 = 0.08 x Specular IOR Level at IOR 1.5.
+F0_AT_LEVEL_1 = 0.08
+
+
+def _phong_n(roughness: float) -> float:
+    """Phong exponent of a Principled roughness, n = 2 / r^2 - 2 (Walter et al. 2007)."""
+    r = max(float(roughness), 1e-3)
+    return max(2.0 / (r * r) - 2.0, 0.0)
+
+
 def _parse_mtl(path: Path) -> dict:
-    """Materials of an MTL file by name (missing file: warn and return none)."""
-    try:
-        text = path.read_text(encoding="utf-8", errors="replace")
-    except OSError:
+    """Materials of an MTL file by name (missing file: warn and return none), built as
+    Blender's OBJ importer builds them (:func:`_blender_material`)."""
+    if not path.exists():
         warnings.warn(f"{path.name}: material library not found, using default materials",
                       stacklevel=4)
         return {}
-    out, cur = {}, None
+    text = read_bytes(path, "material library", limit=MAX_MTL_BYTES).decode("utf-8", "replace")
+    fields, cur = {}, None
     for line in text.splitlines():
         parts = line.split()
         if not parts or parts[0].startswith("#"):
@@ -112,30 +178,89 @@ def _parse_mtl(path: Path) -> dict:
         try:
             if key == "newmtl":
                 name = line.split(None, 1)[1].strip() if len(parts) > 1 else "default"
-                cur = out[name] = Material(name=name, kd=(0.8, 0.8, 0.8), ks=0.0, n=1.0)
+                cur = fields[name] = {}
             elif cur is None:
                 continue
-            elif key == "Kd":
-                cur.kd = tuple(float(x) for x in (parts[1:4] * 3)[:3])
-            elif key == "Ks":
-                ks = [float(x) for x in parts[1:4]]
-                cur.ks = ks[0] if len(set(ks)) == 1 else float(np.mean(ks))
-            elif key == "Ns":
-                cur.n = float(parts[1])
-            elif key == "map_Kd" and len(parts) > 1:
-                cur.image = path.parent / parts[-1].replace("\\", "/")  # resolved below
+            elif key in ("Kd", "Ks"):
+                cur[key] = tuple(float(x) for x in (parts[1:4] * 3)[:3])
+            elif key in ("Ns", "d"):
+                cur[key] = float(parts[1])
+            elif key == "illum":
+                cur[key] = int(float(parts[1]))
+            elif key in ("map_Kd", "map_d") and len(parts) > 1:
+                cur[key] = referenced_path(path.parent, parts[-1])  # read below
         except (ValueError, IndexError):
-            raise InputError(f"{path.name}: cannot parse material line '{line.strip()}'") from None
-    for m in out.values():
-        if isinstance(m.image, Path):
-            img_path = m.image
-            if not img_path.is_file():
+            raise InputError(f"{path.name}: cannot parse material line "
+                             f"{line.strip()[:80]!r}") from None
+    images = {}
+
+    def load(img_path: Path, name: str):
+        if img_path not in images:
+            if not img_path.exists():
                 warnings.warn(f"{path.name}: texture '{img_path.name}' of material "
-                              f"'{m.name}' not found", stacklevel=4)
-                m.image = None
+                              f"'{name}' not found", stacklevel=5)
+                images[img_path] = None
             else:
-                m.image = _read_image(img_path)
-    return out
+                images[img_path] = _read_image(img_path)
+        return images[img_path]
+
+    return {name: _blender_material(name, f, load) for name, f in fields.items()}
+
+
+def _blender_material(name: str, f: dict, load) -> Material:
+    """One MTL material as Blender's OBJ importer (``wm.obj_import``) builds its Principled
+    BSDF, read back through the add-on's Principled -> Phong convention, so a CLI bake of an
+    OBJ matches the add-on's bake of the same OBJ imported into Blender:
+
+    * ``map_Kd`` feeds Base Color alone: ``Kd`` is ignored when the map is there (kd = 1);
+    * ``map_d`` feeds Alpha from that image's *alpha channel* (a mask without one is opaque);
+      without ``map_d`` Alpha is the constant ``d`` (default 1) and ``map_Kd``'s own alpha is
+      not used; ``Tr`` is ignored;
+    * Specular IOR Level = mean(``Ks``); without ``Ks``, 1 for ``illum`` 2 and 0 otherwise;
+      ks = 0.08 x level;
+    * Roughness = 1 - sqrt(clamp(``Ns``, 0, 1000) / 1000) (1 without ``Ns``); n = 2/r^2 - 2.
+
+    ``load(path, name)`` reads an image (None when missing). A constant alpha below 1 on an
+    untextured material becomes a 1x1 image (it needs the mesh's UVs to count)."""
+    kd = f.get("Kd", (0.8, 0.8, 0.8))
+    if "Ks" in f:
+        level = float(np.mean(f["Ks"]))
+    else:
+        level = 1.0 if f.get("illum") == 2 else 0.0
+    ns = float(np.clip(f.get("Ns", 0.0), 0.0, 1000.0))
+    roughness = 1.0 - np.sqrt(ns / 1000.0) if "Ns" in f else 1.0
+    mat = Material(name=name, kd=tuple(kd), ks=F0_AT_LEVEL_1 * max(level, 0.0), n=_phong_n(roughness))
+    color = load(f["map_Kd"], name) if "map_Kd" in f else None
+    mask = load(f["map_d"], name) if "map_d" in f else None
+    if color is not None:
+        mat.kd = (1.0, 1.0, 1.0)
+        image = color.copy()
+        if mask is not None and mask.shape[:2] != image.shape[:2]:
+            # both on the finer texel grid of the two (same UVs): neither map loses detail
+            h, w = max(image.shape[0], mask.shape[0]), max(image.shape[1], mask.shape[1])
+            image, mask = _on_grid(image, h, w).copy(), _on_grid(mask, h, w)
+    elif mask is not None or f.get("d", 1.0) < 1.0:
+        image = np.ones((1, 1, 4) if mask is None else mask.shape, dtype=np.float32)
+    else:
+        return mat
+    if mask is not None:
+        image[..., 3] = mask[..., 3]
+    else:
+        image[..., 3] = float(np.clip(f.get("d", 1.0), 0.0, 1.0))
+    mat.image = image
+    return mat
+
+
+def _on_grid(img: np.ndarray, h: int, w: int) -> np.ndarray:
+    """``img`` (H, W, C) bilinearly sampled (Repeat, as Blender) at the texel centres of an
+    (h, w) grid; itself when it is that size (the add-on's gatherer does the same)."""
+    from .surfels import sample_image
+
+    if img.shape[:2] == (h, w):
+        return img
+    x, y = np.meshgrid((np.arange(w) + 0.5) / w, 1.0 - (np.arange(h) + 0.5) / h)
+    uv = np.column_stack([x.ravel(), y.ravel()])
+    return sample_image(img, uv).reshape(h, w, img.shape[2]).astype(np.float32)
 
 
 _WS = np.zeros(256, dtype=bool)
@@ -214,10 +339,7 @@ def _numbers(text: bytes, counts: np.ndarray, width: int, what: str, path: Path)
 
 
 def _load_obj(path: Path) -> Mesh:
-    try:
-        data = path.read_bytes()
-    except OSError as exc:
-        raise InputError(f"{path.name}: cannot read ({exc.strerror})") from None
+    data = read_bytes(path, "mesh file")
     if b"\0" in data[:4096]:
         raise InputError(f"{path.name}: not an OBJ text file")
     obj = _ObjText(data)
@@ -295,7 +417,7 @@ def _load_obj(path: Path) -> Mesh:
     fm = np.asarray(f_mat, dtype=np.int64)[parent]
     library = {}
     for lib in libs:
-        library.update(_parse_mtl(path.parent / lib))
+        library.update(_parse_mtl(referenced_path(path.parent, lib)))
     names = (["default"] if (fm < 0).any() else []) + mat_names
     shift = 1 if (fm < 0).any() else 0
     used = np.unique(fm + shift)
@@ -400,18 +522,11 @@ def _safe_names(materials: list) -> list:
 
 
 def _atomic_write(path: Path, data: bytes) -> None:
-    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
+    def write(tmp):
+        with open(tmp, "wb") as fh:
             fh.write(data)
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
-        raise
+
+    write_atomic(path, write)
 
 
 def write_obj(mesh: Mesh, path) -> Path:
@@ -419,8 +534,10 @@ def write_obj(mesh: Mesh, path) -> Path:
 
     Positions are written with 17 significant digits (exact round trip). Faces are grouped by
     material (stable, so a mesh already grouped keeps its face order), one ``usemtl`` per
-    group. With UVs each triangle corner gets its own ``vt``. The MTL holds Kd, Ks (grey), Ns;
-    texture images are saved as sRGB PNGs beside it and referenced by ``map_Kd``. ``kd_back``
+    group. With UVs each triangle corner gets its own ``vt``. The MTL holds Kd, Ks (grey), Ns
+    as Blender's importer reads them (:func:`_blender_material`); texture images, times kd,
+    are saved as sRGB PNGs beside it and referenced by ``map_Kd`` (and ``map_d`` when their
+    alpha is not all 1). ``kd_back``
     has no MTL field and is written as a comment only. Both files are written atomically.
     """
     path = Path(path)
@@ -432,19 +549,27 @@ def write_obj(mesh: Mesh, path) -> Path:
 
     mtl = ["# aniso3dtex material library"]
     for name, m in zip(names, mesh.materials):
+        # written for Blender's importer (read back the same way, see _blender_material):
+        # Ks is the Specular IOR Level, Ns the roughness's 1000 (1 - r)^2
+        ns = 1000.0 * (1.0 - np.sqrt(2.0 / (max(float(m.n), 0.0) + 2.0))) ** 2
         mtl += ["", f"newmtl {name}", "Kd %.9g %.9g %.9g" % tuple(m.kd),
-                "Ks %.9g %.9g %.9g" % ((m.ks,) * 3), f"Ns {m.n:.9g}", "d 1", "illum 2"]
+                "Ks %.9g %.9g %.9g" % ((m.ks / F0_AT_LEVEL_1,) * 3), f"Ns {ns:.9g}", "d 1",
+                "illum 2"]
         if m.kd_back is not None:
             mtl.append("# kd_back %.9g %.9g %.9g" % tuple(m.kd_back))
         if m.image is not None:
             from PIL import Image
 
             tex = f"{path.stem}_{name}.png"
-            srgb = linear_to_srgb(np.asarray(m.image)[..., :4])
+            px = np.array(m.image, dtype=np.float32)[..., :4]
+            px[..., :3] *= np.asarray(m.kd, dtype=np.float32)[:3]  # map_Kd replaces Kd
+            srgb = linear_to_srgb(px)
             buf = io.BytesIO()
-            Image.fromarray(np.round(srgb * 255).astype(np.uint8), "RGBA").save(buf, "PNG")
+            Image.fromarray(np.round(np.clip(srgb, 0, 1) * 255).astype(np.uint8), "RGBA").save(buf, "PNG")
             _atomic_write(path.parent / tex, buf.getvalue())
             mtl.append(f"map_Kd {tex}")
+            if px.shape[-1] == 4 and float(px[..., 3].min()) < 1.0:
+                mtl.append(f"map_d {tex}")
 
     order = np.argsort(mesh.material, kind="stable")
     faces = mesh.faces[order] + 1

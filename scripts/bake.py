@@ -124,6 +124,11 @@ def main(argv: list) -> int:
     if args.blend:
         if not os.path.isfile(args.blend):
             raise ScriptError(f"no such .blend file: {args.blend}")
+        with open(args.blend, "rb") as f:  # (a regular file: isfile above)
+            magic = f.read(7)
+        # plain, zstd- (Blender 3+) or gzip-compressed (older) .blend
+        if not (magic == b"BLENDER" or magic[:4] == b"\x28\xb5\x2f\xfd" or magic[:2] == b"\x1f\x8b"):
+            raise ScriptError(f"{args.blend} is not a .blend file")
         bpy.ops.wm.open_mainfile(filepath=os.path.abspath(args.blend))
     load_addon()
     gather = _addon_module("gather")
@@ -139,8 +144,9 @@ def main(argv: list) -> int:
         if not gather.bakeable(obj):
             if obj.type == "MESH":
                 raise ScriptError(f"object {name!r} has no faces and makes no instances")
-            raise ScriptError(f"object {name!r} is a {obj.type.lower()}, not a mesh or an "
-                              f"instancer of meshes")
+            kind = obj.type.lower()
+            what = f"an {kind} that instances nothing" if kind == "empty" else f"a {kind}"
+            raise ScriptError(f"object {name!r} is {what}, not a mesh or an instancer of meshes")
         objs.append(obj)
     for o in view_layer.objects:
         o.select_set(False)
