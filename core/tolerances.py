@@ -14,6 +14,19 @@ DEGENERATE_AREA_REL = 1e-14
 #: touching contact (an edge or vertex on a voxel face), not a piece, and is dropped.
 PIECE_AREA_REL = 1e-13
 
+#: Largest vertex coordinate accepted (scene units). Face geometry squares and multiplies
+#: coordinates (edge lengths, areas, cross products): beyond ~1e150 they overflow to inf, and
+#: far below that a mesh is no longer anything a scene holds; 1e30 leaves every product
+#: finite with room to spare.
+MAX_COORDINATE = 1e30
+
+#: Smallest voxel edge accepted, absolute (scene units): the bake works with h^2 and h^3
+#: (areas and volumes in voxel units), which stay normal floats above ~1e-100.
+MIN_VOXEL_SIZE = 1e-100
+
+#: Smallest voxel edge accepted relative to the largest coordinate of the grid: a voxel
+#: thinner than this is not resolved by float64 positions (spacing ~2.2e-16 of the value).
+MIN_VOXEL_REL = 1e-12
 #: Two opposite-facing layers whose corners all lie within this distance (in voxel units) of
 #: each other's plane are one thin shell (core.shells) and count once. The volume model
 #: cannot resolve structure far below a voxel: a leaf built as two layers a millimetre apart
@@ -25,3 +38,9 @@ SHELL_GAP_VOXEL = 0.1
 #: parallel triangle for triangle to a few degrees; cards crossing at a wider angle never
 #: pair (they also fail the plane distance away from their crossing line).
 SHELL_ANGLE_DEG = 15.0
+
+#: A piece's texture mean (core.texture_lookup) against the image's exhaustive average over
+#: its UV footprint: mean absolute error of alpha and of (alpha-weighted) colour, on real
+#: textures and where hard colour edges run through the pieces (issue 12's targets).
+TEXTURE_MEAN_ABS = 0.01
+TEXTURE_MEAN_ABS_EDGE = 0.03

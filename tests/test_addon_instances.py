@@ -418,3 +418,112 @@ def test_hidden_emitter_without_particles_is_named_not_silent(addon):
                         "instance with faces"]
     with pytest.raises(InputError, match="not rendered"):
         addon["gather"].gather([emitter], dg)
+
+
+def test_selected_object_disabled_in_renders_is_left_out_and_named(addon):
+    """A leaf source kept in the scene with Disable in Renders (or in a collection disabled
+    in renders) and box-selected with its emitter: Cycles does not render it, nor its
+    instances; the bake leaves it out and says so."""
+    e, a, b = _two_quads_collection()
+    stray = _mesh_object("stray", [(5, 0, 0), (6, 0, 0), (6, 0, 1)], [(0, 1, 2)])
+    stray.hide_render = True
+    bpy.context.view_layer.update()
+    dg = bpy.context.evaluated_depsgraph_get()
+    mesh, warnings = addon["gather"].gather([e, stray], dg)
+    assert mesh.n_faces == 4 and mesh.bounds()[1][0] < 5.0
+    assert warnings == ["skipped stray: disabled in renders (Cycles does not render it)"]
+    with pytest.raises(InputError, match="nothing to bake: stray: disabled in renders"):
+        addon["gather"].gather([stray], dg)
+    stray.hide_render = False
+    off = bpy.data.collections.new("off")
+    bpy.context.scene.collection.children.link(off)
+    off.objects.link(e)
+    bpy.context.scene.collection.objects.unlink(e)
+    off.hide_render = True  # the instancer's collection: its instances are not rendered either
+    bpy.context.view_layer.update()
+    mesh, warnings = addon["gather"].gather([e, stray], bpy.context.evaluated_depsgraph_get())
+    assert mesh.n_faces == 1 and warnings == [f"skipped {e.name}: disabled in renders (Cycles "
+                                              f"does not render it)"]
+
+
+def test_child_of_a_vertex_instancer_is_baked_only_where_it_is_instanced(addon):
+    """Blender hides the child of a vertex (or face) instancer in renders and draws it only
+    at the parent's vertices; the viewport's depsgraph still shows the original."""
+    parent = _mesh_object("parent", [(0, 0, 30), (3, 0, 30)], [])
+    child = _mesh_object("child", [(0, 0, 0), (1, 0, 0), (1, 0, 1)], [(0, 1, 2)])
+    child.parent = parent
+    parent.instance_type = "VERTS"
+    bpy.context.view_layer.update()
+    dg = bpy.context.evaluated_depsgraph_get()
+    mesh, warnings = addon["gather"].gather([parent, child], dg)
+    assert mesh.n_faces == 2 and mesh.bounds()[0][2] == pytest.approx(30.0)  # not at the origin
+    assert warnings == []
+    mesh, warnings = addon["gather"].gather([parent], dg)
+    assert mesh.n_faces == 2
+    with pytest.raises(InputError, match="child: rendered only where parent instances it"):
+        addon["gather"].gather([child], dg)
+    other = _mesh_object("other", [(5, 0, 0), (6, 0, 0), (6, 0, 1)], [(0, 1, 2)])
+    mesh, warnings = addon["gather"].gather([child, other], bpy.context.evaluated_depsgraph_get())
+    assert mesh.n_faces == 1 and len(warnings) == 1 and "select parent" in warnings[0]
+
+
+@pytest.mark.parametrize("content", ["nothing", "curve", "faceless mesh", "empty"])
+def test_instancer_of_nothing_with_faces_is_one_line(addon, content):
+    parts = bpy.data.collections.new("parts")
+    if content == "curve":  # a poly line, no bevel: Cycles renders nothing of it
+        cu = bpy.data.curves.new("line", "CURVE")
+        cu.splines.new("POLY").points.add(2)
+        parts.objects.link(bpy.data.objects.new("line", cu))
+    elif content == "faceless mesh":
+        _mesh_object("points", [(0, 0, 0), (1, 0, 0)], [], parts)
+    elif content == "empty":
+        parts.objects.link(bpy.data.objects.new("marker", None))
+    e = bpy.data.objects.new("tree_instance", None)
+    e.instance_type, e.instance_collection = "COLLECTION", parts
+    bpy.context.scene.collection.objects.link(e)
+    bpy.context.view_layer.update()
+    with pytest.raises(InputError) as err:
+        addon["gather"].gather([e], bpy.context.evaluated_depsgraph_get())
+    assert str(err.value) == ("nothing to bake: tree_instance renders no faces (no mesh with "
+                              "faces, nor instances of one)")
+
+
+def test_tree_asset_collection_with_its_leaf_source_hidden_from_render(addon):
+    """The usual tree asset: a collection holding the emitter (Show Instancer for Render off)
+    and its leaf source (hidden from render, far below), instanced by an Empty. Cycles renders
+    the leaves where the particles put them -- not the source's own place, not the emitter."""
+    asset = bpy.data.collections.new("tree asset")
+    leaf = _mesh_object("leaf", [(-0.1, 0, 0), (0.1, 0, 0), (0.1, 0, 0.2), (-0.1, 0, 0.2)],
+                        [(0, 1, 2, 3)], asset)
+    leaf.location = (0.0, 0.0, -20.0)
+    leaf.hide_render = True
+    emitter = _mesh_object("emitter", [(0, 0, 0), (2, 0, 0), (2, 0, 2), (0, 0, 2)],
+                           [(0, 1, 2, 3)], asset)
+    st = emitter.modifiers.new("leaves", "PARTICLE_SYSTEM").particle_system.settings
+    st.type, st.count, st.render_type, st.instance_object = "HAIR", 60, "OBJECT", leaf
+    st.use_advanced_hair, st.particle_size = True, 1.0
+    emitter.show_instancer_for_render = False
+    e = bpy.data.objects.new("tree_instance", None)
+    e.instance_type, e.instance_collection = "COLLECTION", asset
+    e.location = (0.5, 0.0, 0.0)
+    bpy.context.scene.collection.objects.link(e)
+    bpy.context.view_layer.update()
+    stats = {}
+    mesh, warnings = addon["gather"].gather([e], bpy.context.evaluated_depsgraph_get(), stats=stats)
+    assert warnings == [] and stats["instances"] == 60
+    assert mesh.n_faces == 60 * 2  # the leaves only
+    assert mesh.bounds()[0][2] > -1.0  # not the source at z = -20
+    _camera_and_sun(*mesh.bounds())
+    _assert_gathered_is_what_cycles_renders(addon, mesh, _cycles_coverage())
+
+
+def test_nested_geometry_nodes_instancer_not_rendered_keeps_its_instances(addon):
+    """A Geometry Nodes tree inside an instanced collection with Show Instancer for Render
+    off: its trunk (its own geometry) is not rendered, its leaf instances are."""
+    empties = _collection_trees()
+    bpy.data.objects["tree"].show_instancer_for_render = False
+    bpy.context.view_layer.update()
+    mesh, warnings = addon["gather"].gather(empties, bpy.context.evaluated_depsgraph_get())
+    assert warnings == [] and mesh.n_faces == 2 * 120 * 2  # the leaves, no trunk
+    _camera_and_sun(*mesh.bounds())
+    _assert_gathered_is_what_cycles_renders(addon, mesh, _cycles_coverage())
