@@ -55,7 +55,7 @@ def _budget_gib(text: str) -> float:
         value = float(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"must be a number of GiB > 0, got {text!r}") from None
-    if not (value > 0 and value != float("inf")):  # (NaN fails too)
+    if not (value > 0 and value * 2**30 != float("inf")):  # (NaN fails too; bytes stay finite)
         raise argparse.ArgumentTypeError(f"must be a finite number of GiB > 0, got {text!r}")
     return value
 

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .errors import InputError
-from .tolerances import MIN_VOXEL_REL, MIN_VOXEL_SIZE
+from .tolerances import MAX_COORDINATE, MIN_VOXEL_REL, MIN_VOXEL_SIZE
 
 #: Largest number of voxels a grid may have (2**31 keeps indices safe in int32 grids/files).
 MAX_VOXELS = 2**31 - 1
@@ -27,6 +27,8 @@ class Grid:
     def __post_init__(self):
         if not (np.isfinite(self.h) and self.h > 0):
             raise InputError(f"voxel size must be a positive finite number, got {self.h!r}")
+        if not self.h <= MAX_COORDINATE:  # areas in voxel units divide by h^2: inf beyond ~1e154
+            raise InputError(f"voxel size {self.h:.3g} is beyond the supported {MAX_COORDINATE:g}")
         if len(self.dims) != 3 or min(self.dims) < 1:
             raise InputError(f"grid dims must be three positive integers, got {self.dims!r}")
         if int(np.prod(np.asarray(self.dims, dtype=np.int64))) > MAX_VOXELS:

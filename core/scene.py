@@ -40,6 +40,7 @@ import numpy as np
 
 from .errors import InputError
 from .files import read_text
+from .tolerances import MAX_COORDINATE
 
 #: Radiant intensity [W/sr] of a point light per watt of power (Cycles: 1 / (4 pi)).
 POINT_INTENSITY_PER_WATT = 1.0 / (4.0 * math.pi)
@@ -47,6 +48,9 @@ POINT_INTENSITY_PER_WATT = 1.0 / (4.0 * math.pi)
 #: Largest image side accepted (guards against typos such as 1e9; what a render of it would
 #: need is core.budget's to refuse).
 MAX_RESOLUTION = 1 << 15
+#: Largest magnitude of a scene number: the renderer works in float32 (max ~3.4e38), and
+#: products of a strength and a position must stay finite there.
+MAX_SCENE_NUMBER = MAX_COORDINATE
 #: Largest scene.json read (a scene is a few hundred bytes; lights are few).
 MAX_SCENE_BYTES = 16 * 2**20
 
@@ -76,9 +80,15 @@ def _get(d: dict, key: str, where: str, default=...):
 
 
 def _number(value, where: str, positive=False, nonneg=False) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise _bad(where, f"must be a finite number, got {value!r}")
-    value = float(value)
+    try:
+        value = float(value)  # (an integer literal beyond float range overflows here)
+    except OverflowError:
+        value = math.inf
+    if not abs(value) <= MAX_SCENE_NUMBER:
+        raise _bad(where, f"must be a finite number of magnitude at most {MAX_SCENE_NUMBER:g}, "
+                          f"got {value:.3g}")
     if positive and not value > 0:
         raise _bad(where, f"must be > 0, got {value!r}")
     if nonneg and value < 0:

@@ -448,7 +448,9 @@ def test_stale_temps_are_removed_by_the_next_write(tmp_path, baked):
 # -- 5. numeric edge cases: one line, exit 2, no warning text ---------------------------------------
 
 @pytest.mark.parametrize("case", ["1e200", "1e-300", "voxel-size", "budget-nan", "budget-0",
-                                  "budget-neg", "resolution-1e20", "samples-1e8", "scale-nan"])
+                                  "budget-neg", "resolution-1e20", "samples-1e8", "scale-nan",
+                                  "voxel-size-1e308", "budget-1e308", "scene-int-10e400",
+                                  "scene-strength-1e308", "scene-location-1e300"])
 def test_numeric_edge_cases(tmp_path, baked, capsys, case):
     t = write_obj(tmp_path / "t.obj", *TRI)
     out = ["--out", tmp_path / "o"]
@@ -465,8 +467,18 @@ def test_numeric_edge_cases(tmp_path, baked, capsys, case):
         "samples-1e8": ["render", baked, "--scene", tmp_path / "s.json", "--samples", "100000000",
                         "--out", tmp_path / "x.npy"],
         "scale-nan": ["bake", t, "--scale", "nan", "--resolution", 4, *out],
-    }[case]
-    (tmp_path / "s.json").write_text(json.dumps(SCENE))
+        "voxel-size-1e308": ["bake", t, "--voxel-size", "1e308", *out],  # h^2 overflows
+        "budget-1e308": ["bake", t, "--resolution", 4, "--memory-budget", "1e308", *out],
+    }.get(case, ["render", baked, "--scene", tmp_path / "s.json", "--out", tmp_path / "x.npy"])
+    scene = json.dumps(SCENE)
+    if case == "scene-int-10e400":  # an integer literal beyond float range
+        scene = scene.replace('"strength": 3', '"strength": 1' + "0" * 400)
+    elif case == "scene-strength-1e308":  # finite, but not as the renderer's float32
+        scene = scene.replace('"strength": 3', '"strength": 1e308')
+    elif case == "scene-location-1e300":
+        scene = scene.replace('"location": [0.5, -3', '"location": [0.5, -3e300')
+    assert scene != json.dumps(SCENE) or not case.startswith("scene")
+    (tmp_path / "s.json").write_text(scene)
     rc, err = run_cli(capsys, *argv)
     assert_one_line_error(rc, err)
     assert "1x1x1" not in err and "-1073741824" not in err
