@@ -107,6 +107,14 @@ TEMP_SUFFIX = ".tmp"
 STALE_SECONDS = 24 * 3600
 
 
+def check_target(path, what: str = "output file") -> None:
+    """Refuse, before any work, a target that is an existing folder: the final rename would
+    fail after the work was done (and, for a pair, after its other file was replaced)."""
+    if os.path.isdir(path):
+        raise InputError(f"{os.fspath(path)}: the {what} to write is an existing folder; "
+                         f"choose another name")
+
+
 def _host() -> str:
     import socket
 

@@ -18,7 +18,7 @@ import os
 import numpy as np
 
 from .errors import InputError
-from .files import write_atomic
+from .files import check_target, write_atomic
 from .colorspace import linear_to_srgb
 
 SUFFIXES = (".npy", ".png", ".exr")
@@ -35,6 +35,7 @@ def check_image_path(path) -> str:
     if not stem or stem.startswith("."):
         raise InputError(f"the image path {path!r} has no file name before its suffix; "
                          f"give one, e.g. {os.path.join(os.path.dirname(path), 'render' + suffix)!r}")
+    check_target(path, "image")
     return path
 
 

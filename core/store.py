@@ -27,7 +27,7 @@ import uuid
 
 import numpy as np
 
-from . import quantize, schema, sidecar, vdb
+from . import files, quantize, schema, sidecar, vdb
 from .errors import FormatError, InputError
 from .grid import Grid
 from .sheets import VoxelSheets
@@ -106,6 +106,8 @@ def check_prefix(prefix) -> str:
     if text.endswith(("/", os.sep)) or os.path.basename(text) in (".", ".."):
         raise InputError(f"the output prefix {text!r} names a folder; add a file name: "
                          f"{os.path.join(text, 'NAME')!r} writes NAME.vdb and NAME.a3t there")
+    for path in paths(text):  # both checked before either is replaced
+        files.check_target(path, "texture file")
     return text
 
 

@@ -417,6 +417,32 @@ def test_out_must_name_a_file_prefix(tmp_path, capsys, monkeypatch, out, needle)
     assert sorted(os.listdir(tmp_path)) == ["DIR", "t.obj"] and not os.listdir(tmp_path / "DIR")
 
 
+@pytest.mark.parametrize("folder", ["e.vdb", "e.a3t"])
+def test_out_whose_file_is_a_folder_is_refused_before_the_bake(tmp_path, capsys, monkeypatch, folder):
+    """``PREFIX.a3t`` (or ``.vdb``) an existing folder: refused up front, naming it -- not after
+    the bake, when the VDB had already replaced its file (half a pair) and the error named a
+    temp file."""
+    write_obj(tmp_path / "t.obj", *TRI)
+    (tmp_path / folder).mkdir()
+    other = tmp_path / ("e.a3t" if folder == "e.vdb" else "e.vdb")
+    other.write_bytes(b"the previous file")
+    monkeypatch.chdir(tmp_path)
+    rc, err = run_cli(capsys, "bake", "t.obj", "--resolution", 4, "--out", "e")
+    assert_one_line_error(rc, err, folder, "folder")
+    assert ".tmp" not in err
+    assert other.read_bytes() == b"the previous file"
+    assert sorted(os.listdir(tmp_path)) == sorted(["t.obj", "e.vdb", "e.a3t"])
+
+
+def test_render_out_that_is_a_folder_is_refused(tmp_path, baked, capsys):
+    (tmp_path / "scene.json").write_text(json.dumps(SCENE))
+    (tmp_path / "x.png").mkdir()
+    rc, err = run_cli(capsys, "render", baked, "--scene", tmp_path / "scene.json",
+                      "--out", tmp_path / "x.png")
+    assert_one_line_error(rc, err, "x.png", "folder")
+    assert ".tmp" not in err
+
+
 def test_render_out_needs_a_file_name(tmp_path, baked, capsys):
     (tmp_path / "scene.json").write_text(json.dumps(SCENE))
     for out in (tmp_path / ".png", tmp_path / "x.bmp", str(tmp_path) + "/"):
