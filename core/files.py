@@ -150,7 +150,9 @@ def remove_stale_temps(path) -> int:
     path = os.fspath(path)
     directory = os.path.dirname(os.path.abspath(path))
     prefix = _temp_prefix(path)
-    pattern = re.compile(re.escape(prefix) + r"(?P<host>[^.]+)\.(?P<pid>\d+)\.[^.]+"
+    # the random part exactly as mkstemp makes it (8 of [a-z0-9_]): a user's own file that
+    # merely looks like ``.NAME.x.1.y.tmp`` is not ours to delete
+    pattern = re.compile(re.escape(prefix) + r"(?P<host>[^.]+)\.(?P<pid>\d+)\.[a-z0-9_]{8}"
                          + re.escape(TEMP_SUFFIX) + r"(\.\w+)?$")
     removed = 0
     try:

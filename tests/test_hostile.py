@@ -459,16 +459,25 @@ def test_stale_temps_are_removed_by_the_next_write(tmp_path, baked):
     dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"],
                           capture_output=True, text=True).stdout.strip()
     host = files._host()
-    stale = [tmp_path / f".m.vdb.{host}.{dead}.abc123.tmp", tmp_path / f".m.a3t.{host}.{dead}.x9.tmp",
-             tmp_path / f".m.a3t.otherhost.{dead}.old.tmp"]
-    live = tmp_path / f".m.a3t.{host}.{os.getppid()}.live.tmp"
-    for p in stale + [live]:
+    stale = [tmp_path / f".m.vdb.{host}.{dead}.abc123_z.tmp", tmp_path / f".m.a3t.{host}.{dead}.x9x9x9x9.tmp",
+             tmp_path / f".m.a3t.otherhost.{dead}.old00000.tmp"]
+    live = tmp_path / f".m.a3t.{host}.{os.getppid()}.live0000.tmp"
+    # a real temp of a writer that died inside its block (what kill -9 leaves)
+    code = ("import os, sys; from core import files\n"
+            "with files.temp_path(sys.argv[1]) as tmp: print(tmp, flush=True); os._exit(0)")
+    real = subprocess.run([sys.executable, "-c", code, str(tmp_path / "m.a3t")], cwd=ROOT,
+                          capture_output=True, text=True).stdout.strip()
+    assert os.path.isfile(real)
+    # a user's own file that merely looks like a temp (not mkstemp's 8-character name), old
+    mine = tmp_path / ".m.a3t.backup.2024.notes.tmp"
+    for p in stale + [live, mine]:
         p.write_bytes(b"partial")
     old = os.path.getmtime(stale[2]) - 2 * files.STALE_SECONDS
-    os.utime(stale[2], (old, old))
+    for p in (stale[2], mine):
+        os.utime(p, (old, old))
     store.save(tmp_path / "m", store.load(baked))
     assert sorted(p.name for p in tmp_path.iterdir()) == sorted(["m.vdb", "m.a3t", "t.vdb", "t.a3t",
-                                                                 live.name])
+                                                                 live.name, mine.name])
 
 
 # -- 5. numeric edge cases: one line, exit 2, no warning text ---------------------------------------
