@@ -335,12 +335,18 @@ def _tiny_png_header(path, w, h):
 # -- 3. a loaded texture is exactly what the format allows ---------------------------------------
 
 def test_schema_matches_the_texture_classes():
-    """core.schema names every array each texture class writes, with its shape."""
+    """core.schema is the one table of what each texture class writes: every array its
+    ``to_arrays`` stores (names, dtypes, shapes) passes the kind's table, none is missing."""
     from core import textures
 
     assert set(schema.KINDS) == set(textures.KINDS)
-    for kind, cls in textures.KINDS.items():
-        assert {n: a.shape for n, a in schema.KINDS[kind].items()} == cls.SCHEMA
+    mesh = quad_mesh()
+    for kind in textures.KINDS:
+        tex = bake(mesh, Grid.from_bounds(*mesh.bounds(), 8), BakeSettings(kind=kind)).texture
+        arrays = dict(tex.to_arrays(), voxels=np.asarray(tex.voxels, np.int64))
+        assert set(arrays) == set(schema.KINDS[kind]) | {"voxels"}, kind
+        schema.check_table(kind, {n: (a.dtype.str, a.shape) for n, a in arrays.items()},
+                           tex.n_voxels)
 
 
 def _relabel(name, dtype):

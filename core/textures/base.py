@@ -13,10 +13,7 @@ from ..grid import Grid
 
 class Texture:
     kind = ""
-    #: The stored arrays: name -> shape, dimensions as ints or names bound on first use
-    #: ("V": the voxel count; others, like "P" points or "D" directions, from the arrays);
-    #: ``check_arrays`` holds a file to it before ``from_arrays`` reads it.
-    SCHEMA: dict = {}
+    #: What ``to_arrays`` stores, and ``from_arrays`` may rely on, is core.schema's table.
 
     def __init__(self, grid: Grid, voxels: np.ndarray, params: dict):
         self.grid = grid
@@ -72,23 +69,6 @@ class Texture:
     @classmethod
     def from_arrays(cls, grid: Grid, voxels: np.ndarray, arrays: dict, params: dict) -> "Texture":
         raise NotImplementedError
-
-    @classmethod
-    def check_arrays(cls, arrays: dict, n_voxels: int, params: dict) -> dict:
-        """Raise ValueError naming the first array that is missing or misshapen against
-        ``SCHEMA``; returns the bound dimensions."""
-        dims = {"V": int(n_voxels)}
-        for name, shape in cls.SCHEMA.items():
-            a = arrays.get(name)
-            if a is None:
-                raise ValueError(f"{cls.kind} texture lacks the array {name!r}")
-            if a.ndim != len(shape):
-                raise ValueError(f"array {name!r} has {a.ndim} dimensions, expected {len(shape)}")
-            for got, want in zip(a.shape, shape):
-                want = dims.setdefault(want, got) if isinstance(want, str) else want
-                if got != want:
-                    raise ValueError(f"array {name!r} has shape {a.shape}, expected {shape} with {dims}")
-        return dims
 
     def nbytes(self) -> int:
         """Bytes of the compact payload (before file compression)."""

@@ -46,17 +46,6 @@ def default_m(n_dirs: int) -> float:
 
 class BasicTexture(Texture):
     kind = "basic"
-    SCHEMA = {"dirs": ("D", 3), "rho": ("V", "D"), "S": ("V", "D"), "kd": ("V", "D", 3),
-              "ks": ("V", "D"), "n": ("V", "D")}
-
-    @classmethod
-    def check_arrays(cls, arrays, n_voxels, params):
-        dims = super().check_arrays(arrays, n_voxels, params)
-        m = params.get("m")
-        if not (isinstance(m, (int, float)) and np.isfinite(m) and m > 0):
-            raise ValueError(f"basic texture parameter m must be a positive number, got {m!r}")
-        return dims
-
     def __init__(self, grid, voxels, params, dirs, m, rho, S, kd, ks, n):
         super().__init__(grid, voxels, params)
         self.dirs = dirs  # (D, 3)

@@ -39,22 +39,6 @@ DEFAULT_MERGE_DEG = 0.5
 
 class ImprovedTexture(Texture):
     kind = "improved"
-    SCHEMA = {"count": ("V",), "normal": ("P", 2), "S": ("P",), "material": ("P",),
-              "tint": ("P", 3), "rS": ("V",), "r_kd": ("V", 3), "r_ks": ("V",), "r_n": ("V",),
-              "mat_kd": ("T", 3), "mat_kd_back": ("T", 3), "mat_ks": ("T",), "mat_n": ("T",),
-              "mat_two_sided": ("T",)}
-
-    @classmethod
-    def check_arrays(cls, arrays, n_voxels, params):
-        dims = super().check_arrays(arrays, n_voxels, params)
-        if int(arrays["count"].astype(np.int64).sum()) != dims["P"]:
-            raise ValueError(f"per-voxel point counts sum to {int(arrays['count'].sum())}, "
-                             f"but {dims['P']} points are stored")
-        if dims["P"] and int(arrays["material"].max()) >= dims["T"]:
-            raise ValueError(f"material index {int(arrays['material'].max())} outside the table "
-                             f"of {dims['T']} materials")
-        return dims
-
     def __init__(self, grid, voxels, params, offsets, normal, S, material, tint, table,
                  rS, r_kd, r_ks, r_n):
         super().__init__(grid, voxels, params)

@@ -18,8 +18,6 @@ from .base import Texture, segment_starts, sum_by, weighted_mean
 
 class IsotropicTexture(Texture):
     kind = "isotropic"
-    SCHEMA = {"S": ("V",), "kd": ("V", 3), "ks": ("V",), "n": ("V",)}
-
     def __init__(self, grid, voxels, params, S, kd, ks, n):
         super().__init__(grid, voxels, params)
         self.S, self.kd, self.ks, self.n = S, kd, ks, n
