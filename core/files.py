@@ -89,13 +89,15 @@ def read_bytes(path, what: str = "file", limit: int | None = None, error=InputEr
 
 
 def read_text(path, what: str = "file", limit: int | None = None, error=InputError) -> str:
-    """:func:`read_bytes` decoded as UTF-8; anything else raises ``error`` naming the byte."""
+    """:func:`read_bytes` decoded as UTF-8 (a leading byte-order mark, as Windows editors
+    write, is dropped); anything else raises ``error`` naming the byte."""
     data = read_bytes(path, what, limit, error)
     try:
-        return data.decode("utf-8")
+        return data.decode("utf-8-sig")
     except UnicodeDecodeError as exc:
+        at = exc.start + len(data) - len(exc.object)  # (the offset in the file, BOM included)
         raise error(f"{os.fspath(path)}: the {what} is not UTF-8 text "
-                    f"(byte {exc.start}: {data[exc.start:exc.start + 1]!r})") from None
+                    f"(byte {at}: {bytes(data[at:at + 1])!r})") from None
 
 
 # -- writing: temp file, then rename ------------------------------------------------------------

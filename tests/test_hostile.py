@@ -531,7 +531,7 @@ def test_malformed_json(tmp_path, baked, capsys, case):
     scene = tmp_path / "s.json"
     if case == "not-utf8":
         scene.write_bytes(b'{"camera": "\xff\xfe"}')
-        needle = "not UTF-8"
+        needle = "not UTF-8 text (byte 12: b'\\xff')"  # the byte, not a bytearray's repr
     elif case == "nested":
         scene.write_text("[" * 100_000)
         needle = "nested too deeply"
@@ -546,6 +546,15 @@ def test_malformed_json(tmp_path, baked, capsys, case):
     for argv in (["render", baked, "--scene", scene, "--out", tmp_path / "x.npy"],) + \
             ((["info", baked],) if case == "nested-header" else ()):
         assert_one_line_error(*run_cli(capsys, *argv), needle)
+
+
+def test_scene_json_with_a_byte_order_mark_is_read(tmp_path, baked, capsys):
+    """Windows editors save UTF-8 with a BOM: that is still UTF-8 JSON, not an error."""
+    scene = tmp_path / "s.json"
+    scene.write_bytes(b"\xef\xbb\xbf" + json.dumps(SCENE).encode())
+    rc, err = run_cli(capsys, "render", baked, "--scene", scene, "--out", tmp_path / "x.npy")
+    assert rc == 0 and err == "", err
+    assert np.load(tmp_path / "x.npy").shape == (16, 16, 4)
 
 
 def test_scripts_bake_refuses_a_file_that_is_not_a_blend(tmp_path):
