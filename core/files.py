@@ -53,6 +53,19 @@ def check_regular(path, what: str = "file", error=InputError) -> os.stat_result:
     return st
 
 
+def missing(path) -> bool:
+    """True if nothing is at ``path`` (a dangling symlink included). A symlink loop or an
+    unreadable folder is not missing: :func:`check_regular` then says what is wrong with it
+    (``Path.exists`` says False for those too)."""
+    try:
+        os.stat(path)
+    except FileNotFoundError:
+        return True
+    except OSError:
+        return False
+    return False
+
+
 def read_bytes(path, what: str = "file", limit: int | None = None, error=InputError) -> bytearray:
     """The whole content of the regular file ``path`` (a bytearray: read in place, one copy);
     at most ``limit`` bytes are accepted (a larger file raises ``error`` before it is read)."""

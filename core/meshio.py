@@ -26,7 +26,7 @@ import numpy as np
 from .budget import check_coordinates
 from .colorspace import linear_to_srgb, srgb_to_linear
 from .errors import InputError
-from .files import check_regular, read_bytes, write_atomic
+from .files import check_regular, missing, read_bytes, write_atomic
 from .mesh import Material, Mesh, fan_corners
 
 #: Formats read through trimesh, by file suffix.
@@ -114,7 +114,7 @@ def load_mesh(path, *, scale: float = 1.0, y_up: bool = False) -> Mesh:
     format, unreadable, or holds no faces.
     """
     path = Path(path)
-    if not path.exists():
+    if missing(path):
         raise InputError(f"{path}: no such file")
     check_regular(path, "mesh file")  # (no FIFO, device or folder)
     suffix = path.suffix.lower()
@@ -150,7 +150,7 @@ def load_mesh(path, *, scale: float = 1.0, y_up: bool = False) -> Mesh:
 
 def _parse_mtl(path: Path) -> dict:
     """Materials of an MTL file by name (missing file: warn and return none)."""
-    if not path.exists():
+    if missing(path):
         warnings.warn(f"{path.name}: material library not found, using default materials",
                       stacklevel=4)
         return {}
@@ -182,7 +182,7 @@ def _parse_mtl(path: Path) -> dict:
     for m in out.values():
         if isinstance(m.image, Path):
             img_path = m.image
-            if not img_path.exists():
+            if missing(img_path):
                 warnings.warn(f"{path.name}: texture '{img_path.name}' of material "
                               f"'{m.name}' not found", stacklevel=4)
                 m.image = None

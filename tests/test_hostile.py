@@ -286,6 +286,23 @@ def test_special_scene_and_mesh_files(tmp_path, baked, capsys, kind):
     assert not list(tmp_path.glob("o.*"))
 
 
+@pytest.mark.parametrize("where", ["mesh", "mtllib", "map_Kd"])
+def test_symlink_loops_are_named_not_reported_missing(tmp_path, capsys, where):
+    """A symlink loop is a broken file, said so in one line: not "no such file" (the mesh) nor
+    a "not found" warning and a bake on default materials (an MTL or texture)."""
+    os.symlink("loop_b", tmp_path / "loop_a")
+    os.symlink("loop_a", tmp_path / "loop_b")
+    mesh = tmp_path / "loop_a"
+    if where != "mesh":
+        mtl = "loop_a" if where == "mtllib" else "m.mtl"
+        (tmp_path / "m.mtl").write_text("newmtl a\nKd 1 1 1\nmap_Kd loop_a\n")
+        mesh = write_obj(tmp_path / "t.obj", [(0, 0, 0), (1, 0, 0), (0, 1, 0.3)], [],
+                         extra=f"mtllib {mtl}\nusemtl a\nvt 0 0\nvt 1 0\nvt 0 1\nf 1/1 2/2 3/3")
+    rc, err = run_cli(capsys, "bake", mesh, "--resolution", 4, "--out", tmp_path / "o")
+    assert_one_line_error(rc, err, "loop_a", "symbolic links")
+    assert not list(tmp_path.glob("o.*"))
+
+
 def test_references_resolve_beside_the_obj(tmp_path, capsys):
     """``mtllib /dev/zero`` is looked for as ``zero`` beside the OBJ (not found: a warning,
     default materials), ``../../x`` the same; ``../lib/ok.mtl`` (one level up) is followed."""
