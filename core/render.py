@@ -53,6 +53,7 @@ from .errors import InputError
 from .jobs import Progress, run, scaled
 from .directions import MAX_DIRECTIONS, direction_set
 from .scene import Light, load_scene
+from .tolerances import MAX_GAMMA
 
 #: A ray whose transmittance falls below this is opaque: it stops (its remainder < 1e-4).
 OPAQUE_T = 1e-4
@@ -415,8 +416,8 @@ def iter_render(texture, scene, samples=1, gamma=1.0, chunk=DEFAULT_CHUNK, hotsp
     if not (_is_int(samples) and samples >= 1):
         raise InputError(f"samples must be an integer >= 1, got {samples!r}")
     samples = int(samples)
-    if not (np.isfinite(gamma) and gamma >= 0):
-        raise InputError(f"gamma must be a finite number >= 0, got {gamma!r}")
+    if not (np.isfinite(gamma) and 0 <= gamma <= MAX_GAMMA):
+        raise InputError(f"gamma must be a number in 0..{MAX_GAMMA:g}, got {gamma!r}")
     if not (_is_int(chunk) and chunk >= 1):
         raise InputError(f"chunk must be >= 1, got {chunk!r}")
     if hotspot is not None and not (np.isfinite(hotspot) and hotspot > 0):

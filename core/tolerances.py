@@ -27,3 +27,7 @@ MIN_VOXEL_SIZE = 1e-100
 #: Smallest voxel edge accepted relative to the largest coordinate of the grid: a voxel
 #: thinner than this is not resolved by float64 positions (spacing ~2.2e-16 of the value).
 MIN_VOXEL_REL = 1e-12
+
+#: Largest density -> attenuation factor a render accepts: the marcher's extinction is float32
+#: (max ~3.4e38), and gamma times a density (voxel units, ~1..1e3) must stay finite there.
+MAX_GAMMA = 1e30

@@ -508,7 +508,7 @@ def test_stale_temps_are_removed_by_the_next_write(tmp_path, baked):
 @pytest.mark.parametrize("case", ["1e200", "1e-300", "voxel-size", "budget-nan", "budget-0",
                                   "budget-neg", "resolution-1e20", "samples-1e8", "scale-nan",
                                   "voxel-size-1e308", "budget-1e308", "scene-int-10e400",
-                                  "scene-strength-1e308", "scene-location-1e300"])
+                                  "scene-strength-1e308", "scene-location-1e300", "gamma-1e308"])
 def test_numeric_edge_cases(tmp_path, baked, capsys, case):
     t = write_obj(tmp_path / "t.obj", *TRI)
     out = ["--out", tmp_path / "o"]
@@ -527,6 +527,8 @@ def test_numeric_edge_cases(tmp_path, baked, capsys, case):
         "scale-nan": ["bake", t, "--scale", "nan", "--resolution", 4, *out],
         "voxel-size-1e308": ["bake", t, "--voxel-size", "1e308", *out],  # h^2 overflows
         "budget-1e308": ["bake", t, "--resolution", 4, "--memory-budget", "1e308", *out],
+        "gamma-1e308": ["render", baked, "--scene", tmp_path / "s.json", "--gamma", "1e308",
+                        "--out", tmp_path / "x.npy"],  # float32 extinction overflowed to inf
     }.get(case, ["render", baked, "--scene", tmp_path / "s.json", "--out", tmp_path / "x.npy"])
     scene = json.dumps(SCENE)
     if case == "scene-int-10e400":  # an integer literal beyond float range
