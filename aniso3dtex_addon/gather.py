@@ -6,8 +6,11 @@ Geometry Nodes instances that are not realized, an Empty instancing a collection
 ones too (an instance belongs to the selection when its top-level instancer, the
 ``parent`` of the depsgraph instance, is selected). An instancer whose own geometry is not
 rendered (particle emitter or instancer with *Show Instancer: Render* off,
-``show_instancer_for_render``) is left out as Cycles leaves it out, and so is an object
-hidden from render inside an instanced collection. The depsgraph is the viewport's: what
+``show_instancer_for_render``, at the top or nested) is left out as Cycles leaves it out,
+and so is an object hidden from render inside an instanced collection (at its own place
+there; its particle or Geometry Nodes instances stay), and a selected object disabled in
+renders (itself, or every view-layer collection holding it) with its instances (a warning
+names it). The depsgraph is the viewport's: what
 differs between viewport and render (particle amounts, modifiers, objects of an instanced
 collection hidden only in the viewport) gives a warning.
 
@@ -31,7 +34,7 @@ at the active Material Output's Surface:
   a per-texel one. Two colours sharing one texture blend exactly; a textured and a plain
   colour keep the texture, scaled to the blend's mean colour (a warning). A Transparent BSDF
   on one side makes the factor an opacity: an image feeding the factor becomes the cut-out
-  alpha.
+  alpha (one minus it when the Transparent is on the bottom socket).
 * A node group is followed through its output into the group, and back out through its
   inputs (nested up to :data:`MAX_DEPTH` links).
 * A colour socket may be fed by an Image Texture (its pixels become ``image``), a Mix node
@@ -150,14 +153,18 @@ def gather(objects, depsgraph, two_sided: bool = True, stats: dict | None = None
     objs = bake_objects(objects)
     if not objs:
         raise InputError("no mesh object selected: select the meshes (or their instancers) to bake")
+    objs, left_out = _rendered(objs, depsgraph)
+    if not objs:
+        raise InputError(f"nothing to bake: {'; '.join(left_out)}")
     # evaluated pointers: the depsgraph's instances name their top-level instancer evaluated
     selected = {o.evaluated_get(depsgraph).as_pointer() for o in objs}
     warnings: list = []
     cache: dict = {"notes": {}}
     sources: dict = {}
     matrices: dict = {}
-    hidden, n_instances, contributed = [], 0, set()
+    hidden, n_instances, contributed = [], 0, {}
     skip, unseen = _collection_visibility(objs, depsgraph)
+    suspects: dict = {}  # key -> [(row, top)]: instances of objects hidden in a collection
     read: list = []  # the original objects whose geometry was read
     for inst in depsgraph.object_instances:  # the one loop over instances: keep it lean
         is_instance = inst.is_instance
@@ -181,17 +188,30 @@ def gather(objects, depsgraph, two_sided: bool = True, stats: dict | None = None
         if data is None:
             continue
         key = (ob.original.as_pointer(), data.as_pointer())
-        if is_instance and top_ptr in skip and key[0] in skip[top_ptr]:
-            continue  # hidden from render inside an instanced collection
         placed = matrices.get(key)
         if placed is None:
-            sources[key] = _read_geometry(ob, two_sided, cache)
             placed = matrices[key] = []
-            read.append(ob.original)
+            if is_instance and _hides_own_geometry(ob, data, depsgraph):
+                sources[key] = None  # a nested instancer's own geometry, not rendered
+            else:
+                sources[key] = _read_geometry(ob, two_sided, cache)
+                read.append(ob.original)
         if sources[key] is not None:
+            if is_instance and top_ptr in skip and key[0] in skip[top_ptr]:
+                suspects.setdefault(key, []).append((len(placed), top_ptr))
             placed.append(np.array(inst.matrix_world, dtype=np.float64))
-            contributed.add(top_ptr)
+            contributed[top_ptr] = contributed.get(top_ptr, 0) + 1
             n_instances += is_instance
+    for key, rows in suspects.items():  # once per geometry, vectorised over its instances
+        drop, top_of = _members_hidden(matrices[key], rows, skip, key[0]), dict(rows)
+        for row in sorted(drop, reverse=True):
+            del matrices[key][row]
+            top_ptr = top_of[row]
+            contributed[top_ptr] -= 1
+            if not contributed[top_ptr]:
+                del contributed[top_ptr]
+        n_instances -= len(drop)
+    warnings.extend(f"skipped {note}" for note in left_out)
     warnings.extend(_particle_warnings(objs))
     warnings.extend(_modifier_warnings(objs, read))
     if unseen:
@@ -205,9 +225,10 @@ def gather(objects, depsgraph, two_sided: bool = True, stats: dict | None = None
         if hidden:
             raise InputError(f"nothing to bake: {', '.join(sorted(set(hidden)))} is not rendered "
                              f"(Show Instancer for Render off) and makes no instance with faces")
-        raise InputError(f"the selected mesh objects have no faces: {', '.join(empty)}")
+        raise InputError(f"nothing to bake: {', '.join(empty)} render{'s' if len(empty) == 1 else ''} "
+                         f"no faces (no mesh with faces, nor instances of one)")
     if empty:
-        warnings.append(f"skipped objects without faces: {', '.join(empty)}")
+        warnings.append(f"skipped {', '.join(empty)}: no faces, nor instances with faces")
     idle = sorted({o.name for o in objs if o.name in hidden and
                    o.evaluated_get(depsgraph).as_pointer() not in contributed})
     if idle:
@@ -220,33 +241,110 @@ def gather(objects, depsgraph, two_sided: bool = True, stats: dict | None = None
     return Mesh.concatenate(meshes), warnings
 
 
+def _rendered(objs, depsgraph) -> tuple:
+    """``(the objects of objs Cycles renders, notes naming those it does not and why)``.
+
+    Left out: objects disabled in renders, and children of a vertex/face instancer -- Blender
+    hides such an original in renders (``deg_object_hide_original``; the viewport's depsgraph
+    shows it), rendering it only where its parent instances it, which counts when the parent
+    is selected."""
+    off = _disabled_in_renders(objs, depsgraph)
+    child = [o for o in objs if o not in off and o.type != "META" and o.parent is not None
+             and o.parent.instance_type in ("VERTS", "FACES")]
+    notes = []
+    if off:
+        names = ", ".join(o.name for o in off)
+        notes.append(f"{names}: disabled in renders (Cycles does not render "
+                     f"{'it' if len(off) == 1 else 'them'})")
+    kept = [o for o in objs if o not in off and o not in child]
+    lone = [o for o in child if o.parent not in kept]
+    if lone:
+        parents = ", ".join(sorted({o.parent.name for o in lone}))
+        notes.append(f"{', '.join(o.name for o in lone)}: rendered only where {parents} "
+                     f"instances it on its vertices/faces (select {parents} to bake those)")
+    return kept, notes
+
+
+def _disabled_in_renders(objs, depsgraph) -> list:
+    """The objects of ``objs`` Cycles does not render: *Disable in Renders* on the object, or
+    on every collection of the view layer that holds it (the viewport's depsgraph keeps them)."""
+    rendered: set = set()  # the view layer's collections that render (a few, not objects)
+
+    def walk(lc):
+        if lc.exclude or lc.collection.hide_render:
+            return
+        rendered.add(lc.collection.as_pointer())
+        for child in lc.children:
+            walk(child)
+
+    walk(depsgraph.view_layer.layer_collection)
+    return [o for o in objs if o.hide_render or not any(
+        c.as_pointer() in rendered for c in o.original.users_collection)]
+
+
+def _hides_own_geometry(ob, data, depsgraph) -> bool:
+    """Whether the depsgraph instance ``ob`` (with ``data``) is the own geometry of a nested
+    instancer that Cycles does not render (Show Instancer for Render off) -- not one of the
+    instances it makes, which share its original object under Geometry Nodes."""
+    ev = ob.original.evaluated_get(depsgraph)
+    own = ev.data
+    return own is not None and own.as_pointer() == data.as_pointer() and _hides_self(ev)
+
+
+def _members_hidden(placed, rows, skip, original) -> list:
+    """The rows of ``placed`` (matrices) that are a hidden object's own place in an instanced
+    collection -- the viewport's depsgraph draws it, renders do not -- and not its particle
+    or Geometry Nodes instances: those matching a predicted member matrix."""
+    idx = np.array([r for r, _ in rows])
+    tops = np.array([t for _, t in rows])
+    got = np.stack([placed[r] for r in idx])
+    drop = np.zeros(len(idx), bool)
+    for top in np.unique(tops):
+        sel = tops == top
+        want = np.stack(skip[int(top)][original])  # (k, 4, 4)
+        tol = 1e-5 * max(1.0, float(np.abs(want).max()))
+        diff = np.abs(got[sel][:, None] - want[None]).max(axis=(2, 3))  # (n, k)
+        drop[sel] = (diff <= tol).any(axis=1)
+    return [int(r) for r in idx[drop]]
+
+
 def _collection_visibility(objs, depsgraph) -> tuple:
     """What the viewport's depsgraph gets wrong about instanced collections, as Blender
-    decides render visibility there: ``({top instancer: original objects to skip}, names of
-    objects rendered but absent from the viewport)``. Inside an instanced collection an
-    object is rendered unless it or a collection above it (up to the instanced one) is
-    hidden from render; the viewport depsgraph instead drops those hidden in the viewport."""
+    decides render visibility there: ``({top instancer: {original object to skip: its
+    matrices as a member}}, names of objects rendered but absent from the viewport)``. Inside
+    an instanced collection an object is rendered unless it or a collection above it (up to
+    the instanced one) is hidden from render; the viewport depsgraph instead drops those
+    hidden in the viewport. Only the hidden object's own place goes: a leaf source hidden in
+    its tree's collection still renders where a particle system or Geometry Nodes put it."""
+    from mathutils import Matrix
+
     skip, unseen = {}, set()
 
-    def walk(coll, out, hide_r, hide_v, depth):
+    def walk(coll, space, out, hide_r, hide_v, depth):
         if depth > MAX_DEPTH:
             return
         hide_r, hide_v = hide_r or coll.hide_render, hide_v or coll.hide_viewport
         for o in coll.objects:
             r, v = hide_r or o.hide_render, hide_v or o.hide_viewport
+            world = space @ o.evaluated_get(depsgraph).matrix_world
             if r:
-                out.add(o.as_pointer())
+                out.setdefault(o.as_pointer(), []).append(np.array(world, dtype=np.float64))
             elif v:
                 unseen.add(o.name)
             if o.instance_type == "COLLECTION" and o.instance_collection is not None:
-                walk(o.instance_collection, out, r, v, depth + 1)
+                inner = o.instance_collection
+                walk(inner, world @ Matrix.Translation(-inner.instance_offset), out, r, v,
+                     depth + 1)
         for child in coll.children:
-            walk(child, out, hide_r, hide_v, depth + 1)
+            walk(child, space, out, hide_r, hide_v, depth + 1)
 
     for o in objs:
         if o.instance_type == "COLLECTION" and o.instance_collection is not None:
-            out: set = set()
-            walk(o.instance_collection, out, False, False, 0)
+            out: dict = {}
+            coll = o.instance_collection
+            space = (o.evaluated_get(depsgraph).matrix_world
+                     @ Matrix.Translation(-coll.instance_offset))
+            walk(coll, space, out, False, False, 0)
             if out:
                 skip[o.evaluated_get(depsgraph).as_pointer()] = out
     return skip, unseen
@@ -422,7 +520,8 @@ class _Shader:
     back: _Colour | None = None
     ks: float = 0.0
     n: float = 1.0
-    alpha: tuple | None = None  # (bpy Image, 'ALPHA' | 'COLOR'): the cut-out source
+    # (bpy Image, 'ALPHA' | 'COLOR'[, inverted]): the cut-out source
+    alpha: tuple | None = None
 
 
 def _read_material(bmat, two_sided, cache) -> tuple:
@@ -544,8 +643,10 @@ def _shader(socket, stack, mat, cache, viewport, depth) -> _Shader:
             src = _alpha_source(fac, stack, mat, cache, constant_note=False)
             if src is not None:
                 if opaque is a_sock:  # fac 1 = transparent: the opacity is 1 - fac
-                    _note(cache, mat, "opacity from an inverted factor (Transparent on the "
-                                      "bottom socket) not read, using the image as opacity")
+                    src = (*src[:2], True)
+                if sh.alpha is not None and sh.alpha != src:
+                    _note(cache, mat, "a cut-out Mix over a shader with its own Alpha map, "
+                                      "using the Mix's")
                 sh.alpha = src
             elif _constant(fac, stack) is not None:
                 t = _constant(fac, stack)
@@ -651,11 +752,13 @@ def _rgba(image, alpha, mat, cache):
         px = px.copy()
         px[..., 3] = 1.0
         return px
-    a_img, channel = alpha
+    a_img, channel, *inverted = alpha
     apx = image_pixels(a_img, cache=cache, mat=mat)
     if apx is None:
         return px
     a = apx[..., 3] if channel == "ALPHA" else np.clip(apx[..., :3] @ LUMINANCE, 0.0, 1.0)
+    if inverted and inverted[0]:  # a Mix with Transparent on its bottom socket
+        a = 1.0 - a
     if px is None:  # a plain colour with an opacity map: a white texture carrying the alpha
         out = np.ones(apx.shape[:2] + (4,), np.float32)
         out[..., 3] = a

@@ -115,11 +115,33 @@ def test_memory_budget_setting_refuses_a_bake(addon, tmp_path):
     assert bpy.ops.aniso3dtex.bake() == {"FINISHED"}
 
 
+class _Layout:
+    """Records what a panel draws (every sub-layout shares one list of drawn properties)."""
+
+    def __init__(self, drawn):
+        self.drawn = drawn
+
+    def prop(self, data, name, **_):
+        self.drawn.append(name)
+
+    def column(self, **_):
+        return _Layout(self.drawn)
+
+    row = box = column
+
+    def operator(self, *_, **__):
+        return None
+
+    def label(self, **_):
+        return None
+
+
 def test_panel_shows_the_memory_budget(addon):
     panel = sys.modules[addon.__name__ + ".aniso3dtex_addon.panel"]
-    import inspect
-
-    assert '"memory_budget"' in inspect.getsource(panel.ANISO3DTEX_PT_main.draw)
+    drawn = []
+    fake = type("Panel", (), {"layout": _Layout(drawn)})()
+    panel.ANISO3DTEX_PT_main.draw(fake, bpy.context)
+    assert "memory_budget" in drawn and "output_folder" in drawn
 
 
 def test_script_memory_budget(run_py, tmp_path):
@@ -254,3 +276,68 @@ def test_another_object_baked_under_the_old_name_keeps_its_files(addon, tmp_path
     _bake(tmp_path)
     # plant.* were rewritten by the second object: not the first's to remove
     assert all(p.is_file() for p in _pair(tmp_path, "plant"))
+
+
+def test_files_a_volume_object_still_shows_are_kept(addon, tmp_path):
+    obj = _plane("plant")
+    _select(obj)
+    _bake(tmp_path)
+    assert bpy.ops.aniso3dtex.import_volume() == {"FINISHED"}
+    obj.name = "shrub"
+    _bake(tmp_path)
+    # the Volume object still renders plant.vdb: removing it would blank the render
+    assert all(p.is_file() for p in _pair(tmp_path, "plant") + _pair(tmp_path, "shrub"))
+
+
+def test_a_save_as_copy_never_removes_the_originals_files(addon, tmp_path):
+    obj = _plane("plant")
+    _select(obj)
+    bpy.ops.wm.save_as_mainfile(filepath=str(tmp_path / "a.blend"))
+    _bake(tmp_path / "out")
+    bpy.ops.wm.save_as_mainfile(filepath=str(tmp_path / "a.blend"))
+    bpy.ops.wm.save_as_mainfile(filepath=str(tmp_path / "b.blend"))  # a.blend still uses plant.*
+    obj = bpy.data.objects["plant"]
+    obj.name = "shrub"
+    _select(obj)
+    _bake(tmp_path / "out")
+    assert all(p.is_file() for p in _pair(tmp_path / "out", "plant"))
+    # in the .blend that wrote them, a rename still replaces them
+    bpy.ops.wm.open_mainfile(filepath=str(tmp_path / "a.blend"))
+    obj = bpy.data.objects["plant"]
+    obj.name = "oak"
+    _select(obj)
+    _bake(tmp_path / "out")
+    assert not any(p.exists() for p in _pair(tmp_path / "out", "plant"))
+
+
+def test_a_forged_record_names_only_the_old_pair(addon, tmp_path):
+    """Only PREFIX.vdb / PREFIX.a3t of the recorded prefix can go, whatever the record lists."""
+    import json
+
+    operators = importlib.import_module(f"{addon.__name__}.aniso3dtex_addon.operators")
+    obj = _plane("plant")
+    _select(obj)
+    _bake(tmp_path)
+    other = tmp_path / "notes.txt"
+    other.write_text("mine")
+    record = json.loads(obj.aniso3dtex_last_bake)
+    record["files"][str(other)] = operators._fingerprint(str(other))
+    obj.aniso3dtex_last_bake = json.dumps(record)
+    obj.name = "shrub"
+    _bake(tmp_path)
+    assert other.read_text() == "mine"
+
+
+def test_files_another_scenes_last_bake_uses_are_kept(addon, tmp_path):
+    obj = _plane("plant")
+    _select(obj)
+    _bake(tmp_path)  # the first scene's Last Bake: plant
+    first = bpy.context.scene
+    second = bpy.data.scenes.new("second")
+    second.collection.objects.link(obj)
+    bpy.context.window.scene = second
+    obj.name = "shrub"
+    _select(obj)
+    _bake(tmp_path)
+    assert os.path.basename(bpy.path.abspath(first.aniso3dtex.last_prefix)) == "plant"
+    assert all(p.is_file() for p in _pair(tmp_path, "plant"))  # Render Preview there needs them
