@@ -267,7 +267,10 @@ def _open(path, metadata_only):
 
 
 def _parse_meta(path, by_name):
-    metas = {n: dict(by_name[n].metadata) for n in GRID_TYPES}
+    try:
+        metas = {n: dict(by_name[n].metadata) for n in GRID_TYPES}
+    except (RuntimeError, UnicodeError) as e:  # a key that is not UTF-8 (the bindings raise)
+        raise _bad(path, f"OpenVDB cannot read its metadata ({e})") from None
     keys = ("format_version", "pair_id", "grid", "voxel_size", "active_voxels", "params", "digest")
     m0 = metas["index"]
     for k in keys:

@@ -286,6 +286,23 @@ def test_special_scene_and_mesh_files(tmp_path, baked, capsys, kind):
     assert not list(tmp_path.glob("o.*"))
 
 
+def test_a_vdb_whose_metadata_key_is_not_utf8(baked, capsys):
+    """A crafted VDB (valid trailer) whose grid metadata key is not UTF-8: one line, exit 2,
+    not "internal error: RuntimeError" from the bindings."""
+    import hashlib
+    import struct
+
+    data = bytearray(Path(baked + ".vdb").read_bytes()[:-48])
+    at = data.find(b"\x05\x00\x00\x00class")  # a grid's metadata key, as OpenVDB writes it
+    assert at > 0
+    data[at + 6] = 0xFF
+    data += b"A3TVSUM1" + hashlib.sha256(data).digest() + struct.pack("<Q", len(data))
+    Path(baked + ".vdb").write_bytes(bytes(data))
+    for argv in (["info", baked], ["render", baked, "--scene", baked + ".json", "--out", baked + ".npy"]):
+        Path(baked + ".json").write_text(json.dumps(SCENE))
+        assert_one_line_error(*run_cli(capsys, *argv), "metadata")
+
+
 @pytest.mark.parametrize("where", ["mesh", "mtllib", "map_Kd"])
 def test_symlink_loops_are_named_not_reported_missing(tmp_path, capsys, where):
     """A symlink loop is a broken file, said so in one line: not "no such file" (the mesh) nor
