@@ -234,7 +234,30 @@ def verify_trailer(path) -> int:
         raise _bad(path, f"checksum trailer records {length} bytes of VDB data, file has {n}")
     if hashlib.sha256(memoryview(data)[:n]).digest() != data[n + 8:n + 40]:
         raise _bad(path, "checksum mismatch (file is truncated or corrupt)")
+    _check_string_metadata(path, data, n)
     return n
+
+
+#: How OpenVDB writes a string metadata value: its type name ("string", length-prefixed), then
+#: the value's byte count and bytes.
+_STRING_META = struct.pack("<I", 6) + b"string"
+
+
+def _check_string_metadata(path, data, end) -> None:
+    """Every string metadata value must be UTF-8: the Python bindings convert one that is not
+    with an exception they cannot pass on, which aborts the process (a crafted file with a
+    valid trailer; in Blender, Blender itself). Checked on the raw bytes, before OpenVDB."""
+    at = data.find(_STRING_META, 0, end)
+    while at >= 0:
+        start = at + len(_STRING_META)
+        if start + 4 > end:
+            break
+        (size,) = struct.unpack_from("<I", data, start)
+        try:
+            bytes(data[start + 4:min(start + 4 + size, end)]).decode("utf-8")
+        except UnicodeDecodeError:
+            raise _bad(path, f"a string metadata value (byte {start + 4}) is not UTF-8 text") from None
+        at = data.find(_STRING_META, start, end)
 
 
 # -- reading ------------------------------------------------------------------------------

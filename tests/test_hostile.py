@@ -303,6 +303,25 @@ def test_a_vdb_whose_metadata_key_is_not_utf8(baked, capsys):
         assert_one_line_error(*run_cli(capsys, *argv), "metadata")
 
 
+def test_a_vdb_whose_metadata_value_is_not_utf8_does_not_abort(baked):
+    """A crafted VDB (valid trailer) whose string metadata value is not UTF-8 made OpenVDB's
+    bindings abort the process (SIGABRT: 'terminate called after throwing ...'), which in
+    Blender is Blender. It is refused from the raw bytes first. In a child: an abort there
+    fails this test instead of killing pytest."""
+    import hashlib
+    import struct
+
+    data = bytearray(Path(baked + ".vdb").read_bytes()[:-48])
+    at = data.find(b'"points": ')  # inside the params JSON, a string metadata value
+    assert at > 0
+    data[at + 3] = 0xFF
+    data += b"A3TVSUM1" + hashlib.sha256(data).digest() + struct.pack("<Q", len(data))
+    Path(baked + ".vdb").write_bytes(bytes(data))
+    p = subprocess.run([sys.executable, "-m", "core", "info", baked], cwd=ROOT,
+                       capture_output=True, text=True, timeout=120)
+    assert_one_line_error(p.returncode, p.stderr, "metadata value", "not UTF-8")
+
+
 @pytest.mark.parametrize("where", ["mesh", "mtllib", "map_Kd"])
 def test_symlink_loops_are_named_not_reported_missing(tmp_path, capsys, where):
     """A symlink loop is a broken file, said so in one line: not "no such file" (the mesh) nor
