@@ -98,12 +98,19 @@ LAST_AXIS_BYTES = 24.0
 #: int32: 512 x 20 bytes, masks, node tables; 12.3 KB measured with one voxel per leaf) per
 #: leaf holding an active voxel.
 VDB_LEAF_BYTES = 12_500.0
-#: Piece outlines (~8 barycentric vertices of 32 bytes) and their fan triangles' barycentrics,
-#: UVs and weights when a texture is averaged over them (core.surfels.piece_texture_mean).
-OUTLINE_BYTES = 8 * 32.0 + 3 * 200.0
-#: Per texture sample of one block (core.surfels: UVs, bilinear taps and their weights;
-#: 224 measured on 2^20 samples).
-TEXTURE_SAMPLE_BYTES = 240.0
+#: Piece outlines (~8 barycentric vertices of 32 bytes): ``clip_mesh``'s default
+#: ``with_vertices`` (the bake never builds them).
+OUTLINE_BYTES = 8 * 32.0
+#: Per piece of a textured mesh: its centroid and second moments from the clipper (40 B and
+#: their scatter into the sorted order), the float32 tint and the lookups' colour and alpha
+#: (core.surfels, core.texture_lookup): bush at 128^3 peaked ~100 B a piece above the same
+#: bake untextured (bench/textured.py rss).
+TEXTURE_PIECE_BYTES = 120.0
+#: Per texel of each distinct image: its float32 RGBA mip pyramid (4/3 of the texels, 16 B
+#: each) beside its premultiplied copy and the level being built.
+PYRAMID_TEXEL_BYTES = 48.0
+#: The texture lookups' working set per thread (the taps of one block of pieces).
+LOOKUP_THREAD_BYTES = 8 * 2**20
 #: Loaded on first use by a bake, render or load in a fresh process: OpenVDB's library (31 MB
 #: measured), thread pools, NumPy's scratch.
 FIXED_BYTES = 40 * 2**20
@@ -189,63 +196,14 @@ def _batch_cells(mesh, grid, faces) -> float:
     return float(columns.sum()) * (float(slabs.max()) + 1.0)
 
 
-def _texture_sampling(mesh, geometry, h) -> float:
-    """Peak bytes of averaging the textures over the pieces (core.surfels): a float64 copy of
-    the largest image, and one block of samples. The pieces' fan triangles take L^2 samples each, L their UV extent in texels (1..
-    MAX_TEXTURE_SUBDIV); that extent is the face's world-to-texel map's norm times the piece's
-    size (below). Blocks hold at most TEXTURE_BLOCK samples, one level L at a time."""
-    from .surfels import MAX_TEXTURE_SUBDIV, TEXTURE_BLOCK
+def _texture_lookup(mesh) -> float:
+    """Peak bytes of the textures' lookups beyond the per-piece terms (core.surfels): one mip
+    pyramid per distinct image, and each thread's block of taps."""
+    from .jobs import THREADS
 
-    images = [m.image for m in mesh.materials]
-    largest = max((np.asarray(im).size for im in images if im is not None), default=0)
-    wh = np.asarray([np.asarray(im).shape[1::-1] if im is not None else (0, 0) for im in images],
-                    dtype=np.float64)
-    levels = np.empty(len(mesh.faces))
-    fans = np.empty(len(mesh.faces))
-    pieces = 1.0 + geometry.perimeter / h + geometry.area / h / h * 2.0
-    for a in range(0, len(mesh.faces), 1 << 16):
-        f = slice(a, a + (1 << 16))
-        tri = mesh.vertices[mesh.faces[f]]
-        e1, e2 = tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]
-        texel = mesh.uvs[f] * wh[mesh.material[f]][:, None, :]
-        d1, d2 = texel[:, 1] - texel[:, 0], texel[:, 2] - texel[:, 0]
-        # the map in an orthonormal frame of the face's plane: J = [d1 d2] E^-1
-        l1 = np.linalg.norm(e1, axis=1)
-        x2 = np.einsum("ij,ij->i", e2, e1) / np.where(l1 > 0, l1, 1.0)
-        y2 = np.sqrt(np.maximum(np.einsum("ij,ij->i", e2, e2) - x2 * x2, 0.0))
-        det = l1 * y2
-        with np.errstate(divide="ignore", invalid="ignore"):
-            # E^-1 = [[1/l1, -x2/(l1 y2)], [0, 1/y2]]; a row of J = D E^-1 bounds that axis' extent
-            c1 = d1 / l1[:, None]
-            c2 = (d2 - d1 * (x2 / l1)[:, None]) / y2[:, None]
-            norm = np.sqrt((c1 * c1 + c2 * c2).max(axis=1))  # J's largest row: a texel axis
-        # fan triangles of a face's pieces, by Euler's formula on the subdivision the grid
-        # planes cut it into: boundary points + 2 x interior points - 2, i.e. the planes its
-        # edges cross (sum of |du| over edges and axes, voxel units) and the grid lines its
-        # plane meets (A |n|_1 per unit area)
-        crossings = (np.abs(e1).sum(1) + np.abs(e2).sum(1) + np.abs(e2 - e1).sum(1)) / h
-        fans[f] = 1.0 + crossings + 2.0 * geometry.area[f] / h / h \
-            * np.abs(geometry.normal[f]).sum(axis=1)
-        longest = np.sqrt(np.max([(e1 * e1).sum(1), (e2 * e2).sum(1),
-                                  ((e2 - e1) ** 2).sum(1)], axis=0))
-        # a fan triangle's size: at most the voxel's diagonal and the face's edge; a face cut
-        # into k fan triangles has triangles of area A / k on average, whose longest edge is
-        # ~2 sqrt(A / k) (a right isosceles triangle's hypotenuse)
-        size = np.minimum(np.minimum(np.sqrt(3.0) * h, longest),
-                          2.0 * np.sqrt(geometry.area[f] / np.maximum(fans[f], 1.0)))
-        extent = norm * size
-        levels[f] = np.where(det > 0, np.clip(np.ceil(extent), 1, MAX_TEXTURE_SUBDIV),
-                             MAX_TEXTURE_SUBDIV)
-    levels = np.where(np.isfinite(levels), levels, MAX_TEXTURE_SUBDIV)
-    block = 0.0
-    for mi, im in enumerate(images):  # core.surfels samples one material at a time
-        if im is None:
-            continue
-        of = mesh.material == mi
-        for lv in range(1, MAX_TEXTURE_SUBDIV + 1):
-            at = float(fans[of & (levels >= lv)].sum()) * lv * lv
-            block = max(block, min(float(TEXTURE_BLOCK), at))
-    return largest * 8.0 + block * TEXTURE_SAMPLE_BYTES
+    images = {id(m.image): np.asarray(m.image) for m in mesh.materials if m.image is not None}
+    texels = sum(float(im.shape[0]) * float(im.shape[1]) for im in images.values())
+    return texels * PYRAMID_TEXEL_BYTES + THREADS * LOOKUP_THREAD_BYTES
 
 
 def estimate_memory(mesh, grid, settings, geometry=None, pieces=None) -> tuple:
@@ -256,7 +214,7 @@ def estimate_memory(mesh, grid, settings, geometry=None, pieces=None) -> tuple:
     copies), per piece, per active voxel (bounded by
     the pieces and the grid, which overestimates them), the clipper's batches (per face, and
     its last axis' N x slabs table, :func:`_last_axis_cells`), OpenVDB's leaves in the save,
-    the basic type's spheres, the piece outlines of textured meshes and the sheets' edge
+    the basic type's spheres, textured meshes' piece moments and mip pyramids, the sheets' edge
     arrays, per-corner colours. ``mesh`` must be the mesh as it will be clipped (the bake calls this after the
     twin merge and the merge order); ``geometry``: ``mesh.face_geometry()`` when the caller
     has it.
@@ -275,7 +233,7 @@ def estimate_memory(mesh, grid, settings, geometry=None, pieces=None) -> tuple:
             + _last_axis_cells(mesh, grid, g) * LAST_AXIS_BYTES
             + leaves * VDB_LEAF_BYTES)
     if mesh.uvs is not None and any(m.image is not None for m in mesh.materials):
-        peak += pieces * OUTLINE_BYTES + _texture_sampling(mesh, g, grid.h)
+        peak += pieces * TEXTURE_PIECE_BYTES + _texture_lookup(mesh)
     if getattr(mesh, "colors", None) is not None:
         peak += pieces * COLOUR_PIECE_BYTES
     if settings.kind == "basic":
