@@ -53,6 +53,19 @@ def check_regular(path, what: str = "file", error=InputError) -> os.stat_result:
     return st
 
 
+def missing(path) -> bool:
+    """True if nothing is at ``path`` (a dangling symlink included). A symlink loop or an
+    unreadable folder is not missing: :func:`check_regular` then says what is wrong with it
+    (``Path.exists`` says False for those too)."""
+    try:
+        os.stat(path)
+    except FileNotFoundError:
+        return True
+    except OSError:
+        return False
+    return False
+
+
 def read_bytes(path, what: str = "file", limit: int | None = None, error=InputError) -> bytearray:
     """The whole content of the regular file ``path`` (a bytearray: read in place, one copy);
     at most ``limit`` bytes are accepted (a larger file raises ``error`` before it is read)."""
@@ -89,13 +102,15 @@ def read_bytes(path, what: str = "file", limit: int | None = None, error=InputEr
 
 
 def read_text(path, what: str = "file", limit: int | None = None, error=InputError) -> str:
-    """:func:`read_bytes` decoded as UTF-8; anything else raises ``error`` naming the byte."""
+    """:func:`read_bytes` decoded as UTF-8 (a leading byte-order mark, as Windows editors
+    write, is dropped); anything else raises ``error`` naming the byte."""
     data = read_bytes(path, what, limit, error)
     try:
-        return data.decode("utf-8")
+        return data.decode("utf-8-sig")
     except UnicodeDecodeError as exc:
+        at = exc.start + len(data) - len(exc.object)  # (the offset in the file, BOM included)
         raise error(f"{os.fspath(path)}: the {what} is not UTF-8 text "
-                    f"(byte {exc.start}: {data[exc.start:exc.start + 1]!r})") from None
+                    f"(byte {at}: {bytes(data[at:at + 1])!r})") from None
 
 
 # -- writing: temp file, then rename ------------------------------------------------------------
@@ -105,6 +120,14 @@ def read_text(path, what: str = "file", limit: int | None = None, error=InputErr
 TEMP_SUFFIX = ".tmp"
 #: A temp file of another host, or of a pid we cannot check, is stale after this long.
 STALE_SECONDS = 24 * 3600
+
+
+def check_target(path, what: str = "output file") -> None:
+    """Refuse, before any work, a target that is an existing folder: the final rename would
+    fail after the work was done (and, for a pair, after its other file was replaced)."""
+    if os.path.isdir(path):
+        raise InputError(f"{os.fspath(path)}: the {what} to write is an existing folder; "
+                         f"choose another name")
 
 
 def _host() -> str:
@@ -142,7 +165,9 @@ def remove_stale_temps(path) -> int:
     path = os.fspath(path)
     directory = os.path.dirname(os.path.abspath(path))
     prefix = _temp_prefix(path)
-    pattern = re.compile(re.escape(prefix) + r"(?P<host>[^.]+)\.(?P<pid>\d+)\.[^.]+"
+    # the random part exactly as mkstemp makes it (8 of [a-z0-9_]): a user's own file that
+    # merely looks like ``.NAME.x.1.y.tmp`` is not ours to delete
+    pattern = re.compile(re.escape(prefix) + r"(?P<host>[^.]+)\.(?P<pid>\d+)\.[a-z0-9_]{8}"
                          + re.escape(TEMP_SUFFIX) + r"(\.\w+)?$")
     removed = 0
     try:

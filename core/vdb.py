@@ -234,7 +234,30 @@ def verify_trailer(path) -> int:
         raise _bad(path, f"checksum trailer records {length} bytes of VDB data, file has {n}")
     if hashlib.sha256(memoryview(data)[:n]).digest() != data[n + 8:n + 40]:
         raise _bad(path, "checksum mismatch (file is truncated or corrupt)")
+    _check_string_metadata(path, data, n)
     return n
+
+
+#: How OpenVDB writes a string metadata value: its type name ("string", length-prefixed), then
+#: the value's byte count and bytes.
+_STRING_META = struct.pack("<I", 6) + b"string"
+
+
+def _check_string_metadata(path, data, end) -> None:
+    """Every string metadata value must be UTF-8: the Python bindings convert one that is not
+    with an exception they cannot pass on, which aborts the process (a crafted file with a
+    valid trailer; in Blender, Blender itself). Checked on the raw bytes, before OpenVDB."""
+    at = data.find(_STRING_META, 0, end)
+    while at >= 0:
+        start = at + len(_STRING_META)
+        if start + 4 > end:
+            break
+        (size,) = struct.unpack_from("<I", data, start)
+        try:
+            bytes(data[start + 4:min(start + 4 + size, end)]).decode("utf-8")
+        except UnicodeDecodeError:
+            raise _bad(path, f"a string metadata value (byte {start + 4}) is not UTF-8 text") from None
+        at = data.find(_STRING_META, start, end)
 
 
 # -- reading ------------------------------------------------------------------------------
@@ -267,7 +290,10 @@ def _open(path, metadata_only):
 
 
 def _parse_meta(path, by_name):
-    metas = {n: dict(by_name[n].metadata) for n in GRID_TYPES}
+    try:
+        metas = {n: dict(by_name[n].metadata) for n in GRID_TYPES}
+    except (RuntimeError, UnicodeError) as e:  # a key that is not UTF-8 (the bindings raise)
+        raise _bad(path, f"OpenVDB cannot read its metadata ({e})") from None
     keys = ("format_version", "pair_id", "grid", "voxel_size", "active_voxels", "params", "digest")
     m0 = metas["index"]
     for k in keys:
