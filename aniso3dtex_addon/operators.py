@@ -378,14 +378,21 @@ class ANISO3DTEX_OT_import_volume(bpy.types.Operator):
         settings = context.scene.aniso3dtex
         try:
             prefix = _last_bake(settings)
-            name = f"Aniso3DTex {os.path.basename(prefix)}"
-            obj = volume.volume_from_vdb(prefix + ".vdb", name=name, collection=None)
+            base = os.path.basename(prefix)
+            kind, why = volume.resolve_material(settings.volume_material, context.scene)
+            # the baked object (its name made the prefix): a renamed object's Volume is reused
+            src = context.active_object
+            if src is None or properties.safe_name(src.name) != base:
+                src = next((o for o in bpy.data.objects if o.type != "VOLUME"
+                            and properties.safe_name(o.name) == base), None)
+            obj = volume.volume_from_vdb(prefix + ".vdb", name=f"Aniso3DTex {base}",
+                                         collection=None, source=src, material=kind)
         except (InputError, OSError, RuntimeError) as exc:
             msg = _describe(exc)
             self.report({"ERROR"}, msg)
             settings.last_message = msg
             return {"CANCELLED"}
-        msg = f"Volume object '{obj.name}' shows {prefix}.vdb"
+        msg = f"Volume object '{obj.name}' shows {prefix}.vdb ({kind.title()} material: {why})"
         settings.last_message = msg
         self.report({"INFO"}, msg)
         return {"FINISHED"}

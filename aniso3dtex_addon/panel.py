@@ -62,6 +62,10 @@ class ANISO3DTEX_PT_main(bpy.types.Panel):
         row = layout.row(align=True)
         row.operator("aniso3dtex.preview", icon="IMAGE_DATA")
         row.operator("aniso3dtex.import_volume", icon="VOLUME_DATA")
+        from .volume import resolve_material
+        kind, why = resolve_material(s.volume_material, context.scene)
+        layout.prop(s, "volume_material")
+        layout.label(text=f"Volume: {kind.title()} ({why})")
 
         if s.last_prefix:
             box = layout.box()

@@ -87,6 +87,16 @@ class Aniso3DTexSettings(bpy.types.PropertyGroup):
                     "texture itself (14 is a good choice; each costs about one sun's shadow). "
                     "0: the world lights every voxel fully, the method's uniform ambient term "
                     "(fast, too bright inside dense foliage)")
+    volume_material: EnumProperty(
+        name="Volume Material", default="AUTO",
+        items=(("AUTO", "Automatic", "Directional when the scene renders with Cycles on the CPU, "
+                                     "else Isotropic"),
+               ("DIRECTIONAL", "Directional", "Direction-dependent density and backward scattering "
+                                              "(an OSL shader: Cycles on the CPU or OptiX only; "
+                                              "EEVEE shows the isotropic fallback)"),
+               ("ISOTROPIC", "Isotropic", "One density for every direction (Principled Volume: "
+                                          "every engine and device)")),
+        description="Material of the Volume object Import as Volume makes")
     # -- last bake (written by the operators) -------------------------------------------
     last_prefix: StringProperty(name="Last Prefix", subtype="FILE_PATH",
                                 description="Absolute PREFIX of the last bake (PREFIX.vdb, PREFIX.a3t)")

@@ -4,10 +4,25 @@ The VDB's grid transform is in world units (``core.vdb``: voxel (i, j, k) centre
 ``origin + h * (ijk + 0.5)``), so the object keeps the identity matrix and sits exactly where
 the source mesh was baked (``tests/test_volume_blender.py`` checks the bounding box).
 
-Material: Principled Volume, Density <- Attribute ``density`` * (1 / h), Color <- Attribute
-``color``. The texture's density is an attenuation per voxel length (transmittance
-exp(-density * path length in voxels)); Principled Volume's Density is per world unit, so the
-world-space extinction is density / h.
+Units. The texture's densities are per voxel length (transmittance exp(-density * path length
+in voxels), core.shading); Cycles' volume density is an extinction per scene unit, so the
+world-space extinction is density / h. The preview's gamma stays 1 here.
+
+Two materials:
+
+* **Isotropic** (any engine): Principled Volume with Density 1/h times its *Density Attribute*
+  ``density`` (the direction-averaged density; linking the attribute into Density as well
+  would apply it twice), Color <- Attribute ``color`` (albedo; Absorption Color black, so
+  extinction = density and scattering = colour x density), Anisotropy ``ISOTROPIC_ANISOTROPY``.
+* **Directional** (Cycles with OSL, CPU or OptiX): the OSL script ``shaders/aniso_volume.osl``
+  reads the per-voxel SGGX matrix (core.sggx: six float grids ``sggx_xx`` ... ``sggx_yz``) and
+  the colour through Attribute nodes (an Attribute node is also what makes Cycles load a grid) and
+  returns the direction-dependent extinction sqrt(w^T S w) / h. The script is stored in the
+  .blend as a text block, its bytecode in the node. The material has a second output for
+  EEVEE (the isotropic Principled Volume), since EEVEE runs no OSL.
+
+A Volume object records its source object (custom property ``SOURCE_PROP``), so baking the
+same object again under a new name updates (and renames) the existing Volume.
 """
 from __future__ import annotations
 
@@ -15,8 +30,39 @@ import os
 
 import bpy
 
+from ..core import bundled, sggx
+
 MATERIAL_SUFFIX = " Material"
-_SCALE_NODE = "Aniso3DTex density per metre"
+SOURCE_PROP = "aniso3dtex_source"
+SCRIPT_NAME = "aniso_volume.osl"
+SHADER_PATH = os.path.join(os.path.dirname(os.path.abspath(__file__)), "shaders", SCRIPT_NAME)
+SCRIPT_NODE = "Aniso3DTex directional extinction"
+#: The script's inputs fed by the grids ``core.sggx.GRIDS``, in that order.
+SCRIPT_INPUTS = ("Sxx", "Syy", "Szz", "Sxy", "Sxz", "Syz")
+PRINCIPLED_NODE = "Aniso3DTex isotropic volume"
+#: Henyey-Greenstein mean cosine of both materials. Diffuse facets send light back toward it:
+#: a Lambertian flake medium's mean cosine is -2/3 (sum S c^2 / sum S c) seen along a facet's
+#: normal and -4/9 for uniformly spread normals (the Lambertian sphere's value).
+ISOTROPIC_ANISOTROPY = -4.0 / 9.0
+DIRECTIONAL_ANISOTROPY = -4.0 / 9.0
+MATERIALS = ("AUTO", "DIRECTIONAL", "ISOTROPIC")
+
+
+def resolve_material(choice: str, scene) -> tuple:
+    """(``'DIRECTIONAL'`` or ``'ISOTROPIC'``, why) for the panel's choice ``choice``."""
+    if choice not in MATERIALS:
+        raise RuntimeError(f"unknown volume material {choice!r} (choose one of {', '.join(MATERIALS)})")
+    engine = scene.render.engine
+    if choice == "ISOTROPIC":
+        return "ISOTROPIC", "chosen: one density for every direction, renders on every engine"
+    if choice == "DIRECTIONAL":
+        return "DIRECTIONAL", "chosen: Cycles OSL on the CPU (EEVEE shows the isotropic fallback)"
+    if engine != "CYCLES":
+        return "ISOTROPIC", f"{engine.replace('BLENDER_', '').title()} runs no OSL"
+    cycles = getattr(scene, "cycles", None)
+    if cycles is not None and cycles.device != "CPU":
+        return "ISOTROPIC", "Cycles on the GPU runs no OSL (set Device to CPU for Directional)"
+    return "DIRECTIONAL", "Cycles on the CPU runs the OSL shader"
 
 
 def _voxel_size(volume) -> float:
@@ -32,45 +78,127 @@ def _voxel_size(volume) -> float:
     return float(sum(m[r][0] ** 2 for r in range(3)) ** 0.5)
 
 
-def _material(name: str, h: float):
+def _attribute(nt, name, location):
+    node = nt.nodes.new("ShaderNodeAttribute")
+    node.attribute_name = name
+    node.location = location
+    return node
+
+
+def _principled(nt, h, location):
+    pv = nt.nodes.new("ShaderNodeVolumePrincipled")
+    pv.name = pv.label = PRINCIPLED_NODE
+    pv.location = location
+    pv.inputs["Density"].default_value = 1.0 / h
+    pv.inputs["Density Attribute"].default_value = "density"
+    pv.inputs["Anisotropy"].default_value = ISOTROPIC_ANISOTROPY
+    pv.inputs["Color"].default_value = (1.0, 1.0, 1.0, 1.0)
+    col = _attribute(nt, "color", (location[0] - 300, location[1]))
+    nt.links.new(col.outputs["Color"], pv.inputs["Color"])
+    return pv
+
+
+def _script_text():
+    text = bpy.data.texts.get(SCRIPT_NAME) or bpy.data.texts.new(SCRIPT_NAME)
+    with open(SHADER_PATH, encoding="utf-8") as f:
+        source = f.read()
+    if text.as_string() != source:
+        text.from_string(source)
+    return text
+
+
+def compile_script(node) -> None:
+    """Compile ``node``'s OSL text with Cycles' compiler and make its sockets (oslquery).
+    RuntimeError with Cycles' messages if it does not compile."""
+    bundled.import_bundled("oslquery")  # the bpy wheel hides it until exposed
+    import cycles.osl
+
+    messages = []
+    ok = cycles.osl.update_script_node(node, lambda kind, msg: messages.append(msg))
+    if not ok or not node.bytecode:
+        raise RuntimeError(f"the OSL shader {SCRIPT_NAME} does not compile: {'; '.join(messages)}")
+
+
+def _material(name: str, h: float, kind: str):
+    if kind == "DIRECTIONAL":
+        bundled.import_bundled("oslquery")  # before the script is set: Cycles compiles on set
     mat = bpy.data.materials.get(name) or bpy.data.materials.new(name)
     nt = mat.node_tree
     nt.nodes.clear()
+    if kind == "ISOTROPIC":
+        out = nt.nodes.new("ShaderNodeOutputMaterial")
+        out.location = (400, 0)
+        pv = _principled(nt, h, (150, 0))
+        nt.links.new(pv.outputs["Volume"], out.inputs["Volume"])
+        return mat
     out = nt.nodes.new("ShaderNodeOutputMaterial")
+    out.target = "CYCLES"
     out.location = (400, 0)
-    pv = nt.nodes.new("ShaderNodeVolumePrincipled")
-    pv.location = (150, 0)
-    dens = nt.nodes.new("ShaderNodeAttribute")
-    dens.attribute_name = "density"
-    dens.location = (-400, 100)
-    col = nt.nodes.new("ShaderNodeAttribute")
-    col.attribute_name = "color"
-    col.location = (-400, -150)
-    scale = nt.nodes.new("ShaderNodeMath")
-    scale.name = scale.label = _SCALE_NODE
-    scale.operation = "MULTIPLY"
-    scale.inputs[1].default_value = 1.0 / h
-    scale.location = (-150, 100)
-    nt.links.new(dens.outputs["Fac"], scale.inputs[0])
-    nt.links.new(scale.outputs["Value"], pv.inputs["Density"])
-    nt.links.new(col.outputs["Color"], pv.inputs["Color"])
-    nt.links.new(pv.outputs["Volume"], out.inputs["Volume"])
+    script = nt.nodes.new("ShaderNodeScript")
+    script.name = script.label = SCRIPT_NODE
+    script.mode = "INTERNAL"
+    script.script = _script_text()
+    script.location = (150, 0)
+    compile_script(script)
+    for k, (sock, grid) in enumerate(zip(SCRIPT_INPUTS, sggx.GRIDS)):
+        a = _attribute(nt, grid, (-200, 400 - 120 * k))
+        nt.links.new(a.outputs["Fac"], script.inputs[sock])
+    col = _attribute(nt, "color", (-200, -200))
+    nt.links.new(col.outputs["Color"], script.inputs["Albedo"])
+    script.inputs["Scale"].default_value = 1.0 / h
+    script.inputs["Anisotropy"].default_value = DIRECTIONAL_ANISOTROPY
+    nt.links.new(script.outputs["Volume"], out.inputs["Volume"])
+    eevee = nt.nodes.new("ShaderNodeOutputMaterial")
+    eevee.target = "EEVEE"
+    eevee.location = (400, -350)
+    pv = _principled(nt, h, (150, -350))
+    nt.links.new(pv.outputs["Volume"], eevee.inputs["Volume"])
     return mat
 
 
-def volume_from_vdb(vdb_path, name: str = "Aniso3DTex Volume", collection=None, *,
-                    relative: bool = False):
-    """Create (or update, if an object ``name`` exists) a Volume object showing ``vdb_path``.
+def material_kind(obj) -> str | None:
+    """'DIRECTIONAL', 'ISOTROPIC' or None: the material a Volume object made here uses."""
+    mat = obj.data.materials[0] if obj.data.materials else None
+    if mat is None or mat.node_tree is None:
+        return None
+    if SCRIPT_NODE in mat.node_tree.nodes:
+        return "DIRECTIONAL"
+    return "ISOTROPIC" if PRINCIPLED_NODE in mat.node_tree.nodes else None
 
-    relative : store the path relative to the .blend (only if the .blend is saved).
+
+def _find_by_source(source):
+    for o in bpy.data.objects:
+        if o.type == "VOLUME" and source is not None and o.get(SOURCE_PROP) == source:
+            return o
+    return None
+
+
+def volume_from_vdb(vdb_path, name: str = "Aniso3DTex Volume", collection=None, *,
+                    relative: bool | None = None, source=None, material: str = "ISOTROPIC"):
+    """Create (or update) a Volume object showing ``vdb_path``.
+
+    relative : store the path relative to the .blend (only if the .blend is saved); None
+        follows Blender's *Relative Paths* preference (on by default).
+    source : the baked object; a Volume made from it before (under another name) is updated
+        and renamed to ``name`` instead of adding a second one.
+    material : 'ISOTROPIC' or 'DIRECTIONAL' (needs the VDB's sggx grids and Cycles' OSL:
+        ``scene.cycles.shading_system`` is switched on).
     Returns the object. Raises RuntimeError if Blender cannot read the file.
     """
+    if material not in ("ISOTROPIC", "DIRECTIONAL"):
+        raise RuntimeError(f"unknown volume material {material!r}")
+    if relative is None:
+        relative = bool(bpy.context.preferences.filepaths.use_relative_paths)
     path = os.path.abspath(os.fspath(vdb_path))
-    if relative and bpy.data.filepath:
-        stored = bpy.path.relpath(path)
-    else:
-        stored = path
-    obj = bpy.data.objects.get(name)
+    stored = bpy.path.relpath(path) if relative and bpy.data.filepath else path
+    obj = _find_by_source(source)
+    if obj is not None and obj.name != name:
+        if name in bpy.data.objects:
+            raise RuntimeError(f"cannot rename {obj.name!r} to {name!r}: that name is taken")
+        obj.name = name
+        obj.data.name = name
+    if obj is None:
+        obj = bpy.data.objects.get(name)
     if obj is not None and obj.type != "VOLUME":
         raise RuntimeError(f"an object named {name!r} exists and is not a Volume")
     if obj is None:
@@ -81,12 +209,26 @@ def volume_from_vdb(vdb_path, name: str = "Aniso3DTex Volume", collection=None, 
         volume = obj.data
         if collection is not None and collection not in obj.users_collection:
             collection.objects.link(obj)
+    if source is not None:
+        obj[SOURCE_PROP] = source
     volume.filepath = stored
     volume.grids.unload()  # re-read the (possibly rebaked) file
     h = _voxel_size(volume)
-    mat = _material(name + MATERIAL_SUFFIX, h)
+    if material == "DIRECTIONAL":
+        missing = set(sggx.GRIDS) - {g.name for g in volume.grids}
+        if missing:
+            raise RuntimeError(f"{path} lacks the directional grids {', '.join(sorted(missing))}: "
+                               f"bake again with this version, or use the Isotropic material")
+    old = volume.materials[0] if volume.materials else None
+    mat_name = name + MATERIAL_SUFFIX
+    if old is not None and old.name != mat_name and old.name.endswith(MATERIAL_SUFFIX):
+        old.name = mat_name  # follows the object's rename
+    mat = _material(mat_name, h, material)
     if mat.name not in volume.materials:
         volume.materials.clear()
         volume.materials.append(mat)
+    cycles = getattr(bpy.context.scene, "cycles", None)
+    if material == "DIRECTIONAL" and cycles is not None:
+        cycles.shading_system = True  # OSL: script nodes run only with it
     obj.matrix_world.identity()  # the VDB transform is already in world space
     return obj

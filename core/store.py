@@ -26,7 +26,7 @@ import uuid
 
 import numpy as np
 
-from . import quantize, sidecar, vdb
+from . import quantize, sggx, sidecar, vdb
 from .errors import FormatError, InputError
 from .grid import Grid
 from .sheets import VoxelSheets
@@ -76,9 +76,10 @@ def save(prefix, texture) -> dict:
     d = os.path.dirname(os.path.abspath(vdb_path))
     if not os.path.isdir(d):
         raise InputError(f"output folder {d} does not exist")
+    # the directional Volume material's grids (core.sggx): every kind has a density
     tmp_vdb = vdb.prepare_vdb(vdb_path, grid, voxels, density=density, color=color,
                               metadata={"kind": header["kind"], "params": params},
-                              pair_id=pair_id)
+                              pair_id=pair_id, extra=sggx.volume_grids(texture))
     tmp_a3t = None
     try:
         tmp_a3t = sidecar.prepare_sidecar(a3t_path, header, {"voxels": voxels, **arrays})

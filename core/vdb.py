@@ -138,24 +138,43 @@ def _check_inputs(grid, voxels, density, color, index):
 
 
 def write_vdb(path, grid: Grid, voxels, *, density, color, index=None, metadata: dict,
-              pair_id: str) -> int:
+              pair_id: str, extra=None) -> int:
     """Write the three grids to ``path`` atomically; returns the file size in bytes.
 
     voxels : (V,) int sorted linear indices; density : (V,) float; color : (V, 3) float;
-    index : (V,) int record numbers (default 0..V-1); metadata : JSON-able bake parameters.
+    index : (V,) int record numbers (default 0..V-1); metadata : JSON-able bake parameters;
+    extra : optional {name: (V,) or (V, 3) float} written as more float / vector grids with
+    the same active voxels (e.g. core.sggx's directional grids); readers ignore them.
     """
     tmp = prepare_vdb(path, grid, voxels, density=density, color=color, index=index,
-                      metadata=metadata, pair_id=pair_id)
+                      metadata=metadata, pair_id=pair_id, extra=extra)
     size = os.path.getsize(tmp)
     commit(tmp, path)
     return size
 
 
+def _check_extra(extra, n_voxels) -> dict:
+    """{name: float32 (V,) or (V, 3)} for the optional extra grids; InputError if unusable."""
+    out = {}
+    for name, values in (extra or {}).items():
+        if not isinstance(name, str) or not name or name in GRID_TYPES:
+            raise InputError(f"extra VDB grid name {name!r} is empty or taken by a base grid")
+        a = np.asarray(values, dtype=np.float32)
+        if a.shape not in ((n_voxels,), (n_voxels, 3)):
+            raise InputError(f"extra VDB grid {name!r} must be ({n_voxels},) or ({n_voxels}, 3), "
+                             f"got {a.shape}")
+        if not np.all(np.isfinite(a)):
+            raise InputError(f"extra VDB grid {name!r} must be finite")
+        out[name] = a
+    return out
+
+
 def prepare_vdb(path, grid: Grid, voxels, *, density, color, index=None, metadata: dict,
-                pair_id: str) -> str:
+                pair_id: str, extra=None) -> str:
     """Write the VDB to a fsynced temp file next to ``path``; return the temp's name."""
     vdb = _vdb()
     voxels, density, color, index = _check_inputs(grid, voxels, density, color, index)
+    extra = _check_extra(extra, len(voxels))
     if not isinstance(pair_id, str) or not pair_id:
         raise InputError("pair_id must be a non-empty string")
     try:
@@ -176,6 +195,8 @@ def prepare_vdb(path, grid: Grid, voxels, *, density, color, index=None, metadat
     specs = (("density", vdb.FloatGrid, density, 0.0),
              ("color", vdb.Vec3SGrid, color, (0.0, 0.0, 0.0)),
              ("index", vdb.Int32Grid, index, -1))
+    specs += tuple((name, vdb.Vec3SGrid if a.ndim == 2 else vdb.FloatGrid, a,
+                    (0.0, 0.0, 0.0) if a.ndim == 2 else 0.0) for name, a in extra.items())
     grids = []
     for name, cls, values, background in specs:
         comps = 3 if values.ndim == 2 else 1

@@ -10,7 +10,8 @@ It registers the add-on from this checkout (the repo root imported as the packag
 ``aniso3dtex``, whatever the folder is called; an already enabled installed copy is used as
 is), selects the named objects, and runs the add-on's operators: Bake Selected writes
 DIR/NAME.vdb and DIR/NAME.a3t (NAME = the first object's name), --preview renders
-DIR/NAME_preview.png from the scene camera, --import-volume adds a Volume object and
+DIR/NAME_preview.png from the scene camera, --import-volume adds a Volume object (its
+material: --volume-material auto, directional or isotropic) and
 saves the .blend as DIR/NAME_volume.blend. Prints where the files went; exit code 0 on success,
 2 with one line ``aniso3dtex: error: ...`` on stderr otherwise.
 """
@@ -69,6 +70,8 @@ def parse_args(argv: list) -> argparse.Namespace:
                    help="preview: shadow the world light through K directions (0: unshadowed)")
     p.add_argument("--import-volume", action="store_true",
                    help="add a Volume object and save the .blend as NAME_volume.blend")
+    p.add_argument("--volume-material", choices=["auto", "directional", "isotropic"], default="auto",
+                   help="the Volume's material (auto: directional for Cycles on the CPU)")
     return p.parse_args(argv)
 
 
@@ -174,6 +177,7 @@ def main(argv: list) -> int:
         img.save()
         print(f"{PROG}: wrote {path}")
     if args.import_volume:
+        s.volume_material = args.volume_material.upper()
         _run(bpy.ops.aniso3dtex.import_volume)
         path = s.last_prefix + "_volume.blend"
         bpy.ops.wm.save_as_mainfile(filepath=path, copy=True)

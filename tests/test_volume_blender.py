@@ -1,11 +1,13 @@
 """aniso3dtex_addon.volume in headless Blender: a Volume object linked to our .vdb, in the
-right place, with a material that renders (tiny Cycles CPU render)."""
+right place, with a material that renders (tiny Cycles CPU renders, 16 spp): density applied
+once, the directional material's extinction depends on the direction, relative paths, a
+renamed source object updates its Volume."""
 import importlib
 
 import numpy as np
 import pytest
 
-from core import vdb as V
+from core import sggx, vdb as V
 from core.grid import Grid
 
 bpy = pytest.importorskip("bpy")
@@ -18,11 +20,20 @@ def volume(extension):
     bpy.ops.wm.read_factory_settings(use_empty=True)
 
 
-def _cube(path, origin=(-0.5, -0.5, -0.5), h=0.125, n=8, density=1.0):
+def _cube(path, origin=(-0.5, -0.5, -0.5), h=0.125, n=8, density=1.0, flakes=None):
+    """An n^3 cube of constant density; its SGGX grids are those of horizontal flakes of
+    projected area ``flakes`` per voxel seen from above (sigma(w) = flakes |w_z|), or of the
+    isotropic density when None."""
     g = Grid(origin, h, (n, n, n))
     vox = np.arange(g.size)
+    s = np.zeros((g.size, 6))
+    if flakes is None:
+        s[:, :3] = density ** 2
+    else:
+        s[:, 2] = flakes ** 2
     V.write_vdb(path, g, vox, density=np.full(g.size, density),
-                color=np.tile([0.8, 0.2, 0.1], (g.size, 1)), metadata={"test": True}, pair_id="cube")
+                color=np.tile([0.8, 0.2, 0.1], (g.size, 1)), metadata={"test": True}, pair_id="cube",
+                extra={name: s[:, k] for k, name in enumerate(sggx.GRIDS)})
     return g
 
 
@@ -45,9 +56,13 @@ def test_object_grids_material_and_placement(volume, tmp_path):
     assert np.allclose(np.array(obj.matrix_world), np.eye(4))
     nt = obj.data.materials[0].node_tree
     attrs = {n.attribute_name for n in nt.nodes if n.bl_idname == "ShaderNodeAttribute"}
-    assert attrs == {"density", "color"}
-    scale = nt.nodes[volume._SCALE_NODE]
-    assert scale.inputs[1].default_value == pytest.approx(1 / g.h)
+    assert attrs == {"color"}
+    pv = nt.nodes[volume.PRINCIPLED_NODE]
+    # density applied once: the Density Attribute times a constant 1/h, nothing linked in
+    assert pv.inputs["Density Attribute"].default_value == "density"
+    assert not pv.inputs["Density"].is_linked
+    assert pv.inputs["Density"].default_value == pytest.approx(1 / g.h)
+    assert volume.material_kind(obj) == "ISOTROPIC"
 
 
 def test_same_name_reuses_and_reloads(volume, tmp_path):
@@ -58,13 +73,11 @@ def test_same_name_reuses_and_reloads(volume, tmp_path):
     assert obj2 == obj and len(bpy.data.objects) == 1 and len(bpy.data.volumes) == 1
     lo, hi = _world_box(obj2)
     assert np.allclose(lo, g2.lower, atol=1e-6) and np.allclose(hi, g2.upper, atol=1e-6)
-    assert obj2.data.materials[0].node_tree.nodes[volume._SCALE_NODE].inputs[1].default_value \
-        == pytest.approx(4.0)
+    pv = obj2.data.materials[0].node_tree.nodes[volume.PRINCIPLED_NODE]
+    assert pv.inputs["Density"].default_value == pytest.approx(4.0)
 
 
-def test_cycles_render_alpha(volume, tmp_path):
-    _cube(str(tmp_path / "cube.vdb"))  # optical depth 8 through the cube: alpha ~ 1
-    volume.volume_from_vdb(str(tmp_path / "cube.vdb"))
+def _render_setup(tmp_path, location=(0, -4, 0), rotation=(np.pi / 2, 0, 0)):
     sc = bpy.context.scene
     sc.render.engine = "CYCLES"
     sc.cycles.device = "CPU"
@@ -80,18 +93,131 @@ def test_cycles_render_alpha(volume, tmp_path):
     cam.ortho_scale = 3.0
     co = bpy.data.objects.new("cam", cam)
     sc.collection.objects.link(co)
-    co.location = (0, -4, 0)
-    co.rotation_euler = (np.pi / 2, 0, 0)  # looks along +y at the cube
+    co.location = location
+    co.rotation_euler = rotation
     sc.camera = co
     sc.render.image_settings.file_format = "OPEN_EXR"
-    sc.render.filepath = str(tmp_path / "r.exr")
+
+
+def _render_alpha(tmp_path, name="r"):
+    sc = bpy.context.scene
+    sc.render.filepath = str(tmp_path / f"{name}.exr")
     bpy.ops.render.render(write_still=True)
-    img = bpy.data.images.load(str(tmp_path / "r.exr"))
+    img = bpy.data.images.load(str(tmp_path / f"{name}.exr"))
     px = np.empty(64 * 64 * 4, np.float32)
     img.pixels.foreach_get(px)
-    alpha = px.reshape(64, 64, 4)[..., 3]
+    return px.reshape(64, 64, 4)[..., 3]
+
+
+def test_cycles_render_alpha(volume, tmp_path):
+    _cube(str(tmp_path / "cube.vdb"))  # optical depth 8 through the cube: alpha ~ 1
+    volume.volume_from_vdb(str(tmp_path / "cube.vdb"))
+    _render_setup(tmp_path)  # looks along +y at the cube
+    alpha = _render_alpha(tmp_path)
     assert alpha[32, 32] > 0.5
     assert alpha[1, 1] < 0.01 and alpha[62, 62] < 0.01
     # The 1 m cube covers 64/3 px around the centre: rows/cols ~21..43.
     cols = np.where(alpha.max(axis=0) > 0.5)[0]
     assert 20 <= cols.min() <= 24 and 40 <= cols.max() <= 44
+
+
+def _centre_alpha(alpha):
+    return float(alpha[24:40, 24:40].mean())
+
+
+def test_density_is_applied_once(volume, tmp_path):
+    # 0.0625 per voxel over 8 voxels: optical depth 0.5, alpha 1 - e^-0.5 = 0.39 (applied
+    # twice it would be 1 - e^-0.03125 = 0.03); Cycles' trilinear lookup thins the outer half
+    # voxels a little
+    _cube(str(tmp_path / "cube.vdb"), density=0.0625)
+    volume.volume_from_vdb(str(tmp_path / "cube.vdb"))
+    _render_setup(tmp_path)
+    a = _centre_alpha(_render_alpha(tmp_path))
+    assert a == pytest.approx(1 - np.exp(-0.5), rel=0.12), a
+
+
+def test_directional_material_depends_on_direction(volume, tmp_path):
+    # horizontal flakes: sigma = 0.25 |w_z| per voxel -> optical depth 2 from above, 0 from the side
+    _cube(str(tmp_path / "cube.vdb"), density=0.125, flakes=0.25)
+    obj = volume.volume_from_vdb(str(tmp_path / "cube.vdb"), material="DIRECTIONAL")
+    assert volume.material_kind(obj) == "DIRECTIONAL"
+    assert bpy.context.scene.cycles.shading_system  # OSL on
+    _render_setup(tmp_path)
+    side = _centre_alpha(_render_alpha(tmp_path, "side"))
+    _render_setup(tmp_path, location=(0, 0, 4), rotation=(0, 0, 0))
+    top = _centre_alpha(_render_alpha(tmp_path, "top"))
+    assert top == pytest.approx(1 - np.exp(-2.0), rel=0.08), top
+    assert side < 0.02, side
+    # the isotropic material of the same file sees the same density from both sides
+    volume.volume_from_vdb(str(tmp_path / "cube.vdb"), material="ISOTROPIC")
+    iso_top = _centre_alpha(_render_alpha(tmp_path, "iso_top"))
+    assert iso_top == pytest.approx(1 - np.exp(-1.0), rel=0.12), iso_top
+
+
+def test_directional_needs_the_grids(volume, tmp_path):
+    g = Grid((0, 0, 0), 0.5, (2, 2, 2))
+    V.write_vdb(str(tmp_path / "old.vdb"), g, np.arange(8), density=np.ones(8),
+                color=np.ones((8, 3)), metadata={}, pair_id="old")
+    with pytest.raises(RuntimeError, match="lacks the directional grids"):
+        volume.volume_from_vdb(str(tmp_path / "old.vdb"), material="DIRECTIONAL")
+
+
+def test_osl_script_compiles_with_bundled_oslquery(volume):
+    nt = bpy.data.materials.new("m").node_tree
+    node = nt.nodes.new("ShaderNodeScript")
+    node.mode = "INTERNAL"
+    volume.bundled.import_bundled("oslquery")
+    node.script = volume._script_text()
+    volume.compile_script(node)
+    assert node.bytecode.startswith("OpenShadingLanguage")
+    assert set(volume.SCRIPT_INPUTS) | {"Albedo", "Scale", "Anisotropy"} <= set(node.inputs.keys())
+    assert list(node.outputs.keys()) == ["Volume"]
+
+
+def test_path_relative_by_preference(volume, tmp_path):
+    (tmp_path / "data").mkdir()
+    _cube(str(tmp_path / "data" / "cube.vdb"))
+    bpy.ops.wm.save_as_mainfile(filepath=str(tmp_path / "scene.blend"))
+    prefs = bpy.context.preferences.filepaths
+    assert prefs.use_relative_paths  # Blender's default
+    obj = volume.volume_from_vdb(str(tmp_path / "data" / "cube.vdb"))
+    assert obj.data.filepath == "//data/cube.vdb"
+    assert bpy.path.abspath(obj.data.filepath) == str(tmp_path / "data" / "cube.vdb")
+    obj = volume.volume_from_vdb(str(tmp_path / "data" / "cube.vdb"), relative=False)
+    assert obj.data.filepath == str(tmp_path / "data" / "cube.vdb")
+
+
+def test_renamed_source_updates_its_volume(volume, tmp_path):
+    _cube(str(tmp_path / "a.vdb"))
+    src = bpy.data.objects.new("bush", bpy.data.meshes.new("bush"))
+    bpy.context.scene.collection.objects.link(src)
+    obj = volume.volume_from_vdb(str(tmp_path / "a.vdb"), name="Aniso3DTex bush", source=src)
+    src.name = "hedge"
+    _cube(str(tmp_path / "b.vdb"), h=0.25)
+    obj2 = volume.volume_from_vdb(str(tmp_path / "b.vdb"), name="Aniso3DTex hedge", source=src)
+    assert obj2 == obj and obj2.name == "Aniso3DTex hedge"
+    assert [o.name for o in bpy.data.objects if o.type == "VOLUME"] == ["Aniso3DTex hedge"]
+    assert len(bpy.data.volumes) == 1 and obj2.data.materials[0].name == "Aniso3DTex hedge Material"
+    assert obj2.get(volume.SOURCE_PROP) == src
+    # another source gets its own Volume; renaming it onto a taken name is refused
+    other = bpy.data.objects.new("x", bpy.data.meshes.new("x"))
+    obj3 = volume.volume_from_vdb(str(tmp_path / "a.vdb"), name="Aniso3DTex x", source=other)
+    assert obj3 != obj2 and obj3.get(volume.SOURCE_PROP) == other
+    bpy.data.objects.new("Aniso3DTex y", None)
+    with pytest.raises(RuntimeError, match="taken"):
+        volume.volume_from_vdb(str(tmp_path / "a.vdb"), name="Aniso3DTex y", source=other)
+
+
+def test_material_choice(volume):
+    sc = bpy.context.scene
+    sc.render.engine = "CYCLES"
+    sc.cycles.device = "CPU"
+    assert volume.resolve_material("AUTO", sc)[0] == "DIRECTIONAL"
+    sc.cycles.device = "GPU"
+    kind, why = volume.resolve_material("AUTO", sc)
+    assert kind == "ISOTROPIC" and "GPU" in why
+    sc.render.engine = "BLENDER_EEVEE_NEXT" if "BLENDER_EEVEE_NEXT" in {
+        i.identifier for i in sc.render.bl_rna.properties["engine"].enum_items} else "BLENDER_EEVEE"
+    kind, why = volume.resolve_material("AUTO", sc)
+    assert kind == "ISOTROPIC" and "OSL" in why
+    assert volume.resolve_material("DIRECTIONAL", sc)[0] == "DIRECTIONAL"

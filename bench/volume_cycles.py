@@ -1,0 +1,203 @@
+"""The baked texture as Blender's Volume object in Cycles, against the polygons in Cycles
+and against the preview (the ray marcher), from the same camera and sun.
+
+    python bench/volume_cycles.py [--quick] [--spp 64] [--size 128] [--out DIR]
+
+Prints one JSON document: per case (horizontal flakes from the top and the side, the sample
+tree, two real assets near and far) the coverage (mean alpha) and mean luminance of the
+polygons, the preview and the Volume object with each material (isotropic, directional), the
+Volume's biases against the polygons and against the preview, the flakes' side/top coverage
+ratios, and the render seconds of the Volume against the polygons at the same samples (a
+ratio measured in the same run). ``blender --background --python bench/volume_cycles.py --
+...`` works too.
+
+``render_volume(prefix, scene_dict, spp, material)`` is the callable form: it resets bpy to
+an empty scene, builds the camera, lights, world and render settings exactly as
+bench/cycles_reference.py does for the polygons, imports ``PREFIX.vdb`` with the add-on's
+``volume_from_vdb`` and renders (CPU; OSL on for the directional material).
+"""
+from __future__ import annotations
+
+import argparse
+import importlib
+import importlib.util
+import json
+import os
+import sys
+import tempfile
+import time
+
+import numpy as np
+
+_ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+if _ROOT not in sys.path:
+    sys.path.insert(0, _ROOT)
+
+from bench import cycles_reference as cr  # noqa: E402
+from bench.compare import LUMA  # noqa: E402
+
+REAL = os.path.join(os.path.dirname(_ROOT), "shared", "data", "real")
+EXT_NAME = "aniso3dtex"
+
+
+def addon_volume():
+    """The add-on's volume module, the repo root loaded as the package ``aniso3dtex``."""
+    if EXT_NAME not in sys.modules:
+        spec = importlib.util.spec_from_file_location(
+            EXT_NAME, os.path.join(_ROOT, "__init__.py"), submodule_search_locations=[_ROOT])
+        mod = importlib.util.module_from_spec(spec)
+        sys.modules[EXT_NAME] = mod
+        spec.loader.exec_module(mod)
+    return importlib.import_module(EXT_NAME + ".aniso3dtex_addon.volume")
+
+
+def render_volume(prefix, scene_dict, spp=16, material="ISOTROPIC", seed=0, stats=None,
+                  quiet=True):
+    """(H, W, 4) float32 linear premultiplied RGBA of ``PREFIX.vdb`` as a Volume object."""
+    volume = addon_volume()
+    scene = cr._reset()
+    W, H = cr._add_camera(scene, scene_dict["camera"])
+    cr._setup_render(scene, W, H, spp, seed)
+    cr._add_lights(scene, scene_dict.get("lights", []))
+    cr._add_world(scene, scene_dict.get("world"))
+    volume.volume_from_vdb(os.fspath(prefix) + ".vdb", name="volume", relative=False,
+                           material=material)
+    with tempfile.TemporaryDirectory(prefix="a3t_volume_") as tmp:
+        path = os.path.join(tmp, "render.exr")
+        scene.render.filepath = path
+        t0 = time.perf_counter()
+        with cr._quiet(quiet):
+            cr._import_bpy().ops.render.render(write_still=True)
+        t1 = time.perf_counter()
+        img = cr._read_exr(path, W, H)
+    if stats is not None:
+        stats["seconds"] = t1 - t0
+    return img
+
+
+def summary(img) -> dict:
+    """Coverage (mean alpha), mean luminance and mean RGB of a premultiplied image."""
+    return {"coverage": float(img[..., 3].mean()),
+            "luminance": float((img[..., :3] @ LUMA).mean()),
+            "rgb": [float(v) for v in img[..., :3].reshape(-1, 3).mean(axis=0)]}
+
+
+def bias(a: dict, ref: dict) -> dict:
+    """Relative differences (%) of ``a`` against ``ref`` (coverage, luminance, worst channel)."""
+    pct = lambda x, y: 100.0 * (x / max(y, 1e-12) - 1.0)
+    return {"coverage_pct": pct(a["coverage"], ref["coverage"]),
+            "luminance_pct": pct(a["luminance"], ref["luminance"]),
+            "rgb_worst_pct": max((pct(x, y) for x, y in zip(a["rgb"], ref["rgb"])), key=abs)}
+
+
+# -- cases --------------------------------------------------------------------------------
+
+def flakes_scene(view: str, size: int) -> dict:
+    """A 1 m box of flakes seen by a level (side) or downward (top) perspective camera four
+    box-widths away, sun from the upper front."""
+    loc = {"top": [0.0, 0.0, 4.0], "side": [0.0, -4.0, 0.0]}[view]
+    up = {"top": [0, 1, 0], "side": [0, 0, 1]}[view]
+    return {"camera": {"type": "perspective", "location": loc, "look_at": [0, 0, 0], "up": up,
+                       "fov_y_deg": 18.0, "resolution": [size, size]},
+            "lights": [{"type": "sun", "direction": [0.3, -0.5, 0.8], "strength": 3.0,
+                        "color": [1, 1, 1]}],
+            "world": [0, 0, 0]}
+
+
+def near_far(mesh, size: int) -> dict:
+    """bench.compare's default framing ("near") and the same direction at 3x the distance."""
+    from bench.compare import default_scene
+
+    near = default_scene(mesh, size=(size, size))
+    far = json.loads(json.dumps(near))
+    c = np.asarray(far["camera"]["look_at"])
+    loc = np.asarray(far["camera"]["location"])
+    far["camera"]["location"] = (c + 3.0 * (loc - c)).tolist()
+    return {"near": near, "far": far}
+
+
+def bake_to(mesh, prefix, resolution=50, kind="improved", points=24):
+    from core import store
+    from core.bake import bake
+    from core.grid import Grid
+
+    lo, hi = mesh.bounds()
+    t0 = time.perf_counter()
+    tex = bake(mesh, Grid.from_bounds(lo, hi, resolution), kind=kind, points=points).texture
+    t1 = time.perf_counter()
+    store.save(prefix, tex)
+    return tex, {"bake_seconds": t1 - t0, "save_seconds": time.perf_counter() - t1}
+
+
+def run_case(mesh, scenes: dict, tmp, name, spp, resolution, materials=("ISOTROPIC", "DIRECTIONAL"),
+             preview=True):
+    """Polygons, preview and Volume renders of ``mesh`` for each scene in ``scenes``."""
+    from bench.compare import render_texture
+
+    mesh_d = cr.diffuse_only(mesh)
+    prefix = os.path.join(tmp, name)
+    tex, times = bake_to(mesh_d, prefix, resolution)
+    out = {"voxels": int(tex.n_voxels), **{k: round(v, 3) for k, v in times.items()}, "views": {}}
+    for view, sc in scenes.items():
+        st = {}
+        poly = cr.render_polygons(mesh_d, sc, spp=spp, stats=st)
+        row = {"polygons": summary(poly), "polygons_seconds": round(st["seconds"], 3)}
+        if preview:
+            prev = render_texture(tex, sc)
+            row["preview"] = summary(prev)
+        for mat in materials:
+            vs = {}
+            img = render_volume(prefix, sc, spp=spp, material=mat, stats=vs)
+            key = mat.lower()
+            row[key] = summary(img)
+            row[key]["seconds"] = round(vs["seconds"], 3)
+            row[key]["time_ratio_vs_polygons"] = round(vs["seconds"] / max(st["seconds"], 1e-9), 2)
+            row[key]["vs_polygons"] = bias(row[key], row["polygons"])
+            if preview:
+                row[key]["vs_preview"] = bias(row[key], row["preview"])
+        out["views"][view] = row
+    return out
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(prog="bench/volume_cycles.py", description=__doc__.split("\n\n")[0])
+    p.add_argument("--spp", type=int, default=64)
+    p.add_argument("--size", type=int, default=128)
+    p.add_argument("--resolution", type=int, default=50)
+    p.add_argument("--quick", action="store_true", help="64^2, 16 spp, flakes and the tree only")
+    p.add_argument("--cases", nargs="+", default=None,
+                   help="subset of: flakes tree decorativePlant bush")
+    if "--" in sys.argv:
+        argv = sys.argv[sys.argv.index("--") + 1:] if argv is None else argv
+    a = p.parse_args(argv)
+    if a.quick:
+        a.spp, a.size = 16, 64
+    from core import samples
+    from core.cli import read_mesh
+
+    cases = a.cases or (["flakes", "tree"] if a.quick else ["flakes", "tree", "decorativePlant", "bush"])
+    result = {"spp": a.spp, "size": a.size, "resolution": a.resolution, "cases": {}}
+    with tempfile.TemporaryDirectory(prefix="a3t_volbench_") as tmp:
+        for case in cases:
+            if case == "flakes":
+                mesh = samples.make_flakes(20000, "horizontal", edge=0.01)
+                scenes = {v: flakes_scene(v, a.size) for v in ("top", "side")}
+                res = run_case(mesh, scenes, tmp, case, a.spp, 20)
+                v = res["views"]
+                res["side_top_coverage_ratio"] = {
+                    k: v["side"][k]["coverage"] / max(v["top"][k]["coverage"], 1e-12)
+                    for k in v["top"] if isinstance(v["top"][k], dict) and "coverage" in v["top"][k]}
+            elif case == "tree":
+                mesh = samples.make_tree(seed=0)
+                res = run_case(mesh, near_far(mesh, a.size), tmp, case, a.spp, a.resolution)
+            else:
+                obj = os.path.join(REAL, case, f"{case}.obj")
+                mesh = read_mesh(obj, scale=0.01, y_up=True)
+                res = run_case(mesh, near_far(mesh, a.size), tmp, case, a.spp, a.resolution)
+            result["cases"][case] = res
+    print(json.dumps(result, indent=2))
+    return result
+
+
+if __name__ == "__main__":
+    main()
