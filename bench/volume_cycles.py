@@ -52,16 +52,22 @@ def addon_volume():
 
 
 def render_volume(prefix, scene_dict, spp=16, material="ISOTROPIC", seed=0, stats=None,
-                  quiet=True):
-    """(H, W, 4) float32 linear premultiplied RGBA of ``PREFIX.vdb`` as a Volume object."""
+                  quiet=True, anisotropy=None):
+    """(H, W, 4) float32 linear premultiplied RGBA of ``PREFIX.vdb`` as a Volume object;
+    ``anisotropy`` overrides the material's Henyey-Greenstein mean cosine."""
     volume = addon_volume()
     scene = cr._reset()
     W, H = cr._add_camera(scene, scene_dict["camera"])
     cr._setup_render(scene, W, H, spp, seed)
     cr._add_lights(scene, scene_dict.get("lights", []))
     cr._add_world(scene, scene_dict.get("world"))
-    volume.volume_from_vdb(os.fspath(prefix) + ".vdb", name="volume", relative=False,
-                           material=material)
+    obj = volume.volume_from_vdb(os.fspath(prefix) + ".vdb", name="volume", relative=False,
+                                 material=material)
+    if anisotropy is not None:
+        nodes = obj.data.materials[0].node_tree.nodes
+        for name in (volume.SCRIPT_NODE, volume.PRINCIPLED_NODE):
+            if name in nodes:
+                nodes[name].inputs["Anisotropy"].default_value = float(anisotropy)
     with tempfile.TemporaryDirectory(prefix="a3t_volume_") as tmp:
         path = os.path.join(tmp, "render.exr")
         scene.render.filepath = path
@@ -83,10 +89,13 @@ def summary(img) -> dict:
 
 
 def bias(a: dict, ref: dict) -> dict:
-    """Relative differences (%) of ``a`` against ``ref`` (coverage, luminance, worst channel)."""
+    """Relative differences (%) of ``a`` against ``ref``: coverage, luminance, the mean colour
+    (norm of the RGB difference over the norm of ``ref``'s RGB) and the worst channel."""
     pct = lambda x, y: 100.0 * (x / max(y, 1e-12) - 1.0)
+    ra, rr = np.asarray(a["rgb"]), np.asarray(ref["rgb"])
     return {"coverage_pct": pct(a["coverage"], ref["coverage"]),
             "luminance_pct": pct(a["luminance"], ref["luminance"]),
+            "color_pct": float(100.0 * np.linalg.norm(ra - rr) / max(np.linalg.norm(rr), 1e-12)),
             "rgb_worst_pct": max((pct(x, y) for x, y in zip(a["rgb"], ref["rgb"])), key=abs)}
 
 
@@ -159,12 +168,45 @@ def run_case(mesh, scenes: dict, tmp, name, spp, resolution, materials=("ISOTROP
     return out
 
 
+#: The phase study's Henyey-Greenstein mean cosines: isotropic, mild, the Lambertian sphere's
+#: -4/9, and the -2/3 of diffuse facets seen along their normal.
+PHASE_G = (0.0, -0.25, -4.0 / 9.0, -2.0 / 3.0)
+
+
+def phase_study(tmp, spp, size, resolution):
+    """Luminance of the directional Volume against the polygons for each of ``PHASE_G``."""
+    from core import samples
+    from core.cli import read_mesh
+
+    out = {}
+    flakes = samples.make_flakes(20000, "horizontal", edge=0.01)
+    tree = samples.make_tree(seed=0)
+    plant = read_mesh(os.path.join(REAL, "decorativePlant", "decorativePlant.obj"), scale=0.01,
+                      y_up=True)
+    for name, mesh, scene, res in (("flakes_top", flakes, flakes_scene("top", size), 20),
+                                   ("tree_near", tree, near_far(tree, size)["near"], resolution),
+                                   ("decorativePlant_near", plant, near_far(plant, size)["near"],
+                                    resolution)):
+        mesh_d = cr.diffuse_only(mesh)
+        prefix = os.path.join(tmp, name)
+        bake_to(mesh_d, prefix, res)
+        poly = summary(cr.render_polygons(mesh_d, scene, spp=spp))
+        row = {}
+        for g in PHASE_G:
+            img = summary(render_volume(prefix, scene, spp=spp, material="DIRECTIONAL", anisotropy=g))
+            row[f"{g:.3f}"] = round(bias(img, poly)["luminance_pct"], 1)
+        out[name] = row
+    return out
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(prog="bench/volume_cycles.py", description=__doc__.split("\n\n")[0])
     p.add_argument("--spp", type=int, default=64)
     p.add_argument("--size", type=int, default=128)
     p.add_argument("--resolution", type=int, default=50)
     p.add_argument("--quick", action="store_true", help="64^2, 16 spp, flakes and the tree only")
+    p.add_argument("--phase-study", action="store_true",
+                   help="only the luminance bias of the directional Volume per HG mean cosine")
     p.add_argument("--cases", nargs="+", default=None,
                    help="subset of: flakes tree decorativePlant bush")
     if "--" in sys.argv:
@@ -178,6 +220,10 @@ def main(argv=None):
     cases = a.cases or (["flakes", "tree"] if a.quick else ["flakes", "tree", "decorativePlant", "bush"])
     result = {"spp": a.spp, "size": a.size, "resolution": a.resolution, "cases": {}}
     with tempfile.TemporaryDirectory(prefix="a3t_volbench_") as tmp:
+        if a.phase_study:
+            result["phase_study_luminance_pct"] = phase_study(tmp, a.spp, a.size, a.resolution)
+            print(json.dumps(result, indent=2))
+            return result
         for case in cases:
             if case == "flakes":
                 mesh = samples.make_flakes(20000, "horizontal", edge=0.01)

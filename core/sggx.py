@@ -119,8 +119,15 @@ def fit_texture(texture, n_dirs: int = FIT_DIRECTIONS) -> np.ndarray:
 
 
 def volume_grids(texture, n_dirs: int = FIT_DIRECTIONS) -> dict:
-    """The extra VDB grids of the directional material: {name: (V,) float32} for ``GRIDS``."""
-    s = fit_texture(texture, n_dirs).astype(np.float32)
+    """The extra VDB grids of the directional material: {name: (V,) float32} for ``GRIDS``.
+    A texture without ``density(dirs)`` (core.store's protocol needs only the isotropic
+    density) gets S = d^2 I: its isotropic density d in every direction."""
+    if hasattr(texture, "density"):
+        s = fit_texture(texture, n_dirs).astype(np.float32)
+    else:
+        d2 = np.asarray(texture.isotropic_density(), dtype=np.float64) ** 2
+        s = np.zeros((len(d2), 6), dtype=np.float32)
+        s[:, :3] = d2[:, None]
     return {name: np.ascontiguousarray(s[:, k]) for k, name in enumerate(GRIDS)}
 
 

@@ -110,3 +110,13 @@ def test_store_writes_the_directional_grids(tmp_path):
     names = {gr.name for gr in ov.readAllGridMetadata(str(tmp_path / "f.vdb"))}
     assert set(sggx.GRIDS) <= names
     store.load(str(tmp_path / "f"), verify_vdb=True)
+
+
+def test_textures_without_directional_density_get_their_isotropic_density():
+    class Plain:
+        def isotropic_density(self):
+            return np.array([0.5, 2.0])
+
+    grids = sggx.volume_grids(Plain())
+    s = np.stack([grids[n] for n in sggx.GRIDS], axis=1)
+    assert np.allclose(sggx.sigma(s, direction_set(20)), [[0.5], [2.0]])
