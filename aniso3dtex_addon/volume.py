@@ -54,9 +54,9 @@ def resolve_material(choice: str, scene) -> tuple:
         raise RuntimeError(f"unknown volume material {choice!r} (choose one of {', '.join(MATERIALS)})")
     engine = scene.render.engine
     if choice == "ISOTROPIC":
-        return "ISOTROPIC", "chosen: one density for every direction, renders on every engine"
+        return "ISOTROPIC", "as chosen: one density for all directions, any engine"
     if choice == "DIRECTIONAL":
-        return "DIRECTIONAL", "chosen: Cycles OSL on the CPU (EEVEE shows the isotropic fallback)"
+        return "DIRECTIONAL", "as chosen: needs Cycles' OSL on the CPU; EEVEE shows the isotropic fallback"
     if engine != "CYCLES":
         return "ISOTROPIC", f"{engine.replace('BLENDER_', '').title()} runs no OSL"
     cycles = getattr(scene, "cycles", None)
@@ -143,7 +143,7 @@ def _material(name: str, h: float, kind: str):
     for k, (sock, grid) in enumerate(zip(SCRIPT_INPUTS, sggx.GRIDS)):
         a = _attribute(nt, grid, (-200, 400 - 120 * k))
         nt.links.new(a.outputs["Fac"], script.inputs[sock])
-    col = _attribute(nt, "color", (-200, -200))
+    col = _attribute(nt, "color", (-200, -320))
     nt.links.new(col.outputs["Color"], script.inputs["Albedo"])
     script.inputs["Scale"].default_value = 1.0 / h
     script.inputs["Anisotropy"].default_value = DIRECTIONAL_ANISOTROPY

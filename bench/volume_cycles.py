@@ -168,9 +168,9 @@ def run_case(mesh, scenes: dict, tmp, name, spp, resolution, materials=("ISOTROP
     return out
 
 
-#: The phase study's Henyey-Greenstein mean cosines: isotropic, mild, the Lambertian sphere's
+#: The phase study's Henyey-Greenstein mean cosines: isotropic, the Lambertian sphere's
 #: -4/9, and the -2/3 of diffuse facets seen along their normal.
-PHASE_G = (0.0, -0.25, -4.0 / 9.0, -2.0 / 3.0)
+PHASE_G = (0.0, -4.0 / 9.0, -2.0 / 3.0)
 
 
 def phase_study(tmp, spp, size, resolution):

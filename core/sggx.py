@@ -18,7 +18,13 @@ Units: rho and sigma are per voxel length, like every density in the core (core.
 world extinction is gamma * sigma / h.
 
 Grids (``volume_grids``): six float grids ``sggx_xx``, ``sggx_yy``, ``sggx_zz``, ``sggx_xy``,
-``sggx_xz``, ``sggx_yz``, written beside core.vdb's base grids. Not two vector grids: Blender
+``sggx_xz``, ``sggx_yz`` (the entries of S), written beside core.vdb's base grids. S is
+quadratic in the density, so a deterministic trilinear blend with empty space would give
+sqrt(t) sigma; Cycles' volume lookups are stochastic (each picks one voxel with the trilinear
+weights), so the expected sigma is the blend of the voxels' sigma. Storing S / d and d (each
+linear in the density) was tried: each lookup picks its voxel independently, sqrt(d_i A_j)
+mixes voxels and is biased low (horizontal flakes from the top: coverage -6.7 % against the
+polygons, +0.5 % with S). Not two vector grids: Blender
 hands Cycles a vector grid of a non-standard name as one float, the mean of its components
 (measured with bpy 5.0.1: a (0, 0, 0.25) grid reads 0.083 in every component, from OSL and SVM
 alike), while float grids read exactly.

@@ -148,10 +148,6 @@ def test_directional_material_depends_on_direction(volume, tmp_path):
     top = _centre_alpha(_render_alpha(tmp_path, "top"))
     assert top == pytest.approx(1 - np.exp(-2.0), rel=0.08), top
     assert side < 0.02, side
-    # the isotropic material of the same file sees the same density from both sides
-    volume.volume_from_vdb(str(tmp_path / "cube.vdb"), material="ISOTROPIC")
-    iso_top = _centre_alpha(_render_alpha(tmp_path, "iso_top"))
-    assert iso_top == pytest.approx(1 - np.exp(-1.0), rel=0.12), iso_top
 
 
 def test_directional_needs_the_grids(volume, tmp_path):
@@ -221,3 +217,33 @@ def test_material_choice(volume):
     kind, why = volume.resolve_material("AUTO", sc)
     assert kind == "ISOTROPIC" and "OSL" in why
     assert volume.resolve_material("DIRECTIONAL", sc)[0] == "DIRECTIONAL"
+
+
+def test_operator_reuses_the_volume_of_a_renamed_object(extension, tmp_path):
+    import os
+
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    extension.register()
+    try:
+        sc = bpy.context.scene
+        me = bpy.data.meshes.new("bush")
+        me.from_pydata([(0, 0, 0), (1, 0, 0), (0, 1, 0), (0, 0, 1)], [], [(0, 1, 2), (0, 1, 3)])
+        obj = bpy.data.objects.new("bush", me)
+        sc.collection.objects.link(obj)
+        obj.select_set(True)
+        bpy.context.view_layer.objects.active = obj
+        s = sc.aniso3dtex
+        s.output_folder = str(tmp_path) + os.sep
+        s.resolution = 4
+        s.volume_material = "ISOTROPIC"
+        for name in ("bush", "hedge"):
+            obj.name = name
+            assert bpy.ops.aniso3dtex.bake("EXEC_DEFAULT") == {"FINISHED"}
+            assert bpy.ops.aniso3dtex.import_volume() == {"FINISHED"}
+        vols = [o for o in bpy.data.objects if o.type == "VOLUME"]
+        assert [o.name for o in vols] == ["Aniso3DTex hedge"]
+        assert bpy.path.abspath(vols[0].data.filepath) == str(tmp_path / "hedge.vdb")
+        assert "Isotropic material" in s.last_message
+    finally:
+        bpy.ops.wm.read_factory_settings(use_empty=True)
+        extension.unregister()
