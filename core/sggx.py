@@ -88,40 +88,48 @@ def sigma_max(s: np.ndarray) -> np.ndarray:
     return np.sqrt(np.maximum(np.linalg.eigvalsh(to_matrices(s))[:, -1], 0.0))
 
 
+def _improved_block_density(texture, dirs, a, b):
+    """(b - a, Q) density of the improved texture's voxels a..b-1 (its points are voxel-sorted:
+    offsets[a]..offsets[b]), in the (Q, points) layout: reduceat along the contiguous axis is
+    several times faster."""
+    offsets = texture.offsets
+    pa, pb = int(offsets[a]), int(offsets[b])
+    c = dirs @ texture.normal[pa:pb].T
+    two = texture.two_sided[pa:pb]
+    if two.all():
+        np.abs(c, out=c)
+    else:
+        c = np.where(two, np.abs(c), np.maximum(c, 0.0))
+    c *= texture.S[pa:pb]
+    out = np.zeros((len(dirs), b - a))
+    local = offsets[a:b] - pa
+    nonempty = np.diff(offsets[a:b + 1]) > 0
+    if nonempty.any():
+        out[:, nonempty] = np.add.reduceat(c, local[nonempty], axis=1)
+    return out.T + (texture.rS[a:b] / 4.0)[:, None]
+
+
 def texture_density(texture, dirs: np.ndarray) -> np.ndarray:
     """(V, Q) ``texture.density(dirs)``, in blocks of voxels for the improved type (its
     per-point (P, Q) array would not fit in memory for large bakes)."""
     dirs = np.asarray(dirs, dtype=np.float64)
-    offsets = getattr(texture, "offsets", None)
-    if offsets is None:
+    if getattr(texture, "offsets", None) is None:
         return np.asarray(texture.density(dirs), dtype=np.float64)
-    V = texture.n_voxels
-
-    def block(a, b):
-        # (Q, points) layout: reduceat along the contiguous axis is several times faster
-        pa, pb = int(offsets[a]), int(offsets[b])
-        c = dirs @ texture.normal[pa:pb].T
-        two = texture.two_sided[pa:pb]
-        if two.all():
-            np.abs(c, out=c)
-        else:
-            c = np.where(two, np.abs(c), np.maximum(c, 0.0))
-        c *= texture.S[pa:pb]
-        out = np.zeros((len(dirs), b - a))
-        local = offsets[a:b] - pa
-        nonempty = np.diff(offsets[a:b + 1]) > 0
-        if nonempty.any():
-            out[:, nonempty] = np.add.reduceat(c, local[nonempty], axis=1)
-        return out.T + (texture.rS[a:b] / 4.0)[:, None]
-
-    parts = map_blocks(block, V, FIT_BLOCK)
+    parts = map_blocks(lambda a, b: _improved_block_density(texture, dirs, a, b),
+                       texture.n_voxels, FIT_BLOCK)
     return np.concatenate(parts) if parts else np.zeros((0, len(dirs)))
 
 
 def fit_texture(texture, n_dirs: int = FIT_DIRECTIONS) -> np.ndarray:
-    """(V, 6) SGGX entries fitted to ``texture``'s density (voxel units)."""
+    """(V, 6) SGGX entries fitted to ``texture``'s density (voxel units); the improved type is
+    fitted in blocks of ``FIT_BLOCK`` voxels, so the fit's temporaries (~1 kB a voxel) stay
+    small beside the bake's own peak."""
     dirs = direction_set(n_dirs)
-    return fit(texture_density(texture, dirs), dirs)
+    if getattr(texture, "offsets", None) is None:
+        return fit(texture_density(texture, dirs), dirs)
+    parts = map_blocks(lambda a, b: fit(_improved_block_density(texture, dirs, a, b), dirs),
+                       texture.n_voxels, FIT_BLOCK)
+    return np.concatenate(parts) if parts else np.zeros((0, 6))
 
 
 def volume_grids(texture, n_dirs: int = FIT_DIRECTIONS) -> dict:
