@@ -96,8 +96,9 @@ BATCH_FACE_BYTES = 2000.0
 LAST_AXIS_BYTES = 24.0
 #: OpenVDB's trees in the save: a leaf node (8^3 voxels) of the three grids (float, Vec3s,
 #: int32: 512 x 20 bytes, masks, node tables; 12.3 KB measured with one voxel per leaf) per
-#: leaf holding an active voxel.
-VDB_LEAF_BYTES = 12_500.0
+#: leaf holding an active voxel, plus the six float grids of core.sggx (512 x 24 bytes and
+#: their masks: computed from the three grids' figure, not measured on its own).
+VDB_LEAF_BYTES = 12_500.0 + 12_800.0
 #: Piece outlines (~8 barycentric vertices of 32 bytes): ``clip_mesh``'s default
 #: ``with_vertices`` (the bake never builds them).
 OUTLINE_BYTES = 8 * 32.0
