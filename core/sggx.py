@@ -55,9 +55,21 @@ def design(dirs: np.ndarray) -> np.ndarray:
 def fit(rho: np.ndarray, dirs: np.ndarray) -> np.ndarray:
     """(V, Q) densities over (Q, 3) directions -> (V, 6) PSD SGGX entries (least squares on
     sigma^2, negative eigenvalues clamped to 0)."""
-    pinv = np.linalg.pinv(design(dirs))  # (6, Q)
-    s = np.asarray(rho, dtype=np.float64) ** 2 @ pinv.T
-    return project_psd(s)
+    rho = np.asarray(rho, dtype=np.float64)
+    return project_psd((rho * rho) @ _pinv(dirs).T)
+
+
+def _pinv(dirs: np.ndarray) -> np.ndarray:
+    """(6, Q) pseudo-inverse of the design matrix, computed once per direction set."""
+    dirs = np.asarray(dirs, dtype=np.float64)
+    key = dirs.tobytes()
+    p = _PINV.get(key)
+    if p is None:
+        p = _PINV[key] = np.linalg.pinv(design(dirs))
+    return p
+
+
+_PINV: dict = {}
 
 
 def to_matrices(s: np.ndarray) -> np.ndarray:
@@ -67,10 +79,86 @@ def to_matrices(s: np.ndarray) -> np.ndarray:
     return m
 
 
+def _eigenvalues(s: np.ndarray) -> np.ndarray:
+    """(V, 6) symmetric entries -> (V, 3) ascending eigenvalues, in closed form (the
+    trigonometric solution of the characteristic cubic; batched eigh costs ~2 us a matrix)."""
+    a, b, c, d, e, f = s.T
+    q = (a + b + c) / 3.0
+    p1 = d * d + e * e + f * f
+    aq, bq, cq = a - q, b - q, c - q
+    p = np.sqrt((aq * aq + bq * bq + cq * cq + 2.0 * p1) / 6.0)
+    safe = np.where(p > 0, p, 1.0)
+    # det((S - qI) / p) / 2, clipped: rounding may push it just past +-1
+    det = aq * (bq * cq - f * f) - d * (d * cq - f * e) + e * (d * f - bq * e)
+    r = np.clip(det / (2.0 * safe ** 3), -1.0, 1.0)
+    phi = np.arccos(r) / 3.0
+    hi = q + 2.0 * p * np.cos(phi)
+    lo = q + 2.0 * p * np.cos(phi + 2.0 * np.pi / 3.0)
+    return np.stack([lo, 3.0 * q - hi - lo, hi], axis=1)
+
+
+#: A closed-form eigenvector whose cross product is this small against |S - lam I|^2 is
+#: ill-conditioned (a near-repeated eigenvalue): those few matrices go to eigh.
+_CROSS_MIN = 1e-6
+
+
+def _eigenvector(s: np.ndarray, lam: np.ndarray):
+    """(V, 6) entries, (V,) eigenvalues -> ((V, 3) unit eigenvectors, (V,) well-conditioned):
+    the largest cross product of two rows of S - lam I (each orthogonal to the null space)."""
+    a, b, c, d, e, f = s.T
+    a, b, c = a - lam, b - lam, c - lam
+    # rows r0 = (a, d, e), r1 = (d, b, f), r2 = (e, f, c)
+    cands = np.stack([np.stack([d * f - e * b, e * d - a * f, a * b - d * d], axis=1),   # r0 x r1
+                      np.stack([d * c - e * f, e * e - a * c, a * f - d * e], axis=1),   # r0 x r2
+                      np.stack([b * c - f * f, f * e - d * c, d * f - b * e], axis=1)],  # r1 x r2
+                     axis=1)  # (V, 3, 3)
+    n2 = (cands * cands).sum(axis=2)
+    best = np.argmax(n2, axis=1)
+    rows = np.arange(len(s))
+    v, n2b = cands[rows, best], n2[rows, best]
+    scale = a * a + b * b + c * c + 2.0 * (d * d + e * e + f * f)
+    good = n2b > _CROSS_MIN * scale * scale
+    return v / np.sqrt(np.where(n2b > 0, n2b, 1.0))[:, None], good
+
+
+def _outer(v: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """(V, 6) entries of w v v^T."""
+    x, y, z = v.T
+    return w[:, None] * np.stack([x * x, y * y, z * z, x * y, x * z, y * z], axis=1)
+
+
 def project_psd(s: np.ndarray) -> np.ndarray:
-    """(V, 6) symmetric entries -> the nearest PSD matrices' entries (eigenvalues >= 0)."""
+    """(V, 6) symmetric entries -> the nearest PSD matrices' entries (eigenvalues >= 0).
+
+    Only the matrices with a negative eigenvalue change (on the sample tree ~40 %): one
+    negative eigenvalue lam1 removes lam1 v1 v1^T, two keep lam3 v3 v3^T, three give 0, with
+    the eigenvalues and vectors in closed form; the rare ill-conditioned ones go to eigh."""
+    s = np.array(s, dtype=np.float64).reshape(-1, 6)
     if len(s) == 0:
-        return np.zeros((0, 6))
+        return s
+    lam = _eigenvalues(s)
+    # the closed form's rounding is ~eps |S|: a "negative" eigenvalue within it is noise
+    tol = 1e-12 * np.abs(lam).max(axis=1)
+    neg = lam[:, 0] < -tol
+    if not neg.any():
+        return s
+    idx = np.flatnonzero(neg)
+    sub, l3 = s[idx], lam[idx]
+    n_neg = (l3 < 0).sum(axis=1)
+    one, two = n_neg == 1, n_neg == 2
+    out = np.zeros_like(sub)
+    v1, ok1 = _eigenvector(sub, l3[:, 0])
+    v3, ok3 = _eigenvector(sub, l3[:, 2])
+    out[one] = sub[one] - _outer(v1[one], l3[one, 0])
+    out[two] = _outer(v3[two], l3[two, 2])
+    bad = (one & ~ok1) | (two & ~ok3)
+    if bad.any():
+        out[bad] = _project_eigh(sub[bad])
+    s[idx] = out
+    return s
+
+
+def _project_eigh(s: np.ndarray) -> np.ndarray:
     lam, vec = np.linalg.eigh(to_matrices(s))
     m = np.einsum("vij,vj,vkj->vik", vec, np.maximum(lam, 0.0), vec)
     return np.stack([m[:, 0, 0], m[:, 1, 1], m[:, 2, 2], m[:, 0, 1], m[:, 0, 2], m[:, 1, 2]], axis=1)
@@ -88,25 +176,36 @@ def sigma_max(s: np.ndarray) -> np.ndarray:
     return np.sqrt(np.maximum(np.linalg.eigvalsh(to_matrices(s))[:, -1], 0.0))
 
 
-def _improved_block_density(texture, dirs, a, b):
-    """(b - a, Q) density of the improved texture's voxels a..b-1 (its points are voxel-sorted:
-    offsets[a]..offsets[b]), in the (Q, points) layout: reduceat along the contiguous axis is
-    several times faster."""
-    offsets = texture.offsets
-    pa, pb = int(offsets[a]), int(offsets[b])
-    c = dirs @ texture.normal[pa:pb].T
-    two = texture.two_sided[pa:pb]
+def _improved_terms(texture):
+    """The improved density as sum_i |w_i N_i . d| + m . d + rS/4 per voxel (w_i >= 0 folded
+    into the normal): a one-sided point's S max(c, 0) is (S/2)|c| + (S/2) c, whose linear part
+    sums to one (V, 3) vector m; so the per-direction work is one matmul and one abs, with no
+    per-point branch. Also each point's voxel, for the segment sums."""
+    two = texture.two_sided
+    owner = np.repeat(np.arange(texture.n_voxels), np.diff(texture.offsets))
     if two.all():
-        np.abs(c, out=c)
-    else:
-        c = np.where(two, np.abs(c), np.maximum(c, 0.0))
-    c *= texture.S[pa:pb]
-    out = np.zeros((len(dirs), b - a))
-    local = offsets[a:b] - pa
-    nonempty = np.diff(offsets[a:b + 1]) > 0
-    if nonempty.any():
-        out[:, nonempty] = np.add.reduceat(c, local[nonempty], axis=1)
-    return out.T + (texture.rS[a:b] / 4.0)[:, None]
+        return texture.normal * texture.S[:, None], None, owner
+    w = np.where(two, texture.S, 0.5 * texture.S)
+    lin = np.where(two, 0.0, 0.5 * texture.S)[:, None] * texture.normal
+    m = np.stack([np.bincount(owner, lin[:, k], minlength=texture.n_voxels) for k in range(3)], axis=1)
+    return texture.normal * w[:, None], m, owner
+
+
+def _improved_block_density(texture, dirs, a, b, terms):
+    """(b - a, Q) density of the improved texture's voxels a..b-1 (its points are voxel-sorted:
+    offsets[a]..offsets[b]). The per-voxel sum is one bincount over (point's voxel, direction)
+    pairs: with ~2 points a voxel (128^3) reduceat's per-segment cost dominated."""
+    wn, m, owner = terms
+    pa, pb = int(texture.offsets[a]), int(texture.offsets[b])
+    q = len(dirs)
+    c = wn[pa:pb] @ dirs.T  # (points, Q)
+    np.abs(c, out=c)
+    idx = ((owner[pa:pb] - a)[:, None] * q + np.arange(q)).ravel()
+    out = np.bincount(idx, c.ravel(), minlength=(b - a) * q).reshape(b - a, q)
+    out += (texture.rS[a:b] / 4.0)[:, None]
+    if m is not None:
+        out += m[a:b] @ dirs.T
+    return out
 
 
 def texture_density(texture, dirs: np.ndarray) -> np.ndarray:
@@ -115,19 +214,21 @@ def texture_density(texture, dirs: np.ndarray) -> np.ndarray:
     dirs = np.asarray(dirs, dtype=np.float64)
     if getattr(texture, "offsets", None) is None:
         return np.asarray(texture.density(dirs), dtype=np.float64)
-    parts = map_blocks(lambda a, b: _improved_block_density(texture, dirs, a, b),
+    terms = _improved_terms(texture)
+    parts = map_blocks(lambda a, b: _improved_block_density(texture, dirs, a, b, terms),
                        texture.n_voxels, FIT_BLOCK)
     return np.concatenate(parts) if parts else np.zeros((0, len(dirs)))
 
 
 def fit_texture(texture, n_dirs: int = FIT_DIRECTIONS) -> np.ndarray:
     """(V, 6) SGGX entries fitted to ``texture``'s density (voxel units); the improved type is
-    fitted in blocks of ``FIT_BLOCK`` voxels, so the fit's temporaries (~1 kB a voxel) stay
-    small beside the bake's own peak."""
+    fitted in blocks of ``FIT_BLOCK`` voxels (in THREADS threads), so the fit's temporaries
+    (~1 kB a voxel) stay small beside the bake's own peak."""
     dirs = direction_set(n_dirs)
     if getattr(texture, "offsets", None) is None:
         return fit(texture_density(texture, dirs), dirs)
-    parts = map_blocks(lambda a, b: fit(_improved_block_density(texture, dirs, a, b), dirs),
+    terms = _improved_terms(texture)
+    parts = map_blocks(lambda a, b: fit(_improved_block_density(texture, dirs, a, b, terms), dirs),
                        texture.n_voxels, FIT_BLOCK)
     return np.concatenate(parts) if parts else np.zeros((0, 6))
 
