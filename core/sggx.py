@@ -136,14 +136,19 @@ def project_psd(s: np.ndarray) -> np.ndarray:
     s = np.array(s, dtype=np.float64).reshape(-1, 6)
     if len(s) == 0:
         return s
-    lam = _eigenvalues(s)
+    # Sylvester: PSD iff every principal minor is >= 0 -- a cheap filter; the eigenvalues
+    # of the rest decide
+    a, b, c, d, e, f = s.T
+    psd = ((a >= 0) & (b >= 0) & (c >= 0) & (a * b >= d * d) & (a * c >= e * e) & (b * c >= f * f)
+           & (a * (b * c - f * f) - d * (d * c - f * e) + e * (d * f - b * e) >= 0))
+    cand = np.flatnonzero(~psd)
+    lam = _eigenvalues(s[cand])
     # the closed form's rounding is ~eps |S|: a "negative" eigenvalue within it is noise
-    tol = 1e-12 * np.abs(lam).max(axis=1)
-    neg = lam[:, 0] < -tol
+    neg = lam[:, 0] < -1e-12 * np.abs(lam).max(axis=1)
     if not neg.any():
         return s
-    idx = np.flatnonzero(neg)
-    sub, l3 = s[idx], lam[idx]
+    idx = cand[neg]
+    sub, l3 = s[idx], lam[neg]
     n_neg = (l3 < 0).sum(axis=1)
     one, two = n_neg == 1, n_neg == 2
     out = np.zeros_like(sub)
@@ -180,28 +185,35 @@ def _improved_terms(texture):
     """The improved density as sum_i |w_i N_i . d| + m . d + rS/4 per voxel (w_i >= 0 folded
     into the normal): a one-sided point's S max(c, 0) is (S/2)|c| + (S/2) c, whose linear part
     sums to one (V, 3) vector m; so the per-direction work is one matmul and one abs, with no
-    per-point branch. Also each point's voxel, for the segment sums."""
+    per-point branch. Also each point's voxel and its rank within the voxel (for the sums)."""
+    counts = np.diff(texture.offsets)
+    owner = np.repeat(np.arange(texture.n_voxels), counts)
+    rank = np.arange(len(owner)) - texture.offsets[:-1][owner]
     two = texture.two_sided
-    owner = np.repeat(np.arange(texture.n_voxels), np.diff(texture.offsets))
     if two.all():
-        return texture.normal * texture.S[:, None], None, owner
+        return texture.normal * texture.S[:, None], None, owner, rank
     w = np.where(two, texture.S, 0.5 * texture.S)
     lin = np.where(two, 0.0, 0.5 * texture.S)[:, None] * texture.normal
     m = np.stack([np.bincount(owner, lin[:, k], minlength=texture.n_voxels) for k in range(3)], axis=1)
-    return texture.normal * w[:, None], m, owner
+    return texture.normal * w[:, None], m, owner, rank
 
 
 def _improved_block_density(texture, dirs, a, b, terms):
     """(b - a, Q) density of the improved texture's voxels a..b-1 (its points are voxel-sorted:
-    offsets[a]..offsets[b]). The per-voxel sum is one bincount over (point's voxel, direction)
-    pairs: with ~2 points a voxel (128^3) reduceat's per-segment cost dominated."""
-    wn, m, owner = terms
+    offsets[a]..offsets[b]). The per-voxel sum goes by rank: the k-th points of all voxels
+    (one per voxel at most) add their (Q,) rows at once, a loop over ranks (<= the bake's
+    points per voxel); with ~2 points a voxel (128^3) reduceat's per-segment cost and
+    bincount's index array dominated."""
+    wn, m, owner, rank = terms
     pa, pb = int(texture.offsets[a]), int(texture.offsets[b])
-    q = len(dirs)
-    c = wn[pa:pb] @ dirs.T  # (points, Q)
+    order = np.argsort(rank[pa:pb], kind="stable") + pa  # rank-major, voxel order within
+    c = wn[order] @ dirs.T  # (points, Q)
     np.abs(c, out=c)
-    idx = ((owner[pa:pb] - a)[:, None] * q + np.arange(q)).ravel()
-    out = np.bincount(idx, c.ravel(), minlength=(b - a) * q).reshape(b - a, q)
+    out = np.zeros((b - a, len(dirs)))
+    r = rank[order]
+    cuts = np.flatnonzero(np.diff(r)) + 1
+    for lo, hi in zip(np.concatenate([[0], cuts]), np.concatenate([cuts, [len(r)]])):
+        out[owner[order[lo:hi]] - a] += c[lo:hi]
     out += (texture.rS[a:b] / 4.0)[:, None]
     if m is not None:
         out += m[a:b] @ dirs.T

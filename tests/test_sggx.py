@@ -120,3 +120,19 @@ def test_textures_without_directional_density_get_their_isotropic_density():
     grids = sggx.volume_grids(Plain())
     s = np.stack([grids[n] for n in sggx.GRIDS], axis=1)
     assert np.allclose(sggx.sigma(s, direction_set(20)), [[0.5], [2.0]])
+
+
+def test_closed_form_projection_matches_eigh():
+    rng = np.random.default_rng(5)
+    s = rng.normal(size=(3000, 6))  # mostly indefinite, some with 2 or 3 negative eigenvalues
+    v = rng.normal(size=(500, 3))
+    v /= np.linalg.norm(v, axis=1)[:, None]
+    # near-repeated eigenvalues (ill-conditioned eigenvectors), rank one, zero, already PSD
+    near = np.tile([1.0, 1.0, 1.0, 0, 0, 0], (500, 1)) - sggx._outer(v, np.full(500, 1.0 + 1e-9))
+    rank_one = sggx._outer(v, rng.random(500))
+    s = np.vstack([s, near, rank_one, -rank_one, np.zeros((5, 6)), sggx.project_psd(s[:100])])
+    lam, vec = np.linalg.eigh(sggx.to_matrices(s))
+    m = np.einsum("vij,vj,vkj->vik", vec, np.maximum(lam, 0.0), vec)
+    want = np.stack([m[:, 0, 0], m[:, 1, 1], m[:, 2, 2], m[:, 0, 1], m[:, 0, 2], m[:, 1, 2]], axis=1)
+    scale = np.abs(s).max(axis=1, keepdims=True)
+    assert np.all(np.abs(sggx.project_psd(s) - want) <= 1e-9 * scale + 1e-15)
