@@ -29,8 +29,8 @@ render of the same image when that was measured in this run.
 
 Pass-through: ``--sheets`` / ``--hotspot`` as in bench/compare.py; ``--bake-opt k=v`` goes to
 core.bake.bake (a BakeSettings field), ``--render-opt k=v`` to core.render.render (values are
-Python literals: 1, 0.5, True, 'auto'); ``--plain`` sets the renderer's ``plain`` option
-when this build's renderer has one (the method's plain model). Writes ``OUT/fidelity_real.json``
+Python literals: 1, 0.5, True, 'auto'); ``--plain`` bakes with the method's plain model
+(``BakeSettings(model='plain')``). Writes ``OUT/fidelity_real.json``
 and one ``OUT/<asset>_<view>.png`` (Cycles | each type); prints a markdown table (``--json``:
 the JSON document instead).
 """
@@ -293,7 +293,7 @@ def main(argv=None) -> int:
     p.add_argument("--sheets", action="store_true", help="bake with the sheet share per voxel")
     p.add_argument("--hotspot", default=None, help="facet size or 'auto' (the renderer's correction)")
     p.add_argument("--plain", action="store_true",
-                   help="the renderer's plain model (when this build's renderer has the option)")
+                   help="bake with the method's plain model (--model plain) instead of the default")
     p.add_argument("--bake-opt", action="append", default=[], metavar="KEY=VALUE")
     p.add_argument("--render-opt", action="append", default=[], metavar="KEY=VALUE")
     p.add_argument("--real", default=REAL, help="folder of the real assets")
@@ -311,11 +311,8 @@ def main(argv=None) -> int:
         bake_opts["sheets"] = True
     if a.hotspot is not None:
         render_opts["hotspot"] = a.hotspot if a.hotspot == "auto" else float(a.hotspot)
-    if a.plain:
-        if "plain" not in inspect.signature(render).parameters:
-            raise SystemExit("fidelity_real: this build's renderer has no 'plain' option "
-                             "(its model is the method's plain one)")
-        render_opts["plain"] = True
+    if a.plain:  # the method's model: baked without the per-voxel correlation data
+        bake_opts["model"] = "plain"
     log = (lambda s: print(s, file=sys.stderr, flush=True))
     doc = run(a.assets, a.views, a.types, a.spp, a.quick, a.out, a.sweep_asset,
               tuple(a.sweep), tuple(a.sweep_types), bake_opts, render_opts, a.real, log, a.cache)

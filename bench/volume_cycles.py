@@ -125,14 +125,15 @@ def near_far(mesh, size: int) -> dict:
     return {"near": near, "far": far}
 
 
-def bake_to(mesh, prefix, resolution=50, kind="improved", points=24):
+def bake_to(mesh, prefix, resolution=50, kind="improved", points=24, model="correlated"):
     from core import store
     from core.bake import bake
     from core.grid import Grid
 
     lo, hi = mesh.bounds()
     t0 = time.perf_counter()
-    tex = bake(mesh, Grid.from_bounds(lo, hi, resolution), kind=kind, points=points).texture
+    tex = bake(mesh, Grid.from_bounds(lo, hi, resolution), kind=kind, points=points,
+               model=model).texture
     t1 = time.perf_counter()
     store.save(prefix, tex)
     return tex, {"bake_seconds": t1 - t0, "save_seconds": time.perf_counter() - t1}

@@ -2,8 +2,11 @@
 preview and against the polygons in Cycles, from the same camera and sun
 (bench/volume_cycles.py holds the renders and the full figures, docs/fidelity.md the tables).
 
-* Isotropic material: looks like the preview -- coverage within 10 % on the sample tree and a
-  shared real asset, mean colour within 10 % on the real asset. The tree's mean colour is 20 %
+* Isotropic material: looks like the preview of the method's plain model (``--model plain``:
+  independent scatterers, which is what a Cycles volume is; the default correlated model's
+  clumping and own-sheet lighting have no Principled Volume equivalent, so its preview is
+  brighter, +42 % mean colour on decorativePlant, measured) -- coverage within 10 % on the
+  sample tree and a shared real asset, mean colour within 10 % on the real asset. The tree's mean colour is 20 %
   off (measured): its leaves' backs are paler than their fronts, the preview shows the side
   each leaf turns to the eye (mostly fronts, from outside the crown), the Volume's one colour
   per voxel is the mean of both sides (docs/fidelity.md).
@@ -59,7 +62,7 @@ def _decorative_plant():
 def test_isotropic_volume_looks_like_the_preview(make, colour, tmp_path):
     mesh = diffuse_only(make())
     prefix = str(tmp_path / "t")
-    tex, _ = vc.bake_to(mesh, prefix, 50)
+    tex, _ = vc.bake_to(mesh, prefix, 50, model="plain")
     scene = vc.near_far(mesh, SIZE)["near"]
     preview = vc.summary(render_texture(tex, scene))
     vol = vc.summary(vc.render_volume(prefix, scene, spp=SPP, material="ISOTROPIC"))
