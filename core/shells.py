@@ -65,8 +65,15 @@ def find_shells(mesh, geometry, h: float, two_sided: np.ndarray) -> Shells:
     gap = SHELL_GAP_VOXEL * h
     cos_tol = np.cos(np.radians(SHELL_ANGLE_DEG))
     covered = np.zeros(len(cand))
+    # a centroid lies within the gap of a plane when every corner does: a cheap test first
+    # (widened by the rounding of the offsets, so it only drops pairs the corners fail)
+    offset = np.einsum("pk,pk->p", normal, centre)
+    slack = gap + 1e-9 * float(np.abs(centre).max(initial=0.0) + gap)
     for qi, bj in _candidate_pairs(centre, reach, normal, cos_tol):
         ok = np.einsum("pk,pk->p", normal[qi], normal[bj]) < -cos_tol
+        qi, bj = qi[ok], bj[ok]
+        ok = (np.abs(np.einsum("pk,pk->p", normal[qi], centre[bj]) - offset[qi]) <= slack) & \
+             (np.abs(np.einsum("pk,pk->p", normal[bj], centre[qi]) - offset[bj]) <= slack)
         qi, bj = qi[ok], bj[ok]
         ok = (_max_plane_distance(tri[bj], centre[qi], normal[qi]) <= gap) & \
              (_max_plane_distance(tri[qi], centre[bj], normal[bj]) <= gap)
@@ -91,17 +98,20 @@ NORMAL_BIN = 0.5
 def _candidate_pairs(centre, reach, normal, cos_tol):
     """Yield (i, j) index arrays of face pairs whose centroids lie within reach_i + reach_j
     and whose normals may be opposite within the angle of ``cos_tol``, each unordered pair
-    once.
+    once (i the larger face, or the lower index of two of one level).
 
     Faces are put in levels by reach (a factor ``LEVEL_RATIO`` each). For each level L, the
-    faces of level <= L go into a grid of cell 2 r_L (r_L the largest reach of level L)
-    times a grid of normals -- into every normal bin within the tolerance of their normal
-    -- and each face of level L looks in the 27 cells around its own, in the bin of its
-    reversed normal only: Sum_L 27 |level L| look-ups in all."""
+    faces of level <= L go into columns of cell 2 r_L along x and y (r_L the largest reach
+    of level L) times a grid of normals -- into every normal bin within the tolerance of
+    their normal -- sorted by z within each (column, bin). Each face of level L reads, in
+    the 9 columns around its own and the bin of its reversed normal only, the z range of
+    its reach r_i + r_L: one range per column instead of three cubic cells, so about half
+    the candidates of a 27-cell search are generated, and 1/3 of the look-ups."""
     r0 = max(float(np.quantile(reach, 0.5)), 1e-12)
     level = np.maximum(np.ceil(np.log(np.maximum(reach / r0, 1.0)) / np.log(LEVEL_RATIO)), 0).astype(np.int64)
     lo = centre.min(axis=0)
-    offsets = np.stack(np.meshgrid(*[np.arange(-1, 2)] * 3, indexing="ij"), -1).reshape(-1, 3)
+    hi = centre.max(axis=0)
+    offsets = np.stack(np.meshgrid(*[np.arange(-1, 2)] * 2, indexing="ij"), -1).reshape(-1, 2)
     reversed_bin = _normal_bin(-normal)
     delta = np.sqrt(2.0 - 2.0 * cos_tol)  # chord of the tolerance angle
     k = int(round(2.0 / NORMAL_BIN))
@@ -118,58 +128,63 @@ def _candidate_pairs(centre, reach, normal, cos_tol):
         ent_bin.append((b[ok, 0] * k + b[ok, 1]) * k + b[ok, 2])
     ent_face = np.concatenate(ent_face)
     ent_bin = np.concatenate(ent_bin)
-    centre_k = [np.ascontiguousarray(centre[:, a]) for a in range(3)]
     rel = centre - lo
+    z = np.ascontiguousarray(rel[:, 2])  # the sort key: relative, as the cells
+    cx, cy, cz = (np.ascontiguousarray(centre[:, a]) for a in range(3))
+    r_top = r0 * LEVEL_RATIO ** float(level.max())
+    # z of a (column, bin) group's entries lies in [g W, g W + span]: ranges of +-2 r_top
+    # around a face never reach a neighbouring group
+    W = float(hi[2] - lo[2]) + 4.0 * r_top + 1.0
     for L in np.unique(level):
         cell = 2.0 * r0 * LEVEL_RATIO ** L
-        dims = np.floor((centre.max(axis=0) - lo) / cell).astype(np.int64) + 3
+        r_L = 0.5 * cell * (1.0 + 1e-9)  # reach bound of level L (level's rounding)
+        dims = np.floor((hi - lo) / cell).astype(np.int64) + 3
+        ijk = np.floor(rel / cell).astype(np.int64)
+        # today's cubic cells along z: kept as a test so the pairs are exactly those
+        iz = ijk[:, 2]
+        col = (ijk[:, 0] + 1) * (dims[1] + 2) + ijk[:, 1] + 1
         big = np.flatnonzero(level == L)
-        # the (cell, normal bin) keys level L looks up; entries elsewhere are never read
-        bcell = np.unique(_key(np.floor((centre[big] - lo) / cell).astype(np.int64), dims)
-                          * nbins + reversed_bin[big])
-        looked = np.unique((bcell // nbins)[:, None] + _key(offsets, dims)[None] - _key(np.zeros(3, np.int64), dims))
-        face_cell = _key(np.floor(rel / cell).astype(np.int64), dims)
-        wanted = (level <= L) & np.isin(face_cell, looked)
+        looked = np.unique(col[big][:, None] + (offsets[:, 0] * (dims[1] + 2) + offsets[:, 1])[None])
+        wanted = (level <= L) & np.isin(col, looked)
         sel = wanted[ent_face]
         f_e = ent_face[sel]
-        key = face_cell[f_e] * nbins + ent_bin[sel]
-        order = np.argsort(key)
-        skey, sface = key[order], f_e[order]
+        comp = (col[f_e] * nbins + ent_bin[sel]) * W + z[f_e]
+        order = np.argsort(comp)
+        scomp, sface = comp[order], f_e[order]
+        margin = 8.0 * np.spacing(max(float(np.abs(scomp).max(initial=0.0)), W))
         for s0 in range(0, len(big), QUERY_BLOCK):
             q = big[s0:s0 + QUERY_BLOCK]
-            qijk = np.floor((centre[q] - lo) / cell).astype(np.int64)
-            nk = _key(qijk[:, None, :] + offsets[None], dims) * nbins + reversed_bin[q][:, None]
-            # faces of one cell share their 27 look-ups
-            uk, inv = np.unique(nk, return_inverse=True)
-            start = np.searchsorted(skey, uk, side="left")[inv.ravel()]
-            stop = np.searchsorted(skey, uk, side="right")[inv.ravel()]
+            g = (col[q][:, None] + (offsets[:, 0] * (dims[1] + 2) + offsets[:, 1])[None]) * nbins \
+                + reversed_bin[q][:, None]
+            R = (reach[q] + r_L)[:, None]
+            base = g * W + z[q][:, None]
+            start = np.searchsorted(scomp, (base - R - margin).ravel(), side="left")
+            stop = np.searchsorted(scomp, (base + R + margin).ravel(), side="right")
             n = stop - start
             total = int(n.sum())
-            slot = np.repeat(np.arange(len(n)) // 27, n)  # the level-L face of each candidate
+            slot = np.repeat(np.arange(len(n)) // 9, n)  # the level-L face of each candidate
             other = sface[np.repeat(start - np.cumsum(n) + n, n) + np.arange(total)]
+            qs = q[slot]
             # each unordered pair once: a smaller face meets a level-L face only here; two
             # level-L faces meet twice (keep i < j)
-            keep = (level[other] < L) | (q[slot] < other)
-            slot, other = slot[keep], other[keep]
+            keep = ((level[other] < L) | (qs < other)) & (np.abs(iz[qs] - iz[other]) <= 1)
+            slot, other, qs = slot[keep], other[keep], qs[keep]
             # per axis: (M,) temporaries instead of (M, 3) gathers
-            d2 = np.zeros(len(other))
-            for a in range(3):
-                da = centre_k[a][q][slot] - centre_k[a][other]
-                d2 += da * da
-            lim = reach[q][slot] + reach[other]
+            da = cx[qs] - cx[other]
+            d2 = da * da
+            da = cy[qs] - cy[other]
+            d2 += da * da
+            da = cz[qs] - cz[other]
+            d2 += da * da
+            lim = reach[qs] + reach[other]
             near = d2 <= lim * lim
-            yield q[slot[near]], other[near]
+            yield qs[near], other[near]
 
 
 def _normal_bin(n):
     k = int(round(2.0 / NORMAL_BIN))
     b = np.clip(np.floor((n + 1.0) / NORMAL_BIN), 0, k - 1).astype(np.int64)
     return (b[:, 0] * k + b[:, 1]) * k + b[:, 2]
-
-
-def _key(ijk, dims):
-    ijk = ijk + 1  # neighbours of cell 0 are at -1
-    return (ijk[..., 0] * (dims[1] + 2) + ijk[..., 1]) * (dims[2] + 2) + ijk[..., 2]
 
 
 def _max_plane_distance(tri, point, normal):
