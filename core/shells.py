@@ -118,16 +118,15 @@ def _candidate_pairs(centre, reach, normal, cos_tol):
     nbins = k ** 3
     lo_b = np.clip(np.floor((normal - delta + 1.0) / NORMAL_BIN), 0, k - 1).astype(np.int64)
     hi_b = np.clip(np.floor((normal + delta + 1.0) / NORMAL_BIN), 0, k - 1).astype(np.int64)
-    # entries: (face, normal bin) for each bin the face's tolerance box touches
-    ent_face, ent_bin = [], []
-    side = int(np.ceil(2.0 * delta / NORMAL_BIN)) + 1  # bins a side of a tolerance box
-    for d in np.ndindex(side, side, side):
-        b = lo_b + np.array(d)
-        ok = np.all(b <= hi_b, axis=1)
-        ent_face.append(np.flatnonzero(ok))
-        ent_bin.append((b[ok, 0] * k + b[ok, 1]) * k + b[ok, 2])
-    ent_face = np.concatenate(ent_face)
-    ent_bin = np.concatenate(ent_bin)
+    # entries: (face, normal bin) for each bin the face's tolerance box touches, in one pass
+    nb = hi_b - lo_b + 1  # (F, 3) bins along each axis
+    count = nb.prod(axis=1)
+    ent_face = np.repeat(np.arange(len(normal)), count)
+    t = np.arange(len(ent_face)) - np.repeat(np.cumsum(count) - count, count)
+    nb_e, lo_e = nb[ent_face], lo_b[ent_face]
+    b2 = t % nb_e[:, 2]
+    t //= nb_e[:, 2]
+    ent_bin = ((lo_e[:, 0] + t // nb_e[:, 1]) * k + lo_e[:, 1] + t % nb_e[:, 1]) * k + lo_e[:, 2] + b2
     rel = centre - lo
     z = np.ascontiguousarray(rel[:, 2])  # the sort key: relative, as the cells
     cx, cy, cz = (np.ascontiguousarray(centre[:, a]) for a in range(3))
@@ -143,8 +142,11 @@ def _candidate_pairs(centre, reach, normal, cos_tol):
         # today's cubic cells along z: kept as a test so the pairs are exactly those
         iz = ijk[:, 2]
         col = (ijk[:, 0] + 1) * (dims[1] + 2) + ijk[:, 1] + 1
+        coff = offsets[:, 0] * (dims[1] + 2) + offsets[:, 1]  # the 9 columns, as offsets
         big = np.flatnonzero(level == L)
-        looked = np.unique(col[big][:, None] + (offsets[:, 0] * (dims[1] + 2) + offsets[:, 1])[None])
+        big = _occupied_queries(big, col, iz, level <= L, ent_face, ent_bin, reversed_bin,
+                                coff, int(np.prod(dims[:2] + 2)), int(dims[2] + 2), nbins)
+        looked = np.unique(col[big][:, None] + coff[None])
         wanted = (level <= L) & np.isin(col, looked)
         sel = wanted[ent_face]
         f_e = ent_face[sel]
@@ -154,8 +156,7 @@ def _candidate_pairs(centre, reach, normal, cos_tol):
         margin = 8.0 * np.spacing(max(float(np.abs(scomp).max(initial=0.0)), W))
         for s0 in range(0, len(big), QUERY_BLOCK):
             q = big[s0:s0 + QUERY_BLOCK]
-            g = (col[q][:, None] + (offsets[:, 0] * (dims[1] + 2) + offsets[:, 1])[None]) * nbins \
-                + reversed_bin[q][:, None]
+            g = (col[q][:, None] + coff[None]) * nbins + reversed_bin[q][:, None]
             R = (reach[q] + r_L)[:, None]
             base = g * W + z[q][:, None]
             start = np.searchsorted(scomp, (base - R - margin).ravel(), side="left")
@@ -179,6 +180,29 @@ def _candidate_pairs(centre, reach, normal, cos_tol):
             lim = reach[qs] + reach[other]
             near = d2 <= lim * lim
             yield qs[near], other[near]
+
+
+#: Largest dense occupancy table of _occupied_queries (cells x normal bins, one byte each).
+DENSE_CELLS = 1 << 25
+
+
+def _occupied_queries(big, col, iz, present, ent_face, ent_bin, reversed_bin, coff, ncol, nz, nbins):
+    """The faces of ``big`` with an entry of ``present`` faces in one of their 27 cells (9
+    columns, 3 z cells) in their reversed normal's bin: only those can find a pair, and on
+    meshes whose faces mostly have no opposite face nearby (a tree's single-layer leaves)
+    they are few. A dense byte table of (cell, bin), dilated along z; skipped (all faces
+    kept) when the table would be large."""
+    if ncol * nz * nbins > DENSE_CELLS or not len(big):
+        return big
+    e = present[ent_face]
+    f = ent_face[e]
+    occ = np.zeros(ncol * nz * nbins, bool)
+    occ[(col[f] * nz + iz[f] + 1) * nbins + ent_bin[e]] = True
+    near = occ.copy()  # a cell or its z neighbours (z slots 0 and nz - 1 are padding)
+    near[nbins:] |= occ[:-nbins]
+    near[:-nbins] |= occ[nbins:]
+    key = ((col[big][:, None] + coff[None]) * nz + iz[big][:, None] + 1) * nbins + reversed_bin[big][:, None]
+    return big[near[key].any(axis=1)]
 
 
 def _normal_bin(n):
