@@ -128,6 +128,7 @@ def _candidate_pairs(centre, reach, normal, cos_tol):
     t //= nb_e[:, 2]
     ent_bin = ((lo_e[:, 0] + t // nb_e[:, 1]) * k + lo_e[:, 1] + t % nb_e[:, 1]) * k + lo_e[:, 2] + b2
     rel = centre - lo
+    lev8 = level.astype(np.int8) if level.max() < 127 else level
     z = np.ascontiguousarray(rel[:, 2])  # the sort key: relative, as the cells
     cx, cy, cz = (np.ascontiguousarray(centre[:, a]) for a in range(3))
     r_top = r0 * LEVEL_RATIO ** float(level.max())
@@ -139,7 +140,6 @@ def _candidate_pairs(centre, reach, normal, cos_tol):
         r_L = 0.5 * cell * (1.0 + 1e-9)  # reach bound of level L (level's rounding)
         dims = np.floor((hi - lo) / cell).astype(np.int64) + 3
         ijk = np.floor(rel / cell).astype(np.int64)
-        # today's cubic cells along z: kept as a test so the pairs are exactly those
         iz = ijk[:, 2]
         col = (ijk[:, 0] + 1) * (dims[1] + 2) + ijk[:, 1] + 1
         coff = offsets[:, 0] * (dims[1] + 2) + offsets[:, 1]  # the 9 columns, as offsets
@@ -152,10 +152,10 @@ def _candidate_pairs(centre, reach, normal, cos_tol):
         f_e = ent_face[sel]
         comp = (col[f_e] * nbins + ent_bin[sel]) * W + z[f_e]
         order = np.argsort(comp)
-        scomp, sface = comp[order], f_e[order]
+        scomp, sface = comp[order], f_e[order].astype(np.int32)  # int32: half the gathers' bytes
         margin = 8.0 * np.spacing(max(float(np.abs(scomp).max(initial=0.0)), W))
         for s0 in range(0, len(big), QUERY_BLOCK):
-            q = big[s0:s0 + QUERY_BLOCK]
+            q = big[s0:s0 + QUERY_BLOCK].astype(np.int32)
             g = (col[q][:, None] + coff[None]) * nbins + reversed_bin[q][:, None]
             R = (reach[q] + r_L)[:, None]
             base = g * W + z[q][:, None]
@@ -168,7 +168,7 @@ def _candidate_pairs(centre, reach, normal, cos_tol):
             qs = q[slot]
             # each unordered pair once: a smaller face meets a level-L face only here; two
             # level-L faces meet twice (keep i < j)
-            keep = ((level[other] < L) | (qs < other)) & (np.abs(iz[qs] - iz[other]) <= 1)
+            keep = (lev8[other] < L) | (qs < other)
             slot, other, qs = slot[keep], other[keep], qs[keep]
             # per axis: (M,) temporaries instead of (M, 3) gathers
             da = cx[qs] - cx[other]
@@ -187,8 +187,8 @@ DENSE_CELLS = 1 << 25
 
 
 def _occupied_queries(big, col, iz, present, ent_face, ent_bin, reversed_bin, coff, ncol, nz, nbins):
-    """The faces of ``big`` with an entry of ``present`` faces in one of their 27 cells (9
-    columns, 3 z cells) in their reversed normal's bin: only those can find a pair, and on
+    """The faces of ``big`` with an entry of ``present`` faces in one of the cells around
+    theirs (9 columns, 5 z cells) in their reversed normal's bin: only those can find a pair, and on
     meshes whose faces mostly have no opposite face nearby (a tree's single-layer leaves)
     they are few. A dense byte table of (cell, bin), dilated along z; skipped (all faces
     kept) when the table would be large."""
@@ -198,9 +198,12 @@ def _occupied_queries(big, col, iz, present, ent_face, ent_bin, reversed_bin, co
     f = ent_face[e]
     occ = np.zeros(ncol * nz * nbins, bool)
     occ[(col[f] * nz + iz[f] + 1) * nbins + ent_bin[e]] = True
-    near = occ.copy()  # a cell or its z neighbours (z slots 0 and nz - 1 are padding)
-    near[nbins:] |= occ[:-nbins]
-    near[:-nbins] |= occ[nbins:]
+    # a cell or its z neighbours, two either side: pairs lie within reach r_i + r_L <= cell
+    # (by a rounding) along z; the slots reached beyond a column's cells are empty padding
+    near = occ.copy()
+    for s in (nbins, 2 * nbins):
+        near[s:] |= occ[:-s]
+        near[:-s] |= occ[s:]
     key = ((col[big][:, None] + coff[None]) * nz + iz[big][:, None] + 1) * nbins + reversed_bin[big][:, None]
     return big[near[key].any(axis=1)]
 
