@@ -95,6 +95,15 @@ LEVEL_RATIO = 2.0 ** 0.5
 NORMAL_BIN = 0.5
 
 
+def reach_levels(reach):
+    """(r0, (F,) level): faces by reach, a factor ``LEVEL_RATIO`` a level above the median r0.
+    A pair's overlap is measured on the plane of its face of higher level (of lower index
+    within a level)."""
+    r0 = max(float(np.quantile(reach, 0.5)), 1e-12)
+    level = np.maximum(np.ceil(np.log(np.maximum(reach / r0, 1.0)) / np.log(LEVEL_RATIO)), 0).astype(np.int64)
+    return r0, level
+
+
 def _candidate_pairs(centre, reach, normal, cos_tol):
     """Yield (i, j) index arrays of face pairs whose centroids lie within reach_i + reach_j
     and whose normals may be opposite within the angle of ``cos_tol``, each unordered pair
@@ -107,8 +116,7 @@ def _candidate_pairs(centre, reach, normal, cos_tol):
     the 9 columns around its own and the bin of its reversed normal only, the z range of
     its reach r_i + r_L: one range per column instead of three cubic cells, so about half
     the candidates of a 27-cell search are generated, and 1/3 of the look-ups."""
-    r0 = max(float(np.quantile(reach, 0.5)), 1e-12)
-    level = np.maximum(np.ceil(np.log(np.maximum(reach / r0, 1.0)) / np.log(LEVEL_RATIO)), 0).astype(np.int64)
+    r0, level = reach_levels(reach)
     lo = centre.min(axis=0)
     hi = centre.max(axis=0)
     offsets = np.stack(np.meshgrid(*[np.arange(-1, 2)] * 2, indexing="ij"), -1).reshape(-1, 2)

@@ -119,6 +119,46 @@ def test_partial_overlap_is_measured():
     assert (A * sh.weight).sum() == pytest.approx(A.sum() - 0.1 * 0.2, rel=1e-9)
 
 
+def _brute_force_weights(m, h=H):
+    """Every pair of faces, the module's tests in the module's order: opposite normals, centroids
+    within reach_i + reach_j, every corner within the gap of the other's plane, the overlap
+    measured on the plane of the pair's face of higher level (lower index within a level)."""
+    from core.shells import overlap_area, reach_levels
+    from core.tolerances import SHELL_ANGLE_DEG
+
+    g = m.face_geometry()
+    tri = m.triangles()
+    c = tri.mean(axis=1)
+    reach = np.linalg.norm(tri - c[:, None], axis=2).max(axis=1)
+    _, level = reach_levels(reach)
+    i, j = np.triu_indices(m.n_faces, 1)
+    cos_tol = np.cos(np.radians(SHELL_ANGLE_DEG))
+    opp = np.einsum("pk,pk->p", g.normal[i], g.normal[j]) < -cos_tol
+    near = np.linalg.norm(c[i] - c[j], axis=1) <= reach[i] + reach[j]
+
+    def dist(a, b):
+        return np.abs(np.einsum("pck,pk->pc", tri[a] - c[b][:, None], g.normal[b])).max(axis=1)
+
+    ok = opp & near & (dist(i, j) <= SHELL_GAP_VOXEL * h) & (dist(j, i) <= SHELL_GAP_VOXEL * h)
+    a, b = i[ok], j[ok]
+    swap = level[b] > level[a]
+    a, b = np.where(swap, b, a), np.where(swap, a, b)
+    o = np.zeros(len(i))
+    o[ok] = overlap_area(tri[a], g.normal[a], tri[b])
+    cov = np.minimum((np.bincount(i, o, m.n_faces) + np.bincount(j, o, m.n_faces)) / g.area, 1)
+    return 1 - 0.5 * cov, int(np.count_nonzero(cov > 0))
+
+
+def _leaf(rng, n, c, s, tilt=0.0):
+    """A square leaf of side ``s`` at ``c`` facing ``n`` (two triangles), tilted by ``tilt``
+    radians about one of its edges' directions."""
+    u = np.cross(n, [0.3, 0.5, 0.8])
+    u /= np.linalg.norm(u)
+    v = np.cross(n, u)
+    v = np.cos(tilt) * v + np.sin(tilt) * n
+    return np.array([c + s * (x * u + y * v) for x, y in ((0, 0), (1, 0), (1, 1), (0, 1))]), u
+
+
 def test_matches_brute_force_on_random_leaves():
     """Random small leaves, some with a back layer (its own triangulation, a random offset
     below the gap), some crossing: the candidate search finds every pair a brute-force
@@ -128,40 +168,60 @@ def test_matches_brute_force_on_random_leaves():
     for k in range(60):
         n = rng.normal(size=3)
         n /= np.linalg.norm(n)
-        u = np.cross(n, [0.3, 0.5, 0.8])
-        u /= np.linalg.norm(u)
-        v = np.cross(n, u)
-        c = rng.uniform(0, 0.5, 3)
-        s = rng.uniform(0.01, 0.08)
-        quad = np.array([c + s * (x * u + y * v) for x, y in ((0, 0), (1, 0), (1, 1), (0, 1))])
+        quad, u = _leaf(rng, n, rng.uniform(0, 0.5, 3), rng.uniform(0.01, 0.08))
         F = [[0, 1, 2], [0, 2, 3]]
         if k % 2 == 0:
-            back = quad + n * rng.uniform(-0.05, 0.05) * H + rng.uniform(-0.3, 0.3) * s * u
+            back = quad + n * rng.uniform(-0.05, 0.05) * H + rng.uniform(-0.3, 0.3) * np.ptp(quad[:, 0]) * u
             quad = np.vstack([quad, back])
             F += [[4, 7, 5], [5, 7, 6]]
         meshes.append(Mesh(quad, np.array(F)))
     m = Mesh.concatenate(meshes)
     sh = _shells(m)
-    # brute force: every pair, the same tests
-    from core.shells import overlap_area
-    from core.tolerances import SHELL_ANGLE_DEG
+    want, faces = _brute_force_weights(m)
+    assert sh.faces == faces > 20
+    np.testing.assert_allclose(sh.weight, want, atol=1e-12)
 
-    g = m.face_geometry()
-    tri = m.triangles()
-    i, j = np.triu_indices(m.n_faces, 1)
-    cos_tol = np.cos(np.radians(SHELL_ANGLE_DEG))
-    c = tri.mean(axis=1)
-    opp = np.einsum("pk,pk->p", g.normal[i], g.normal[j]) < -cos_tol
 
-    def dist(a, b):
-        return np.abs(np.einsum("pck,pk->pc", tri[a] - c[b][:, None], g.normal[b])).max(axis=1)
+@pytest.mark.parametrize("dense", [True, False])
+def test_fast_search_equals_brute_force_on_shells_cards_and_slabs(monkeypatch, dense):
+    """Leaves of sizes over a factor 30 (several reach levels) in a small box: thin shells
+    (a back layer tilted up to a few degrees, shifted, offset below the gap), slabs (a back
+    layer beyond the gap), cards crossing at random angles (some 10 degrees off opposite),
+    leaves without a back layer; with the occupancy table of the search and without it.
+    The weights equal a brute-force check of every pair."""
+    import core.shells as shells
 
-    ok = opp & (dist(i, j) <= SHELL_GAP_VOXEL * H) & (dist(j, i) <= SHELL_GAP_VOXEL * H)
-    o = np.zeros(len(i))
-    o[ok] = overlap_area(tri[i[ok]], g.normal[i[ok]], tri[j[ok]])
-    cov = np.bincount(i, o, m.n_faces) + np.bincount(j, o, m.n_faces)
-    want = 1 - 0.5 * np.minimum(cov / g.area, 1)
-    assert sh.faces > 20
+    if not dense:
+        monkeypatch.setattr(shells, "DENSE_CELLS", 0)
+    rng = np.random.default_rng(11)
+    meshes = []
+    for k in range(150):
+        n = rng.normal(size=3)
+        n /= np.linalg.norm(n)
+        s = 0.01 * 30 ** rng.uniform(0, 1)
+        quad, u = _leaf(rng, n, rng.uniform(0, 0.4, 3), s)
+        F = [[0, 1, 2], [0, 2, 3]]
+        kind = k % 5
+        if kind in (0, 1, 2):  # shell (0, 1) or slab (2): a reversed back layer
+            gap = rng.uniform(-0.09, 0.09) if kind < 2 else rng.choice([-1, 1]) * rng.uniform(0.11, 0.5)
+            back, _ = _leaf(rng, n, quad[0] + n * gap * H + rng.uniform(-0.4, 0.4) * s * u, s,
+                            tilt=rng.uniform(-1, 1) * (0.5 * H / s if kind == 1 else 0.0))
+            quad = np.vstack([quad, back])
+            F += [[4, 7, 5], [5, 7, 6]]  # the other diagonal, reversed
+        elif kind == 3:  # a card through the leaf's centre, at an angle from opposite
+            a = np.radians(rng.choice([10.0, 30.0, 90.0, 170.0]) * rng.uniform(0.9, 1.1))
+            w = np.cross(n, u)
+            n2 = -(np.cos(a) * n + np.sin(a) * w)
+            card, _ = _leaf(rng, n2, quad.mean(axis=0) - 0.5 * s * u, s)
+            quad = np.vstack([quad, card])
+            F += [[4, 5, 6], [4, 6, 7]]
+        meshes.append(Mesh(quad, np.array(F)))
+    m = Mesh.concatenate(meshes)
+    sh = _shells(m)
+    want, faces = _brute_force_weights(m)
+    assert sh.faces == faces > 60
+    _, level = shells.reach_levels(np.linalg.norm(m.triangles() - m.triangles().mean(1)[:, None], axis=2).max(1))
+    assert level.max() >= 3  # the search's levels are exercised
     np.testing.assert_allclose(sh.weight, want, atol=1e-12)
 
 
