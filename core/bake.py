@@ -14,6 +14,7 @@ import numpy as np
 
 from .budget import check_coordinates, estimate_memory, refuse_over, resolve_budget
 from .clip import iter_clip
+from .correlation import voxel_correlation
 from .errors import InputError
 from .grid import Grid
 from .jobs import Progress, run, scaled
@@ -26,6 +27,10 @@ from .textures import KINDS, BasicTexture, ImprovedTexture, IsotropicTexture
 from .textures.improved import DEFAULT_MERGE_DEG, merge_order
 
 
+#: The renderer's attenuation models (core.correlation): the default first.
+MODELS = ("correlated", "plain")
+
+
 @dataclass
 class BakeSettings:
     kind: str = "improved"
@@ -34,6 +39,9 @@ class BakeSettings:
     one_sided: bool = False
     merge_deg: float = DEFAULT_MERGE_DEG
     sheets: bool = False  # store core.sheets.VoxelSheets (the renderer's sheet correction)
+    #: "correlated": store core.correlation's per-voxel clumping (the default renderer model);
+    #: "plain": the method's independent exp(-rho) attenuations, nothing more
+    model: str = "correlated"
     shells: bool = True  # thin two-layer shells count once (core.shells)
     memory_budget: int | None = None  # bytes (> 0); None = half the physical memory
 
@@ -46,6 +54,8 @@ class BakeSettings:
             raise InputError(f"the basic type needs at least 6 directions, got {self.points}")
         if self.m is not None and not (np.isfinite(self.m) and self.m > 0):
             raise InputError(f"m must be a positive number, got {self.m!r}")
+        if self.model not in MODELS:
+            raise InputError(f"unknown model {self.model!r}; choose one of {', '.join(MODELS)}")
         if not (np.isfinite(self.merge_deg) and 0 <= self.merge_deg < 90):
             raise InputError(f"merge tolerance must be in [0, 90) degrees, got {self.merge_deg!r}")
         resolve_budget(self.memory_budget)
@@ -54,7 +64,7 @@ class BakeSettings:
     def params(self) -> dict:
         return {"kind": self.kind, "points": self.points, "m": self.m,
                 "one_sided": self.one_sided, "merge_deg": self.merge_deg, "sheets": self.sheets,
-                "shells": self.shells}
+                "model": self.model, "shells": self.shells}
 
 
 @dataclass
@@ -93,16 +103,18 @@ def iter_bake(mesh: Mesh, grid: Grid, settings: BakeSettings):
                     f"{'x'.join(map(str, grid.dims))} grid)",
                     "lower the resolution or raise the memory budget")
         t0 = time.perf_counter()
-        # piece outlines let textures be averaged over each piece (core.surfels)
+        # textures are averaged over each piece's UV footprint: its centroid and second
+        # moments (core.surfels); outlines are never needed
         textured = mesh.uvs is not None and any(m.image is not None for m in mesh.materials)
-        # centroids: where per-corner colours are read (core.surfels); nothing else needs them
-        sub = yield from scaled(iter_clip(mesh, grid, with_vertices=textured,
-                                          with_centroids=mesh.colors is not None,
+        # (and per-corner colours at each piece's centroid)
+        sub = yield from scaled(iter_clip(mesh, grid, with_vertices=False,
+                                          with_centroids=textured or mesh.colors is not None,
                                           validate=False, geometry=geometry),
                                 0.0, 0.8)
         t1 = time.perf_counter()
         yield Progress(0.8, "registering micro-surfaces")
         surfels = surfels_from(sub, mesh, one_sided=settings.one_sided)
+        sub.moments_b12 = None  # read by surfels_from only: freed before registration's peak
         if shells.faces:
             surfels.S = surfels.S * shells.weight[surfels.face]
         if len(surfels) == 0:
@@ -115,10 +127,15 @@ def iter_bake(mesh: Mesh, grid: Grid, settings: BakeSettings):
             tex = BasicTexture.register(surfels, grid, params, n_dirs=settings.points or 24, m=settings.m)
         else:
             tex = IsotropicTexture.register(surfels, grid, params)
-        if settings.sheets:
+        sheet = joins = None
+        if settings.sheets or settings.model == "correlated":
             yield Progress(0.95, "finding sheets")
-            tex.sheets = voxel_sheets(surfels.voxel, surfels.face, surfels.S,
-                                      face_sheets(mesh, geometry), tex.n_voxels)
+            sheet, joins = face_sheets(mesh, geometry, with_joins=True)
+        if settings.sheets:
+            tex.sheets = voxel_sheets(surfels.voxel, surfels.face, surfels.S, sheet, tex.n_voxels)
+        if settings.model == "correlated":
+            tex.correlation = _correlation(mesh, geometry, grid, surfels, sheet, joins,
+                                           settings.one_sided, tex.n_voxels)
         t2 = time.perf_counter()
         yield Progress(1.0, "baked")
         stats = dict(sub.summary(), points=tex.n_points,
@@ -127,6 +144,24 @@ def iter_bake(mesh: Mesh, grid: Grid, settings: BakeSettings):
         stats.update(active_voxels=tex.n_voxels, polygons=n_input, twin_faces=twins,
                      **shells.stats())
         return BakeResult(tex, stats)
+
+
+def _correlation(mesh, geometry, grid, surfels, sheet, joins, one_sided, n_voxels):
+    """core.correlation's data: per sheet its flatness |sum A N| / sum A and its size
+    4 A / P in voxels (P: the faces' perimeters less the edges they share)."""
+    F = mesh.n_faces
+    area = geometry.area
+    s_area = np.bincount(sheet, weights=area, minlength=F)
+    vec = np.stack([np.bincount(sheet, weights=area * geometry.normal[:, c], minlength=F)
+                    for c in range(3)], 1)
+    safe = np.where(s_area > 0, s_area, 1.0)
+    flat = np.linalg.norm(vec, axis=1) / safe
+    perimeter = np.bincount(sheet, weights=geometry.perimeter - 2.0 * joins, minlength=F)
+    size = 4.0 * s_area / np.where(perimeter > 0, perimeter, np.inf) / grid.h
+    two = (np.array([m.two_sided and not one_sided for m in mesh.materials], dtype=bool)[mesh.material]
+           if F else np.zeros(0, dtype=bool))
+    return voxel_correlation(surfels.voxel, surfels.face, surfels.S, two, surfels.face_normals,
+                             sheet, size, n_voxels, flat)
 
 
 def bake(mesh: Mesh, grid: Grid, settings: BakeSettings | None = None, **kw) -> BakeResult:

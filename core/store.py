@@ -30,11 +30,13 @@ import numpy as np
 from . import quantize, schema, sidecar, vdb
 from .errors import FormatError, InputError
 from .grid import Grid
+from .correlation import VoxelCorrelation
 from .sheets import VoxelSheets
 
 VDB_EXT = ".vdb"
 SIDECAR_EXT = ".a3t"
-RESERVED = ("voxels", "sheet_phi", "sheet_main", "sheet_share")
+RESERVED = ("voxels", "sheet_phi", "sheet_main", "sheet_share", "corr_omega", "corr_phi",
+            "corr_size")
 
 
 def paths(prefix) -> tuple:
@@ -59,6 +61,9 @@ def save(prefix, texture) -> dict:
     sheets = getattr(texture, "sheets", None)
     if sheets is not None:  # optional, every kind: core.sheets.VoxelSheets
         arrays.update(_sheet_arrays(sheets, V))
+    corr = getattr(texture, "correlation", None)
+    if corr is not None:  # optional, every kind: core.correlation.VoxelCorrelation
+        arrays.update(corr.to_arrays(V))
     density = np.asarray(texture.isotropic_density(), dtype=np.float32)
     color = np.asarray(texture.mean_color(), dtype=np.float32)
     params = dict(texture.params)
@@ -158,8 +163,10 @@ def load(prefix, *, verify_vdb: bool = False, budget=None):
 
     kind = textures.KINDS[header["kind"]]  # (core.schema checked the kind)
     sheets = _sheets_from(arrays)
+    corr = VoxelCorrelation.from_arrays(arrays, len(voxels))  # (core.schema checked them)
     texture = kind.from_arrays(grid, voxels, arrays, header["params"])
     texture.sheets = sheets
+    texture.correlation = corr
     return texture
 
 

@@ -38,3 +38,9 @@ SHELL_GAP_VOXEL = 0.1
 #: parallel triangle for triangle to a few degrees; cards crossing at a wider angle never
 #: pair (they also fail the plane distance away from their crossing line).
 SHELL_ANGLE_DEG = 15.0
+
+#: A piece's texture mean (core.texture_lookup) against the image's exhaustive average over
+#: its UV footprint: mean absolute error of alpha and of (alpha-weighted) colour, on real
+#: textures and where hard colour edges run through the pieces (issue 12's targets).
+TEXTURE_MEAN_ABS = 0.01
+TEXTURE_MEAN_ABS_EDGE = 0.03

@@ -61,6 +61,9 @@ def parse_args(argv: list) -> argparse.Namespace:
     p.add_argument("--one-sided", action="store_true", help="closed meshes: back faces are ignored")
     p.add_argument("--sheets", action="store_true",
                    help="store each voxel's sheet share (surfaces do not shadow themselves)")
+    p.add_argument("--model", choices=["correlated", "plain"], default="correlated",
+                   help="correlated (default): measured per-voxel clumping; plain: the method's "
+                        "independent exp(-rho) attenuations")
     p.add_argument("--memory-budget", type=float, default=0.0, metavar="GIB",
                    help="most memory the bake may use, in GiB (default 0: half the physical memory)")
     p.add_argument("--preview", action="store_true", help="also render NAME_preview.png from the scene camera")
@@ -69,7 +72,8 @@ def parse_args(argv: list) -> argparse.Namespace:
     p.add_argument("--samples", type=int, default=1, help="preview rays per pixel")
     p.add_argument("--gamma", type=float, default=1.0, help="preview density correction")
     p.add_argument("--hotspot", action="store_true",
-                   help="preview with the hot-spot correction (the bake's measured leaf size)")
+                   help="with --model plain: preview with the hot-spot correction (the bake's "
+                        "measured leaf size; the correlated model always includes it)")
     p.add_argument("--occlusion", type=int, default=0, metavar="K",
                    help="preview: shadow the world light through K directions (0: unshadowed)")
     p.add_argument("--import-volume", action="store_true",
@@ -178,6 +182,7 @@ def main(argv: list) -> int:
     s.memory_budget = args.memory_budget
     s.points, s.m, s.two_sided = args.points, args.m, not args.one_sided
     s.sheets = args.sheets
+    s.model = args.model.upper()
 
     _run(bpy.ops.aniso3dtex.bake)
     prefix = os.path.normpath(bpy.path.abspath(s.last_prefix))

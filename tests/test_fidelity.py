@@ -6,6 +6,8 @@ baked textures from the same scene. Sizes are small so the file runs in about a 
 """
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -98,7 +100,11 @@ def cloud_runs():
     clouds = {"random": diffuse_only(make_flakes(RANDOM_N, "random", seed=1, edge=RANDOM_EDGE)),
               "horizontal": diffuse_only(make_flakes(10000, "horizontal", seed=2, edge=0.01))}
     types = ("isotropic",) + DIRECTIONAL + ("improved:24+sheets",)
-    baked = {(c, t): bake_type(m, *_split(t), FLAKE_RES, sheets=t.endswith("+sheets")).texture
+    # the basic rows measure its shading sphere, on the method's plain model (with the default
+    # correlated one basic:42 is +2.3 % from above and the side: its +1.6 % plus the model's
+    # +0.7 %, docs/fidelity.md#the-default-model-correlated-against-cycles)
+    baked = {(c, t): bake_type(m, *_split(t), FLAKE_RES, sheets=t.endswith("+sheets"),
+                               model="plain" if t.startswith("basic") else "correlated").texture
              for c, m in clouds.items() for t in types}
     runs = {}
     for cloud, views in (("random", ("top", "side")), ("horizontal", ("top", "oblique"))):
@@ -283,10 +289,11 @@ def tube_runs():
     ref = render_polygons(tube, scene, spp=32, seed=1)
     covered = ref[..., 3] > 0.999
     out = {}
-    for sheets in (False, True):
-        img = render_texture(bake_type(tube, "improved", 24, FLAKE_RES, sheets=sheets).texture, scene)
+    for name, kw in (("plain", {"model": "plain"}), ("sheets", {"model": "plain", "sheets": True}),
+                     ("correlated", {})):
+        img = render_texture(bake_type(tube, "improved", 24, FLAKE_RES, **kw).texture, scene)
         lum = (img[..., :3] @ LUMA)[covered].mean() / (ref[..., :3] @ LUMA)[covered].mean()
-        out[sheets] = {"lum": float(lum), "alpha": float(img[..., 3][covered].mean())}
+        out[name] = {"lum": float(lum), "alpha": float(img[..., 3][covered].mean())}
     return out
 
 
@@ -295,7 +302,103 @@ def test_solid_wall_is_not_self_shadowed_with_sheets(tube_runs):
     lit like Cycles' (measured 1.00); the exp model alone shadows it by its own smeared density
     (0.57). Coverage is the exp model's 1 - e^-1 for one wall crossing either way (the eye-side
     limit docs/method.md#62-sheet-correction describes)."""
-    with_sheets, plain = tube_runs[True], tube_runs[False]
+    with_sheets, plain = tube_runs["sheets"], tube_runs["plain"]
     assert with_sheets["lum"] / with_sheets["alpha"] == pytest.approx(1.0, abs=0.05)
     assert plain["lum"] / plain["alpha"] < 0.65
     assert with_sheets["alpha"] == pytest.approx(1 - np.exp(-1.0), abs=0.02)
+    assert plain["alpha"] == pytest.approx(1 - np.exp(-1.0), abs=0.02)
+
+
+def test_solid_wall_default_model_covers_once_and_is_lit(tube_runs):
+    """The default (correlated) model: the wall is lit like Cycles' per unit coverage (measured
+    0.97) and covers far more than the exp model's 1 - e^-1 (measured 0.90 on the pixels Cycles
+    covers fully): each voxel's wall piece blocks its own share of the cross-section once."""
+    r = tube_runs["correlated"]
+    assert r["lum"] / r["alpha"] == pytest.approx(1.0, abs=0.05)
+    assert r["alpha"] > 0.85
+
+
+# -- the default (correlated) model on real foliage: the far view at CI size -----------------
+
+REAL = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "real"
+
+
+@pytest.fixture(scope="module")
+def real_far_runs():
+    """bench/fidelity_real.py's far view (50^3, 96^2) at 32 spp: Cycles, the plain model and the
+    default model, improved:24, for two shared real assets and the sample tree."""
+    from bench.fidelity_real import VIEWS, framed_scene
+    from core.cli import read_mesh
+
+    far = VIEWS["far"]
+    out = {}
+    for name in ("decorativePlant", "littlePlant", "tree"):
+        path = "sample:tree" if name == "tree" else str(REAL / name / f"{name}.obj")
+        mesh = diffuse_only(read_mesh(path, scale=1.0 if name == "tree" else 0.01,
+                                      y_up=name != "tree"))
+        scene = framed_scene(mesh, far["size"], far["distance"])
+        ref = render_polygons(mesh, scene, spp=32, seed=3)
+        out[name] = {model: metrics(ref, render_texture(
+            bake_type(mesh, "improved", 24, far["resolution"], model=model).texture, scene))["full"]
+            for model in ("plain", "correlated")}
+    return out
+
+
+@pytest.mark.parametrize("name", ["decorativePlant", "littlePlant", "tree"])
+def test_default_model_is_closer_to_cycles_than_the_plain_one(real_far_runs, name):
+    """Luminance: the plain model's -35..-50 % (opaque sheets shadowing themselves, finite leaves'
+    correlated shadows) shrinks to under half of it."""
+    r = real_far_runs[name]
+    plain, corr = r["plain"]["luminance_bias_pct"], r["correlated"]["luminance_bias_pct"]
+    assert abs(corr) < 0.5 * abs(plain), r
+
+
+def test_default_model_holds_the_targets_on_the_sample_tree(real_far_runs):
+    """Measured (bench/correlation.py --terms, the same view) -1.6 % luminance, +2.9 % coverage
+    (plain: -23.9 %, +2.1 %)."""
+    m = real_far_runs["tree"]["correlated"]
+    assert abs(m["luminance_bias_pct"]) <= 5.0 and abs(m["alpha_bias_pct"]) <= 3.0, m
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "not reached yet (docs/fidelity.md): coverage +7.2 % / -5.0 % (closed two-sided bodies "
+    "split across voxels count twice on the eye side; sheets placed uniformly inside a voxel), "
+    "luminance -5.1 % / -14.8 %"))
+@pytest.mark.parametrize("name", ["decorativePlant", "littlePlant"])
+def test_default_model_holds_the_targets_on_real_assets(real_far_runs, name):
+    m = real_far_runs[name]["correlated"]
+    assert abs(m["luminance_bias_pct"]) <= 5.0 and abs(m["alpha_bias_pct"]) <= 3.0, m
+
+
+# -- the default model on flake clouds of two flake/voxel ratios -------------------------------
+
+@pytest.fixture(scope="module")
+def ratio_cloud_runs():
+    """bench/correlation.py's clouds (flake/voxel 0.1 and 0.33, random and horizontal; the
+    random 0.1 cloud is the one above), top and side, at 96^2 and 32 spp; the ray marcher with
+    4 jittered samples a pixel (one sample a pixel aliases these sparse clouds' voxel columns
+    by a few %)."""
+    from bench.correlation import CLOUDS, _cloud_scene
+
+    runs = {}
+    for cloud in ("random 0.33", "horizontal 0.1", "horizontal 0.33"):
+        n, edge, res = CLOUDS[cloud]
+        orientation = cloud.split()[0]
+        mesh = diffuse_only(make_flakes(n, orientation, seed=1, edge=edge))
+        tex = bake_type(mesh, "improved", 24, res).texture
+        for view in ("top", "side"):
+            scene = _cloud_scene(orientation, view, IMAGE)
+            ref = render_polygons(mesh, scene, spp=32, seed=3)
+            runs[cloud, view] = metrics(ref, render_texture(tex, scene, samples=4))["full"]
+    return runs
+
+
+@pytest.mark.parametrize("cloud,view", [
+    ("random 0.33", "top"), ("random 0.33", "side"), ("horizontal 0.1", "top"),
+    ("horizontal 0.1", "side"), ("horizontal 0.33", "side"),
+    pytest.param("horizontal 0.33", "top", marks=pytest.mark.xfail(strict=True, reason=(
+        "measured +4.1 % luminance, +2.6 % coverage (plain: -3.8 %, +2.7 %): the hot-spot "
+        "term over-counts parallel flakes a third of a voxel wide; docs/fidelity.md")))])
+def test_default_model_on_flake_clouds_within_2pct(ratio_cloud_runs, cloud, view):
+    m = ratio_cloud_runs[cloud, view]
+    assert abs(m["luminance_bias_pct"]) <= 2.0 and abs(m["alpha_bias_pct"]) <= 2.0, m
