@@ -120,6 +120,7 @@ def _candidate_pairs(centre, reach, normal, cos_tol):
     lo = centre.min(axis=0)
     hi = centre.max(axis=0)
     offsets = np.stack(np.meshgrid(*[np.arange(-1, 2)] * 2, indexing="ij"), -1).reshape(-1, 2)
+    coff_xy = offsets.astype(float)  # (9, 2)
     reversed_bin = _normal_bin(-normal)
     delta = np.sqrt(2.0 - 2.0 * cos_tol)  # chord of the tolerance angle
     k = int(round(2.0 / NORMAL_BIN))
@@ -149,6 +150,7 @@ def _candidate_pairs(centre, reach, normal, cos_tol):
         dims = np.floor((hi - lo) / cell).astype(np.int64) + 3
         ijk = np.floor(rel / cell).astype(np.int64)
         iz = ijk[:, 2]
+        frac = rel[:, :2] / cell - ijk[:, :2]
         col = (ijk[:, 0] + 1) * (dims[1] + 2) + ijk[:, 1] + 1
         coff = offsets[:, 0] * (dims[1] + 2) + offsets[:, 1]  # the 9 columns, as offsets
         big = np.flatnonzero(level == L)
@@ -165,11 +167,18 @@ def _candidate_pairs(centre, reach, normal, cos_tol):
         for s0 in range(0, len(big), QUERY_BLOCK):
             q = big[s0:s0 + QUERY_BLOCK].astype(np.int32)
             g = (col[q][:, None] + coff[None]) * nbins + reversed_bin[q][:, None]
-            R = (reach[q] + r_L)[:, None]
+            # the z half-range in each column: the reach disc's chord at the column's nearest
+            # x, y (a neighbouring column starts at the cell's edge), widened by a rounding
+            R = reach[q] + r_L
+            fx = frac[q]  # (Q, 2) position in the cell
+            dxy = np.where(coff_xy[None] < 0, fx[:, None], np.where(coff_xy[None] > 0, 1.0 - fx[:, None], 0.0))
+            dxy = np.maximum(dxy * cell - 1e-7 * cell, 0.0)
+            h2 = R[:, None] ** 2 - (dxy ** 2).sum(axis=2)
+            half = np.sqrt(np.maximum(h2, 0.0)) + 1e-7 * cell
             base = g * W + z[q][:, None]
-            start = np.searchsorted(scomp, (base - R - margin).ravel(), side="left")
-            stop = np.searchsorted(scomp, (base + R + margin).ravel(), side="right")
-            n = stop - start
+            start = np.searchsorted(scomp, (base - half - margin).ravel(), side="left")
+            stop = np.searchsorted(scomp, (base + half + margin).ravel(), side="right")
+            n = np.where((h2 >= -1e-7 * cell * cell).ravel(), stop - start, 0)
             total = int(n.sum())
             slot = np.repeat(np.arange(len(n)) // 9, n)  # the level-L face of each candidate
             other = sface[np.repeat(start - np.cumsum(n) + n, n) + np.arange(total)]
