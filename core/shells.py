@@ -65,8 +65,15 @@ def find_shells(mesh, geometry, h: float, two_sided: np.ndarray) -> Shells:
     gap = SHELL_GAP_VOXEL * h
     cos_tol = np.cos(np.radians(SHELL_ANGLE_DEG))
     covered = np.zeros(len(cand))
+    # a centroid lies within the gap of a plane when every corner does: a cheap test first
+    # (widened by the rounding of the offsets, so it only drops pairs the corners fail)
+    offset = np.einsum("pk,pk->p", normal, centre)
+    slack = gap + 1e-9 * float(np.abs(centre).max(initial=0.0) + gap)
     for qi, bj in _candidate_pairs(centre, reach, normal, cos_tol):
         ok = np.einsum("pk,pk->p", normal[qi], normal[bj]) < -cos_tol
+        qi, bj = qi[ok], bj[ok]
+        ok = (np.abs(np.einsum("pk,pk->p", normal[qi], centre[bj]) - offset[qi]) <= slack) & \
+             (np.abs(np.einsum("pk,pk->p", normal[bj], centre[qi]) - offset[bj]) <= slack)
         qi, bj = qi[ok], bj[ok]
         ok = (_max_plane_distance(tri[bj], centre[qi], normal[qi]) <= gap) & \
              (_max_plane_distance(tri[qi], centre[bj], normal[bj]) <= gap)
@@ -88,88 +95,140 @@ LEVEL_RATIO = 2.0 ** 0.5
 NORMAL_BIN = 0.5
 
 
+def reach_levels(reach):
+    """(r0, (F,) level): faces by reach, a factor ``LEVEL_RATIO`` a level above the median r0.
+    A pair's overlap is measured on the plane of its face of higher level (of lower index
+    within a level)."""
+    r0 = max(float(np.quantile(reach, 0.5)), 1e-12)
+    level = np.maximum(np.ceil(np.log(np.maximum(reach / r0, 1.0)) / np.log(LEVEL_RATIO)), 0).astype(np.int64)
+    return r0, level
+
+
 def _candidate_pairs(centre, reach, normal, cos_tol):
     """Yield (i, j) index arrays of face pairs whose centroids lie within reach_i + reach_j
     and whose normals may be opposite within the angle of ``cos_tol``, each unordered pair
-    once.
+    once (i the larger face, or the lower index of two of one level).
 
     Faces are put in levels by reach (a factor ``LEVEL_RATIO`` each). For each level L, the
-    faces of level <= L go into a grid of cell 2 r_L (r_L the largest reach of level L)
-    times a grid of normals -- into every normal bin within the tolerance of their normal
-    -- and each face of level L looks in the 27 cells around its own, in the bin of its
-    reversed normal only: Sum_L 27 |level L| look-ups in all."""
-    r0 = max(float(np.quantile(reach, 0.5)), 1e-12)
-    level = np.maximum(np.ceil(np.log(np.maximum(reach / r0, 1.0)) / np.log(LEVEL_RATIO)), 0).astype(np.int64)
+    faces of level <= L go into columns of cell 2 r_L along x and y (r_L the largest reach
+    of level L) times a grid of normals -- into every normal bin within the tolerance of
+    their normal -- sorted by z within each (column, bin). Each face of level L reads, in
+    the 9 columns around its own and the bin of its reversed normal only, the z range of
+    its reach r_i + r_L: one range per column instead of three cubic cells, so about half
+    the candidates of a 27-cell search are generated, and 1/3 of the look-ups."""
+    r0, level = reach_levels(reach)
     lo = centre.min(axis=0)
-    offsets = np.stack(np.meshgrid(*[np.arange(-1, 2)] * 3, indexing="ij"), -1).reshape(-1, 3)
+    hi = centre.max(axis=0)
+    offsets = np.stack(np.meshgrid(*[np.arange(-1, 2)] * 2, indexing="ij"), -1).reshape(-1, 2)
+    coff_xy = offsets.astype(float)  # (9, 2)
     reversed_bin = _normal_bin(-normal)
     delta = np.sqrt(2.0 - 2.0 * cos_tol)  # chord of the tolerance angle
     k = int(round(2.0 / NORMAL_BIN))
     nbins = k ** 3
     lo_b = np.clip(np.floor((normal - delta + 1.0) / NORMAL_BIN), 0, k - 1).astype(np.int64)
     hi_b = np.clip(np.floor((normal + delta + 1.0) / NORMAL_BIN), 0, k - 1).astype(np.int64)
-    # entries: (face, normal bin) for each bin the face's tolerance box touches
-    ent_face, ent_bin = [], []
-    side = int(np.ceil(2.0 * delta / NORMAL_BIN)) + 1  # bins a side of a tolerance box
-    for d in np.ndindex(side, side, side):
-        b = lo_b + np.array(d)
-        ok = np.all(b <= hi_b, axis=1)
-        ent_face.append(np.flatnonzero(ok))
-        ent_bin.append((b[ok, 0] * k + b[ok, 1]) * k + b[ok, 2])
-    ent_face = np.concatenate(ent_face)
-    ent_bin = np.concatenate(ent_bin)
-    centre_k = [np.ascontiguousarray(centre[:, a]) for a in range(3)]
+    # entries: (face, normal bin) for each bin the face's tolerance box touches, in one pass
+    nb = hi_b - lo_b + 1  # (F, 3) bins along each axis
+    count = nb.prod(axis=1)
+    ent_face = np.repeat(np.arange(len(normal)), count)
+    t = np.arange(len(ent_face)) - np.repeat(np.cumsum(count) - count, count)
+    nb_e, lo_e = nb[ent_face], lo_b[ent_face]
+    b2 = t % nb_e[:, 2]
+    t //= nb_e[:, 2]
+    ent_bin = ((lo_e[:, 0] + t // nb_e[:, 1]) * k + lo_e[:, 1] + t % nb_e[:, 1]) * k + lo_e[:, 2] + b2
     rel = centre - lo
+    lev8 = level.astype(np.int8) if level.max() < 127 else level
+    z = np.ascontiguousarray(rel[:, 2])  # the sort key: relative, as the cells
+    cx, cy, cz = (np.ascontiguousarray(centre[:, a]) for a in range(3))
+    r_top = r0 * LEVEL_RATIO ** float(level.max())
+    # z of a (column, bin) group's entries lies in [g W, g W + span]: ranges of +-2 r_top
+    # around a face never reach a neighbouring group
+    W = float(hi[2] - lo[2]) + 4.0 * r_top + 1.0
     for L in np.unique(level):
         cell = 2.0 * r0 * LEVEL_RATIO ** L
-        dims = np.floor((centre.max(axis=0) - lo) / cell).astype(np.int64) + 3
+        r_L = 0.5 * cell * (1.0 + 1e-9)  # reach bound of level L (level's rounding)
+        dims = np.floor((hi - lo) / cell).astype(np.int64) + 3
+        ijk = np.floor(rel / cell).astype(np.int64)
+        iz = ijk[:, 2]
+        frac = rel[:, :2] / cell - ijk[:, :2]
+        col = (ijk[:, 0] + 1) * (dims[1] + 2) + ijk[:, 1] + 1
+        coff = offsets[:, 0] * (dims[1] + 2) + offsets[:, 1]  # the 9 columns, as offsets
         big = np.flatnonzero(level == L)
-        # the (cell, normal bin) keys level L looks up; entries elsewhere are never read
-        bcell = np.unique(_key(np.floor((centre[big] - lo) / cell).astype(np.int64), dims)
-                          * nbins + reversed_bin[big])
-        looked = np.unique((bcell // nbins)[:, None] + _key(offsets, dims)[None] - _key(np.zeros(3, np.int64), dims))
-        face_cell = _key(np.floor(rel / cell).astype(np.int64), dims)
-        wanted = (level <= L) & np.isin(face_cell, looked)
+        big = _occupied_queries(big, col, iz, level <= L, ent_face, ent_bin, reversed_bin,
+                                coff, int(np.prod(dims[:2] + 2)), int(dims[2] + 2), nbins)
+        looked = np.unique(col[big][:, None] + coff[None])
+        wanted = (level <= L) & np.isin(col, looked)
         sel = wanted[ent_face]
         f_e = ent_face[sel]
-        key = face_cell[f_e] * nbins + ent_bin[sel]
-        order = np.argsort(key)
-        skey, sface = key[order], f_e[order]
+        comp = (col[f_e] * nbins + ent_bin[sel]) * W + z[f_e]
+        order = np.argsort(comp)
+        scomp, sface = comp[order], f_e[order].astype(np.int32)  # int32: half the gathers' bytes
+        margin = 8.0 * np.spacing(max(float(np.abs(scomp).max(initial=0.0)), W))
         for s0 in range(0, len(big), QUERY_BLOCK):
-            q = big[s0:s0 + QUERY_BLOCK]
-            qijk = np.floor((centre[q] - lo) / cell).astype(np.int64)
-            nk = _key(qijk[:, None, :] + offsets[None], dims) * nbins + reversed_bin[q][:, None]
-            # faces of one cell share their 27 look-ups
-            uk, inv = np.unique(nk, return_inverse=True)
-            start = np.searchsorted(skey, uk, side="left")[inv.ravel()]
-            stop = np.searchsorted(skey, uk, side="right")[inv.ravel()]
-            n = stop - start
+            q = big[s0:s0 + QUERY_BLOCK].astype(np.int32)
+            g = (col[q][:, None] + coff[None]) * nbins + reversed_bin[q][:, None]
+            # the z half-range in each column: the reach disc's chord at the column's nearest
+            # x, y (a neighbouring column starts at the cell's edge), widened by a rounding
+            R = reach[q] + r_L
+            fx = frac[q]  # (Q, 2) position in the cell
+            dxy = np.where(coff_xy[None] < 0, fx[:, None], np.where(coff_xy[None] > 0, 1.0 - fx[:, None], 0.0))
+            dxy = np.maximum(dxy * cell - 1e-7 * cell, 0.0)
+            h2 = R[:, None] ** 2 - (dxy ** 2).sum(axis=2)
+            half = np.sqrt(np.maximum(h2, 0.0)) + 1e-7 * cell
+            base = g * W + z[q][:, None]
+            start = np.searchsorted(scomp, (base - half - margin).ravel(), side="left")
+            stop = np.searchsorted(scomp, (base + half + margin).ravel(), side="right")
+            n = np.where((h2 >= -1e-7 * cell * cell).ravel(), stop - start, 0)
             total = int(n.sum())
-            slot = np.repeat(np.arange(len(n)) // 27, n)  # the level-L face of each candidate
+            slot = np.repeat(np.arange(len(n)) // 9, n)  # the level-L face of each candidate
             other = sface[np.repeat(start - np.cumsum(n) + n, n) + np.arange(total)]
+            qs = q[slot]
             # each unordered pair once: a smaller face meets a level-L face only here; two
             # level-L faces meet twice (keep i < j)
-            keep = (level[other] < L) | (q[slot] < other)
-            slot, other = slot[keep], other[keep]
+            keep = (lev8[other] < L) | (qs < other)
+            slot, other, qs = slot[keep], other[keep], qs[keep]
             # per axis: (M,) temporaries instead of (M, 3) gathers
-            d2 = np.zeros(len(other))
-            for a in range(3):
-                da = centre_k[a][q][slot] - centre_k[a][other]
-                d2 += da * da
-            lim = reach[q][slot] + reach[other]
+            da = cx[qs] - cx[other]
+            d2 = da * da
+            da = cy[qs] - cy[other]
+            d2 += da * da
+            da = cz[qs] - cz[other]
+            d2 += da * da
+            lim = reach[qs] + reach[other]
             near = d2 <= lim * lim
-            yield q[slot[near]], other[near]
+            yield qs[near], other[near]
+
+
+#: Largest dense occupancy table of _occupied_queries (cells x normal bins, one byte each).
+DENSE_CELLS = 1 << 25
+
+
+def _occupied_queries(big, col, iz, present, ent_face, ent_bin, reversed_bin, coff, ncol, nz, nbins):
+    """The faces of ``big`` with an entry of ``present`` faces in one of the cells around
+    theirs (9 columns, 5 z cells) in their reversed normal's bin: only those can find a pair, and on
+    meshes whose faces mostly have no opposite face nearby (a tree's single-layer leaves)
+    they are few. A dense byte table of (cell, bin), dilated along z; skipped (all faces
+    kept) when the table would be large."""
+    if ncol * nz * nbins > DENSE_CELLS or not len(big):
+        return big
+    e = present[ent_face]
+    f = ent_face[e]
+    occ = np.zeros(ncol * nz * nbins, bool)
+    occ[(col[f] * nz + iz[f] + 1) * nbins + ent_bin[e]] = True
+    # a cell or its z neighbours, two either side: pairs lie within reach r_i + r_L <= cell
+    # (by a rounding) along z; the slots reached beyond a column's cells are empty padding
+    near = occ.copy()
+    for s in (nbins, 2 * nbins):
+        near[s:] |= occ[:-s]
+        near[:-s] |= occ[s:]
+    key = ((col[big][:, None] + coff[None]) * nz + iz[big][:, None] + 1) * nbins + reversed_bin[big][:, None]
+    return big[near[key].any(axis=1)]
 
 
 def _normal_bin(n):
     k = int(round(2.0 / NORMAL_BIN))
     b = np.clip(np.floor((n + 1.0) / NORMAL_BIN), 0, k - 1).astype(np.int64)
     return (b[:, 0] * k + b[:, 1]) * k + b[:, 2]
-
-
-def _key(ijk, dims):
-    ijk = ijk + 1  # neighbours of cell 0 are at -1
-    return (ijk[..., 0] * (dims[1] + 2) + ijk[..., 1]) * (dims[2] + 2) + ijk[..., 2]
 
 
 def _max_plane_distance(tri, point, normal):
