@@ -15,7 +15,8 @@ encoding              rounded          precise (4-way)
 ====================  ===============  =================
 
 ``precise=True`` tries the four neighbouring lattice points and keeps the one that decodes
-closest to the input (about 3x slower: ~1 s per 10^6 vectors; do it once at bake time).
+closest to the input (about 3x the rounded encoding's work; ~0.2 CPU s per 10^6 vectors in
+cache-sized blocks, down from ~1 s for whole-array passes).
 
 float16 (``to_float16``) keeps 11 significant bits: relative error <= 2**-11 (0.049 %) for
 normal numbers in [6.1e-5, 65504]; values beyond 65504 are clipped rather than becoming inf.
@@ -65,33 +66,75 @@ def _from_oct(p: np.ndarray) -> np.ndarray:
     return v / np.linalg.norm(v, axis=-1, keepdims=True)
 
 
+#: Rows per block of :func:`oct_encode`: its ~60 float64 temporaries per row then stay in cache.
+_OCT_BLOCK = 8192
+
+
 def oct_encode(normals: np.ndarray, bits: int = 16, *, precise: bool = False) -> np.ndarray:
     """normals : (..., 3) float, non-zero (need not be unit) -> (..., 2) uint16 or uint8.
 
-    A zero vector encodes as +z (no direction to keep)."""
+    A zero vector encodes as +z (no direction to keep). Runs in cache-sized row blocks on
+    ``core.jobs.THREADS`` threads; each block repeats :func:`_to_oct` / :func:`_from_oct`'s
+    float64 arithmetic operation for operation, so the codes equal theirs bit for bit
+    (``tests/test_quantize.py`` compares them)."""
+    from .jobs import map_blocks
+
     dt = _dtype_for(bits)
     scale = float(2**bits - 1)
     n = np.asarray(normals, dtype=np.float64)
     if n.shape[-1:] != (3,):
         raise InputError(f"normals must have shape (..., 3), got {n.shape}")
-    u = (_to_oct(n) * 0.5 + 0.5) * scale
+    flat = np.ascontiguousarray(n.reshape(-1, 3))
+    out = np.empty((len(flat), 2), dtype=dt)
+
+    def encode(a, b):
+        out[a:b, 0], out[a:b, 1] = _encode_rows(flat[a:b], scale, precise)
+
+    map_blocks(encode, len(flat), _OCT_BLOCK)
+    return out.reshape(n.shape[:-1] + (2,))
+
+
+def _encode_rows(n, scale, precise):
+    """(x codes, y codes) as floats for a block of rows (see :func:`oct_encode`)."""
+    x, y, z = n[:, 0], n[:, 1], n[:, 2]
+    s = np.abs(x) + np.abs(y) + np.abs(z)
+    s[~(s > 0)] = 1.0
+    px, py = x / s, y / s
+    neg = (z / s) < 0
+    ux = (np.where(neg, (1.0 - np.abs(py)) * _sign(px), px) * 0.5 + 0.5) * scale
+    uy = (np.where(neg, (1.0 - np.abs(px)) * _sign(py), py) * 0.5 + 0.5) * scale
     if not precise:
-        return np.clip(np.rint(u), 0, scale).astype(dt)
-    unit = n / np.where(np.linalg.norm(n, axis=-1, keepdims=True) > 0,
-                        np.linalg.norm(n, axis=-1, keepdims=True), 1.0)
-    lo = np.floor(u)
-    best, best_dot = None, None
+        return np.clip(np.rint(ux), 0, scale), np.clip(np.rint(uy), 0, scale)
+    norm = np.sqrt(x * x + y * y + z * z)
+    norm[~(norm > 0)] = 1.0
+    ex, ey, ez = x / norm, y / norm, z / norm
+    lox, loy = np.floor(ux), np.floor(uy)
+    ys = []
+    for dy in (0.0, 1.0):
+        cy = np.clip(loy + dy, 0, scale)
+        qy = cy / scale * 2.0 - 1.0
+        ys.append((cy, qy, np.abs(qy), _sign(qy)))
+    # the four lattice neighbours, in the reference's order; the first best one wins ties
+    best_x = best_y = best_dot = None
     for dx in (0.0, 1.0):
-        for dy in (0.0, 1.0):
-            cand = np.clip(lo + np.array([dx, dy]), 0, scale)
-            dot = np.sum(_from_oct(cand / scale * 2.0 - 1.0) * unit, axis=-1)
-            if best is None:
-                best, best_dot = cand, dot
+        cx = np.clip(lox + dx, 0, scale)
+        qx = cx / scale * 2.0 - 1.0
+        aqx, sx = np.abs(qx), _sign(qx)
+        for cy, qy, aqy, sy in ys:
+            wz = 1.0 - aqx - aqy
+            t = np.maximum(-wz, 0.0)
+            wx = qx - t * sx
+            wy = qy - t * sy
+            m = np.sqrt(wx * wx + wy * wy + wz * wz)
+            dot = wx / m * ex + wy / m * ey + wz / m * ez
+            if best_dot is None:
+                best_x, best_y, best_dot = cx, cy, dot
             else:
-                better = (dot > best_dot)[..., None]
-                best = np.where(better, cand, best)
+                better = dot > best_dot
+                best_x = np.where(better, cx, best_x)
+                best_y = np.where(better, cy, best_y)
                 best_dot = np.maximum(dot, best_dot)
-    return best.astype(dt)
+    return best_x, best_y
 
 
 def oct_decode(codes: np.ndarray, bits: int | None = None, dtype=np.float32) -> np.ndarray:

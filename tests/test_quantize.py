@@ -35,6 +35,43 @@ def test_octahedral_axes_exact_enough_and_nonunit_input():
     assert q.angular_error_deg(axes, back).max() < 2e-3
 
 
+def _oct_encode_whole_array(n, bits, precise):
+    """The encoder as whole-array passes over ``_to_oct`` / ``_from_oct`` (the reference the
+    blocked, threaded ``oct_encode`` must reproduce bit for bit)."""
+    scale = float(2**bits - 1)
+    u = (q._to_oct(n) * 0.5 + 0.5) * scale
+    if not precise:
+        return np.clip(np.rint(u), 0, scale)
+    norm = np.linalg.norm(n, axis=-1, keepdims=True)
+    unit = n / np.where(norm > 0, norm, 1.0)
+    lo, best, best_dot = np.floor(u), None, None
+    for dx in (0.0, 1.0):
+        for dy in (0.0, 1.0):
+            cand = np.clip(lo + np.array([dx, dy]), 0, scale)
+            dot = np.sum(q._from_oct(cand / scale * 2.0 - 1.0) * unit, axis=-1)
+            if best is None:
+                best, best_dot = cand, dot
+            else:
+                better = (dot > best_dot)[..., None]
+                best, best_dot = np.where(better, cand, best), np.maximum(dot, best_dot)
+    return best
+
+
+@pytest.mark.parametrize("bits,precise", [(16, True), (16, False), (8, True), (8, False)])
+def test_octahedral_blocked_encoder_equals_whole_array_reference(bits, precise):
+    rng = np.random.default_rng(7)
+    # non-unit lengths, zero vectors, signed zeros, exact axes and fold edges; more rows than
+    # one block so several blocks (and threads) contribute
+    n = rng.normal(size=(3 * q._OCT_BLOCK + 123, 3)) * rng.uniform(0.1, 9.0, size=(1, 1))
+    n[:4] = 0.0
+    n[4] = [-0.0, 0.0, -1.0]
+    n[5:11] = np.vstack([np.eye(3), -np.eye(3)])
+    n[11:20, 2] = 0.0
+    got = q.oct_encode(n.reshape(-1, 1, 3), bits, precise=precise)
+    assert got.shape == (len(n), 1, 2)
+    assert np.array_equal(got.reshape(-1, 2), _oct_encode_whole_array(n, bits, precise))
+
+
 def test_float16_clip_and_relative_error():
     v = np.geomspace(1e-4, 6e4, 10_000)
     back = q.from_float16(q.to_float16(v), np.float64)
