@@ -78,7 +78,7 @@ def prepare_sidecar(path, header: dict, arrays: dict, *, compress: bool = True, 
 def _encode_arrays(arrays: dict, compress: bool, level: int = 6):
     if not isinstance(arrays, dict):
         raise InputError("sidecar arrays must be a dict of name -> numpy array")
-    parts, table = [], []
+    raws, table = [], []
     for name, value in arrays.items():
         if not isinstance(name, str) or not name:
             raise InputError(f"sidecar array names must be non-empty strings, got {name!r}")
@@ -87,16 +87,51 @@ def _encode_arrays(arrays: dict, compress: bool, level: int = 6):
         if dt.str not in DTYPES:
             raise InputError(f"sidecar array {name!r} has dtype {a.dtype}, which is not storable "
                              f"(allowed: {', '.join(DTYPES)})")
-        raw = np.ascontiguousarray(a, dtype=dt).tobytes()
-        data, encoding = raw, "raw"
-        if compress and raw:
-            packed = zlib.compress(raw, level)
-            if len(packed) < len(raw):
-                data, encoding = packed, "zlib"
-        parts.append(data)
+        raws.append(memoryview(np.ascontiguousarray(a, dtype=dt).reshape(-1).view(np.uint8)))
         table.append({"name": name, "dtype": dt.str, "shape": [int(s) for s in a.shape],
-                      "encoding": encoding, "offset": 0, "length": len(data), "nbytes": len(raw)})
+                      "encoding": "raw", "offset": 0, "length": 0, "nbytes": len(raws[-1])})
+    packed = _deflate_all(raws, level) if compress else [None] * len(raws)
+    parts = []
+    for raw, z, entry in zip(raws, packed, table):
+        data = raw
+        if z is not None and len(z) < len(raw):
+            data, entry["encoding"] = z, "zlib"
+        entry["length"] = len(data)
+        parts.append(data)
     return parts, table
+
+
+#: Deflate works on pieces of this many bytes, all arrays' pieces on ``core.jobs.THREADS``
+#: threads (zlib releases the GIL). Each piece is primed with the 32 kB before it (deflate's
+#: whole window), so the stream compresses as well as one deflate pass would.
+DEFLATE_PIECE = 1 << 20
+_WINDOW = 1 << 15
+
+
+def _deflate_all(raws: list, level: int) -> list:
+    """One zlib stream (RFC 1950) per buffer, the way pigz builds them: raw deflate pieces,
+    each but the last ended by a sync flush (a byte-aligned empty stored block, so pieces
+    concatenate into one valid deflate stream), between zlib's 2-byte header and the Adler-32
+    of the whole buffer. Any zlib reader inflates it as one stream; ``_inflate`` included."""
+    from .jobs import map_blocks
+
+    tasks = [(i, a) for i, raw in enumerate(raws) for a in range(0, len(raw), DEFLATE_PIECE)]
+
+    def piece(k, _stop):
+        i, a = tasks[k]
+        raw = raws[i]
+        end = min(a + DEFLATE_PIECE, len(raw))
+        c = zlib.compressobj(level, zlib.DEFLATED, -15, zdict=raw[max(0, a - _WINDOW):a]) \
+            if a else zlib.compressobj(level, zlib.DEFLATED, -15)
+        return c.compress(raw[a:end]) + c.flush(zlib.Z_FINISH if end == len(raw) else zlib.Z_SYNC_FLUSH)
+
+    pieces = map_blocks(piece, len(tasks), 1) if tasks else []
+    head = zlib.compress(b"", level)[:2]  # CMF/FLG as zlib writes them for this level
+    out = [[] for _ in raws]
+    for (i, _), p in zip(tasks, pieces):
+        out[i].append(p)
+    return [head + b"".join(p) + struct.pack(">I", zlib.adler32(raw)) if len(raw) else None
+            for raw, p in zip(raws, out)]
 
 
 def _header_bytes(header, table, payload_start_guess):

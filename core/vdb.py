@@ -88,22 +88,31 @@ def _digest(pair_id, grid, ijk, index, density, color) -> str:
     return h.hexdigest()
 
 
-def _slabs(ijk: np.ndarray, comps: int):
-    """Split voxel coordinates sorted by linear index (so i is non-decreasing) into slabs
-    along i of at most ``SLAB_VOXELS`` dense values; yields (rows, lo, shape) per slab."""
-    n = len(ijk)
+def _slabs(grid: Grid, voxels: np.ndarray) -> list:
+    """Dense boxes covering the voxels (sorted linear indices, so i is non-decreasing): slabs
+    along i of at most ``SLAB_VOXELS`` 3-component values (so all three grids can use them),
+    each spanning the voxels' whole j and k range. Returns (rows, lo, shape, flat) per slab,
+    ``flat`` the voxels' offsets in the C-ordered box; computed once for the three grids, on
+    contiguous integer columns (no per-slab reductions)."""
+    n = len(voxels)
     if n == 0:
-        return
-    i = ijk[:, 0]
-    span = ijk[:, 1:].max(axis=0) - ijk[:, 1:].min(axis=0) + 1
-    thick = max(1, SLAB_VOXELS // max(1, int(span[0]) * int(span[1]) * comps))
-    start = 0
+        return []
+    _, ny, nz = grid.dims
+    k = voxels % nz
+    j = (voxels // nz) % ny
+    i = voxels // (ny * nz)
+    j0, k0 = int(j.min()), int(k.min())
+    sy, sz = int(j.max()) - j0 + 1, int(k.max()) - k0 + 1
+    thick = max(1, SLAB_VOXELS // (sy * sz * 3))
+    out, start = [], 0
     while start < n:
-        end = int(np.searchsorted(i, int(i[start]) + thick, side="left"))
-        s = ijk[start:end]
-        lo = s.min(axis=0)
-        yield slice(start, end), lo, tuple(int(v) for v in (s.max(axis=0) - lo + 1))
+        i0 = int(i[start])
+        end = int(np.searchsorted(i, i0 + thick, side="left"))
+        sx = int(i[end - 1]) - i0 + 1
+        flat = ((i[start:end] - i0) * sy + (j[start:end] - j0)) * sz + (k[start:end] - k0)
+        out.append((slice(start, end), (i0, j0, k0), (sx, sy, sz), flat))
         start = end
+    return out
 
 
 def _sentinel(values: np.ndarray) -> float:
@@ -177,7 +186,7 @@ def prepare_vdb(path, grid: Grid, voxels, *, density, color, index=None, metadat
     specs = (("density", vdb.FloatGrid, density, 0.0),
              ("color", vdb.Vec3SGrid, color, (0.0, 0.0, 0.0)),
              ("index", vdb.Int32Grid, index, -1))
-    grids = []
+    grids, slabs = [], _slabs(grid, voxels)
     for name, cls, values, background in specs:
         comps = 3 if values.ndim == 2 else 1
         if name == "index":
@@ -187,11 +196,10 @@ def prepare_vdb(path, grid: Grid, voxels, *, density, color, index=None, metadat
         fill = sentinel if comps == 1 else (sentinel,) * 3
         g = cls(fill)
         g.name = name
-        for rows, lo, shape in _slabs(ijk, comps):
+        for rows, lo, shape, flat in slabs:
             dense = np.full(shape + ((3,) if comps == 3 else ()), sentinel, dtype=dtype)
-            rel = ijk[rows] - lo
-            dense[rel[:, 0], rel[:, 1], rel[:, 2]] = values[rows]
-            g.copyFromArray(dense, tuple(int(v) for v in lo))  # default tolerance: 0
+            dense.reshape(-1, comps)[flat] = values[rows].reshape(-1, comps)
+            g.copyFromArray(dense, lo)  # default tolerance: 0
         if fill != background:
             g.background = background  # tools::changeBackground: active voxels untouched
         if name == "density":

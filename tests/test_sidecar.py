@@ -1,6 +1,7 @@
 """The .a3t sidecar: exact round trip, corruption always caught, atomic writes."""
 import os
 import struct
+import zlib
 
 import numpy as np
 import pytest
@@ -258,3 +259,52 @@ def test_a_device_is_not_read(tmp_path):
     os.symlink("/dev/zero", tmp_path / "z.a3t")
     msg = _expect_format_error(tmp_path / "z.a3t")
     assert "character device, not a regular file" in msg
+
+
+@pytest.mark.parametrize("level", [1, 4, 6])
+def test_pieced_deflate_is_one_standard_zlib_stream(tmp_path, monkeypatch, level):
+    # arrays of several pieces (and one piece plus a few bytes) compressed on threads must
+    # still be one RFC 1950 stream each: zlib.decompress alone inflates it
+    monkeypatch.setattr(sidecar, "DEFLATE_PIECE", 4096)
+    rng = np.random.default_rng(3)
+    a = {"codes": np.repeat(rng.integers(0, 400, 9_000, dtype=np.uint16), 3),
+         "tail": np.arange(4096 + 5, dtype=np.uint8), "tiny": np.arange(7, dtype=np.uint8),
+         "noise": rng.integers(0, 255, 20_000, dtype=np.uint8)}
+    p = tmp_path / "p.a3t"
+    sidecar.write_sidecar(p, HEADER, a, level=level)
+    table = {e["name"]: e for e in sidecar.read_table(p)}
+    data = p.read_bytes()
+    for name in ("codes", "tail"):
+        e = table[name]
+        assert e["encoding"] == "zlib"
+        z = data[e["offset"]: e["offset"] + e["length"]]
+        assert zlib.decompress(z) == a[name].tobytes()
+    assert table["noise"]["encoding"] == "raw"  # incompressible: stored as it is
+    _, back = sidecar.read_sidecar(p)
+    for k in a:
+        assert np.array_equal(back[k], a[k])
+
+
+def test_file_of_the_previous_writer_reads(tmp_path):
+    # written by the one-shot zlib writer (before pieced deflate): still an exact read
+    p = os.path.join(os.path.dirname(__file__), "data", "v1", "tree16_improved.a3t")
+    header, arrays = sidecar.read_sidecar(p)
+    assert header["kind"] == "improved" and len(arrays["voxels"]) == header["active_voxels"]
+    sidecar.write_sidecar(tmp_path / "again.a3t", header, arrays)
+    _, again = sidecar.read_sidecar(tmp_path / "again.a3t")
+    assert list(again) == list(arrays)
+    for k in arrays:
+        assert again[k].dtype == arrays[k].dtype and np.array_equal(again[k], arrays[k])
+
+
+def test_pieced_deflate_is_as_small_as_one_pass():
+    # each piece is primed with the 32 kB window before it: at the real piece size the stream
+    # is within 1 % of one zlib.compress of the whole buffer
+    rng = np.random.default_rng(5)
+    raw = np.repeat(rng.integers(0, 3000, 2 * sidecar.DEFLATE_PIECE // 6, dtype=np.uint16), 3)
+    view = memoryview(raw.view(np.uint8))
+    assert len(view) > 1.5 * sidecar.DEFLATE_PIECE
+    for level in (1, 4):
+        (z,) = sidecar._deflate_all([view], level)
+        assert zlib.decompress(z) == raw.tobytes()
+        assert len(z) <= 1.01 * len(zlib.compress(raw.tobytes(), level))

@@ -235,3 +235,23 @@ def test_intact_but_inconsistent_sidecar_is_refused(tmp_path, monkeypatch, kind,
     monkeypatch.setattr(cls, "to_arrays", good)
     with pytest.raises(FormatError, match=r"t\.a3t"):
         store.load(tmp_path / "t")
+
+
+def test_pair_of_the_previous_writer_loads_and_saves_identically(tmp_path):
+    # tests/data/v1: a 16^3 improved bake of make_tree(seed=0, polygons=2000) saved by the
+    # writer before blocked oct-encoding, pieced deflate and shared VDB slabs. It loads (VDB
+    # verified), and saving what was loaded gives the same sidecar arrays bit for bit.
+    old = os.path.join(os.path.dirname(__file__), "data", "v1", "tree16_improved")
+    tex = store.load(old, verify_vdb=True)
+    store.save(tmp_path / "again", tex)
+    _, before = sidecar.read_sidecar(old + ".a3t")
+    _, after = sidecar.read_sidecar(str(tmp_path / "again") + ".a3t")
+    assert list(after) == list(before)
+    for k in before:
+        assert after[k].dtype == before[k].dtype and np.array_equal(after[k], before[k]), k
+    vb, va = core.vdb.read_vdb(old + ".vdb"), core.vdb.read_vdb(str(tmp_path / "again") + ".vdb")
+    for k in ("ijk", "index"):
+        assert np.array_equal(va[k], vb[k]), k
+    for k in ("density", "color"):  # recomputed from the stored float16 / 8-bit payload
+        assert np.allclose(va[k], vb[k], rtol=2e-3, atol=1e-6), k
+    assert store.load(tmp_path / "again", verify_vdb=True).voxels.tolist() == tex.voxels.tolist()
