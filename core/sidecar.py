@@ -16,10 +16,11 @@ level 6 is ~10x slower, so the write is dominated by compression anyway), detect
 with certainty rather than 1 - 2**-32, and doubles as a content id. The version is read before the
 checksum so that a newer file is reported as newer, not as corrupt.
 
-Compression (measured on the 64-voxel ``sample:tree``, 61k active voxels): each array is
-zlib-compressed when that makes it smaller. basic 19.6 MB raw -> 5.7 MB (0.29; write 2.0 s at
-level 6, 0.5 s / 6.4 MB at level 1), improved 9.3 -> 2.1 MB (0.22), isotropic 1.29 -> 0.60 MB
-(0.47). Reading compressed costs 0.2 s for the basic file vs 0.07 s raw.
+Compression (measured on the 64-voxel ``sample:tree``, 61k active voxels, at level 6): each
+array is zlib-compressed when that makes it smaller. basic 19.6 MB raw -> 5.7 MB (0.29),
+improved 9.3 -> 2.1 MB (0.22), isotropic 1.29 -> 0.60 MB (0.47). Reading compressed costs 0.2 s
+for the basic file vs 0.07 s raw. The writer deflates at ``ZLIB_LEVEL`` in 1 MB pieces on the
+core's threads (``_deflate_all``); each array is still one ordinary zlib stream.
 
 Writes are atomic: a temp file in the target's directory, fsync, ``os.replace``, then a
 best-effort fsync of the directory. ``prepare_sidecar`` + ``commit`` split this in two so
@@ -51,6 +52,11 @@ _MAX_NDIM = 8
 #: per stored byte is refused before it is inflated.
 ZLIB_MAX_RATIO = 1032
 _ZLIB_SLACK = 64
+#: zlib level of the writer. Measured on the sample tree's improved:24 payload (arrays summed,
+#: pieced deflate, bench/write.py's texture): 256^3, 17.46 MB at level 6 in 2.27 CPU s; level
+#: 4: +0.6 % bytes in 0.87 s; level 1: +4.3 % in 0.67 s. 50^3: level 4 +0.4 %, level 1 +2.6 %.
+#: Level 4 keeps the size and takes most of the gain. Any level reads back the same way.
+ZLIB_LEVEL = 4
 
 
 # -- atomic files: core.files (kept importable here for core.vdb and older callers) ------------
@@ -58,7 +64,7 @@ temp_path, commit = files.temp_path, files.commit
 
 
 # -- writing ------------------------------------------------------------------------------
-def write_sidecar(path, header: dict, arrays: dict, *, compress: bool = True, level: int = 6) -> int:
+def write_sidecar(path, header: dict, arrays: dict, *, compress: bool = True, level: int = ZLIB_LEVEL) -> int:
     """Write ``header`` (JSON-able dict) and ``arrays`` (name -> ndarray) to ``path``
     atomically. ``level``: zlib level 1 (fast) .. 9. Returns the file size in bytes."""
     tmp = prepare_sidecar(path, header, arrays, compress=compress, level=level)
@@ -67,7 +73,7 @@ def write_sidecar(path, header: dict, arrays: dict, *, compress: bool = True, le
     return size
 
 
-def prepare_sidecar(path, header: dict, arrays: dict, *, compress: bool = True, level: int = 6) -> str:
+def prepare_sidecar(path, header: dict, arrays: dict, *, compress: bool = True, level: int = ZLIB_LEVEL) -> str:
     """Write the sidecar to a fsynced temp file next to ``path`` and return its name."""
     blob_parts, table = _encode_arrays(arrays, compress, level)
     with temp_path(path) as tmp:
@@ -75,7 +81,7 @@ def prepare_sidecar(path, header: dict, arrays: dict, *, compress: bool = True, 
         return tmp
 
 
-def _encode_arrays(arrays: dict, compress: bool, level: int = 6):
+def _encode_arrays(arrays: dict, compress: bool, level: int = ZLIB_LEVEL):
     if not isinstance(arrays, dict):
         raise InputError("sidecar arrays must be a dict of name -> numpy array")
     raws, table = [], []
