@@ -1,7 +1,8 @@
 """Every benchmark, one JSON document: ``.venv/bin/python bench/run.py [--quick]``.
 
-Each section comes from its module's ``run(quick)`` (clip, bake, textured, render, sizes, instances); timings are
-medians of several runs with their reference measured in the same process, as ratios.
+Each section comes from its module's ``run(quick)`` (clip, bake, textured, write, render, sizes,
+instances); timings are medians of several runs with their reference measured in the same
+process, as ratios.
 ``--quick`` (CI's smoke check, < 1 minute) runs small sizes once; nothing asserts on time.
 """
 from __future__ import annotations
@@ -18,7 +19,7 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 if ROOT not in sys.path:
     sys.path.insert(0, ROOT)
 
-SECTIONS = ("clip", "bake", "textured", "render", "sizes", "instances")
+SECTIONS = ("clip", "bake", "textured", "write", "render", "sizes", "instances")
 
 
 def run(quick: bool = False, only=None) -> dict:

@@ -58,7 +58,8 @@ def case(name, mesh, res, runs, out_dir):
 
 def run(quick):
     runs = 1 if quick else 3
-    cases = [("sample:tree", lambda: make_tree(seed=0, polygons=200_000), (50, 128, 256))]
+    tree = lambda: make_tree(seed=0, polygons=10_000 if quick else 200_000)  # noqa: E731
+    cases = [("sample:tree", tree, (50, 128, 256))]
     if not quick:
         for asset in ("palm", "bush"):
             obj = os.path.join(REAL, asset, f"{asset}.obj")

@@ -64,7 +64,8 @@ temp_path, commit = files.temp_path, files.commit
 
 
 # -- writing ------------------------------------------------------------------------------
-def write_sidecar(path, header: dict, arrays: dict, *, compress: bool = True, level: int = ZLIB_LEVEL) -> int:
+def write_sidecar(path, header: dict, arrays: dict, *, compress: bool = True,
+                  level: int = ZLIB_LEVEL) -> int:
     """Write ``header`` (JSON-able dict) and ``arrays`` (name -> ndarray) to ``path``
     atomically. ``level``: zlib level 1 (fast) .. 9. Returns the file size in bytes."""
     tmp = prepare_sidecar(path, header, arrays, compress=compress, level=level)
@@ -73,7 +74,8 @@ def write_sidecar(path, header: dict, arrays: dict, *, compress: bool = True, le
     return size
 
 
-def prepare_sidecar(path, header: dict, arrays: dict, *, compress: bool = True, level: int = ZLIB_LEVEL) -> str:
+def prepare_sidecar(path, header: dict, arrays: dict, *, compress: bool = True,
+                    level: int = ZLIB_LEVEL) -> str:
     """Write the sidecar to a fsynced temp file next to ``path`` and return its name."""
     blob_parts, table = _encode_arrays(arrays, compress, level)
     with temp_path(path) as tmp:
