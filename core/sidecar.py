@@ -55,8 +55,9 @@ _ZLIB_SLACK = 64
 #: zlib level of the writer. Measured on the sample tree's improved:24 payload (arrays summed,
 #: pieced deflate, bench/write.py's texture): 256^3, 17.46 MB at level 6 in 2.27 CPU s; level
 #: 4: +0.6 % bytes in 0.87 s; level 1: +4.3 % in 0.67 s. 50^3: level 4 +0.4 %, level 1 +2.6 %.
-#: Level 4 keeps the size and takes most of the gain. Any level reads back the same way.
-ZLIB_LEVEL = 4
+#: Level 1 is the fastest for a few percent (the budget: +10 % at 50^3); any level reads back
+#: the same way.
+ZLIB_LEVEL = 1
 
 
 # -- atomic files: core.files (kept importable here for core.vdb and older callers) ------------

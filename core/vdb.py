@@ -58,6 +58,10 @@ GRID_TYPES = {"density": "FloatGrid", "color": "Vec3SGrid", "index": "Int32Grid"
 META = "aniso3dtex_"
 #: Largest dense box (in voxels) copied to or from OpenVDB at once.
 SLAB_VOXELS = 8 * 2**20
+#: The writer's slabs, each fitted to its voxels' j, k range: thinner ones hug a crown more
+#: tightly, so OpenVDB scans fewer dense voxels (colour grid at 256^3: sample tree 10.8M ->
+#: 5.5M voxels, 0.25 -> 0.16 CPU s; palm 4.1M -> 1.1M, 0.10 -> 0.02 s).
+WRITE_SLAB_VOXELS = 2**20
 TRAILER_MAGIC = b"A3TVSUM1"
 TRAILER_SIZE = 48
 _SENTINELS = (-1.0, -2.0, -3.0e38, 3.0e38, -7.25)
@@ -90,10 +94,10 @@ def _digest(pair_id, grid, ijk, index, density, color) -> str:
 
 def _slabs(grid: Grid, voxels: np.ndarray) -> list:
     """Dense boxes covering the voxels (sorted linear indices, so i is non-decreasing): slabs
-    along i of at most ``SLAB_VOXELS`` 3-component values (so all three grids can use them),
-    each spanning the voxels' whole j and k range. Returns (rows, lo, shape, flat) per slab,
-    ``flat`` the voxels' offsets in the C-ordered box; computed once for the three grids, on
-    contiguous integer columns (no per-slab reductions)."""
+    along i of at most ``WRITE_SLAB_VOXELS`` 3-component values (so all three grids can use
+    them), each spanning its own voxels' j and k range. Returns (rows, lo, shape, flat) per
+    slab, ``flat`` the voxels' offsets in the C-ordered box; computed once for the three grids,
+    on contiguous integer columns."""
     n = len(voxels)
     if n == 0:
         return []
@@ -101,16 +105,17 @@ def _slabs(grid: Grid, voxels: np.ndarray) -> list:
     k = voxels % nz
     j = (voxels // nz) % ny
     i = voxels // (ny * nz)
-    j0, k0 = int(j.min()), int(k.min())
-    sy, sz = int(j.max()) - j0 + 1, int(k.max()) - k0 + 1
-    thick = max(1, SLAB_VOXELS // (sy * sz * 3))
+    span = (int(j.max()) - int(j.min()) + 1) * (int(k.max()) - int(k.min()) + 1)
+    thick = max(1, min(SLAB_VOXELS, WRITE_SLAB_VOXELS) // (span * 3))
     out, start = [], 0
     while start < n:
         i0 = int(i[start])
         end = int(np.searchsorted(i, i0 + thick, side="left"))
-        sx = int(i[end - 1]) - i0 + 1
-        flat = ((i[start:end] - i0) * sy + (j[start:end] - j0)) * sz + (k[start:end] - k0)
-        out.append((slice(start, end), (i0, j0, k0), (sx, sy, sz), flat))
+        js, ks = j[start:end], k[start:end]
+        j0, k0 = int(js.min()), int(ks.min())
+        shape = (int(i[end - 1]) - i0 + 1, int(js.max()) - j0 + 1, int(ks.max()) - k0 + 1)
+        flat = ((i[start:end] - i0) * shape[1] + (js - j0)) * shape[2] + (ks - k0)
+        out.append((slice(start, end), (i0, j0, k0), shape, flat))
         start = end
     return out
 

@@ -80,6 +80,28 @@ def test_slabbed_copy_matches(tmp_path, monkeypatch):
     assert np.array_equal(r["color"], c)
 
 
+@pytest.mark.parametrize("slab", [60, 700, 2**20])
+def test_slabs_fitted_to_their_voxels_round_trip(tmp_path, monkeypatch, slab):
+    # a sphere shell: each slab along i covers a different j, k range (tight boxes); black
+    # colours and zero densities exercise the sentinel fill; thin and single slabs alike
+    g = Grid((0.0, 0.0, 0.0), 0.1, (30, 31, 29))
+    ijk = np.argwhere(np.ones(g.dims, bool))
+    r = np.linalg.norm(ijk - (np.asarray(g.dims) - 1) / 2, axis=1)
+    vox = g.ravel(ijk[(r > 9) & (r < 11)])
+    rng = np.random.default_rng(4)
+    d = rng.random(len(vox)).astype(np.float32)
+    c = rng.random((len(vox), 3)).astype(np.float32)
+    d[::7], c[::5] = 0.0, 0.0
+    monkeypatch.setattr(V, "WRITE_SLAB_VOXELS", slab)
+    slabs = V._slabs(g, vox)
+    assert all(int(np.prod(shape)) * 3 <= max(slab, 3 * shape[1] * shape[2]) for _, _, shape, _ in slabs)
+    assert (len(slabs) > 3) == (slab < 2**20)
+    V.write_vdb(tmp_path / "s.vdb", g, vox, density=d, color=c, metadata={}, pair_id="p")
+    back = V.read_vdb(tmp_path / "s.vdb")
+    assert np.array_equal(back["voxels"], vox) and np.array_equal(back["index"], np.arange(len(vox)))
+    assert np.array_equal(back["density"], d) and np.array_equal(back["color"], c)
+
+
 def test_empty_texture(tmp_path):
     g = Grid((0, 0, 0), 1.0, (2, 2, 2))
     V.write_vdb(tmp_path / "e.vdb", g, np.zeros(0, np.int64), density=np.zeros(0),
