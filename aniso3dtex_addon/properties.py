@@ -62,6 +62,13 @@ class Aniso3DTexSettings(bpy.types.PropertyGroup):
         description="Store which share of each voxel belongs to one continuous surface, so that "
                     "previews do not let a solid wall, pot or trunk shadow itself (off: the "
                     "method's independent scatterers, which darken opaque surfaces)")
+    model: EnumProperty(
+        name="Shadow Model", default="CORRELATED",
+        items=(("CORRELATED", "Correlated", "Store each voxel's measured clumping: opaque sheets "
+                "cover once and are not shadowed by themselves, finite leaves share shadows "
+                "with the view (the default)"),
+               ("PLAIN", "Plain", "The method's independent exp(-rho) attenuations")),
+        description="How baked voxels attenuate light and view")
     output_folder: StringProperty(
         name="Output Folder", default="//aniso3dtex/", subtype="DIR_PATH", **_REL_PATH,
         description="Folder for the baked PREFIX.vdb and PREFIX.a3t ('//' = beside the .blend)")
@@ -89,13 +96,24 @@ class Aniso3DTexSettings(bpy.types.PropertyGroup):
     hotspot: BoolProperty(name="Hot-Spot Correction", default=False,
                           description="Brighten where leaves seen by the camera are lit through the same "
                                       "gaps (finite-leaf eye/shadow correlation; uses the leaf size the "
-                                      "bake measured). Off: the method's independent attenuation")
+                                      "bake measured) -- for bakes of the Plain shadow model; the "
+                                      "Correlated model always includes it, per voxel")
     world_occlusion: IntProperty(
         name="World Shadows", default=0, min=0, max=256,
         description="Directions through which the world (background) light is shadowed by the "
                     "texture itself (14 is a good choice; each costs about one sun's shadow). "
                     "0: the world lights every voxel fully, the method's uniform ambient term "
                     "(fast, too bright inside dense foliage)")
+    volume_material: EnumProperty(
+        name="Volume Material", default="AUTO",
+        items=(("AUTO", "Automatic", "Directional when the scene renders with Cycles on the CPU, "
+                                     "else Isotropic"),
+               ("DIRECTIONAL", "Directional", "Direction-dependent density and backward scattering "
+                                              "(an OSL shader: Cycles on the CPU or OptiX only; "
+                                              "EEVEE shows the isotropic fallback)"),
+               ("ISOTROPIC", "Isotropic", "One density for every direction (Principled Volume: "
+                                          "every engine and device)")),
+        description="Material of the Volume object Import as Volume makes")
     # -- last bake (written by the operators) -------------------------------------------
     last_prefix: StringProperty(
         name="Last Prefix", subtype="FILE_PATH", **_REL_PATH,

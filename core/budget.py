@@ -96,8 +96,9 @@ BATCH_FACE_BYTES = 2000.0
 LAST_AXIS_BYTES = 24.0
 #: OpenVDB's trees in the save: a leaf node (8^3 voxels) of the three grids (float, Vec3s,
 #: int32: 512 x 20 bytes, masks, node tables; 12.3 KB measured with one voxel per leaf) per
-#: leaf holding an active voxel.
-VDB_LEAF_BYTES = 12_500.0
+#: leaf holding an active voxel, plus the six float grids of core.sggx (512 x 24 bytes and
+#: their masks: computed from the three grids' figure, not measured on its own).
+VDB_LEAF_BYTES = 12_500.0 + 12_800.0
 #: Piece outlines (~8 barycentric vertices of 32 bytes): ``clip_mesh``'s default
 #: ``with_vertices`` (the bake never builds them).
 OUTLINE_BYTES = 8 * 32.0
@@ -118,6 +119,9 @@ FIXED_BYTES = 40 * 2**20
 #: axis as polygons; the centroids, the corner colours gathered per piece, their interpolation
 #: and the tint (the sample tree at 128^3: +92 MB of peak for 1.16M pieces, ~80 B each).
 COLOUR_PIECE_BYTES = 120.0
+#: core.correlation: per voxel its (7,) depth sums, mean depths and omega in float64 while
+#: they are concatenated, ~170 bytes (the per-piece work runs in blocks).
+CORRELATION_VOXEL_BYTES = 170.0
 #: core.sheets: ~8 int64 arrays over the 3F face edges.
 SHEET_FACE_BYTES = 3 * 8 * 8.0
 #: The clip command's pieces: key, area, centroid and their sorted copies.
@@ -238,8 +242,11 @@ def estimate_memory(mesh, grid, settings, geometry=None, pieces=None) -> tuple:
         peak += pieces * COLOUR_PIECE_BYTES
     if settings.kind == "basic":
         peak += voxels * (settings.points or 24) * BASIC_BYTES_PER_DIRECTION
-    if settings.sheets:
+    correlated = getattr(settings, "model", "plain") == "correlated"
+    if settings.sheets or correlated:  # (the correlated model groups pieces by sheet too)
         peak += F * SHEET_FACE_BYTES
+    if correlated:
+        peak += voxels * CORRELATION_VOXEL_BYTES
     return pieces, peak
 
 

@@ -55,7 +55,7 @@ def _budget_gib(text: str) -> float:
         value = float(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"must be a number of GiB > 0, got {text!r}") from None
-    if not (value > 0 and value != float("inf")):  # (NaN fails too)
+    if not (value > 0 and value * 2**30 != float("inf")):  # (NaN fails too; bytes stay finite)
         raise argparse.ArgumentTypeError(f"must be a finite number of GiB > 0, got {text!r}")
     return value
 
@@ -245,6 +245,10 @@ def add_bake(sub) -> None:
     p.add_argument("--sheets", action="store_true",
                    help="store each voxel's sheet share: renders then do not let a surface shadow "
                         "itself (solid walls, pots, trunks; docs/method.md, sheet correction)")
+    p.add_argument("--model", choices=["correlated", "plain"], default="correlated",
+                   help="correlated (default): store each voxel's measured clumping, so renders "
+                        "count opaque sheets once and finite leaves' shared shadows; plain: the "
+                        "method's independent exp(-rho) attenuations (docs/fidelity.md)")
     p.add_argument("--no-shells", action="store_true",
                    help="count both layers of thin two-layer shells (default: once; core.shells)")
     p.add_argument("--merge-deg", type=_finite, default=None,
@@ -263,7 +267,8 @@ def cmd_bake(args) -> int:
 
     with _stdout_for(args.json) as out:
         settings = BakeSettings(kind=args.type, points=args.points, m=args.m, one_sided=args.one_sided,
-                                sheets=args.sheets, shells=not args.no_shells)
+                                sheets=args.sheets, model=args.model,
+                                shells=not args.no_shells)
         if args.merge_deg is not None:
             settings.merge_deg = args.merge_deg
         if args.memory_budget is not None:
@@ -337,8 +342,9 @@ def add_render(sub) -> None:
     p.add_argument("--gamma", type=_gamma, default=1.0, metavar="G",
                    help="density -> attenuation factor (method's gamma, default 1)")
     p.add_argument("--hotspot", metavar="SIZE", default=None,
-                   help="correct for eye/shadow correlation of facets of this size (scene units), "
-                        "or 'auto' for the size the bake measured (default: off, the method's model)")
+                   help="plain-model bakes: correct for eye/shadow correlation of facets of this "
+                        "size (scene units), or 'auto' for the size the bake measured (default: "
+                        "off; the default correlated bakes always include it, per voxel)")
     p.add_argument("--occlusion", type=int, default=0, metavar="K",
                    help="shadow the world light through K directions (6-4096; 14 is a good "
                         "choice; default 0: the world light is unshadowed)")

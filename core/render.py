@@ -23,6 +23,13 @@ loops are over traversal steps and ray chunks. Per frame:
    Rays step in lockstep; finished or opaque (T < ``OPAQUE_T``) rays are dropped as they go.
    The background adds ``world * T``; alpha is ``1 − T`` (premultiplied).
 
+The default correlated model (a texture with ``correlation``, core.correlation; docs/method.md
+section 6.0): the eye-side extinction and the emission are omega(view) times the exp model's;
+light walks use omega(L) rho(L); a voxel's own facets are lit by their front-most share
+(:func:`own_light_depth`) plus the rest of the centre's half path at the other sheets' density
+(1 - phi); and the hot-spot term below is on, with each voxel's sheet size and 1 - phi.
+``CORRELATION_TERMS`` lists the terms applied. A texture without it is the method's model.
+
 Hot-spot (eye/shadow correlation) correction, optional (``hotspot`` = the facets' size in
 scene units; off by default, the method's model). exp(-tau_eye) * exp(-tau_light) treats the
 two paths as independent, which holds for facets much smaller than their separation; a leaf
@@ -53,6 +60,7 @@ from .errors import InputError
 from .jobs import Progress, run, scaled
 from .directions import MAX_DIRECTIONS, direction_set
 from .scene import Light, load_scene
+from .tolerances import MAX_GAMMA
 
 #: A ray whose transmittance falls below this is opaque: it stops (its remainder < 1e-4).
 OPAQUE_T = 1e-4
@@ -64,6 +72,11 @@ OPAQUE_TAU = 12.0
 #: wall). Measured on the decorativePlant pot (luminance ratio to Cycles): 1.5 -> 0.789,
 #: 2.5 -> 0.797, 4 -> 0.801 (own voxel only: 0.703).
 SHEET_REACH = 2.0
+#: The correlated model's terms (core.correlation) a render applies: "eye" (omega on the eye
+#: side), "light" (omega on light paths and the own facets' front-most share), "hotspot" (the
+#: shared eye/light depth of finite sheets). All by default; bench/correlation.py drops some
+#: to attribute the bias term by term.
+CORRELATION_TERMS = ("eye", "light", "hotspot")
 #: Longest box axis the float32 DDA walks (voxels): along a diagonal its distances drift by
 #: ~0.004 voxel at 1,024 cells and ~0.34 at 4,096 (a review's measurement), still below the one
 #: cell a ray may step past the border before it stops.
@@ -219,6 +232,13 @@ def light_transmittance(texture, light, gamma=1.0, frame=None) -> np.ndarray:
         return np.zeros(0)
     L, dist = light.toward(frame.centres)
     rho = gamma * texture.density_at(L)
+    corr = getattr(texture, "correlation", None)
+    if "light" not in CORRELATION_TERMS:
+        corr = None
+    if corr is not None:  # core.correlation: the voxels' own clumping toward the light
+        omega = corr.interpolate(L)
+        own_depth = own_light_depth(rho, omega, L)
+        rho = rho * omega
     table = frame.dense(rho)
     p = frame.local + 0.5
     _, t_out = _box_entry(p, L, frame.dims)
@@ -231,10 +251,18 @@ def light_transmittance(texture, light, gamma=1.0, frame=None) -> np.ndarray:
     # shadowed by its own sheet's share phi of it, nor, within SHEET_REACH voxels, by the share
     # of a neighbour whose main sheet is its voxel's main sheet (the surface continuing)
     lin, seg = walk.step()
-    if sheets is None:
+    if corr is not None:
+        # the own facets' front-most share replaces the mean of their paths to the voxel's
+        # exit (half the mean chord, 1 / (2 A)); the rest of the centre's half path stays:
+        # averaged over the voxel's points, the depth to anything beyond is the centre's
+        # -- at the density of the voxel's other sheets, 1 - phi (its own never shadows it)
+        excess = np.maximum(seg - 0.5 / np.abs(L).sum(axis=1), 0.0) * (1.0 - corr.phi)
+        acc += (own_depth + table[lin] * excess).astype(np.float32)
+    elif sheets is None:
         acc += table[lin] * seg
     else:
         acc += table[lin] * seg * (1.0 - sheets.phi).astype(np.float32)
+    if sheets is not None:
         # ids in the narrowest dtype (a dense copy per light pass; -1: no voxel)
         main = np.full(len(table), -1, dtype=np.int32 if sheets.main.max(initial=0) < 2 ** 31 - 1
                        else np.int64)
@@ -262,6 +290,21 @@ def light_transmittance(texture, light, gamma=1.0, frame=None) -> np.ndarray:
             same = near & (main[lin] == own_main[ids])
             acc += table[lin] * seg * np.where(same, 1.0 - own_share[ids] * share[lin], 1.0)
     return np.exp(-tau.astype(np.float64))
+
+
+def own_light_depth(rho, omega, light):
+    """(V,) optical depth that a voxel's own pieces put between its facets and ``light``
+    (V, 3) under the correlation model (core.correlation): -ln of the share of the facets'
+    projected area toward the light that is front-most, (1 - T) / nbar with nbar = rho / A the
+    exp model's mean depth over the voxel (A: the unit cube's projected area) and
+    T = exp(-omega nbar) the measured transmittance. Poisson facets (omega 1) give
+    (1 - e^-nbar) / nbar, about the plain model's exp(-nbar / 2); one sheet gives 0."""
+    nbar = rho / np.abs(light).sum(axis=1)
+    x = omega * nbar
+    small = x < 1e-6
+    lit = np.where(small, omega * (1.0 - 0.5 * x), -np.expm1(-x) / np.where(small, 1.0, nbar))
+    # (union <= sum: lit <= 1; an interpolated omega may overshoot it)
+    return -np.log(np.clip(np.where(nbar > 0, lit, 1.0), 1e-300, 1.0))
 
 
 def hotspot_depth(sigma_eye, sigma_light, tau_light, view, light, facet_voxels):
@@ -319,8 +362,14 @@ def iter_frame(texture, scene, gamma=1.0, hotspot=None, occlusion=0, cache=None)
     cam = scene.camera
     view = cam.view_dirs(frame.centres)
     sigma = gamma * texture.density_at(view)
+    corr = getattr(texture, "correlation", None)
+    # core.correlation: the voxel's measured extinction toward the eye is omega times the exp
+    # model's; emission scales with it, so the radiance per unit coverage is unchanged
+    eye = (np.ones(texture.n_voxels) if corr is None or "eye" not in CORRELATION_TERMS
+           else corr.interpolate(view))
+    sigma = sigma * eye
     world = np.asarray(scene.world, dtype=np.float64)
-    emission = texture.ambient(view, world)
+    emission = texture.ambient(view, world) * eye[:, None]
     if occlusion and world.any() and texture.n_voxels:
         yield Progress(0.0, f"world light: {occlusion} directions")
         emission = emission * world_occlusion(texture, view, direction_set(occlusion), gamma,
@@ -332,13 +381,20 @@ def iter_frame(texture, scene, gamma=1.0, hotspot=None, occlusion=0, cache=None)
         L, dist = light.toward(frame.centres)
         E = np.broadcast_to(light.irradiance(dist), (texture.n_voxels, 3))
         T = cached_transmittance(texture, light, gamma, frame, cache)
-        j = texture.radiance(view, L, E * T[:, None])
-        if hotspot is None:
+        j = texture.radiance(view, L, E * T[:, None]) * eye[:, None]
+        corr_hot = corr is not None and "hotspot" in CORRELATION_TERMS
+        if hotspot is None and not corr_hot:
             emission = emission + j
         else:
             tau_light = -np.log(np.maximum(T, np.exp(-OPAQUE_TAU - 1.0)))
-            H = hotspot_depth(sigma, gamma * texture.density_at(L), tau_light, view, L,
-                              hotspot / frame.grid.h)
+            # the correlated model's own term: each voxel's sheet size (``hotspot`` is for
+            # bakes of the plain model)
+            size = corr.size if corr_hot else hotspot / frame.grid.h
+            H = hotspot_depth(sigma, gamma * texture.density_at(L) * (1.0 if corr is None else
+                                                                       corr.interpolate(L)),
+                              tau_light, view, L, size)
+            if corr is not None:  # a facet's own sheet is no obstacle to it (own_light_depth)
+                H = H * (1.0 - corr.phi)
             boosted.append((j, H))
     yield Progress(1.0, "per-voxel shading done")
     return frame, sigma, emission, boosted
@@ -415,8 +471,8 @@ def iter_render(texture, scene, samples=1, gamma=1.0, chunk=DEFAULT_CHUNK, hotsp
     if not (_is_int(samples) and samples >= 1):
         raise InputError(f"samples must be an integer >= 1, got {samples!r}")
     samples = int(samples)
-    if not (np.isfinite(gamma) and gamma >= 0):
-        raise InputError(f"gamma must be a finite number >= 0, got {gamma!r}")
+    if not (np.isfinite(gamma) and 0 <= gamma <= MAX_GAMMA):
+        raise InputError(f"gamma must be a number in 0..{MAX_GAMMA:g}, got {gamma!r}")
     if not (_is_int(chunk) and chunk >= 1):
         raise InputError(f"chunk must be >= 1, got {chunk!r}")
     if hotspot is not None and not (np.isfinite(hotspot) and hotspot > 0):

@@ -93,6 +93,11 @@ OPTIONAL = {
         "sheet_main": _a(U4, "V"),
         "sheet_share": _a(U1, "V"),
     },
+    "correlation": {  # core.correlation.VoxelCorrelation (the default model, ``bake``)
+        "corr_omega": _a(U1, "V", 7),
+        "corr_phi": _a(U1, "V"),
+        "corr_size": _a(F2, "V", values="nonneg"),
+    },
 }
 
 

@@ -27,14 +27,16 @@ import uuid
 
 import numpy as np
 
-from . import quantize, schema, sidecar, vdb
+from . import files, quantize, schema, sggx, sidecar, vdb
 from .errors import FormatError, InputError
 from .grid import Grid
+from .correlation import VoxelCorrelation
 from .sheets import VoxelSheets
 
 VDB_EXT = ".vdb"
 SIDECAR_EXT = ".a3t"
-RESERVED = ("voxels", "sheet_phi", "sheet_main", "sheet_share")
+RESERVED = ("voxels", "sheet_phi", "sheet_main", "sheet_share", "corr_omega", "corr_phi",
+            "corr_size")
 
 
 def paths(prefix) -> tuple:
@@ -59,6 +61,9 @@ def save(prefix, texture) -> dict:
     sheets = getattr(texture, "sheets", None)
     if sheets is not None:  # optional, every kind: core.sheets.VoxelSheets
         arrays.update(_sheet_arrays(sheets, V))
+    corr = getattr(texture, "correlation", None)
+    if corr is not None:  # optional, every kind: core.correlation.VoxelCorrelation
+        arrays.update(corr.to_arrays(V))
     density = np.asarray(texture.isotropic_density(), dtype=np.float32)
     color = np.asarray(texture.mean_color(), dtype=np.float32)
     params = dict(texture.params)
@@ -77,9 +82,10 @@ def save(prefix, texture) -> dict:
     d = os.path.dirname(os.path.abspath(vdb_path))
     if not os.path.isdir(d):
         raise InputError(f"output folder {d} does not exist")
+    # the directional Volume material's grids (core.sggx): every kind has a density
     tmp_vdb = vdb.prepare_vdb(vdb_path, grid, voxels, density=density, color=color,
                               metadata={"kind": header["kind"], "params": params},
-                              pair_id=pair_id)
+                              pair_id=pair_id, extra=sggx.volume_grids(texture))
     tmp_a3t = None
     try:
         tmp_a3t = sidecar.prepare_sidecar(a3t_path, header, {"voxels": voxels, **arrays})
@@ -106,6 +112,8 @@ def check_prefix(prefix) -> str:
     if text.endswith(("/", os.sep)) or os.path.basename(text) in (".", ".."):
         raise InputError(f"the output prefix {text!r} names a folder; add a file name: "
                          f"{os.path.join(text, 'NAME')!r} writes NAME.vdb and NAME.a3t there")
+    for path in paths(text):  # both checked before either is replaced
+        files.check_target(path, "texture file")
     return text
 
 
@@ -158,8 +166,10 @@ def load(prefix, *, verify_vdb: bool = False, budget=None):
 
     kind = textures.KINDS[header["kind"]]  # (core.schema checked the kind)
     sheets = _sheets_from(arrays)
+    corr = VoxelCorrelation.from_arrays(arrays, len(voxels))  # (core.schema checked them)
     texture = kind.from_arrays(grid, voxels, arrays, header["params"])
     texture.sheets = sheets
+    texture.correlation = corr
     return texture
 
 

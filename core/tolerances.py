@@ -44,3 +44,7 @@ SHELL_ANGLE_DEG = 15.0
 #: textures and where hard colour edges run through the pieces (issue 12's targets).
 TEXTURE_MEAN_ABS = 0.01
 TEXTURE_MEAN_ABS_EDGE = 0.03
+
+#: Largest density -> attenuation factor a render accepts: the marcher's extinction is float32
+#: (max ~3.4e38), and gamma times a density (voxel units, ~1..1e3) must stay finite there.
+MAX_GAMMA = 1e30

@@ -12,7 +12,8 @@ It registers the add-on from this checkout (the repo root imported as the packag
 is), selects the named objects (meshes, or instancers of meshes: particle emitters, Geometry
 Nodes objects, an Empty instancing a collection), and runs the add-on's operators: Bake Selected writes
 DIR/NAME.vdb and DIR/NAME.a3t (NAME = the first object's name), --preview renders
-DIR/NAME_preview.png from the scene camera, --import-volume adds a Volume object and
+DIR/NAME_preview.png from the scene camera, --import-volume adds a Volume object (its
+material: --volume-material auto, directional or isotropic) and
 saves the .blend as DIR/NAME_volume.blend. Prints where the files went; exit code 0 on success,
 2 with one line ``aniso3dtex: error: ...`` on stderr otherwise.
 """
@@ -61,6 +62,9 @@ def parse_args(argv: list) -> argparse.Namespace:
     p.add_argument("--one-sided", action="store_true", help="closed meshes: back faces are ignored")
     p.add_argument("--sheets", action="store_true",
                    help="store each voxel's sheet share (surfaces do not shadow themselves)")
+    p.add_argument("--model", choices=["correlated", "plain"], default="correlated",
+                   help="correlated (default): measured per-voxel clumping; plain: the method's "
+                        "independent exp(-rho) attenuations")
     p.add_argument("--memory-budget", type=float, default=0.0, metavar="GIB",
                    help="most memory the bake may use, in GiB (default 0: half the physical memory)")
     p.add_argument("--preview", action="store_true", help="also render NAME_preview.png from the scene camera")
@@ -69,11 +73,14 @@ def parse_args(argv: list) -> argparse.Namespace:
     p.add_argument("--samples", type=int, default=1, help="preview rays per pixel")
     p.add_argument("--gamma", type=float, default=1.0, help="preview density correction")
     p.add_argument("--hotspot", action="store_true",
-                   help="preview with the hot-spot correction (the bake's measured leaf size)")
+                   help="with --model plain: preview with the hot-spot correction (the bake's "
+                        "measured leaf size; the correlated model always includes it)")
     p.add_argument("--occlusion", type=int, default=0, metavar="K",
                    help="preview: shadow the world light through K directions (0: unshadowed)")
     p.add_argument("--import-volume", action="store_true",
                    help="add a Volume object and save the .blend as NAME_volume.blend")
+    p.add_argument("--volume-material", choices=["auto", "directional", "isotropic"], default="auto",
+                   help="the Volume's material (auto: directional for Cycles on the CPU)")
     return p.parse_args(argv)
 
 
@@ -178,6 +185,7 @@ def main(argv: list) -> int:
     s.memory_budget = args.memory_budget
     s.points, s.m, s.two_sided = args.points, args.m, not args.one_sided
     s.sheets = args.sheets
+    s.model = args.model.upper()
 
     _run(bpy.ops.aniso3dtex.bake)
     prefix = os.path.normpath(bpy.path.abspath(s.last_prefix))
@@ -199,6 +207,7 @@ def main(argv: list) -> int:
         img.save()
         print(f"{PROG}: wrote {path}")
     if args.import_volume:
+        s.volume_material = args.volume_material.upper()
         _run(bpy.ops.aniso3dtex.import_volume)
         path = prefix + "_volume.blend"
         bpy.ops.wm.save_as_mainfile(filepath=path, copy=True)

@@ -286,6 +286,59 @@ def test_special_scene_and_mesh_files(tmp_path, baked, capsys, kind):
     assert not list(tmp_path.glob("o.*"))
 
 
+def test_a_vdb_whose_metadata_key_is_not_utf8(baked, capsys):
+    """A crafted VDB (valid trailer) whose grid metadata key is not UTF-8: one line, exit 2,
+    not "internal error: RuntimeError" from the bindings."""
+    import hashlib
+    import struct
+
+    data = bytearray(Path(baked + ".vdb").read_bytes()[:-48])
+    at = data.find(b"\x05\x00\x00\x00class")  # a grid's metadata key, as OpenVDB writes it
+    assert at > 0
+    data[at + 6] = 0xFF
+    data += b"A3TVSUM1" + hashlib.sha256(data).digest() + struct.pack("<Q", len(data))
+    Path(baked + ".vdb").write_bytes(bytes(data))
+    for argv in (["info", baked], ["render", baked, "--scene", baked + ".json", "--out", baked + ".npy"]):
+        Path(baked + ".json").write_text(json.dumps(SCENE))
+        assert_one_line_error(*run_cli(capsys, *argv), "metadata")
+
+
+def test_a_vdb_whose_metadata_value_is_not_utf8_does_not_abort(baked):
+    """A crafted VDB (valid trailer) whose string metadata value is not UTF-8 made OpenVDB's
+    bindings abort the process (SIGABRT: 'terminate called after throwing ...'), which in
+    Blender is Blender. It is refused from the raw bytes first. In a child: an abort there
+    fails this test instead of killing pytest."""
+    import hashlib
+    import struct
+
+    data = bytearray(Path(baked + ".vdb").read_bytes()[:-48])
+    at = data.find(b'"points": ')  # inside the params JSON, a string metadata value
+    assert at > 0
+    data[at + 3] = 0xFF
+    data += b"A3TVSUM1" + hashlib.sha256(data).digest() + struct.pack("<Q", len(data))
+    Path(baked + ".vdb").write_bytes(bytes(data))
+    p = subprocess.run([sys.executable, "-m", "core", "info", baked], cwd=ROOT,
+                       capture_output=True, text=True, timeout=120)
+    assert_one_line_error(p.returncode, p.stderr, "metadata value", "not UTF-8")
+
+
+@pytest.mark.parametrize("where", ["mesh", "mtllib", "map_Kd"])
+def test_symlink_loops_are_named_not_reported_missing(tmp_path, capsys, where):
+    """A symlink loop is a broken file, said so in one line: not "no such file" (the mesh) nor
+    a "not found" warning and a bake on default materials (an MTL or texture)."""
+    os.symlink("loop_b", tmp_path / "loop_a")
+    os.symlink("loop_a", tmp_path / "loop_b")
+    mesh = tmp_path / "loop_a"
+    if where != "mesh":
+        mtl = "loop_a" if where == "mtllib" else "m.mtl"
+        (tmp_path / "m.mtl").write_text("newmtl a\nKd 1 1 1\nmap_Kd loop_a\n")
+        mesh = write_obj(tmp_path / "t.obj", [(0, 0, 0), (1, 0, 0), (0, 1, 0.3)], [],
+                         extra=f"mtllib {mtl}\nusemtl a\nvt 0 0\nvt 1 0\nvt 0 1\nf 1/1 2/2 3/3")
+    rc, err = run_cli(capsys, "bake", mesh, "--resolution", 4, "--out", tmp_path / "o")
+    assert_one_line_error(rc, err, "loop_a", "symbolic links")
+    assert not list(tmp_path.glob("o.*"))
+
+
 def test_references_resolve_beside_the_obj(tmp_path, capsys):
     """``mtllib /dev/zero`` is looked for as ``zero`` beside the OBJ (not found: a warning,
     default materials), ``../../x`` the same; ``../lib/ok.mtl`` (one level up) is followed."""
@@ -335,12 +388,18 @@ def _tiny_png_header(path, w, h):
 # -- 3. a loaded texture is exactly what the format allows ---------------------------------------
 
 def test_schema_matches_the_texture_classes():
-    """core.schema names every array each texture class writes, with its shape."""
+    """core.schema is the one table of what each texture class writes: every array its
+    ``to_arrays`` stores (names, dtypes, shapes) passes the kind's table, none is missing."""
     from core import textures
 
     assert set(schema.KINDS) == set(textures.KINDS)
-    for kind, cls in textures.KINDS.items():
-        assert {n: a.shape for n, a in schema.KINDS[kind].items()} == cls.SCHEMA
+    mesh = quad_mesh()
+    for kind in textures.KINDS:
+        tex = bake(mesh, Grid.from_bounds(*mesh.bounds(), 8), BakeSettings(kind=kind)).texture
+        arrays = dict(tex.to_arrays(), voxels=np.asarray(tex.voxels, np.int64))
+        assert set(arrays) == set(schema.KINDS[kind]) | {"voxels"}, kind
+        schema.check_table(kind, {n: (a.dtype.str, a.shape) for n, a in arrays.items()},
+                           tex.n_voxels)
 
 
 def _relabel(name, dtype):
@@ -417,6 +476,32 @@ def test_out_must_name_a_file_prefix(tmp_path, capsys, monkeypatch, out, needle)
     assert sorted(os.listdir(tmp_path)) == ["DIR", "t.obj"] and not os.listdir(tmp_path / "DIR")
 
 
+@pytest.mark.parametrize("folder", ["e.vdb", "e.a3t"])
+def test_out_whose_file_is_a_folder_is_refused_before_the_bake(tmp_path, capsys, monkeypatch, folder):
+    """``PREFIX.a3t`` (or ``.vdb``) an existing folder: refused up front, naming it -- not after
+    the bake, when the VDB had already replaced its file (half a pair) and the error named a
+    temp file."""
+    write_obj(tmp_path / "t.obj", *TRI)
+    (tmp_path / folder).mkdir()
+    other = tmp_path / ("e.a3t" if folder == "e.vdb" else "e.vdb")
+    other.write_bytes(b"the previous file")
+    monkeypatch.chdir(tmp_path)
+    rc, err = run_cli(capsys, "bake", "t.obj", "--resolution", 4, "--out", "e")
+    assert_one_line_error(rc, err, folder, "folder")
+    assert ".tmp" not in err
+    assert other.read_bytes() == b"the previous file"
+    assert sorted(os.listdir(tmp_path)) == sorted(["t.obj", "e.vdb", "e.a3t"])
+
+
+def test_render_out_that_is_a_folder_is_refused(tmp_path, baked, capsys):
+    (tmp_path / "scene.json").write_text(json.dumps(SCENE))
+    (tmp_path / "x.png").mkdir()
+    rc, err = run_cli(capsys, "render", baked, "--scene", tmp_path / "scene.json",
+                      "--out", tmp_path / "x.png")
+    assert_one_line_error(rc, err, "x.png", "folder")
+    assert ".tmp" not in err
+
+
 def test_render_out_needs_a_file_name(tmp_path, baked, capsys):
     (tmp_path / "scene.json").write_text(json.dumps(SCENE))
     for out in (tmp_path / ".png", tmp_path / "x.bmp", str(tmp_path) + "/"):
@@ -433,22 +518,33 @@ def test_stale_temps_are_removed_by_the_next_write(tmp_path, baked):
     dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"],
                           capture_output=True, text=True).stdout.strip()
     host = files._host()
-    stale = [tmp_path / f".m.vdb.{host}.{dead}.abc123.tmp", tmp_path / f".m.a3t.{host}.{dead}.x9.tmp",
-             tmp_path / f".m.a3t.otherhost.{dead}.old.tmp"]
-    live = tmp_path / f".m.a3t.{host}.{os.getppid()}.live.tmp"
-    for p in stale + [live]:
+    stale = [tmp_path / f".m.vdb.{host}.{dead}.abc123_z.tmp", tmp_path / f".m.a3t.{host}.{dead}.x9x9x9x9.tmp",
+             tmp_path / f".m.a3t.otherhost.{dead}.old00000.tmp"]
+    live = tmp_path / f".m.a3t.{host}.{os.getppid()}.live0000.tmp"
+    # a real temp of a writer that died inside its block (what kill -9 leaves)
+    code = ("import os, sys; from core import files\n"
+            "with files.temp_path(sys.argv[1]) as tmp: print(tmp, flush=True); os._exit(0)")
+    real = subprocess.run([sys.executable, "-c", code, str(tmp_path / "m.a3t")], cwd=ROOT,
+                          capture_output=True, text=True).stdout.strip()
+    assert os.path.isfile(real)
+    # a user's own file that merely looks like a temp (not mkstemp's 8-character name), old
+    mine = tmp_path / ".m.a3t.backup.2024.notes.tmp"
+    for p in stale + [live, mine]:
         p.write_bytes(b"partial")
     old = os.path.getmtime(stale[2]) - 2 * files.STALE_SECONDS
-    os.utime(stale[2], (old, old))
+    for p in (stale[2], mine):
+        os.utime(p, (old, old))
     store.save(tmp_path / "m", store.load(baked))
     assert sorted(p.name for p in tmp_path.iterdir()) == sorted(["m.vdb", "m.a3t", "t.vdb", "t.a3t",
-                                                                 live.name])
+                                                                 live.name, mine.name])
 
 
 # -- 5. numeric edge cases: one line, exit 2, no warning text ---------------------------------------
 
 @pytest.mark.parametrize("case", ["1e200", "1e-300", "voxel-size", "budget-nan", "budget-0",
-                                  "budget-neg", "resolution-1e20", "samples-1e8", "scale-nan"])
+                                  "budget-neg", "resolution-1e20", "samples-1e8", "scale-nan",
+                                  "voxel-size-1e308", "budget-1e308", "scene-int-10e400",
+                                  "scene-strength-1e308", "scene-location-1e300", "gamma-1e308"])
 def test_numeric_edge_cases(tmp_path, baked, capsys, case):
     t = write_obj(tmp_path / "t.obj", *TRI)
     out = ["--out", tmp_path / "o"]
@@ -465,8 +561,20 @@ def test_numeric_edge_cases(tmp_path, baked, capsys, case):
         "samples-1e8": ["render", baked, "--scene", tmp_path / "s.json", "--samples", "100000000",
                         "--out", tmp_path / "x.npy"],
         "scale-nan": ["bake", t, "--scale", "nan", "--resolution", 4, *out],
-    }[case]
-    (tmp_path / "s.json").write_text(json.dumps(SCENE))
+        "voxel-size-1e308": ["bake", t, "--voxel-size", "1e308", *out],  # h^2 overflows
+        "budget-1e308": ["bake", t, "--resolution", 4, "--memory-budget", "1e308", *out],
+        "gamma-1e308": ["render", baked, "--scene", tmp_path / "s.json", "--gamma", "1e308",
+                        "--out", tmp_path / "x.npy"],  # float32 extinction overflowed to inf
+    }.get(case, ["render", baked, "--scene", tmp_path / "s.json", "--out", tmp_path / "x.npy"])
+    scene = json.dumps(SCENE)
+    if case == "scene-int-10e400":  # an integer literal beyond float range
+        scene = scene.replace('"strength": 3', '"strength": 1' + "0" * 400)
+    elif case == "scene-strength-1e308":  # finite, but not as the renderer's float32
+        scene = scene.replace('"strength": 3', '"strength": 1e308')
+    elif case == "scene-location-1e300":
+        scene = scene.replace('"location": [0.5, -3', '"location": [0.5, -3e300')
+    assert scene != json.dumps(SCENE) or not case.startswith("scene")
+    (tmp_path / "s.json").write_text(scene)
     rc, err = run_cli(capsys, *argv)
     assert_one_line_error(rc, err)
     assert "1x1x1" not in err and "-1073741824" not in err
@@ -478,7 +586,7 @@ def test_malformed_json(tmp_path, baked, capsys, case):
     scene = tmp_path / "s.json"
     if case == "not-utf8":
         scene.write_bytes(b'{"camera": "\xff\xfe"}')
-        needle = "not UTF-8"
+        needle = "not UTF-8 text (byte 12: b'\\xff')"  # the byte, not a bytearray's repr
     elif case == "nested":
         scene.write_text("[" * 100_000)
         needle = "nested too deeply"
@@ -493,6 +601,15 @@ def test_malformed_json(tmp_path, baked, capsys, case):
     for argv in (["render", baked, "--scene", scene, "--out", tmp_path / "x.npy"],) + \
             ((["info", baked],) if case == "nested-header" else ()):
         assert_one_line_error(*run_cli(capsys, *argv), needle)
+
+
+def test_scene_json_with_a_byte_order_mark_is_read(tmp_path, baked, capsys):
+    """Windows editors save UTF-8 with a BOM: that is still UTF-8 JSON, not an error."""
+    scene = tmp_path / "s.json"
+    scene.write_bytes(b"\xef\xbb\xbf" + json.dumps(SCENE).encode())
+    rc, err = run_cli(capsys, "render", baked, "--scene", scene, "--out", tmp_path / "x.npy")
+    assert rc == 0 and err == "", err
+    assert np.load(tmp_path / "x.npy").shape == (16, 16, 4)
 
 
 def test_scripts_bake_refuses_a_file_that_is_not_a_blend(tmp_path):
