@@ -58,6 +58,10 @@ GRID_TYPES = {"density": "FloatGrid", "color": "Vec3SGrid", "index": "Int32Grid"
 META = "aniso3dtex_"
 #: Largest dense box (in voxels) copied to or from OpenVDB at once.
 SLAB_VOXELS = 8 * 2**20
+#: The writer's slabs, each fitted to its voxels' j, k range: thinner ones hug a crown more
+#: tightly, so OpenVDB scans fewer dense voxels (colour grid at 256^3: sample tree 10.8M ->
+#: 5.5M voxels, 0.25 -> 0.16 CPU s; palm 4.1M -> 1.1M, 0.10 -> 0.02 s).
+WRITE_SLAB_VOXELS = 2**20
 TRAILER_MAGIC = b"A3TVSUM1"
 TRAILER_SIZE = 48
 _SENTINELS = (-1.0, -2.0, -3.0e38, 3.0e38, -7.25)
@@ -88,22 +92,32 @@ def _digest(pair_id, grid, ijk, index, density, color) -> str:
     return h.hexdigest()
 
 
-def _slabs(ijk: np.ndarray, comps: int):
-    """Split voxel coordinates sorted by linear index (so i is non-decreasing) into slabs
-    along i of at most ``SLAB_VOXELS`` dense values; yields (rows, lo, shape) per slab."""
-    n = len(ijk)
+def _slabs(grid: Grid, voxels: np.ndarray) -> list:
+    """Dense boxes covering the voxels (sorted linear indices, so i is non-decreasing): slabs
+    along i of at most ``WRITE_SLAB_VOXELS`` 3-component values (so all three grids can use
+    them), each spanning its own voxels' j and k range. Returns (rows, lo, shape, flat) per
+    slab, ``flat`` the voxels' offsets in the C-ordered box; computed once for the three grids,
+    on contiguous integer columns."""
+    n = len(voxels)
     if n == 0:
-        return
-    i = ijk[:, 0]
-    span = ijk[:, 1:].max(axis=0) - ijk[:, 1:].min(axis=0) + 1
-    thick = max(1, SLAB_VOXELS // max(1, int(span[0]) * int(span[1]) * comps))
-    start = 0
+        return []
+    _, ny, nz = grid.dims
+    k = voxels % nz
+    j = (voxels // nz) % ny
+    i = voxels // (ny * nz)
+    span = (int(j.max()) - int(j.min()) + 1) * (int(k.max()) - int(k.min()) + 1)
+    thick = max(1, min(SLAB_VOXELS, WRITE_SLAB_VOXELS) // (span * 3))
+    out, start = [], 0
     while start < n:
-        end = int(np.searchsorted(i, int(i[start]) + thick, side="left"))
-        s = ijk[start:end]
-        lo = s.min(axis=0)
-        yield slice(start, end), lo, tuple(int(v) for v in (s.max(axis=0) - lo + 1))
+        i0 = int(i[start])
+        end = int(np.searchsorted(i, i0 + thick, side="left"))
+        js, ks = j[start:end], k[start:end]
+        j0, k0 = int(js.min()), int(ks.min())
+        shape = (int(i[end - 1]) - i0 + 1, int(js.max()) - j0 + 1, int(ks.max()) - k0 + 1)
+        flat = ((i[start:end] - i0) * shape[1] + (js - j0)) * shape[2] + (ks - k0)
+        out.append((slice(start, end), (i0, j0, k0), shape, flat))
         start = end
+    return out
 
 
 def _sentinel(values: np.ndarray) -> float:
@@ -198,7 +212,7 @@ def prepare_vdb(path, grid: Grid, voxels, *, density, color, index=None, metadat
              ("index", vdb.Int32Grid, index, -1))
     specs += tuple((name, vdb.Vec3SGrid if a.ndim == 2 else vdb.FloatGrid, a,
                     (0.0, 0.0, 0.0) if a.ndim == 2 else 0.0) for name, a in extra.items())
-    grids = []
+    grids, slabs = [], _slabs(grid, voxels)
     for name, cls, values, background in specs:
         comps = 3 if values.ndim == 2 else 1
         if name == "index":
@@ -208,11 +222,10 @@ def prepare_vdb(path, grid: Grid, voxels, *, density, color, index=None, metadat
         fill = sentinel if comps == 1 else (sentinel,) * 3
         g = cls(fill)
         g.name = name
-        for rows, lo, shape in _slabs(ijk, comps):
+        for rows, lo, shape, flat in slabs:
             dense = np.full(shape + ((3,) if comps == 3 else ()), sentinel, dtype=dtype)
-            rel = ijk[rows] - lo
-            dense[rel[:, 0], rel[:, 1], rel[:, 2]] = values[rows]
-            g.copyFromArray(dense, tuple(int(v) for v in lo))  # default tolerance: 0
+            dense.reshape(-1, comps)[flat] = values[rows].reshape(-1, comps)
+            g.copyFromArray(dense, lo)  # default tolerance: 0
         if fill != background:
             g.background = background  # tools::changeBackground: active voxels untouched
         if name == "density":
