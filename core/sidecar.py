@@ -16,10 +16,11 @@ level 6 is ~10x slower, so the write is dominated by compression anyway), detect
 with certainty rather than 1 - 2**-32, and doubles as a content id. The version is read before the
 checksum so that a newer file is reported as newer, not as corrupt.
 
-Compression (measured on the 64-voxel ``sample:tree``, 61k active voxels): each array is
-zlib-compressed when that makes it smaller. basic 19.6 MB raw -> 5.7 MB (0.29; write 2.0 s at
-level 6, 0.5 s / 6.4 MB at level 1), improved 9.3 -> 2.1 MB (0.22), isotropic 1.29 -> 0.60 MB
-(0.47). Reading compressed costs 0.2 s for the basic file vs 0.07 s raw.
+Compression (measured on the 64-voxel ``sample:tree``, 61k active voxels, at level 6): each
+array is zlib-compressed when that makes it smaller. basic 19.6 MB raw -> 5.7 MB (0.29),
+improved 9.3 -> 2.1 MB (0.22), isotropic 1.29 -> 0.60 MB (0.47). Reading compressed costs 0.2 s
+for the basic file vs 0.07 s raw. The writer deflates at ``ZLIB_LEVEL`` in 1 MB pieces on the
+core's threads (``_deflate_all``); each array is still one ordinary zlib stream.
 
 Writes are atomic: a temp file in the target's directory, fsync, ``os.replace``, then a
 best-effort fsync of the directory. ``prepare_sidecar`` + ``commit`` split this in two so
@@ -51,6 +52,12 @@ _MAX_NDIM = 8
 #: per stored byte is refused before it is inflated.
 ZLIB_MAX_RATIO = 1032
 _ZLIB_SLACK = 64
+#: zlib level of the writer. Measured on the sample tree's improved:24 payload (arrays summed,
+#: pieced deflate, bench/write.py's texture): 256^3, 17.46 MB at level 6 in 2.27 CPU s; level
+#: 4: +0.6 % bytes in 0.87 s; level 1: +4.3 % in 0.67 s. 50^3: level 4 +0.4 %, level 1 +2.6 %.
+#: Level 1 is the fastest for a few percent (the budget: +10 % at 50^3); any level reads back
+#: the same way.
+ZLIB_LEVEL = 1
 
 
 # -- atomic files: core.files (kept importable here for core.vdb and older callers) ------------
@@ -58,7 +65,8 @@ temp_path, commit = files.temp_path, files.commit
 
 
 # -- writing ------------------------------------------------------------------------------
-def write_sidecar(path, header: dict, arrays: dict, *, compress: bool = True, level: int = 6) -> int:
+def write_sidecar(path, header: dict, arrays: dict, *, compress: bool = True,
+                  level: int = ZLIB_LEVEL) -> int:
     """Write ``header`` (JSON-able dict) and ``arrays`` (name -> ndarray) to ``path``
     atomically. ``level``: zlib level 1 (fast) .. 9. Returns the file size in bytes."""
     tmp = prepare_sidecar(path, header, arrays, compress=compress, level=level)
@@ -67,7 +75,8 @@ def write_sidecar(path, header: dict, arrays: dict, *, compress: bool = True, le
     return size
 
 
-def prepare_sidecar(path, header: dict, arrays: dict, *, compress: bool = True, level: int = 6) -> str:
+def prepare_sidecar(path, header: dict, arrays: dict, *, compress: bool = True,
+                    level: int = ZLIB_LEVEL) -> str:
     """Write the sidecar to a fsynced temp file next to ``path`` and return its name."""
     blob_parts, table = _encode_arrays(arrays, compress, level)
     with temp_path(path) as tmp:
@@ -75,10 +84,10 @@ def prepare_sidecar(path, header: dict, arrays: dict, *, compress: bool = True, 
         return tmp
 
 
-def _encode_arrays(arrays: dict, compress: bool, level: int = 6):
+def _encode_arrays(arrays: dict, compress: bool, level: int = ZLIB_LEVEL):
     if not isinstance(arrays, dict):
         raise InputError("sidecar arrays must be a dict of name -> numpy array")
-    parts, table = [], []
+    raws, table = [], []
     for name, value in arrays.items():
         if not isinstance(name, str) or not name:
             raise InputError(f"sidecar array names must be non-empty strings, got {name!r}")
@@ -87,16 +96,51 @@ def _encode_arrays(arrays: dict, compress: bool, level: int = 6):
         if dt.str not in DTYPES:
             raise InputError(f"sidecar array {name!r} has dtype {a.dtype}, which is not storable "
                              f"(allowed: {', '.join(DTYPES)})")
-        raw = np.ascontiguousarray(a, dtype=dt).tobytes()
-        data, encoding = raw, "raw"
-        if compress and raw:
-            packed = zlib.compress(raw, level)
-            if len(packed) < len(raw):
-                data, encoding = packed, "zlib"
-        parts.append(data)
+        raws.append(memoryview(np.ascontiguousarray(a, dtype=dt).reshape(-1).view(np.uint8)))
         table.append({"name": name, "dtype": dt.str, "shape": [int(s) for s in a.shape],
-                      "encoding": encoding, "offset": 0, "length": len(data), "nbytes": len(raw)})
+                      "encoding": "raw", "offset": 0, "length": 0, "nbytes": len(raws[-1])})
+    packed = _deflate_all(raws, level) if compress else [None] * len(raws)
+    parts = []
+    for raw, z, entry in zip(raws, packed, table):
+        data = raw
+        if z is not None and len(z) < len(raw):
+            data, entry["encoding"] = z, "zlib"
+        entry["length"] = len(data)
+        parts.append(data)
     return parts, table
+
+
+#: Deflate works on pieces of this many bytes, all arrays' pieces on ``core.jobs.THREADS``
+#: threads (zlib releases the GIL). Each piece is primed with the 32 kB before it (deflate's
+#: whole window), so the stream compresses as well as one deflate pass would.
+DEFLATE_PIECE = 1 << 20
+_WINDOW = 1 << 15
+
+
+def _deflate_all(raws: list, level: int) -> list:
+    """One zlib stream (RFC 1950) per buffer, the way pigz builds them: raw deflate pieces,
+    each but the last ended by a sync flush (a byte-aligned empty stored block, so pieces
+    concatenate into one valid deflate stream), between zlib's 2-byte header and the Adler-32
+    of the whole buffer. Any zlib reader inflates it as one stream; ``_inflate`` included."""
+    from .jobs import map_blocks
+
+    tasks = [(i, a) for i, raw in enumerate(raws) for a in range(0, len(raw), DEFLATE_PIECE)]
+
+    def piece(k, _stop):
+        i, a = tasks[k]
+        raw = raws[i]
+        end = min(a + DEFLATE_PIECE, len(raw))
+        c = zlib.compressobj(level, zlib.DEFLATED, -15, zdict=raw[max(0, a - _WINDOW):a]) \
+            if a else zlib.compressobj(level, zlib.DEFLATED, -15)
+        return c.compress(raw[a:end]) + c.flush(zlib.Z_FINISH if end == len(raw) else zlib.Z_SYNC_FLUSH)
+
+    pieces = map_blocks(piece, len(tasks), 1) if tasks else []
+    head = zlib.compress(b"", level)[:2]  # CMF/FLG as zlib writes them for this level
+    out = [[] for _ in raws]
+    for (i, _), p in zip(tasks, pieces):
+        out[i].append(p)
+    return [head + b"".join(p) + struct.pack(">I", zlib.adler32(raw)) if len(raw) else None
+            for raw, p in zip(raws, out)]
 
 
 def _header_bytes(header, table, payload_start_guess):
