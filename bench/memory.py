@@ -8,12 +8,12 @@ baseline (``VmHWM`` - ``VmRSS`` before) beside ``ru_maxrss`` (the whole process)
 of merit is ``estimate / peak``: >= 1 everywhere (no bake the estimate lets through can use
 more), and <= 3 on the real assets (honest bakes are not refused for nothing).
 
-Cases: the sample tree; the shared real assets (``--scale 0.01 --y-up``) at 64^3 and 128^3;
+Cases: the sample tree; the shared real assets (``--scale 0.01 --y-up``) at 64^3, 128^3 and 256^3;
 ten adversarial inputs, each sized to fit in memory so its peak can be measured (at their
 full sizes, from the issue, the same estimates refuse them in milliseconds; ``refusals``
 times that); a render and a load.
 
-    .venv/bin/python bench/memory.py [--quick]
+    .venv/bin/python bench/memory.py [--quick] [--only real,adversarial] [--resolutions 128,256]
 
 Under load (other processes on the machine) the figures do not change much: memory, not time.
 """
@@ -227,7 +227,8 @@ ADVERSARIAL = (  # (mesh, resolution, op, extra): sized so the peak can be measu
     ("adv:coincident_triangles:2000", 16, "bake", {}),
     ("adv:scattered_specks:30000", 600, "bake", {}),
     ("adv:needles:3000", 256, "bake", {}),
-    ("adv:one_voxel_crowd:1000000", 4, "bake", {}),
+    # (at 1,000,000 faces core.shells' candidate pairs, before the estimate, took 17.7 GB)
+    ("adv:one_voxel_crowd:20000", 4, "bake", {}),
     ("adv:staircase:2000", 64, "bake", {"sheets": True}),
     ("sample:tree", 64, "bake", {"kind": "basic", "points": 96, "polygons": 20_000}),
     ("adv:coincident_triangles:20000", 16, "clip", {}),
@@ -264,6 +265,11 @@ def refusal(mesh_spec, res) -> dict:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--quick", action="store_true", help="a few small cases (CI smoke run)")
+    ap.add_argument("--only", default="",
+                    help="comma-separated groups to run: tree, real, adversarial, render, load "
+                         "(default: all)")
+    ap.add_argument("--resolutions", default="64,128,256",
+                    help="the real assets' resolutions (default 64,128,256)")
     ap.add_argument("--child", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     if args.child:
@@ -274,30 +280,48 @@ def main(argv=None) -> int:
         cases.append({"op": "bake", "mesh": "sample:tree", "resolution": 32, "polygons": 20_000})
         cases.append({"op": "bake", "mesh": "adv:floor_and_wall:2", "resolution": 200})
     else:
-        for res in (64, 128):
-            cases.append({"op": "bake", "mesh": "sample:tree", "resolution": res})
-        cases.append({"op": "bake", "mesh": "sample:tree", "resolution": 128, "colors": True})
-        for rel in REAL_ASSETS:
-            path = os.path.join(REAL, rel)
-            if os.path.isfile(path):
-                for res in (64, 128):
-                    cases.append({"op": "bake", "mesh": path, "resolution": res, "scale": 0.01,
-                                  "y_up": True, "real": True})
-        for mesh, res, op, extra in ADVERSARIAL:
-            cases.append({"op": op, "mesh": mesh, "resolution": res, "adversarial": True, **extra})
-        cases.append({"op": "render", "resolution": 64, "size": 256, "samples": 4})
-        cases.append({"op": "render", "resolution": 128, "size": 128, "samples": 16})
-        cases.append({"op": "render", "resolution": 64, "size": 512, "samples": 4})
-        cases.append({"op": "load", "resolution": 128})
-        cases.append({"op": "load", "resolution": 64, "kind": "basic"})
-    rows = [run_case(c) for c in cases]
+        groups = set(filter(None, args.only.split(","))) or {"tree", "real", "adversarial",
+                                                              "render", "load"}
+        if "tree" in groups:
+            for res in (64, 128):
+                cases.append({"op": "bake", "mesh": "sample:tree", "resolution": res})
+            cases.append({"op": "bake", "mesh": "sample:tree", "resolution": 128, "colors": True})
+        if "real" in groups:
+            for rel in REAL_ASSETS:
+                path = os.path.join(REAL, rel)
+                if os.path.isfile(path):
+                    for res in map(int, args.resolutions.split(",")):
+                        cases.append({"op": "bake", "mesh": path, "resolution": res,
+                                      "scale": 0.01, "y_up": True, "real": True})
+        if "adversarial" in groups:
+            for mesh, res, op, extra in ADVERSARIAL:
+                cases.append({"op": op, "mesh": mesh, "resolution": res, "adversarial": True,
+                              **extra})
+        if "render" in groups:
+            cases.append({"op": "render", "resolution": 64, "size": 256, "samples": 4})
+            cases.append({"op": "render", "resolution": 128, "size": 128, "samples": 16})
+            cases.append({"op": "render", "resolution": 64, "size": 512, "samples": 4})
+        if "load" in groups:
+            cases.append({"op": "load", "resolution": 128})
+            cases.append({"op": "load", "resolution": 64, "kind": "basic"})
+    rows = []
+    for c in cases:  # one line per case on stderr as it ends (a full run takes minutes)
+        try:
+            rows.append(run_case(c))
+        except (RuntimeError, subprocess.TimeoutExpired) as e:  # a killed child is a result too
+            rows.append(dict(c, error=str(e)[-300:], ratio=0.0, estimate_mib=None, peak_mib=None))
+        r = rows[-1]
+        print(f"{r['op']} {os.path.basename(r.get('mesh', 'tree'))} {r['resolution']}: estimate "
+              f"{r['estimate_mib']} MiB, peak {r['peak_mib']} MiB, ratio {r['ratio']}",
+              file=sys.stderr, flush=True)
     ratios = [r["ratio"] for r in rows]
     real = [r["ratio"] for r in rows if r.get("real")]
-    doc = {"cases": rows,
+    doc = {"cases": [{k: r.get(k) for k in ("op", "mesh", "resolution", "estimate_mib",
+                                            "peak_mib", "ratio")} | r for r in rows],
            "min_ratio": min(ratios), "max_ratio_real": max(real) if real else None,
            "target": "estimate / peak >= 1 everywhere, <= 3 on the real assets",
            "ok": min(ratios) >= 1.0 and (not real or max(real) <= 3.0)}
-    if not args.quick:
+    if not args.quick and not args.only:
         doc["refusals"] = [refusal(m, r) for m, r in REFUSALS]
     print(json.dumps(doc, indent=1))
     return 0

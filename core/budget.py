@@ -23,6 +23,7 @@ import os
 import numpy as np
 
 from .clip import BATCH_FACES as _BATCH_FACES  # the clipper's batches, as it forms them
+from .clip import LAST_AXIS_CHUNK as _LAST_AXIS_CHUNK
 from .errors import InputError
 from .jobs import THREADS
 from .tolerances import MAX_COORDINATE
@@ -90,15 +91,33 @@ BASIC_BYTES_PER_DIRECTION = 144.0
 FACE_BYTES = 300.0
 #: The clipper's per-batch working set per face of the batch (the padded (N, W) arrays).
 BATCH_FACE_BYTES = 2000.0
-#: The clipper's last axis (core.clip._last_axis_areas) holds, per batch, an
-#: (N polygons x (max slabs + 1)) float64 table of areas below each plane and a difference of it
-#: (plus a mask): bytes per cell of that table.
-LAST_AXIS_BYTES = 24.0
+#: Per piece, what the clipper holds until it returns: each batch's key and area, and their
+#: merge (concatenated, argsort order, sorted, voxel and face, area: ~8 int64/float64), with
+#: centroids and moments (M, 5) float64 when kept, the batch's copy and the sorted one.
+CLIP_HELD_BYTES = 100.0
+CLIP_MOMENT_BYTES = 90.0
+#: The clipper's working set per piece of a batch in flight (core.clip._clip_batch), from
+#: what it allocates: the last axis (core.clip._last_axis_pass) writes each piece's area,
+#: source, slab and (M, 5) moments (64 B), maps them to parent and cell (24 B), the chunks are
+#: concatenated (a second copy) and the zero-area pieces dropped (a third); the batch's
+#: output is then keyed, sorted and gathered (~100 B); the polygons entering the last axis
+#: (at most one per piece: two (N, W <= 9) float64 arrays and three int64, ~170 B) stay
+#: bound meanwhile.
+BATCH_PIECE_BYTES = 450.0
+#: Per polygon of a last-axis chunk (core.clip.LAST_AXIS_CHUNK of them per pass): the six
+#: (W + 1, N) prefix tables, the coordinates and relative vertices (N, W) and one plane's
+#: crossing temporaries, W <= 9: ~2 KB.
+LAST_AXIS_POLYGON_BYTES = 2048.0
 #: OpenVDB's trees in the save: a leaf node (8^3 voxels) of the three grids (float, Vec3s,
 #: int32: 512 x 20 bytes, masks, node tables; 12.3 KB measured with one voxel per leaf) per
 #: leaf holding an active voxel, plus the six float grids of core.sggx (512 x 24 bytes and
 #: their masks: computed from the three grids' figure, not measured on its own).
 VDB_LEAF_BYTES = 12_500.0 + 12_800.0
+#: The save's other working sets: the VDB writer's dense slabs (core.vdb.SLAB_VOXELS values at
+#: most, and never more than the grid: float64 values, their float32 copy, the mask, ~16 B a
+#: value) and the SGGX fit's blocks (core.sggx.FIT_BLOCK voxels per thread, ~1 kB a voxel).
+SLAB_VALUE_BYTES = 16.0
+FIT_VOXEL_BYTES = 1024.0
 #: Piece outlines (~8 barycentric vertices of 32 bytes): ``clip_mesh``'s default
 #: ``with_vertices`` (the bake never builds them).
 OUTLINE_BYTES = 8 * 32.0
@@ -138,66 +157,71 @@ def _pieces(geometry, h: float, n_faces: int) -> float:
     return float(n_faces + perimeter + 2.0 * area)
 
 
-#: A batch whose quick last-axis bound (from face areas, perimeters and normals) stays below
-#: this is not bounded more tightly from its vertices (which costs ~8% of a bake).
-REFINE_BYTES = 32 * 2**20
-
-
-def _last_axis_cells(mesh, grid, geometry) -> float:
-    """The clipper's largest per-batch last-axis tables, summed over the batches its threads
-    hold at once: per batch, the polygons entering the last axis (at most the xy columns a
-    triangle meets: its projected area + 2 (wx + wy) + 4, the triangle grown by one cell each
-    way, and at most its bounding box's) times the batch's largest slab count + 1 (over one
-    unit column a plane z = a x + b y + c rises |a| + |b|, so its piece there spans at most
-    floor(|a| + |b|) + 2 slabs, and never more than the face's own). Batches are formed as
-    core.clip forms them (consecutive good faces).
-
-    First bounded from the face geometry alone (wx + wy <= the perimeter, the face's slabs
-    <= half the perimeter + 2); the batches where that bound is large are bounded again from
-    their vertices (faces within one voxel or outside the grid add nothing)."""
+def _batch_pieces(geometry, h: float) -> float:
+    """Pieces of the clipper's largest batches, summed over the ones its threads clip at once
+    (batches formed as core.clip forms them: consecutive good faces; per face the estimate of
+    :func:`_pieces`)."""
     good_idx = np.flatnonzero(geometry.good)
     if not len(good_idx):
         return 0.0
-    h, dims = grid.h, np.asarray(grid.dims, dtype=np.float64)
-    n = np.abs(geometry.normal[good_idx])
-    P = geometry.perimeter[good_idx] / h
-    columns = geometry.area[good_idx] / h / h * n[:, 2] + 2.0 * P + 4.0
-    with np.errstate(divide="ignore", invalid="ignore"):
-        rise = np.where(n[:, 2] > 0, (n[:, 0] + n[:, 1]) / n[:, 2], np.inf)
-    slabs = np.minimum(np.minimum(0.5 * P + 2.0, np.floor(rise) + 2.0), dims[2])
-    starts = np.arange(0, len(good_idx), _BATCH_FACES)
-    cells = np.add.reduceat(columns, starts) * (np.maximum.reduceat(slabs, starts) + 1.0)
-    for b in np.flatnonzero(cells * LAST_AXIS_BYTES > REFINE_BYTES):
-        cells[b] = min(cells[b], _batch_cells(mesh, grid, good_idx[starts[b]:starts[b] + _BATCH_FACES]))
-    return float(np.sort(cells)[::-1][:THREADS].sum())  # the batches held at once
+    per_face = (1.0 + geometry.perimeter[good_idx] / h
+                + 2.0 * (geometry.area[good_idx] / h / h))
+    per_batch = np.add.reduceat(per_face, np.arange(0, len(good_idx), _BATCH_FACES))
+    return float(np.sort(per_batch)[::-1][:THREADS].sum())
 
 
-def _batch_cells(mesh, grid, faces) -> float:
-    """:func:`_last_axis_cells`'s bound for one batch, from its vertices."""
-    dims = np.asarray(grid.dims, dtype=np.float64)
-    u = grid.to_voxel_units(mesh.vertices[mesh.faces[faces]])
-    u0, u1, u2 = u[:, 0], u[:, 1], u[:, 2]  # (corner by corner: short-axis reductions are slow)
-    umin = np.minimum(np.minimum(u0, u1), u2)
-    umax = np.maximum(np.maximum(u0, u1), u2)
-    lo = np.floor(umin)
-    hi = np.maximum(np.ceil(umax) - 1, lo)
-    inside = np.all((umax >= 0) & (umin <= dims), axis=1)
-    single = np.all((lo == hi) & (lo >= 0) & (lo < dims), axis=1)
-    m = np.flatnonzero(inside & ~single)
-    if not len(m):
+#: Cells of the coarse grids :func:`_box_cells` marks (a few MB of float64 and their sums).
+BOX_CELLS = 1 << 21
+
+
+def _box_cells(mesh, geometry, grid, cell: int) -> float:
+    """Cells of ``cell``^3 voxels that the bounding boxes of the good faces meet: every
+    active voxel lies in one (a face's pieces lie in its box). One difference array over the
+    coarse grid (+1/-1 at each box's corners, summed along the three axes): no loop over faces
+    or cells."""
+    dims = np.asarray(grid.dims, dtype=np.int64)
+    n = -(-dims // cell)
+    faces = mesh.faces[geometry.good]
+    if not len(faces):
         return 0.0
-    u0, u1, u2, lo, hi, umin, umax = u0[m], u1[m], u2[m], lo[m], hi[m], umin[m], umax[m]
-    n = np.clip(hi, 0, dims - 1) - np.clip(lo, 0, dims - 1) + 1
-    e1, e2 = u1 - u0, u2 - u0
-    cz = e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]  # twice the xy-projected area
-    w = umax - umin
-    columns = np.minimum(n[:, 0] * n[:, 1], 0.5 * np.abs(cz) + 2.0 * (w[:, 0] + w[:, 1]) + 4.0)
-    cx = e1[:, 1] * e2[:, 2] - e1[:, 2] * e2[:, 1]
-    cy = e1[:, 2] * e2[:, 0] - e1[:, 0] * e2[:, 2]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        rise = np.where(cz != 0, (np.abs(cx) + np.abs(cy)) / np.abs(cz), np.inf)
-    slabs = np.minimum(n[:, 2], np.floor(rise) + 2.0)
-    return float(columns.sum()) * (float(slabs.max()) + 1.0)
+    u = grid.to_voxel_units(mesh.vertices[faces])
+    lo = np.floor(np.min(u, axis=1) / cell)
+    hi = np.floor(np.max(u, axis=1) / cell)
+    keep = np.all((hi >= 0) & (lo < n), axis=1)
+    lo = np.clip(lo[keep], 0, n - 1).astype(np.int64)
+    hi = np.clip(hi[keep], 0, n - 1).astype(np.int64) + 1  # exclusive
+    if not len(lo):
+        return 0.0
+    m = n + 1
+    corners = []
+    weights = []
+    for cx in (0, 1):
+        for cy in (0, 1):
+            for cz in (0, 1):
+                x = np.where(cx, hi[:, 0], lo[:, 0])
+                y = np.where(cy, hi[:, 1], lo[:, 1])
+                z = np.where(cz, hi[:, 2], lo[:, 2])
+                corners.append((x * m[1] + y) * m[2] + z)
+                weights.append(np.full(len(x), (-1.0) ** (cx + cy + cz)))
+    diff = np.bincount(np.concatenate(corners), weights=np.concatenate(weights),
+                       minlength=int(np.prod(m))).reshape(tuple(m))
+    for axis in range(3):
+        np.cumsum(diff, axis=axis, out=diff)
+    return float(np.count_nonzero(diff[:-1, :-1, :-1] > 0.5))
+
+
+def _occupancy(mesh, geometry, grid) -> tuple:
+    """Upper bounds on (active voxels, OpenVDB leaves of 8^3 voxels) from the faces' boxes:
+    voxels by cells of the smallest edge whose grid has at most BOX_CELLS cells (times the
+    voxels of a cell), leaves by cells of 8 voxels (of a multiple of 8 on huge grids)."""
+    size = float(np.prod(np.asarray(grid.dims, dtype=np.float64)))
+    edge = max(1, math.ceil((size / BOX_CELLS) ** (1.0 / 3.0)))
+    while float(np.prod(-(-np.asarray(grid.dims, dtype=np.float64) // edge))) > BOX_CELLS:
+        edge += 1
+    voxels = min(_box_cells(mesh, geometry, grid, edge) * edge ** 3, size)
+    leaf = 8 * max(1, -(-edge // 8))
+    leaves = _box_cells(mesh, geometry, grid, leaf) * (leaf // 8) ** 3
+    return voxels, leaves
 
 
 def _texture_lookup(mesh) -> float:
@@ -212,42 +236,73 @@ def _texture_lookup(mesh) -> float:
 
 def estimate_memory(mesh, grid, settings, geometry=None, pieces=None) -> tuple:
     """(estimated sub-polygons, estimated peak bytes) of baking ``mesh`` on ``grid`` with
+    ``settings``: the largest phase of :func:`bake_phases`."""
+    pieces, phases = bake_phases(mesh, grid, settings, geometry, pieces)
+    return pieces, max(phases.values())
+
+
+def bake_phases(mesh, grid, settings, geometry=None, pieces=None) -> tuple:
+    """(estimated sub-polygons, {phase: estimated peak bytes}) of baking ``mesh`` on ``grid`` with
     ``settings`` (core.bake.BakeSettings), the save of the pair included.
 
-    Terms: a fixed part (libraries a first bake loads), per face (geometry and the mesh
-    copies), per piece, per active voxel (bounded by
-    the pieces and the grid, which overestimates them), the clipper's batches (per face, and
-    its last axis' N x slabs table, :func:`_last_axis_cells`), OpenVDB's leaves in the save,
-    the basic type's spheres, textured meshes' piece moments and mip pyramids, the sheets' edge
-    arrays, per-corner colours. ``mesh`` must be the mesh as it will be clipped (the bake calls this after the
-    twin merge and the merge order); ``geometry``: ``mesh.face_geometry()`` when the caller
-    has it.
+    The peak is the largest of three phases', which do not overlap (the clipper's batch
+    working sets are freed before registration, the pieces before the pair is written); each
+    has a fixed part (libraries a first bake loads) and per face (geometry, mesh copies):
+
+    * the clip: the pieces it holds and merges (with their moments when textured or
+      coloured), its batches in flight (per face, per piece of the batches,
+      :func:`_batch_pieces`, and the last axis' chunk tables);
+    * registration: per piece, per active voxel (bounded by the pieces and by the voxels the
+      faces' bounding boxes meet, :func:`_occupancy`, which overestimates them), the basic type's spheres, textured meshes' piece lookups and mip
+      pyramids, per-corner colours, the sheets' edge arrays, the correlated model's
+      per-voxel sums;
+    * the save: the texture (per voxel, the basic type's spheres, the correlated model's
+      arrays), OpenVDB's leaves of its nine grids, the VDB writer's dense slabs and the SGGX
+      fit's blocks.
+
+    ``mesh`` must be the mesh as it will be clipped (the bake calls this after the twin merge
+    and the merge order); ``geometry``: ``mesh.face_geometry()`` when the caller has it.
     """
     g = mesh.face_geometry() if geometry is None else geometry
     F = len(mesh.faces)
     if pieces is None:
         pieces = _pieces(g, grid.h, F)
-    voxels = min(pieces, float(grid.size))
-    # OpenVDB leaves (8^3 voxels) holding an active voxel: at most the pieces of a clip by
-    # 8-voxel cells, the grid's leaves, and the voxels
-    leaves = min(voxels, _pieces(g, 8.0 * grid.h, F),
-                 float(np.prod([-(-d // 8) for d in grid.dims], dtype=np.float64)))
-    peak = (FIXED_BYTES + pieces * PIECE_BYTES + voxels * VOXEL_BYTES + F * FACE_BYTES
-            + min(F, _BATCH_FACES) * BATCH_FACE_BYTES * 2
-            + _last_axis_cells(mesh, grid, g) * LAST_AXIS_BYTES
-            + leaves * VDB_LEAF_BYTES)
-    if mesh.uvs is not None and any(m.image is not None for m in mesh.materials):
-        peak += pieces * TEXTURE_PIECE_BYTES + _texture_lookup(mesh)
-    if getattr(mesh, "colors", None) is not None:
-        peak += pieces * COLOUR_PIECE_BYTES
+    # active voxels: at most the pieces and the voxels the faces' boxes meet; OpenVDB leaves
+    # (8^3 voxels) holding one: at most those, the pieces of a clip by 8-voxel cells, and the
+    # leaves the boxes meet
+    box_voxels, box_leaves = _occupancy(mesh, g, grid)
+    voxels = min(pieces, float(grid.size), box_voxels)
+    leaves = min(voxels, _pieces(g, 8.0 * grid.h, F), box_leaves)
+    batch = min(F, _BATCH_FACES)
+    chunk = min(batch, _LAST_AXIS_CHUNK)
+    textured = mesh.uvs is not None and any(m.image is not None for m in mesh.materials)
+    colours = getattr(mesh, "colors", None) is not None
+    common = FIXED_BYTES + F * FACE_BYTES
+    clip = (common + pieces * (CLIP_HELD_BYTES + (CLIP_MOMENT_BYTES if textured or colours else 0))
+            + batch * BATCH_FACE_BYTES * 2 + _batch_pieces(g, grid.h) * BATCH_PIECE_BYTES
+            + THREADS * chunk * LAST_AXIS_POLYGON_BYTES)
+    register = common + pieces * PIECE_BYTES + voxels * VOXEL_BYTES
+    from .sggx import FIT_BLOCK
+    from .vdb import SLAB_VOXELS
+
+    save = (common + voxels * VOXEL_BYTES + leaves * VDB_LEAF_BYTES
+            + min(float(SLAB_VOXELS), float(grid.size)) * SLAB_VALUE_BYTES
+            + THREADS * min(voxels, FIT_BLOCK) * FIT_VOXEL_BYTES)
+    if textured:
+        register += pieces * TEXTURE_PIECE_BYTES + _texture_lookup(mesh)
+    if colours:
+        register += pieces * COLOUR_PIECE_BYTES
     if settings.kind == "basic":
-        peak += voxels * (settings.points or 24) * BASIC_BYTES_PER_DIRECTION
+        spheres = voxels * (settings.points or 24) * BASIC_BYTES_PER_DIRECTION
+        register += spheres
+        save += spheres
     correlated = getattr(settings, "model", "plain") == "correlated"
     if settings.sheets or correlated:  # (the correlated model groups pieces by sheet too)
-        peak += F * SHEET_FACE_BYTES
+        register += F * SHEET_FACE_BYTES
     if correlated:
-        peak += voxels * CORRELATION_VOXEL_BYTES
-    return pieces, peak
+        register += voxels * CORRELATION_VOXEL_BYTES
+        save += voxels * CORRELATION_VOXEL_BYTES
+    return pieces, {"clip": clip, "register": register, "save": save}
 
 
 def estimate_clip(mesh, grid, geometry=None) -> tuple:

@@ -114,19 +114,20 @@ SCENE = {"camera": {"type": "orthographic", "location": [0.5, -3, 0.5], "look_at
 
 # -- 1. memory: estimated and refused before allocating ------------------------------------------
 
-def test_bake_estimate_covers_the_clippers_slab_table(monkeypatch):
-    """A floor and a wall spanning a 1000^3 grid: the clipper's N x slabs table grows with the
-    cube of the resolution; the estimate does too, and refuses before clipping."""
+def test_bake_estimate_grows_with_the_grid_and_refuses_before_clipping(monkeypatch):
+    """A floor and a wall spanning the grid: their pieces (and the clipper's batch working
+    set, now O(pieces): core.clip's last axis) grow with the square of the resolution; so does
+    the estimate, and over the budget it refuses before clipping."""
     v = [[0, 0, 0.01], [1, 0, 0.02], [0, 1, 0.03], [0, 0, 0], [1, 1, 0], [0.5, 0.5, 1]]
     mesh = Mesh(np.array(v, float), np.array([[0, 1, 2], [3, 4, 5]]), None, None, [Material("m")])
     from core.budget import estimate_memory
 
     peaks = [estimate_memory(mesh, Grid.from_bounds(*mesh.bounds(), r), BakeSettings())[1]
-             for r in (250, 500, 1000)]
-    assert peaks[2] / peaks[1] > 5 and peaks[1] / peaks[0] > 5  # ~cubic, not quadratic
+             for r in (300, 600, 1200)]
+    assert peaks[0] < peaks[1] and peaks[2] / peaks[1] > 3  # ~quadratic (linear: <= 2)
     monkeypatch.setattr("core.bake.iter_clip", lambda *a, **k: pytest.fail("clip started"))
-    with pytest.raises(InputError, match="over the budget"):
-        bake(mesh, Grid.from_bounds(*mesh.bounds(), 1000), BakeSettings(memory_budget=8 << 30))
+    with deadline(20), pytest.raises(InputError, match="over the budget"):
+        bake(mesh, Grid.from_bounds(*mesh.bounds(), 1200), BakeSettings(memory_budget=1 << 30))
 
 
 def test_clip_refuses_a_million_coincident_triangles():
@@ -185,8 +186,12 @@ def test_declared_sizes_are_checked_before_inflating(baked, name, dtype, monkeyp
 def test_hostile_inputs_under_an_address_space_limit(tmp_path, baked):
     """The issue's worst inputs in a child limited to 3 GiB of address space: each ends in a
     one-line refusal (exit 2), none in MemoryError, a kill or a hang."""
-    floor_wall = write_obj(tmp_path / "fw.obj", [(0, 0, 0.01), (1, 0, 0.02), (0, 1, 0.03), (0, 0, 0),
-                                                (1, 1, 0), (0.5, 0.5, 1)], [(1, 2, 3), (4, 5, 6)])
+    # 200 floors spanning a 1000^3 grid: ~2e8 pieces, tens of GB (since core.clip's last axis
+    # is O(pieces), one floor and a wall at 1000^3 is an honest ~1 GB bake)
+    floors = [(x, y, 0.001 * k + 0.0003 * (x + 2 * y)) for k in range(200)
+              for x, y in ((0, 0), (1, 0), (0, 1))]
+    floor_wall = write_obj(tmp_path / "fw.obj", floors + [(1, 1, 0.5)],
+                           [(3 * k + 1, 3 * k + 2, 3 * k + 3) for k in range(200)])
     big_scene = json.loads(json.dumps(SCENE))
     big_scene["camera"]["resolution"] = [32768, 32768]
     (tmp_path / "big.json").write_text(json.dumps(big_scene))
