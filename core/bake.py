@@ -84,16 +84,11 @@ def iter_bake(mesh: Mesh, grid: Grid, settings: BakeSettings):
         # the surface twice
         mesh, twins = mesh.merge_twin_faces()
         geometry = mesh.face_geometry()
-        two_sided = np.array([bool(m.two_sided) and not settings.one_sided for m in mesh.materials])
-        ts = time.perf_counter()
-        shells = find_shells(mesh, geometry, grid.h, two_sided & bool(settings.shells))
-        shell_seconds = time.perf_counter() - ts
         if settings.kind == "improved":
             # faces numbered in merge order: the clipper's (voxel, face) order is then already
             # registration's grouping, which skips a sort of every piece
             order, face_bins = merge_order(geometry.normal, mesh.material, settings.merge_deg)
             mesh, geometry = mesh.take_faces(order), geometry.take(order)
-            shells.weight = shells.weight[order]
         else:
             face_bins = None
         # estimated on the faces in the order the clipper batches them (core.budget)
@@ -102,6 +97,12 @@ def iter_bake(mesh: Mesh, grid: Grid, settings: BakeSettings):
                     f"this bake (~{pieces:.3g} sub-polygons on a "
                     f"{'x'.join(map(str, grid.dims))} grid)",
                     "lower the resolution or raise the memory budget")
+        # after the estimate, which charges the search's candidate pairs: a crowded input is
+        # refused before the search allocates them
+        two_sided = np.array([bool(m.two_sided) and not settings.one_sided for m in mesh.materials])
+        ts = time.perf_counter()
+        shells = find_shells(mesh, geometry, grid.h, two_sided & bool(settings.shells))
+        shell_seconds = time.perf_counter() - ts
         t0 = time.perf_counter()
         # textures are averaged over each piece's UV footprint: its centroid and second
         # moments (core.surfels); outlines are never needed

@@ -273,17 +273,25 @@ def _shell_search(mesh, geometry, two_sided) -> float:
     for L in np.unique(level):
         cell = 2.0 * r0 * sh.LEVEL_RATIO ** L
         dims = np.floor((centre.max(axis=0) - lo) / cell).astype(np.int64) + 3
-        face_cell = sh._key(np.floor((centre - lo) / cell).astype(np.int64), dims)
+        face_cell = _cell_key(np.floor((centre - lo) / cell).astype(np.int64), dims)
         sel = level[ent_face] <= L
         skey = np.sort(face_cell[ent_face[sel]] * nbins + ent_bin[sel])
         big = np.flatnonzero(level == L)
         for s0 in range(0, len(big), sh.QUERY_BLOCK):
             q = big[s0:s0 + sh.QUERY_BLOCK]
             qijk = np.floor((centre[q] - lo) / cell).astype(np.int64)
-            nk = sh._key(qijk[:, None, :] + offsets[None], dims) * nbins + reversed_bin[q][:, None]
+            nk = _cell_key(qijk[:, None, :] + offsets[None], dims) * nbins + reversed_bin[q][:, None]
             n = np.searchsorted(skey, nk, side="right") - np.searchsorted(skey, nk, side="left")
             largest = max(largest, int(n.sum()))
     return largest * SHELL_PAIR_BYTES + len(cand) * SHELL_FACE_BYTES
+
+
+def _cell_key(ijk, dims):
+    """Linear key of a cell and its -1/+1 neighbours on a (dims + 2) lattice: the 27-cell
+    neighbourhood the count above bounds the thin-shell search's candidates by (the search
+    itself reads a subset of it, core.shells)."""
+    ijk = ijk + 1
+    return (ijk[..., 0] * (dims[1] + 2) + ijk[..., 1]) * (dims[2] + 2) + ijk[..., 2]
 
 
 def _texture_lookup(mesh) -> float:
