@@ -112,6 +112,10 @@ def check_prefix(prefix) -> str:
     if text.endswith(("/", os.sep)) or os.path.basename(text) in (".", ".."):
         raise InputError(f"the output prefix {text!r} names a folder; add a file name: "
                          f"{os.path.join(text, 'NAME')!r} writes NAME.vdb and NAME.a3t there")
+    if text.endswith((VDB_EXT, SIDECAR_EXT)):  # 'out/tree.vdb' would write out/tree.vdb.vdb
+        stem = text[: -len(VDB_EXT if text.endswith(VDB_EXT) else SIDECAR_EXT)]
+        raise InputError(f"the output prefix {text!r} ends in a file extension; give the prefix "
+                         f"alone: {stem!r} writes {stem}{VDB_EXT} and {stem}{SIDECAR_EXT}")
     for path in paths(text):  # both checked before either is replaced
         files.check_target(path, "texture file")
     return text

@@ -472,7 +472,9 @@ def test_outputs_get_the_umasks_mode(tmp_path, baked, mask):
 
 
 @pytest.mark.parametrize("out,needle", [("", "prefix is empty"), ("DIR/", "names a folder"),
-                                        ("DIR/.", "names a folder")])
+                                        ("DIR/.", "names a folder"),
+                                        ("DIR/tree.vdb", "'DIR/tree' writes DIR/tree.vdb"),
+                                        ("tree.a3t", "ends in a file extension")])
 def test_out_must_name_a_file_prefix(tmp_path, capsys, monkeypatch, out, needle):
     (tmp_path / "DIR").mkdir()
     write_obj(tmp_path / "t.obj", *TRI)
