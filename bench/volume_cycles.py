@@ -125,7 +125,9 @@ def near_far(mesh, size: int) -> dict:
     return {"near": near, "far": far}
 
 
-def bake_to(mesh, prefix, resolution=50, kind="improved", points=24, model="correlated"):
+def bake_to(mesh, prefix, resolution=50, kind="improved", points=24, model="plain"):
+    """Bake and save; the plain model by default, which is what a Cycles volume (independent
+    scatterers) reproduces (docs/fidelity.md, Blender's Volume object in Cycles)."""
     from core import store
     from core.bake import bake
     from core.grid import Grid
