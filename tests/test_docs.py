@@ -20,7 +20,7 @@ FENCE = re.compile(r"^(```|~~~)")
 INLINE_CODE = re.compile(r"`[^`\n]*`")
 HEADING = re.compile(r"^(#{1,6})\s+(.*?)\s*#*\s*$")
 # absolute machine paths: a project workplace, root's or a user's home
-MACHINE_PATH = re.compile(r"(?<![\w.])(/work/|/root/|/home/[A-Za-z0-9_.-]+/|/Users/[A-Za-z0-9_.-]+/)")
+MACHINE_PATH = re.compile(r"(?<![\w.])(/work/|/root/|/tmp/|/home/[A-Za-z0-9_.-]+/|/Users/[A-Za-z0-9_.-]+/)")
 
 
 def tracked(*suffixes: str) -> list[Path]:
@@ -173,5 +173,6 @@ def test_github_anchor_rules(heading, anchor):
 def test_machine_path_pattern():
     assert MACHINE_PATH.search("see /work/shared/docs/method.md")
     assert MACHINE_PATH.search("/root/.cache")
+    assert MACHINE_PATH.search("--out /tmp/w/t")
     assert MACHINE_PATH.search("/home/alice/x")
     assert not MACHINE_PATH.search("../shared/data/real and docs/method.md")
