@@ -19,27 +19,12 @@ import pytest
 from core.clip import clip_mesh
 from core.grid import Grid
 from core.mesh import Material, Mesh
+from core.surfels import sample_image as bilinear  # the exhaustive reference's sampler
 from core.surfels import texture_means
 from core.texture_lookup import MipPyramid
 from core.tolerances import TEXTURE_MEAN_ABS, TEXTURE_MEAN_ABS_EDGE
 
 REAL = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "real"
-
-
-def bilinear(image, uv):
-    """Bilinear lookup of (H, W, C) ``image`` (top row first) at (N, 2) UVs, repeating."""
-    h, w = image.shape[:2]
-    x = np.mod(uv[:, 0], 1.0) * w - 0.5
-    y = np.mod(1.0 - uv[:, 1], 1.0) * h - 0.5
-    x0, y0 = np.floor(x), np.floor(y)
-    fx, fy = (x - x0)[:, None], (y - y0)[:, None]
-    x0 = x0.astype(np.int64) % w
-    y0 = y0.astype(np.int64) % h
-    x1, y1 = (x0 + 1) % w, (y0 + 1) % h
-    img = np.asarray(image, dtype=np.float64)
-    top = img[y0, x0] * (1 - fx) + img[y0, x1] * fx
-    bottom = img[y1, x0] * (1 - fx) + img[y1, x1] * fx
-    return top * (1 - fy) + bottom * fy
 
 
 def _subdiv_points(L):
