@@ -44,14 +44,21 @@ at the active Material Output's Surface:
   ``Mesh.colors`` of that material's faces (point or corner domain, linear colour).
 * Alpha: Principled Alpha fed by the base-colour texture's Alpha keeps the image alpha; fed
   by another image (a separate opacity map; its Alpha, or its luminance through Color) the
-  two are resampled (bilinear, Repeat) onto the finer texel grid of the two, the map in A
-  (with a plain colour the map becomes a white texture carrying it). Otherwise the image
-  alpha is set to 1.
+  two are resampled (bilinear, Repeat: ``core.meshio``'s) onto the finer texel grid of the
+  two, the map in A (with a plain colour the map becomes a white texture carrying it). A
+  constant Alpha below 1 (or the constant factor of a Mix with Transparent) scales the
+  alpha, as Cycles lets that share through (a 1 x 1 white image carries it on a plain
+  colour). Otherwise the image alpha is set to 1. A mesh without a UV map reads its images
+  at UV (0, 0), as Cycles does.
 * Image pixels are read with ``image.pixels.foreach_get`` into (H, W, 4) float32, flipped to
   top row first. Float images hold linear values already; byte images hold the file's
   encoded values, so an sRGB-encoded byte image is decoded with the sRGB curve (other
   non-linear colour spaces are approximated as sRGB, with a warning); 'Non-Color' and linear
-  spaces are taken as they are.
+  spaces are taken as they are. The colour is what the Image Texture node's Color output
+  gives in Cycles: premultiplied by the alpha when the node's Alpha output feeds nothing
+  (a byte image in its encoded values), straight when it does (a float image, which Blender
+  holds premultiplied, divided by its alpha); Non-Color images and the alpha modes Channel
+  Packed and None are taken as they are (:func:`image_pixels`).
 * Whatever is not read gives ONE warning per material naming it and what was used instead.
 * ``two_sided`` is the caller's setting (Blender renders faces two-sided), and off for a
   material with Backface Culling on.
@@ -65,7 +72,7 @@ import numpy as np
 from ..core.colorspace import srgb_to_linear
 from ..core.errors import InputError
 from ..core.mesh import Material, Mesh
-from ..core.surfels import sample_image
+from ..core.meshio import _on_grid as on_grid  # one resampling (bilinear, Repeat) for both
 from .blender_mesh import ks_from_level, n_from_roughness
 
 NEUTRAL = (0.8, 0.8, 0.8)
@@ -413,6 +420,8 @@ def _read_geometry(ob, two_sided, cache):
         reads = [_read_material(m, two_sided, cache) for m in slots]
         if not reads:
             reads = [(Material("default", NEUTRAL, two_sided=two_sided), None)]
+        if uvs is None and any(m.image is not None for m, _ in reads):
+            uvs = np.zeros((nt, 3, 2))  # Cycles reads a missing UV map as (0, 0)
         mat_index = np.clip(mat_index, 0, len(reads) - 1)
         colors = _corner_colours(me, ob, reads, mat_index, tris.reshape(nt, 3),
                                  loops.reshape(nt, 3), cache)
@@ -507,7 +516,7 @@ class _Colour:
     """rgb x image x colour attribute (each factor optional)."""
 
     rgb: tuple
-    image: object = None  # bpy Image
+    image: "_Tex | None" = None
     attribute: str | None = None  # colour attribute name ('' = the mesh's default)
 
     def __post_init__(self):
@@ -520,8 +529,9 @@ class _Shader:
     back: _Colour | None = None
     ks: float = 0.0
     n: float = 1.0
-    # (bpy Image, 'ALPHA' | 'COLOR'[, inverted]): the cut-out source
+    # (_Tex, 'ALPHA' | 'COLOR'[, inverted]): the cut-out source
     alpha: tuple | None = None
+    opacity: float = 1.0  # a constant Alpha (or Mix with Transparent): scales the alpha
 
 
 def _read_material(bmat, two_sided, cache) -> tuple:
@@ -543,14 +553,18 @@ def _read_material(bmat, two_sided, cache) -> tuple:
     else:
         sh = _shader(surface, (), bmat.name, cache, viewport, 0)
         mat.kd, mat.ks, mat.n = sh.front.rgb, sh.ks, sh.n
-        if sh.back is not None and (sh.back.rgb != sh.front.rgb or sh.back.image is not sh.front.image):
+        if sh.back is not None and (sh.back.rgb != sh.front.rgb or sh.back.image != sh.front.image):
             mat.kd_back = sh.back.rgb
-            if sh.back.image is not sh.front.image:
+            if sh.back.image != sh.front.image:
                 _note(cache, bmat.name, "front and back textures differ, using the front's")
         attribute = sh.front.attribute
         image = sh.front.image if sh.front.image is not None else (
             sh.back.image if sh.back is not None else None)
         mat.image = _rgba(image, sh.alpha, bmat.name, cache)
+        if sh.opacity < 1.0:  # a constant opacity scales the cut-out (a 1 x 1 image without one)
+            mat.image = (np.array([[[1.0, 1.0, 1.0, 1.0]]], np.float32) if mat.image is None
+                         else mat.image.copy())
+            mat.image[..., 3] *= np.float32(sh.opacity)
     cache[key] = (mat, attribute)
     return cache[key]
 
@@ -626,7 +640,11 @@ def _shader(socket, stack, mat, cache, viewport, depth) -> _Shader:
         front, back = _front_back(node.inputs["Base Color"], stack, mat, cache)
         sh = _Shader(front, back, ks_from_level(_value(node.inputs["Specular IOR Level"])),
                      n_from_roughness(_value(node.inputs["Roughness"])))
-        sh.alpha = _alpha_source(node.inputs["Alpha"], stack, mat, cache)
+        constant = _constant(node.inputs["Alpha"], stack)
+        if constant is not None:  # Cycles: that share of the surface is transparent
+            sh.opacity = min(max(constant, 0.0), 1.0)
+        else:
+            sh.alpha = _alpha_source(node.inputs["Alpha"], stack, mat, cache)
         return sh
     if kind in ("BSDF_DIFFUSE", "BSDF_TRANSLUCENT"):
         front, back = _front_back(node.inputs["Color"], stack, mat, cache)
@@ -640,7 +658,7 @@ def _shader(socket, stack, mat, cache, viewport, depth) -> _Shader:
             # transparent on one side: the factor is the opacity of the other shader
             opaque = b_sock if na is not None and na.type == "BSDF_TRANSPARENT" else a_sock
             sh = _shader(opaque, stack, mat, cache, viewport, depth + 1)
-            src = _alpha_source(fac, stack, mat, cache, constant_note=False)
+            src = _alpha_source(fac, stack, mat, cache)
             if src is not None:
                 if opaque is a_sock:  # fac 1 = transparent: the opacity is 1 - fac
                     src = (*src[:2], True)
@@ -649,11 +667,8 @@ def _shader(socket, stack, mat, cache, viewport, depth) -> _Shader:
                                       "using the Mix's")
                 sh.alpha = src
             elif _constant(fac, stack) is not None:
-                t = _constant(fac, stack)
-                opacity = t if opaque is b_sock else 1.0 - t
-                if opacity < 1.0:
-                    _note(cache, mat, f"constant opacity {opacity:.2f} of a Mix with Transparent "
-                                      f"not read, opaque")
+                t = min(max(_constant(fac, stack), 0.0), 1.0)
+                sh.opacity *= t if opaque is b_sock else 1.0 - t
             return sh
         t = _factor(fac, stack, mat, cache)
         sa = _shader(a_sock, stack, mat, cache, viewport, depth + 1)
@@ -677,7 +692,7 @@ def _factor(fac, stack, mat, cache) -> float:
     if node is None and out is not None:
         return min(max(float(out.default_value), 0.0), 1.0)
     if node is not None and node.type == "TEX_IMAGE" and node.image is not None:
-        px = image_pixels(node.image, cache=cache, mat=mat)
+        px = _texels(_Tex.of(node), cache, mat)
         if px is not None:
             v = px[..., 3] if out.name == "Alpha" else px[..., :3] @ LUMINANCE
             return float(np.clip(v, 0.0, 1.0).mean())
@@ -698,12 +713,13 @@ def _blend_shaders(a: _Shader, b: _Shader, t: float, mat, cache) -> _Shader:
     alpha = a.alpha or b.alpha
     if a.alpha is not None and b.alpha is not None and a.alpha != b.alpha:
         _note(cache, mat, "two shaders with different opacity maps mixed, using the first's")
-    return _Shader(front, back, (1 - t) * a.ks + t * b.ks, a.n if t < 0.5 else b.n, alpha)
+    return _Shader(front, back, (1 - t) * a.ks + t * b.ks, a.n if t < 0.5 else b.n, alpha,
+                   (1 - t) * a.opacity + t * b.opacity)
 
 
 def _blend(a: _Colour, b: _Colour, t: float, mat, cache) -> _Colour:
     rgb = tuple((1 - t) * x + t * y for x, y in zip(a.rgb, b.rgb))
-    if a.image is b.image and a.attribute == b.attribute:
+    if a.image == b.image and a.attribute == b.attribute:
         return _Colour(rgb, a.image, a.attribute)  # exact: the shared factor comes out
     if a.attribute != b.attribute:
         keep = a if a.attribute is not None else b
@@ -720,24 +736,23 @@ def _blend(a: _Colour, b: _Colour, t: float, mat, cache) -> _Colour:
     return _Colour(tuple(scaled), keep.image, keep.attribute)
 
 
-def _mean_rgb(image, cache, mat) -> np.ndarray:
-    if image is None:
+def _mean_rgb(tex, cache, mat) -> np.ndarray:
+    if tex is None:
         return np.ones(3)
-    px = image_pixels(image, cache=cache, mat=mat)
+    px = _texels(tex, cache, mat)
     if px is None:
         return np.ones(3)
     return px[..., :3].reshape(-1, 3).mean(axis=0).astype(np.float64)
 
 
-def _alpha_source(socket, stack, mat, cache, constant_note=True):
-    """(image, 'ALPHA' | 'COLOR') feeding an alpha/opacity input, or None (opaque)."""
+def _alpha_source(socket, stack, mat, cache):
+    """(_Tex, 'ALPHA' | 'COLOR') feeding an alpha/opacity input, or None (a constant, read by
+    the caller, or not read)."""
     node, out, _ = _from(socket, stack)
     if node is None and out is not None:
-        if constant_note and float(out.default_value) < 1.0:
-            _note(cache, mat, f"constant Alpha {float(out.default_value):.2f} not read, opaque")
         return None
     if node is not None and node.type == "TEX_IMAGE" and node.image is not None:
-        return node.image, ("ALPHA" if out.name == "Alpha" else "COLOR")
+        return _Tex.of(node), ("ALPHA" if out.name == "Alpha" else "COLOR")
     what = node.bl_idname if node is not None else "a link"
     _note(cache, mat, f"Alpha fed by {what} not read, opaque")
     return None
@@ -745,7 +760,7 @@ def _alpha_source(socket, stack, mat, cache, constant_note=True):
 
 def _rgba(image, alpha, mat, cache):
     """The Material image: the colour texture's pixels with the cut-out ``alpha`` in A."""
-    px = None if image is None else image_pixels(image, cache=cache, mat=mat)
+    px = None if image is None else _texels(image, cache, mat)
     if alpha is None:
         if px is None:
             return None
@@ -753,7 +768,7 @@ def _rgba(image, alpha, mat, cache):
         px[..., 3] = 1.0
         return px
     a_img, channel, *inverted = alpha
-    apx = image_pixels(a_img, cache=cache, mat=mat)
+    apx = _texels(a_img, cache, mat)
     if apx is None:
         return px
     a = apx[..., 3] if channel == "ALPHA" else np.clip(apx[..., :3] @ LUMINANCE, 0.0, 1.0)
@@ -763,26 +778,16 @@ def _rgba(image, alpha, mat, cache):
         out = np.ones(apx.shape[:2] + (4,), np.float32)
         out[..., 3] = a
         return out
-    if a_img is image or a.shape == px.shape[:2]:
+    if a_img == image or a.shape == px.shape[:2]:
         out = px.copy()
         out[..., 3] = a
         return out
     # both on the finer texel grid of the two (same UVs): neither map loses detail
     h, w = max(px.shape[0], a.shape[0]), max(px.shape[1], a.shape[1])
     out = np.empty((h, w, 4), np.float32)
-    out[..., :3] = _resampled(px[..., :3], h, w)
-    out[..., 3] = _resampled(a[..., None], h, w)[..., 0]
+    out[..., :3] = on_grid(px[..., :3], h, w)
+    out[..., 3] = on_grid(a[..., None], h, w)[..., 0]
     return out
-
-
-def _resampled(img, h, w):
-    """``img`` (H, W, C) bilinearly sampled (Repeat, as Blender) at the texel centres of an
-    (h, w) grid; itself when it is that size."""
-    if img.shape[:2] == (h, w):
-        return img
-    x, y = np.meshgrid((np.arange(w) + 0.5) / w, 1.0 - (np.arange(h) + 0.5) / h)
-    uv = np.column_stack([x.ravel(), y.ravel()])
-    return sample_image(img, uv).reshape(h, w, img.shape[2]).astype(np.float32)
 
 
 def _front_back(socket, stack, mat, cache):
@@ -821,9 +826,10 @@ def _colour(socket, stack, mat, cache, depth=0) -> _Colour:
         if node.image is None:
             _note(cache, mat, "Image Texture node without an image, magenta as Blender renders it")
             return _Colour((1.0, 0.0, 1.0))
-        if image_pixels(node.image, cache=cache, mat=mat) is None:
+        tex = _Tex.of(node)
+        if _texels(tex, cache, mat) is None:
             return _Colour((1.0, 0.0, 1.0))  # Blender renders a missing image magenta
-        return _Colour((1.0, 1.0, 1.0), node.image)
+        return _Colour((1.0, 1.0, 1.0), tex)
     if node.type == "RGB":
         return _Colour(node.outputs[0].default_value)
     if node.type == "VERTEX_COLOR" and out.name == "Color":
@@ -840,7 +846,7 @@ def _colour(socket, stack, mat, cache, depth=0) -> _Colour:
             if linked:
                 _note(cache, mat, "a Multiply with a linked factor read at factor 1")
             image, attribute = ca.image or cb.image, ca.attribute if ca.attribute is not None else cb.attribute
-            if ca.image is not None and cb.image is not None and ca.image is not cb.image:
+            if ca.image is not None and cb.image is not None and ca.image != cb.image:
                 _note(cache, mat, f"two image textures multiplied, using {ca.image.name!r}")
             if ca.attribute is not None and cb.attribute is not None and ca.attribute != cb.attribute:
                 _note(cache, mat, f"two colour attributes multiplied, using {ca.attribute!r}")
@@ -855,7 +861,7 @@ def _colour(socket, stack, mat, cache, depth=0) -> _Colour:
                 return ca
             if t >= 1.0:
                 return cb
-            if ca.image is cb.image and ca.attribute == cb.attribute:
+            if ca.image == cb.image and ca.attribute == cb.attribute:
                 return _Colour(tuple((1 - t) * x + t * y for x, y in zip(ca.rgb, cb.rgb)),
                                ca.image, ca.attribute)
             side = cb if t >= 0.5 else ca
@@ -868,15 +874,47 @@ def _colour(socket, stack, mat, cache, depth=0) -> _Colour:
 
 # -- images -----------------------------------------------------------------------------------
 
-def image_pixels(image, warnings=None, cache=None, mat=None):
+@dataclass(frozen=True)
+class _Tex:
+    """An Image Texture node's image and how Cycles gives its Color output: ``associated``
+    (colour times alpha) unless the node's Alpha output feeds something -- Cycles divides the
+    alpha out only then (svm_image: NODE_IMAGE_ALPHA_UNASSOCIATE)."""
+
+    image: object  # bpy Image
+    associated: bool
+
+    @classmethod
+    def of(cls, node) -> "_Tex":
+        alpha = node.outputs.get("Alpha")
+        return cls(node.image, not (alpha is not None and any(
+            not l.is_muted and l.is_valid for l in alpha.links)))
+
+    @property
+    def name(self) -> str:
+        return self.image.name
+
+
+def _texels(tex, cache, mat):
+    """(H, W, 4) of ``tex`` (a :class:`_Tex`) as its node's Color and Alpha outputs give them."""
+    return image_pixels(tex.image, cache=cache, mat=mat, associated=tex.associated)
+
+
+def image_pixels(image, warnings=None, cache=None, mat=None, associated=None):
     """(H, W, 4) float32 linear RGBA, top row first, of a Blender image; None if it has no
     pixels (missing file). ``cache`` keeps one read per image; problems go to ``warnings``
-    or, with ``mat``, to that material's one warning."""
-    key = ("image", image.name)
+    or, with ``mat``, to that material's one warning.
+
+    ``associated`` None: the pixels as Blender holds them, decoded to linear (straight for a
+    byte image, premultiplied for a float one). True / False: the colour as an Image Texture
+    node outputs it in Cycles with its Alpha output unlinked / linked (measured in Cycles,
+    tests/test_addon_materials.py): a colour image's straight colour times alpha (a byte
+    image premultiplied in its encoded values, then decoded) / a float image's colour divided
+    by alpha. Non-Color images and alpha modes Channel Packed and None are never changed."""
+    key = ("image", image.name, associated)
     if cache is not None and key in cache:
         return cache[key]
     problems: list = []
-    px = _read_pixels(image, problems)
+    px = _read_pixels(image, problems, associated)
     for p in problems:
         if mat is not None and cache is not None:
             _note(cache, mat, p)
@@ -887,7 +925,7 @@ def image_pixels(image, warnings=None, cache=None, mat=None):
     return px
 
 
-def _read_pixels(image, problems):
+def _read_pixels(image, problems, associated=None):
     w, h = (int(v) for v in image.size)
     if w == 0 or h == 0:
         problems.append(f"image {image.name!r} has no pixels (missing file?); ignored")
@@ -902,7 +940,17 @@ def _read_pixels(image, problems):
         px = np.concatenate([rgb, alpha], axis=2)
     px = np.ascontiguousarray(px[::-1])  # Blender stores the bottom row first
     space = image.colorspace_settings.name
-    if not image.is_float and not image.colorspace_settings.is_data and space not in LINEAR_SPACES:
+    data = image.colorspace_settings.is_data
+    # the alpha is an alpha (Cycles associates and un-associates it) unless said otherwise
+    is_alpha = not data and image.alpha_mode not in ("CHANNEL_PACKED", "NONE")
+    a = px[..., 3:4]
+    if image.is_float:
+        if associated is False and is_alpha:  # Blender holds float images premultiplied
+            px[..., :3] = np.where((a > 0) & (a < 1), px[..., :3] / np.where(a > 0, a, 1), px[..., :3])
+        return px
+    if associated and is_alpha:  # premultiplied in the byte image's own (encoded) values
+        px[..., :3] *= a
+    if not data and space not in LINEAR_SPACES:
         if space not in SRGB_SPACES:
             problems.append(f"image {image.name!r}: colour space {space!r} decoded as sRGB")
         px[..., :3] = srgb_to_linear(px[..., :3])

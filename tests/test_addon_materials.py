@@ -398,10 +398,11 @@ def test_what_is_not_read_gives_one_warning_naming_the_material(gather):
     w = warnings[0]
     assert w.startswith("material 'fancy leaf':")
     assert "factor from ShaderNodeFresnel" in w and "0.5" in w
-    assert "ShaderNodeTexNoise" in w and "constant Alpha 0.50" in w
+    assert "ShaderNodeTexNoise" in w and "Alpha" not in w  # a constant Alpha is read
     # what was used: the noise socket's own value blended half-half with green
     value = np.array(a.inputs["Base Color"].default_value[:3])
     assert mesh.materials[0].kd == pytest.approx(tuple(0.5 * value + 0.5 * np.array([0, 1, 0])))
+    assert mesh.materials[0].image[..., 3] == pytest.approx(0.75)  # half opaque, half at 0.5
 
 
 def test_bake_operator_reports_the_material_warning(gather, tmp_path):
@@ -422,16 +423,11 @@ def test_bake_operator_reports_the_material_warning(gather, tmp_path):
     assert bpy.ops.aniso3dtex.bake() == {"FINISHED"}
 
 
-# -- against Cycles: a separate opacity map on leaf cards ------------------------------------------
+# -- against Cycles: leaf cards cut out by an opacity map, a constant Alpha ------------------------
 
-def test_opacity_map_cuts_the_preview_as_it_cuts_cycles(gather, tmp_path):
-    """Cards cut out by an opacity map of their own (a disc, through Color): the map takes
-    from the preview's coverage the share it takes from Cycles' render of the scene (the
-    method's own coverage bias on random cards cancels in the ratio)."""
-    from bench.cycles_reference import render_blender_scene
-
-    rng = np.random.default_rng(3)
-    n, size = 60, 0.3
+def _cards(n=60, size=0.3, seed=3):
+    """``n`` random square cards (UV-mapped each to [0, 1]^2) in a 1 m box."""
+    rng = np.random.default_rng(seed)
     verts, faces = [], []
     for i in range(n):
         c = rng.uniform(-0.5, 0.5, 3)
@@ -446,17 +442,14 @@ def test_opacity_map_cuts_the_preview_as_it_cuts_cycles(gather, tmp_path):
     me.update()
     cards = bpy.data.objects.new("cards", me)
     bpy.context.scene.collection.objects.link(cards)
-    yy, xx = np.mgrid[0:32, 0:32]
-    disc = (((xx + 0.5) / 32 - 0.5) ** 2 + ((yy + 0.5) / 32 - 0.5) ** 2 < 0.45 ** 2).astype(np.float32)
-    omap = np.ones((32, 32, 4), np.float32)
-    omap[..., :3] = disc[..., None]
-    mat, nt, out = _material("disc cards")
-    p = _principled(nt, (1, 1, 1))
-    nt.links.new(_tex(nt, _image("green", np.full((8, 8, 4), [0.1, 0.5, 0.1, 1.0]))).outputs["Color"],
-                 p.inputs["Base Color"])
-    nt.links.new(_tex(nt, _image("disc", omap, non_color=True)).outputs["Color"], p.inputs["Alpha"])
-    nt.links.new(p.outputs["BSDF"], out.inputs["Surface"])
-    me.materials.append(mat)
+    return cards
+
+
+def _card_scene(cards, tmp_path):
+    """An orthographic camera from -Y framing the cards' box, a sun; the add-on's settings
+    for a bake at 32 and a 64^2 preview. Returns ``coverages()``: (preview, Cycles) mean alpha."""
+    from bench.cycles_reference import render_blender_scene
+
     scene = bpy.context.scene
     cam = bpy.data.cameras.new("camera")
     cam.type, cam.ortho_scale = "ORTHO", 1.6
@@ -484,10 +477,179 @@ def test_opacity_map_cuts_the_preview_as_it_cuts_cycles(gather, tmp_path):
         return (float(px.reshape(-1, 4)[:, 3].mean()),
                 float(render_blender_scene(scene, 64, 64, spp=16)[..., 3].mean()))
 
+    return coverages
+
+
+#: The preview's coverage against Cycles' (relative), the issue's bound.
+COVERAGE_REL = 0.15
+
+
+def test_opacity_map_cuts_the_preview_as_it_cuts_cycles(gather, tmp_path):
+    """Cards cut out by an opacity map of their own (a disc, through Color): the preview
+    covers what Cycles' render of the scene covers, and the map takes from the preview the
+    share it takes from Cycles."""
+    cards = _cards()
+    yy, xx = np.mgrid[0:32, 0:32]
+    disc = (((xx + 0.5) / 32 - 0.5) ** 2 + ((yy + 0.5) / 32 - 0.5) ** 2 < 0.45 ** 2).astype(np.float32)
+    omap = np.ones((32, 32, 4), np.float32)
+    omap[..., :3] = disc[..., None]
+    mat, nt, out = _material("disc cards")
+    p = _principled(nt, (1, 1, 1))
+    nt.links.new(_tex(nt, _image("green", np.full((8, 8, 4), [0.1, 0.5, 0.1, 1.0]))).outputs["Color"],
+                 p.inputs["Base Color"])
+    nt.links.new(_tex(nt, _image("disc", omap, non_color=True)).outputs["Color"], p.inputs["Alpha"])
+    nt.links.new(p.outputs["BSDF"], out.inputs["Surface"])
+    cards.data.materials.append(mat)
+    coverages = _card_scene(cards, tmp_path)
     preview, cycles = coverages()
+    assert abs(preview - cycles) <= COVERAGE_REL * cycles, (preview, cycles)
     p.inputs["Alpha"].links[0].is_muted = True  # the map ignored: whole cards
     preview_full, cycles_full = coverages()
     assert cycles_full > 1.15 * cycles  # the scene can tell an ignored map apart (ratio 1 vs < 0.87)
     # the map removes from the preview the share of coverage it removes in Cycles
     assert preview / preview_full == pytest.approx(cycles / cycles_full, rel=0.1), \
         (preview, preview_full, cycles, cycles_full)
+
+
+def test_constant_alpha_thins_the_preview_as_it_thins_cycles(gather, tmp_path):
+    """Principled Alpha 0.4, unlinked: Cycles lets 60 % through each card; the bake scales
+    the cards' area by 0.4 (a 1 x 1 image on the plain colour), and the preview covers what
+    Cycles covers -- and clearly less than the opaque cards."""
+    cards = _cards()
+    mat, nt, out = _material("thin cards")
+    p = _principled(nt, (0.2, 0.5, 0.1))
+    p.inputs["Alpha"].default_value = 0.4
+    nt.links.new(p.outputs["BSDF"], out.inputs["Surface"])
+    cards.data.materials.append(mat)
+    mesh, warnings = _gather(gather, cards)
+    m = mesh.materials[0]
+    assert warnings == [] and m.kd == pytest.approx((0.2, 0.5, 0.1))
+    assert m.image.shape == (1, 1, 4) and m.image[0, 0] == pytest.approx([1, 1, 1, 0.4])
+    coverages = _card_scene(cards, tmp_path)
+    preview, cycles = coverages()
+    assert abs(preview - cycles) <= COVERAGE_REL * cycles, (preview, cycles)
+    p.inputs["Alpha"].default_value = 1.0
+    preview_full, cycles_full = coverages()
+    assert cycles < 0.8 * cycles_full and preview < 0.8 * preview_full, \
+        (preview, preview_full, cycles, cycles_full)
+
+
+def test_constant_opacity_scales_an_image_alpha_and_a_transparent_mix(gather):
+    """A constant Alpha multiplies a texture's cut-out; a Mix with Transparent at a constant
+    factor is an opacity too (1 - factor with Transparent on the bottom), on a mesh without
+    UVs (Cycles reads its images at (0, 0); the 1 x 1 image is the same everywhere)."""
+    obj = _quads(1)
+    mat, nt, out = _material("scaled cut-out")
+    alpha = np.ones((4, 4, 4), np.float32)
+    alpha[:, :2, 3] = 0.0
+    p = _principled(nt, (1, 1, 1))
+    tex = _tex(nt, _image("card", alpha))
+    nt.links.new(tex.outputs["Color"], p.inputs["Base Color"])
+    nt.links.new(tex.outputs["Alpha"], p.inputs["Alpha"])
+    tr = nt.nodes.new("ShaderNodeBsdfTransparent")
+    mix = nt.nodes.new("ShaderNodeMixShader")
+    mix.inputs["Fac"].default_value = 0.3  # 30 % Transparent on the bottom: opacity 0.7
+    nt.links.new(p.outputs["BSDF"], mix.inputs[1])
+    nt.links.new(tr.outputs["BSDF"], mix.inputs[2])
+    nt.links.new(mix.outputs["Shader"], out.inputs["Surface"])
+    obj.data.materials.append(mat)
+    mesh, warnings = _gather(gather, obj)
+    assert warnings == []
+    np.testing.assert_allclose(mesh.materials[0].image[..., 3], 0.7 * alpha[..., 3], rtol=1e-6)
+    plain = _quads(1, name="no uv")
+    plain.data.uv_layers.remove(plain.data.uv_layers[0])
+    mat2, nt2, out2 = _material("half")
+    p2 = _principled(nt2, (0.3, 0.3, 0.3))
+    p2.inputs["Alpha"].default_value = 0.5
+    nt2.links.new(p2.outputs["BSDF"], out2.inputs["Surface"])
+    plain.data.materials.append(mat2)
+    mesh, warnings = _gather(gather, plain)
+    assert warnings == [] and mesh.uvs is not None and not mesh.uvs.any()
+    assert _opaque_share(mesh) == pytest.approx(0.5, rel=1e-6)
+
+
+# -- image colour and alpha as Cycles' Image Texture node gives them -------------------------------
+
+def _facing_quad(name):
+    """A 2 x 2 quad facing the camera (from -Y) and a sun along the view; its material."""
+    obj = _quads(1, name)
+    obj.rotation_euler = (np.pi / 2, 0.0, 0.0)
+    obj.location = (-0.5, 0.0, -0.5)
+    scene = bpy.context.scene
+    if scene.camera is None:
+        cam = bpy.data.cameras.new("camera")
+        cam.type, cam.ortho_scale = "ORTHO", 1.0
+        cam_obj = bpy.data.objects.new("camera", cam)
+        scene.collection.objects.link(cam_obj)
+        cam_obj.location, cam_obj.rotation_euler = (0.0, -5.0, 0.0), (np.pi / 2, 0.0, 0.0)
+        scene.camera = cam_obj
+        sun = bpy.data.objects.new("sun", bpy.data.lights.new("sun", "SUN"))
+        sun.rotation_euler = (np.pi / 2, 0.0, 0.0)  # shining along +Y, onto the quad's front
+        scene.collection.objects.link(sun)
+    mat, nt, out = _material(f"{name} material")
+    p = _principled(nt, (1, 1, 1))
+    p.inputs["Specular IOR Level"].default_value = 0.0
+    p.inputs["Roughness"].default_value = 1.0
+    nt.links.new(p.outputs["BSDF"], out.inputs["Surface"])
+    obj.data.materials.append(mat)
+    return obj, nt, p
+
+
+def _cycles_colour_and_coverage(obj):
+    """(straight mean colour, coverage) of Cycles' render of ``obj`` alone (32^2, 16 spp)."""
+    from bench.cycles_reference import render_blender_scene
+
+    for o in bpy.context.scene.objects:
+        o.hide_render = o.type == "MESH" and o is not obj
+    bpy.context.view_layer.update()
+    img = render_blender_scene(bpy.context.scene, 32, 32, spp=16)
+    cov = float(img[..., 3].mean())
+    return float(img[..., :3].mean()) / max(cov, 1e-9), cov
+
+
+@pytest.mark.parametrize("kind, space, mode, linked, out", [
+    ("float", "Linear Rec.709", "STRAIGHT", True, "Color"),
+    ("float", "Linear Rec.709", "STRAIGHT", False, "Color"),
+    ("byte", "sRGB", "STRAIGHT", True, "Color"),
+    ("byte", "sRGB", "STRAIGHT", False, "Color"),
+    ("byte", "Linear Rec.709", "STRAIGHT", False, "Color"),
+    ("byte", "Non-Color", "STRAIGHT", False, "Color"),
+    ("byte", "sRGB", "CHANNEL_PACKED", False, "Color"),
+    ("byte", "sRGB", "STRAIGHT", False, "Alpha-from-Color"),
+    ("byte", "Non-Color", "STRAIGHT", False, "Alpha-from-Color"),
+])
+def test_image_colour_and_alpha_are_what_cycles_renders(gather, tmp_path, kind, space, mode, linked, out):
+    """A texel (0.8, 0.8, 0.8, 0.5) through an Image Texture node: Cycles gives its Color
+    premultiplied unless the node's Alpha output is linked (then straight; a float image,
+    held premultiplied, divided by alpha), a byte image premultiplied in its encoded values,
+    Non-Color and Channel Packed never changed. The gathered colour and alpha (the mean the
+    bake weights) match Cycles' render of a lit quad, against a white reference quad."""
+    white, _, _ = _facing_quad("white")
+    ref, _ = _cycles_colour_and_coverage(white)
+    obj, nt, p = _facing_quad("textured")
+    texel = np.full((4, 4, 4), [0.8, 0.8, 0.8, 0.5], np.float32)
+    img = bpy.data.images.new("texel", 4, 4, alpha=True, float_buffer=kind == "float")
+    if kind == "float":
+        img.colorspace_settings.name, img.alpha_mode = space, mode
+        img.pixels.foreach_set(texel.ravel())
+    else:  # a PNG on disk, as byte textures come
+        img.pixels.foreach_set(texel.ravel())
+        img.filepath_raw, img.file_format = str(tmp_path / "texel.png"), "PNG"
+        img.save()
+        bpy.data.images.remove(img)
+        img = bpy.data.images.load(str(tmp_path / "texel.png"))
+        img.colorspace_settings.name, img.alpha_mode = space, mode
+    node = _tex(nt, img)
+    if out == "Alpha-from-Color":  # an opacity map through Color (its own alpha unlinked)
+        nt.links.new(node.outputs["Color"], p.inputs["Alpha"])
+    else:
+        nt.links.new(node.outputs["Color"], p.inputs["Base Color"])
+        if linked:
+            nt.links.new(node.outputs["Alpha"], p.inputs["Alpha"])
+    colour, coverage = _cycles_colour_and_coverage(obj)
+    mesh, warnings = _gather(gather, obj)
+    m = next(m for m in mesh.materials if m.name == "textured material")
+    assert warnings == []
+    assert float(m.image[..., 3].mean()) == pytest.approx(coverage, abs=0.02)
+    if out != "Alpha-from-Color":
+        assert float(m.image[..., :3].mean()) == pytest.approx(colour / ref, rel=0.03)
