@@ -14,8 +14,12 @@ Phong -> Principled BSDF mapping (and back, for the gatherer):
 * Specular IOR Level = clamp(ks / 0.08, 0, 1); inverse ks = 0.08 * level. With the default
   IOR 1.5 Principled's normal-incidence reflectance is F0 = 0.08 * level, so F0 = ks for
   ks <= 0.08 (ks = 0 gives no specular lobe; ks above 0.08 saturates at level 1).
-* Images (linear float RGBA, top row first) become packed float images in
-  'Linear Rec.709'; image alpha drives Principled Alpha.
+* Images (linear float RGBA, straight alpha, top row first) become packed float images in
+  'Linear Rec.709', stored premultiplied as Blender holds float images (alpha mode
+  Premultiplied); image alpha drives Principled Alpha, so Cycles' Image Texture node gives
+  the straight colour back (it divides the alpha out when its Alpha output is linked).
+* Faces are flat-shaded (geometric normals, as the references and the bake use): faces
+  built in bulk would otherwise be smooth, interpolating normals across shared vertices.
 """
 from __future__ import annotations
 
@@ -47,15 +51,19 @@ def ks_from_level(level: float) -> float:
 
 
 def image_to_blender(pixels: np.ndarray, name: str) -> "bpy.types.Image":
-    """A packed float image from (H, W, 4) (or (H, W, 3)) linear RGBA, top row first."""
-    px = np.asarray(pixels, dtype=np.float32)
+    """A packed float image from (H, W, 4) (or (H, W, 3)) linear straight RGBA, top row
+    first, held premultiplied (Blender's float convention: straight pixels in a float buffer
+    render 1 / alpha too bright where Cycles divides the alpha out)."""
+    px = np.array(pixels, dtype=np.float32)  # a copy: premultiplied below
     if px.ndim != 3 or px.shape[2] not in (3, 4):
         raise ValueError(f"image {name!r} must be (H, W, 3|4), got {px.shape}")
     if px.shape[2] == 3:
         px = np.concatenate([px, np.ones(px.shape[:2] + (1,), np.float32)], axis=2)
+    px[..., :3] *= px[..., 3:4]
     h, w = px.shape[:2]
     img = bpy.data.images.new(name, width=w, height=h, alpha=True, float_buffer=True)
-    img.colorspace_settings.name = LINEAR_COLORSPACE
+    img.colorspace_settings.name = LINEAR_COLORSPACE  # before the pixels: it reloads a generated buffer
+    img.alpha_mode = "PREMUL"
     img.pixels.foreach_set(np.ascontiguousarray(px[::-1]).ravel())  # Blender: bottom row first
     img.pack()
     return img
@@ -160,6 +168,7 @@ def mesh_to_object(mesh, name: str, collection=None) -> "bpy.types.Object":
     if uvs is not None:
         layer = me.uv_layers.new(name="UVMap")
         layer.uv.foreach_set("vector", np.ascontiguousarray(uvs, dtype=np.float32).ravel())
+    me.polygons.foreach_set("use_smooth", np.zeros(nf, dtype=bool))  # flat: geometric normals
     # no me.validate(): it deletes duplicate polygons, and real assets model two-sided
     # leaves as back-to-back copies (same corners, reversed) that must survive
     me.update(calc_edges=True)

@@ -105,7 +105,7 @@ def _diffuse_material(mat, name):
     tex = None
     if image is not None:
         tex = nodes.new("ShaderNodeTexImage")
-        tex.image = bm_mod.image_to_blender(_premultiplied(image), f"{name}_kd")
+        tex.image = bm_mod.image_to_blender(image, f"{name}_kd")  # held premultiplied
         tex.interpolation = "Linear"
         uv = nodes.new("ShaderNodeUVMap")
         uv.uv_map = "UVMap"
@@ -152,18 +152,6 @@ def _diffuse_material(mat, name):
         bm.use_backface_culling = True
     links.new(shader, out.inputs["Surface"])
     return bm
-
-
-def _premultiplied(image):
-    """The image with its colour times its alpha: Blender holds float images premultiplied, so
-    straight pixels given to a float buffer come back from the Image Texture node divided by
-    their alpha (a texel of alpha 0.5 rendered twice as bright)."""
-    px = np.asarray(image, dtype=np.float32)
-    if px.shape[-1] != 4:
-        return px
-    out = px.copy()
-    out[..., :3] *= px[..., 3:4]
-    return out
 
 
 def _replace_materials(obj, mesh):
@@ -419,11 +407,7 @@ def render_polygons(mesh, scene_dict, spp: int = 256, seed: int = 0, stats: dict
         mesh, dropped = mesh.merge_twin_faces(all_twins=True)
         if stats is not None:
             stats["twin_faces_dropped"] = dropped
-    obj = bm_mod.mesh_to_object(mesh, "polygons", collection=scene.collection)
-    # geometric normals: faces built through foreach_set are smooth-shaded (no sharp_face
-    # attribute), which would interpolate vertex normals across shared vertices
-    obj.data.polygons.foreach_set("use_smooth", np.zeros(len(obj.data.polygons), dtype=bool))
-    obj.data.update()
+    obj = bm_mod.mesh_to_object(mesh, "polygons", collection=scene.collection)  # flat-shaded
     _replace_materials(obj, mesh)
     with tempfile.TemporaryDirectory(prefix="a3t_cycles_") as tmp:
         path = os.path.join(tmp, "render.exr")

@@ -77,6 +77,43 @@ def extension():
     return load_extension()
 
 
+#: The add-on's modules the Blender tests reach (``addon["gather"]``).
+ADDON_MODULES = ("operators", "gather", "jobs", "image", "scene_export", "properties",
+                 "blender_mesh")
+
+
+class AddonModules(dict):
+    """The registered extension's add-on modules by name; ``package`` is the extension."""
+
+    def __init__(self, package):
+        super().__init__((name, importlib.import_module(f"{package.__name__}.aniso3dtex_addon.{name}"))
+                         for name in ADDON_MODULES)
+        self.package = package
+
+
+@pytest.fixture(scope="module")
+def addon(extension):
+    """The extension registered for one test module (an empty factory scene and unregistered
+    after it): :class:`AddonModules`."""
+    import bpy
+
+    extension.register()
+    yield AddonModules(extension)
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    extension.unregister()
+
+
+@pytest.fixture
+def factory(addon):
+    """An empty factory scene around one test, with the add-on registered (Blender tests
+    use it for every test: ``pytestmark = pytest.mark.usefixtures("factory")``)."""
+    import bpy
+
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    yield
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+
+
 def run_python(*args, cwd=ROOT, timeout=300, env=None):
     """Run the test interpreter with ``args``; return the CompletedProcess (text)."""
     full_env = dict(os.environ if env is None else env)

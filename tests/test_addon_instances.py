@@ -5,7 +5,6 @@ that is not rendered, Geometry Nodes instances not realized, an Empty instancing
 collection (nested instances inside)."""
 from __future__ import annotations
 
-import importlib
 import math
 import os
 
@@ -23,21 +22,7 @@ COVERAGE_REL = 0.15
 RES = 64
 
 
-@pytest.fixture(scope="module")
-def addon(extension):
-    extension.register()
-    mods = {name: importlib.import_module(f"{extension.__name__}.aniso3dtex_addon.{name}")
-            for name in ("operators", "gather")}
-    yield mods
-    bpy.ops.wm.read_factory_settings(use_empty=True)
-    extension.unregister()
-
-
-@pytest.fixture(autouse=True)
-def factory(addon):
-    bpy.ops.wm.read_factory_settings(use_empty=True)
-    yield
-    bpy.ops.wm.read_factory_settings(use_empty=True)
+pytestmark = pytest.mark.usefixtures("factory")  # conftest: registered, empty scene around each
 
 
 def _select_only(*objs):
@@ -146,8 +131,7 @@ def _assert_gathered_is_what_cycles_renders(addon, mesh, cycles):
     the scene (render_polygons starts from an empty one)."""
     from bench.cycles_reference import render_polygons
 
-    scene_export = importlib.import_module(addon["gather"].__name__.rsplit(".", 1)[0] + ".scene_export")
-    d, _ = scene_export.scene_dict(bpy.context.scene, (RES, RES))
+    d, _ = addon["scene_export"].scene_dict(bpy.context.scene, (RES, RES))
     got = float(render_polygons(mesh, d, spp=16)[..., 3].mean())
     assert got == pytest.approx(cycles, rel=0.01)
 
@@ -354,15 +338,47 @@ def test_real_textured_asset_instances_match_cycles(addon, tmp_path, real_assets
     _assert_gathered_is_what_cycles_renders(addon, mesh, cycles)
 
 
-def test_real_cut_out_asset_instances_gather_what_cycles_renders(addon, real_assets):
+def test_real_cut_out_asset_instances_match_cycles(addon, tmp_path, real_assets):
     """The bush's leaf cards are cut out by their texture's alpha: the gathered instances
     (geometry, UVs, alpha read back from the Principled material) cover in Cycles what the
-    Blender scene covers."""
+    Blender scene covers, and the preview covers it within the issue's bound (thin shells
+    count its doubled cards once: without them the preview was +31 %)."""
     source, empties = _asset_instances(real_assets, "bush")
+    _select_only(*empties)
     mesh = _frame(addon, empties)
     assert mesh.n_faces == 2 * source.n_faces
     assert any(m.image is not None and m.image[..., 3].min() < 0.5 for m in mesh.materials)
-    _assert_gathered_is_what_cycles_renders(addon, mesh, _cycles_coverage())
+    s, preview, report = _bake_and_preview(tmp_path)
+    assert s.last_instances == 2
+    cycles = _cycles_coverage()
+    _assert_coverage(preview, cycles)
+    _assert_gathered_is_what_cycles_renders(addon, mesh, cycles)
+
+
+def test_one_bush_instance_bakes_as_the_cli_bakes_its_obj(addon, cli, tmp_path, real_assets):
+    """The add-on's path (OBJ -> Blender objects and Principled materials -> an instanced
+    collection -> gathered) and the CLI's (``python -m core bake`` on the OBJ) bake the same
+    texture: the same voxel size, previews of the same scene within 1 % coverage (what is
+    left between the preview and Cycles is then the core's, not the add-on's)."""
+    from core import render, store
+
+    _, empties = _asset_instances(real_assets, "bush", copies=1)
+    _select_only(*empties)
+    _frame(addon, empties)
+    s = bpy.context.scene.aniso3dtex
+    s.size_mode, s.voxel_size = "VOXEL_SIZE", 0.05
+    _, preview, _ = _bake_and_preview(tmp_path / "addon")  # writes addon/bush_0
+    r = cli("bake", str(real_assets / "bush" / "bush.obj"), "--scale", "0.01", "--y-up",
+            "--voxel-size", "0.05", "--out", str(tmp_path / "bush"))
+    assert r.returncode == 0, r.stderr
+    d, _ = addon["scene_export"].scene_dict(bpy.context.scene, (RES, RES))
+    texture = store.load(str(tmp_path / "bush"))
+    baked = store.load(addon["properties"].last_prefix(s))
+    assert texture.grid.dims == baked.grid.dims
+    via_cli = float(render.render(texture, d, samples=4)[..., 3].mean())
+    assert preview == pytest.approx(via_cli, rel=0.01), (preview, via_cli)
+    cycles = _cycles_coverage()
+    _assert_coverage(preview, cycles)
 
 
 # -- visibility inside an instanced collection --------------------------------------------------

@@ -5,7 +5,6 @@ Each material is built with bpy on a small mesh and checked in the gathered Mesh
 it changes the bake, in the baked texture."""
 from __future__ import annotations
 
-import importlib
 import os
 
 import numpy as np
@@ -17,19 +16,12 @@ from core.bake import bake  # noqa: E402
 from core.grid import Grid  # noqa: E402
 
 
+pytestmark = pytest.mark.usefixtures("factory")  # conftest: registered, empty scene around each
+
+
 @pytest.fixture(scope="module")
-def gather(extension):
-    extension.register()
-    yield importlib.import_module(f"{extension.__name__}.aniso3dtex_addon.gather")
-    bpy.ops.wm.read_factory_settings(use_empty=True)
-    extension.unregister()
-
-
-@pytest.fixture(autouse=True)
-def factory(gather):
-    bpy.ops.wm.read_factory_settings(use_empty=True)
-    yield
-    bpy.ops.wm.read_factory_settings(use_empty=True)
+def gather(addon):
+    return addon["gather"]
 
 
 def _quads(n=2, name="quads"):
@@ -653,3 +645,36 @@ def test_image_colour_and_alpha_are_what_cycles_renders(gather, tmp_path, kind, 
     assert float(m.image[..., 3].mean()) == pytest.approx(coverage, abs=0.02)
     if out != "Alpha-from-Color":
         assert float(m.image[..., :3].mean()) == pytest.approx(colour / ref, rel=0.03)
+
+
+def test_preview_materials_hold_images_premultiplied_and_faces_flat(gather, addon):
+    """blender_mesh (the add-on's own objects and materials): a straight texel (0.8, 0.4, 0.2,
+    0.5) goes into Blender premultiplied, so Cycles renders its straight colour on half the
+    area (straight pixels came out twice as bright) and the gatherer reads the texel back;
+    faces are flat-shaded."""
+    from core.mesh import Material, Mesh
+
+    bm = addon["blender_mesh"]
+    white, _, _ = _facing_quad("white")
+    ref, _ = _cycles_colour_and_coverage(white)
+    texel = np.full((4, 4, 4), [0.8, 0.4, 0.2, 0.5], np.float32)
+    quad = Mesh(np.array([[-0.5, 0, -0.5], [0.5, 0, -0.5], [0.5, 0, 0.5], [-0.5, 0, 0.5]], float),
+                np.array([[0, 1, 2], [0, 2, 3]]), np.zeros(2, int),
+                np.array([[[0, 0], [1, 0], [1, 1]], [[0, 0], [1, 1], [0, 1]]], float),
+                [Material("card", (1.0, 1.0, 1.0), image=texel)])
+    obj = bm.mesh_to_object(quad, "card")
+    smooth = np.empty(2, bool)
+    obj.data.polygons.foreach_get("use_smooth", smooth)
+    assert not smooth.any()
+    from bench.cycles_reference import render_blender_scene
+
+    for o in bpy.context.scene.objects:
+        o.hide_render = o.type == "MESH" and o is not obj
+    img = render_blender_scene(bpy.context.scene, 32, 32, spp=16)
+    coverage = float(img[..., 3].mean())
+    colour = img[..., :3].reshape(-1, 3).mean(axis=0) / coverage
+    assert coverage == pytest.approx(0.5, abs=0.02)
+    np.testing.assert_allclose(colour / ref, [0.8, 0.4, 0.2], rtol=0.03)
+    mesh, warnings = _gather(gather, obj)
+    assert warnings == []
+    np.testing.assert_allclose(mesh.materials[0].image, texel, atol=1e-6)

@@ -19,21 +19,7 @@ from core.jobs import Progress  # noqa: E402
 TREE = Path(__file__).resolve().parents[1] / "sample_blends" / "tree.blend"
 
 
-@pytest.fixture(scope="module")
-def addon(extension):
-    extension.register()
-    mods = {name: importlib.import_module(f"{extension.__name__}.aniso3dtex_addon.{name}")
-            for name in ("operators", "gather", "jobs", "image", "scene_export", "properties")}
-    yield mods
-    bpy.ops.wm.read_factory_settings(use_empty=True)
-    extension.unregister()
-
-
-@pytest.fixture(autouse=True)
-def factory(addon):
-    bpy.ops.wm.read_factory_settings(use_empty=True)
-    yield
-    bpy.ops.wm.read_factory_settings(use_empty=True)
+pytestmark = pytest.mark.usefixtures("factory")  # conftest: registered, empty scene around each
 
 
 def _open_tree():
@@ -483,7 +469,7 @@ def test_gather_diffuse_bsdf_and_one_sided(addon):
 
 
 def test_phong_round_trip(addon):
-    bm = importlib.import_module(addon["gather"].__package__ + ".blender_mesh")
+    bm = addon["blender_mesh"]
     from core.mesh import Material
 
     src = Material("m", (0.3, 0.4, 0.5), ks=0.05, n=50.0, kd_back=(0.6, 0.6, 0.1))

@@ -4,7 +4,6 @@ the .blend (moving the project folder keeps the bake usable), and a renamed obje
 bake replacing its first pair of files (and never touching files the add-on did not write)."""
 from __future__ import annotations
 
-import importlib
 import os
 import shutil
 import sys
@@ -19,19 +18,7 @@ SCRIPT = str(ROOT / "scripts" / "bake.py")
 TREE = ROOT / "sample_blends" / "tree.blend"
 
 
-@pytest.fixture(scope="module")
-def addon(extension):
-    extension.register()
-    yield extension
-    bpy.ops.wm.read_factory_settings(use_empty=True)
-    extension.unregister()
-
-
-@pytest.fixture(autouse=True)
-def factory(addon):
-    bpy.ops.wm.read_factory_settings(use_empty=True)
-    yield
-    bpy.ops.wm.read_factory_settings(use_empty=True)
+pytestmark = pytest.mark.usefixtures("factory")  # conftest: registered, empty scene around each
 
 
 @pytest.fixture
@@ -70,8 +57,8 @@ def _bake(out, resolution=6):
 # -- tooltips -------------------------------------------------------------------------------------
 
 def test_every_property_and_operator_has_a_tooltip(addon):
-    pkg = sys.modules[addon.__name__ + ".aniso3dtex_addon"]
-    properties = sys.modules[addon.__name__ + ".aniso3dtex_addon.properties"]
+    pkg = sys.modules[addon.package.__name__ + ".aniso3dtex_addon"]
+    properties = sys.modules[addon.package.__name__ + ".aniso3dtex_addon.properties"]
     missing, walked = [], 0
     for cls in pkg.classes:
         if issubclass(cls, bpy.types.Panel):
@@ -137,7 +124,7 @@ class _Layout:
 
 
 def test_panel_shows_the_memory_budget(addon):
-    panel = sys.modules[addon.__name__ + ".aniso3dtex_addon.panel"]
+    panel = sys.modules[addon.package.__name__ + ".aniso3dtex_addon.panel"]
     drawn = []
     fake = type("Panel", (), {"layout": _Layout(drawn)})()
     panel.ANISO3DTEX_PT_main.draw(fake, bpy.context)
@@ -314,7 +301,7 @@ def test_a_forged_record_names_only_the_old_pair(addon, tmp_path):
     """Only PREFIX.vdb / PREFIX.a3t of the recorded prefix can go, whatever the record lists."""
     import json
 
-    operators = importlib.import_module(f"{addon.__name__}.aniso3dtex_addon.operators")
+    operators = addon["operators"]
     obj = _plane("plant")
     _select(obj)
     _bake(tmp_path)
