@@ -82,6 +82,8 @@ LINEAR_SPACES = ("Non-Color", "Raw", "Linear", "Linear Rec.709", "Linear Rec.202
 SRGB_SPACES = ("sRGB", "sRGB 2.2", "Rec.1886", "Display P3")
 #: Object types whose evaluated geometry Cycles renders as triangles.
 GEOMETRY_TYPES = ("MESH", "CURVE", "SURFACE", "FONT", "META")
+#: Object types Cycles renders as curves or spheres, which the bake leaves out (named).
+STRAND_TYPES = {"CURVES": "hair curves", "POINTCLOUD": "point cloud"}
 #: Node links followed from a BSDF input before giving up (reroutes and groups count).
 MAX_DEPTH = 16
 #: Blender's colour -> float conversion (scene-linear Rec.709 luminance).
@@ -157,8 +159,13 @@ def gather(objects, depsgraph, two_sided: bool = True, stats: dict | None = None
 
     Raises InputError when nothing selected has faces.
     """
+    objects = list(objects)
+    strands = {o.name: STRAND_TYPES[o.type] for o in objects if o.type in STRAND_TYPES}
     objs = bake_objects(objects)
     if not objs:
+        if strands:
+            raise InputError(f"nothing to bake: {_strand_list(strands)} "
+                             f"{'is' if len(strands) == 1 else 'are'} not baked (no faces)")
         raise InputError("no mesh object selected: select the meshes (or their instancers) to bake")
     objs, left_out = _rendered(objs, depsgraph)
     if not objs:
@@ -182,6 +189,8 @@ def gather(objects, depsgraph, two_sided: bool = True, stats: dict | None = None
                 continue
             ob = inst.object
             if ob.type not in GEOMETRY_TYPES:
+                if ob.type in STRAND_TYPES:
+                    strands.setdefault(top.original.name, STRAND_TYPES[ob.type])
                 continue
         else:
             ob = inst.object
@@ -219,6 +228,10 @@ def gather(objects, depsgraph, two_sided: bool = True, stats: dict | None = None
                 del contributed[top_ptr]
         n_instances -= len(drop)
     warnings.extend(f"skipped {note}" for note in left_out)
+    strands.update(_hair_particles(objs))
+    if strands:
+        warnings.append(f"Cycles renders {_strand_list(strands)} as strands or points, which the "
+                        f"bake leaves out (convert them to a mesh to bake them)")
     warnings.extend(_particle_warnings(objs))
     warnings.extend(_modifier_warnings(objs, read))
     if unseen:
@@ -229,11 +242,12 @@ def gather(objects, depsgraph, two_sided: bool = True, stats: dict | None = None
     empty = sorted(o.name for o in objs if o.name not in hidden and
                    o.evaluated_get(depsgraph).as_pointer() not in contributed)
     if not meshes:
+        also = f"; {_strand_list(strands)} not baked (no faces)" if strands else ""
         if hidden:
             raise InputError(f"nothing to bake: {', '.join(sorted(set(hidden)))} is not rendered "
-                             f"(Show Instancer for Render off) and makes no instance with faces")
+                             f"(Show Instancer for Render off) and makes no instance with faces{also}")
         raise InputError(f"nothing to bake: {', '.join(empty)} render{'s' if len(empty) == 1 else ''} "
-                         f"no faces (no mesh with faces, nor instances of one)")
+                         f"no faces (no mesh with faces, nor instances of one){also}")
     if empty:
         warnings.append(f"skipped {', '.join(empty)}: no faces, nor instances with faces")
     idle = sorted({o.name for o in objs if o.name in hidden and
@@ -373,6 +387,28 @@ def _modifier_warnings(objs, read) -> list:
         return []
     return [f"modifiers differ between viewport and render, the bake takes the viewport's: "
             f"{', '.join(names)}"]
+
+
+def _strand_list(strands: dict) -> str:
+    """'Hair (hair curves), Points (point cloud)' from {name: what}."""
+    return ", ".join(f"{name} ({what})" for name, what in sorted(strands.items()))
+
+
+def _hair_particles(objs) -> dict:
+    """{object name: 'hair particles ...'} for hair particle systems rendered as strands
+    (Render As Path), which Cycles draws as curves."""
+    out = {}
+    for o in objs:
+        names = [p.name for p, m in _particle_modifiers(o)
+                 if p.settings.type == "HAIR" and p.settings.render_type == "PATH" and m.show_render]
+        if names:
+            out[o.name] = f"hair particles {', '.join(repr(n) for n in names)}"
+    return out
+
+
+def _particle_modifiers(o) -> list:
+    """(particle system, its modifier) of ``o``."""
+    return [(m.particle_system, m) for m in getattr(o, "modifiers", ()) if m.type == "PARTICLE_SYSTEM"]
 
 
 def _particle_warnings(objs) -> list:

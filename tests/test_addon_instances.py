@@ -543,3 +543,44 @@ def test_nested_geometry_nodes_instancer_not_rendered_keeps_its_instances(addon)
     assert warnings == [] and mesh.n_faces == 2 * 120 * 2  # the leaves, no trunk
     _camera_and_sun(*mesh.bounds())
     _assert_gathered_is_what_cycles_renders(addon, mesh, _cycles_coverage())
+
+
+# -- what Cycles renders that the bake leaves out: hair curves, point clouds, hair strands -----------
+
+def test_hair_curves_point_clouds_and_strands_are_named_not_silent(addon):
+    """A Curves object, a point cloud made by Geometry Nodes (Mesh to Points beside the mesh)
+    and hair particles rendered as paths: Cycles draws them; the bake leaves them out and
+    one warning line names each."""
+    from bench.instances import _group
+
+    card = _mesh_object("card", [(0, 0, 0), (1, 0, 0), (1, 0, 1), (0, 0, 1)], [(0, 1, 2, 3)])
+    curves = bpy.data.hair_curves.new("hair")
+    curves.add_curves([4, 4])
+    hair = bpy.data.objects.new("Hair", curves)
+    bpy.context.scene.collection.objects.link(hair)
+    dots = _mesh_object("Dots", [(0, 1, 0), (1, 1, 0), (1, 1, 1)], [(0, 1, 2)])
+    ng, gin, gout = _group(bpy, "with points")
+    to_points = ng.nodes.new("GeometryNodeMeshToPoints")
+    join = ng.nodes.new("GeometryNodeJoinGeometry")
+    ng.links.new(gin.outputs[0], to_points.inputs["Mesh"])
+    ng.links.new(gin.outputs[0], join.inputs[0])
+    ng.links.new(to_points.outputs["Points"], join.inputs[0])
+    ng.links.new(join.outputs[0], gout.inputs[0])
+    dots.modifiers.new("points", "NODES").node_group = ng
+    bpy.ops.mesh.primitive_plane_add()
+    furry = bpy.context.active_object
+    furry.name = "Furry"
+    fur = furry.modifiers.new("fur", "PARTICLE_SYSTEM").particle_system
+    fur.name = "fur"
+    fur.settings.type, fur.settings.count = "HAIR", 20
+    bpy.context.view_layer.update()
+    objs = [card, hair, dots, furry]
+    _select_only(*objs)
+    mesh, warnings = addon["gather"].gather(objs, bpy.context.evaluated_depsgraph_get())
+    assert mesh.n_faces == 2 + 1 + 2  # the card, Dots' triangle, Furry's plane
+    line = [w for w in warnings if "leaves out" in w]
+    assert len(line) == 1, warnings
+    for part in ("Hair (hair curves)", "Dots (point cloud)", "Furry (hair particles 'fur')"):
+        assert part in line[0], line[0]
+    with pytest.raises(InputError, match=r"nothing to bake: Hair \(hair curves\) is not baked"):
+        addon["gather"].gather([hair], bpy.context.evaluated_depsgraph_get())
