@@ -65,7 +65,7 @@ at the active Material Output's Surface:
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -73,6 +73,7 @@ from ..core.colorspace import srgb_to_linear
 from ..core.errors import InputError
 from ..core.mesh import Material, Mesh
 from ..core.meshio import _on_grid as on_grid  # one resampling (bilinear, Repeat) for both
+from . import strands
 from .blender_mesh import ks_from_level, n_from_roughness
 
 NEUTRAL = (0.8, 0.8, 0.8)
@@ -82,8 +83,17 @@ LINEAR_SPACES = ("Non-Color", "Raw", "Linear", "Linear Rec.709", "Linear Rec.202
 SRGB_SPACES = ("sRGB", "sRGB 2.2", "Rec.1886", "Display P3")
 #: Object types whose evaluated geometry Cycles renders as triangles.
 GEOMETRY_TYPES = ("MESH", "CURVE", "SURFACE", "FONT", "META")
-#: Object types Cycles renders as curves or spheres, which the bake leaves out (named).
-STRAND_TYPES = {"CURVES": "hair curves", "POINTCLOUD": "point cloud"}
+#: Hair curves: baked as prisms of the points' radius (:mod:`.strands`).
+CURVES_TYPE = "CURVES"
+#: What the bake reads: triangles, and hair curves.
+BAKED_TYPES = GEOMETRY_TYPES + (CURVES_TYPE,)
+#: Object types Cycles renders as strands or spheres, which the bake leaves out (named).
+STRAND_TYPES = {"POINTCLOUD": "point cloud"}
+#: Cycles' radius for a curve point without a ``radius`` attribute (measured: a 1 m curve
+#: covers 1 m x 0.0106 m in Cycles, tests/test_addon_instances.py).
+DEFAULT_CURVE_RADIUS = 0.005
+#: Blender's curve types (the ``curve_type`` attribute) and how they are read.
+CURVE_TYPE_NAMES = {0: "Catmull Rom", 1: "Poly", 2: "Bezier", 3: "NURBS"}
 #: Node links followed from a BSDF input before giving up (reroutes and groups count).
 MAX_DEPTH = 16
 #: Blender's colour -> float conversion (scene-linear Rec.709 luminance).
@@ -112,7 +122,7 @@ def bakeable(obj) -> bool:
         return False
     if obj.type == "MESH" and len(obj.data.polygons) > 0:
         return True
-    if obj.type in GEOMETRY_TYPES and obj.type != "MESH":
+    if obj.type in BAKED_TYPES and obj.type != "MESH":
         return True
     return obj.type in ("MESH", "EMPTY") and _makes_instances(obj)
 
@@ -160,12 +170,12 @@ def gather(objects, depsgraph, two_sided: bool = True, stats: dict | None = None
     Raises InputError when nothing selected has faces.
     """
     objects = list(objects)
-    strands = {o.name: STRAND_TYPES[o.type] for o in objects if o.type in STRAND_TYPES}
+    unbaked = {o.name: STRAND_TYPES[o.type] for o in objects if o.type in STRAND_TYPES}
     objs = bake_objects(objects)
     if not objs:
-        if strands:
-            raise InputError(f"nothing to bake: {_strand_list(strands)} "
-                             f"{'is' if len(strands) == 1 else 'are'} not baked (no faces)")
+        if unbaked:
+            raise InputError(f"nothing to bake: {_strand_list(unbaked)} "
+                             f"{'is' if len(unbaked) == 1 else 'are'} not baked (no faces)")
         raise InputError("no mesh object selected: select the meshes (or their instancers) to bake")
     objs, left_out = _rendered(objs, depsgraph)
     if not objs:
@@ -188,14 +198,14 @@ def gather(objects, depsgraph, two_sided: bool = True, stats: dict | None = None
             if top_ptr not in selected:
                 continue
             ob = inst.object
-            if ob.type not in GEOMETRY_TYPES:
+            if ob.type not in BAKED_TYPES:
                 if ob.type in STRAND_TYPES:
-                    strands.setdefault(top.original.name, STRAND_TYPES[ob.type])
+                    unbaked.setdefault(top.original.name, STRAND_TYPES[ob.type])
                 continue
         else:
             ob = inst.object
             top_ptr = ob.as_pointer()
-            if top_ptr not in selected or ob.type not in GEOMETRY_TYPES:
+            if top_ptr not in selected or ob.type not in BAKED_TYPES:
                 continue
             if _hides_self(ob):
                 hidden.append(ob.original.name)
@@ -210,7 +220,8 @@ def gather(objects, depsgraph, two_sided: bool = True, stats: dict | None = None
             if is_instance and _hides_own_geometry(ob, data, depsgraph):
                 sources[key] = None  # a nested instancer's own geometry, not rendered
             else:
-                sources[key] = _read_geometry(ob, two_sided, cache)
+                read_source = _read_curves if ob.type == CURVES_TYPE else _read_geometry
+                sources[key] = read_source(ob, two_sided, cache)
                 read.append(ob.original)
         if sources[key] is not None:
             if is_instance and top_ptr in skip and key[0] in skip[top_ptr]:
@@ -228,9 +239,9 @@ def gather(objects, depsgraph, two_sided: bool = True, stats: dict | None = None
                 del contributed[top_ptr]
         n_instances -= len(drop)
     warnings.extend(f"skipped {note}" for note in left_out)
-    strands.update(_hair_particles(objs))
-    if strands:
-        warnings.append(f"Cycles renders {_strand_list(strands)} as strands or points, which the "
+    unbaked.update(_hair_particles(objs))
+    if unbaked:
+        warnings.append(f"Cycles renders {_strand_list(unbaked)}, which the "
                         f"bake leaves out (convert them to a mesh to bake them)")
     warnings.extend(_particle_warnings(objs))
     warnings.extend(_modifier_warnings(objs, read))
@@ -242,7 +253,7 @@ def gather(objects, depsgraph, two_sided: bool = True, stats: dict | None = None
     empty = sorted(o.name for o in objs if o.name not in hidden and
                    o.evaluated_get(depsgraph).as_pointer() not in contributed)
     if not meshes:
-        also = f"; {_strand_list(strands)} not baked (no faces)" if strands else ""
+        also = f"; {_strand_list(unbaked)} not baked (no faces)" if unbaked else ""
         if hidden:
             raise InputError(f"nothing to bake: {', '.join(sorted(set(hidden)))} is not rendered "
                              f"(Show Instancer for Render off) and makes no instance with faces{also}")
@@ -465,6 +476,59 @@ def _read_geometry(ob, two_sided, cache):
                        mat_index, uvs, colors, [m for m, _ in reads])
     finally:
         ob.to_mesh_clear()
+
+
+def _read_curves(ob, two_sided, cache):
+    """The evaluated hair curves ``ob`` as prisms around their segments (:mod:`.strands`),
+    one-sided (closed tubes), radius from the ``radius`` point attribute (Cycles' 0.005
+    without one); None without a segment. Curves are followed through their points (exact
+    for Poly, and Catmull Rom passes through them; Bezier and NURBS control points give a
+    note)."""
+    cv = ob.data
+    n_points, n_curves = len(cv.points), len(cv.curves)
+    if n_points < 2 or n_curves == 0:
+        return None
+    pos = np.empty(3 * n_points, dtype=np.float32)
+    cv.position_data.foreach_get("vector", pos)
+    offsets = np.empty(n_curves + 1, dtype=np.int32)
+    cv.curve_offset_data.foreach_get("value", offsets)
+    radius = _attribute(cv, "radius", "POINT", "FLOAT", n_points)
+    radius = np.full(n_points, DEFAULT_CURVE_RADIUS) if radius is None else np.maximum(radius, 0.0)
+    cyclic = _attribute(cv, "cyclic", "CURVE", "BOOLEAN", n_curves)
+    start, end, curve = strands.segments(offsets, cyclic)
+    if not len(start):
+        return None
+    verts, faces = strands.tubes(pos.reshape(-1, 3), radius, start, end)
+    slots = [s.material for s in ob.material_slots] or list(cv.materials)
+    reads = [_read_material(m, two_sided, cache) for m in slots] or [
+        (Material("default", NEUTRAL, two_sided=two_sided), None)]
+    materials = [replace(m, two_sided=False, image=None) for m, _ in reads]
+    for (m, attribute), bm in zip(reads, slots):
+        if bm is not None and (m.image is not None or attribute is not None):
+            _note(cache, bm.name, "hair curves take the material's colour (textures and colour "
+                                  "attributes are not read on curves)")
+    index = _attribute(cv, "material_index", "CURVE", "INT", n_curves)
+    per_curve = np.zeros(n_curves, np.int32) if index is None else np.clip(index, 0, len(materials) - 1)
+    kinds = _attribute(cv, "curve_type", "CURVE", "INT8", n_curves)
+    if kinds is not None:
+        odd = sorted({CURVE_TYPE_NAMES.get(int(k), str(k)) for k in np.unique(kinds) if k in (2, 3)})
+        if odd:
+            for bm in slots or [None]:
+                _note(cache, bm.name if bm is not None else ob.original.name,
+                      f"{' and '.join(odd)} curves baked along their control points")
+    return _Source(verts, faces, np.repeat(per_curve[curve], 2 * strands.SIDES).astype(np.int32),
+                   None, None, materials)
+
+
+def _attribute(data, name, domain, kind, n):
+    """(n,) values of a curves' attribute, or None when it is missing or not that kind."""
+    attr = data.attributes.get(name)
+    if attr is None or attr.domain != domain or attr.data_type != kind or len(attr.data) != n:
+        return None
+    dtype = {"FLOAT": np.float32, "INT": np.int32, "INT8": np.int32, "BOOLEAN": bool}[kind]
+    out = np.empty(n, dtype=dtype)
+    attr.data.foreach_get("value", out)
+    return out
 
 
 def _corner_colours(me, ob, reads, mat_index, tris, loops, cache):

@@ -152,7 +152,7 @@ def main(argv: list) -> int:
             if obj.type == "MESH":
                 raise ScriptError(f"object {name!r} has no faces and makes no instances")
             if obj.type in gather.STRAND_TYPES:
-                raise ScriptError(f"object {name!r} is {gather.STRAND_TYPES[obj.type]}, which the "
+                raise ScriptError(f"object {name!r} is a {gather.STRAND_TYPES[obj.type]}, which the "
                                   f"bake leaves out (convert it to a mesh to bake it)")
             kind = obj.type.lower()
             what = f"an {kind} that instances nothing" if kind == "empty" else f"a {kind}"

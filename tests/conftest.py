@@ -79,7 +79,7 @@ def extension():
 
 #: The add-on's modules the Blender tests reach (``addon["gather"]``).
 ADDON_MODULES = ("operators", "gather", "jobs", "image", "scene_export", "properties",
-                 "blender_mesh")
+                 "blender_mesh", "strands")
 
 
 class AddonModules(dict):

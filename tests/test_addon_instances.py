@@ -125,7 +125,7 @@ def _frame(addon, objs):
     return mesh
 
 
-def _assert_gathered_is_what_cycles_renders(addon, mesh, cycles):
+def _assert_gathered_is_what_cycles_renders(addon, mesh, cycles, rel=0.01):
     """Cycles rendering the gathered triangles covers what it covers rendering the scene
     (the gather is exact; what remains between preview and Cycles is the method's). Resets
     the scene (render_polygons starts from an empty one)."""
@@ -133,7 +133,7 @@ def _assert_gathered_is_what_cycles_renders(addon, mesh, cycles):
 
     d, _ = addon["scene_export"].scene_dict(bpy.context.scene, (RES, RES))
     got = float(render_polygons(mesh, d, spp=16)[..., 3].mean())
-    assert got == pytest.approx(cycles, rel=0.01)
+    assert got == pytest.approx(cycles, rel=rel)
 
 
 def _assert_coverage(preview, cycles):
@@ -545,12 +545,112 @@ def test_nested_geometry_nodes_instancer_not_rendered_keeps_its_instances(addon)
     _assert_gathered_is_what_cycles_renders(addon, mesh, _cycles_coverage())
 
 
+# -- hair curves (baked as prisms), point clouds and hair strands (named, left out) -----------------
+
+def _fur(count=300, points=6, radius=None, seed=1):
+    """A Curves object: ``count`` random-walk hairs of ``points`` points in a 1 m box, the
+    points' radius attribute ``radius`` (None: no attribute, Cycles' default)."""
+    rng = np.random.default_rng(seed)
+    curves = bpy.data.hair_curves.new("fur")
+    curves.add_curves([points] * count)
+    steps = rng.normal(size=(count, points, 3)) * 0.06
+    steps[:, 0] = 0.0
+    pos = rng.uniform(-0.5, 0.5, (count, 1, 3)) + np.cumsum(steps, axis=1)
+    curves.position_data.foreach_set("vector", pos.astype(np.float32).ravel())
+    if radius is not None:
+        attr = curves.attributes.new("radius", "FLOAT", "POINT")
+        attr.data.foreach_set("value", np.full(count * points, radius, np.float32))
+    mat = bpy.data.materials.new("fur")
+    if mat.node_tree is None:
+        mat.use_nodes = True
+    bsdf = next(n for n in mat.node_tree.nodes if n.type == "BSDF_PRINCIPLED")
+    bsdf.inputs["Base Color"].default_value = (0.6, 0.4, 0.2, 1.0)
+    curves.materials.append(mat)
+    obj = bpy.data.objects.new("Fur", curves)
+    bpy.context.scene.collection.objects.link(obj)
+    bpy.context.view_layer.update()
+    return obj
+
+
+@pytest.mark.parametrize("radius", [None, 0.02])
+def test_hair_curves_bake_as_prisms_covering_what_cycles_covers(addon, tmp_path, radius):
+    """Hair curves (Cycles' default radius 0.005, or a radius attribute): the preview covers
+    what Cycles' render of the curves covers, with their colour, and so does Cycles
+    rendering the gathered prisms (one-sided, 6 triangles a segment)."""
+    fur = _fur(radius=radius)
+    _select_only(fur)
+    mesh = _frame(addon, [fur])
+    assert mesh.n_faces == 300 * 5 * 6 and not any(m.two_sided for m in mesh.materials)
+    assert mesh.materials[0].kd == pytest.approx((0.6, 0.4, 0.2))
+    s, preview, report = _bake_and_preview(tmp_path)
+    cycles_img = render_blender_scene(bpy.context.scene, RES, RES, spp=16)
+    cycles = float(cycles_img[..., 3].mean())
+    _assert_coverage(preview, cycles)
+    px = np.empty(RES * RES * 4, np.float32)
+    bpy.data.images["Aniso3DTex Preview"].pixels.foreach_get(px)
+    colour = float(px.reshape(-1, 4)[:, :3].mean())
+    assert colour == pytest.approx(float(cycles_img[..., :3].mean()), rel=COVERAGE_REL)
+    _assert_gathered_is_what_cycles_renders(addon, mesh, cycles, rel=0.05)
+
+
+def test_prisms_are_two_radii_wide_on_average_and_face_outward(addon):
+    """strands.tubes: a segment's prism, seen from directions around its axis, is 2 r wide
+    on average (-9 / +5 % at most), its faces point away from the axis, and segments join
+    the points of each curve only (a cyclic one also its last to its first)."""
+    st = addon["strands"]
+    start, end, curve = st.segments(np.array([0, 3, 5, 9]), np.array([False, False, True]))
+    np.testing.assert_array_equal(start, [0, 1, 3, 5, 6, 7, 8])
+    np.testing.assert_array_equal(end, [1, 2, 4, 6, 7, 8, 5])
+    np.testing.assert_array_equal(curve, [0, 0, 1, 2, 2, 2, 2])
+    axis = np.array([0.3, -0.5, 0.8]) / np.linalg.norm([0.3, -0.5, 0.8])
+    r = 0.01
+    verts, faces = st.tubes(np.stack([np.zeros(3), axis]), np.full(2, r), np.array([0]), np.array([1]))
+    assert faces.shape == (2 * st.SIDES, 3)
+    tri = verts[faces]
+    normal = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    centre = tri.mean(axis=1)
+    radial = centre - np.outer(centre @ axis, axis)
+    assert (np.einsum("ij,ij->i", normal, radial) > 0).all()  # outward
+    area = 0.5 * np.linalg.norm(normal, axis=1)
+    u = np.cross(axis, [1.0, 0.0, 0.0])
+    u /= np.linalg.norm(u)
+    w = np.cross(axis, u)
+    theta = np.linspace(0, 2 * np.pi, 720, endpoint=False)
+    views = np.outer(np.cos(theta), u) + np.outer(np.sin(theta), w)  # perpendicular to the axis
+    unit = normal / np.linalg.norm(normal, axis=1, keepdims=True)
+    # one-sided: the faces turned to the view; per unit length (the segment is 1 long)
+    width = (np.clip(views @ unit.T, 0, None) * area).sum(axis=1)
+    assert width.mean() == pytest.approx(2 * r, rel=1e-3)
+    assert width.min() >= 0.9 * 2 * r and width.max() <= 1.05 * 2 * r
+
+
+def test_curve_radius_default_is_what_cycles_renders(addon):
+    """One straight 1 m hair without a radius attribute covers 1 m x 2 r in Cycles with
+    r = gather.DEFAULT_CURVE_RADIUS (the measurement the constant comes from)."""
+    curves = bpy.data.hair_curves.new("hair")
+    curves.add_curves([5])
+    curves.position_data.foreach_set("vector", np.array(
+        [(x, 0.0, 0.0) for x in np.linspace(-0.5, 0.5, 5)], np.float32).ravel())
+    hair = bpy.data.objects.new("Hair", curves)
+    bpy.context.scene.collection.objects.link(hair)
+    _camera_and_sun((-0.6, 0.0, -0.6), (0.6, 0.0, 0.6))
+    scene = bpy.context.scene
+    span = scene.camera.data.ortho_scale
+    img = render_blender_scene(scene, 128, 128, spp=16)
+    width = float(img[..., 3].mean()) * span * span / 1.0
+    assert width == pytest.approx(2 * addon["gather"].DEFAULT_CURVE_RADIUS, rel=0.1)
+    mesh, _ = addon["gather"].gather([hair], bpy.context.evaluated_depsgraph_get())
+    assert mesh.total_area() == pytest.approx(
+        3 * 1.0 * np.sqrt(3) * addon["gather"].DEFAULT_CURVE_RADIUS * addon["strands"].PRISM_SCALE,
+        rel=1e-4)  # three sides of sqrt(3) x the circumradius, 1 m long
+
+
 # -- what Cycles renders that the bake leaves out: hair curves, point clouds, hair strands -----------
 
-def test_hair_curves_point_clouds_and_strands_are_named_not_silent(addon):
-    """A Curves object, a point cloud made by Geometry Nodes (Mesh to Points beside the mesh)
-    and hair particles rendered as paths: Cycles draws them; the bake leaves them out and
-    one warning line names each."""
+def test_point_clouds_and_hair_strands_are_named_not_silent(addon):
+    """A point cloud made by Geometry Nodes (Mesh to Points beside the mesh), a point cloud
+    object and hair particles rendered as paths: Cycles draws them; the bake leaves them out
+    and one warning line names each. A Curves object is baked (prisms)."""
     from bench.instances import _group
 
     card = _mesh_object("card", [(0, 0, 0), (1, 0, 0), (1, 0, 1), (0, 0, 1)], [(0, 1, 2, 3)])
@@ -567,6 +667,8 @@ def test_hair_curves_point_clouds_and_strands_are_named_not_silent(addon):
     ng.links.new(to_points.outputs["Points"], join.inputs[0])
     ng.links.new(join.outputs[0], gout.inputs[0])
     dots.modifiers.new("points", "NODES").node_group = ng
+    points = bpy.data.objects.new("Points", bpy.data.pointclouds.new("points"))
+    bpy.context.scene.collection.objects.link(points)
     bpy.ops.mesh.primitive_plane_add()
     furry = bpy.context.active_object
     furry.name = "Furry"
@@ -574,13 +676,15 @@ def test_hair_curves_point_clouds_and_strands_are_named_not_silent(addon):
     fur.name = "fur"
     fur.settings.type, fur.settings.count = "HAIR", 20
     bpy.context.view_layer.update()
-    objs = [card, hair, dots, furry]
+    objs = [card, hair, dots, points, furry]
     _select_only(*objs)
     mesh, warnings = addon["gather"].gather(objs, bpy.context.evaluated_depsgraph_get())
-    assert mesh.n_faces == 2 + 1 + 2  # the card, Dots' triangle, Furry's plane
+    prisms = 6 * 2 * 3  # Hair: 2 curves of 3 segments
+    assert mesh.n_faces == 2 + 1 + 2 + prisms  # the card, Dots' triangle, Furry's plane
     line = [w for w in warnings if "leaves out" in w]
     assert len(line) == 1, warnings
-    for part in ("Hair (hair curves)", "Dots (point cloud)", "Furry (hair particles 'fur')"):
+    for part in ("Dots (point cloud)", "Points (point cloud)", "Furry (hair particles 'fur')"):
         assert part in line[0], line[0]
-    with pytest.raises(InputError, match=r"nothing to bake: Hair \(hair curves\) is not baked"):
-        addon["gather"].gather([hair], bpy.context.evaluated_depsgraph_get())
+    assert "Hair" not in line[0]
+    with pytest.raises(InputError, match=r"nothing to bake: Points \(point cloud\) is not baked"):
+        addon["gather"].gather([points], bpy.context.evaluated_depsgraph_get())

@@ -90,16 +90,14 @@ def test_script_names_an_empty_that_instances_nothing(run_py, tmp_path):
     assert "object 'marker' is an empty that instances nothing, not a mesh" in line, line
 
 
-def test_script_names_hair_curves_it_leaves_out(run_py, tmp_path):
+def test_script_names_a_point_cloud_it_leaves_out(run_py, tmp_path):
     import bpy
 
     bpy.ops.wm.read_factory_settings(use_empty=True)
-    curves = bpy.data.hair_curves.new("hair")
-    curves.add_curves([4])
-    bpy.context.scene.collection.objects.link(bpy.data.objects.new("Hair", curves))
-    blend = tmp_path / "hair.blend"
+    bpy.context.scene.collection.objects.link(bpy.data.objects.new("Points", bpy.data.pointclouds.new("p")))
+    blend = tmp_path / "points.blend"
     bpy.ops.wm.save_as_mainfile(filepath=str(blend))
     bpy.ops.wm.read_factory_settings(use_empty=True)
-    r = run_py(SCRIPT, str(blend), "--objects", "Hair", "--out", str(tmp_path / "o"), cwd=tmp_path)
+    r = run_py(SCRIPT, str(blend), "--objects", "Points", "--out", str(tmp_path / "o"), cwd=tmp_path)
     line = _one_line_error(r)
-    assert "object 'Hair' is hair curves, which the bake leaves out" in line, line
+    assert "object 'Points' is a point cloud, which the bake leaves out" in line, line
