@@ -502,9 +502,12 @@ def _read_curves(ob, two_sided, cache):
     slots = [s.material for s in ob.material_slots] or list(cv.materials)
     reads = [_read_material(m, two_sided, cache) for m in slots] or [
         (Material("default", NEUTRAL, two_sided=two_sided), None)]
-    materials = [replace(m, two_sided=False, image=None) for m, _ in reads]
-    for (m, attribute), bm in zip(reads, slots):
-        if bm is not None and (m.image is not None or attribute is not None):
+    # a 1 x 1 image (a constant Alpha) is the same at any UV: kept; textures are not read
+    constant = [m.image is not None and m.image.shape[:2] == (1, 1) for m, _ in reads]
+    materials = [replace(m, two_sided=False, image=m.image if keep else None)
+                 for (m, _), keep in zip(reads, constant)]
+    for (m, attribute), bm, keep in zip(reads, slots, constant):
+        if bm is not None and ((m.image is not None and not keep) or attribute is not None):
             _note(cache, bm.name, "hair curves take the material's colour (textures and colour "
                                   "attributes are not read on curves)")
     index = _attribute(cv, "material_index", "CURVE", "INT", n_curves)
@@ -516,8 +519,9 @@ def _read_curves(ob, two_sided, cache):
             for bm in slots or [None]:
                 _note(cache, bm.name if bm is not None else ob.original.name,
                       f"{' and '.join(odd)} curves baked along their control points")
+    uvs = np.zeros((len(faces), 3, 2)) if any(constant) else None
     return _Source(verts, faces, np.repeat(per_curve[curve], 2 * strands.SIDES).astype(np.int32),
-                   None, None, materials)
+                   uvs, None, materials)
 
 
 def _attribute(data, name, domain, kind, n):

@@ -624,6 +624,18 @@ def test_prisms_are_two_radii_wide_on_average_and_face_outward(addon):
     assert width.min() >= 0.9 * 2 * r and width.max() <= 1.05 * 2 * r
 
 
+def test_hair_curves_keep_a_constant_alpha(addon):
+    """A constant Principled Alpha on the hair material scales the prisms' cut-out as on
+    faces (a 1 x 1 image, the prisms' UVs at 0); nothing is noted."""
+    fur = _fur(count=4)
+    bsdf = next(n for n in fur.data.materials[0].node_tree.nodes if n.type == "BSDF_PRINCIPLED")
+    bsdf.inputs["Alpha"].default_value = 0.5
+    mesh, warnings = addon["gather"].gather([fur], bpy.context.evaluated_depsgraph_get())
+    assert warnings == []
+    assert mesh.materials[0].image.shape == (1, 1, 4) and mesh.materials[0].image[0, 0, 3] == 0.5
+    assert mesh.uvs is not None and not mesh.uvs.any()
+
+
 def test_curve_radius_default_is_what_cycles_renders(addon):
     """One straight 1 m hair without a radius attribute covers 1 m x 2 r in Cycles with
     r = gather.DEFAULT_CURVE_RADIUS (the measurement the constant comes from)."""
