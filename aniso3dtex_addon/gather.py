@@ -14,6 +14,13 @@ names it). The depsgraph is the viewport's: what
 differs between viewport and render (particle amounts, modifiers, objects of an instanced
 collection hidden only in the viewport) gives a warning.
 
+Hair curves (Curves objects, and Curves instances) are read through their points and baked
+as one-sided prisms of the points' radius (:mod:`.strands`; Cycles draws them as tubes or
+ribbons 2 r wide). What Cycles draws but the bake leaves out -- point clouds, hair particles
+rendered as paths -- is named in one warning (or in the error when nothing else is left).
+Curves made by Geometry Nodes on a mesh object come as legacy curves, which neither Cycles
+nor the bake draws without a bevel.
+
 Each distinct instanced geometry (keyed by its original object and its evaluated data) is
 read once -- ``to_mesh()``, ``calc_loop_triangles()``, ``foreach_get`` into NumPy -- and its
 instances are placed in blocks: the stacked (n, 4, 4) instance matrices times the (V, 4)
