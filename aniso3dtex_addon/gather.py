@@ -15,9 +15,10 @@ differs between viewport and render (particle amounts, modifiers, objects of an 
 collection hidden only in the viewport) gives a warning.
 
 Hair curves (Curves objects, and Curves instances) are read through their points and baked
-as one-sided prisms of the points' radius (:mod:`.strands`; Cycles draws them as tubes or
-ribbons 2 r wide). What Cycles draws but the bake leaves out -- point clouds, hair particles
-rendered as paths -- is named in one warning (or in the error when nothing else is left).
+as one-sided prisms of the points' radius (Cycles draws them as tubes or ribbons 2 r wide),
+point clouds as icosahedra of theirs (Cycles draws spheres; :mod:`.strands`). What Cycles
+draws but the bake leaves out -- hair particles rendered as paths -- is named in one
+warning (or in the error when nothing else is left).
 Curves made by Geometry Nodes on a mesh object come as legacy curves, which neither Cycles
 nor the bake draws without a bevel.
 
@@ -90,15 +91,17 @@ LINEAR_SPACES = ("Non-Color", "Raw", "Linear", "Linear Rec.709", "Linear Rec.202
 SRGB_SPACES = ("sRGB", "sRGB 2.2", "Rec.1886", "Display P3")
 #: Object types whose evaluated geometry Cycles renders as triangles.
 GEOMETRY_TYPES = ("MESH", "CURVE", "SURFACE", "FONT", "META")
-#: Hair curves: baked as prisms of the points' radius (:mod:`.strands`).
-CURVES_TYPE = "CURVES"
-#: What the bake reads: triangles, and hair curves.
-BAKED_TYPES = GEOMETRY_TYPES + (CURVES_TYPE,)
-#: Object types Cycles renders as strands or spheres, which the bake leaves out (named).
-STRAND_TYPES = {"POINTCLOUD": "point cloud"}
+#: Hair curves and point clouds: baked as prisms and icosahedra of the points' radius
+#: (:mod:`.strands`).
+CURVES_TYPE, POINTS_TYPE = "CURVES", "POINTCLOUD"
+#: What the bake reads: triangles, hair curves, point clouds.
+BAKED_TYPES = GEOMETRY_TYPES + (CURVES_TYPE, POINTS_TYPE)
 #: Cycles' radius for a curve point without a ``radius`` attribute (measured: a 1 m curve
 #: covers 1 m x 0.0106 m in Cycles, tests/test_addon_instances.py).
 DEFAULT_CURVE_RADIUS = 0.005
+#: Cycles' radius for a point-cloud point without a ``radius`` attribute (measured: one point
+#: covers pi 0.00997^2 in Cycles).
+DEFAULT_POINT_RADIUS = 0.01
 #: Blender's curve types (the ``curve_type`` attribute) and how they are read.
 CURVE_TYPE_NAMES = {0: "Catmull Rom", 1: "Poly", 2: "Bezier", 3: "NURBS"}
 #: Node links followed from a BSDF input before giving up (reroutes and groups count).
@@ -176,13 +179,8 @@ def gather(objects, depsgraph, two_sided: bool = True, stats: dict | None = None
 
     Raises InputError when nothing selected has faces.
     """
-    objects = list(objects)
-    unbaked = {o.name: STRAND_TYPES[o.type] for o in objects if o.type in STRAND_TYPES}
     objs = bake_objects(objects)
     if not objs:
-        if unbaked:
-            raise InputError(f"nothing to bake: {_strand_list(unbaked)} "
-                             f"{'is' if len(unbaked) == 1 else 'are'} not baked (no faces)")
         raise InputError("no mesh object selected: select the meshes (or their instancers) to bake")
     objs, left_out = _rendered(objs, depsgraph)
     if not objs:
@@ -206,8 +204,6 @@ def gather(objects, depsgraph, two_sided: bool = True, stats: dict | None = None
                 continue
             ob = inst.object
             if ob.type not in BAKED_TYPES:
-                if ob.type in STRAND_TYPES:
-                    unbaked.setdefault(top.original.name, STRAND_TYPES[ob.type])
                 continue
         else:
             ob = inst.object
@@ -227,7 +223,7 @@ def gather(objects, depsgraph, two_sided: bool = True, stats: dict | None = None
             if is_instance and _hides_own_geometry(ob, data, depsgraph):
                 sources[key] = None  # a nested instancer's own geometry, not rendered
             else:
-                read_source = _read_curves if ob.type == CURVES_TYPE else _read_geometry
+                read_source = _READERS.get(ob.type, _read_geometry)
                 sources[key] = read_source(ob, two_sided, cache)
                 read.append(ob.original)
         if sources[key] is not None:
@@ -246,7 +242,7 @@ def gather(objects, depsgraph, two_sided: bool = True, stats: dict | None = None
                 del contributed[top_ptr]
         n_instances -= len(drop)
     warnings.extend(f"skipped {note}" for note in left_out)
-    unbaked.update(_hair_particles(objs))
+    unbaked = _hair_particles(objs)
     if unbaked:
         warnings.append(f"Cycles renders {_strand_list(unbaked)}, which the "
                         f"bake leaves out (convert them to a mesh to bake them)")
@@ -506,40 +502,77 @@ def _read_curves(ob, two_sided, cache):
     if not len(start):
         return None
     verts, faces = strands.tubes(pos.reshape(-1, 3), radius, start, end)
-    slots = [s.material for s in ob.material_slots] or list(cv.materials)
-    reads = [_read_material(m, two_sided, cache) for m in slots] or [
-        (Material("default", NEUTRAL, two_sided=two_sided), None)]
-    # a 1 x 1 image (a constant Alpha) is the same at any UV: kept; textures are not read
-    constant = [m.image is not None and m.image.shape[:2] == (1, 1) for m, _ in reads]
-    materials = [replace(m, two_sided=False, image=m.image if keep else None)
-                 for (m, _), keep in zip(reads, constant)]
-    for (m, attribute), bm, keep in zip(reads, slots, constant):
-        if bm is not None and ((m.image is not None and not keep) or attribute is not None):
-            _note(cache, bm.name, "hair curves take the material's colour (textures and colour "
-                                  "attributes are not read on curves)")
+    materials, constant = _strand_materials(ob, cv, two_sided, cache, "hair curves")
     index = _attribute(cv, "material_index", "CURVE", "INT", n_curves)
     per_curve = np.zeros(n_curves, np.int32) if index is None else np.clip(index, 0, len(materials) - 1)
     kinds = _attribute(cv, "curve_type", "CURVE", "INT8", n_curves)
     if kinds is not None:
         odd = sorted({CURVE_TYPE_NAMES.get(int(k), str(k)) for k in np.unique(kinds) if k in (2, 3)})
         if odd:
+            slots = [s.material for s in ob.material_slots] or list(cv.materials)
             for bm in slots or [None]:
                 _note(cache, bm.name if bm is not None else ob.original.name,
                       f"{' and '.join(odd)} curves baked along their control points")
-    uvs = np.zeros((len(faces), 3, 2)) if any(constant) else None
+    uvs = np.zeros((len(faces), 3, 2)) if constant else None
     return _Source(verts, faces, np.repeat(per_curve[curve], 2 * strands.SIDES).astype(np.int32),
                    uvs, None, materials)
 
 
+def _read_points(ob, two_sided, cache):
+    """The evaluated point cloud ``ob`` as icosahedra (:func:`.strands.spheres`), one-sided,
+    radius from the ``radius`` attribute (Cycles' 0.01 without one); None without points."""
+    pc = ob.data
+    n = len(pc.points)
+    if n == 0:
+        return None
+    pos = _attribute(pc, "position", "POINT", "FLOAT_VECTOR", n)
+    if pos is None:
+        return None
+    radius = _attribute(pc, "radius", "POINT", "FLOAT", n)
+    radius = np.full(n, DEFAULT_POINT_RADIUS) if radius is None else np.maximum(radius, 0.0)
+    verts, faces = strands.spheres(pos.reshape(-1, 3), radius)
+    materials, constant = _strand_materials(ob, pc, two_sided, cache, "point clouds")
+    index = _attribute(pc, "material_index", "POINT", "INT", n)
+    per_point = np.zeros(n, np.int32) if index is None else np.clip(index, 0, len(materials) - 1)
+    uvs = np.zeros((len(faces), 3, 2)) if constant else None
+    return _Source(verts, faces, np.repeat(per_point, len(strands.ICO_FACES)).astype(np.int32),
+                   uvs, None, materials)
+
+
+def _strand_materials(ob, data, two_sided, cache, what) -> tuple:
+    """(one-sided core materials of ``ob``'s slots, whether any keeps a constant alpha) for
+    curves and points: a 1 x 1 image (a constant Alpha) is the same at any UV and is kept;
+    textures and colour attributes are not read (a note)."""
+    slots = [s.material for s in ob.material_slots] or list(data.materials)
+    reads = [_read_material(m, two_sided, cache) for m in slots] or [
+        (Material("default", NEUTRAL, two_sided=two_sided), None)]
+    keep = [m.image is not None and m.image.shape[:2] == (1, 1) for m, _ in reads]
+    materials = [replace(m, two_sided=False, image=m.image if k else None)
+                 for (m, _), k in zip(reads, keep)]
+    for (m, attribute), bm, k in zip(reads, slots, keep):
+        if bm is not None and ((m.image is not None and not k) or attribute is not None):
+            _note(cache, bm.name, f"{what} take the material's colour (textures and colour "
+                                  f"attributes are not read on {what})")
+    return materials, any(keep)
+
+
 def _attribute(data, name, domain, kind, n):
-    """(n,) values of a curves' attribute, or None when it is missing or not that kind."""
+    """(n,) values (3 n for vectors) of an attribute, or None when it is missing or not that kind."""
     attr = data.attributes.get(name)
     if attr is None or attr.domain != domain or attr.data_type != kind or len(attr.data) != n:
         return None
+    if kind == "FLOAT_VECTOR":
+        out = np.empty(3 * n, dtype=np.float32)
+        attr.data.foreach_get("vector", out)
+        return out
     dtype = {"FLOAT": np.float32, "INT": np.int32, "INT8": np.int32, "BOOLEAN": bool}[kind]
     out = np.empty(n, dtype=dtype)
     attr.data.foreach_get("value", out)
     return out
+
+
+#: How an evaluated object of each type other than a mesh-like one is read.
+_READERS = {CURVES_TYPE: _read_curves, POINTS_TYPE: _read_points}
 
 
 def _corner_colours(me, ob, reads, mat_index, tris, loops, cache):

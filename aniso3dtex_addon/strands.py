@@ -1,5 +1,7 @@
-"""Hair curves as triangles the bake can take (pure NumPy, no bpy): each segment between two
-consecutive points of a curve becomes an open triangular prism around it.
+"""Hair curves and point clouds as triangles the bake can take (pure NumPy, no bpy): each
+segment between two consecutive points of a curve becomes an open triangular prism around
+it, each point of a cloud an icosahedron (:func:`spheres`: Cycles draws a sphere of the
+point's radius; the icosahedron shows the sphere's pi r^2 on average, -4 / +5 % by direction).
 
 Cycles draws a curve as a tube (or a ribbon turned to the camera) of the points' radius: a
 strip of width 2 r from any side. A prism of circumradius ``r * PRISM_SCALE`` has that
@@ -69,4 +71,41 @@ def tubes(points: np.ndarray, radii: np.ndarray, start: np.ndarray, end: np.ndar
     quad = np.stack([k, k1, SIDES + k1, SIDES + k], axis=1)
     local = np.concatenate([quad[:, [0, 1, 2]], quad[:, [0, 2, 3]]])  # (2K, 3)
     faces = local[None] + (2 * SIDES * np.arange(len(start)))[:, None, None]
+    return verts.reshape(-1, 3), faces.reshape(-1, 3)
+
+
+def _icosahedron() -> tuple:
+    """(12, 3) unit vertices and (20, 3) outward faces of a regular icosahedron."""
+    g = (1 + 5 ** 0.5) / 2
+    v = np.array([(-1, g, 0), (1, g, 0), (-1, -g, 0), (1, -g, 0), (0, -1, g), (0, 1, g),
+                  (0, -1, -g), (0, 1, -g), (g, 0, -1), (g, 0, 1), (-g, 0, -1), (-g, 0, 1)], float)
+    v /= np.linalg.norm(v, axis=1, keepdims=True)
+    f = np.array([(0, 11, 5), (0, 5, 1), (0, 1, 7), (0, 7, 10), (0, 10, 11), (1, 5, 9),
+                  (5, 11, 4), (11, 10, 2), (10, 7, 6), (7, 1, 8), (3, 9, 4), (3, 4, 2),
+                  (3, 2, 6), (3, 6, 8), (3, 8, 9), (4, 9, 5), (2, 4, 11), (6, 2, 10),
+                  (8, 6, 7), (9, 8, 1)])
+    tri = v[f]
+    outward = np.einsum("ij,ij->i", np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]),
+                        tri.mean(axis=1)) > 0
+    f[~outward] = f[~outward][:, ::-1]
+    return v, f
+
+
+ICO_VERTS, ICO_FACES = _icosahedron()
+_ICO_AREA = 0.5 * np.linalg.norm(np.cross(ICO_VERTS[ICO_FACES[:, 1]] - ICO_VERTS[ICO_FACES[:, 0]],
+                                          ICO_VERTS[ICO_FACES[:, 2]] - ICO_VERTS[ICO_FACES[:, 0]]),
+                                 axis=1).sum()
+#: Circumradius of the icosahedron over the point's radius: a convex body's mean projected
+#: area is a quarter of its surface (Cauchy), so this one shows pi r^2 on average (within a
+#: few per cent by direction), as Cycles' sphere of radius r does from any side.
+ICO_SCALE = float(np.sqrt(4 * np.pi / _ICO_AREA))
+
+
+def spheres(points: np.ndarray, radii: np.ndarray) -> tuple:
+    """``(vertices (12 P, 3), faces (20 P, 3))``: an icosahedron of circumradius
+    ``radii * ICO_SCALE`` around each point, outward winding (one-sided: a closed surface)."""
+    p = np.asarray(points, dtype=np.float64)
+    r = np.asarray(radii, dtype=np.float64) * ICO_SCALE
+    verts = p[:, None] + r[:, None, None] * ICO_VERTS[None]
+    faces = ICO_FACES[None] + (len(ICO_VERTS) * np.arange(len(p)))[:, None, None]
     return verts.reshape(-1, 3), faces.reshape(-1, 3)

@@ -151,9 +151,6 @@ def main(argv: list) -> int:
         if not gather.bakeable(obj):
             if obj.type == "MESH":
                 raise ScriptError(f"object {name!r} has no faces and makes no instances")
-            if obj.type in gather.STRAND_TYPES:
-                raise ScriptError(f"object {name!r} is a {gather.STRAND_TYPES[obj.type]}, which the "
-                                  f"bake leaves out (convert it to a mesh to bake it)")
             kind = obj.type.lower()
             what = f"an {kind} that instances nothing" if kind == "empty" else f"a {kind}"
             raise ScriptError(f"object {name!r} is {what}, not a mesh or an instancer of meshes")

@@ -659,26 +659,39 @@ def test_curve_radius_default_is_what_cycles_renders(addon):
 
 # -- what Cycles renders that the bake leaves out: hair curves, point clouds, hair strands -----------
 
-def test_point_clouds_and_hair_strands_are_named_not_silent(addon):
-    """A point cloud made by Geometry Nodes (Mesh to Points beside the mesh), a point cloud
-    object and hair particles rendered as paths: Cycles draws them; the bake leaves them out
-    and one warning line names each. A Curves object is baked (prisms)."""
+def _points_object(name, verts, radius=None):
+    """A mesh object whose Geometry Nodes turn its vertices into a point cloud (Mesh to Points,
+    radius ``radius``, or no radius attribute with None), the mesh dropped."""
     from bench.instances import _group
 
+    obj = _mesh_object(name, verts, [])
+    ng, gin, gout = _group(bpy, f"{name} points")
+    to_points = ng.nodes.new("GeometryNodeMeshToPoints")
+    ng.links.new(gin.outputs[0], to_points.inputs["Mesh"])
+    out = to_points.outputs["Points"]
+    if radius is None:
+        rm = ng.nodes.new("GeometryNodeRemoveAttribute")
+        rm.inputs["Name"].default_value = "radius"
+        ng.links.new(out, rm.inputs["Geometry"])
+        out = rm.outputs["Geometry"]
+    else:
+        to_points.inputs["Radius"].default_value = radius
+    ng.links.new(out, gout.inputs[0])
+    obj.modifiers.new("points", "NODES").node_group = ng
+    bpy.context.view_layer.update()
+    return obj
+
+
+def test_hair_strands_are_named_not_silent_and_point_clouds_baked(addon):
+    """Hair particles rendered as paths: Cycles draws them, the bake leaves them out and one
+    warning line names them. A Curves object and a Geometry Nodes point cloud are baked
+    (prisms, icosahedra); an empty point cloud object renders nothing, and says so."""
     card = _mesh_object("card", [(0, 0, 0), (1, 0, 0), (1, 0, 1), (0, 0, 1)], [(0, 1, 2, 3)])
     curves = bpy.data.hair_curves.new("hair")
     curves.add_curves([4, 4])
     hair = bpy.data.objects.new("Hair", curves)
     bpy.context.scene.collection.objects.link(hair)
-    dots = _mesh_object("Dots", [(0, 1, 0), (1, 1, 0), (1, 1, 1)], [(0, 1, 2)])
-    ng, gin, gout = _group(bpy, "with points")
-    to_points = ng.nodes.new("GeometryNodeMeshToPoints")
-    join = ng.nodes.new("GeometryNodeJoinGeometry")
-    ng.links.new(gin.outputs[0], to_points.inputs["Mesh"])
-    ng.links.new(gin.outputs[0], join.inputs[0])
-    ng.links.new(to_points.outputs["Points"], join.inputs[0])
-    ng.links.new(join.outputs[0], gout.inputs[0])
-    dots.modifiers.new("points", "NODES").node_group = ng
+    dots = _points_object("Dots", [(0, 1, 0), (1, 1, 0), (1, 1, 1)], radius=0.05)
     points = bpy.data.objects.new("Points", bpy.data.pointclouds.new("points"))
     bpy.context.scene.collection.objects.link(points)
     bpy.ops.mesh.primitive_plane_add()
@@ -691,12 +704,59 @@ def test_point_clouds_and_hair_strands_are_named_not_silent(addon):
     objs = [card, hair, dots, points, furry]
     _select_only(*objs)
     mesh, warnings = addon["gather"].gather(objs, bpy.context.evaluated_depsgraph_get())
-    prisms = 6 * 2 * 3  # Hair: 2 curves of 3 segments
-    assert mesh.n_faces == 2 + 1 + 2 + prisms  # the card, Dots' triangle, Furry's plane
+    # the card, Hair's 2 curves of 3 segments, Dots' 3 points, Furry's plane
+    assert mesh.n_faces == 2 + 6 * 2 * 3 + 20 * 3 + 2
     line = [w for w in warnings if "leaves out" in w]
-    assert len(line) == 1, warnings
-    for part in ("Dots (point cloud)", "Points (point cloud)", "Furry (hair particles 'fur')"):
-        assert part in line[0], line[0]
-    assert "Hair" not in line[0]
-    with pytest.raises(InputError, match=r"nothing to bake: Points \(point cloud\) is not baked"):
+    assert len(line) == 1 and "Furry (hair particles 'fur')" in line[0], warnings
+    assert "Hair" not in line[0] and "Dots" not in line[0]
+    assert any("skipped Points" in w for w in warnings), warnings
+    with pytest.raises(InputError, match=r"nothing to bake: Points renders no faces"):
         addon["gather"].gather([points], bpy.context.evaluated_depsgraph_get())
+
+
+def test_point_cloud_bakes_as_icosahedra_covering_what_cycles_covers(addon, tmp_path):
+    """400 points (radius 0.02) Geometry Nodes make from a mesh's vertices: Cycles draws
+    spheres; the preview of their icosahedra covers what Cycles covers, and so does Cycles
+    rendering the gathered icosahedra."""
+    rng = np.random.default_rng(4)
+    dots = _points_object("Dots", [tuple(v) for v in rng.uniform(-0.5, 0.5, (400, 3))], radius=0.02)
+    _select_only(dots)
+    mesh = _frame(addon, [dots])
+    assert mesh.n_faces == 400 * 20 and not any(m.two_sided for m in mesh.materials)
+    s, preview, report = _bake_and_preview(tmp_path)
+    cycles = _cycles_coverage()
+    _assert_coverage(preview, cycles)
+    _assert_gathered_is_what_cycles_renders(addon, mesh, cycles, rel=0.05)
+
+
+def test_point_radius_default_is_what_cycles_renders(addon):
+    """One point without a radius attribute covers pi r^2 in Cycles with r =
+    gather.DEFAULT_POINT_RADIUS; its icosahedron's surface is 4 pi r^2 (mean projection pi r^2)."""
+    dot = _points_object("Dot", [(0.0, 0.0, 0.0)])
+    _camera_and_sun((-0.1, 0.0, -0.1), (0.1, 0.0, 0.1))
+    scene = bpy.context.scene
+    span = scene.camera.data.ortho_scale
+    img = render_blender_scene(scene, 128, 128, spp=16)
+    r = addon["gather"].DEFAULT_POINT_RADIUS
+    assert float(img[..., 3].mean()) * span * span == pytest.approx(np.pi * r * r, rel=0.05)
+    mesh, _ = addon["gather"].gather([dot], bpy.context.evaluated_depsgraph_get())
+    assert mesh.total_area() == pytest.approx(4 * np.pi * r * r, rel=1e-6)
+
+
+def test_icosahedra_show_a_spheres_area_on_average_and_face_outward(addon):
+    """strands.spheres: the icosahedron's projected area over random directions is pi r^2 on
+    average (within 5 % any way), its faces point away from the centre."""
+    st = addon["strands"]
+    r = 0.03
+    centre = np.array([1.0, -2.0, 0.5])
+    verts, faces = st.spheres(centre[None], np.array([r]))
+    tri = verts[faces]
+    normal = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    assert (np.einsum("ij,ij->i", normal, tri.mean(axis=1) - centre) > 0).all()
+    area = 0.5 * np.linalg.norm(normal, axis=1)
+    unit = normal / (2 * area[:, None])
+    views = np.random.default_rng(0).normal(size=(4000, 3))
+    views /= np.linalg.norm(views, axis=1, keepdims=True)
+    shown = (np.clip(views @ unit.T, 0, None) * area).sum(axis=1)
+    assert shown.mean() == pytest.approx(np.pi * r * r, rel=5e-3)
+    assert shown.min() >= 0.95 * np.pi * r * r and shown.max() <= 1.05 * np.pi * r * r

@@ -90,7 +90,7 @@ def test_script_names_an_empty_that_instances_nothing(run_py, tmp_path):
     assert "object 'marker' is an empty that instances nothing, not a mesh" in line, line
 
 
-def test_script_names_a_point_cloud_it_leaves_out(run_py, tmp_path):
+def test_script_says_an_empty_point_cloud_renders_no_faces(run_py, tmp_path):
     import bpy
 
     bpy.ops.wm.read_factory_settings(use_empty=True)
@@ -100,4 +100,4 @@ def test_script_names_a_point_cloud_it_leaves_out(run_py, tmp_path):
     bpy.ops.wm.read_factory_settings(use_empty=True)
     r = run_py(SCRIPT, str(blend), "--objects", "Points", "--out", str(tmp_path / "o"), cwd=tmp_path)
     line = _one_line_error(r)
-    assert "object 'Points' is a point cloud, which the bake leaves out" in line, line
+    assert "nothing to bake: Points renders no faces" in line, line
