@@ -42,6 +42,11 @@ from .jobs import map_blocks
 FIT_DIRECTIONS = 32
 #: Voxels evaluated together for the improved type (bounds the (points, directions) array).
 FIT_BLOCK = 1 << 13
+#: A voxel's points count as one axis (S in closed form, ``_rank_one``) when their aligned area
+#: vectors' sum is at least 1 - this of their total: normals within ~2 deg (1 - cos ~ e^2/8 for
+#: two of equal area); |a.d| + |b.d| then differs from |(a + b).d| only in a band of that
+#: width around their common plane. Bush at 128^3: 1e-8 -> 13 % of the voxels, 1e-4 -> 60 %.
+RANK_ONE_SLACK = 1e-4
 #: The grids' names, in the order of the six entries.
 GRIDS = ("sggx_xx", "sggx_yy", "sggx_zz", "sggx_xy", "sggx_xz", "sggx_yz")
 
@@ -198,26 +203,53 @@ def _improved_terms(texture):
     return texture.normal * w[:, None], m, owner, rank
 
 
-def _improved_block_density(texture, dirs, a, b, terms):
+def _improved_block_density(texture, dirs, a, b, terms, dtype=np.float64, linear=True,
+                            skip=None):
     """(b - a, Q) density of the improved texture's voxels a..b-1 (its points are voxel-sorted:
     offsets[a]..offsets[b]). The per-voxel sum goes by rank: the k-th points of all voxels
     (one per voxel at most) add their (Q,) rows at once, a loop over ranks (<= the bake's
     points per voxel); with ~2 points a voxel (128^3) reduceat's per-segment cost and
-    bincount's index array dominated."""
+    bincount's index array dominated. ``linear=False`` leaves out the one-sided points'
+    linear term m . d; ``skip`` (V,) bool leaves those voxels' points out (their rows stay at
+    the remainder's rS/4)."""
     wn, m, owner, rank = terms
     pa, pb = int(texture.offsets[a]), int(texture.offsets[b])
-    order = np.argsort(rank[pa:pb], kind="stable") + pa  # rank-major, voxel order within
-    c = wn[order] @ dirs.T  # (points, Q)
+    idx = np.arange(pa, pb) if skip is None else pa + np.flatnonzero(~skip[owner[pa:pb]])
+    order = idx[np.argsort(rank[idx], kind="stable")]  # rank-major, voxel order within
+    c = wn[order].astype(dtype, copy=False) @ dirs.T.astype(dtype)  # (points, Q)
     np.abs(c, out=c)
-    out = np.zeros((b - a, len(dirs)))
+    out = np.zeros((b - a, len(dirs)), dtype=dtype)
     r = rank[order]
     cuts = np.flatnonzero(np.diff(r)) + 1
     for lo, hi in zip(np.concatenate([[0], cuts]), np.concatenate([cuts, [len(r)]])):
         out[owner[order[lo:hi]] - a] += c[lo:hi]
-    out += (texture.rS[a:b] / 4.0)[:, None]
-    if m is not None:
-        out += m[a:b] @ dirs.T
+    out += (texture.rS[a:b] / 4.0).astype(dtype)[:, None]
+    if m is not None and linear:
+        out += (m[a:b] @ dirs.T).astype(dtype)
     return out
+
+
+def _rank_one(texture, terms):
+    """(V,) bool voxels whose points all share one axis (within ``RANK_ONE_SLACK``) and hold
+    no remainder, and (V, 3) their area vector v: their density is |v . d| (+ m . d) exactly,
+    so S = v v^T (+ m m^T) in closed form. Most voxels of a double-layer leaf or a single card
+    at 128^3 are such (bush: 60 %)."""
+    wn, _, owner, _ = terms
+    counts = np.diff(texture.offsets)
+    starts = texture.offsets[:-1]
+    full = counts > 0
+    first = np.repeat(wn[starts[full]], counts[full], axis=0)
+    sign = np.where(np.einsum("pk,pk->p", wn, first) >= 0.0, 1.0, -1.0)
+    cols = np.empty((len(wn), 4))
+    cols[:, :3] = sign[:, None] * wn
+    cols[:, 3] = np.sqrt(np.einsum("pk,pk->p", wn, wn))
+    sums = np.zeros((texture.n_voxels, 4))
+    if len(wn):  # points are voxel-sorted: one segment per voxel that has any
+        sums[full] = np.add.reduceat(cols, starts[full], axis=0)
+    v, tot = sums[:, :3], sums[:, 3]
+    ok = (np.sqrt(np.einsum("vk,vk->v", v, v)) >= (1.0 - RANK_ONE_SLACK) * tot) \
+        & (texture.rS <= 0.0) & (tot > 0.0)
+    return ok, v
 
 
 def texture_density(texture, dirs: np.ndarray) -> np.ndarray:
@@ -233,16 +265,34 @@ def texture_density(texture, dirs: np.ndarray) -> np.ndarray:
 
 
 def fit_texture(texture, n_dirs: int = FIT_DIRECTIONS) -> np.ndarray:
-    """(V, 6) SGGX entries fitted to ``texture``'s density (voxel units); the improved type is
-    fitted in blocks of ``FIT_BLOCK`` voxels (in THREADS threads), so the fit's temporaries
-    (~1 kB a voxel) stay small beside the bake's own peak."""
+    """(V, 6) SGGX entries fitted to ``texture``'s density (voxel units).
+
+    The improved type: a one-sided point's linear term m . d is odd, so the symmetric fit of
+    rho(d) and rho(-d) by their mean square is the fit of the even part plus m m^T exactly.
+    Voxels of one axis (:func:`_rank_one`) take S = v v^T + m m^T in closed form; the rest are
+    fitted in blocks of ``FIT_BLOCK`` voxels (in THREADS threads), their densities in float32
+    (the grids are float32; the fit's 4.6 % error is ~1e5 times their rounding)."""
     dirs = direction_set(n_dirs)
     if getattr(texture, "offsets", None) is None:
         return fit(texture_density(texture, dirs), dirs)
     terms = _improved_terms(texture)
-    parts = map_blocks(lambda a, b: fit(_improved_block_density(texture, dirs, a, b, terms), dirs),
-                       texture.n_voxels, FIT_BLOCK)
-    return np.concatenate(parts) if parts else np.zeros((0, 6))
+    one, v = _rank_one(texture, terms)
+    s = np.zeros((texture.n_voxels, 6))
+    s[one] = _outer(v[one], np.ones(int(one.sum())))
+    pinv = _pinv(dirs).T.astype(np.float32)
+
+    def block(a, b):
+        rest = np.flatnonzero(~one[a:b])
+        if len(rest):
+            rho = _improved_block_density(texture, dirs, a, b, terms, np.float32, linear=False,
+                                          skip=one)[rest]
+            s[a + rest] = project_psd(((rho * rho) @ pinv).astype(np.float64))
+
+    map_blocks(block, texture.n_voxels, FIT_BLOCK)
+    m = terms[1]
+    if m is not None:
+        s += _outer(m, np.ones(len(m)))
+    return s
 
 
 def volume_grids(texture, n_dirs: int = FIT_DIRECTIONS) -> dict:

@@ -136,3 +136,23 @@ def test_closed_form_projection_matches_eigh():
     want = np.stack([m[:, 0, 0], m[:, 1, 1], m[:, 2, 2], m[:, 0, 1], m[:, 0, 2], m[:, 1, 2]], axis=1)
     scale = np.abs(s).max(axis=1, keepdims=True)
     assert np.all(np.abs(sggx.project_psd(s) - want) <= 1e-9 * scale + 1e-15)
+
+
+def test_closed_form_and_float32_fit_equal_the_symmetric_least_squares():
+    """fit_texture (one-axis voxels in closed form, the rest in float32, the one-sided linear
+    term as m m^T) equals the float64 least-squares fit of the mean square of rho(d) and
+    rho(-d), the symmetric sigma's best fit, on a tree with one-sided bark."""
+    mesh = make_tree(seed=3, polygons=4000)
+    lo, hi = mesh.bounds()
+    tex = bake(mesh, Grid.from_bounds(lo, hi, 20), kind="improved", points=24).texture
+    assert not tex.two_sided.all() and tex.two_sided.any()
+    one, _ = sggx._rank_one(tex, sggx._improved_terms(tex))
+    assert 0.05 < one.mean() < 0.95  # both paths are exercised
+    dirs = direction_set(sggx.FIT_DIRECTIONS)
+    sym = 0.5 * (sggx.texture_density(tex, dirs) ** 2 + sggx.texture_density(tex, -dirs) ** 2)
+    want = sggx.project_psd(sym @ sggx._pinv(dirs).T)
+    got = sggx.fit_texture(tex)
+    scale = np.abs(want).max(axis=1)
+    # measured 1.2e-5 (one-axis voxels: RANK_ONE_SLACK's band), 2.7e-6 (float32) of each
+    # voxel's largest entry
+    assert np.all(np.abs(got - want).max(axis=1) <= 1e-4 * scale + 1e-12)
