@@ -52,9 +52,10 @@ def addon_volume():
 
 
 def render_volume(prefix, scene_dict, spp=16, material="ISOTROPIC", seed=0, stats=None,
-                  quiet=True, anisotropy=None):
+                  quiet=True, anisotropy=None, script_inputs=None):
     """(H, W, 4) float32 linear premultiplied RGBA of ``PREFIX.vdb`` as a Volume object;
-    ``anisotropy`` overrides the material's Henyey-Greenstein mean cosine."""
+    ``anisotropy`` overrides the material's Henyey-Greenstein mean cosine, ``script_inputs``
+    ({socket: value}) the directional script's other inputs."""
     volume = addon_volume()
     scene = cr._reset()
     W, H = cr._add_camera(scene, scene_dict["camera"])
@@ -68,6 +69,8 @@ def render_volume(prefix, scene_dict, spp=16, material="ISOTROPIC", seed=0, stat
         for name in (volume.SCRIPT_NODE, volume.PRINCIPLED_NODE):
             if name in nodes:
                 nodes[name].inputs["Anisotropy"].default_value = float(anisotropy)
+    for sock, value in (script_inputs or {}).items():
+        obj.data.materials[0].node_tree.nodes[volume.SCRIPT_NODE].inputs[sock].default_value = value
     with tempfile.TemporaryDirectory(prefix="a3t_volume_") as tmp:
         path = os.path.join(tmp, "render.exr")
         scene.render.filepath = path

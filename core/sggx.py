@@ -238,15 +238,15 @@ def _rank_one(texture, terms):
     counts = np.diff(texture.offsets)
     starts = texture.offsets[:-1]
     full = counts > 0
-    first = np.repeat(wn[starts[full]], counts[full], axis=0)
-    sign = np.where(np.einsum("pk,pk->p", wn, first) >= 0.0, 1.0, -1.0)
-    cols = np.empty((len(wn), 4))
-    cols[:, :3] = sign[:, None] * wn
-    cols[:, 3] = np.sqrt(np.einsum("pk,pk->p", wn, wn))
-    sums = np.zeros((texture.n_voxels, 4))
+    x, y, z = np.ascontiguousarray(wn.T)
+    fx, fy, fz = (np.repeat(c[starts[full]], counts[full]) for c in (x, y, z))
+    sign = np.where(x * fx + y * fy + z * fz >= 0.0, 1.0, -1.0)
+    # (4, P) rows: reduceat runs along contiguous rows (along axis 0 of (P, 4) it is ~3x slower)
+    rows = np.stack([sign * x, sign * y, sign * z, np.sqrt(x * x + y * y + z * z)])
+    sums = np.zeros((4, texture.n_voxels))
     if len(wn):  # points are voxel-sorted: one segment per voxel that has any
-        sums[full] = np.add.reduceat(cols, starts[full], axis=0)
-    v, tot = sums[:, :3], sums[:, 3]
+        sums[:, full] = np.add.reduceat(rows, starts[full], axis=1)
+    v, tot = sums[:3].T, sums[3]
     ok = (np.sqrt(np.einsum("vk,vk->v", v, v)) >= (1.0 - RANK_ONE_SLACK) * tot) \
         & (texture.rS <= 0.0) & (tot > 0.0)
     return ok, v
