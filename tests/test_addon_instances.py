@@ -5,7 +5,6 @@ that is not rendered, Geometry Nodes instances not realized, an Empty instancing
 collection (nested instances inside)."""
 from __future__ import annotations
 
-import importlib
 import math
 import os
 
@@ -23,21 +22,7 @@ COVERAGE_REL = 0.15
 RES = 64
 
 
-@pytest.fixture(scope="module")
-def addon(extension):
-    extension.register()
-    mods = {name: importlib.import_module(f"{extension.__name__}.aniso3dtex_addon.{name}")
-            for name in ("operators", "gather")}
-    yield mods
-    bpy.ops.wm.read_factory_settings(use_empty=True)
-    extension.unregister()
-
-
-@pytest.fixture(autouse=True)
-def factory(addon):
-    bpy.ops.wm.read_factory_settings(use_empty=True)
-    yield
-    bpy.ops.wm.read_factory_settings(use_empty=True)
+pytestmark = pytest.mark.usefixtures("factory")  # conftest: registered, empty scene around each
 
 
 def _select_only(*objs):
@@ -140,16 +125,15 @@ def _frame(addon, objs):
     return mesh
 
 
-def _assert_gathered_is_what_cycles_renders(addon, mesh, cycles):
+def _assert_gathered_is_what_cycles_renders(addon, mesh, cycles, rel=0.01):
     """Cycles rendering the gathered triangles covers what it covers rendering the scene
     (the gather is exact; what remains between preview and Cycles is the method's). Resets
     the scene (render_polygons starts from an empty one)."""
     from bench.cycles_reference import render_polygons
 
-    scene_export = importlib.import_module(addon["gather"].__name__.rsplit(".", 1)[0] + ".scene_export")
-    d, _ = scene_export.scene_dict(bpy.context.scene, (RES, RES))
+    d, _ = addon["scene_export"].scene_dict(bpy.context.scene, (RES, RES))
     got = float(render_polygons(mesh, d, spp=16)[..., 3].mean())
-    assert got == pytest.approx(cycles, rel=0.01)
+    assert got == pytest.approx(cycles, rel=rel)
 
 
 def _assert_coverage(preview, cycles):
@@ -354,15 +338,47 @@ def test_real_textured_asset_instances_match_cycles(addon, tmp_path, real_assets
     _assert_gathered_is_what_cycles_renders(addon, mesh, cycles)
 
 
-def test_real_cut_out_asset_instances_gather_what_cycles_renders(addon, real_assets):
+def test_real_cut_out_asset_instances_match_cycles(addon, tmp_path, real_assets):
     """The bush's leaf cards are cut out by their texture's alpha: the gathered instances
     (geometry, UVs, alpha read back from the Principled material) cover in Cycles what the
-    Blender scene covers."""
+    Blender scene covers, and the preview covers it within the issue's bound (thin shells
+    count its doubled cards once: without them the preview was +31 %)."""
     source, empties = _asset_instances(real_assets, "bush")
+    _select_only(*empties)
     mesh = _frame(addon, empties)
     assert mesh.n_faces == 2 * source.n_faces
     assert any(m.image is not None and m.image[..., 3].min() < 0.5 for m in mesh.materials)
-    _assert_gathered_is_what_cycles_renders(addon, mesh, _cycles_coverage())
+    s, preview, report = _bake_and_preview(tmp_path)
+    assert s.last_instances == 2
+    cycles = _cycles_coverage()
+    _assert_coverage(preview, cycles)
+    _assert_gathered_is_what_cycles_renders(addon, mesh, cycles)
+
+
+def test_one_bush_instance_bakes_as_the_cli_bakes_its_obj(addon, cli, tmp_path, real_assets):
+    """The add-on's path (OBJ -> Blender objects and Principled materials -> an instanced
+    collection -> gathered) and the CLI's (``python -m core bake`` on the OBJ) bake the same
+    texture: the same voxel size, previews of the same scene within 1 % coverage (what is
+    left between the preview and Cycles is then the core's, not the add-on's)."""
+    from core import render, store
+
+    _, empties = _asset_instances(real_assets, "bush", copies=1)
+    _select_only(*empties)
+    _frame(addon, empties)
+    s = bpy.context.scene.aniso3dtex
+    s.size_mode, s.voxel_size = "VOXEL_SIZE", 0.05
+    _, preview, _ = _bake_and_preview(tmp_path / "addon")  # writes addon/bush_0
+    r = cli("bake", str(real_assets / "bush" / "bush.obj"), "--scale", "0.01", "--y-up",
+            "--voxel-size", "0.05", "--out", str(tmp_path / "bush"))
+    assert r.returncode == 0, r.stderr
+    d, _ = addon["scene_export"].scene_dict(bpy.context.scene, (RES, RES))
+    texture = store.load(str(tmp_path / "bush"))
+    baked = store.load(addon["properties"].last_prefix(s))
+    assert texture.grid.dims == baked.grid.dims
+    via_cli = float(render.render(texture, d, samples=4)[..., 3].mean())
+    assert preview == pytest.approx(via_cli, rel=0.01), (preview, via_cli)
+    cycles = _cycles_coverage()
+    _assert_coverage(preview, cycles)
 
 
 # -- visibility inside an instanced collection --------------------------------------------------
@@ -527,3 +543,220 @@ def test_nested_geometry_nodes_instancer_not_rendered_keeps_its_instances(addon)
     assert warnings == [] and mesh.n_faces == 2 * 120 * 2  # the leaves, no trunk
     _camera_and_sun(*mesh.bounds())
     _assert_gathered_is_what_cycles_renders(addon, mesh, _cycles_coverage())
+
+
+# -- hair curves (baked as prisms), point clouds and hair strands (named, left out) -----------------
+
+def _fur(count=300, points=6, radius=None, seed=1):
+    """A Curves object: ``count`` random-walk hairs of ``points`` points in a 1 m box, the
+    points' radius attribute ``radius`` (None: no attribute, Cycles' default)."""
+    rng = np.random.default_rng(seed)
+    curves = bpy.data.hair_curves.new("fur")
+    curves.add_curves([points] * count)
+    steps = rng.normal(size=(count, points, 3)) * 0.06
+    steps[:, 0] = 0.0
+    pos = rng.uniform(-0.5, 0.5, (count, 1, 3)) + np.cumsum(steps, axis=1)
+    curves.position_data.foreach_set("vector", pos.astype(np.float32).ravel())
+    if radius is not None:
+        attr = curves.attributes.new("radius", "FLOAT", "POINT")
+        attr.data.foreach_set("value", np.full(count * points, radius, np.float32))
+    mat = bpy.data.materials.new("fur")
+    if mat.node_tree is None:
+        mat.use_nodes = True
+    bsdf = next(n for n in mat.node_tree.nodes if n.type == "BSDF_PRINCIPLED")
+    bsdf.inputs["Base Color"].default_value = (0.6, 0.4, 0.2, 1.0)
+    curves.materials.append(mat)
+    obj = bpy.data.objects.new("Fur", curves)
+    bpy.context.scene.collection.objects.link(obj)
+    bpy.context.view_layer.update()
+    return obj
+
+
+@pytest.mark.parametrize("radius", [None, 0.02])
+def test_hair_curves_bake_as_prisms_covering_what_cycles_covers(addon, tmp_path, radius):
+    """Hair curves (Cycles' default radius 0.005, or a radius attribute): the preview covers
+    what Cycles' render of the curves covers, with their colour, and so does Cycles
+    rendering the gathered prisms (one-sided, 6 triangles a segment)."""
+    fur = _fur(radius=radius)
+    _select_only(fur)
+    mesh = _frame(addon, [fur])
+    assert mesh.n_faces == 300 * 5 * 6 and not any(m.two_sided for m in mesh.materials)
+    assert mesh.materials[0].kd == pytest.approx((0.6, 0.4, 0.2))
+    s, preview, report = _bake_and_preview(tmp_path)
+    cycles_img = render_blender_scene(bpy.context.scene, RES, RES, spp=16)
+    cycles = float(cycles_img[..., 3].mean())
+    _assert_coverage(preview, cycles)
+    px = np.empty(RES * RES * 4, np.float32)
+    bpy.data.images["Aniso3DTex Preview"].pixels.foreach_get(px)
+    colour = float(px.reshape(-1, 4)[:, :3].mean())
+    assert colour == pytest.approx(float(cycles_img[..., :3].mean()), rel=COVERAGE_REL)
+    _assert_gathered_is_what_cycles_renders(addon, mesh, cycles, rel=0.05)
+
+
+def test_prisms_are_two_radii_wide_on_average_and_face_outward(addon):
+    """strands.tubes: a segment's prism, seen from directions around its axis, is 2 r wide
+    on average (-9 / +5 % at most), its faces point away from the axis, and segments join
+    the points of each curve only (a cyclic one also its last to its first)."""
+    st = addon["strands"]
+    start, end, curve = st.segments(np.array([0, 3, 5, 9]), np.array([False, False, True]))
+    np.testing.assert_array_equal(start, [0, 1, 3, 5, 6, 7, 8])
+    np.testing.assert_array_equal(end, [1, 2, 4, 6, 7, 8, 5])
+    np.testing.assert_array_equal(curve, [0, 0, 1, 2, 2, 2, 2])
+    axis = np.array([0.3, -0.5, 0.8]) / np.linalg.norm([0.3, -0.5, 0.8])
+    r = 0.01
+    verts, faces = st.tubes(np.stack([np.zeros(3), axis]), np.full(2, r), np.array([0]), np.array([1]))
+    assert faces.shape == (2 * st.SIDES, 3)
+    tri = verts[faces]
+    normal = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    centre = tri.mean(axis=1)
+    radial = centre - np.outer(centre @ axis, axis)
+    assert (np.einsum("ij,ij->i", normal, radial) > 0).all()  # outward
+    area = 0.5 * np.linalg.norm(normal, axis=1)
+    u = np.cross(axis, [1.0, 0.0, 0.0])
+    u /= np.linalg.norm(u)
+    w = np.cross(axis, u)
+    theta = np.linspace(0, 2 * np.pi, 720, endpoint=False)
+    views = np.outer(np.cos(theta), u) + np.outer(np.sin(theta), w)  # perpendicular to the axis
+    unit = normal / np.linalg.norm(normal, axis=1, keepdims=True)
+    # one-sided: the faces turned to the view; per unit length (the segment is 1 long)
+    width = (np.clip(views @ unit.T, 0, None) * area).sum(axis=1)
+    assert width.mean() == pytest.approx(2 * r, rel=1e-3)
+    assert width.min() >= 0.9 * 2 * r and width.max() <= 1.05 * 2 * r
+
+
+def test_hair_curves_keep_a_constant_alpha(addon):
+    """A constant Principled Alpha on the hair material scales the prisms' cut-out as on
+    faces (a 1 x 1 image, the prisms' UVs at 0); nothing is noted."""
+    fur = _fur(count=4)
+    bsdf = next(n for n in fur.data.materials[0].node_tree.nodes if n.type == "BSDF_PRINCIPLED")
+    bsdf.inputs["Alpha"].default_value = 0.5
+    mesh, warnings = addon["gather"].gather([fur], bpy.context.evaluated_depsgraph_get())
+    assert warnings == []
+    assert mesh.materials[0].image.shape == (1, 1, 4) and mesh.materials[0].image[0, 0, 3] == 0.5
+    assert mesh.uvs is not None and not mesh.uvs.any()
+
+
+def test_curve_radius_default_is_what_cycles_renders(addon):
+    """One straight 1 m hair without a radius attribute covers 1 m x 2 r in Cycles with
+    r = gather.DEFAULT_CURVE_RADIUS (the measurement the constant comes from)."""
+    curves = bpy.data.hair_curves.new("hair")
+    curves.add_curves([5])
+    curves.position_data.foreach_set("vector", np.array(
+        [(x, 0.0, 0.0) for x in np.linspace(-0.5, 0.5, 5)], np.float32).ravel())
+    hair = bpy.data.objects.new("Hair", curves)
+    bpy.context.scene.collection.objects.link(hair)
+    _camera_and_sun((-0.6, 0.0, -0.6), (0.6, 0.0, 0.6))
+    scene = bpy.context.scene
+    span = scene.camera.data.ortho_scale
+    img = render_blender_scene(scene, 128, 128, spp=16)
+    width = float(img[..., 3].mean()) * span * span / 1.0
+    assert width == pytest.approx(2 * addon["gather"].DEFAULT_CURVE_RADIUS, rel=0.1)
+    mesh, _ = addon["gather"].gather([hair], bpy.context.evaluated_depsgraph_get())
+    assert mesh.total_area() == pytest.approx(
+        3 * 1.0 * np.sqrt(3) * addon["gather"].DEFAULT_CURVE_RADIUS * addon["strands"].PRISM_SCALE,
+        rel=1e-4)  # three sides of sqrt(3) x the circumradius, 1 m long
+
+
+# -- what Cycles renders that the bake leaves out: hair curves, point clouds, hair strands -----------
+
+def _points_object(name, verts, radius=None):
+    """A mesh object whose Geometry Nodes turn its vertices into a point cloud (Mesh to Points,
+    radius ``radius``, or no radius attribute with None), the mesh dropped."""
+    from bench.instances import _group
+
+    obj = _mesh_object(name, verts, [])
+    ng, gin, gout = _group(bpy, f"{name} points")
+    to_points = ng.nodes.new("GeometryNodeMeshToPoints")
+    ng.links.new(gin.outputs[0], to_points.inputs["Mesh"])
+    out = to_points.outputs["Points"]
+    if radius is None:
+        rm = ng.nodes.new("GeometryNodeRemoveAttribute")
+        rm.inputs["Name"].default_value = "radius"
+        ng.links.new(out, rm.inputs["Geometry"])
+        out = rm.outputs["Geometry"]
+    else:
+        to_points.inputs["Radius"].default_value = radius
+    ng.links.new(out, gout.inputs[0])
+    obj.modifiers.new("points", "NODES").node_group = ng
+    bpy.context.view_layer.update()
+    return obj
+
+
+def test_hair_strands_are_named_not_silent_and_point_clouds_baked(addon):
+    """Hair particles rendered as paths: Cycles draws them, the bake leaves them out and one
+    warning line names them. A Curves object and a Geometry Nodes point cloud are baked
+    (prisms, icosahedra); an empty point cloud object renders nothing, and says so."""
+    card = _mesh_object("card", [(0, 0, 0), (1, 0, 0), (1, 0, 1), (0, 0, 1)], [(0, 1, 2, 3)])
+    curves = bpy.data.hair_curves.new("hair")
+    curves.add_curves([4, 4])
+    hair = bpy.data.objects.new("Hair", curves)
+    bpy.context.scene.collection.objects.link(hair)
+    dots = _points_object("Dots", [(0, 1, 0), (1, 1, 0), (1, 1, 1)], radius=0.05)
+    points = bpy.data.objects.new("Points", bpy.data.pointclouds.new("points"))
+    bpy.context.scene.collection.objects.link(points)
+    bpy.ops.mesh.primitive_plane_add()
+    furry = bpy.context.active_object
+    furry.name = "Furry"
+    fur = furry.modifiers.new("fur", "PARTICLE_SYSTEM").particle_system
+    fur.name = "fur"
+    fur.settings.type, fur.settings.count = "HAIR", 20
+    bpy.context.view_layer.update()
+    objs = [card, hair, dots, points, furry]
+    _select_only(*objs)
+    mesh, warnings = addon["gather"].gather(objs, bpy.context.evaluated_depsgraph_get())
+    # the card, Hair's 2 curves of 3 segments, Dots' 3 points, Furry's plane
+    assert mesh.n_faces == 2 + 6 * 2 * 3 + 20 * 3 + 2
+    line = [w for w in warnings if "leaves out" in w]
+    assert len(line) == 1 and "Furry (hair particles 'fur')" in line[0], warnings
+    assert "Hair" not in line[0] and "Dots" not in line[0]
+    assert any("skipped Points" in w for w in warnings), warnings
+    with pytest.raises(InputError, match=r"nothing to bake: Points renders no faces"):
+        addon["gather"].gather([points], bpy.context.evaluated_depsgraph_get())
+
+
+def test_point_cloud_bakes_as_icosahedra_covering_what_cycles_covers(addon, tmp_path):
+    """400 points (radius 0.02) Geometry Nodes make from a mesh's vertices: Cycles draws
+    spheres; the preview of their icosahedra covers what Cycles covers, and so does Cycles
+    rendering the gathered icosahedra."""
+    rng = np.random.default_rng(4)
+    dots = _points_object("Dots", [tuple(v) for v in rng.uniform(-0.5, 0.5, (400, 3))], radius=0.02)
+    _select_only(dots)
+    mesh = _frame(addon, [dots])
+    assert mesh.n_faces == 400 * 20 and not any(m.two_sided for m in mesh.materials)
+    s, preview, report = _bake_and_preview(tmp_path)
+    cycles = _cycles_coverage()
+    _assert_coverage(preview, cycles)
+    _assert_gathered_is_what_cycles_renders(addon, mesh, cycles, rel=0.05)
+
+
+def test_point_radius_default_is_what_cycles_renders(addon):
+    """One point without a radius attribute covers pi r^2 in Cycles with r =
+    gather.DEFAULT_POINT_RADIUS; its icosahedron's surface is 4 pi r^2 (mean projection pi r^2)."""
+    dot = _points_object("Dot", [(0.0, 0.0, 0.0)])
+    _camera_and_sun((-0.1, 0.0, -0.1), (0.1, 0.0, 0.1))
+    scene = bpy.context.scene
+    span = scene.camera.data.ortho_scale
+    img = render_blender_scene(scene, 128, 128, spp=16)
+    r = addon["gather"].DEFAULT_POINT_RADIUS
+    assert float(img[..., 3].mean()) * span * span == pytest.approx(np.pi * r * r, rel=0.05)
+    mesh, _ = addon["gather"].gather([dot], bpy.context.evaluated_depsgraph_get())
+    assert mesh.total_area() == pytest.approx(4 * np.pi * r * r, rel=1e-6)
+
+
+def test_icosahedra_show_a_spheres_area_on_average_and_face_outward(addon):
+    """strands.spheres: the icosahedron's projected area over random directions is pi r^2 on
+    average (within 5 % any way), its faces point away from the centre."""
+    st = addon["strands"]
+    r = 0.03
+    centre = np.array([1.0, -2.0, 0.5])
+    verts, faces = st.spheres(centre[None], np.array([r]))
+    tri = verts[faces]
+    normal = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    assert (np.einsum("ij,ij->i", normal, tri.mean(axis=1) - centre) > 0).all()
+    area = 0.5 * np.linalg.norm(normal, axis=1)
+    unit = normal / (2 * area[:, None])
+    views = np.random.default_rng(0).normal(size=(4000, 3))
+    views /= np.linalg.norm(views, axis=1, keepdims=True)
+    shown = (np.clip(views @ unit.T, 0, None) * area).sum(axis=1)
+    assert shown.mean() == pytest.approx(np.pi * r * r, rel=5e-3)
+    assert shown.min() >= 0.95 * np.pi * r * r and shown.max() <= 1.05 * np.pi * r * r

@@ -88,3 +88,16 @@ def test_script_names_an_empty_that_instances_nothing(run_py, tmp_path):
     r = run_py(SCRIPT, str(blend), "--objects", "marker", "--out", str(tmp_path / "o"), cwd=tmp_path)
     line = _one_line_error(r)
     assert "object 'marker' is an empty that instances nothing, not a mesh" in line, line
+
+
+def test_script_says_an_empty_point_cloud_renders_no_faces(run_py, tmp_path):
+    import bpy
+
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    bpy.context.scene.collection.objects.link(bpy.data.objects.new("Points", bpy.data.pointclouds.new("p")))
+    blend = tmp_path / "points.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(blend))
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    r = run_py(SCRIPT, str(blend), "--objects", "Points", "--out", str(tmp_path / "o"), cwd=tmp_path)
+    line = _one_line_error(r)
+    assert "nothing to bake: Points renders no faces" in line, line
