@@ -28,6 +28,15 @@ def _check_scene(scene):
     assert len(suns) == 1 and suns[0].data.energy == pytest.approx(3.0)
 
 
+def _flat_shaded(me):
+    """The conventions' geometric normals: Cycles renders the scene as the bake sees it."""
+    import numpy as np
+
+    smooth = np.zeros(len(me.polygons), dtype=bool)
+    me.polygons.foreach_get("use_smooth", smooth)
+    return not smooth.any()
+
+
 def _principled(mat):
     return any(n.bl_idname == "ShaderNodeBsdfPrincipled" for n in mat.node_tree.nodes)
 
@@ -39,6 +48,7 @@ def test_tree_blend(open_blend):
     assert len(meshes) == 1
     me = meshes[0].data
     assert len(me.polygons) > 50_000
+    assert _flat_shaded(me)
     assert len(me.materials) == 5 and all(_principled(m) for m in me.materials)
     leaf = me.materials[1]
     assert any(n.bl_idname == "ShaderNodeNewGeometry" for n in leaf.node_tree.nodes)
@@ -56,6 +66,7 @@ def test_flakes_blend(open_blend):
     obj = scene.objects["flakes_random"]
     assert len(obj.data.polygons) == 40_000
     assert scene.objects["flakes_horizontal"].hide_render
+    assert all(_flat_shaded(scene.objects[n].data) for n in ("flakes_random", "flakes_horizontal"))
 
 
 def _blender_mesh():
