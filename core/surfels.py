@@ -18,7 +18,7 @@ import numpy as np
 from .clip import SubPolygons
 from .jobs import map_blocks
 from .mesh import Mesh
-from .texture_lookup import MipPyramid, piece_means
+from .texture_lookup import MipPyramid, face_table, piece_means
 
 
 class Surfels:
@@ -172,20 +172,23 @@ def _image_key(image) -> tuple:
 def texture_means(sub: SubPolygons, sel: np.ndarray, mesh: Mesh, image):
     """(rgb (P, 3) alpha-weighted mean colour, alpha (P,) mean or None for RGB images) of
     ``image`` (an array or its :class:`~core.texture_lookup.MipPyramid`) over the UV
-    footprints of pieces ``sel`` of ``sub`` (clipped with centroids) of ``mesh``."""
-    uvs, vertices, faces = mesh.uvs, mesh.vertices, mesh.faces
+    footprints of pieces ``sel`` of ``sub`` (clipped with centroids) of ``mesh``.
+
+    What a piece needs of its face (its UV-to-texel map and corners in voxel units) is
+    computed once per face of the pieces' faces (core.texture_lookup.face_table)."""
     pyramid = image if isinstance(image, MipPyramid) else MipPyramid(image)
-    mom = sub.moments_b12
-    grid = sub.grid
+    mom, grid = sub.moments_b12, sub.grid
+    used = np.zeros(mesh.n_faces, dtype=bool)
+    used[sub.face[sel]] = True
+    faces = np.flatnonzero(used)
+    row = np.zeros(mesh.n_faces, dtype=np.intp)  # face -> its row of the table
+    row[faces] = np.arange(len(faces))
+    tri_vox = grid.to_voxel_units(mesh.vertices[mesh.faces[faces]])
+    table = face_table(mesh.uvs[faces], tri_vox, pyramid.size)
 
     def block(a, b):
         s = sel[a:b]
-        c = mom[s]
-        face = sub.face[s]
-        bary = np.column_stack([1.0 - c[:, 0] - c[:, 1], c[:, 0], c[:, 1]])
-        tri_vox = grid.to_voxel_units(vertices[faces[face]])
-        ijk = np.stack(np.unravel_index(sub.voxel[s], grid.dims), axis=1).astype(np.float64)
-        return piece_means(pyramid, uvs[face], bary, c[:, 2:], tri_vox, ijk)
+        return piece_means(pyramid, table, row[sub.face[s]], mom[s])
 
     parts = map_blocks(block, len(sel), TEXTURE_BLOCK)
     rgb = np.concatenate([p[0] for p in parts])

@@ -6,14 +6,23 @@ outline) give the footprint's centre and covariance in texels. The mean of the i
 the footprint is then read from a premultiplied-alpha mip pyramid (each level the box average
 of the image over cells of 2^k texels, wrapping as Blender's Image Texture node repeats):
 ``N`` taps along the footprint's long axis (N = its aspect, at most :data:`MAX_TAPS`), each a
-trilinear lookup at the level whose filter has the footprint's spread across. Premultiplied,
-so the colour of a half-transparent piece is the colour of its opaque part (the alpha-weighted
+bilinear lookup at the level whose filter has the footprint's spread across (trilinear between
+two levels only where the wanted level is not near one, :data:`LEVEL_SNAP`). Premultiplied, so
+the colour of a half-transparent piece is the colour of its opaque part (the alpha-weighted
 mean) and alpha its coverage.
 
 Why not sample the piece's fan triangles (the earlier way): the same face's texels were
 re-read for every voxel it crosses (16 samples per fan triangle, ~15M samples for a 500k-piece
 bake), and it needed every piece's outline from the clipper (2-3x the clip). Here a piece
-costs ``8 N`` gathers of one float32 RGBA row, whatever its size in texels.
+costs a few taps of four 16-byte gathers each, whatever its size in texels.
+
+Cost (what the layout is for). Everything a piece needs of its face (the UV-to-texel map, its
+inverse, the face's corners in voxel units) is computed once per face (:func:`face_table`)
+and gathered per piece. The per-piece and per-tap arithmetic runs in float32 on columns. Taps
+are laid out (taps, lines) per group of lines with the same tap count, so per-line values
+broadcast along the taps without being repeated, and each level is stored with a wrapped
+extra row and column, so a bilinear lookup's four texels are ``i, i + 1, i + W, i + W + 1``
+with no wrap test of their own.
 """
 from __future__ import annotations
 
@@ -30,15 +39,20 @@ ROWS_FROM = 3.0
 #: taps as at one texel, for +0.0003 mean error on the real assets (the tests' measure).
 MIN_SPACING = 1.5
 
-#: Pieces per block of lookups: their taps' temporaries stay in cache.
-BLOCK = 1 << 11
+#: Trilinear only between: a wanted level within this fraction of a level of a pyramid level
+#: is read from that level alone (half the taps' work; the filter's width is then off by at
+#: most 2^0.25, which moved the tests' worst real-asset error by < 0.0005).
+LEVEL_SNAP = 0.25
+
+_F = np.float32
 
 
 class MipPyramid:
     """Premultiplied linear RGBA levels of one (H, W, C) image, top row first, C = 3 or 4.
 
-    ``rows``  : (sum of level texels, 4) float32, every level's texels row-major, one array
-    ``base``, ``width``, ``height`` : (L,) int64 per level: first row and size
+    ``rows``  : (sum of padded level texels, 4) float32: level k as (h_k + 1, w_k + 1) texels
+                row-major, its last row and column the wrapped copies of its first ones
+    ``base``, ``width``, ``height`` : (L,) int64 per level: first row and (unpadded) size
     ``scale`` : (L, 2) float64 base texels per level texel (x, y)
     ``has_alpha`` : whether the image had an alpha channel
     """
@@ -58,205 +72,323 @@ class MipPyramid:
         while levels[-1].shape[:2] != (1, 1):
             levels.append(_halve(levels[-1]))
             sizes.append(levels[-1].shape[:2])
-        levels = [lvl.reshape(-1, 4) for lvl in levels]
-        self.rows = np.concatenate(levels)
+        padded = [np.pad(lvl, ((0, 1), (0, 1), (0, 0)), mode="wrap").reshape(-1, 4)
+                  for lvl in levels]
+        self.rows = np.concatenate(padded)
+        # one complex128 per texel: a 16-byte RGBA row gathers as one scalar
+        self._texels = self.rows.view(np.complex128).ravel()
         sizes = np.array(sizes, dtype=np.int64)
         self.height, self.width = sizes[:, 0], sizes[:, 1]
-        self.base = np.concatenate([[0], np.cumsum(sizes[:, 0] * sizes[:, 1])[:-1]]).astype(np.int64)
+        n = (sizes[:, 0] + 1) * (sizes[:, 1] + 1)
+        self.base = np.concatenate([[0], np.cumsum(n)[:-1]]).astype(np.int64)
         self.scale = np.column_stack([w / self.width, h / self.height]).astype(np.float64)
         self.size = (h, w)
-        # per level, as floats: the lookups' index arithmetic runs in float64 (exact here)
-        self.inv_scale = 1.0 / self.scale
-        self.width_f, self.height_f = self.width.astype(np.float64), self.height.astype(np.float64)
-        self.base_f = self.base.astype(np.float64)
+        # per level, float32 (the taps' arithmetic; texel indices exact below 2^24)
+        self._lw, self._lh = self.width.astype(_F), self.height.astype(_F)
+        self._ilw, self._ilh = (1.0 / self.width).astype(_F), (1.0 / self.height).astype(_F)
+        self._stride = (self.width + 1).astype(_F)
+        self._base = self.base.astype(_F)
+        self._sx, self._sy = (1.0 / self.scale[:, 0]).astype(_F), (1.0 / self.scale[:, 1]).astype(_F)
+        if len(self.rows) >= 2 ** 24:
+            raise ValueError(f"texture image too large for the lookup: {w} x {h}")
 
     @property
     def n_levels(self) -> int:
         return len(self.base)
 
-    def _taps(self, level, x0, dx, y0, dy, taps):
-        """(T, 4) bilinear lookups along lines of taps: line l has ``taps[l]`` taps at base
-        texel positions (x0 + (j + 1/2) dx, y0 + (j + 1/2) dy), j = 0 .. taps - 1, on level
-        ``level[l]``, repeating outside the image; the lines' taps consecutive. The per-tap
-        work runs in float32 (exact integers below 2^24 texel rows) on line parameters
-        repeated to the taps (np.repeat: a contiguous copy, no gather)."""
-        f = np.float32 if len(self.rows) < 2 ** 24 else np.float64
-        inv = self.inv_scale[level]
-        lw, lh = self.width_f[level], self.height_f[level]
-        par = np.empty((8, len(level)), dtype=f)  # parameter-major: repeated rows contiguous
-        par[0] = x0 * inv[:, 0] - 0.5  # level texel coordinates, texel centres at integers
-        par[1] = dx * inv[:, 0]
-        par[2] = y0 * inv[:, 1] - 0.5
-        par[3] = dy * inv[:, 1]
-        par[4], par[5] = lw, 1.0 / lw
-        par[6], par[7] = lh, 1.0 / lh
-        base = np.repeat(self.base_f[level].astype(f), taps)
-        par = np.repeat(par, taps, axis=1)
-        starts = np.cumsum(taps) - taps
-        j = np.arange(par.shape[1], dtype=f)
-        j -= np.repeat((starts - 0.5).astype(f), taps)
-        fx = par[1] * j
-        fx += par[0]
-        fy = par[3] * j
-        fy += par[2]
-        x0 = np.floor(fx)
-        y0 = np.floor(fy)
-        fx -= x0
-        fy -= y0
-        lw, lh = par[4], par[6]
-        x0 -= lw * np.floor(x0 * par[5])  # wrap (repeat) into [0, lw)
-        y0 -= lh * np.floor(y0 * par[7])
-        x0[x0 >= lw] -= lw[x0 >= lw]  # rounding at the top end
-        y0[y0 >= lh] -= lh[y0 >= lh]
-        x1 = x0 + 1
-        x1[x1 == lw] = 0
-        y1 = y0 + 1
-        y1[y1 == lh] = 0
-        y0 *= lw
-        y0 += base
-        y1 *= lw
-        y1 += base
-        t = self.rows
-        fx = fx.astype(np.float32)[:, None]
-        fy = fy.astype(np.float32)[:, None]
-        top = t.take((y0 + x0).astype(np.int64), axis=0)
-        top += (t.take((y0 + x1).astype(np.int64), axis=0) - top) * fx
-        bot = t.take((y1 + x0).astype(np.int64), axis=0)
-        bot += (t.take((y1 + x1).astype(np.int64), axis=0) - bot) * fx
-        top += (bot - top) * fy
-        return top
+    def level(self, k: int) -> np.ndarray:
+        """Level ``k`` as an (h_k, w_k, 4) view (without its wrapped row and column)."""
+        h, w = int(self.height[k]), int(self.width[k])
+        b = int(self.base[k])
+        return self.rows[b:b + (h + 1) * (w + 1)].reshape(h + 1, w + 1, 4)[:h, :w]
 
-    def footprint_mean(self, centre: np.ndarray, cov: np.ndarray, bounds=None) -> np.ndarray:
-        """:meth:`_footprint_mean` in blocks of :data:`BLOCK` pieces (temporaries in cache)."""
-        out = np.empty((len(centre), 4), dtype=np.float32)
-        for a in range(0, len(centre), BLOCK):
-            b = a + BLOCK
-            out[a:b] = self._footprint_mean(centre[a:b], cov[a:b],
-                                            None if bounds is None else [x[a:b] for x in bounds])
-        return out
-
-    def _footprint_mean(self, centre: np.ndarray, cov: np.ndarray, bounds=None) -> np.ndarray:
+    def footprint_mean(self, centre: np.ndarray, cov: np.ndarray, chord=None) -> np.ndarray:
         """(P, 4) premultiplied RGBA mean of the image over footprints of base-texel centre
         ``centre`` (P, 2) (x right, y down) and covariance ``cov`` (P, 3) = (xx, xy, yy) in
         texels^2, the footprints taken as uniform over their area (a piece of a face).
-
-        The reference the filter width is matched to is the piece's area mean of the bilinear
-        image (as Blender samples it): the footprint's spread plus bilinear's own 1/6 texel^2.
-        A level k cell is 2^k texels wide; its bilinear lookup spreads like (3 w^2 - 1) / 12,
-        which fixes w for a wanted spread. Between levels, trilinear. The taps of all pieces
-        run as one flat array (a piece's taps consecutive).
-
-        ``bounds``: :func:`piece_bounds` of the pieces (their faces and voxels): taps then
-        stay on the piece's chord along the axis, so a colour edge on the piece's boundary (a
-        UV island's border, a voxel plane) does not bleed in."""
-        cxx, cxy, cyy = cov[:, 0], cov[:, 1], cov[:, 2]
-        half_tr = 0.5 * (cxx + cyy)
-        disc = np.sqrt(np.maximum(0.25 * (cxx - cyy) ** 2 + cxy * cxy, 0.0))
-        lmax = np.maximum(half_tr + disc, 0.0)  # variances along the footprint's axes
-        lmin = np.maximum(half_tr - disc, 0.0)
-        # uniform widths with those variances (a box of width L has variance L^2 / 12)
-        Lmax, Lmin = np.sqrt(12.0 * lmax), np.sqrt(12.0 * lmin)
-        # rows of taps across the footprint where it is wide: a row's filter is then narrower
-        # and the taps together come closer to a box than one wide mip filter
-        rows = np.where(Lmin >= ROWS_FROM, 2, 1)
-        width = Lmin / rows
-        taps = np.clip(np.ceil(Lmax / np.maximum(width, MIN_SPACING)), 1, MAX_TAPS).astype(np.int64)
-        across = np.maximum(width, Lmax / taps)
-        w = np.sqrt((across * across + 3.0) / 3.0)
-        lam = np.clip(np.log2(w), 0.0, self.n_levels - 1)
-        k0 = np.floor(lam).astype(np.int64)
-        fk = (lam - k0).astype(np.float32)
-        k1 = np.minimum(k0 + 1, self.n_levels - 1)
-        # unit major axis: eigenvector (lmax - cyy, cxy), or (0, 1) / (1, 0) where that is 0
-        ax, ay = lmax - cyy, cxy.copy()
-        flat = (np.abs(ax) + np.abs(ay)) == 0
-        ax[flat] = np.where(cyy[flat] > cxx[flat], 0.0, 1.0)
-        ay[flat] = np.where(cyy[flat] > cxx[flat], 1.0, 0.0)
-        n = np.hypot(ax, ay)
-        ax /= n
-        ay /= n
-        # the taps span the box of the footprint's spread along each axis, cut to the chord
-        # of the piece through its centroid where its faces and voxels are known
-        lo, hi = -0.5 * Lmax, 0.5 * Lmax
-        clo, chi = -0.5 * Lmin, 0.5 * Lmin
-        if bounds is not None:
-            lo, hi = _chord(bounds, ax, ay, lo, hi)
-            two = rows == 2
-            if two.any():
-                b2 = [x[two] for x in bounds]
-                clo[two], chi[two] = _chord(b2, -ay[two], ax[two], clo[two], chi[two])
-        step = (hi - lo) / taps
-        # lines of taps: one per row, at c = clo + (i + 1/2) (chi - clo) / rows across
-        line = np.repeat(np.arange(len(centre)), rows)
-        first = np.cumsum(rows) - rows
-        i = np.arange(len(line)) - np.repeat(first, rows)
-        c = clo[line] + (i + 0.5) * ((chi - clo) / rows)[line]
-        axl, ayl = ax[line], ay[line]
-        x0 = centre[line, 0] + lo[line] * axl - c * ayl
-        y0 = centre[line, 1] + lo[line] * ayl + c * axl
-        dx, dy = step[line] * axl, step[line] * ayl
-        nt = taps[line]
-        a = self._taps(k0[line], x0, dx, y0, dy, nt)
-        b = self._taps(k1[line], x0, dx, y0, dy, nt)
-        b -= a
-        b *= np.repeat(fk[line], nt)[:, None]
-        a += b
-        count = taps * rows
-        if not len(centre):
-            return np.zeros((0, 4), np.float32)
-        out = np.add.reduceat(a, np.cumsum(count) - count, axis=0)
-        out /= count[:, None].astype(np.float32)
-        return out
+        ``chord``: :func:`chord_data` of the pieces, or None (taps not kept inside them)."""
+        c = np.asarray(centre, dtype=_F)
+        v = np.asarray(cov, dtype=_F)
+        return footprint_means(self, c[:, 0], c[:, 1], v[:, 0], v[:, 1], v[:, 2], chord)
 
 
-def _chord(bounds, ax, ay, lo, hi):
-    """``[lo, hi]`` cut to the ``t`` whose point ``centre + t a`` (a: the unit axis, texels)
-    lies inside the piece's face (barycentrics >= 0) and voxel (its coordinates within the
-    voxel in [0, 1]). An interval that closes up (rounding) is left as it was."""
-    jinv, cb, frac, dvox = bounds
-    g1 = jinv[:, 0] * ax + jinv[:, 1] * ay  # d(b1, b2) / dt
-    g2 = jinv[:, 2] * ax + jinv[:, 3] * ay
-    rate = np.empty((len(ax), 6))
-    np.negative(g1, out=rate[:, 0])
-    rate[:, 0] -= g2
-    rate[:, 1], rate[:, 2] = g1, g2
-    for a in range(3):
-        np.multiply(dvox[:, 2 * a], g1, out=rate[:, 3 + a])
-        rate[:, 3 + a] += dvox[:, 2 * a + 1] * g2
-    v0 = np.empty((len(ax), 6))
-    np.maximum(cb, 0.0, out=v0[:, :3])
-    np.clip(frac, 0.0, 1.0, out=v0[:, 3:])
+def footprint_means(pyr: MipPyramid, cx, cy, cxx, cxy, cyy, chord=None) -> np.ndarray:
+    """:meth:`MipPyramid.footprint_mean` on float32 columns.
+
+    The reference the filter width is matched to is the piece's area mean of the bilinear
+    image (as Blender samples it): the footprint's spread plus bilinear's own 1/6 texel^2.
+    A level k cell is 2^k texels wide; its bilinear lookup spreads like (3 w^2 - 1) / 12,
+    which fixes w for a wanted spread. Where the taps stay inside the pieces (``chord``), a
+    colour edge on the piece's boundary (a UV island's border, a voxel plane) does not bleed
+    in."""
+    P = len(cx)
+    if not P:
+        return np.zeros((0, 4), np.float32)
+    half_tr = _F(0.5) * (cxx + cyy)
+    d = cxx - cyy
+    d *= _F(0.5)
+    disc = np.sqrt(np.maximum(d * d + cxy * cxy, 0.0))
+    lmax = np.maximum(half_tr + disc, 0.0)  # variances along the footprint's axes
+    lmin = np.maximum(half_tr - disc, 0.0)
+    # uniform widths with those variances (a box of width L has variance L^2 / 12)
+    Lmax, Lmin = np.sqrt(_F(12.0) * lmax), np.sqrt(_F(12.0) * lmin)
+    # rows of taps across the footprint where it is wide: a row's filter is then narrower
+    # and the taps together come closer to a box than one wide mip filter
+    two = Lmin >= ROWS_FROM
+    width = np.where(two, _F(0.5) * Lmin, Lmin)
+    taps = np.clip(np.ceil(Lmax / np.maximum(width, _F(MIN_SPACING))), 1, MAX_TAPS)
+    across = np.maximum(width, Lmax / taps)
+    w2 = across * across
+    w2 += 3.0
+    w2 *= _F(1.0 / 3.0)
+    lam = np.log2(w2)
+    lam *= 0.5
+    np.clip(lam, 0.0, pyr.n_levels - 1, out=lam)
+    # unit major axis: eigenvector (lmax - cyy, cxy), or (0, 1) / (1, 0) where that is 0
+    ax, ay = lmax - cyy, cxy.copy()
+    flat = (np.abs(ax) + np.abs(ay)) == 0
+    if flat.any():
+        ycol = cyy[flat] > cxx[flat]
+        ax[flat] = np.where(ycol, 0.0, 1.0)
+        ay[flat] = np.where(ycol, 1.0, 0.0)
+    n = np.hypot(ax, ay)
+    ax /= n
+    ay /= n
+    # the taps span the box of the footprint's spread along each axis, cut to the chord of
+    # the piece through its centroid where its face and voxel are known
+    hi = _F(0.5) * Lmax
+    lo = -hi
+    chi = _F(0.5) * Lmin
+    clo = -chi
+    if chord is not None:
+        # (a single tap sits at the centre of the chord: cut it too, it costs less than
+        # picking out the pieces with more)
+        lo, hi = _chord(chord, ax, ay, lo, hi)
+        if two.any():
+            idx = np.flatnonzero(two)
+            clo[idx], chi[idx] = _chord([c[idx] for c in chord], -ay[idx], ax[idx], clo[idx], chi[idx])
+    one = ~two
+    share = None
+    if one.all():
+        line = None
+        c = np.zeros(P, _F)
+    else:
+        rows = np.where(two, 2, 1)
+        line = np.repeat(np.arange(P), rows)
+        sec = np.zeros(len(line), bool)
+        sec[np.cumsum(rows)[two] - 1] = True  # the second line of a two-row piece
+        q = _F(0.25) * (chi - clo)
+        mid = _F(0.5) * (clo + chi)
+        c = np.where(one, mid, mid - q)[line]
+        c[sec] += _F(2.0) * q[line[sec]]
+        ax, ay, taps, lam, cx, cy = ax[line], ay[line], taps[line], lam[line], cx[line], cy[line]
+        lo, hi = lo[line], hi[line]
+        share = np.where(two[line], _F(0.5), _F(1.0))
+        if chord is not None:
+            # each row of a wide piece on its own chord, weighted by its length: the rows
+            # follow the piece's outline (a triangle's rows are not one box's)
+            idx = np.flatnonzero(two[line])
+            pl = line[idx]
+            box = _F(0.5) * Lmax[pl]
+            lo[idx], hi[idx] = _chord([v[pl] for v in chord], ax[idx], ay[idx], -box, box,
+                                      offset=c[idx])
+            length = hi[idx] - lo[idx]
+            both = np.zeros(P, _F)
+            np.add.at(both, pl, length)
+            share[idx] = length / np.where(both[pl] > 0, both[pl], 1.0)
+    step = (hi - lo) / taps
+    # a line's tap j at s = lo + (j + 1/2) step along, c across
+    t0 = lo + _F(0.5) * step
+    sx, sy = step * ax, step * ay
+    x0 = cx + t0 * ax - c * ay
+    y0 = cy + t0 * ay + c * ax
+    # each line's taps on level floor(lam) with weight 1 - f and on the next with weight f,
+    # a weight under LEVEL_SNAP moved onto the other level
+    k0 = np.floor(lam)
+    f = lam - k0
+    f = np.where(f < LEVEL_SNAP, 0.0, np.where(f > 1.0 - LEVEL_SNAP, 1.0, f)).astype(_F)
+    k0 = k0.astype(np.int8)
+    k1 = np.minimum(k0 + 1, pyr.n_levels - 1).astype(np.int8)
+    r0 = np.flatnonzero(f < 1.0)
+    r1 = np.flatnonzero(f > 0.0)
+    rec = np.concatenate([r0, r1])
+    level = np.concatenate([k0[r0], k1[r1]])
+    share = 1.0 / taps if share is None else share / taps
+    weight = np.concatenate([(1.0 - f[r0]) * share[r0], f[r1] * share[r1]])
+    ntap = taps[rec].astype(np.int8)
+    sums = _tap_sums(pyr, x0[rec], y0[rec], sx[rec], sy[rec], level, ntap)
+    sums *= weight[:, None]
+    owner = rec if line is None else line[rec]
+    return np.stack([np.bincount(owner, weights=sums[:, ch], minlength=P) for ch in range(4)],
+                    axis=1).astype(np.float32)
+
+
+def _tap_sums(pyr: MipPyramid, x0, y0, sx, sy, level, ntap) -> np.ndarray:
+    """(R, 4) sums over each record's ``ntap`` bilinear taps at base-texel positions
+    (x0 + j sx, y0 + j sy), j = 0 .. ntap - 1, on pyramid level ``level``, repeating outside
+    the image. Records are grouped by tap count: a group's taps are a (taps, records) array
+    whose per-record values broadcast along the taps."""
+    R = len(x0)
+    out = np.empty((R, 4), np.float32)  # in tap-count order
+    order = np.argsort(ntap, kind="stable")
+    counts = np.bincount(ntap, minlength=MAX_TAPS + 1)
+    # per record: its level's scale, size and layout (small-table gathers)
+    li = level[order].astype(np.intp)
+    psx, psy = pyr._sx[li], pyr._sy[li]
+    u0 = x0[order] * psx
+    u0 -= 0.5
+    v0 = y0[order] * psy
+    v0 -= 0.5
+    du = sx[order] * psx
+    dv = sy[order] * psy
+    lw, ilw, lh, ilh = pyr._lw[li], pyr._ilw[li], pyr._lh[li], pyr._ilh[li]
+    stride, base = pyr._stride[li], pyr._base[li]
+    texels = pyr._texels
+    start = 0
+    for nt in range(1, MAX_TAPS + 1):
+        cnt = int(counts[nt])
+        if not cnt:
+            continue
+        g = slice(start, start + cnt)
+        j = np.arange(nt, dtype=_F)[:, None]
+        u = j * du[g]
+        u += u0[g]
+        v = j * dv[g]
+        v += v0[g]
+        x = np.floor(u)
+        u -= x  # fraction
+        y = np.floor(v)
+        v -= y
+        w_, iw, h_, ih = lw[g], ilw[g], lh[g], ilh[g]
+        # wrap (repeat) into [0, w): (x + 1/2) / w is never within rounding of an integer
+        x -= w_ * np.floor((x + 0.5) * iw)
+        y -= h_ * np.floor((y + 0.5) * ih)
+        st = stride[g]
+        y *= st
+        y += x
+        y += base[g]
+        # the four texels of every tap in one gather, then channel-major (contiguous math)
+        idx = np.empty((4, nt, cnt), np.intp)
+        idx[0] = y
+        np.add(idx[0], 1, out=idx[1])
+        np.add(idx[0], st.astype(np.intp), out=idx[2])
+        np.add(idx[2], 1, out=idx[3])
+        gt = texels.take(idx).view(np.float32).reshape(-1, 4).T.copy().reshape(4, 4, nt, cnt)
+        w11 = u * v
+        w01 = u - w11  # (x + 1, y)
+        w10 = v - w11  # (x, y + 1)
+        w00 = 1.0 - u
+        w00 -= w10
+        for ch in range(4):
+            c = gt[ch]
+            acc = c[0] * w00
+            acc += c[1] * w01
+            acc += c[2] * w10
+            acc += c[3] * w11
+            out[g, ch] = acc.sum(axis=0) if nt > 1 else acc[0]
+        start += cnt
+    res = np.empty_like(out)
+    res[order] = out
+    return res
+
+
+def _chord(chord, ax, ay, lo, hi, offset=None):
+    """``[lo, hi]`` cut to the ``t`` whose point ``centre + t a`` (a: the unit axis, texels;
+    with ``offset``, ``centre + offset a' + t a``, a' = a turned by +90 degrees) lies inside
+    the piece's face (barycentrics >= 0) and voxel (its coordinates within the voxel in
+    [0, 1]). An interval that closes up (rounding) is left as it was."""
+    i11, i12, i21, i22, b0, b1, b2, fx, fy, fz, d1x, d1y, d1z, d2x, d2y, d2z = chord
+    if offset is not None:  # the values at the line's own point
+        p1 = (i12 * ax - i11 * ay) * offset  # change of (b1, b2) along a' times the offset
+        p2 = (i22 * ax - i21 * ay) * offset
+        b0, b1, b2 = b0 - p1 - p2, b1 + p1, b2 + p2
+        fx, fy, fz = fx + d1x * p1 + d2x * p2, fy + d1y * p1 + d2y * p2, fz + d1z * p1 + d2z * p2
+    g1 = i11 * ax + i12 * ay  # d(b1, b2) / dt
+    g2 = i21 * ax + i22 * ay
+    up = np.full(len(ax), np.inf, _F)
+    down = np.full(len(ax), -np.inf, _F)
     with np.errstate(divide="ignore", invalid="ignore"):
-        inv = 1.0 / rate
-        ta = -v0 * inv  # where the value reaches 0
-        tb = (1.0 - v0) * inv  # where it reaches 1 (voxel coordinates only)
-    tb[:, :3] = np.where(rate[:, :3] > 0, np.inf, -np.inf)
-    # (fmin / fmax skip the NaN of 0 / 0: a constraint that does not change along the axis)
-    up = np.fmin.reduce(np.fmax(ta, tb), axis=1)
-    down = np.fmax.reduce(np.fmin(ta, tb), axis=1)
+        # a barycentric b >= 0 changing at rate r: t <= -b / r where r < 0, >= where r > 0
+        for v, r in ((b0, -g1 - g2), (b1, g1), (b2, g2)):
+            q = -v / r
+            np.fmin(up, np.where(r < 0, q, np.inf), out=up)
+            np.fmax(down, np.where(r > 0, q, -np.inf), out=down)
+        # a voxel coordinate in [0, 1] (fmin / fmax skip the NaN of 0 / 0: a constraint that
+        # does not change along the axis)
+        for v, e1, e2 in ((fx, d1x, d2x), (fy, d1y, d2y), (fz, d1z, d2z)):
+            inv = 1.0 / (e1 * g1 + e2 * g2)
+            qa = -v * inv
+            qb = (1.0 - v) * inv
+            np.fmin(up, np.fmax(qa, qb), out=up)
+            np.fmax(down, np.fmin(qa, qb), out=down)
     nlo, nhi = np.fmax(lo, down), np.fmin(hi, up)
     ok = nhi > nlo
     return np.where(ok, nlo, lo), np.where(ok, nhi, hi)
 
 
-def piece_bounds(uvs: np.ndarray, centroid_bary: np.ndarray, tri_vox: np.ndarray,
-                 ijk: np.ndarray, size: tuple) -> tuple:
-    """What keeps a piece's taps inside it: (J^-1 (P, 4) texels -> (b1, b2), the centroid's
-    barycentrics (P, 3), its coordinates within its voxel (P, 3), d(voxel coordinates) /
-    d(b1, b2) (P, 6)). ``tri_vox`` (P, 3, 3): the parent face's corners in voxel units;
-    ``ijk`` (P, 3): the piece's voxel. Faces with degenerate UVs get J^-1 = 0 (no bounds)."""
+#: Rows of :func:`face_table`.
+FACE_COLUMNS = ("p0x", "p0y", "j1x", "j1y", "j2x", "j2y", "i11", "i12", "i21", "i22",
+                "c0x", "c0y", "c0z", "d1x", "d1y", "d1z", "d2x", "d2y", "d2z")
+
+
+def face_table(uvs: np.ndarray, tri_vox: np.ndarray | None, size: tuple) -> np.ndarray:
+    """(F, 19 or 10) float32, per face what its pieces' lookups need (:data:`FACE_COLUMNS`):
+    the texel position of corner 0 and d(x, y) / d(b1, b2) (x right, y down from the top row
+    of an image of ``size`` (H, W)), its inverse (0 for faces with degenerate UVs: no
+    chord), and with ``tri_vox`` (F, 3, 3), the face's corners in voxel units, corner 0 and
+    the edges to corners 1 and 2."""
     h, w = size
-    j1x, j1y = (uvs[:, 1, 0] - uvs[:, 0, 0]) * w, (uvs[:, 0, 1] - uvs[:, 1, 1]) * h
-    j2x, j2y = (uvs[:, 2, 0] - uvs[:, 0, 0]) * w, (uvs[:, 0, 1] - uvs[:, 2, 1]) * h
-    det = j1x * j2y - j2x * j1y
-    good = np.abs(det) > 1e-12 * (np.abs(j1x) + np.abs(j1y)) * (np.abs(j2x) + np.abs(j2y))
+    px = np.empty(uvs.shape)
+    px[..., 0] = uvs[..., 0] * w
+    px[..., 1] = (1.0 - uvs[..., 1]) * h
+    j1 = px[:, 1] - px[:, 0]
+    j2 = px[:, 2] - px[:, 0]
+    det = j1[:, 0] * j2[:, 1] - j2[:, 0] * j1[:, 1]
+    good = np.abs(det) > 1e-12 * np.abs(j1).sum(1) * np.abs(j2).sum(1)
     inv = np.where(good, 1.0 / np.where(good, det, 1.0), 0.0)
-    jinv = np.column_stack([j2y * inv, -j2x * inv, -j1y * inv, j1x * inv])
-    c0 = tri_vox[:, 0]
-    d1, d2 = tri_vox[:, 1] - c0, tri_vox[:, 2] - c0
-    frac = c0 + d1 * centroid_bary[:, 1:2] + d2 * centroid_bary[:, 2:3] - ijk
-    dvox = np.stack([d1, d2], axis=2).reshape(-1, 6)
-    return jinv, centroid_bary, frac, dvox
+    cols = [px[:, 0, 0], px[:, 0, 1], j1[:, 0], j1[:, 1], j2[:, 0], j2[:, 1],
+            j2[:, 1] * inv, -j2[:, 0] * inv, -j1[:, 1] * inv, j1[:, 0] * inv]
+    if tri_vox is not None:
+        c0 = tri_vox[:, 0]
+        d1, d2 = tri_vox[:, 1] - c0, tri_vox[:, 2] - c0
+        cols += [c0[:, 0], c0[:, 1], c0[:, 2], d1[:, 0], d1[:, 1], d1[:, 2],
+                 d2[:, 0], d2[:, 1], d2[:, 2]]
+    return np.stack(cols, axis=1).astype(_F)
+
+
+def piece_means(pyramid: MipPyramid, table: np.ndarray, face: np.ndarray, moments: np.ndarray):
+    """(rgb (P, 3) alpha-weighted mean colour, alpha (P,) mean or None) of pieces of faces
+    ``face`` (rows of :func:`face_table` ``table``) with barycentric centroids and central
+    second moments ``moments`` (P, 5) = (b1, b2, b1 b1, b1 b2, b2 b2) (core.clip), over the
+    image of ``pyramid``. With a table of the faces' corners the taps stay inside the
+    pieces' faces and voxels."""
+    t = table.take(face, axis=0).T  # (K, P) of strided columns (a row gather is the cheap one)
+    m = moments.astype(_F).T
+    b1, b2, s11, s12, s22 = m
+    p0x, p0y, j1x, j1y, j2x, j2y = t[:6]
+    cx = p0x + j1x * b1 + j2x * b2
+    cy = p0y + j1y * b1 + j2y * b2
+    # J S J' for the 2 x 2 symmetric S of the moments
+    ax_, ay_ = j1x * s11 + j2x * s12, j1x * s12 + j2x * s22  # row x of J S
+    bx_, by_ = j1y * s11 + j2y * s12, j1y * s12 + j2y * s22  # row y of J S
+    cxx = ax_ * j1x + ay_ * j2x
+    cxy = ax_ * j1y + ay_ * j2y
+    cyy = bx_ * j1y + by_ * j2y
+    chord = None
+    if len(t) > 10:
+        b0 = 1.0 - b1 - b2
+        c0, d1, d2 = t[10:13], t[13:16], t[16:19]
+        # the centroid's coordinates within its voxel (it lies inside the piece, so inside
+        # the voxel: only a sliver thinner than float32's rounding could land across a plane,
+        # and along its thin axis its taps do not move)
+        frac = c0 + d1 * b1 + d2 * b2
+        frac -= np.floor(frac)
+        chord = (*t[6:10], np.maximum(b0, 0.0), np.maximum(b1, 0.0), np.maximum(b2, 0.0),
+                 *frac, *d1, *d2)
+    mean = footprint_means(pyramid, cx, cy, cxx, cxy, cyy, chord)
+    a = mean[:, 3]
+    rgb = mean[:, :3] / np.where(a > 0, a, 1.0)[:, None]
+    return rgb, (np.clip(a, 0.0, 1.0) if pyramid.has_alpha else None)
 
 
 def _halve(level: np.ndarray) -> np.ndarray:
@@ -289,39 +421,3 @@ def _sat_at(sat, ys, xs):
         hi = np.take(a, i0 + 1, axis=axis)
         return lo + (hi - lo) * f
     return interp(interp(sat, ys, 0), xs, 1)
-
-
-def piece_footprints(uvs: np.ndarray, centroid_bary: np.ndarray, second_b12: np.ndarray,
-                     size: tuple) -> tuple:
-    """(centre (P, 2), covariance (P, 3)) in base texels (x right, y down from the top row)
-    of pieces with barycentric centroids ``centroid_bary`` (P, 3) and central second moments
-    ``second_b12`` (P, 3) inside faces with corner UVs ``uvs`` (P, 3, 2), on an image of
-    ``size`` (H, W)."""
-    h, w = size
-    px = np.empty(uvs.shape)
-    px[..., 0] = uvs[..., 0] * w
-    px[..., 1] = (1.0 - uvs[..., 1]) * h
-    centre = np.einsum("pi,pij->pj", centroid_bary, px)
-    j1 = px[:, 1] - px[:, 0]  # d(x, y) / d b1
-    j2 = px[:, 2] - px[:, 0]  # d(x, y) / d b2
-    s11, s12, s22 = second_b12[:, 0], second_b12[:, 1], second_b12[:, 2]
-
-    def quad(a, b):  # a' S b for the 2x2 symmetric S
-        return (a[0] * b[0] * s11 + (a[0] * b[1] + a[1] * b[0]) * s12 + a[1] * b[1] * s22)
-
-    rx = (j1[:, 0], j2[:, 0])
-    ry = (j1[:, 1], j2[:, 1])
-    cov = np.column_stack([quad(rx, rx), quad(rx, ry), quad(ry, ry)])
-    return centre, cov
-
-
-def piece_means(pyramid: MipPyramid, uvs, centroid_bary, second_b12, tri_vox=None, ijk=None):
-    """(rgb (P, 3) alpha-weighted mean colour, alpha (P,) mean or None) of pieces over the
-    image of ``pyramid`` (see :func:`piece_footprints` and :func:`piece_bounds` for the
-    arguments; without ``tri_vox`` and ``ijk`` the taps are not kept inside the pieces)."""
-    centre, cov = piece_footprints(uvs, centroid_bary, second_b12, pyramid.size)
-    bounds = None if tri_vox is None else piece_bounds(uvs, centroid_bary, tri_vox, ijk, pyramid.size)
-    m = pyramid.footprint_mean(centre, cov, bounds)
-    a = m[:, 3].astype(np.float64)
-    rgb = m[:, :3] / np.where(a > 0, a, 1.0).astype(np.float32)[:, None]
-    return rgb, (np.clip(a, 0.0, 1.0) if pyramid.has_alpha else None)

@@ -177,11 +177,17 @@ def test_pyramid_levels_are_box_means_and_wrap():
     assert (p.height[-1], p.width[-1]) == (1, 1)
     pre = img.astype(np.float64)
     pre[..., :3] *= pre[..., 3:]
-    top = p.rows[p.base[-1]]
-    np.testing.assert_allclose(top, pre.reshape(-1, 4).mean(0), rtol=1e-5)
+    top = p.level(p.n_levels - 1)
+    np.testing.assert_allclose(top[0, 0], pre.reshape(-1, 4).mean(0), rtol=1e-5)
     # level 1 of an even-sized image: 2x2 means
-    l1 = p.rows[p.base[1]:p.base[2]].reshape(6, 10, 4)
+    l1 = p.level(1)
     np.testing.assert_allclose(l1, pre.reshape(6, 2, 10, 2, 4).mean((1, 3)), rtol=1e-5)
+    # every level stored with its wrapped extra row and column (a tap's four texels)
+    for k in range(p.n_levels):
+        h, w = int(p.height[k]), int(p.width[k])
+        b = int(p.base[k])
+        stored = p.rows[b:b + (h + 1) * (w + 1)].reshape(h + 1, w + 1, 4)
+        np.testing.assert_array_equal(stored, np.pad(p.level(k), ((0, 1), (0, 1), (0, 0)), mode="wrap"))
     # a tiny footprint is the bilinear lookup, repeating across the border
     uv = np.array([[1.0 - 0.25 / 20, 0.5], [-0.25 / 20, 0.5]])
     centre = np.column_stack([uv[:, 0] * 20, (1 - uv[:, 1]) * 12])
