@@ -21,9 +21,16 @@ repeating) of ~100k, ~300k and ~1M triangles at 128^3, and the exponent of a log
 bake time against sub-polygons (target <= 1.1), beside the untextured exponent (wall and
 CPU seconds).
 
-    .venv/bin/python bench/textured.py [--quick]
+Each row also has ``total_s`` (the whole bake + write, what the user waits for, load
+excluded) and ``total_over_openvdb``, ``register_over_openvdb``, and for textured assets
+``textured_over_untextured`` (total_s of the two bakes: target ~1.1).
 
-Absolute seconds depend on the machine's load; the ratios are what to compare.
+    .venv/bin/python bench/textured.py [--quick] [--only bush,palm] [--res 128]
+        [--parts timings,rss,scaling] [--runs 3]
+
+``--only``/``--res``/``--parts`` narrow the run while iterating (the full run takes many
+minutes); reported figures come from a full run. Absolute seconds depend on the machine's
+load; the ratios are what to compare.
 """
 from __future__ import annotations
 
@@ -43,7 +50,7 @@ if ROOT not in sys.path:
 
 import numpy as np  # noqa: E402
 
-from bench.timing import main as bench_main, median_time, openvdb_level_set  # noqa: E402
+from bench.timing import openvdb_level_set  # noqa: E402
 from core import store  # noqa: E402
 from core.bake import bake  # noqa: E402
 from core.grid import Grid  # noqa: E402
@@ -52,12 +59,17 @@ from core.mesh import Mesh  # noqa: E402
 REAL = Path(ROOT).parent / "shared" / "data" / "real"
 
 
+#: ``--only``: asset names to keep (None: all).
+ONLY = None
+
+
 def assets(quick: bool) -> list:
     """(name, spec) of every real asset (an OBJ per folder) and the sample tree."""
     found = sorted(p for p in REAL.glob("*/*.obj")) if REAL.is_dir() else []
     if quick:
         found = [p for p in found if p.stem == "littlePlant"]
-    return [(p.stem, str(p)) for p in found] + [("sample:tree", "sample:tree")]
+    out = [(p.stem, str(p)) for p in found] + [("sample:tree", "sample:tree")]
+    return [a for a in out if ONLY is None or a[0] in ONLY or a[0].split(":")[-1] in ONLY]
 
 
 def load(spec: str, quick: bool = False):
@@ -123,12 +135,12 @@ def openvdb_seconds(mesh, grid, runs):
     return float(np.median(wall)), float(np.median(cpu))
 
 
-def timings(quick: bool) -> list:
-    runs = 1 if quick else 3
+def timings(quick: bool, resolutions=None, runs=None) -> list:
+    runs = runs or (1 if quick else 3)
     out = []
     for name, spec in assets(quick):
         mesh, t_load = load(spec, quick)
-        for res in ((32,) if quick else (50, 128, 256)):
+        for res in resolutions or ((32,) if quick else (50, 128, 256)):
             grid = Grid.from_bounds(*mesh.bounds(), res)
             t_vdb, c_vdb = openvdb_seconds(mesh, grid, runs)
             row = {"asset": name, "resolution": res, "triangles": mesh.n_faces,
@@ -139,9 +151,15 @@ def timings(quick: bool) -> list:
             for label, m in variants:
                 t, stats = bake_and_write(m, grid, runs)
                 t["over_openvdb"] = round(t["crw_s"] / t_vdb, 3)
+                t["register_over_openvdb"] = round(t["register_s"] / t_vdb, 3)
+                t["total_s"] = round(t["bake_s"] + t["write_s"], 4)
+                t["total_over_openvdb"] = round(t["total_s"] / t_vdb, 3)
                 t["cpu_over_openvdb_cpu"] = round(t["bake_write_cpu_s"] / max(c_vdb, 1e-9), 3)
                 t["sub_polygons"] = stats["sub_polygons"]
                 row[label] = t
+            if "textured" in row:
+                row["textured_over_untextured"] = round(
+                    row["textured"]["total_s"] / row["untextured"]["total_s"], 3)
             out.append(row)
             print(json.dumps(row), file=sys.stderr, flush=True)  # progress for long runs
     return out
@@ -184,11 +202,12 @@ def child_rss(spec, strip, res, quads=0):
     return json.loads(proc.stdout.strip().splitlines()[-1])
 
 
-def rss(quick: bool) -> list:
-    res = 32 if quick else 128
+def rss(quick: bool, resolutions=None) -> list:
+    res = 32 if quick else (resolutions or (128,))[0]
     rows = []
     specs = [(n, s) for n, s in assets(quick) if not s.startswith("sample:")]
-    specs.append(("textured_tree", "textured_tree"))
+    if ONLY is None or "textured_tree" in ONLY or "tree" in ONLY:
+        specs.append(("textured_tree", "textured_tree"))
     for name, spec in specs:
         quads = 10_000 if quick else 100_000
         tex, plain = child_rss(spec, False, res, quads), child_rss(spec, True, res, quads)
@@ -250,13 +269,39 @@ def scaling(quick: bool, runs: int | None = None) -> dict:
     return out
 
 
-def run(quick: bool = False) -> dict:
-    return {"bench": "textured", "quick": quick, "timings": timings(quick), "rss": rss(quick),
-            "scaling": scaling(quick)}
+PARTS = ("timings", "rss", "scaling")
+
+
+def run(quick: bool = False, parts=PARTS, resolutions=None, runs=None) -> dict:
+    out = {"bench": "textured", "quick": quick}
+    if "timings" in parts:
+        out["timings"] = timings(quick, resolutions, runs)
+    if "rss" in parts:
+        out["rss"] = rss(quick, resolutions)
+    if "scaling" in parts:
+        out["scaling"] = scaling(quick, runs)
+    return out
 
 
 def main(argv=None) -> int:
-    return bench_main(run, __doc__, argv)
+    global ONLY
+    import argparse
+
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--quick", action="store_true", help="small sizes, one run each (CI smoke check)")
+    p.add_argument("--only", help="comma-separated asset names (bush, palm, tree, textured_tree, ...)")
+    p.add_argument("--res", help="comma-separated grid resolutions (default 50,128,256)")
+    p.add_argument("--parts", default=",".join(PARTS), help="comma-separated: " + ", ".join(PARTS))
+    p.add_argument("--runs", type=int, help="repeats per figure (default 3, --quick 1)")
+    a = p.parse_args(argv)
+    ONLY = None if not a.only else set(a.only.split(","))
+    res = None if not a.res else tuple(int(r) for r in a.res.split(","))
+    parts = tuple(x for x in a.parts.split(",") if x)
+    bad = [x for x in parts if x not in PARTS]
+    if bad:
+        p.error(f"unknown part(s) {bad}; choose from {', '.join(PARTS)}")
+    print(json.dumps(run(a.quick, parts, res, a.runs), indent=2))
+    return 0
 
 
 if __name__ == "__main__":

@@ -14,7 +14,7 @@ mean) and alpha its coverage.
 Why not sample the piece's fan triangles (the earlier way): the same face's texels were
 re-read for every voxel it crosses (16 samples per fan triangle, ~15M samples for a 500k-piece
 bake), and it needed every piece's outline from the clipper (2-3x the clip). Here a piece
-costs a few taps of four 16-byte gathers each, whatever its size in texels.
+costs a few taps of four texel gathers each, whatever its size in texels.
 
 Cost (what the layout is for). Everything a piece needs of its face (the UV-to-texel map, its
 inverse, the face's corners in voxel units) is computed once per face (:func:`face_table`)
@@ -22,7 +22,7 @@ and gathered per piece. The per-piece and per-tap arithmetic runs in float32 on 
 are laid out (taps, lines) per group of lines with the same tap count, so per-line values
 broadcast along the taps without being repeated, and each level is stored with a wrapped
 extra row and column, so a bilinear lookup's four texels are ``i, i + 1, i + W, i + W + 1``
-with no wrap test of their own.
+with no wrap test of their own; channels are separate planes (contiguous arithmetic).
 """
 from __future__ import annotations
 
@@ -50,8 +50,9 @@ _F = np.float32
 class MipPyramid:
     """Premultiplied linear RGBA levels of one (H, W, C) image, top row first, C = 3 or 4.
 
-    ``rows``  : (sum of padded level texels, 4) float32: level k as (h_k + 1, w_k + 1) texels
-                row-major, its last row and column the wrapped copies of its first ones
+    ``planes`` : (4, sum of padded level texels) float32, one plane per channel (R, G, B, A
+                premultiplied): level k as (h_k + 1, w_k + 1) texels row-major, its last row
+                and column the wrapped copies of its first ones
     ``base``, ``width``, ``height`` : (L,) int64 per level: first row and (unpadded) size
     ``scale`` : (L, 2) float64 base texels per level texel (x, y)
     ``has_alpha`` : whether the image had an alpha channel
@@ -74,9 +75,9 @@ class MipPyramid:
             sizes.append(levels[-1].shape[:2])
         padded = [np.pad(lvl, ((0, 1), (0, 1), (0, 0)), mode="wrap").reshape(-1, 4)
                   for lvl in levels]
-        self.rows = np.concatenate(padded)
-        # one complex128 per texel: a 16-byte RGBA row gathers as one scalar
-        self._texels = self.rows.view(np.complex128).ravel()
+        # channel planes: a tap gathers one float32 per channel and corner, and its blend
+        # runs on contiguous arrays (gathering RGBA rows and splitting them cost 2.5x)
+        self.planes = np.ascontiguousarray(np.concatenate(padded).T)
         sizes = np.array(sizes, dtype=np.int64)
         self.height, self.width = sizes[:, 0], sizes[:, 1]
         n = (sizes[:, 0] + 1) * (sizes[:, 1] + 1)
@@ -89,7 +90,7 @@ class MipPyramid:
         self._stride = (self.width + 1).astype(_F)
         self._base = self.base.astype(_F)
         self._sx, self._sy = (1.0 / self.scale[:, 0]).astype(_F), (1.0 / self.scale[:, 1]).astype(_F)
-        if len(self.rows) >= 2 ** 24:
+        if self.planes.shape[1] >= 2 ** 24:
             raise ValueError(f"texture image too large for the lookup: {w} x {h}")
 
     @property
@@ -100,7 +101,7 @@ class MipPyramid:
         """Level ``k`` as an (h_k, w_k, 4) view (without its wrapped row and column)."""
         h, w = int(self.height[k]), int(self.width[k])
         b = int(self.base[k])
-        return self.rows[b:b + (h + 1) * (w + 1)].reshape(h + 1, w + 1, 4)[:h, :w]
+        return self.planes[:, b:b + (h + 1) * (w + 1)].T.reshape(h + 1, w + 1, 4)[:h, :w]
 
     def footprint_mean(self, centre: np.ndarray, cov: np.ndarray, chord=None) -> np.ndarray:
         """(P, 4) premultiplied RGBA mean of the image over footprints of base-texel centre
@@ -192,10 +193,9 @@ def footprint_means(pyr: MipPyramid, cx, cy, cxx, cxy, cyy, chord=None) -> np.nd
             box = _F(0.5) * Lmax[pl]
             lo[idx], hi[idx] = _chord([v[pl] for v in chord], ax[idx], ay[idx], -box, box,
                                       offset=c[idx])
-            length = hi[idx] - lo[idx]
-            both = np.zeros(P, _F)
-            np.add.at(both, pl, length)
-            share[idx] = length / np.where(both[pl] > 0, both[pl], 1.0)
+            length = hi[idx] - lo[idx]  # (a piece's two lines consecutive)
+            both = np.repeat(length.reshape(-1, 2).sum(axis=1), 2)
+            share[idx] = length / np.where(both > 0, both, 1.0)
     step = (hi - lo) / taps
     # a line's tap j at s = lo + (j + 1/2) step along, c across
     t0 = lo + _F(0.5) * step
@@ -216,20 +216,23 @@ def footprint_means(pyr: MipPyramid, cx, cy, cxx, cxy, cyy, chord=None) -> np.nd
     share = 1.0 / taps if share is None else share / taps
     weight = np.concatenate([(1.0 - f[r0]) * share[r0], f[r1] * share[r1]])
     ntap = taps[rec].astype(np.int8)
-    sums = _tap_sums(pyr, x0[rec], y0[rec], sx[rec], sy[rec], level, ntap)
-    sums *= weight[:, None]
-    owner = rec if line is None else line[rec]
-    return np.stack([np.bincount(owner, weights=sums[:, ch], minlength=P) for ch in range(4)],
-                    axis=1).astype(np.float32)
+    sums, order = _tap_sums(pyr, x0[rec], y0[rec], sx[rec], sy[rec], level, ntap)
+    owner = (rec if line is None else line[rec])[order]
+    sums *= weight[order]
+    out = np.empty((P, 4), np.float32)
+    for ch in range(4):
+        out[:, ch] = np.bincount(owner, weights=sums[ch], minlength=P)
+    return out
 
 
-def _tap_sums(pyr: MipPyramid, x0, y0, sx, sy, level, ntap) -> np.ndarray:
-    """(R, 4) sums over each record's ``ntap`` bilinear taps at base-texel positions
-    (x0 + j sx, y0 + j sy), j = 0 .. ntap - 1, on pyramid level ``level``, repeating outside
-    the image. Records are grouped by tap count: a group's taps are a (taps, records) array
-    whose per-record values broadcast along the taps."""
+def _tap_sums(pyr: MipPyramid, x0, y0, sx, sy, level, ntap) -> tuple:
+    """(sums (4, R), order (R,)): sums over records ``order`` of their ``ntap`` bilinear taps
+    at base-texel positions (x0 + j sx, y0 + j sy), j = 0 .. ntap - 1, on pyramid level
+    ``level``, repeating outside the image. Records are grouped by tap count (``order``): a
+    group's taps are a (taps, records) array whose per-record values broadcast along the
+    taps."""
     R = len(x0)
-    out = np.empty((R, 4), np.float32)  # in tap-count order
+    out = np.empty((4, R), np.float32)  # in tap-count order
     order = np.argsort(ntap, kind="stable")
     counts = np.bincount(ntap, minlength=MAX_TAPS + 1)
     # per record: its level's scale, size and layout (small-table gathers)
@@ -243,7 +246,10 @@ def _tap_sums(pyr: MipPyramid, x0, y0, sx, sy, level, ntap) -> np.ndarray:
     dv = sy[order] * psy
     lw, ilw, lh, ilh = pyr._lw[li], pyr._ilw[li], pyr._lh[li], pyr._ilh[li]
     stride, base = pyr._stride[li], pyr._base[li]
-    texels = pyr._texels
+    # RGB images: alpha is 1 everywhere, so its mean is 1 (the weights sum to 1)
+    planes = pyr.planes if pyr.has_alpha else pyr.planes[:3]
+    if not pyr.has_alpha:
+        out[3] = 1.0
     start = 0
     for nt in range(1, MAX_TAPS + 1):
         cnt = int(counts[nt])
@@ -259,37 +265,31 @@ def _tap_sums(pyr: MipPyramid, x0, y0, sx, sy, level, ntap) -> np.ndarray:
         u -= x  # fraction
         y = np.floor(v)
         v -= y
-        w_, iw, h_, ih = lw[g], ilw[g], lh[g], ilh[g]
         # wrap (repeat) into [0, w): (x + 1/2) / w is never within rounding of an integer
-        x -= w_ * np.floor((x + 0.5) * iw)
-        y -= h_ * np.floor((y + 0.5) * ih)
+        x -= lw[g] * np.floor((x + 0.5) * ilw[g])
+        y -= lh[g] * np.floor((y + 0.5) * ilh[g])
         st = stride[g]
         y *= st
         y += x
         y += base[g]
-        # the four texels of every tap in one gather, then channel-major (contiguous math)
-        idx = np.empty((4, nt, cnt), np.intp)
-        idx[0] = y
-        np.add(idx[0], 1, out=idx[1])
-        np.add(idx[0], st.astype(np.intp), out=idx[2])
-        np.add(idx[2], 1, out=idx[3])
-        gt = texels.take(idx).view(np.float32).reshape(-1, 4).T.copy().reshape(4, 4, nt, cnt)
+        i00 = y.astype(np.intp)
+        i01 = i00 + 1  # (x + 1, y)
+        i10 = i00 + st.astype(np.intp)  # (x, y + 1)
+        i11 = i10 + 1
         w11 = u * v
-        w01 = u - w11  # (x + 1, y)
-        w10 = v - w11  # (x, y + 1)
+        w01 = u - w11
+        w10 = v - w11
         w00 = 1.0 - u
         w00 -= w10
-        for ch in range(4):
-            c = gt[ch]
-            acc = c[0] * w00
-            acc += c[1] * w01
-            acc += c[2] * w10
-            acc += c[3] * w11
-            out[g, ch] = acc.sum(axis=0) if nt > 1 else acc[0]
+        for ch, p in enumerate(planes):
+            acc = p.take(i00)
+            acc *= w00
+            acc += p.take(i01) * w01
+            acc += p.take(i10) * w10
+            acc += p.take(i11) * w11
+            out[ch, g] = acc.sum(axis=0) if nt > 1 else acc[0]
         start += cnt
-    res = np.empty_like(out)
-    res[order] = out
-    return res
+    return out, order
 
 
 def _chord(chord, ax, ay, lo, hi, offset=None):

@@ -186,7 +186,7 @@ def test_pyramid_levels_are_box_means_and_wrap():
     for k in range(p.n_levels):
         h, w = int(p.height[k]), int(p.width[k])
         b = int(p.base[k])
-        stored = p.rows[b:b + (h + 1) * (w + 1)].reshape(h + 1, w + 1, 4)
+        stored = p.planes[:, b:b + (h + 1) * (w + 1)].T.reshape(h + 1, w + 1, 4)
         np.testing.assert_array_equal(stored, np.pad(p.level(k), ((0, 1), (0, 1), (0, 0)), mode="wrap"))
     # a tiny footprint is the bilinear lookup, repeating across the border
     uv = np.array([[1.0 - 0.25 / 20, 0.5], [-0.25 / 20, 0.5]])
