@@ -55,7 +55,7 @@ class MipPyramid:
                 and column the wrapped copies of its first ones
     ``base``, ``width``, ``height`` : (L,) int64 per level: first row and (unpadded) size
     ``scale`` : (L, 2) float64 base texels per level texel (x, y)
-    ``has_alpha`` : whether the image had an alpha channel
+    ``has_alpha`` : whether the image has an alpha channel not 1 everywhere
     """
 
     def __init__(self, image: np.ndarray):
@@ -63,7 +63,9 @@ class MipPyramid:
         if img.ndim != 3 or img.shape[2] not in (3, 4) or 0 in img.shape[:2]:
             raise ValueError(f"texture image must be (H, W, 3|4), got {img.shape}")
         h, w = img.shape[:2]
-        self.has_alpha = img.shape[2] == 4
+        # (an RGBA image opaque everywhere, as a JPEG loads, is looked up as RGB: a quarter
+        # less work per tap)
+        self.has_alpha = img.shape[2] == 4 and not bool(np.all(img[..., 3] == 1))
         pre = np.ones((h, w, 4), dtype=np.float32)
         pre[..., :3] = img[..., :3]
         if self.has_alpha:
@@ -246,10 +248,8 @@ def _tap_sums(pyr: MipPyramid, x0, y0, sx, sy, level, ntap) -> tuple:
     dv = sy[order] * psy
     lw, ilw, lh, ilh = pyr._lw[li], pyr._ilw[li], pyr._lh[li], pyr._ilh[li]
     stride, base = pyr._stride[li], pyr._base[li]
-    # RGB images: alpha is 1 everywhere, so its mean is 1 (the weights sum to 1)
+    # RGB images: alpha is 1 everywhere, so a record's alpha sum is its tap count
     planes = pyr.planes if pyr.has_alpha else pyr.planes[:3]
-    if not pyr.has_alpha:
-        out[3] = 1.0
     start = 0
     for nt in range(1, MAX_TAPS + 1):
         cnt = int(counts[nt])
@@ -288,6 +288,8 @@ def _tap_sums(pyr: MipPyramid, x0, y0, sx, sy, level, ntap) -> tuple:
             acc += p.take(i10) * w10
             acc += p.take(i11) * w11
             out[ch, g] = acc.sum(axis=0) if nt > 1 else acc[0]
+        if not pyr.has_alpha:
+            out[3, g] = nt
         start += cnt
     return out, order
 

@@ -222,3 +222,60 @@ def test_second_moments_match_the_outlines():
         np.testing.assert_allclose(sub.second_b12[idx], want, rtol=1e-6, atol=1e-10)
         worst = max(worst, float(np.abs(sub.second_b12[idx] - want).max()))
     assert worst > 0  # (compared something)
+
+
+# -- the lookup's bookkeeping ------------------------------------------------------------------
+
+def test_lookup_does_not_depend_on_its_blocks(monkeypatch):
+    """Pieces are looked up in blocks (in threads); a piece's result depends on itself only:
+    bit-identical with blocks of 257 pieces and with one block."""
+    import core.surfels as surfels
+
+    mesh = _real("bush")
+    sub = clip_mesh(mesh, Grid.from_bounds(*mesh.bounds(), 40), with_vertices=False)
+    for mi, mat in enumerate(mesh.materials):
+        if mat.image is None:
+            continue
+        sel = np.flatnonzero(mesh.material[sub.face] == mi)
+        monkeypatch.setattr(surfels, "TEXTURE_BLOCK", 257)
+        rgb_a, alpha_a = texture_means(sub, sel, mesh, mat.image)
+        monkeypatch.setattr(surfels, "TEXTURE_BLOCK", len(sel) + 1)
+        rgb_b, alpha_b = texture_means(sub, sel, mesh, mat.image)
+        assert len(sel) > 2000
+        np.testing.assert_array_equal(rgb_a, rgb_b)
+        np.testing.assert_array_equal(alpha_a, alpha_b)
+
+
+def test_rgb_image_is_its_opaque_rgba():
+    """An RGB image looks up as the same image with alpha 1; neither reports an alpha (an
+    opaque image scales no piece's area)."""
+    img = stripes(period=16)
+    v, f, uvs = cards(n=60)
+    rgba = img.copy()
+    rgba[..., 3] = 1.0
+    out = []
+    for image in (img[..., :3], rgba):
+        mesh = Mesh(v, f, None, uvs, [Material("s", image=image)])
+        sub = clip_mesh(mesh, Grid.from_bounds(*mesh.bounds(), 16), with_vertices=False)
+        out.append(texture_means(sub, np.arange(len(sub)), mesh, image))
+    assert out[0][1] is None and out[1][1] is None
+    np.testing.assert_allclose(out[0][0], out[1][0], atol=1e-6)
+    assert out[0][0].std(axis=0).max() > 0.1  # (stripes: a real lookup, not a constant)
+
+
+def test_degenerate_uvs_read_one_texel_position():
+    """A face whose corners share one UV: every piece reads the bilinear image there (of the
+    premultiplied image: colour is the alpha-weighted mean)."""
+    rng = np.random.default_rng(3)
+    img = rng.uniform(0, 1, (16, 24, 4)).astype(np.float32)
+    v = np.array([[0.1, 0.1, 0.5], [0.9, 0.2, 0.5], [0.4, 0.9, 0.5]])
+    uv = np.array([0.37, 0.61])
+    mesh = Mesh(v, np.array([[0, 1, 2]]), None, np.tile(uv, (1, 3, 1)), [Material("d", image=img)])
+    sub = clip_mesh(mesh, Grid((0, 0, 0), 0.25, (4, 4, 4)), with_vertices=False)
+    assert len(sub) > 4
+    rgb, alpha = texture_means(sub, np.arange(len(sub)), mesh, img)
+    pre = img.astype(np.float64)
+    pre[..., :3] *= pre[..., 3:]
+    want = bilinear(pre, uv[None])[0]
+    np.testing.assert_allclose(alpha, want[3], atol=1e-5)
+    np.testing.assert_allclose(rgb, np.broadcast_to(want[:3] / want[3], rgb.shape), atol=1e-5)
