@@ -40,9 +40,11 @@ ROWS_FROM = 3.0
 MIN_SPACING = 1.5
 
 #: Trilinear only between: a wanted level within this fraction of a level of a pyramid level
-#: is read from that level alone (half the taps' work; the filter's width is then off by at
-#: most 2^0.25, which moved the tests' worst real-asset error by < 0.0005).
-LEVEL_SNAP = 0.25
+#: is read from that level alone (half the taps' work for those lines; the filter's width is
+#: then off by at most 2^0.35). 0.35 takes 15 % fewer taps than 0.25 on bush at 128^3 for the
+#: same worst real-asset error in the tests' measure (0.0091 against 0.0090; 0.42: 0.0096,
+#: no trilinear at all: 0.0101).
+LEVEL_SNAP = 0.35
 
 _F = np.float32
 
