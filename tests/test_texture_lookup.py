@@ -177,11 +177,17 @@ def test_pyramid_levels_are_box_means_and_wrap():
     assert (p.height[-1], p.width[-1]) == (1, 1)
     pre = img.astype(np.float64)
     pre[..., :3] *= pre[..., 3:]
-    top = p.rows[p.base[-1]]
-    np.testing.assert_allclose(top, pre.reshape(-1, 4).mean(0), rtol=1e-5)
+    top = p.level(p.n_levels - 1)
+    np.testing.assert_allclose(top[0, 0], pre.reshape(-1, 4).mean(0), rtol=1e-5)
     # level 1 of an even-sized image: 2x2 means
-    l1 = p.rows[p.base[1]:p.base[2]].reshape(6, 10, 4)
+    l1 = p.level(1)
     np.testing.assert_allclose(l1, pre.reshape(6, 2, 10, 2, 4).mean((1, 3)), rtol=1e-5)
+    # every level stored with its wrapped extra row and column (a tap's four texels)
+    for k in range(p.n_levels):
+        h, w = int(p.height[k]), int(p.width[k])
+        b = int(p.base[k])
+        stored = p.planes[:, b:b + (h + 1) * (w + 1)].T.reshape(h + 1, w + 1, 4)
+        np.testing.assert_array_equal(stored, np.pad(p.level(k), ((0, 1), (0, 1), (0, 0)), mode="wrap"))
     # a tiny footprint is the bilinear lookup, repeating across the border
     uv = np.array([[1.0 - 0.25 / 20, 0.5], [-0.25 / 20, 0.5]])
     centre = np.column_stack([uv[:, 0] * 20, (1 - uv[:, 1]) * 12])
@@ -216,3 +222,60 @@ def test_second_moments_match_the_outlines():
         np.testing.assert_allclose(sub.second_b12[idx], want, rtol=1e-6, atol=1e-10)
         worst = max(worst, float(np.abs(sub.second_b12[idx] - want).max()))
     assert worst > 0  # (compared something)
+
+
+# -- the lookup's bookkeeping ------------------------------------------------------------------
+
+def test_lookup_does_not_depend_on_its_blocks(monkeypatch):
+    """Pieces are looked up in blocks (in threads); a piece's result depends on itself only:
+    bit-identical with blocks of 257 pieces and with one block."""
+    import core.surfels as surfels
+
+    mesh = _real("bush")
+    sub = clip_mesh(mesh, Grid.from_bounds(*mesh.bounds(), 40), with_vertices=False)
+    for mi, mat in enumerate(mesh.materials):
+        if mat.image is None:
+            continue
+        sel = np.flatnonzero(mesh.material[sub.face] == mi)
+        monkeypatch.setattr(surfels, "TEXTURE_BLOCK", 257)
+        rgb_a, alpha_a = texture_means(sub, sel, mesh, mat.image)
+        monkeypatch.setattr(surfels, "TEXTURE_BLOCK", len(sel) + 1)
+        rgb_b, alpha_b = texture_means(sub, sel, mesh, mat.image)
+        assert len(sel) > 2000
+        np.testing.assert_array_equal(rgb_a, rgb_b)
+        np.testing.assert_array_equal(alpha_a, alpha_b)
+
+
+def test_rgb_image_is_its_opaque_rgba():
+    """An RGB image looks up as the same image with alpha 1; neither reports an alpha (an
+    opaque image scales no piece's area)."""
+    img = stripes(period=16)
+    v, f, uvs = cards(n=60)
+    rgba = img.copy()
+    rgba[..., 3] = 1.0
+    out = []
+    for image in (img[..., :3], rgba):
+        mesh = Mesh(v, f, None, uvs, [Material("s", image=image)])
+        sub = clip_mesh(mesh, Grid.from_bounds(*mesh.bounds(), 16), with_vertices=False)
+        out.append(texture_means(sub, np.arange(len(sub)), mesh, image))
+    assert out[0][1] is None and out[1][1] is None
+    np.testing.assert_allclose(out[0][0], out[1][0], atol=1e-6)
+    assert out[0][0].std(axis=0).max() > 0.1  # (stripes: a real lookup, not a constant)
+
+
+def test_degenerate_uvs_read_one_texel_position():
+    """A face whose corners share one UV: every piece reads the bilinear image there (of the
+    premultiplied image: colour is the alpha-weighted mean)."""
+    rng = np.random.default_rng(3)
+    img = rng.uniform(0, 1, (16, 24, 4)).astype(np.float32)
+    v = np.array([[0.1, 0.1, 0.5], [0.9, 0.2, 0.5], [0.4, 0.9, 0.5]])
+    uv = np.array([0.37, 0.61])
+    mesh = Mesh(v, np.array([[0, 1, 2]]), None, np.tile(uv, (1, 3, 1)), [Material("d", image=img)])
+    sub = clip_mesh(mesh, Grid((0, 0, 0), 0.25, (4, 4, 4)), with_vertices=False)
+    assert len(sub) > 4
+    rgb, alpha = texture_means(sub, np.arange(len(sub)), mesh, img)
+    pre = img.astype(np.float64)
+    pre[..., :3] *= pre[..., 3:]
+    want = bilinear(pre, uv[None])[0]
+    np.testing.assert_allclose(alpha, want[3], atol=1e-5)
+    np.testing.assert_allclose(rgb, np.broadcast_to(want[:3] / want[3], rgb.shape), atol=1e-5)
