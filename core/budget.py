@@ -26,6 +26,7 @@ from .clip import BATCH_FACES as _BATCH_FACES  # the clipper's batches, as it fo
 from .clip import LAST_AXIS_CHUNK as _LAST_AXIS_CHUNK
 from .errors import InputError
 from .jobs import THREADS
+from .shells import search_bytes
 from .tolerances import MAX_COORDINATE
 
 
@@ -224,76 +225,6 @@ def _occupancy(mesh, geometry, grid) -> tuple:
     return voxels, leaves
 
 
-#: Per candidate pair of the thin-shell search's largest query block (core.shells), at the
-#: generator's widest: the repeat, the arange, their sum, slot and other (5 int64, 40 B), the
-#: keep mask and the kept copies (<= 17 B), then per kept pair (at most half: each unordered
-#: pair once) the distance terms and find_shells' gathers of both faces' normals (~60 B).
-SHELL_PAIR_BYTES = 120.0
-#: Per candidate face of the search: its triangle, centre, reach, level, normal bins and
-#: (face, bin) entries with their sorted keys (~27 entries of 3 int64 at most).
-SHELL_FACE_BYTES = 900.0
-
-
-def _shell_search(mesh, geometry, two_sided) -> float:
-    """Peak bytes of core.shells.find_shells: its largest block of candidate pairs, counted
-    the way the search forms them (levels by reach, cells of 2 r_L, the 27 cells around each
-    query face in the bin of its reversed normal), without forming them."""
-    from . import shells as sh
-
-    cand = np.flatnonzero(geometry.good & np.asarray(two_sided, bool)[mesh.material])
-    if len(cand) < 2:
-        return 0.0
-    tri = mesh.vertices[mesh.faces[cand]]
-    normal = geometry.normal[cand]
-    centre = tri.mean(axis=1)
-    reach = np.linalg.norm(tri - centre[:, None, :], axis=2).max(axis=1)
-    del tri
-    cos_tol = np.cos(np.radians(sh.SHELL_ANGLE_DEG))
-    r0 = max(float(np.quantile(reach, 0.5)), 1e-12)
-    level = np.maximum(np.ceil(np.log(np.maximum(reach / r0, 1.0)) / np.log(sh.LEVEL_RATIO)),
-                       0).astype(np.int64)
-    lo = centre.min(axis=0)
-    offsets = np.stack(np.meshgrid(*[np.arange(-1, 2)] * 3, indexing="ij"), -1).reshape(-1, 3)
-    delta = np.sqrt(2.0 - 2.0 * cos_tol)
-    k = int(round(2.0 / sh.NORMAL_BIN))
-    nbins = k ** 3
-    lo_b = np.clip(np.floor((normal - delta + 1.0) / sh.NORMAL_BIN), 0, k - 1).astype(np.int64)
-    hi_b = np.clip(np.floor((normal + delta + 1.0) / sh.NORMAL_BIN), 0, k - 1).astype(np.int64)
-    ent_face, ent_bin = [], []
-    side = int(np.ceil(2.0 * delta / sh.NORMAL_BIN)) + 1
-    for d in np.ndindex(side, side, side):
-        b = lo_b + np.array(d)
-        ok = np.all(b <= hi_b, axis=1)
-        ent_face.append(np.flatnonzero(ok))
-        ent_bin.append((b[ok, 0] * k + b[ok, 1]) * k + b[ok, 2])
-    ent_face = np.concatenate(ent_face)
-    ent_bin = np.concatenate(ent_bin)
-    reversed_bin = sh._normal_bin(-normal)
-    largest = 0
-    for L in np.unique(level):
-        cell = 2.0 * r0 * sh.LEVEL_RATIO ** L
-        dims = np.floor((centre.max(axis=0) - lo) / cell).astype(np.int64) + 3
-        face_cell = _cell_key(np.floor((centre - lo) / cell).astype(np.int64), dims)
-        sel = level[ent_face] <= L
-        skey = np.sort(face_cell[ent_face[sel]] * nbins + ent_bin[sel])
-        big = np.flatnonzero(level == L)
-        for s0 in range(0, len(big), sh.QUERY_BLOCK):
-            q = big[s0:s0 + sh.QUERY_BLOCK]
-            qijk = np.floor((centre[q] - lo) / cell).astype(np.int64)
-            nk = _cell_key(qijk[:, None, :] + offsets[None], dims) * nbins + reversed_bin[q][:, None]
-            n = np.searchsorted(skey, nk, side="right") - np.searchsorted(skey, nk, side="left")
-            largest = max(largest, int(n.sum()))
-    return largest * SHELL_PAIR_BYTES + len(cand) * SHELL_FACE_BYTES
-
-
-def _cell_key(ijk, dims):
-    """Linear key of a cell and its -1/+1 neighbours on a (dims + 2) lattice: the 27-cell
-    neighbourhood the count above bounds the thin-shell search's candidates by (the search
-    itself reads a subset of it, core.shells)."""
-    ijk = ijk + 1
-    return (ijk[..., 0] * (dims[1] + 2) + ijk[..., 1]) * (dims[2] + 2) + ijk[..., 2]
-
-
 def _texture_lookup(mesh) -> float:
     """Peak bytes of the textures' lookups beyond the per-piece terms (core.surfels): one mip
     pyramid per distinct image, and each thread's block of taps."""
@@ -376,7 +307,9 @@ def bake_phases(mesh, grid, settings, geometry=None, pieces=None) -> tuple:
     if getattr(settings, "shells", True):
         two = np.array([bool(m.two_sided) and not getattr(settings, "one_sided", False)
                         for m in mesh.materials], dtype=bool)
-        phases["shells"] = common + _shell_search(mesh, g, two)
+        # the search's own bound: per face and normal-bin entry, and one block of pairs
+        # whatever their number (core.shells)
+        phases["shells"] = common + search_bytes(mesh, g, two)
     return pieces, phases
 
 

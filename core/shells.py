@@ -7,14 +7,21 @@ itself a two-sided face, so the texture would hold the surface twice (twice the 
 coverage far above Cycles'). ``Mesh.merge_twin_faces`` catches exact twins (same corners);
 this module catches the rest, whatever the triangulation of each layer.
 
-Detection, on faces (vectorised): faces of two-sided materials are binned by centroid in
-grids of a few cell sizes (one per factor 2 of triangle size, so large faces find small
-ones); for each candidate pair within reach, the pair is a *double layer* when the normals
-are opposite within ``SHELL_ANGLE_DEG``, every corner of each face lies within
+Detection, on faces (vectorised): a pair of faces is a *double layer* when the normals are
+opposite within ``SHELL_ANGLE_DEG``, their centroids lie within the sum of their reaches
+(largest centroid-to-corner distance), every corner of each face lies within
 ``SHELL_GAP_VOXEL`` voxels of the other's plane, and the footprints overlap. The overlap is
 measured, not assumed: the area of face i intersected with face j projected onto i's plane
 (two triangles clipped exactly), so layers triangulated differently overlap partially per
 triangle and exactly in sum.
+
+The candidates are keyed on the plane (:func:`_candidate_pairs`): within a bin of normals,
+faces are sorted by their offset along the bin's axis inside lateral columns, and a face
+reads, in the bin of its reversed normal, only the slab of offsets its plane allows (the gap,
+widened by its normal's angle to the bin's axis times the reach). The faces of a single-layer
+leaf or of a thick wall find nothing there, so only near-coplanar opposite faces are paired.
+Candidates come in blocks of at most ``PAIR_BLOCK`` pairs, so the search's working set is a
+constant plus its per-face arrays (:func:`search_bytes`, which core.budget charges).
 
 Effect: each face i keeps the weight ``1 - c_i / 2`` on its area, c_i the share of its area
 overlapped by the other layer (at most 1). Over a shell the two layers then add up to one
@@ -31,7 +38,10 @@ import numpy as np
 
 from .tolerances import SHELL_ANGLE_DEG, SHELL_GAP_VOXEL
 
-#: Query faces per block of candidate pairs (bounds memory: ~27 cells x faces per cell).
+#: Candidate pairs per block: every per-pair array of the search (the candidates, the plane
+#: tests' gathers, the clipped polygons) is at most this long.
+PAIR_BLOCK = 1 << 14
+#: Query faces per block (their 9 columns' ranges: ~9 x 10 int64 a face).
 QUERY_BLOCK = 1 << 12
 
 
@@ -47,6 +57,11 @@ class Shells:
         return {"double_layer_faces": int(self.faces), "double_layer_area": float(self.area)}
 
 
+def shell_faces(mesh, geometry, two_sided) -> np.ndarray:
+    """Indices of the faces the search considers: good faces of two-sided materials."""
+    return np.flatnonzero(geometry.good & np.asarray(two_sided, bool)[mesh.material])
+
+
 def find_shells(mesh, geometry, h: float, two_sided: np.ndarray) -> Shells:
     """Double layers of ``mesh`` on a grid of voxel edge ``h``.
 
@@ -54,7 +69,7 @@ def find_shells(mesh, geometry, h: float, two_sided: np.ndarray) -> Shells:
     bake's one-sided override)."""
     F = mesh.n_faces
     weight = np.ones(F)
-    cand = np.flatnonzero(geometry.good & np.asarray(two_sided, bool)[mesh.material])
+    cand = shell_faces(mesh, geometry, two_sided)
     if len(cand) < 2:
         return Shells(weight, 0, 0.0)
     tri = mesh.vertices[mesh.faces[cand]]  # (C, 3, 3)
@@ -69,12 +84,14 @@ def find_shells(mesh, geometry, h: float, two_sided: np.ndarray) -> Shells:
     # (widened by the rounding of the offsets, so it only drops pairs the corners fail)
     offset = np.einsum("pk,pk->p", normal, centre)
     slack = gap + 1e-9 * float(np.abs(centre).max(initial=0.0) + gap)
-    for qi, bj in _candidate_pairs(centre, reach, normal, cos_tol):
+    for qi, bj in _candidate_pairs(centre, reach, normal, slack, cos_tol):
         ok = np.einsum("pk,pk->p", normal[qi], normal[bj]) < -cos_tol
         qi, bj = qi[ok], bj[ok]
         ok = (np.abs(np.einsum("pk,pk->p", normal[qi], centre[bj]) - offset[qi]) <= slack) & \
              (np.abs(np.einsum("pk,pk->p", normal[bj], centre[qi]) - offset[bj]) <= slack)
         qi, bj = qi[ok], bj[ok]
+        if not len(qi):
+            continue
         ok = (_max_plane_distance(tri[bj], centre[qi], normal[qi]) <= gap) & \
              (_max_plane_distance(tri[qi], centre[bj], normal[bj]) <= gap)
         qi, bj = qi[ok], bj[ok]
@@ -89,10 +106,13 @@ def find_shells(mesh, geometry, h: float, two_sided: np.ndarray) -> Shells:
 
 
 #: Reach ratio between successive levels of the candidate search (smaller: tighter cells,
-#: more levels; sqrt 2 measured ~2x faster than 2 on decorativePlant).
+#: more levels).
 LEVEL_RATIO = 2.0 ** 0.5
-#: Bin edge of the normals' grid over [-1, 1]^3 (4 bins a side).
-NORMAL_BIN = 0.5
+#: Bin edge of the normals' grid over [-1, 1]^3 (5 bins a side: the axes' directions, which
+#: walls and floors have, lie on bin axes; 4 bins a side put them at bin corners, 0.45 off).
+NORMAL_BIN = 0.4
+#: Lateral columns a side of the candidate search at most (its keys stay within int64).
+MAX_SIDE = 1 << 15
 
 
 def reach_levels(reach):
@@ -104,31 +124,29 @@ def reach_levels(reach):
     return r0, level
 
 
-def _candidate_pairs(centre, reach, normal, cos_tol):
-    """Yield (i, j) index arrays of face pairs whose centroids lie within reach_i + reach_j
-    and whose normals may be opposite within the angle of ``cos_tol``, each unordered pair
-    once (i the larger face, or the lower index of two of one level).
-
-    Faces are put in levels by reach (a factor ``LEVEL_RATIO`` each). For each level L, the
-    faces of level <= L go into columns of cell 2 r_L along x and y (r_L the largest reach
-    of level L) times a grid of normals -- into every normal bin within the tolerance of
-    their normal -- sorted by z within each (column, bin). Each face of level L reads, in
-    the 9 columns around its own and the bin of its reversed normal only, the z range of
-    its reach r_i + r_L: one range per column instead of three cubic cells, so about half
-    the candidates of a 27-cell search are generated, and 1/3 of the look-ups."""
-    r0, level = reach_levels(reach)
-    lo = centre.min(axis=0)
-    hi = centre.max(axis=0)
-    offsets = np.stack(np.meshgrid(*[np.arange(-1, 2)] * 2, indexing="ij"), -1).reshape(-1, 2)
-    coff_xy = offsets.astype(float)  # (9, 2)
-    reversed_bin = _normal_bin(-normal)
-    delta = np.sqrt(2.0 - 2.0 * cos_tol)  # chord of the tolerance angle
+def _bins_per_axis(normal, delta):
+    """(lo, count) (F, 3): the normal bins along each axis that the box of half-width
+    ``delta`` around each normal touches."""
     k = int(round(2.0 / NORMAL_BIN))
-    nbins = k ** 3
-    lo_b = np.clip(np.floor((normal - delta + 1.0) / NORMAL_BIN), 0, k - 1).astype(np.int64)
-    hi_b = np.clip(np.floor((normal + delta + 1.0) / NORMAL_BIN), 0, k - 1).astype(np.int64)
-    # entries: (face, normal bin) for each bin the face's tolerance box touches, in one pass
-    nb = hi_b - lo_b + 1  # (F, 3) bins along each axis
+    lo = np.clip(np.floor((normal - delta + 1.0) / NORMAL_BIN), 0, k - 1).astype(np.int64)
+    hi = np.clip(np.floor((normal + delta + 1.0) / NORMAL_BIN), 0, k - 1).astype(np.int64)
+    return lo, hi - lo + 1
+
+
+def _chord(cos_tol):
+    return float(np.sqrt(2.0 - 2.0 * cos_tol))  # between unit normals within the angle
+
+
+def entry_count(normal, cos_tol) -> int:
+    """(face, normal bin) entries of the candidate search for faces of these normals."""
+    _, nb = _bins_per_axis(normal, _chord(cos_tol))
+    return int(nb.prod(axis=1).sum())
+
+
+def _normal_entries(normal, delta):
+    """(face, bin) of each normal bin the face's tolerance box touches, in one pass."""
+    k = int(round(2.0 / NORMAL_BIN))
+    lo_b, nb = _bins_per_axis(normal, delta)
     count = nb.prod(axis=1)
     ent_face = np.repeat(np.arange(len(normal)), count)
     t = np.arange(len(ent_face)) - np.repeat(np.cumsum(count) - count, count)
@@ -136,99 +154,152 @@ def _candidate_pairs(centre, reach, normal, cos_tol):
     b2 = t % nb_e[:, 2]
     t //= nb_e[:, 2]
     ent_bin = ((lo_e[:, 0] + t // nb_e[:, 1]) * k + lo_e[:, 1] + t % nb_e[:, 1]) * k + lo_e[:, 2] + b2
-    rel = centre - lo
+    return ent_face, ent_bin
+
+
+def _bin_frames():
+    """(bins, 3, 3): per normal bin the rows (t1, t2, a), a its centre's direction."""
+    k = int(round(2.0 / NORMAL_BIN))
+    c = -1.0 + (np.stack(np.meshgrid(*[np.arange(k)] * 3, indexing="ij"), -1).reshape(-1, 3) + 0.5) * NORMAL_BIN
+    a = c / np.maximum(np.linalg.norm(c, axis=1, keepdims=True), 1e-300)
+    a[~np.isfinite(a).all(axis=1) | (np.abs(a).sum(axis=1) == 0)] = (0.0, 0.0, 1.0)  # (no unit normal there)
+    helper = np.eye(3)[np.argmin(np.abs(a), axis=1)]
+    t1 = np.cross(a, helper)
+    t1 /= np.linalg.norm(t1, axis=1, keepdims=True)
+    return np.stack([t1, np.cross(a, t1), a], axis=1)
+
+
+def _candidate_pairs(centre, reach, normal, slack, cos_tol):
+    """Yield (i, j) index arrays (at most ``PAIR_BLOCK`` long) of face pairs whose centroids
+    lie within reach_i + reach_j, whose normals may be opposite within the angle of
+    ``cos_tol``, and whose centroids may lie within ``slack`` of each other's plane; each
+    unordered pair once (i the face of higher level, or the lower index of two of one level).
+
+    Faces are put in levels by reach (a factor ``LEVEL_RATIO`` each). Each face enters every
+    normal bin its tolerance box touches, with its position in the bin's frame (t1, t2, a):
+    for level L, the entries of faces of level <= L are sorted by (bin, lateral column of
+    cell 2 r_L in (t1, t2), offset along a). A face of level L reads, in the bin of its
+    reversed normal and the 9 columns around its own, the offsets within
+    ``slack + |a + n| R`` of its own (R = its reach + r_L): a partner's centroid lies within
+    ``slack`` of its plane and within R of its centroid, and the plane's tilt from the bin's
+    axis is |a + n|. Offsets are integer ticks in one int64 key with the bin and column."""
+    r0, level = reach_levels(reach)
+    delta = _chord(cos_tol)
+    ent_face, ent_bin = _normal_entries(normal, delta)
+    frames = _bin_frames()
+    mid = 0.5 * (centre.min(axis=0) + centre.max(axis=0))
+    rel = centre - mid
+    D = float(np.linalg.norm(rel, axis=1).max(initial=0.0)) * (1.0 + 1e-9) + 1e-300
+    ent_uvs = np.einsum("eij,ej->ei", frames[ent_bin], rel[ent_face])  # |.| <= D
+    qbin = _normal_bin(-normal)
+    q_uvs = np.einsum("fij,fj->fi", frames[qbin], rel)
+    tilt = np.linalg.norm(frames[qbin, 2] + normal, axis=1)
+    nbins = len(frames)
+    lev_e = level[ent_face]
     lev8 = level.astype(np.int8) if level.max() < 127 else level
-    z = np.ascontiguousarray(rel[:, 2])  # the sort key: relative, as the cells
     cx, cy, cz = (np.ascontiguousarray(centre[:, a]) for a in range(3))
-    r_top = r0 * LEVEL_RATIO ** float(level.max())
-    # z of a (column, bin) group's entries lies in [g W, g W + span]: ranges of +-2 r_top
-    # around a face never reach a neighbouring group
-    W = float(hi[2] - lo[2]) + 4.0 * r_top + 1.0
+    du = np.repeat(np.arange(-1, 2), 3)
+    dv = np.tile(np.arange(-1, 2), 3)
     for L in np.unique(level):
-        cell = 2.0 * r0 * LEVEL_RATIO ** L
-        r_L = 0.5 * cell * (1.0 + 1e-9)  # reach bound of level L (level's rounding)
-        dims = np.floor((hi - lo) / cell).astype(np.int64) + 3
-        ijk = np.floor(rel / cell).astype(np.int64)
-        iz = ijk[:, 2]
-        frac = rel[:, :2] / cell - ijk[:, :2]
-        col = (ijk[:, 0] + 1) * (dims[1] + 2) + ijk[:, 1] + 1
-        coff = offsets[:, 0] * (dims[1] + 2) + offsets[:, 1]  # the 9 columns, as offsets
+        r_L = r0 * LEVEL_RATIO ** float(L) * (1.0 + 1e-9)  # reach bound of level L (rounding)
+        cell = max(2.0 * r_L, 2.0 * D / (MAX_SIDE - 3))
+        side = int(2.0 * D / cell) + 3
+        kbits = 62 - int(nbins * side * side).bit_length()
+        ticks = 1 << kbits
+        tick = 2.0 * D / (ticks - 2)
+        sel = np.flatnonzero(lev_e <= L)
+        e_uvs = ent_uvs[sel]
+        iu = np.floor((e_uvs[:, 0] + D) / cell).astype(np.int64) + 1
+        iv = np.floor((e_uvs[:, 1] + D) / cell).astype(np.int64) + 1
+        key = (ent_bin[sel] * side + iu) * side + iv
+        key <<= kbits
+        key += np.clip(np.floor((e_uvs[:, 2] + D) / tick), 0, ticks - 1).astype(np.int64)
+        order = np.argsort(key)
+        skey, sface = key[order], ent_face[sel][order].astype(np.int32)
+        del key, order, iu, iv, e_uvs
         big = np.flatnonzero(level == L)
-        big = _occupied_queries(big, col, iz, level <= L, ent_face, ent_bin, reversed_bin,
-                                coff, int(np.prod(dims[:2] + 2)), int(dims[2] + 2), nbins)
-        looked = np.unique(col[big][:, None] + coff[None])
-        wanted = (level <= L) & np.isin(col, looked)
-        sel = wanted[ent_face]
-        f_e = ent_face[sel]
-        comp = (col[f_e] * nbins + ent_bin[sel]) * W + z[f_e]
-        order = np.argsort(comp)
-        scomp, sface = comp[order], f_e[order].astype(np.int32)  # int32: half the gathers' bytes
-        margin = 8.0 * np.spacing(max(float(np.abs(scomp).max(initial=0.0)), W))
         for s0 in range(0, len(big), QUERY_BLOCK):
-            q = big[s0:s0 + QUERY_BLOCK].astype(np.int32)
-            g = (col[q][:, None] + coff[None]) * nbins + reversed_bin[q][:, None]
-            # the z half-range in each column: the reach disc's chord at the column's nearest
-            # x, y (a neighbouring column starts at the cell's edge), widened by a rounding
-            R = reach[q] + r_L
-            fx = frac[q]  # (Q, 2) position in the cell
-            dxy = np.where(coff_xy[None] < 0, fx[:, None], np.where(coff_xy[None] > 0, 1.0 - fx[:, None], 0.0))
-            dxy = np.maximum(dxy * cell - 1e-7 * cell, 0.0)
-            h2 = R[:, None] ** 2 - (dxy ** 2).sum(axis=2)
-            half = np.sqrt(np.maximum(h2, 0.0)) + 1e-7 * cell
-            base = g * W + z[q][:, None]
-            start = np.searchsorted(scomp, (base - half - margin).ravel(), side="left")
-            stop = np.searchsorted(scomp, (base + half + margin).ravel(), side="right")
-            n = np.where((h2 >= -1e-7 * cell * cell).ravel(), stop - start, 0)
-            total = int(n.sum())
-            slot = np.repeat(np.arange(len(n)) // 9, n)  # the level-L face of each candidate
-            other = sface[np.repeat(start - np.cumsum(n) + n, n) + np.arange(total)]
-            qs = q[slot]
-            # each unordered pair once: a smaller face meets a level-L face only here; two
-            # level-L faces meet twice (keep i < j)
-            keep = (lev8[other] < L) | (qs < other)
-            slot, other, qs = slot[keep], other[keep], qs[keep]
-            # per axis: (M,) temporaries instead of (M, 3) gathers
-            da = cx[qs] - cx[other]
-            d2 = da * da
-            da = cy[qs] - cy[other]
-            d2 += da * da
-            da = cz[qs] - cz[other]
-            d2 += da * da
-            lim = reach[qs] + reach[other]
-            near = d2 <= lim * lim
-            yield qs[near], other[near]
+            q = big[s0:s0 + QUERY_BLOCK]
+            u, v, s = q_uvs[q].T
+            R = (reach[q] + r_L) * (1.0 + 1e-9)
+            iu = np.floor((u + D) / cell).astype(np.int64) + 1
+            iv = np.floor((v + D) / cell).astype(np.int64) + 1
+            cu, cv = iu[:, None] + du, iv[:, None] + dv  # (Q, 9)
+            # the lateral distance from the face's centroid to each column (cells [c-1, c))
+            lo_u = (cu - 1) * cell - D
+            lo_v = (cv - 1) * cell - D
+            gx = np.maximum(np.maximum(lo_u - u[:, None], u[:, None] - lo_u - cell), 0.0)
+            gy = np.maximum(np.maximum(lo_v - v[:, None], v[:, None] - lo_v - cell), 0.0)
+            near = gx * gx + gy * gy <= (R * R)[:, None] * (1.0 + 1e-9)
+            half = slack * (1.0 + 1e-9) + tilt[q] * R + 1e-9 * D
+            g = ((qbin[q][:, None] * side + cu) * side + cv) << kbits
+            t_lo = np.clip(np.floor((s - half + D) / tick) - 1, 0, ticks - 1).astype(np.int64)
+            t_hi = np.clip(np.floor((s + half + D) / tick) + 1, 0, ticks - 1).astype(np.int64)
+            start = np.searchsorted(skey, (g + t_lo[:, None]).ravel(), side="left")
+            stop = np.searchsorted(skey, (g + t_hi[:, None]).ravel(), side="right")
+            n = np.where(near.ravel(), stop - start, 0)
+            for slot, idx in _expand(start, n, PAIR_BLOCK):
+                qs = q[slot // 9].astype(np.int32)
+                other = sface[idx]
+                # each unordered pair once: a smaller face meets a level-L face only here; two
+                # level-L faces meet twice (keep i < j)
+                keep = (lev8[other] < L) | (qs < other)
+                qs, other = qs[keep], other[keep]
+                # per axis: (M,) temporaries instead of (M, 3) gathers
+                da = cx[qs] - cx[other]
+                d2 = da * da
+                da = cy[qs] - cy[other]
+                d2 += da * da
+                da = cz[qs] - cz[other]
+                d2 += da * da
+                lim = reach[qs] + reach[other]
+                ok = d2 <= lim * lim
+                yield qs[ok], other[ok]
 
 
-#: Largest dense occupancy table of _occupied_queries (cells x normal bins, one byte each).
-DENSE_CELLS = 1 << 25
-
-
-def _occupied_queries(big, col, iz, present, ent_face, ent_bin, reversed_bin, coff, ncol, nz, nbins):
-    """The faces of ``big`` with an entry of ``present`` faces in one of the cells around
-    theirs (9 columns, 5 z cells) in their reversed normal's bin: only those can find a pair, and on
-    meshes whose faces mostly have no opposite face nearby (a tree's single-layer leaves)
-    they are few. A dense byte table of (cell, bin), dilated along z; skipped (all faces
-    kept) when the table would be large."""
-    if ncol * nz * nbins > DENSE_CELLS or not len(big):
-        return big
-    e = present[ent_face]
-    f = ent_face[e]
-    occ = np.zeros(ncol * nz * nbins, bool)
-    occ[(col[f] * nz + iz[f] + 1) * nbins + ent_bin[e]] = True
-    # a cell or its z neighbours, two either side: pairs lie within reach r_i + r_L <= cell
-    # (by a rounding) along z; the slots reached beyond a column's cells are empty padding
-    near = occ.copy()
-    for s in (nbins, 2 * nbins):
-        near[s:] |= occ[:-s]
-        near[:-s] |= occ[s:]
-    key = ((col[big][:, None] + coff[None]) * nz + iz[big][:, None] + 1) * nbins + reversed_bin[big][:, None]
-    return big[near[key].any(axis=1)]
+def _expand(start, n, limit):
+    """Yield (slot, index) arrays of at most ``limit`` elements: for each slot k in order,
+    the indices start[k] .. start[k] + n[k] - 1 (one slot may span several blocks)."""
+    cum = np.cumsum(n)
+    total = int(cum[-1]) if len(cum) else 0
+    first = cum - n
+    for t0 in range(0, total, limit):
+        t1 = min(total, t0 + limit)
+        a = int(np.searchsorted(cum, t0, side="right"))
+        b = int(np.searchsorted(cum, t1 - 1, side="right")) + 1
+        lo = np.maximum(first[a:b], t0)
+        cnt = np.minimum(cum[a:b], t1) - lo
+        slot = np.repeat(np.arange(a, b), cnt)
+        idx = np.repeat(start[a:b] - first[a:b], cnt) + np.arange(t0, t1)
+        yield slot, idx
 
 
 def _normal_bin(n):
     k = int(round(2.0 / NORMAL_BIN))
     b = np.clip(np.floor((n + 1.0) / NORMAL_BIN), 0, k - 1).astype(np.int64)
     return (b[:, 0] * k + b[:, 1]) * k + b[:, 2]
+
+
+#: Bytes per face considered by the search (its triangle, centre, normal, reach, level,
+#: bins, offsets and frame coordinates, the weights) and per (face, normal bin) entry (its
+#: face and bin, coordinates, the sorted key and its order), and the working set of one
+#: block of candidate pairs (PAIR_BLOCK of them through the plane tests and the clip) and
+#: of one block of query faces: measured with tracemalloc (tests/test_shells.py asserts the
+#: bound on crowded and real inputs).
+SEARCH_FACE_BYTES = 400.0
+SEARCH_ENTRY_BYTES = 120.0
+SEARCH_BLOCK_BYTES = float(PAIR_BLOCK * 1200 + QUERY_BLOCK * 9 * 120)
+
+
+def search_bytes(mesh, geometry, two_sided) -> float:
+    """Upper bound on the extra bytes :func:`find_shells` allocates: per considered face,
+    per normal-bin entry (counted as the search forms them), and one block of pairs and of
+    queries, whatever the number of candidate pairs."""
+    cand = shell_faces(mesh, geometry, two_sided)
+    if len(cand) < 2:
+        return 0.0
+    entries = entry_count(geometry.normal[cand], np.cos(np.radians(SHELL_ANGLE_DEG)))
+    return len(cand) * SEARCH_FACE_BYTES + entries * SEARCH_ENTRY_BYTES + SEARCH_BLOCK_BYTES
 
 
 def _max_plane_distance(tri, point, normal):
@@ -252,46 +323,67 @@ def overlap_area(tri_a, normal_a, tri_b):
 
 def clipped_area(subject, clip):
     """(P,) area of 2-D triangles ``subject`` (P, 3, 2) inside counter-clockwise triangles
-    ``clip`` (P, 3, 2): Sutherland-Hodgman against the three edges, on fixed-width arrays."""
+    ``clip`` (P, 3, 2).
+
+    Pairs separated by an edge of either triangle (every corner of the other on its outer
+    side or on it) have none; a subject inside the clip is whole; the rest are clipped by
+    Sutherland-Hodgman against the three edges, on fixed-width arrays."""
     P = len(subject)
-    poly = np.zeros((P, 6, 2))
-    poly[:, :3] = subject
-    count = np.full(P, 3)
+    out = np.zeros(P)
+    if not P:
+        return out
+    nxt = [1, 2, 0]
+    e_c = clip[:, nxt] - clip  # (P, 3, 2) clip edges
+    d = subject[:, None] - clip[:, :, None]  # (P, edge, corner, 2)
+    side_c = e_c[:, :, None, 0] * d[..., 1] - e_c[:, :, None, 1] * d[..., 0]
+    e_s = subject[:, nxt] - subject
+    twice = e_s[:, 0, 0] * e_s[:, 1, 1] - e_s[:, 0, 1] * e_s[:, 1, 0]  # signed, 2x the area
+    d = clip[:, None] - subject[:, :, None]
+    side_s = (e_s[:, :, None, 0] * d[..., 1] - e_s[:, :, None, 1] * d[..., 0]) * np.sign(twice)[:, None, None]
+    apart = (side_c <= 0).all(axis=2).any(axis=1) | (side_s <= 0).all(axis=2).any(axis=1)
+    inside = ~apart & (side_c >= 0).all(axis=(1, 2))
+    out[inside] = 0.5 * np.abs(twice[inside])
+    rest = np.flatnonzero(~apart & ~inside)
+    if len(rest):
+        out[rest] = _sutherland_hodgman(subject[rest], clip[rest])
+    return out
+
+
+def _sutherland_hodgman(subject, clip):
+    poly = subject
+    count = np.full(len(subject), 3)
     for e in range(3):
-        a, b = clip[:, e], clip[:, (e + 1) % 3]
-        poly, count = _clip_half_plane(poly, count, a, b)
-    idx = np.arange(poly.shape[1])
+        poly, count = _clip_half_plane(poly, count, clip[:, e], clip[:, (e + 1) % 3])
+    M = poly.shape[1]
+    idx = np.arange(M)
     nxt = np.where(idx[None] + 1 < count[:, None], idx[None] + 1, 0)
-    q = np.take_along_axis(poly, nxt[..., None].repeat(2, axis=2), axis=1)
+    q = poly[np.arange(len(poly))[:, None], nxt]
     valid = idx[None] < count[:, None]
     cross = poly[..., 0] * q[..., 1] - poly[..., 1] * q[..., 0]
     return 0.5 * np.abs(np.where(valid, cross, 0.0).sum(axis=1))
 
 
 def _clip_half_plane(poly, count, a, b):
-    """Keep the part of each polygon left of the line a -> b (the inside of a CCW edge)."""
+    """Keep the part of each convex polygon (P, M, 2) left of the line a -> b (the inside of
+    a CCW edge): (P, M + 1, 2) polygons and their vertex counts."""
     P, M = poly.shape[:2]
     idx = np.arange(M)
     valid = idx[None] < count[:, None]
     nxt = np.where(idx[None] + 1 < count[:, None], idx[None] + 1, 0)
-    q = np.take_along_axis(poly, nxt[..., None].repeat(2, axis=2), axis=1)
-    e = (b - a)[:, None, :]
-
-    def side(p):
-        d = p - a[:, None, :]
-        return e[..., 0] * d[..., 1] - e[..., 1] * d[..., 0]
-
-    sp, sq = side(poly), side(q)
+    rows = np.arange(P)[:, None]
+    e = b - a
+    sp = e[:, None, 0] * (poly[..., 1] - a[:, None, 1]) - e[:, None, 1] * (poly[..., 0] - a[:, None, 0])
+    sq = sp[rows, nxt]
     inp, inq = sp >= 0, sq >= 0
     t = np.where(sp != sq, sp / np.where(sp != sq, sp - sq, 1.0), 0.0)
-    cut = poly + t[..., None] * (q - poly)
-    out = np.zeros((P, 2 * M, 2))
-    out[:, 0::2] = poly
-    out[:, 1::2] = cut
-    keep = np.zeros((P, 2 * M), dtype=bool)
+    cand = np.empty((P, 2 * M, 2))
+    cand[:, 0::2] = poly
+    cand[:, 1::2] = poly + t[..., None] * (poly[rows, nxt] - poly)
+    keep = np.empty((P, 2 * M), dtype=bool)
     keep[:, 0::2] = valid & inp
     keep[:, 1::2] = valid & (inp != inq)
-    order = np.argsort(~keep, axis=1, kind="stable")
-    out = np.take_along_axis(out, order[..., None].repeat(2, axis=2), axis=1)[:, :M]
-    new_count = np.minimum(keep.sum(axis=1), M)
-    return out, new_count
+    pos = np.cumsum(keep, axis=1) - 1
+    r, c = np.nonzero(keep & (pos <= M))  # (a convex polygon gains one vertex at most)
+    out = np.zeros((P, M + 1, 2))
+    out[r, pos[r, c]] = cand[r, c]
+    return out, np.minimum(pos[:, -1] + 1, M + 1)

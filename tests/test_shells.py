@@ -182,17 +182,19 @@ def test_matches_brute_force_on_random_leaves():
     np.testing.assert_allclose(sh.weight, want, atol=1e-12)
 
 
-@pytest.mark.parametrize("dense", [True, False])
-def test_fast_search_equals_brute_force_on_shells_cards_and_slabs(monkeypatch, dense):
+@pytest.mark.parametrize("blocks", ["default", "tiny"])
+def test_fast_search_equals_brute_force_on_shells_cards_and_slabs(monkeypatch, blocks):
     """Leaves of sizes over a factor 30 (several reach levels) in a small box: thin shells
     (a back layer tilted up to a few degrees, shifted, offset below the gap), slabs (a back
     layer beyond the gap), cards crossing at random angles (some 10 degrees off opposite),
-    leaves without a back layer; with the occupancy table of the search and without it.
-    The weights equal a brute-force check of every pair."""
+    leaves without a back layer; with the search's default blocks and with tiny ones (one
+    face's candidates then span several pair blocks). The weights equal a brute-force check
+    of every pair."""
     import core.shells as shells
 
-    if not dense:
-        monkeypatch.setattr(shells, "DENSE_CELLS", 0)
+    if blocks == "tiny":
+        monkeypatch.setattr(shells, "PAIR_BLOCK", 7)
+        monkeypatch.setattr(shells, "QUERY_BLOCK", 5)
     rng = np.random.default_rng(11)
     meshes = []
     for k in range(150):
@@ -223,6 +225,55 @@ def test_fast_search_equals_brute_force_on_shells_cards_and_slabs(monkeypatch, d
     _, level = shells.reach_levels(np.linalg.norm(m.triangles() - m.triangles().mean(1)[:, None], axis=2).max(1))
     assert level.max() >= 3  # the search's levels are exercised
     np.testing.assert_allclose(sh.weight, want, atol=1e-12)
+
+
+def _crowd(n, seed=0):
+    """``n`` random triangles inside one small box: every opposite pair is a candidate."""
+    rng = np.random.default_rng(seed)
+    tri = 0.5 + 1e-3 * rng.random((n, 3, 3))
+    return Mesh(tri.reshape(-1, 3), np.arange(3 * n).reshape(n, 3))
+
+
+def test_crowd_matches_brute_force_and_stays_within_its_memory_bound():
+    """A crowd of tiny triangles in one voxel (all pairs within the gap: the candidate pairs
+    grow with the square of the faces): the weights equal the brute force, and the search's
+    traced peak stays below core.shells.search_bytes, which does not grow with the pairs."""
+    import tracemalloc
+
+    from core.shells import search_bytes
+
+    m = _crowd(600)
+    want, faces = _brute_force_weights(m, h=1.0)
+    tracemalloc.start()
+    try:
+        sh = _shells(m, h=1.0)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert sh.faces == faces > 100
+    np.testing.assert_allclose(sh.weight, want, atol=1e-12)
+    bound = search_bytes(m, m.face_geometry(), np.array([True]))
+    assert peak <= bound
+    # twice the faces: four times the pairs, the bound about twice (its block is a constant)
+    m2 = _crowd(1200, seed=1)
+    assert search_bytes(m2, m2.face_geometry(), np.array([True])) < 1.2 * bound
+
+
+def test_single_layer_leaves_find_no_candidates():
+    """Faces of a one-layer leaf and of an axis-aligned wall 0.2 voxel thick never reach the
+    plane tests: the plane-keyed search yields no pair for them."""
+    import core.shells as shells
+    from core.tolerances import SHELL_ANGLE_DEG
+
+    wall = _quad_layers(2 * SHELL_GAP_VOXEL * H, n=6, size=0.3)
+    front = wall.face_geometry().normal[:, 2] > 0
+    for m in (wall, Mesh(wall.vertices, wall.faces[front])):  # both layers; the front alone
+        tri = m.triangles()
+        c = tri.mean(axis=1)
+        reach = np.linalg.norm(tri - c[:, None], axis=2).max(axis=1)
+        pairs = list(shells._candidate_pairs(c, reach, m.face_geometry().normal,
+                                             SHELL_GAP_VOXEL * H, np.cos(np.radians(SHELL_ANGLE_DEG))))
+        assert sum(len(p[0]) for p in pairs) == 0
 
 
 def test_bake_json_reports_double_layers(cli, tmp_path):
