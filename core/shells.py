@@ -190,25 +190,27 @@ def _candidate_pairs(centre, reach, normal, slack, cos_tol):
     mid = 0.5 * (centre.min(axis=0) + centre.max(axis=0))
     rel = centre - mid
     D = float(np.linalg.norm(rel, axis=1).max(initial=0.0)) * (1.0 + 1e-9) + 1e-300
-    ent_uvs = np.einsum("eij,ej->ei", frames[ent_bin], rel[ent_face])  # |.| <= D
     qbin = _normal_bin(-normal)
     q_uvs = np.einsum("fij,fj->fi", frames[qbin], rel)
     tilt = np.linalg.norm(frames[qbin, 2] + normal, axis=1)
     nbins = len(frames)
-    lev_e = level[ent_face]
     lev8 = level.astype(np.int8) if level.max() < 127 else level
     cx, cy, cz = (np.ascontiguousarray(centre[:, a]) for a in range(3))
     du = np.repeat(np.arange(-1, 2), 3)
     dv = np.tile(np.arange(-1, 2), 3)
+    w_lo = rel.min(axis=0)
     for L in np.unique(level):
         r_L = r0 * LEVEL_RATIO ** float(L) * (1.0 + 1e-9)  # reach bound of level L (rounding)
         cell = max(2.0 * r_L, 2.0 * D / (MAX_SIDE - 3))
+        big, sel = _occupied_queries(np.flatnonzero(level == L), rel - w_lo, cell, level <= L,
+                                     ent_face, ent_bin, qbin, nbins)
+        if not len(big):
+            continue
         side = int(2.0 * D / cell) + 3
         kbits = 62 - int(nbins * side * side).bit_length()
         ticks = 1 << kbits
         tick = 2.0 * D / (ticks - 2)
-        sel = np.flatnonzero(lev_e <= L)
-        e_uvs = ent_uvs[sel]
+        e_uvs = np.einsum("eij,ej->ei", frames[ent_bin[sel]], rel[ent_face[sel]])  # |.| <= D
         iu = np.floor((e_uvs[:, 0] + D) / cell).astype(np.int64) + 1
         iv = np.floor((e_uvs[:, 1] + D) / cell).astype(np.int64) + 1
         key = (ent_bin[sel] * side + iu) * side + iv
@@ -217,7 +219,6 @@ def _candidate_pairs(centre, reach, normal, slack, cos_tol):
         order = np.argsort(key)
         skey, sface = key[order], ent_face[sel][order].astype(np.int32)
         del key, order, iu, iv, e_uvs
-        big = np.flatnonzero(level == L)
         for s0 in range(0, len(big), QUERY_BLOCK):
             q = big[s0:s0 + QUERY_BLOCK]
             u, v, s = q_uvs[q].T
@@ -255,6 +256,43 @@ def _candidate_pairs(centre, reach, normal, slack, cos_tol):
                 lim = reach[qs] + reach[other]
                 ok = d2 <= lim * lim
                 yield qs[ok], other[ok]
+
+
+#: Largest dense occupancy table of _occupied_queries (cells x normal bins, one byte each).
+DENSE_CELLS = 1 << 25
+
+
+def _occupied_queries(big, rel, cell, present, ent_face, ent_bin, qbin, nbins):
+    """(queries, entries): the faces of ``big`` with an entry of ``present`` faces in their
+    reversed normal's bin in one of the 3 x 3 x 3 world cells of edge ``cell`` around theirs
+    (a partner lies within ``cell`` of a face, so only those can find one; on meshes whose
+    faces mostly have no opposite face nearby, a tree's single-layer leaves, they are few),
+    and the entries of ``present`` faces those queries can read (in such a cell and bin).
+    Dense byte tables of (cell, bin), dilated along each axis; when they would be large,
+    every query and every present entry."""
+    e_all = np.flatnonzero(present[ent_face])
+    dims = np.floor(rel.max(axis=0) / cell).astype(np.int64) + 3
+    if float(np.prod(dims.astype(float))) * nbins > DENSE_CELLS or not len(big):
+        return big, e_all
+    ijk = np.floor(rel / cell).astype(np.int64) + 1
+    cells = (ijk[:, 0] * dims[1] + ijk[:, 1]) * dims[2] + ijk[:, 2]
+    strides = (dims[1] * dims[2] * nbins, dims[2] * nbins, nbins)
+
+    def dilated(index):
+        occ = np.zeros(int(np.prod(dims)) * nbins, bool)
+        occ[index] = True
+        for stride in strides:  # (the padding cells are empty, so nothing wraps)
+            near = occ.copy()
+            near[stride:] |= occ[:-stride]
+            near[:-stride] |= occ[stride:]
+            occ = near
+        return occ
+
+    e_key = cells[ent_face[e_all]] * nbins + ent_bin[e_all]
+    big = big[dilated(e_key)[cells[big] * nbins + qbin[big]]]
+    if not len(big):
+        return big, e_all[:0]
+    return big, e_all[dilated(cells[big] * nbins + qbin[big])[e_key]]
 
 
 def _expand(start, n, limit):
