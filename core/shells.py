@@ -79,30 +79,40 @@ def find_shells(mesh, geometry, h: float, two_sided: np.ndarray) -> Shells:
     reach = np.linalg.norm(tri - centre[:, None, :], axis=2).max(axis=1)
     gap = SHELL_GAP_VOXEL * h
     cos_tol = np.cos(np.radians(SHELL_ANGLE_DEG))
-    covered = np.zeros(len(cand))
     # a centroid lies within the gap of a plane when every corner does: a cheap test first
     # (widened by the rounding of the offsets, so it only drops pairs the corners fail)
     offset = np.einsum("pk,pk->p", normal, centre)
     slack = gap + 1e-9 * float(np.abs(centre).max(initial=0.0) + gap)
-    for qi, bj in _candidate_pairs(centre, reach, normal, slack, cos_tol):
-        ok = np.einsum("pk,pk->p", normal[qi], normal[bj]) < -cos_tol
-        qi, bj = qi[ok], bj[ok]
-        ok = (np.abs(np.einsum("pk,pk->p", normal[qi], centre[bj]) - offset[qi]) <= slack) & \
-             (np.abs(np.einsum("pk,pk->p", normal[bj], centre[qi]) - offset[bj]) <= slack)
-        qi, bj = qi[ok], bj[ok]
-        if not len(qi):
-            continue
-        ok = (_max_plane_distance(tri[bj], centre[qi], normal[qi]) <= gap) & \
-             (_max_plane_distance(tri[qi], centre[bj], normal[bj]) <= gap)
-        qi, bj = qi[ok], bj[ok]
-        if not len(qi):
-            continue
-        o = overlap_area(tri[qi], normal[qi], tri[bj])
+    # per face, one row gathered per candidate: centroid, reach, normal, plane offset
+    feat = np.column_stack([centre, reach, normal, offset])
+    covered = np.zeros(len(cand))
+
+    for qs, other in _candidate_pairs(centre, reach, normal, slack, cos_tol):
+        qi, bj, o = _double_layers(qs, other, feat, tri, cos_tol, slack, gap)
         np.add.at(covered, qi, o)
         np.add.at(covered, bj, o)
     c = np.minimum(covered / area, 1.0)
     weight[cand] = 1.0 - 0.5 * c
     return Shells(weight, int(np.count_nonzero(c > 0)), float(0.5 * (area * c).sum()))
+
+
+def _double_layers(qs, other, feat, tri, cos_tol, slack, gap):
+    """(i, j, overlap) of the candidate pairs (qs, other) that are double layers: normals
+    opposite, each centroid within the slack of the other's plane, then every corner within
+    the gap, and the overlap measured."""
+    fq, fo = feat[qs], feat[other]
+    ok = fq[:, 4] * fo[:, 4] + fq[:, 5] * fo[:, 5] + fq[:, 6] * fo[:, 6] < -cos_tol
+    ok &= np.abs(fq[:, 4] * fo[:, 0] + fq[:, 5] * fo[:, 1] + fq[:, 6] * fo[:, 2] - fq[:, 7]) <= slack
+    ok &= np.abs(fo[:, 4] * fq[:, 0] + fo[:, 5] * fq[:, 1] + fo[:, 6] * fq[:, 2] - fo[:, 7]) <= slack
+    qs, other = qs[ok], other[ok]
+    if len(qs):
+        nq, no = feat[qs, 4:7], feat[other, 4:7]
+        ok = (_max_plane_distance(tri[other], feat[qs, :3], nq) <= gap) & \
+             (_max_plane_distance(tri[qs], feat[other, :3], no) <= gap)
+        qs, other, nq = qs[ok], other[ok], nq[ok]
+    if not len(qs):
+        return qs, other, np.zeros(0)
+    return qs, other, overlap_area(tri[qs], nq, tri[other])
 
 
 #: Reach ratio between successive levels of the candidate search (smaller: tighter cells,
@@ -171,9 +181,10 @@ def _bin_frames():
 
 def _candidate_pairs(centre, reach, normal, slack, cos_tol):
     """Yield (i, j) index arrays (at most ``PAIR_BLOCK`` long) of face pairs whose centroids
-    lie within reach_i + reach_j, whose normals may be opposite within the angle of
-    ``cos_tol``, and whose centroids may lie within ``slack`` of each other's plane; each
-    unordered pair once (i the face of higher level, or the lower index of two of one level).
+    lie within reach_i + reach_j, among them every pair whose normals are opposite within the
+    angle of ``cos_tol`` and whose centroids lie within ``slack`` of each other's plane
+    (:func:`_double_layers` tests those); each unordered pair once (i the face of higher
+    level, or the lower index of two of one level).
 
     Faces are put in levels by reach (a factor ``LEVEL_RATIO`` each). Each face enters every
     normal bin its tolerance box touches, with its position in the bin's frame (t1, t2, a):
@@ -370,58 +381,74 @@ def clipped_area(subject, clip):
     out = np.zeros(P)
     if not P:
         return out
-    nxt = [1, 2, 0]
-    e_c = clip[:, nxt] - clip  # (P, 3, 2) clip edges
-    d = subject[:, None] - clip[:, :, None]  # (P, edge, corner, 2)
-    side_c = e_c[:, :, None, 0] * d[..., 1] - e_c[:, :, None, 1] * d[..., 0]
-    e_s = subject[:, nxt] - subject
-    twice = e_s[:, 0, 0] * e_s[:, 1, 1] - e_s[:, 0, 1] * e_s[:, 1, 0]  # signed, 2x the area
-    d = clip[:, None] - subject[:, :, None]
-    side_s = (e_s[:, :, None, 0] * d[..., 1] - e_s[:, :, None, 1] * d[..., 0]) * np.sign(twice)[:, None, None]
-    apart = (side_c <= 0).all(axis=2).any(axis=1) | (side_s <= 0).all(axis=2).any(axis=1)
-    inside = ~apart & (side_c >= 0).all(axis=(1, 2))
+    sx, sy = (np.ascontiguousarray(subject[:, :, a].T) for a in range(2))  # (3, P) each
+    cx, cy = (np.ascontiguousarray(clip[:, :, a].T) for a in range(2))
+    twice = (sx[1] - sx[0]) * (sy[2] - sy[0]) - (sy[1] - sy[0]) * (sx[2] - sx[0])
+    sign = np.sign(twice)
+    apart = np.zeros(P, bool)
+    inside = np.ones(P, bool)
+    for e in range(3):
+        f = (e + 1) % 3
+        # the subject's corners against the clip's edge e, the clip's against the subject's
+        ex, ey = cx[f] - cx[e], cy[f] - cy[e]
+        side = ex * (sy - cy[e]) - ey * (sx - cx[e])  # (3, P)
+        apart |= (side[0] <= 0) & (side[1] <= 0) & (side[2] <= 0)
+        inside &= (side[0] >= 0) & (side[1] >= 0) & (side[2] >= 0)
+        ex, ey = sx[f] - sx[e], sy[f] - sy[e]
+        side = (ex * (cy - sy[e]) - ey * (cx - sx[e])) * sign
+        apart |= (side[0] <= 0) & (side[1] <= 0) & (side[2] <= 0)
+    inside &= ~apart
     out[inside] = 0.5 * np.abs(twice[inside])
     rest = np.flatnonzero(~apart & ~inside)
     if len(rest):
-        out[rest] = _sutherland_hodgman(subject[rest], clip[rest])
+        out[rest] = _sutherland_hodgman(sx[:, rest].T, sy[:, rest].T, cx[:, rest], cy[:, rest])
     return out
 
 
-def _sutherland_hodgman(subject, clip):
-    poly = subject
-    count = np.full(len(subject), 3)
+def _sutherland_hodgman(x, y, cx, cy):
+    """Area of polygons (x, y) (P, 3) clipped by the CCW triangles (cx, cy) (3, P)."""
+    count = np.full(len(x), 3)
     for e in range(3):
-        poly, count = _clip_half_plane(poly, count, clip[:, e], clip[:, (e + 1) % 3])
-    M = poly.shape[1]
-    idx = np.arange(M)
-    nxt = np.where(idx[None] + 1 < count[:, None], idx[None] + 1, 0)
-    q = poly[np.arange(len(poly))[:, None], nxt]
-    valid = idx[None] < count[:, None]
-    cross = poly[..., 0] * q[..., 1] - poly[..., 1] * q[..., 0]
-    return 0.5 * np.abs(np.where(valid, cross, 0.0).sum(axis=1))
+        f = (e + 1) % 3
+        x, y, count = _clip_half_plane(x, y, count, cx[e], cy[e], cx[f], cy[f])
+    xq, yq = _next_vertex(x, count), _next_vertex(y, count)
+    valid = np.arange(x.shape[1])[None] < count[:, None]
+    return 0.5 * np.abs(np.where(valid, x * yq - y * xq, 0.0).sum(axis=1))
 
 
-def _clip_half_plane(poly, count, a, b):
-    """Keep the part of each convex polygon (P, M, 2) left of the line a -> b (the inside of
-    a CCW edge): (P, M + 1, 2) polygons and their vertex counts."""
-    P, M = poly.shape[:2]
-    idx = np.arange(M)
-    valid = idx[None] < count[:, None]
-    nxt = np.where(idx[None] + 1 < count[:, None], idx[None] + 1, 0)
-    rows = np.arange(P)[:, None]
-    e = b - a
-    sp = e[:, None, 0] * (poly[..., 1] - a[:, None, 1]) - e[:, None, 1] * (poly[..., 0] - a[:, None, 0])
-    sq = sp[rows, nxt]
+def _next_vertex(x, count):
+    """(P, M): each vertex's successor along its polygon of ``count`` vertices."""
+    nxt = np.empty_like(x)
+    nxt[:, :-1] = x[:, 1:]
+    last = np.arange(x.shape[1] - 1)[None] + 1 >= count[:, None]  # (vertex count - 1: back to 0)
+    nxt[:, :-1][last] = np.broadcast_to(x[:, :1], last.shape)[last]
+    nxt[:, -1] = x[:, 0]
+    return nxt
+
+
+def _clip_half_plane(x, y, count, ax, ay, bx, by):
+    """Keep the part of each convex polygon (x, y) (P, M) left of the line a -> b (the inside
+    of a CCW edge): (P, M + 1) polygons and their vertex counts."""
+    P, M = x.shape
+    valid = np.arange(M)[None] < count[:, None]
+    ex, ey = (bx - ax)[:, None], (by - ay)[:, None]
+    sp = ex * (y - ay[:, None]) - ey * (x - ax[:, None])
+    sq = _next_vertex(sp, count)
     inp, inq = sp >= 0, sq >= 0
-    t = np.where(sp != sq, sp / np.where(sp != sq, sp - sq, 1.0), 0.0)
-    cand = np.empty((P, 2 * M, 2))
-    cand[:, 0::2] = poly
-    cand[:, 1::2] = poly + t[..., None] * (poly[rows, nxt] - poly)
+    den = sp - sq
+    t = np.where(den != 0, sp / np.where(den != 0, den, 1.0), 0.0)
     keep = np.empty((P, 2 * M), dtype=bool)
     keep[:, 0::2] = valid & inp
     keep[:, 1::2] = valid & (inp != inq)
     pos = np.cumsum(keep, axis=1) - 1
     r, c = np.nonzero(keep & (pos <= M))  # (a convex polygon gains one vertex at most)
-    out = np.zeros((P, M + 1, 2))
-    out[r, pos[r, c]] = cand[r, c]
-    return out, np.minimum(pos[:, -1] + 1, M + 1)
+    slot = pos[r, c]
+    outs = []
+    for v in (x, y):
+        cand = np.empty((P, 2 * M))
+        cand[:, 0::2] = v
+        cand[:, 1::2] = v + t * (_next_vertex(v, count) - v)
+        o = np.zeros((P, M + 1))
+        o[r, slot] = cand[r, c]
+        outs.append(o)
+    return outs[0], outs[1], np.minimum(pos[:, -1] + 1, M + 1)
