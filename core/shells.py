@@ -269,22 +269,27 @@ def _candidate_pairs(centre, reach, normal, slack, cos_tol):
                 yield qs[ok], other[ok]
 
 
-#: Largest dense occupancy table of _occupied_queries (cells x normal bins, one byte each).
-DENSE_CELLS = 1 << 25
+#: Cells x normal bins of _occupied_queries' byte tables at most (coarser cells beyond: a few
+#: MB, so the tables stay in cache and cost a few passes over 4 MB a level).
+OCCUPANCY_CELLS = 1 << 22
 
 
 def _occupied_queries(big, rel, cell, present, ent_face, ent_bin, qbin, nbins):
     """(queries, entries): the faces of ``big`` with an entry of ``present`` faces in their
-    reversed normal's bin in one of the 3 x 3 x 3 world cells of edge ``cell`` around theirs
-    (a partner lies within ``cell`` of a face, so only those can find one; on meshes whose
-    faces mostly have no opposite face nearby, a tree's single-layer leaves, they are few),
-    and the entries of ``present`` faces those queries can read (in such a cell and bin).
-    Dense byte tables of (cell, bin), dilated along each axis; when they would be large,
-    every query and every present entry."""
+    reversed normal's bin in one of the 3 x 3 x 3 world cells around theirs (a partner lies
+    within ``cell`` of a face, so only those can find one; on meshes whose faces mostly have
+    no opposite face nearby, a tree's single-layer leaves, they are few), and the entries of
+    ``present`` faces those queries can read (in such a cell and bin). Dense byte tables of
+    (cell, bin), dilated along each axis, on cells of ``cell`` or coarser (a coarser cell
+    only keeps more) so that they hold at most ``OCCUPANCY_CELLS``."""
     e_all = np.flatnonzero(present[ent_face])
-    dims = np.floor(rel.max(axis=0) / cell).astype(np.int64) + 3
-    if float(np.prod(dims.astype(float))) * nbins > DENSE_CELLS or not len(big):
-        return big, e_all
+    if not len(big):
+        return big, e_all[:0]
+    top = rel.max(axis=0)
+    cell = max(cell, float(np.max(top)) * 1e-9)
+    while float(np.prod(np.floor(top / cell) + 3)) * nbins > OCCUPANCY_CELLS:
+        cell *= 1.25
+    dims = np.floor(top / cell).astype(np.int64) + 3
     ijk = np.floor(rel / cell).astype(np.int64) + 1
     cells = (ijk[:, 0] * dims[1] + ijk[:, 1]) * dims[2] + ijk[:, 2]
     strides = (dims[1] * dims[2] * nbins, dims[2] * nbins, nbins)
