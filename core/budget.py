@@ -175,40 +175,42 @@ def _batch_pieces(geometry, h: float) -> float:
 BOX_CELLS = 1 << 21
 
 
-def _box_cells(mesh, geometry, grid, cell: int) -> float:
-    """Cells of ``cell``^3 voxels that the bounding boxes of the good faces meet: every
-    active voxel lies in one (a face's pieces lie in its box). One difference array over the
-    coarse grid (+1/-1 at each box's corners, summed along the three axes): no loop over faces
-    or cells."""
+def _face_boxes(mesh, geometry, grid) -> tuple:
+    """(lo, hi) (G, 3): the good faces' bounding boxes in voxel units (the vertices converted
+    once, then gathered)."""
+    faces = mesh.faces[geometry.good]
+    u = grid.to_voxel_units(mesh.vertices)
+    a, b, c = u[faces[:, 0]], u[faces[:, 1]], u[faces[:, 2]]
+    return np.minimum(np.minimum(a, b), c), np.maximum(np.maximum(a, b), c)
+
+
+def _box_cells(boxes, grid, cell: int) -> float:
+    """Cells of ``cell``^3 voxels that the bounding ``boxes`` (:func:`_face_boxes`) meet:
+    every active voxel lies in one (a face's pieces lie in its box). One difference array over
+    the coarse grid (+1/-1 at each box's corners, summed along the three axes): no loop over
+    faces or cells."""
     dims = np.asarray(grid.dims, dtype=np.int64)
     n = -(-dims // cell)
-    faces = mesh.faces[geometry.good]
-    if not len(faces):
-        return 0.0
-    u = grid.to_voxel_units(mesh.vertices[faces])
-    lo = np.floor(np.min(u, axis=1) / cell)
-    hi = np.floor(np.max(u, axis=1) / cell)
+    lo, hi = np.floor(boxes[0] / cell), np.floor(boxes[1] / cell)
     keep = np.all((hi >= 0) & (lo < n), axis=1)
     lo = np.clip(lo[keep], 0, n - 1).astype(np.int64)
     hi = np.clip(hi[keep], 0, n - 1).astype(np.int64) + 1  # exclusive
     if not len(lo):
         return 0.0
     m = n + 1
-    corners = []
-    weights = []
+    size = int(np.prod(m))
+    plus, minus = [], []
     for cx in (0, 1):
         for cy in (0, 1):
             for cz in (0, 1):
-                x = np.where(cx, hi[:, 0], lo[:, 0])
-                y = np.where(cy, hi[:, 1], lo[:, 1])
-                z = np.where(cz, hi[:, 2], lo[:, 2])
-                corners.append((x * m[1] + y) * m[2] + z)
-                weights.append(np.full(len(x), (-1.0) ** (cx + cy + cz)))
-    diff = np.bincount(np.concatenate(corners), weights=np.concatenate(weights),
-                       minlength=int(np.prod(m))).reshape(tuple(m))
+                key = ((hi[:, 0] if cx else lo[:, 0]) * m[1] + (hi[:, 1] if cy else lo[:, 1])) * m[2] \
+                    + (hi[:, 2] if cz else lo[:, 2])
+                (minus if (cx + cy + cz) % 2 else plus).append(key)
+    diff = (np.bincount(np.concatenate(plus), minlength=size)
+            - np.bincount(np.concatenate(minus), minlength=size)).astype(np.int32).reshape(tuple(m))
     for axis in range(3):
         np.cumsum(diff, axis=axis, out=diff)
-    return float(np.count_nonzero(diff[:-1, :-1, :-1] > 0.5))
+    return float(np.count_nonzero(diff[:-1, :-1, :-1] > 0))
 
 
 def _occupancy(mesh, geometry, grid) -> tuple:
@@ -216,12 +218,15 @@ def _occupancy(mesh, geometry, grid) -> tuple:
     voxels by cells of the smallest edge whose grid has at most BOX_CELLS cells (times the
     voxels of a cell), leaves by cells of 8 voxels (of a multiple of 8 on huge grids)."""
     size = float(np.prod(np.asarray(grid.dims, dtype=np.float64)))
+    if not np.any(geometry.good):
+        return 0.0, 0.0
     edge = max(1, math.ceil((size / BOX_CELLS) ** (1.0 / 3.0)))
     while float(np.prod(-(-np.asarray(grid.dims, dtype=np.float64) // edge))) > BOX_CELLS:
         edge += 1
-    voxels = min(_box_cells(mesh, geometry, grid, edge) * edge ** 3, size)
+    boxes = _face_boxes(mesh, geometry, grid)
+    voxels = min(_box_cells(boxes, grid, edge) * edge ** 3, size)
     leaf = 8 * max(1, -(-edge // 8))
-    leaves = _box_cells(mesh, geometry, grid, leaf) * (leaf // 8) ** 3
+    leaves = _box_cells(boxes, grid, leaf) * (leaf // 8) ** 3
     return voxels, leaves
 
 
