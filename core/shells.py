@@ -200,7 +200,8 @@ def _candidate_pairs(centre, reach, normal, slack, cos_tol):
     frames = _bin_frames()
     mid = 0.5 * (centre.min(axis=0) + centre.max(axis=0))
     rel = centre - mid
-    D = float(np.linalg.norm(rel, axis=1).max(initial=0.0)) * (1.0 + 1e-9) + 1e-300
+    # the frames' coordinates lie within +-D (at least a face's size: coincident centroids)
+    D = max(float(np.linalg.norm(rel, axis=1).max(initial=0.0)), 4.0 * float(reach.max())) * (1.0 + 1e-9)
     qbin = _normal_bin(-normal)
     q_uvs = np.einsum("fij,fj->fi", frames[qbin], rel)
     tilt = np.linalg.norm(frames[qbin, 2] + normal, axis=1)
@@ -209,11 +210,11 @@ def _candidate_pairs(centre, reach, normal, slack, cos_tol):
     cx, cy, cz = (np.ascontiguousarray(centre[:, a]) for a in range(3))
     du = np.repeat(np.arange(-1, 2), 3)
     dv = np.tile(np.arange(-1, 2), 3)
-    w_lo = rel.min(axis=0)
+    world = rel - rel.min(axis=0)  # >= 0, for the occupancy cells
     for L in np.unique(level):
         r_L = r0 * LEVEL_RATIO ** float(L) * (1.0 + 1e-9)  # reach bound of level L (rounding)
         cell = max(2.0 * r_L, 2.0 * D / (MAX_SIDE - 3))
-        big, sel = _occupied_queries(np.flatnonzero(level == L), rel - w_lo, cell, level <= L,
+        big, sel = _occupied_queries(np.flatnonzero(level == L), world, cell, level <= L,
                                      ent_face, ent_bin, qbin, nbins)
         if not len(big):
             continue

@@ -289,3 +289,17 @@ def test_bake_json_reports_double_layers(cli, tmp_path):
         got = json.loads(r.stdout)
         assert got["double_layer_faces"] == faces
         assert got["double_layer_area"] == pytest.approx(0.04 if faces else 0.0, rel=1e-9)
+
+
+def test_coincident_faces_match_brute_force():
+    """Copies of one triangle, some reversed, all on the same centroid (the search's frames
+    then have no extent but the faces' own): the weights equal the brute force (1/2 each)."""
+    t = np.array([[0.0, 0.0, 0.0], [0.05, 0.0, 0.0], [0.0, 0.05, 0.0]])
+    V = np.vstack([t] * 6)
+    F = np.array([[0, 1, 2], [3, 4, 5], [6, 7, 8], [9, 11, 10], [12, 14, 13], [15, 17, 16]])
+    m = Mesh(V, F)
+    sh = _shells(m)
+    want, faces = _brute_force_weights(m)
+    assert sh.faces == faces == 6
+    np.testing.assert_allclose(sh.weight, want, atol=1e-12)
+    np.testing.assert_allclose(sh.weight, 0.5, atol=1e-12)
