@@ -97,8 +97,8 @@ def iter_bake(mesh: Mesh, grid: Grid, settings: BakeSettings):
                     f"this bake (~{pieces:.3g} sub-polygons on a "
                     f"{'x'.join(map(str, grid.dims))} grid)",
                     "lower the resolution or raise the memory budget")
-        # after the estimate, which charges the search's candidate pairs: a crowded input is
-        # refused before the search allocates them
+        # after the estimate, which charges the search's bound (per face and one block of
+        # candidate pairs, core.shells.search_bytes)
         two_sided = np.array([bool(m.two_sided) and not settings.one_sided for m in mesh.materials])
         ts = time.perf_counter()
         shells = find_shells(mesh, geometry, grid.h, two_sided & bool(settings.shells))

@@ -86,9 +86,8 @@ def find_shells(mesh, geometry, h: float, two_sided: np.ndarray) -> Shells:
     # per face, one row gathered per candidate: centroid, reach, normal, plane offset
     feat = np.column_stack([centre, reach, normal, offset])
     covered = np.zeros(len(cand))
-
     for qs, other in _candidate_pairs(centre, reach, normal, slack, cos_tol):
-        qi, bj, o = _double_layers(qs, other, feat, tri, cos_tol, slack, gap)
+        qi, bj, o = _double_layers(qs, other, feat, tri, cos_tol, slack, gap, covered, area)
         np.add.at(covered, qi, o)
         np.add.at(covered, bj, o)
     c = np.minimum(covered / area, 1.0)
@@ -96,14 +95,18 @@ def find_shells(mesh, geometry, h: float, two_sided: np.ndarray) -> Shells:
     return Shells(weight, int(np.count_nonzero(c > 0)), float(0.5 * (area * c).sum()))
 
 
-def _double_layers(qs, other, feat, tri, cos_tol, slack, gap):
+def _double_layers(qs, other, feat, tri, cos_tol, slack, gap, covered, area):
     """(i, j, overlap) of the candidate pairs (qs, other) that are double layers: normals
     opposite, each centroid within the slack of the other's plane, then every corner within
-    the gap, and the overlap measured."""
+    the gap, and the overlap measured. Pairs of two faces already wholly ``covered`` (their
+    weight is 1/2 whatever else overlaps them) are not measured: a crowd of coincident
+    layers then costs its candidates, not a clip per pair."""
     fq, fo = feat[qs], feat[other]
     ok = fq[:, 4] * fo[:, 4] + fq[:, 5] * fo[:, 5] + fq[:, 6] * fo[:, 6] < -cos_tol
     ok &= np.abs(fq[:, 4] * fo[:, 0] + fq[:, 5] * fo[:, 1] + fq[:, 6] * fo[:, 2] - fq[:, 7]) <= slack
     ok &= np.abs(fo[:, 4] * fq[:, 0] + fo[:, 5] * fq[:, 1] + fo[:, 6] * fq[:, 2] - fo[:, 7]) <= slack
+    qs, other = qs[ok], other[ok]
+    ok = (covered[qs] < area[qs]) | (covered[other] < area[other])
     qs, other = qs[ok], other[ok]
     if len(qs):
         nq, no = feat[qs, 4:7], feat[other, 4:7]
