@@ -86,8 +86,10 @@ def check_coordinates(vertices, what: str = "the mesh") -> None:
 #: per-piece arrays and the clip's batch results; voxels the texture and the save.
 PIECE_BYTES = 130.0
 VOXEL_BYTES = 150.0
-#: The basic type's dense spheres per voxel and direction.
-BASIC_BYTES_PER_DIRECTION = 144.0
+#: The basic type's dense spheres per voxel and direction: the sample tree (20k triangles,
+#: 64^3, 96 directions) peaked at ~205 B per voxel and direction in its registration
+#: (bench/memory.py, 2026-12-15: 791 MiB for 40,291 voxels; 144 B here gave 0.88 of it).
+BASIC_BYTES_PER_DIRECTION = 216.0
 #: Per face: its geometry, the twin-merged and merge-ordered copies of the mesh's arrays.
 FACE_BYTES = 300.0
 #: The clipper's per-batch working set per face of the batch (the padded (N, W) arrays).
