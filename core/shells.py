@@ -150,12 +150,6 @@ def _chord(cos_tol):
     return float(np.sqrt(2.0 - 2.0 * cos_tol))  # between unit normals within the angle
 
 
-def entry_count(normal, cos_tol) -> int:
-    """(face, normal bin) entries of the candidate search for faces of these normals."""
-    _, nb = _bins_per_axis(normal, _chord(cos_tol))
-    return int(nb.prod(axis=1).sum())
-
-
 def _normal_entries(normal, delta):
     """(face, bin) of each normal bin the face's tolerance box touches, in one pass."""
     k = int(round(2.0 / NORMAL_BIN))
@@ -339,25 +333,32 @@ def _normal_bin(n):
 
 
 #: Bytes per face considered by the search (its triangle, centre, normal, reach, level,
-#: bins, offsets and frame coordinates, the weights) and per (face, normal bin) entry (its
-#: face and bin, coordinates, the sorted key and its order), and the working set of one
-#: block of candidate pairs (PAIR_BLOCK of them through the plane tests and the clip) and
-#: of one block of query faces: measured with tracemalloc (tests/test_shells.py asserts the
-#: bound on crowded and real inputs).
+#: bins, offsets and frame coordinates, the weights), per (face, normal bin) entry (its face
+#: and bin, coordinates, the sorted key and its order), per candidate pair of a block (through
+#: the plane tests and the clip) and per query face of a block (its 9 columns' ranges):
+#: measured with tracemalloc (tests/test_shells.py asserts the bound on a crowded input).
 SEARCH_FACE_BYTES = 400.0
 SEARCH_ENTRY_BYTES = 120.0
-SEARCH_BLOCK_BYTES = float(PAIR_BLOCK * 1200 + QUERY_BLOCK * 9 * 120)
+SEARCH_PAIR_BYTES = 1200.0
+SEARCH_QUERY_BYTES = 9 * 120.0
 
 
 def search_bytes(mesh, geometry, two_sided) -> float:
     """Upper bound on the extra bytes :func:`find_shells` allocates: per considered face,
     per normal-bin entry (counted as the search forms them), and one block of pairs and of
-    queries, whatever the number of candidate pairs."""
+    queries, whatever the number of candidate pairs (a block holds at most ``PAIR_BLOCK``
+    pairs, and never more than all the candidates: each face reads at most the entries of the
+    one bin it reads)."""
     cand = shell_faces(mesh, geometry, two_sided)
-    if len(cand) < 2:
+    C = len(cand)
+    if C < 2:
         return 0.0
-    entries = entry_count(geometry.normal[cand], np.cos(np.radians(SHELL_ANGLE_DEG)))
-    return len(cand) * SEARCH_FACE_BYTES + entries * SEARCH_ENTRY_BYTES + SEARCH_BLOCK_BYTES
+    normal = geometry.normal[cand]
+    _, ent_bin = _normal_entries(normal, _chord(np.cos(np.radians(SHELL_ANGLE_DEG))))
+    per_bin = np.bincount(ent_bin, minlength=int(round(2.0 / NORMAL_BIN)) ** 3)
+    candidates = float(per_bin[_normal_bin(-normal)].sum())
+    return (C * SEARCH_FACE_BYTES + len(ent_bin) * SEARCH_ENTRY_BYTES
+            + min(PAIR_BLOCK, candidates) * SEARCH_PAIR_BYTES + min(QUERY_BLOCK, C) * SEARCH_QUERY_BYTES)
 
 
 def _max_plane_distance(tri, point, normal):
