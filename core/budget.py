@@ -26,6 +26,7 @@ from .clip import BATCH_FACES as _BATCH_FACES  # the clipper's batches, as it fo
 from .clip import LAST_AXIS_CHUNK as _LAST_AXIS_CHUNK
 from .errors import InputError
 from .jobs import THREADS
+from .shells import search_bytes
 from .tolerances import MAX_COORDINATE
 
 
@@ -85,8 +86,10 @@ def check_coordinates(vertices, what: str = "the mesh") -> None:
 #: per-piece arrays and the clip's batch results; voxels the texture and the save.
 PIECE_BYTES = 130.0
 VOXEL_BYTES = 150.0
-#: The basic type's dense spheres per voxel and direction.
-BASIC_BYTES_PER_DIRECTION = 144.0
+#: The basic type's dense spheres per voxel and direction: the sample tree (20k triangles,
+#: 64^3, 96 directions) peaked at ~205 B per voxel and direction in its registration
+#: (bench/memory.py, 2026-12-15: 791 MiB for 40,291 voxels; 144 B here gave 0.88 of it).
+BASIC_BYTES_PER_DIRECTION = 216.0
 #: Per face: its geometry, the twin-merged and merge-ordered copies of the mesh's arrays.
 FACE_BYTES = 300.0
 #: The clipper's per-batch working set per face of the batch (the padded (N, W) arrays).
@@ -174,40 +177,42 @@ def _batch_pieces(geometry, h: float) -> float:
 BOX_CELLS = 1 << 21
 
 
-def _box_cells(mesh, geometry, grid, cell: int) -> float:
-    """Cells of ``cell``^3 voxels that the bounding boxes of the good faces meet: every
-    active voxel lies in one (a face's pieces lie in its box). One difference array over the
-    coarse grid (+1/-1 at each box's corners, summed along the three axes): no loop over faces
-    or cells."""
+def _face_boxes(mesh, geometry, grid) -> tuple:
+    """(lo, hi) (G, 3): the good faces' bounding boxes in voxel units (the vertices converted
+    once, then gathered)."""
+    faces = mesh.faces[geometry.good]
+    u = grid.to_voxel_units(mesh.vertices)
+    a, b, c = u[faces[:, 0]], u[faces[:, 1]], u[faces[:, 2]]
+    return np.minimum(np.minimum(a, b), c), np.maximum(np.maximum(a, b), c)
+
+
+def _box_cells(boxes, grid, cell: int) -> float:
+    """Cells of ``cell``^3 voxels that the bounding ``boxes`` (:func:`_face_boxes`) meet:
+    every active voxel lies in one (a face's pieces lie in its box). One difference array over
+    the coarse grid (+1/-1 at each box's corners, summed along the three axes): no loop over
+    faces or cells."""
     dims = np.asarray(grid.dims, dtype=np.int64)
     n = -(-dims // cell)
-    faces = mesh.faces[geometry.good]
-    if not len(faces):
-        return 0.0
-    u = grid.to_voxel_units(mesh.vertices[faces])
-    lo = np.floor(np.min(u, axis=1) / cell)
-    hi = np.floor(np.max(u, axis=1) / cell)
+    lo, hi = np.floor(boxes[0] / cell), np.floor(boxes[1] / cell)
     keep = np.all((hi >= 0) & (lo < n), axis=1)
     lo = np.clip(lo[keep], 0, n - 1).astype(np.int64)
     hi = np.clip(hi[keep], 0, n - 1).astype(np.int64) + 1  # exclusive
     if not len(lo):
         return 0.0
     m = n + 1
-    corners = []
-    weights = []
+    size = int(np.prod(m))
+    plus, minus = [], []
     for cx in (0, 1):
         for cy in (0, 1):
             for cz in (0, 1):
-                x = np.where(cx, hi[:, 0], lo[:, 0])
-                y = np.where(cy, hi[:, 1], lo[:, 1])
-                z = np.where(cz, hi[:, 2], lo[:, 2])
-                corners.append((x * m[1] + y) * m[2] + z)
-                weights.append(np.full(len(x), (-1.0) ** (cx + cy + cz)))
-    diff = np.bincount(np.concatenate(corners), weights=np.concatenate(weights),
-                       minlength=int(np.prod(m))).reshape(tuple(m))
+                key = ((hi[:, 0] if cx else lo[:, 0]) * m[1] + (hi[:, 1] if cy else lo[:, 1])) * m[2] \
+                    + (hi[:, 2] if cz else lo[:, 2])
+                (minus if (cx + cy + cz) % 2 else plus).append(key)
+    diff = (np.bincount(np.concatenate(plus), minlength=size)
+            - np.bincount(np.concatenate(minus), minlength=size)).astype(np.int32).reshape(tuple(m))
     for axis in range(3):
         np.cumsum(diff, axis=axis, out=diff)
-    return float(np.count_nonzero(diff[:-1, :-1, :-1] > 0.5))
+    return float(np.count_nonzero(diff[:-1, :-1, :-1] > 0))
 
 
 def _occupancy(mesh, geometry, grid) -> tuple:
@@ -215,83 +220,16 @@ def _occupancy(mesh, geometry, grid) -> tuple:
     voxels by cells of the smallest edge whose grid has at most BOX_CELLS cells (times the
     voxels of a cell), leaves by cells of 8 voxels (of a multiple of 8 on huge grids)."""
     size = float(np.prod(np.asarray(grid.dims, dtype=np.float64)))
+    if not np.any(geometry.good):
+        return 0.0, 0.0
     edge = max(1, math.ceil((size / BOX_CELLS) ** (1.0 / 3.0)))
     while float(np.prod(-(-np.asarray(grid.dims, dtype=np.float64) // edge))) > BOX_CELLS:
         edge += 1
-    voxels = min(_box_cells(mesh, geometry, grid, edge) * edge ** 3, size)
+    boxes = _face_boxes(mesh, geometry, grid)
+    voxels = min(_box_cells(boxes, grid, edge) * edge ** 3, size)
     leaf = 8 * max(1, -(-edge // 8))
-    leaves = _box_cells(mesh, geometry, grid, leaf) * (leaf // 8) ** 3
+    leaves = _box_cells(boxes, grid, leaf) * (leaf // 8) ** 3
     return voxels, leaves
-
-
-#: Per candidate pair of the thin-shell search's largest query block (core.shells), at the
-#: generator's widest: the repeat, the arange, their sum, slot and other (5 int64, 40 B), the
-#: keep mask and the kept copies (<= 17 B), then per kept pair (at most half: each unordered
-#: pair once) the distance terms and find_shells' gathers of both faces' normals (~60 B).
-SHELL_PAIR_BYTES = 120.0
-#: Per candidate face of the search: its triangle, centre, reach, level, normal bins and
-#: (face, bin) entries with their sorted keys (~27 entries of 3 int64 at most).
-SHELL_FACE_BYTES = 900.0
-
-
-def _shell_search(mesh, geometry, two_sided) -> float:
-    """Peak bytes of core.shells.find_shells: its largest block of candidate pairs, counted
-    the way the search forms them (levels by reach, cells of 2 r_L, the 27 cells around each
-    query face in the bin of its reversed normal), without forming them."""
-    from . import shells as sh
-
-    cand = np.flatnonzero(geometry.good & np.asarray(two_sided, bool)[mesh.material])
-    if len(cand) < 2:
-        return 0.0
-    tri = mesh.vertices[mesh.faces[cand]]
-    normal = geometry.normal[cand]
-    centre = tri.mean(axis=1)
-    reach = np.linalg.norm(tri - centre[:, None, :], axis=2).max(axis=1)
-    del tri
-    cos_tol = np.cos(np.radians(sh.SHELL_ANGLE_DEG))
-    r0 = max(float(np.quantile(reach, 0.5)), 1e-12)
-    level = np.maximum(np.ceil(np.log(np.maximum(reach / r0, 1.0)) / np.log(sh.LEVEL_RATIO)),
-                       0).astype(np.int64)
-    lo = centre.min(axis=0)
-    offsets = np.stack(np.meshgrid(*[np.arange(-1, 2)] * 3, indexing="ij"), -1).reshape(-1, 3)
-    delta = np.sqrt(2.0 - 2.0 * cos_tol)
-    k = int(round(2.0 / sh.NORMAL_BIN))
-    nbins = k ** 3
-    lo_b = np.clip(np.floor((normal - delta + 1.0) / sh.NORMAL_BIN), 0, k - 1).astype(np.int64)
-    hi_b = np.clip(np.floor((normal + delta + 1.0) / sh.NORMAL_BIN), 0, k - 1).astype(np.int64)
-    ent_face, ent_bin = [], []
-    side = int(np.ceil(2.0 * delta / sh.NORMAL_BIN)) + 1
-    for d in np.ndindex(side, side, side):
-        b = lo_b + np.array(d)
-        ok = np.all(b <= hi_b, axis=1)
-        ent_face.append(np.flatnonzero(ok))
-        ent_bin.append((b[ok, 0] * k + b[ok, 1]) * k + b[ok, 2])
-    ent_face = np.concatenate(ent_face)
-    ent_bin = np.concatenate(ent_bin)
-    reversed_bin = sh._normal_bin(-normal)
-    largest = 0
-    for L in np.unique(level):
-        cell = 2.0 * r0 * sh.LEVEL_RATIO ** L
-        dims = np.floor((centre.max(axis=0) - lo) / cell).astype(np.int64) + 3
-        face_cell = _cell_key(np.floor((centre - lo) / cell).astype(np.int64), dims)
-        sel = level[ent_face] <= L
-        skey = np.sort(face_cell[ent_face[sel]] * nbins + ent_bin[sel])
-        big = np.flatnonzero(level == L)
-        for s0 in range(0, len(big), sh.QUERY_BLOCK):
-            q = big[s0:s0 + sh.QUERY_BLOCK]
-            qijk = np.floor((centre[q] - lo) / cell).astype(np.int64)
-            nk = _cell_key(qijk[:, None, :] + offsets[None], dims) * nbins + reversed_bin[q][:, None]
-            n = np.searchsorted(skey, nk, side="right") - np.searchsorted(skey, nk, side="left")
-            largest = max(largest, int(n.sum()))
-    return largest * SHELL_PAIR_BYTES + len(cand) * SHELL_FACE_BYTES
-
-
-def _cell_key(ijk, dims):
-    """Linear key of a cell and its -1/+1 neighbours on a (dims + 2) lattice: the 27-cell
-    neighbourhood the count above bounds the thin-shell search's candidates by (the search
-    itself reads a subset of it, core.shells)."""
-    ijk = ijk + 1
-    return (ijk[..., 0] * (dims[1] + 2) + ijk[..., 1]) * (dims[2] + 2) + ijk[..., 2]
 
 
 def _texture_lookup(mesh) -> float:
@@ -376,7 +314,9 @@ def bake_phases(mesh, grid, settings, geometry=None, pieces=None) -> tuple:
     if getattr(settings, "shells", True):
         two = np.array([bool(m.two_sided) and not getattr(settings, "one_sided", False)
                         for m in mesh.materials], dtype=bool)
-        phases["shells"] = common + _shell_search(mesh, g, two)
+        # the search's own bound: per face and normal-bin entry, and one block of pairs
+        # whatever their number (core.shells)
+        phases["shells"] = common + search_bytes(mesh, g, two)
     return pieces, phases
 
 
