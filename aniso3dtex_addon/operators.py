@@ -157,6 +157,7 @@ def bake_settings(settings):
                         m=float(settings.m) or None,
                         one_sided=not settings.two_sided,
                         sheets=bool(settings.sheets),
+                        shells=bool(settings.thin_shells),
                         model=str(settings.model).lower(),
                         memory_budget=properties.memory_budget_bytes(settings)).check()
 

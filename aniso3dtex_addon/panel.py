@@ -45,6 +45,7 @@ class ANISO3DTEX_PT_main(bpy.types.Panel):
         sub.prop(s, "m")
         col.prop(s, "two_sided")
         col.prop(s, "sheets")
+        col.prop(s, "thin_shells")
         col.prop(s, "model")
         col.prop(s, "output_folder")
         col.prop(s, "memory_budget")

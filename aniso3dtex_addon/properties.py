@@ -62,6 +62,11 @@ class Aniso3DTexSettings(bpy.types.PropertyGroup):
         description="Store which share of each voxel belongs to one continuous surface, so that "
                     "previews do not let a solid wall, pot or trunk shadow itself (off: the "
                     "method's independent scatterers, which darken opaque surfaces)")
+    thin_shells: BoolProperty(
+        name="Thin Shells Once", default=True,
+        description="Two opposite-facing layers less than a tenth of a voxel apart (a leaf "
+                    "modelled as front and back sheets) count as one two-sided surface, as "
+                    "Cycles shows them (off: every layer counts, the density doubles there)")
     model: EnumProperty(
         name="Shadow Model", default="CORRELATED",
         items=(("CORRELATED", "Correlated", "Store each voxel's measured clumping: opaque sheets "

@@ -36,6 +36,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .errors import InputError
 from .tolerances import SHELL_ANGLE_DEG, SHELL_GAP_VOXEL
 
 #: Candidate pairs per block: every per-pair array of the search (the candidates, the plane
@@ -86,7 +87,8 @@ def find_shells(mesh, geometry, h: float, two_sided: np.ndarray) -> Shells:
     # per face, one row gathered per candidate: centroid, reach, normal, plane offset
     feat = np.column_stack([centre, reach, normal, offset])
     covered = np.zeros(len(cand))
-    for qs, other in _candidate_pairs(centre, reach, normal, slack, cos_tol):
+    limit = MAX_PAIRS + MAX_PAIRS_PER_FACE * len(cand)
+    for qs, other in _candidate_pairs(centre, reach, normal, slack, cos_tol, limit):
         qi, bj, o = _double_layers(qs, other, feat, tri, cos_tol, slack, gap, covered, area)
         np.add.at(covered, qi, o)
         np.add.at(covered, bj, o)
@@ -176,7 +178,14 @@ def _bin_frames():
     return np.stack([t1, np.cross(a, t1), a], axis=1)
 
 
-def _candidate_pairs(centre, reach, normal, slack, cos_tol):
+#: Work bound of the search (candidate pairs, counted before any is expanded): the shared
+#: real assets need 8-80 per face; faces stacked by the thousand on one another (20,000
+#: triangles in one voxel: 2e8 pairs) would take minutes to hours, so the bake is refused.
+MAX_PAIRS = 10_000_000
+MAX_PAIRS_PER_FACE = 256
+
+
+def _candidate_pairs(centre, reach, normal, slack, cos_tol, limit=float("inf")):
     """Yield (i, j) index arrays (at most ``PAIR_BLOCK`` long) of face pairs whose centroids
     lie within reach_i + reach_j, among them every pair whose normals are opposite within the
     angle of ``cos_tol`` and whose centroids lie within ``slack`` of each other's plane
@@ -192,6 +201,7 @@ def _candidate_pairs(centre, reach, normal, slack, cos_tol):
     ``slack`` of its plane and within R of its centroid, and the plane's tilt from the bin's
     axis is |a + n|. Offsets are integer ticks in one int64 key with the bin and column."""
     r0, level = reach_levels(reach)
+    seen = 0  # candidate pairs so far (the work bound)
     delta = _chord(cos_tol)
     ent_face, ent_bin = _normal_entries(normal, delta)
     frames = _bin_frames()
@@ -248,6 +258,12 @@ def _candidate_pairs(centre, reach, normal, slack, cos_tol):
             start = np.searchsorted(skey, (g + t_lo[:, None]).ravel(), side="left")
             stop = np.searchsorted(skey, (g + t_hi[:, None]).ravel(), side="right")
             n = np.where(near.ravel(), stop - start, 0)
+            seen += int(n.sum())
+            if seen > limit:
+                raise InputError(
+                    f"the thin-shell search would compare more than {int(limit):,} face pairs "
+                    f"({len(centre):,} two-sided faces, many stacked on one another); "
+                    "bake with --no-shells (the add-on: Thin Shells Once off) to count every layer")
             for slot, idx in _expand(start, n, PAIR_BLOCK):
                 qs = q[slot // 9].astype(np.int32)
                 other = sface[idx]

@@ -62,6 +62,8 @@ def parse_args(argv: list) -> argparse.Namespace:
     p.add_argument("--one-sided", action="store_true", help="closed meshes: back faces are ignored")
     p.add_argument("--sheets", action="store_true",
                    help="store each voxel's sheet share (surfaces do not shadow themselves)")
+    p.add_argument("--no-shells", action="store_true",
+                   help="count both layers of thin two-layer shells (default: once)")
     p.add_argument("--model", choices=["correlated", "plain"], default="correlated",
                    help="correlated (default): measured per-voxel clumping; plain: the method's "
                         "independent exp(-rho) attenuations")
@@ -185,6 +187,7 @@ def main(argv: list) -> int:
     s.memory_budget = args.memory_budget
     s.points, s.m, s.two_sided = args.points, args.m, not args.one_sided
     s.sheets = args.sheets
+    s.thin_shells = not args.no_shells
     s.model = args.model.upper()
 
     _run(bpy.ops.aniso3dtex.bake)

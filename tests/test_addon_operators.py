@@ -600,3 +600,25 @@ def test_modal_runner_cancel_clears_its_state(addon, tmp_path):
     runner.finish()  # idempotent, as cancel() and finally may both call it
     assert runner.timer is None and job.name not in jobs.RUNNING and job.cancelled
     assert not (tmp_path / "modal").exists()
+
+
+def test_thin_shells_once_is_the_default_and_one_setting_away(addon, tmp_path):
+    """A leaf modelled as two opposite-facing layers 1e-4 apart bakes as one two-sided
+    surface by default (its density halves against Thin Shells Once off) and the report
+    names the double layers."""
+    from core.mesh import Material, Mesh
+
+    quad = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], float)
+    v = np.concatenate([quad, quad + [0, 0, 1e-4]])
+    f = np.array([[0, 1, 2], [0, 2, 3], [4, 6, 5], [4, 7, 6]])  # back layer reversed
+    obj = addon["blender_mesh"].mesh_to_object(Mesh(v, f, None, None, [Material("leaf")]), "leaf")
+    obj.select_set(True)
+    bpy.context.view_layer.objects.active = obj
+    assert bpy.context.scene.aniso3dtex.bl_rna.properties["thin_shells"].default is True
+    total = {}
+    for on in (True, False):
+        s = _settings(tmp_path / str(on), resolution=8, thin_shells=on)
+        assert bpy.ops.aniso3dtex.bake("INVOKE_DEFAULT") == {"FINISHED"}
+        total[on] = float(store.load(s.last_prefix).S.sum())
+        assert ("double" in s.last_message) == on, s.last_message
+    assert total[True] == pytest.approx(0.5 * total[False], rel=1e-6)

@@ -628,3 +628,18 @@ def test_scripts_bake_refuses_a_file_that_is_not_a_blend(tmp_path):
                        capture_output=True, text=True, timeout=120)
     assert p.returncode == 2, p.stderr
     assert p.stderr.strip() == f"aniso3dtex: error: {bogus} is not a .blend file", p.stderr
+
+
+def test_thin_shell_search_refuses_faces_stacked_by_the_thousand():
+    """20,000 triangles in one voxel: the thin-shell search would compare ~2e8 face pairs
+    (minutes to hours); it is refused at once, naming the way out, and --no-shells bakes."""
+    rng = np.random.default_rng(3)
+    n = 20_000
+    tri = 0.5 + 1e-3 * rng.random((n, 3, 3))
+    tri[0, 0], tri[1, 0] = 0.0, 1.0  # the grid spans the unit box: all the others in one voxel
+    mesh = Mesh(tri.reshape(-1, 3), np.arange(3 * n).reshape(n, 3), None, None, [Material("m")])
+    grid = Grid.from_bounds(*mesh.bounds(), 4)
+    with deadline(30), pytest.raises(InputError, match="thin-shell search .* face pairs.*--no-shells"):
+        bake(mesh, grid)
+    with deadline(60):
+        assert bake(mesh, grid, shells=False).texture.n_voxels > 0
