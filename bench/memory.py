@@ -128,7 +128,8 @@ def child(spec: dict) -> dict:
             out["faces"] = int(mesh.n_faces)
             if op == "bake":
                 settings = BakeSettings(kind=spec.get("kind", "improved"), points=spec.get("points", 24),
-                                        sheets=spec.get("sheets", False))
+                                        sheets=spec.get("sheets", False),
+                                        shells=spec.get("shells", True))
                 # the estimate as the bake makes it (after the twin merge and the merge order)
                 captured = {}
                 real = budget.estimate_memory
@@ -228,7 +229,9 @@ ADVERSARIAL = (  # (mesh, resolution, op, extra): sized so the peak can be measu
     ("adv:scattered_specks:30000", 600, "bake", {}),
     ("adv:needles:3000", 256, "bake", {}),
     # (at 1,000,000 faces core.shells' candidate pairs, before the estimate, took 17.7 GB)
-    ("adv:one_voxel_crowd:20000", 4, "bake", {}),
+    # 20,000: the shell search's work bound refuses it (tests/test_hostile.py), so without it
+    ("adv:one_voxel_crowd:4000", 4, "bake", {}),
+    ("adv:one_voxel_crowd:20000", 4, "bake", {"shells": False}),
     ("adv:staircase:2000", 64, "bake", {"sheets": True}),
     ("sample:tree", 64, "bake", {"kind": "basic", "points": 96, "polygons": 20_000}),
     ("adv:coincident_triangles:20000", 16, "clip", {}),
