@@ -121,7 +121,22 @@ def check_prefix(prefix) -> str:
     return text
 
 
+class _PairMismatch(FormatError):
+    """The two files carry different pair ids (or grids)."""
+
+
 def _read_pair(prefix, verify_vdb: bool, budget=None):
+    """:func:`_read_pass`, once more if the files' pair ids differ: a save replaces the VDB
+    and then the sidecar, so a reader that read the old sidecar and then the new VDB sees a
+    mismatch although the save completes microseconds later (a reader racing a writer got
+    that ~15 % of the time). A pair that still differs is torn, and refused."""
+    try:
+        return _read_pass(prefix, verify_vdb, budget)
+    except _PairMismatch:
+        return _read_pass(prefix, verify_vdb, budget)
+
+
+def _read_pass(prefix, verify_vdb: bool, budget=None):
     """Read and validate a pair: header, VDB metadata and the declared arrays (against the
     kind's schema) before any array is inflated, then the arrays' values. ``load`` and
     ``info`` both go through here, so ``info`` accepts exactly what ``load`` accepts."""
@@ -140,7 +155,7 @@ def _read_pair(prefix, verify_vdb: bool, budget=None):
             raise FormatError(f"{where}sidecar grid is invalid ({e})") from None
         vinfo = vdb.read_vdb(vdb_path) if verify_vdb else vdb.read_vdb_metadata(vdb_path)
         if vinfo["pair_id"] != header["pair_id"] or vinfo["grid"] != grid:
-            raise FormatError(
+            raise _PairMismatch(
                 f"{vdb_path} and {a3t_path} do not belong together (pair ids {vinfo['pair_id']} "
                 f"vs {header['pair_id']}): they come from different bakes, or a save was "
                 f"interrupted; bake again")

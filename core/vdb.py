@@ -14,14 +14,13 @@ coordinate, so voxel (i, j, k)'s centre lands at ``origin + h * (i + 0.5, j + 0.
 transform is in world units, so a Volume object with the identity matrix sits where the mesh
 was baked.
 
-Bulk transfer: ``copyFromArray(dense, ijk, tolerance=0)`` marks a voxel active iff its value
-differs from the grid's background. A real voxel whose value equals the background (a black
-colour, a zero density) would drop out, so we fill the dense box with a *sentinel* value that
-no active voxel has, copy, then assign ``grid.background = 0`` — which runs
-``tools::changeBackground``: inactive voxels and tiles equal to the old background take the new
-one, active voxels are untouched. The active set therefore equals the texture's voxels
-exactly, in all three grids. Dense boxes are copied in slabs along i (at most ``SLAB_VOXELS``
-voxels each) to bound memory.
+Writing: ``core.vdb_file`` serialises the grids from NumPy arrays in OpenVDB's own file format
+(the tree of the active voxels laid out once, each grid one scatter of its values): the
+``openvdb`` module's dense ``copyFromArray`` + ``write`` took longer than OpenVDB's level set of
+the same mesh (measured in docs/performance.md). Every texture voxel is active in every grid,
+whatever its value (a black colour, a zero density). Reading stays with the ``openvdb``
+module: dense boxes are copied out in slabs along i (at most ``SLAB_VOXELS`` voxels each) to
+bound memory.
 
 Integrity. OpenVDB files carry no checksum, and OpenVDB 12 *aborts the process* (SIGABRT)
 or allocates until the OOM killer strikes on some flipped or truncated files (measured: a
@@ -50,21 +49,16 @@ import numpy as np
 from . import bundled
 from .errors import FormatError, InputError
 from .grid import Grid
-from . import files
+from . import files, vdb_file
 from .files import commit, temp_path
 
 VDB_FORMAT_VERSION = 1
 GRID_TYPES = {"density": "FloatGrid", "color": "Vec3SGrid", "index": "Int32Grid"}
 META = "aniso3dtex_"
-#: Largest dense box (in voxels) copied to or from OpenVDB at once.
+#: Largest dense box (in voxels) the reader copies out of OpenVDB at once.
 SLAB_VOXELS = 8 * 2**20
-#: The writer's slabs, each fitted to its voxels' j, k range: thinner ones hug a crown more
-#: tightly, so OpenVDB scans fewer dense voxels (colour grid at 256^3: sample tree 10.8M ->
-#: 5.5M voxels, 0.25 -> 0.16 CPU s; palm 4.1M -> 1.1M, 0.10 -> 0.02 s).
-WRITE_SLAB_VOXELS = 2**20
 TRAILER_MAGIC = b"A3TVSUM1"
 TRAILER_SIZE = 48
-_SENTINELS = (-1.0, -2.0, -3.0e38, 3.0e38, -7.25)
 
 
 def _vdb():
@@ -90,43 +84,6 @@ def _digest(pair_id, grid, ijk, index, density, color) -> str:
     for a, dt in ((ijk, "<i4"), (index, "<i4"), (density, "<f4"), (color, "<f4")):
         h.update(np.ascontiguousarray(a, dtype=dt).tobytes())
     return h.hexdigest()
-
-
-def _slabs(grid: Grid, voxels: np.ndarray) -> list:
-    """Dense boxes covering the voxels (sorted linear indices, so i is non-decreasing): slabs
-    along i of at most ``WRITE_SLAB_VOXELS`` 3-component values (so all three grids can use
-    them), each spanning its own voxels' j and k range. Returns (rows, lo, shape, flat) per
-    slab, ``flat`` the voxels' offsets in the C-ordered box; computed once for the three grids,
-    on contiguous integer columns."""
-    n = len(voxels)
-    if n == 0:
-        return []
-    _, ny, nz = grid.dims
-    k = voxels % nz
-    j = (voxels // nz) % ny
-    i = voxels // (ny * nz)
-    span = (int(j.max()) - int(j.min()) + 1) * (int(k.max()) - int(k.min()) + 1)
-    thick = max(1, min(SLAB_VOXELS, WRITE_SLAB_VOXELS) // (span * 3))
-    out, start = [], 0
-    while start < n:
-        i0 = int(i[start])
-        end = int(np.searchsorted(i, i0 + thick, side="left"))
-        js, ks = j[start:end], k[start:end]
-        j0, k0 = int(js.min()), int(ks.min())
-        shape = (int(i[end - 1]) - i0 + 1, int(js.max()) - j0 + 1, int(ks.max()) - k0 + 1)
-        flat = ((i[start:end] - i0) * shape[1] + (js - j0)) * shape[2] + (ks - k0)
-        out.append((slice(start, end), (i0, j0, k0), shape, flat))
-        start = end
-    return out
-
-
-def _sentinel(values: np.ndarray) -> float:
-    """A float32 value no row of ``values`` (V,) or (V, 3) equals in every component."""
-    v = values.reshape(len(values), -1 if len(values) else 1)
-    for s in _SENTINELS:
-        if not np.any(np.all(v == np.float32(s), axis=1)):
-            return s
-    raise InputError("cannot find a sentinel value absent from the data")  # pragma: no cover
 
 
 def _check_inputs(grid, voxels, density, color, index):
@@ -197,7 +154,6 @@ def prepare_vdb(path, grid: Grid, voxels, *, density, color, index=None, metadat
     except (TypeError, ValueError) as e:
         raise InputError(f"VDB metadata is not JSON-serialisable: {e}") from None
     ijk = grid.unravel(voxels).astype(np.int32)
-    xform = vdb.createLinearTransform(transform_matrix(grid))
     meta = {
         META + "format_version": VDB_FORMAT_VERSION,
         META + "pair_id": pair_id,
@@ -207,52 +163,22 @@ def prepare_vdb(path, grid: Grid, voxels, *, density, color, index=None, metadat
         META + "params": params_json,
         META + "digest": _digest(pair_id, grid, ijk, index, density, color),
     }
-    specs = (("density", vdb.FloatGrid, density, 0.0),
-             ("color", vdb.Vec3SGrid, color, (0.0, 0.0, 0.0)),
-             ("index", vdb.Int32Grid, index, -1))
-    specs += tuple((name, vdb.Vec3SGrid if a.ndim == 2 else vdb.FloatGrid, a,
-                    (0.0, 0.0, 0.0) if a.ndim == 2 else 0.0) for name, a in extra.items())
-    grids, slabs = [], _slabs(grid, voxels)
-    for name, cls, values, background in specs:
-        comps = 3 if values.ndim == 2 else 1
-        if name == "index":
-            sentinel, dtype = -1, np.int32  # record numbers are >= 0: background is a sentinel
-        else:
-            sentinel, dtype = _sentinel(values), np.float32
-        fill = sentinel if comps == 1 else (sentinel,) * 3
-        g = cls(fill)
-        g.name = name
-        for rows, lo, shape, flat in slabs:
-            dense = np.full(shape + ((3,) if comps == 3 else ()), sentinel, dtype=dtype)
-            dense.reshape(-1, comps)[flat] = values[rows].reshape(-1, comps)
-            g.copyFromArray(dense, lo)  # default tolerance: 0
-        if fill != background:
-            g.background = background  # tools::changeBackground: active voxels untouched
-        if name == "density":
-            g.gridClass = vdb.GridClass.FOG_VOLUME
-        g.transform = xform
-        for k, v in meta.items():
-            g[k] = v
-        if g.activeVoxelCount() != len(voxels):  # pragma: no cover - guards the API contract
-            raise RuntimeError(f"OpenVDB kept {g.activeVoxelCount()} of {len(voxels)} voxels active in '{name}'")
-        grids.append(g)
+    grids = [("density", "float", density, 0.0, meta, "fog volume"),
+             ("color", "vec3s", color, (0.0, 0.0, 0.0), meta, None),
+             ("index", "int32", index, -1, meta, None)]
+    grids += [(name, "vec3s" if a.ndim == 2 else "float", a, (0.0, 0.0, 0.0) if a.ndim == 2 else 0.0,
+               meta, None) for name, a in extra.items()]
+    lay = vdb_file.layout(ijk)
+    xform = vdb_file.transform_bytes(vdb, vdb.createLinearTransform(transform_matrix(grid)))
+    file_meta = {k: meta[k] for k in (META + "format_version", META + "pair_id", META + "grid")}
     with temp_path(path) as tmp:
-        file_meta = {k: meta[k] for k in (META + "format_version", META + "pair_id", META + "grid")}
-        try:
-            vdb.write(tmp, grids, file_meta)
-        except Exception as e:
-            raise InputError(f"{path}: OpenVDB could not write the file: {e}") from None
-        _append_trailer(tmp)
+        with open(tmp, "wb") as f:
+            digest = vdb_file.write(f, lay, grids, file_meta, xform)
+            length = f.tell()
+            f.write(TRAILER_MAGIC + digest + struct.pack("<Q", length))
+            f.flush()
+            os.fsync(f.fileno())
         return tmp
-
-
-def _append_trailer(tmp) -> None:
-    with open(tmp, "r+b") as f:
-        data = f.read()
-        f.seek(0, os.SEEK_END)
-        f.write(TRAILER_MAGIC + hashlib.sha256(data).digest() + struct.pack("<Q", len(data)))
-        f.flush()
-        os.fsync(f.fileno())
 
 
 def verify_trailer(path) -> int:

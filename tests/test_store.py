@@ -105,6 +105,35 @@ def test_torn_save_is_detected(fake_kind, tmp_path, monkeypatch):
         store.load(tmp_path / "t")
 
 
+def test_reader_racing_a_writer_reads_the_new_pair(fake_kind, tmp_path, monkeypatch):
+    """A save that completes between the reader's sidecar read and its VDB read (the reader
+    then holds the old sidecar and sees the new VDB): the pair ids differ once, the retry
+    reads the new pair whole. A pair that still differs on the retry is refused."""
+    store.save(tmp_path / "r", make(1))
+    real = core.vdb.read_vdb_metadata
+    calls = []
+
+    def writer_in_between(path):
+        calls.append(path)
+        if len(calls) == 1:
+            store.save(tmp_path / "r", make(2))
+        return real(path)
+
+    monkeypatch.setattr(core.vdb, "read_vdb_metadata", writer_in_between)
+    u = store.load(tmp_path / "r")
+    assert len(calls) == 2  # the first pass saw the mismatch
+    assert u.params["seed"] == 2 and np.array_equal(u.voxels, make(2).voxels)
+
+    def always_torn(path):  # each read sees a newer VDB than its sidecar: still refused
+        store.save(tmp_path / "x", make(3))
+        os.replace(tmp_path / "x.vdb", tmp_path / "r.vdb")
+        return real(path)
+
+    monkeypatch.setattr(core.vdb, "read_vdb_metadata", always_torn)
+    with pytest.raises(FormatError, match="do not belong together"):
+        store.load(tmp_path / "r")
+
+
 def test_failure_before_renames_keeps_old_pair(fake_kind, tmp_path, monkeypatch):
     store.save(tmp_path / "t", make(1))
     before = {p: (tmp_path / p).read_bytes() for p in ("t.vdb", "t.a3t")}

@@ -17,7 +17,7 @@ def _sample(seed=0, n=300):
     c = rng.random((n, 3)).astype(np.float32)
     d[:7] = 0.0          # equal to the density background: must stay active
     c[3:11] = 0.0        # equal to the colour background: must stay active
-    c[20] = -1.0         # equal to the first sentinel candidate
+    c[20] = -1.0         # negative values round-trip too
     d[21] = -1.0
     return g, vox, d, c
 
@@ -71,19 +71,18 @@ def test_metadata_only_read(written):
     assert m["grid"] == g and m["pair_id"] == "pair-1" and m["metadata"]["resolution"] == 32
 
 
-def test_slabbed_copy_matches(tmp_path, monkeypatch):
+def test_slabbed_read_matches(tmp_path, monkeypatch):
     g, vox, d, c = _sample(3, 500)
-    monkeypatch.setattr(V, "SLAB_VOXELS", 50)
     V.write_vdb(tmp_path / "a.vdb", g, vox, density=d, color=c, metadata={}, pair_id="p")
+    monkeypatch.setattr(V, "SLAB_VOXELS", 50)  # the reader copies dense slabs of this size
     r = V.read_vdb(tmp_path / "a.vdb")
     assert np.array_equal(r["voxels"], vox) and np.array_equal(r["density"], d)
     assert np.array_equal(r["color"], c)
 
 
-@pytest.mark.parametrize("slab", [60, 700, 2**20])
-def test_slabs_fitted_to_their_voxels_round_trip(tmp_path, monkeypatch, slab):
-    # a sphere shell: each slab along i covers a different j, k range (tight boxes); black
-    # colours and zero densities exercise the sentinel fill; thin and single slabs alike
+def test_sphere_shell_round_trip(tmp_path):
+    # a sphere shell: leaves of every fill, black colours and zero densities (equal to the
+    # backgrounds) staying active
     g = Grid((0.0, 0.0, 0.0), 0.1, (30, 31, 29))
     ijk = np.argwhere(np.ones(g.dims, bool))
     r = np.linalg.norm(ijk - (np.asarray(g.dims) - 1) / 2, axis=1)
@@ -92,14 +91,83 @@ def test_slabs_fitted_to_their_voxels_round_trip(tmp_path, monkeypatch, slab):
     d = rng.random(len(vox)).astype(np.float32)
     c = rng.random((len(vox), 3)).astype(np.float32)
     d[::7], c[::5] = 0.0, 0.0
-    monkeypatch.setattr(V, "WRITE_SLAB_VOXELS", slab)
-    slabs = V._slabs(g, vox)
-    assert all(int(np.prod(shape)) * 3 <= max(slab, 3 * shape[1] * shape[2]) for _, _, shape, _ in slabs)
-    assert (len(slabs) > 3) == (slab < 2**20)
     V.write_vdb(tmp_path / "s.vdb", g, vox, density=d, color=c, metadata={}, pair_id="p")
     back = V.read_vdb(tmp_path / "s.vdb")
     assert np.array_equal(back["voxels"], vox) and np.array_equal(back["index"], np.arange(len(vox)))
     assert np.array_equal(back["density"], d) and np.array_equal(back["color"], c)
+
+
+def _tree_case():
+    """Voxels over several 16^3 and 32^3 nodes (x past 4096: two root children), partial
+    leaves, a full leaf of one value (OpenVDB keeps it as an active tile) and a full leaf of
+    varying values; sorted by (x, y, z)."""
+    rng = np.random.default_rng(7)
+    pts = [rng.integers(0, 200, size=(300, 3)), rng.integers(4090, 4300, size=(200, 3)) * [1, 0, 0]
+           + rng.integers(0, 40, size=(200, 3)) * [0, 1, 1]]
+    full = np.argwhere(np.ones((8, 8, 8), bool))
+    pts += [full + [16, 24, 8], full + [40, 0, 64]]
+    ijk = np.unique(np.concatenate(pts), axis=0)  # (lexicographic: sorted by x, y, z)
+    values = rng.random((len(ijk), 3)).astype(np.float32)
+    in_tile = np.all((ijk >= [16, 24, 8]) & (ijk < [24, 32, 16]), axis=1)
+    values[::9] = 0.0  # background-valued active voxels
+    values[in_tile] = [0.25, 0.5, 0.75]
+    return ijk, values
+
+
+def test_writer_builds_the_tree_openvdb_builds(tmp_path):
+    # the same grids built by the openvdb module voxel by voxel (pruned as copyFromArray
+    # prunes: constant full leaves become tiles) and written by it: the files read back to
+    # the same trees, values, statistics and metadata
+    from core import vdb_file
+
+    vdb = V._vdb()
+    ijk, values = _tree_case()
+    xform = vdb.createLinearTransform([[0.5, 0, 0, 0], [0, 0.5, 0, 0], [0, 0, 0.5, 0], [1, 2, 3, 1]])
+    cases = [("f", "float", vdb.FloatGrid, values[:, 0], 0.0, "fog volume"),
+             ("v", "vec3s", vdb.Vec3SGrid, values, (0.0, 0.0, 0.0), None),
+             ("i", "int32", vdb.Int32Grid, (values[:, 1] * 1000).astype(np.int32), -1, None)]
+    meta = {"aniso3dtex_k": "x", "aniso3dtex_n": 5, "aniso3dtex_h": 0.25}
+    refs = []
+    for name, _, cls, vals, bg, klass in cases:
+        g = cls(bg)
+        g.name = name
+        acc = g.getAccessor()
+        for c, v in zip(ijk.tolist(), vals.tolist()):
+            acc.setValueOn(tuple(c), tuple(v) if isinstance(v, list) else v)
+        g.prune((0.0, 0.0, 0.0) if isinstance(bg, tuple) else bg * 0)  # tolerance 0
+        g.transform = xform
+        if klass:
+            g.gridClass = vdb.GridClass.FOG_VOLUME
+        for k, v in meta.items():
+            g[k] = v
+        refs.append(g)
+    vdb.write(str(tmp_path / "ref.vdb"), refs, {"aniso3dtex_f": "y"})
+    with open(tmp_path / "ours.vdb", "wb") as f:
+        vdb_file.write(f, vdb_file.layout(ijk), [(n, t, v, bg, meta, k) for n, t, _, v, bg, k in cases],
+                       {"aniso3dtex_f": "y"}, vdb_file.transform_bytes(vdb, xform))
+    ref, ref_meta = vdb.readAll(str(tmp_path / "ref.vdb"))
+    ours, our_meta = vdb.readAll(str(tmp_path / "ours.vdb"))
+    assert dict(our_meta) == dict(ref_meta)
+    probe = np.concatenate([ijk, ijk + [0, 0, 1], [[5000, 5000, 5000], [-3, 0, 0]]])
+    for a, b in zip(ref, ours):
+        assert (a.name, type(a), a.background) == (b.name, type(b), b.background)
+        assert (a.activeVoxelCount(), a.leafCount(), a.nonLeafCount()) == \
+               (b.activeVoxelCount(), b.leafCount(), b.nonLeafCount())
+        assert a.leafCount() < len(np.unique(ijk >> 3, axis=0))  # the constant leaf is a tile
+        skip = ("file_compression", "file_delayed_load")
+        assert {k: v for k, v in a.metadata.items() if k not in skip} == \
+               {k: v for k, v in b.metadata.items() if k not in skip}
+        assert b.transform.indexToWorld((1.0, 2.0, 3.0)) == a.transform.indexToWorld((1.0, 2.0, 3.0))
+        ra, rb = a.getConstAccessor(), b.getConstAccessor()
+        for c in probe.tolist():
+            assert ra.probeValue(tuple(c)) == rb.probeValue(tuple(c))
+
+
+def test_writer_refuses_unsorted_voxels():
+    from core import vdb_file
+
+    with pytest.raises(ValueError, match="sorted"):
+        vdb_file.layout(np.array([[0, 0, 1], [0, 0, 0]]))
 
 
 def test_empty_texture(tmp_path):
