@@ -49,23 +49,17 @@ def new_pair_id() -> str:
 
 
 def save(prefix, texture) -> dict:
-    """Write ``PREFIX.vdb`` and ``PREFIX.a3t``; returns {path: size in bytes}."""
+    """Write ``PREFIX.vdb`` and ``PREFIX.a3t``; returns {path: size in bytes}.
+
+    The two files are prepared at once: the VDB (the SGGX fit and the grids) on a worker
+    thread while this one encodes and compresses the sidecar -- NumPy, zlib and the file
+    writes release the GIL, so the one-threaded stretches of each overlap the other."""
+    from concurrent.futures import ThreadPoolExecutor
+
     vdb_path, a3t_path = paths(check_prefix(prefix))
     grid = texture.grid
     voxels = np.asarray(texture.voxels, dtype=np.int64)
-    arrays = dict(texture.to_arrays())
-    for name in RESERVED:
-        if name in arrays:
-            raise InputError(f"texture arrays may not use the reserved name {name!r}")
     V = len(voxels)
-    sheets = getattr(texture, "sheets", None)
-    if sheets is not None:  # optional, every kind: core.sheets.VoxelSheets
-        arrays.update(_sheet_arrays(sheets, V))
-    corr = getattr(texture, "correlation", None)
-    if corr is not None:  # optional, every kind: core.correlation.VoxelCorrelation
-        arrays.update(corr.to_arrays(V))
-    density = np.asarray(texture.isotropic_density(), dtype=np.float32)
-    color = np.asarray(texture.mean_color(), dtype=np.float32)
     params = dict(texture.params)
     pair_id = new_pair_id()
     points = getattr(texture, "n_points", getattr(texture, "points", None))
@@ -82,13 +76,40 @@ def save(prefix, texture) -> dict:
     d = os.path.dirname(os.path.abspath(vdb_path))
     if not os.path.isdir(d):
         raise InputError(f"output folder {d} does not exist")
-    # the directional Volume material's grids (core.sggx): every kind has a density
-    tmp_vdb = vdb.prepare_vdb(vdb_path, grid, voxels, density=density, color=color,
-                              metadata={"kind": header["kind"], "params": params},
-                              pair_id=pair_id, extra=sggx.volume_grids(texture))
-    tmp_a3t = None
+
+    def prepare_vdb():
+        density = np.asarray(texture.isotropic_density(), dtype=np.float32)
+        color = np.asarray(texture.mean_color(), dtype=np.float32)
+        # the directional Volume material's grids (core.sggx): every kind has a density
+        return vdb.prepare_vdb(vdb_path, grid, voxels, density=density, color=color,
+                               metadata={"kind": header["kind"], "params": params},
+                               pair_id=pair_id, extra=sggx.volume_grids(texture))
+
+    def prepare_sidecar():
+        arrays = dict(texture.to_arrays())
+        for name in RESERVED:
+            if name in arrays:
+                raise InputError(f"texture arrays may not use the reserved name {name!r}")
+        sheets = getattr(texture, "sheets", None)
+        if sheets is not None:  # optional, every kind: core.sheets.VoxelSheets
+            arrays.update(_sheet_arrays(sheets, V))
+        corr = getattr(texture, "correlation", None)
+        if corr is not None:  # optional, every kind: core.correlation.VoxelCorrelation
+            arrays.update(corr.to_arrays(V))
+        return sidecar.prepare_sidecar(a3t_path, header, {"voxels": voxels, **arrays})
+
+    tmp_vdb = tmp_a3t = None
     try:
-        tmp_a3t = sidecar.prepare_sidecar(a3t_path, header, {"voxels": voxels, **arrays})
+        with ThreadPoolExecutor(1) as pool:
+            job = pool.submit(prepare_vdb)
+            try:
+                tmp_a3t = prepare_sidecar()
+            finally:  # the VDB is waited for whatever happened here, so its temp is removed
+                failed = job.exception()
+                if failed is None:
+                    tmp_vdb = job.result()
+        if failed is not None:
+            raise failed
         sizes = {vdb_path: os.path.getsize(tmp_vdb), a3t_path: os.path.getsize(tmp_a3t)}
         sidecar.commit(tmp_vdb, vdb_path)
         tmp_vdb = None

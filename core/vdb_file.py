@@ -266,11 +266,20 @@ def write(f, lay: Layout, grids: list, file_meta: dict, transform: bytes) -> byt
 
     ``grids``: [(name, value type (a key of TYPES), values (V,) or (V, 3) in the caller's
     voxel order, background, grid metadata dict, grid class name or None)]."""
+    h = hashlib.sha256()
+
+    def emit(chunks):  # streamed grid by grid: one grid's buffers in memory at a time
+        for chunk in chunks:
+            h.update(chunk)
+            f.write(chunk)
+
     out = [struct.pack("<qIII", _MAGIC, FILE_VERSION, *LIBRARY_VERSION), b"\x01",
            str(uuid.uuid4()).upper().encode("ascii"), meta_map(file_meta),
            struct.pack("<i", len(grids))]
+    emit(out)
     pos = sum(len(b) for b in out)
     n5, n4 = len(lay.n5_starts), len(lay.n4_starts)
+    plain = None  # the topology of grids without tiles: the same for all
     for name, vtype, values, background, meta, grid_class in grids:
         tree_type, comp_dtype, comps = TYPES[vtype]
         payload = np.asarray(values, dtype=comp_dtype).reshape(lay.n_voxels, comps)[lay.order]
@@ -288,15 +297,15 @@ def write(f, lay: Layout, grids: list, file_meta: dict, transform: bytes) -> byt
         bg = np.asarray(background, dtype=comp_dtype).reshape(comps).tobytes()
         head = b"".join([_string(name), _string(tree_type), _string("")])
         body = [struct.pack("<I", COMPRESS_ACTIVE_MASK), meta_map({**meta, **stats}), transform,
-                struct.pack("<i", 1), bg, _topology(lay, tiles, tile_values)]
+                struct.pack("<i", 1), bg, None]
+        if tiles.any():
+            body[-1] = _topology(lay, tiles, tile_values)
+        else:
+            plain = body[-1] = plain if plain is not None else _topology(lay, tiles, tile_values)
         grid_pos = pos + len(head) + 24
         block_pos = grid_pos + sum(len(b) for b in body)
         buffers = _buffers(lay, payload, ~tiles)
         end_pos = block_pos + len(buffers)
-        out += [head, struct.pack("<qqq", grid_pos, block_pos, end_pos), *body, buffers]
+        emit([head, struct.pack("<qqq", grid_pos, block_pos, end_pos), *body, buffers])
         pos = end_pos
-    h = hashlib.sha256()
-    for chunk in out:
-        h.update(chunk)
-        f.write(chunk)
     return h.digest()

@@ -8,6 +8,7 @@ import pytest
 
 import core
 import core.vdb
+import core.vdb_file
 from core import schema, sidecar, store
 from core.errors import FormatError
 from core.grid import Grid
@@ -141,13 +142,23 @@ def test_failure_before_renames_keeps_old_pair(fake_kind, tmp_path, monkeypatch)
     def boom(*a, **k):
         raise OSError("disk full")
 
-    with monkeypatch.context() as m:
-        m.setattr(sidecar, "prepare_sidecar", boom)
-        with pytest.raises(OSError):
-            store.save(tmp_path / "t", make(2))
-    assert {p: (tmp_path / p).read_bytes() for p in before} == before
-    assert sorted(os.listdir(tmp_path)) == ["t.a3t", "t.vdb"]
-    store.load(tmp_path / "t")
+    # either file's preparation failing (they are prepared at once, on two threads): the
+    # error is raised, the other's temp file removed, the old pair kept
+    real_write = core.vdb_file.write
+
+    def vdb_boom(*a, **k):
+        real_write(*a, **k)  # (the temp file exists by now)
+        raise OSError("disk full in the VDB")
+
+    for module, name, fake, message in ((sidecar, "prepare_sidecar", boom, "disk full"),
+                                        (core.vdb_file, "write", vdb_boom, "in the VDB")):
+        with monkeypatch.context() as m:
+            m.setattr(module, name, fake)
+            with pytest.raises(OSError, match=message):
+                store.save(tmp_path / "t", make(2))
+        assert {p: (tmp_path / p).read_bytes() for p in before} == before
+        assert sorted(os.listdir(tmp_path)) == ["t.a3t", "t.vdb"]
+        store.load(tmp_path / "t")
 
 
 def test_missing_partner_and_unknown_kind(fake_kind, tmp_path):
