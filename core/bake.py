@@ -108,8 +108,10 @@ def iter_bake(mesh: Mesh, grid: Grid, settings: BakeSettings):
         # moments (core.surfels); outlines are never needed
         textured = mesh.uvs is not None and any(m.image is not None for m in mesh.materials)
         # (and per-corner colours at each piece's centroid)
-        sub = yield from scaled(iter_clip(mesh, grid, with_vertices=False,
-                                          with_centroids=textured or mesh.colors is not None,
+        wanted = textured or mesh.colors is not None
+        if textured and mesh.colors is None:  # only the textured materials' faces
+            wanted = np.array([m.image is not None for m in mesh.materials])[mesh.material]
+        sub = yield from scaled(iter_clip(mesh, grid, with_vertices=False, with_centroids=wanted,
                                           validate=False, geometry=geometry),
                                 0.0, 0.8)
         t1 = time.perf_counter()

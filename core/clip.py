@@ -172,7 +172,9 @@ def iter_clip(mesh: Mesh, grid: Grid, with_vertices: bool = True, with_centroids
     """Generator form of :func:`clip_mesh`: yields Progress per batch, returns SubPolygons.
 
     ``with_centroids=False`` skips the piece centroids and second moments (``centroid_bary``
-    and ``second_b12`` are then None): the bake needs them only for textured meshes.
+    and ``second_b12`` are then None): the bake needs them only for textured faces. An (F,)
+    bool array computes them for the pieces of those faces only (the others' rows are NaN):
+    a mesh with untextured materials beside textured ones.
     ``geometry``: ``mesh.face_geometry()`` when the caller has it."""
     with small_pages():  # see core.memory
         if validate:  # callers that validated already (the bake) skip the second pass
@@ -181,6 +183,14 @@ def iter_clip(mesh: Mesh, grid: Grid, with_vertices: bool = True, with_centroids
         double_area, normals, good = geometry.double_area, geometry.normal, geometry.good
         good_idx = np.flatnonzero(good)
         dims = np.asarray(grid.dims, dtype=np.int64)
+        need = None  # per face: its pieces' moments wanted (None: all or none)
+        if not isinstance(with_centroids, (bool, np.bool_)):
+            need = np.asarray(with_centroids, dtype=bool).reshape(-1)
+            if need.shape != (mesh.n_faces,):
+                raise ValueError(f"with_centroids must be a bool or ({mesh.n_faces},) bools")
+            with_centroids = bool(need.any())
+            if need.all() or not with_centroids:
+                need = None
 
         parts = []
         outside = 0
@@ -191,7 +201,8 @@ def iter_clip(mesh: Mesh, grid: Grid, with_vertices: bool = True, with_centroids
             u = grid.to_voxel_units(mesh.vertices[mesh.faces[faces]])
             nearest = np.round(u)
             u = np.where(np.abs(u - nearest) <= SNAP_VOXEL, nearest, u)
-            return _clip_batch(u, faces, dims, with_vertices, mesh.n_faces, with_centroids)
+            return _clip_batch(u, faces, dims, with_vertices, mesh.n_faces,
+                               with_centroids if need is None else need[faces])
 
         # batches are independent: THREADS workers clip them (NumPy releases the GIL in its
         # loops); results are taken in batch order, so the output does not depend on THREADS
@@ -233,10 +244,16 @@ def iter_clip(mesh: Mesh, grid: Grid, with_vertices: bool = True, with_centroids
             where[order] = np.arange(len(order))
             pos = 0
             for p in parts:
-                k = len(p[2])
-                c12[where[pos:pos + k]] = p[2]
+                n_single, multi_mom, rank, single_need = p[2]
+                dest = where[pos + rank]
+                if single_need is None:
+                    c12[dest[:n_single]] = WHOLE_MOMENTS
+                else:
+                    c12[dest[:n_single][single_need]] = WHOLE_MOMENTS
+                    c12[dest[:n_single][~single_need]] = np.nan
+                c12[dest[n_single:]] = multi_mom
                 p[2] = None
-                pos += k
+                pos += len(rank)
             del where
         offsets = vbary = None
         if with_vertices:
@@ -265,11 +282,20 @@ def iter_clip(mesh: Mesh, grid: Grid, with_vertices: bool = True, with_centroids
         )
 
 
+#: A whole triangle's centroid (b1, b2) and central second moments (b1 b1, b1 b2, b2 b2) per
+#: unit area: the moments of every face lying inside one voxel.
+WHOLE_MOMENTS = np.array([1 / 3, 1 / 3, 1 / 18, -1 / 36, 1 / 18])
+
+
 def _clip_batch(u: np.ndarray, faces: np.ndarray, dims: np.ndarray, with_vertices: bool,
-                n_faces: int, with_centroids: bool = True):
+                n_faces: int, with_centroids=True):
     """Clip triangles ``u`` (B, 3, 3) in voxel units. Returns the pieces as
-    (key = voxel * n_faces + face, barycentric area, centroid (b1, b2), vertex counts, vertex
-    bary), sorted by key, and the number of faces wholly outside the grid.
+    (key = voxel * n_faces + face, barycentric area, moments, vertex counts, vertex bary),
+    sorted by key, and the number of faces wholly outside the grid. ``moments`` (with
+    centroids, else None): (number of single-voxel faces, the other pieces' (N, 5) centroids
+    and second moments, unsorted, every piece's row in the sorted order (single faces first),
+    and which single faces want theirs (None: all)). ``with_centroids``: a bool, or (B,) bools
+    per face (the moments of the others' pieces are NaN).
 
     Polygons are carried as the (b1, b2) barycentrics of their vertices only, as two planar
     (N, W) arrays padded with copies of the polygon's first vertex (so the edge into the
@@ -277,6 +303,10 @@ def _clip_batch(u: np.ndarray, faces: np.ndarray, dims: np.ndarray, with_vertice
     shoelace sums need no masks). A vertex's coordinate along an axis is affine in (b1, b2),
     which keeps the arrays small.
     """
+    need = None
+    if not isinstance(with_centroids, (bool, np.bool_)):
+        need = np.asarray(with_centroids, dtype=bool)
+        with_centroids = True
     umin = np.minimum(np.minimum(u[:, 0], u[:, 1]), u[:, 2])
     umax = np.maximum(np.maximum(u[:, 0], u[:, 1]), u[:, 2])
     lo = np.floor(umin)
@@ -291,9 +321,7 @@ def _clip_batch(u: np.ndarray, faces: np.ndarray, dims: np.ndarray, with_vertice
     out_voxel = [(s_ijk[:, 0] * dims[1] + s_ijk[:, 1]) * dims[2] + s_ijk[:, 2]]
     out_face = [faces[single]]
     out_area = [np.full(n_single, 0.5)]
-    # the whole triangle's centroid and central second moments in (b1, b2)
-    out_centroid = ([np.tile([1 / 3, 1 / 3, 1 / 18, -1 / 36, 1 / 18], (n_single, 1))]
-                    if with_centroids else [])
+    out_centroid = []  # the multi-voxel faces' pieces' (the single ones': WHOLE_MOMENTS)
     out_counts = [np.full(n_single, 3, dtype=np.int64)]
     out_verts = [np.tile(np.eye(3), (n_single, 1))] if with_vertices else []
 
@@ -316,7 +344,10 @@ def _clip_batch(u: np.ndarray, faces: np.ndarray, dims: np.ndarray, with_vertice
             if axis == 2:
                 # the last axis builds no pieces for their areas and moments: differences of
                 # the polygons' parts below its planes
-                bary_area, a_parent, a_cell, mom = _last_axis_areas(*args, moments=with_centroids)
+                if need is None:
+                    bary_area, a_parent, a_cell, mom = _last_axis_areas(*args, moments=with_centroids)
+                else:  # moments for the wanted faces' polygons only
+                    bary_area, a_parent, a_cell, mom = _last_axis_split(args, need[multi])
                 keep = 2.0 * bary_area > PIECE_AREA_REL  # fraction of the parent (area 1/2 here)
                 bary_area, a_parent, a_cell = bary_area[keep], a_parent[keep], a_cell[keep]
                 centroid = None if mom is None else mom[keep]
@@ -356,7 +387,14 @@ def _clip_batch(u: np.ndarray, faces: np.ndarray, dims: np.ndarray, with_vertice
         verts = verts[rows + np.arange(int(counts.sum()))]
     else:
         counts = verts = None
-    centroid = np.concatenate(out_centroid)[order] if with_centroids else None
+    centroid = None
+    if with_centroids:
+        # not gathered into the sorted order here: iter_clip scatters them straight to their
+        # final rows (the single faces' constant rows without ever being materialised)
+        rank = np.empty_like(order)
+        rank[order] = np.arange(len(order))
+        multi_mom = np.concatenate(out_centroid) if out_centroid else np.zeros((0, 5))
+        centroid = (n_single, multi_mom, rank, None if need is None else need[single])
     return (key[order], np.concatenate(out_area)[order], centroid,
             counts, verts), n_outside
 
@@ -444,21 +482,53 @@ def _split_axis(b1, b2, count, parent, cell, coef, n):
     return b1, b2, count, parent, cell
 
 
-def _tri_terms(u1, u2, v1, v2, moments):
-    """Shoelace terms of the triangles (0, u, v): twice the signed area ``cr`` and, with
-    ``moments``, ``cr (u + v)`` (2) and ``cr (u u' + v v' + (u + v)(u + v)')`` (11, 12, 22),
-    whose sums over a polygon's fan are 6x its first and 24x its second moments about 0."""
-    cr = u1 * v2 - u2 * v1
+def _tri_terms(u1, u2, v1, v2, moments, out=None):
+    """Shoelace terms of the triangles (0, u, v), as rows of ``out`` (1 or 6, N): twice the
+    signed area ``cr`` and, with ``moments``, ``cr (u + v)`` (2) and ``cr (u u' + v v' +
+    (u + v)(u + v)')`` (11, 12, 22), whose sums over a polygon's fan are 6x its first and 24x
+    its second moments about 0. (In place, in the order the formulas read.)"""
+    if out is None:
+        out = np.empty((6 if moments else 1, len(u1)))
+    cr = out[0]
+    np.multiply(u1, v2, out=cr)
+    cr -= u2 * v1
     if not moments:
-        return [cr]
+        return out
     s1, s2 = u1 + v1, u2 + v2
-    return [cr, cr * s1, cr * s2, cr * (u1 * u1 + v1 * v1 + s1 * s1),
-            cr * (u1 * u2 + v1 * v2 + s1 * s2), cr * (u2 * u2 + v2 * v2 + s2 * s2)]
+    np.multiply(cr, s1, out=out[1])
+    np.multiply(cr, s2, out=out[2])
+    for row, (a, b, c) in zip(out[3:], ((u1, v1, s1), (None, None, None), (u2, v2, s2))):
+        if a is None:  # the mixed term
+            t = u1 * u2
+            t += v1 * v2
+            t += s1 * s2
+        else:
+            t = a * a
+            t += b * b
+            t += c * c
+        np.multiply(cr, t, out=row)
+    return out
 
 
 #: Polygons per pass of :func:`_last_axis_areas`: bounds its prefix tables (6 per edge with
 #: moments) to a few MB.
 LAST_AXIS_CHUNK = 1 << 12
+
+
+def _last_axis_split(args, need):
+    """:func:`_last_axis_areas` with moments for the polygons whose parent ``need``s them
+    (NaN for the others'), in two passes."""
+    b1, b2, count, parent, cell, coef, n = args
+    want = need[parent]
+    out = []
+    for sel, moments in ((np.flatnonzero(want), True), (np.flatnonzero(~want), False)):
+        if len(sel):
+            a, q, c, mom = _last_axis_areas(b1[sel], b2[sel], count[sel], parent[sel], cell[sel],
+                                            coef, n, moments=moments)
+            out.append((a, q, c, np.full((len(a), 5), np.nan) if mom is None else mom))
+    if not out:
+        return np.zeros(0), np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros((0, 5))
+    return tuple(np.concatenate([o[i] for o in out]) for i in range(4))
 
 
 def _last_axis_areas(b1, b2, count, parent, cell, coef, n, moments=False):
@@ -505,8 +575,9 @@ def _last_axis_pass(b1, b2, count, parent, cell, coef, n, moments=False):
     # polygon's); the last edge ends at vertex 0, whose relative coordinates are 0, so its
     # terms are 0
     e1 = b1[order]
-    e1 -= e1[:, :1]
     e2 = b2[order]
+    v0 = (e1[:, 0].copy(), e2[:, 0].copy()) if moments else None  # vertex 0 in sorted order
+    e1 -= e1[:, :1]
     e2 -= e2[:, :1]
     # prefix sums of the edges' terms, (width + 1, npoly) each (edge-major: every step one
     # contiguous pass): a run of edges is two lookups. Edges 0 and width - 1 touch vertex 0:
@@ -514,10 +585,11 @@ def _last_axis_pass(b1, b2, count, parent, cell, coef, n, moments=False):
     e1T, e2T = np.ascontiguousarray(e1.T), np.ascontiguousarray(e2.T)
     prefix = np.zeros((nt, width + 1, npoly))
     for j in range(1, width - 1):
-        for k, t in enumerate(_tri_terms(e1T[j], e2T[j], e1T[j + 1], e2T[j + 1], moments)):
-            np.add(prefix[k, j], t, out=prefix[k, j + 1])
+        _tri_terms(e1T[j], e2T[j], e1T[j + 1], e2T[j + 1], moments, out=prefix[:, j + 1])
+        prefix[:, j + 1] += prefix[:, j]
     prefix[:, width] = prefix[:, width - 1]
     del e1T, e2T
+    flat = prefix.reshape(nt, -1)  # (nt, (width + 1) * npoly): entry (edge e, polygon q) at e * npoly + q
     smax = int(nslab[0]) if npoly else 0
     def below(rows, plane):
         # shoelace terms of the part of polygons ``rows`` (a prefix slice or an index array)
@@ -539,12 +611,11 @@ def _last_axis_pass(b1, b2, count, parent, cell, coef, n, moments=False):
         start[start == width] = 0
         wrap = ie < start
         all_below = b[:, 0] & ~has
-        s = []
-        for pre in prefix:
-            whole = pre[width, g]
-            v = pre[ie, g] - pre[start, g]
-            v += np.where(wrap, whole, 0.0)
-            s.append(np.where(has, v, np.where(all_below, whole, 0.0)))
+        whole = flat.take(width * npoly + g, axis=1)
+        v = flat.take(ie * npoly + g, axis=1)
+        v -= flat.take(start * npoly + g, axis=1)
+        np.add(v, whole, out=v, where=wrap)
+        s = np.where(has, v, np.where(all_below, whole, 0.0))
         xs = []
         for i in (ie, ii):
             i1 = i + 1
@@ -556,10 +627,11 @@ def _last_axis_pass(b1, b2, count, parent, cell, coef, n, moments=False):
             m1, m2 = e1[g, i1], e2[g, i1]
             xs.append((a1, a2, a1 + t * (m1 - a1), a2 + t * (m2 - a2), m1, m2))
         (a1, a2, p1, p2, _, _), (_, _, q1, q2, c1, c2) = xs
-        extra = [sum(parts) for parts in zip(_tri_terms(a1, a2, p1, p2, moments),
-                                              _tri_terms(q1, q2, c1, c2, moments),
-                                              _tri_terms(p1, p2, q1, q2, moments))]
-        return np.stack([sk + np.where(has, ek, 0.0) for sk, ek in zip(s, extra)])
+        extra = _tri_terms(a1, a2, p1, p2, moments)
+        extra += _tri_terms(q1, q2, c1, c2, moments)
+        extra += _tri_terms(p1, p2, q1, q2, moments)
+        np.add(s, extra, out=s, where=has)
+        return s
 
     # plane by plane, each slab's pieces as the difference of the terms below its two planes;
     # only the last plane's terms are kept (memory O(polygons), not O(pieces x terms)). Below
@@ -591,7 +663,7 @@ def _last_axis_pass(b1, b2, count, parent, cell, coef, n, moments=False):
         src[out] = order[:n_have]
         slab[out] = lo[:n_have] + (j - 1)
         if moments:
-            _piece_moments(piece, b1[order[:n_have], 0], b2[order[:n_have], 0], mom[out])
+            _piece_moments(piece, v0[0][:n_have], v0[1][:n_have], mom[out])
         prev = cur
         pos += n_have
     return area, parent[src], cell[src] * n + slab, mom

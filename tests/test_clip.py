@@ -25,7 +25,7 @@ from core import clip as clip_module
 from core.clip import clip_mesh, iter_clip
 from core.errors import InputError
 from core.grid import Grid
-from core.jobs import Progress
+from core.jobs import Progress, run
 from core.mesh import Mesh
 from core.samples import make_flakes, make_tree
 from core.tolerances import PIECE_AREA_REL, SNAP_VOXEL
@@ -420,6 +420,28 @@ def test_without_vertices_identical(tree, tree_clip):
     assert sub.summary() == tree_clip.summary()
     with pytest.raises(ValueError, match="with_vertices"):
         sub.vertex_positions(tree)
+
+
+@pytest.mark.parametrize("with_vertices", [False, True])
+def test_moments_of_chosen_faces_only(tree, tree_clip, with_vertices, monkeypatch):
+    # moments for every third face (single-voxel and cut faces among them, several batches):
+    # the same pieces and areas, those faces' moments, NaN for the others' (to rounding: the
+    # polygons are grouped differently, as with another batch size)
+    monkeypatch.setattr(clip_module, "BATCH_FACES", 4096)
+    want = np.arange(tree.n_faces) % 3 == 0
+    sub = run(iter_clip(tree, tree_clip.grid, with_vertices=with_vertices, with_centroids=want))
+    assert np.array_equal(sub.voxel, tree_clip.voxel) and np.array_equal(sub.face, tree_clip.face)
+    assert np.allclose(sub.area, tree_clip.area, rtol=1e-12, atol=0)
+    rows = want[sub.face]
+    assert 0 < rows.sum() < len(rows)
+    assert np.allclose(sub.moments_b12[rows], tree_clip.moments_b12[rows], rtol=1e-9, atol=1e-12)
+    assert np.isnan(sub.moments_b12[~rows]).all()
+    every = run(iter_clip(tree, tree_clip.grid, with_vertices=False, with_centroids=np.ones(tree.n_faces, bool)))
+    assert np.allclose(every.moments_b12, tree_clip.moments_b12, rtol=1e-9, atol=1e-12)
+    none = run(iter_clip(tree, tree_clip.grid, with_vertices=False, with_centroids=np.zeros(tree.n_faces, bool)))
+    assert none.moments_b12 is None and np.allclose(none.area, tree_clip.area, rtol=1e-12, atol=0)
+    with pytest.raises(ValueError, match="with_centroids"):
+        run(iter_clip(tree, tree_clip.grid, with_centroids=want[:-1]))
 
 
 # -- the boundary rule ----------------------------------------------------------------------
