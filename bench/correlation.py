@@ -9,16 +9,22 @@ time (256^2, bench/compare.py's default framing, one sun; not budgeted).
 
     .venv/bin/python bench/correlation.py [--quick]
     .venv/bin/python bench/correlation.py --terms [--spp 32] [--assets tree bush ...]
+        [--cache DIR] [--no-clouds]
 
 ``--quick``: the tree only (10k quads), 32^3 and 50^3, one run.
 
 ``--terms``: luminance and coverage bias (%) against Cycles of improved:24 with the model's
 terms added one at a time (core.render.CORRELATION_TERMS): none (= the plain model), "eye"
 (omega on the eye side), + "light" (omega on light paths, the own facets' front-most share),
-+ "hotspot" (the shared eye/light depth of finite sheets) -- on the flake clouds (random and
++ "hotspot" (the shared eye/light depth of finite sheets), + "continuity" (a main sheet
+continuing across voxels: its chances add along an eye ray, and light paths drop it near
+the voxel, core.render._sheet_run) -- on the flake clouds (random and
 horizontal, flake/voxel 0.1 and 0.33, top and side; horizontal "side" is 30 deg above the
 horizon, edge-on flakes being invisible) and on bench/fidelity_real.py's near and far views
-(its cached Cycles references).
+(its cached Cycles references; ``--cache`` points at a folder of them, as
+bench/fidelity_real.py's). Each entry is [luminance bias %, coverage bias %, luminance bias at
+fixed coverage %]: the last is the bias of the mean luminance per unit mean alpha, so the
+coverage term and the shading term (lighting and shadowing of what is seen) read apart.
 """
 from __future__ import annotations
 
@@ -97,7 +103,8 @@ def run(quick: bool = False) -> dict:
 
 
 TERM_SETS = {"plain": (), "eye": ("eye",), "eye+light": ("eye", "light"),
-             "eye+light+hotspot": ("eye", "light", "hotspot")}
+             "eye+light+hotspot": ("eye", "light", "hotspot"),
+             "eye+light+hotspot+continuity": ("eye", "light", "hotspot", "continuity")}
 SUN = {"type": "sun", "direction": [0.3, -0.5, 0.8], "strength": 3.0, "color": [1, 1, 1]}
 #: cloud -> (flakes, edge m, voxels along the 1 m box): flake/voxel 0.1 and 0.33
 CLOUDS = {"random 0.1": (40000, 0.005, 20), "random 0.33": (32000, 0.01, 32),
@@ -143,23 +150,29 @@ def term_clouds(spp, size=96):
             row = {}
             for name, terms in TERM_SETS.items():
                 m = _with_terms(terms, lambda: metrics(ref, render_texture(tex, scene)))["full"]
-                row[name] = [round(m["luminance_bias_pct"], 2), round(m["alpha_bias_pct"], 2)]
+                row[name] = _terms_row(m["luminance_bias_pct"], m["alpha_bias_pct"])
             out[f"{cloud} {view}"] = row
     return out
 
 
-def term_assets(assets, spp, out_dir):
+def _terms_row(lum_pct, cov_pct):
+    """[luminance, coverage, luminance per unit coverage] biases in %."""
+    per = 100.0 * ((1.0 + lum_pct / 100.0) / max(1.0 + cov_pct / 100.0, 1e-9) - 1.0)
+    return [round(lum_pct, 2), round(cov_pct, 2), round(per, 2)]
+
+
+def term_assets(assets, spp, out_dir, cache_dir=None):
     from bench import fidelity_real
 
     out = {}
     for name, terms in TERM_SETS.items():
         doc = _with_terms(terms, lambda: fidelity_real.run(
             assets, types=("improved:24",), spp=spp, out_dir=out_dir, sweep=(),
-            log=lambda *a: print(*a, file=sys.stderr)))
+            log=lambda *a: print(*a, file=sys.stderr), cache_dir=cache_dir))
         for r in doc["rows"]:
             key = f"{r['asset']} {r['view']} {r['resolution']}^3"
-            out.setdefault(key, {})[name] = [round(r["luminance_bias_pct"], 2),
-                                             round(r["coverage_bias_pct"], 2)]
+            out.setdefault(key, {})[name] = _terms_row(r["luminance_bias_pct"],
+                                                       r["coverage_bias_pct"])
     return out
 
 
@@ -172,7 +185,9 @@ def main(argv=None) -> int:
     p.add_argument("--terms", action="store_true", help="the bias term by term instead of the cost")
     p.add_argument("--spp", type=int, default=32)
     p.add_argument("--assets", nargs="+", default=None, help="fidelity_real assets (default all)")
-    p.add_argument("--out", default=None, help="fidelity_real's output and Cycles cache folder")
+    p.add_argument("--out", default=None, help="fidelity_real's output (and Cycles cache) folder")
+    p.add_argument("--cache", default=None, help="folder of cached Cycles references (default OUT/cycles)")
+    p.add_argument("--no-clouds", action="store_true", help="the real assets only")
     a = p.parse_args(argv)
     if not a.terms:
         print(json.dumps(run(a.quick), indent=2))
@@ -180,9 +195,10 @@ def main(argv=None) -> int:
     from bench import fidelity_real
 
     doc = {"bench": "correlation terms", "type": "improved:24", "spp": a.spp,
-           "columns": "[luminance bias %, coverage bias %]", "terms": list(TERM_SETS),
-           "clouds": term_clouds(a.spp),
-           "assets": term_assets(a.assets or fidelity_real.ASSETS, a.spp, a.out)}
+           "columns": "[luminance bias %, coverage bias %, luminance bias at fixed coverage %]",
+           "terms": list(TERM_SETS),
+           "clouds": {} if a.no_clouds else term_clouds(a.spp),
+           "assets": term_assets(a.assets or fidelity_real.ASSETS, a.spp, a.out, a.cache)}
     print(json.dumps(doc, indent=1))
     return 0
 

@@ -10,8 +10,12 @@ read with scale 0.01 and y_up) and ``tree`` (core.samples' sample tree). Views (
 from the asset's bounding box, looking from -Y slightly above, one sun from the upper
 front-left, black world):
 
-* near: the asset fills the frame (5 % margin), textures at 128^3, image 256^2;
-* far: the same camera 3x as far, textures at 50^3, image 96^2.
+* near: the asset fills the frame (5 % margin), textures at 128^3, image 256^2, the ray
+  marcher at 4 jittered samples a pixel;
+* far: the same camera 3x as far, textures at 50^3, image 96^2, 16 samples a pixel (a voxel
+  spans about a pixel there: one ray through each pixel centre aliases against the grid, by
+  +10 points of coverage on the palm; Cycles' pixels are box-filtered; ``--render-opt
+  samples=1`` for the old figures).
 
 Each texture type is baked from the mesh with ks = 0 (Cycles renders Diffuse BSDFs,
 ``cycles_reference.diffuse_only``) and rendered by the ray marcher; rows give the luminance
@@ -58,10 +62,13 @@ REAL_ASSETS = ("bush", "decorativePlant", "littlePlant", "palm", "spider_plant")
 ASSETS = REAL_ASSETS + ("tree",)
 TYPES = ("improved:24", "basic:24", "isotropic")
 #: view -> texture resolution (voxels along the longest axis), image side, distance factor
-VIEWS = {"near": {"resolution": 128, "size": 256, "distance": 1.0},
-         "far": {"resolution": 50, "size": 96, "distance": 3.0}}
-QUICK_VIEWS = {"near": {"resolution": 24, "size": 48, "distance": 1.0},
-               "far": {"resolution": 12, "size": 24, "distance": 3.0}}
+#: and the ray marcher's samples a pixel (stratified jitter: a box filter, as Cycles' pixels):
+#: one ray through each pixel centre aliases against the voxel grid where a voxel spans about
+#: a pixel (the far view: palm +18 % coverage with 1 sample, +8 % with 16)
+VIEWS = {"near": {"resolution": 128, "size": 256, "distance": 1.0, "samples": 4},
+         "far": {"resolution": 50, "size": 96, "distance": 3.0, "samples": 16}}
+QUICK_VIEWS = {"near": {"resolution": 24, "size": 48, "distance": 1.0, "samples": 4},
+               "far": {"resolution": 12, "size": 24, "distance": 3.0, "samples": 16}}
 FOV_Y_DEG = 35.0
 VIEW_DIR = np.array([0.0, -1.0, 0.25]) / np.linalg.norm([0.0, -1.0, 0.25])
 SUN = {"type": "sun", "direction": [-0.4, -0.6, 0.7], "strength": 3.0, "color": [1, 1, 1]}
@@ -237,10 +244,12 @@ def run(assets=ASSETS, views=("near", "far"), types=TYPES, spp=64, quick=False, 
         panels, labels = [ref], [f"Cycles {asset} {view}"]
         for t in job_types:
             log(f"  {asset} {view} {t} at {resolution}^3")
-            img, bake_s, render_s, stats = bake_and_render(mesh_d, scene, t, resolution,
-                                                           bake_opts, render_opts)
+            img, bake_s, render_s, stats = bake_and_render(
+                mesh_d, scene, t, resolution, bake_opts,
+                dict({"samples": table[view]["samples"]}, **render_opts))
             row = {"asset": asset, "view": view, "type": t, "resolution": resolution,
                    "image": table[view]["size"], "faces": int(mesh_d.n_faces),
+                   "samples": int(render_opts.get("samples", table[view]["samples"])),
                    **row_metrics(ref, img), "bake_seconds": round(bake_s, 3),
                    "render_seconds": round(render_s, 3), "cycles_seconds": round(cycles_s, 3),
                    "cycles_cached": cached,

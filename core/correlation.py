@@ -46,6 +46,8 @@ def pair_directions() -> np.ndarray:
 T_SHEET_MIN = 2.0 ** -8
 #: Stored omega range (log2, uint8 code): 1/8 .. 8.
 OMEGA_LOG2 = 3.0
+#: Main sheet ids are kept modulo this (uint16): only neighbours' ids are ever compared.
+MAIN_MOD = 1 << 16
 
 
 @dataclass
@@ -55,6 +57,13 @@ class VoxelCorrelation:
     omega: np.ndarray
     phi: np.ndarray  # (V,) own-sheet share of the area, weighted by the sheet's flatness
     size: np.ndarray  # (V,) area-weighted mean sheet size 4 A / P, voxel units
+    #: (V,) the main (largest) sheet's id modulo MAIN_MOD: equal ids in neighbouring voxels
+    #: continue one surface (two different sheets collide with chance 1 / MAIN_MOD)
+    main: np.ndarray | None = None
+    share: np.ndarray | None = None  # (V,) the main sheet's share of the voxel's area
+    #: (V, 3) the main sheet's area vector sum S N in the voxel, normalised (0: it closes
+    #: on itself there): which way the surface faces, for its side along a ray
+    side: np.ndarray | None = None
 
     def interpolate(self, dirs: np.ndarray) -> np.ndarray:
         """(V,) omega toward one direction per voxel (V, 3): weights |d.d_k|^INTERP_M over the
@@ -66,16 +75,27 @@ class VoxelCorrelation:
 
     def to_arrays(self, n_voxels: int) -> dict:
         """The stored arrays (10 bytes a voxel): omega as uint8 codes of log2 omega over
-        [-OMEGA_LOG2, OMEGA_LOG2] (steps of 1.6 %), phi as unorm8, size as float16."""
+        [-OMEGA_LOG2, OMEGA_LOG2] (steps of 1.6 %), phi as unorm8, size as float16; with the
+        main sheet 6 more (schema group "continuity"): its id modulo MAIN_MOD as uint16, its
+        share as unorm8, its area vector's components as x * 127 + 128."""
         from . import quantize
 
         if self.omega.shape != (n_voxels, 7) or self.phi.shape != (n_voxels,) \
                 or self.size.shape != (n_voxels,):
             raise ValueError(f"correlation arrays do not match {n_voxels} voxels")
         x = np.clip(np.log2(self.omega) / OMEGA_LOG2, -1.0, 1.0)
-        return {"corr_omega": np.rint((x * 0.5 + 0.5) * 255.0).astype(np.uint8),
-                "corr_phi": quantize.unorm_encode(np.clip(self.phi, 0.0, 1.0), 8),
-                "corr_size": quantize.to_float16(self.size)}
+        out = {"corr_omega": np.rint((x * 0.5 + 0.5) * 255.0).astype(np.uint8),
+               "corr_phi": quantize.unorm_encode(np.clip(self.phi, 0.0, 1.0), 8),
+               "corr_size": quantize.to_float16(self.size)}
+        if self.main is not None:  # the "continuity" group (5 bytes a voxel)
+            if self.main.shape != (n_voxels,) or self.share.shape != (n_voxels,) \
+                    or self.side.shape != (n_voxels, 3):
+                raise ValueError(f"main sheet arrays do not match {n_voxels} voxels")
+            out.update(corr_main=(self.main % MAIN_MOD).astype(np.uint16),
+                       corr_share=quantize.unorm_encode(np.clip(self.share, 0.0, 1.0), 8),
+                       corr_side=np.rint(np.clip(self.side, -1.0, 1.0) * 127.0 + 128.0)
+                       .astype(np.uint8))
+        return out
 
     @classmethod
     def from_arrays(cls, arrays: dict, n_voxels: int):
@@ -86,7 +106,13 @@ class VoxelCorrelation:
         want = {"corr_omega": ((n_voxels, 7), np.uint8), "corr_phi": ((n_voxels,), np.uint8),
                 "corr_size": ((n_voxels,), np.float16)}
         got = {k: arrays.pop(k) for k in list(want) if k in arrays}
+        runs = {"corr_main": ((n_voxels,), np.uint16), "corr_share": ((n_voxels,), np.uint8),
+                "corr_side": ((n_voxels, 3), np.uint8)}
+        have = {k: arrays.pop(k) for k in list(runs) if k in arrays}
         if not got:
+            if have:
+                raise ValueError("the main sheet arrays (corr_main, corr_share, corr_side) "
+                                 "need the correlation arrays beside them")
             return None
         for name, (shape, dtype) in want.items():
             a = got.get(name)
@@ -97,7 +123,17 @@ class VoxelCorrelation:
         size = quantize.from_float16(got["corr_size"], np.float64)
         if not np.all(np.isfinite(size) & (size >= 0)):
             raise ValueError("array 'corr_size' must hold finite sizes >= 0")
-        return cls(omega, quantize.unorm_decode(got["corr_phi"], 8, np.float64), size)
+        main = share = side = None
+        if have:  # the optional "continuity" group (core.schema checks it comes whole)
+            for name, (shape, dtype) in runs.items():
+                a = have.get(name)
+                if a is None or a.shape != shape or a.dtype != dtype:
+                    raise ValueError(f"array {name!r} must be {shape} {np.dtype(dtype).name}")
+            main = have["corr_main"].astype(np.int64)
+            share = quantize.unorm_decode(have["corr_share"], 8, np.float64)
+            side = (have["corr_side"].astype(np.float64) - 128.0) / 127.0
+        return cls(omega, quantize.unorm_decode(got["corr_phi"], 8, np.float64), size,
+                   main, share, side)
 
 
 #: Interpolation exponent over the 7 pairs (45-55 deg apart): the basic type's measured
@@ -125,7 +161,8 @@ def voxel_correlation(voxel: np.ndarray, face: np.ndarray, S: np.ndarray, face_t
     one-sided one its coverage (front faces only: a closed body's silhouette both ways)."""
     V = n_voxels
     if len(voxel) == 0:
-        return VoxelCorrelation(np.ones((0, 7)), np.ones(0), np.zeros(0))
+        return VoxelCorrelation(np.ones((0, 7)), np.ones(0), np.zeros(0),
+                                np.zeros(0, dtype=np.int64), np.ones(0), np.zeros((0, 3)))
     dirs = pair_directions()
     area = np.abs(dirs).sum(axis=1)  # (7,) projected area of the unit cube
     n_ids = int(sheet.max(initial=0)) + 1
@@ -148,18 +185,19 @@ def voxel_correlation(voxel: np.ndarray, face: np.ndarray, S: np.ndarray, face_t
         G = int(gid[-1]) + 1
         g_owner = key[new] // n_ids
         g_S = np.bincount(gid, weights=w, minlength=G)
-        gx, gy, gz = (np.bincount(gid, weights=w * col[f], minlength=G) for col in n_cols)
-        residual = g_S - np.sqrt(gx * gx + gy * gy + gz * gz)
-        np.maximum(residual, 0.0, out=residual)
-        residual *= 0.25
-        # a two-sided sheet's residual counts twice in the exp model's depth (mean |cos| 1/2)
-        extra = np.where(face_two_sided[f[new]], residual, 0.0)
+        wx, wy, wz = (w * col[f] for col in n_cols)
+        gx, gy, gz = (np.bincount(gid, weights=c, minlength=G) for c in (wx, wy, wz))
+        two = face_two_sided[f[new]]
         tau, nbar = np.empty((n, 7)), np.empty((n, 7))
-        for k, (dx, dy, dz) in enumerate(dirs):  # column by column: (G,) contiguous work
+        for k, (dx, dy, dz) in enumerate(dirs):  # column by column: contiguous work
+            # both sides' projected area sum S |N.d|, per sheet
+            a = np.bincount(gid, weights=np.abs(wx * dx + wy * dy + wz * dz), minlength=G)
             u = np.abs(gx * dx + gy * dy + gz * dz)
-            u += residual
-            u *= 1.0 / area[k]
-            nbar[:, k] = np.bincount(g_owner, weights=u + extra * (1.0 / area[k]), minlength=n)
+            u += a
+            u *= 0.5 / area[k]
+            # the exp model's depth: both sides of a two-sided sheet, the front of a one-sided
+            nbar[:, k] = np.bincount(g_owner, weights=np.where(two, a * (1.0 / area[k]), u),
+                                     minlength=n)
             np.minimum(u, 1.0 - T_SHEET_MIN, out=u)
             np.negative(u, out=u)
             tau[:, k] = -np.bincount(g_owner, weights=np.log1p(u, out=u), minlength=n)
@@ -171,11 +209,25 @@ def voxel_correlation(voxel: np.ndarray, face: np.ndarray, S: np.ndarray, face_t
         phi = np.bincount(g_owner, weights=g_S * g_S * fl, minlength=n) / safe ** 2
         size = np.bincount(g_owner, weights=g_S * sheet_size[key[new] % n_ids],
                            minlength=n) / safe
-        return tau, nbar, np.where(tot > 0, phi, 1.0), size
+        # the main sheet: each voxel's largest group (groups come sorted by voxel)
+        g_start = np.flatnonzero(np.concatenate([[True], g_owner[1:] != g_owner[:-1]]))
+        top = np.maximum.reduceat(g_S, g_start)
+        is_top = g_S >= top[g_owner]
+        first = np.flatnonzero(is_top & np.concatenate([[True], ~(is_top[1:] & (g_owner[1:] == g_owner[:-1])
+                                                                 & is_top[:-1])]))
+        first = first[np.concatenate([[True], g_owner[first][1:] != g_owner[first][:-1]])]
+        main = (key[new][first] % n_ids) % MAIN_MOD
+        vec = np.stack([gx[first], gy[first], gz[first]], 1)
+        norm = np.linalg.norm(vec, axis=1, keepdims=True)
+        # a sheet that closes on itself within the voxel (|sum S N| small) faces no side
+        side = np.where(norm > 0.5 * g_S[first, None], vec / np.where(norm > 0, norm, 1.0), 0.0)
+        return tau, nbar, np.where(tot > 0, phi, 1.0), size, main, g_S[first] / safe, side
 
     parts = map_runs(block, voxel, PIECE_BLOCK)
-    tau, nbar, phi, size = (np.concatenate([p[i] for p in parts]) for i in range(4))
+    tau, nbar, phi, size, main, share, side = (np.concatenate([p[i] for p in parts])
+                                               for i in range(7))
     if len(tau) != V:
         raise ValueError(f"pieces cover {len(tau)} voxels, expected {V}")
     omega = np.where(nbar > 0, tau / np.where(nbar > 0, nbar, 1.0), 1.0)
-    return VoxelCorrelation(np.clip(omega, 2.0 ** -OMEGA_LOG2, 2.0 ** OMEGA_LOG2), phi, size)
+    return VoxelCorrelation(np.clip(omega, 2.0 ** -OMEGA_LOG2, 2.0 ** OMEGA_LOG2), phi, size,
+                            main.astype(np.int64), np.clip(share, 0.0, 1.0), side)

@@ -76,7 +76,7 @@ SHEET_REACH = 2.0
 #: side), "light" (omega on light paths and the own facets' front-most share), "hotspot" (the
 #: shared eye/light depth of finite sheets). All by default; bench/correlation.py drops some
 #: to attribute the bias term by term.
-CORRELATION_TERMS = ("eye", "light", "hotspot")
+CORRELATION_TERMS = ("eye", "light", "hotspot", "continuity")
 #: Longest box axis the float32 DDA walks (voxels): along a diagonal its distances drift by
 #: ~0.004 voxel at 1,024 cells and ~0.34 at 4,096 (a review's measurement), still below the one
 #: cell a ray may step past the border before it stops.
@@ -247,6 +247,10 @@ def light_transmittance(texture, light, gamma=1.0, frame=None) -> np.ndarray:
     tau = np.zeros(V, dtype=np.float32)
     acc = np.zeros(V, dtype=np.float32)
     sheets = getattr(texture, "sheets", None)
+    if sheets is None and corr is not None and corr.main is not None \
+            and "continuity" in CORRELATION_TERMS:
+        # the correlated model's main sheets continue the surface along light paths too
+        sheets = _MainSheets(corr.main, corr.share)
     # the first step is the voxel's own half path; with sheets (core.sheets) a facet is not
     # shadowed by its own sheet's share phi of it, nor, within SHEET_REACH voxels, by the share
     # of a neighbour whose main sheet is its voxel's main sheet (the surface continuing)
@@ -290,6 +294,13 @@ def light_transmittance(texture, light, gamma=1.0, frame=None) -> np.ndarray:
             same = near & (main[lin] == own_main[ids])
             acc += table[lin] * seg * np.where(same, 1.0 - own_share[ids] * share[lin], 1.0)
     return np.exp(-tau.astype(np.float64))
+
+
+class _MainSheets:
+    """core.correlation's main sheet and share, read by the light walk as core.sheets' are."""
+
+    def __init__(self, main, share):
+        self.main, self.main_share = main, share
 
 
 def own_light_depth(rho, omega, light):
@@ -416,10 +427,13 @@ def pixel_positions(width, height, samples, seed=JITTER_SEED):
     return (cols[:, None] + sx).ravel(), (rows[:, None] + sy).ravel()
 
 
-def _march(table, p, d, t_end, dims):
+def _march(table, p, d, t_end, dims, runs=None):
     """Integrate rays through the (N, 4 + 4k) table [sigma, j, (j_i, H_i) x k]:
     (radiance (R, 3), transmittance (R,)). The k hot-spot-corrected lights' emission j_i is
-    scaled by exp(min(H_i, tau)) with tau the ray's optical depth at the segment's middle."""
+    scaled by exp(min(H_i, tau)) with tau the ray's optical depth at the segment's middle.
+    ``runs``: (main sheet id (N,) int, its share (N,) float32, its side (N,) int8) per dense
+    voxel, or None: a ray's consecutive voxels of one main sheet cover it as one surface
+    (:func:`_sheet_run`)."""
     R = len(p)
     Lout = np.zeros((R, 3), dtype=np.float32)
     Tout = np.ones(R, dtype=np.float32)
@@ -430,11 +444,18 @@ def _march(table, p, d, t_end, dims):
     T = np.ones(R, dtype=np.float32)
     L = np.zeros((R, 3), dtype=np.float32)
     tau = np.zeros(R, dtype=np.float32) if boosted else None
+    if runs is not None:
+        cur = np.full(R, -1, dtype=runs[0].dtype)
+        cpos = np.zeros(R, dtype=np.float32)
+        cneg = np.zeros(R, dtype=np.float32)
     while len(walk):
         lin, seg = walk.step()
         v = table[lin]
         s = v[:, 0]
         x = s * seg
+        if runs is not None:
+            x, cur, cpos, cneg = _sheet_run(x, runs[0][lin], runs[1][lin], runs[2][lin], cur,
+                                            cpos, cneg)
         om = -np.expm1(-x)
         small = x < SMALL_X
         f = np.where(small, seg * (1.0 - 0.5 * x), om / np.where(small, 1.0, s))
@@ -456,7 +477,37 @@ def _march(table, p, d, t_end, dims):
             L, T = L[keep], T[keep]
             if boosted:
                 tau = tau[keep]
+            if runs is not None:
+                cur, cpos, cneg = cur[keep], cpos[keep], cneg[keep]
     return Lout, Tout
+
+
+def _sheet_run(x, main, share, side, cur, cpos, cneg):
+    """The eye side of sheet continuity: (optical depth (R,), run sheet, run coverages).
+
+    A voxel's pieces of its main sheet cover ``u = 1 - exp(-share x)`` of the rays crossing
+    it (x: the segment's optical depth). A surface crossed once is hit in at most one of the
+    voxels it spans along a ray, so along a run of voxels with one main sheet its chances add,
+    where independent voxels multiply their transmittances; the run keeps them per side the
+    sheet faces along the ray (``side`` = sign of its area vector . the view direction): a
+    closed body's far side lies behind its near side, so the run covers max(C+, C-) and a
+    voxel adds (C' - C) / (1 - C) given that the ray missed the sheet so far. An empty
+    voxel (main -1) keeps the run (a sheet touching the ray's voxels by a corner); a voxel of
+    another main sheet starts a new one. The rest of the voxel, 1 - share, stays
+    independent."""
+    here = main >= 0
+    same = here & (main == cur)
+    u = -np.expm1(-share * x)
+    before = np.where(same, np.maximum(cpos, cneg), 0.0)
+    pos = np.where(same, cpos, 0.0) + np.where(side >= 0, u, 0.0)
+    neg = np.where(same, cneg, 0.0) + np.where(side <= 0, u, 0.0)
+    after = np.minimum(np.maximum(pos, neg), 1.0)
+    u_eff = np.clip((after - before) / np.maximum(1.0 - before, 1e-6), 0.0, 1.0 - 1e-6)
+    x_new = (1.0 - share) * x - np.log1p(-u_eff)
+    # an empty voxel (x = 0) keeps the run as it was
+    return (np.where(here, x_new, x).astype(np.float32), np.where(here, main, cur),
+            np.where(here, np.minimum(pos, 1.0), cpos).astype(np.float32),
+            np.where(here, np.minimum(neg, 1.0), cneg).astype(np.float32))
 
 
 def iter_render(texture, scene, samples=1, gamma=1.0, chunk=DEFAULT_CHUNK, hotspot=None,
@@ -493,6 +544,7 @@ def iter_render(texture, scene, samples=1, gamma=1.0, chunk=DEFAULT_CHUNK, hotsp
     for i, (j, shared) in enumerate(boosted):
         table[frame.lin, 4 + 4 * i:7 + 4 * i] = j
         table[frame.lin, 7 + 4 * i] = shared
+    runs = _runs(texture, frame, cam.view_dirs(frame.centres))
     xs, ys = pixel_positions(W, H, samples)
     n = len(xs)
     rgb = np.zeros((n, 3), dtype=np.float32)
@@ -506,7 +558,7 @@ def iter_render(texture, scene, samples=1, gamma=1.0, chunk=DEFAULT_CHUNK, hotsp
             t_in, t_out = _box_entry(p, d, frame.dims)
             hit = np.flatnonzero(t_out > t_in)
             entry = p[hit] + d[hit] * t_in[hit, None]
-            Lh, Th = _march(table, entry, d[hit], (t_out - t_in)[hit], frame.dims)
+            Lh, Th = _march(table, entry, d[hit], (t_out - t_in)[hit], frame.dims, runs)
             rgb[start + hit] = Lh
             trans[start + hit] = Th
         yield Progress(0.3 + 0.7 * sl.stop / n, f"rays {sl.stop} of {n}")
@@ -514,6 +566,20 @@ def iter_render(texture, scene, samples=1, gamma=1.0, chunk=DEFAULT_CHUNK, hotsp
     img = np.concatenate([rgb, (1.0 - trans)[:, None]], axis=1)
     img = img.reshape(H * W, samples, 4).mean(axis=1)
     return np.ascontiguousarray(img.reshape(H, W, 4), dtype=np.float32)
+
+
+def _runs(texture, frame, view):
+    """The dense (main sheet, share, side) arrays of :func:`_sheet_run`, or None: a texture
+    with correlation data, "continuity" in CORRELATION_TERMS. ``view`` (V, 3): toward the eye."""
+    corr = getattr(texture, "correlation", None)
+    if (corr is None or corr.main is None or "continuity" not in CORRELATION_TERMS
+            or texture.n_voxels == 0):
+        return None
+    main = np.full(int(np.prod(frame.pad)), -1, dtype=np.int32)
+    main[frame.lin] = corr.main
+    side = np.zeros(len(main), dtype=np.int8)
+    side[frame.lin] = np.sign(np.einsum("vk,vk->v", corr.side, view)).astype(np.int8)
+    return main, frame.dense(corr.share), side
 
 
 def _is_int(value) -> bool:

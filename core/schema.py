@@ -98,6 +98,11 @@ OPTIONAL = {
         "corr_phi": _a(U1, "V"),
         "corr_size": _a(F2, "V", values="nonneg"),
     },
+    "continuity": {  # core.correlation.VoxelCorrelation's main sheet (with "correlation")
+        "corr_main": _a(U2, "V"),  # sheet id modulo 2^16
+        "corr_share": _a(U1, "V"),  # unorm8
+        "corr_side": _a(U1, "V", 3),  # its unit area vector, x * 127 + 128 (all 128: none)
+    },
 }
 
 

@@ -325,8 +325,9 @@ REAL = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "real"
 
 @pytest.fixture(scope="module")
 def real_far_runs():
-    """bench/fidelity_real.py's far view (50^3, 96^2) at 32 spp: Cycles, the plain model and the
-    default model, improved:24, for two shared real assets and the sample tree."""
+    """bench/fidelity_real.py's far view (50^3, 96^2, the ray marcher at its 16 jittered
+    samples a pixel) at 32 spp: Cycles, the plain model and the default model, improved:24,
+    for two shared real assets and the sample tree."""
     from bench.fidelity_real import VIEWS, framed_scene
     from core.cli import read_mesh
 
@@ -339,8 +340,8 @@ def real_far_runs():
         scene = framed_scene(mesh, far["size"], far["distance"])
         ref = render_polygons(mesh, scene, spp=32, seed=3)
         out[name] = {model: metrics(ref, render_texture(
-            bake_type(mesh, "improved", 24, far["resolution"], model=model).texture, scene))["full"]
-            for model in ("plain", "correlated")}
+            bake_type(mesh, "improved", 24, far["resolution"], model=model).texture, scene,
+            samples=far["samples"]))["full"] for model in ("plain", "correlated")}
     return out
 
 
@@ -353,20 +354,20 @@ def test_default_model_is_closer_to_cycles_than_the_plain_one(real_far_runs, nam
     assert abs(corr) < 0.5 * abs(plain), r
 
 
-def test_default_model_holds_the_targets_on_the_sample_tree(real_far_runs):
-    """Measured (bench/correlation.py --terms, the same view) -1.6 % luminance, +2.9 % coverage
-    (plain: -23.9 %, +2.1 %)."""
-    m = real_far_runs["tree"]["correlated"]
+@pytest.mark.parametrize("name", ["tree", "littlePlant"])
+def test_default_model_holds_the_targets(real_far_runs, name):
+    """Measured (bench/fidelity_real.py, the same view at 64 spp): the sample tree -2.4 %
+    luminance, +2.7 % coverage (plain: -24 %, +2 %); littlePlant -4.7 %, -0.7 % (plain: -47 %,
+    -12 %)."""
+    m = real_far_runs[name]["correlated"]
     assert abs(m["luminance_bias_pct"]) <= 5.0 and abs(m["alpha_bias_pct"]) <= 3.0, m
 
 
 @pytest.mark.xfail(strict=True, reason=(
-    "not reached yet (docs/fidelity.md): coverage +7.2 % / -5.0 % (closed two-sided bodies "
-    "split across voxels count twice on the eye side; sheets placed uniformly inside a voxel), "
-    "luminance -5.1 % / -14.8 %"))
-@pytest.mark.parametrize("name", ["decorativePlant", "littlePlant"])
-def test_default_model_holds_the_targets_on_real_assets(real_far_runs, name):
-    m = real_far_runs[name]["correlated"]
+    "not reached yet (docs/fidelity.md): coverage +6.6 % (thin stems and the pot's rim "
+    "smeared over coarse voxels), luminance +0.6 %"))
+def test_default_model_holds_the_targets_on_decorative_plant(real_far_runs):
+    m = real_far_runs["decorativePlant"]["correlated"]
     assert abs(m["luminance_bias_pct"]) <= 5.0 and abs(m["alpha_bias_pct"]) <= 3.0, m
 
 

@@ -564,3 +564,142 @@ def test_correlation_arrays_round_trip_and_are_checked(tmp_path):
             raise FormatError(str(e)) from None
     with pytest.raises(InputError, match="unknown model"):
         bake(mesh, grid, model="exact")
+
+
+# -- the default model: a sheet continuing across voxels (core.render._sheet_run) --------------
+
+def _tilted_wall(deg=35.0, n=8):
+    """A two-sided 0.8 x 0.8 wall through the unit box's centre, tilted by ``deg`` about x, of
+    n x n quads (one sheet): seen from above it crosses several voxels along each eye ray."""
+    t = np.radians(deg)
+    g = np.linspace(-0.4, 0.4, n + 1)
+    X, Y = np.meshgrid(g, g)
+    v = np.stack([X.ravel(), Y.ravel() * np.cos(t), Y.ravel() * np.sin(t)], 1) + 0.5
+    a = (np.arange(n)[:, None] * (n + 1) + np.arange(n)[None, :]).ravel()
+    f = np.concatenate([np.stack([a, a + 1, a + n + 2], 1), np.stack([a, a + n + 2, a + n + 1], 1)])
+    return Mesh(v, f, None, None, [Material("white", kd=(0.8,) * 3, two_sided=True)])
+
+
+def _tube2(r=0.3, h=0.8, seg=48, rings=8):
+    """An open two-sided tube about the unit box's vertical axis (one sheet)."""
+    t = np.linspace(0, 2 * np.pi, seg, endpoint=False)
+    z = np.linspace(-h / 2, h / 2, rings + 1)
+    v = np.array([[r * np.cos(a) + 0.5, r * np.sin(a) + 0.5, zz + 0.5] for zz in z for a in t])
+    i, j = np.meshgrid(np.arange(rings), np.arange(seg), indexing="ij")
+    i, j = i.ravel(), j.ravel()
+    f = np.concatenate([np.stack([i * seg + j, i * seg + (j + 1) % seg, (i + 1) * seg + (j + 1) % seg], 1),
+                        np.stack([i * seg + j, (i + 1) * seg + (j + 1) % seg, (i + 1) * seg + j], 1)])
+    return Mesh(v, f, None, None, [Material("white", kd=(0.8,) * 3, two_sided=True)])
+
+
+def _ortho(location, up, res=64):
+    return {"camera": {"type": "orthographic", "location": location, "look_at": [0.5, 0.5, 0.5],
+                       "up": up, "ortho_scale": 1.0, "resolution": [res, res]},
+            "lights": [{"type": "sun", "direction": [0.2, -0.3, 0.9], "strength": 3.0}],
+            "world": [0, 0, 0]}
+
+
+def _without_continuity(fn):
+    import core.render as R
+
+    saved = R.CORRELATION_TERMS
+    R.CORRELATION_TERMS = tuple(t for t in saved if t != "continuity")
+    try:
+        return fn()
+    finally:
+        R.CORRELATION_TERMS = saved
+
+
+def test_a_wall_across_voxels_covers_each_ray_once():
+    """An opaque wall tilted 35 deg spans about two voxels along each eye ray (12^3): voxel by
+    voxel its pieces cover disjoint parts of the rays, so the chances add along the run of one
+    main sheet (measured alpha 0.97 inside its outline); independent voxels multiply their
+    transmittances (0.86), the plain model 1 - e^-1 per crossing (0.63)."""
+    grid = Grid((0, 0, 0), 1 / 12, (12, 12, 12))
+    scene = _ortho([0.5, 0.5, 5.0], [0, 1, 0])
+    tex = bake(_tilted_wall(), grid).texture
+    px = (np.arange(64) + 0.5) / 64
+    inside = (np.abs(px[None, :] - 0.5) < 0.35) & (np.abs(px[:, None] - 0.5) < 0.4 * np.cos(np.radians(35)) - 0.05)
+    run = float(render(tex, scene, samples=4)[..., 3][inside].mean())
+    independent = float(_without_continuity(lambda: render(tex, scene, samples=4))[..., 3][inside].mean())
+    plain = float(render(bake(_tilted_wall(), grid, model="plain").texture, scene, samples=4)[..., 3][inside].mean())
+    assert run > 0.95
+    assert independent < run - 0.05 and plain < independent
+
+
+def test_a_closed_body_across_voxels_covers_its_silhouette_once():
+    """A two-sided tube seen from the side: its near and far walls lie in different voxels of
+    one main sheet facing opposite ways along the ray, so the run covers max(C+, C-), not their
+    sum. Mean alpha over the tube's silhouette (2 r x h): measured 0.99; with the sides dropped
+    (every voxel's side 0: the chances of both walls add) 1.16; without the run 1.08."""
+    grid = Grid((0, 0, 0), 1 / 12, (12, 12, 12))
+    scene = _ortho([0.5, -5.0, 0.5], [0, 0, 1])
+    tex = bake(_tube2(), grid).texture
+    silhouette = 0.6 * 0.8
+    signed = float(render(tex, scene, samples=4)[..., 3].mean()) / silhouette
+    independent = float(_without_continuity(lambda: render(tex, scene, samples=4))[..., 3].mean()) / silhouette
+    tex.correlation.side = np.zeros_like(tex.correlation.side)
+    summed = float(render(tex, scene, samples=4)[..., 3].mean()) / silhouette
+    assert signed == pytest.approx(1.0, abs=0.03)
+    assert summed > signed + 0.1 and independent > signed + 0.05
+
+
+def test_main_sheet_share_and_side_equal_a_brute_force_count():
+    """Per voxel: the main sheet (largest area, lowest id on ties) modulo MAIN_MOD, its share
+    of the voxel's area and its normalised area vector (0 where it closes within the voxel:
+    |sum S N| <= sum S / 2), against a per-voxel loop over the surfels (sample tree, 16^3)."""
+    from core.bake import BakeSettings, iter_bake
+    from core.correlation import MAIN_MOD
+    from core.jobs import run
+    from core.samples import make_tree
+    from core.sheets import face_sheets
+    from core.clip import clip_mesh
+    from core.surfels import surfels_from
+
+    mesh = make_tree(seed=2, polygons=3000)
+    grid = Grid.from_bounds(*mesh.bounds(), 16)
+    tex = run(iter_bake(mesh, grid, BakeSettings(shells=False))).texture
+    corr = tex.correlation
+    m2, _ = mesh.merge_twin_faces()
+    from core.textures.improved import DEFAULT_MERGE_DEG, merge_order
+
+    order, _ = merge_order(m2.face_geometry().normal, m2.material, DEFAULT_MERGE_DEG)
+    m2 = m2.take_faces(order)
+    sheet = face_sheets(m2)
+    sf = surfels_from(clip_mesh(m2, grid, with_vertices=False), m2)
+    rows = np.searchsorted(tex.voxels, sf.voxel)
+    for v in np.random.default_rng(0).choice(tex.n_voxels, 60, replace=False):
+        sel = rows == v
+        s, S, n = sheet[sf.face[sel]], sf.S[sel], sf.face_normals[sf.face[sel]]
+        ids = np.unique(s)
+        tot = np.array([S[s == i].sum() for i in ids])
+        best = ids[np.flatnonzero(tot == tot.max())[0]]
+        vec = (S[s == best, None] * n[s == best]).sum(0)
+        assert corr.main[v] == best % MAIN_MOD
+        assert corr.share[v] == pytest.approx(tot.max() / S.sum(), rel=1e-9)
+        norm = np.linalg.norm(vec)
+        want = vec / norm if norm > 0.5 * tot.max() else np.zeros(3)
+        np.testing.assert_allclose(corr.side[v], want, atol=1e-9)
+
+
+def test_main_sheet_arrays_round_trip_and_come_with_the_correlation(tmp_path):
+    """The default bake also stores the main sheet (6 bytes a voxel: id modulo MAIN_MOD, share,
+    side); load gives them back within their quantisation; they are refused without the
+    correlation arrays, and a texture loaded without them renders with independent voxels."""
+    from core import sidecar, store
+    from core.correlation import MAIN_MOD, VoxelCorrelation
+
+    mesh = _tube2()
+    grid = Grid((0, 0, 0), 1 / 8, (8, 8, 8))
+    tex = bake(mesh, grid).texture
+    store.save(str(tmp_path / "c"), tex)
+    back = store.load(str(tmp_path / "c")).correlation
+    np.testing.assert_array_equal(back.main, tex.correlation.main % MAIN_MOD)
+    np.testing.assert_allclose(back.share, tex.correlation.share, atol=0.5 / 255 + 1e-9)
+    np.testing.assert_allclose(back.side, tex.correlation.side, atol=0.5 / 127 + 1e-9)
+    assert np.array_equal(back.side == 0, tex.correlation.side == 0)
+    _, arrays = sidecar.read_sidecar(str(tmp_path / "c.a3t"))
+    for name in ("corr_omega", "corr_phi", "corr_size"):
+        del arrays[name]
+    with pytest.raises(ValueError, match="need the correlation arrays"):
+        VoxelCorrelation.from_arrays(arrays, tex.n_voxels)
