@@ -136,7 +136,8 @@ def iter_bake(mesh: Mesh, grid: Grid, settings: BakeSettings):
             tex.sheets = voxel_sheets(surfels.voxel, surfels.face, surfels.S, sheet, tex.n_voxels)
         if settings.model == "correlated":
             tex.correlation = _correlation(mesh, geometry, grid, surfels, sheet, joins,
-                                           settings.one_sided, tex.n_voxels)
+                                           settings.one_sided, tex.n_voxels,
+                                           shells.weight if shells.faces else None)
         t2 = time.perf_counter()
         yield Progress(1.0, "baked")
         stats = dict(sub.summary(), points=tex.n_points,
@@ -147,9 +148,11 @@ def iter_bake(mesh: Mesh, grid: Grid, settings: BakeSettings):
         return BakeResult(tex, stats)
 
 
-def _correlation(mesh, geometry, grid, surfels, sheet, joins, one_sided, n_voxels):
+def _correlation(mesh, geometry, grid, surfels, sheet, joins, one_sided, n_voxels,
+                 face_weight=None):
     """core.correlation's data: per sheet its flatness |sum A N| / sum A and its size
-    4 A / P in voxels (P: the faces' perimeters less the edges they share)."""
+    4 A / P in voxels (P: the faces' perimeters less the edges they share); ``face_weight``:
+    core.shells' per-face weights (None: no thin shell)."""
     F = mesh.n_faces
     area = geometry.area
     s_area = np.bincount(sheet, weights=area, minlength=F)
@@ -158,11 +161,15 @@ def _correlation(mesh, geometry, grid, surfels, sheet, joins, one_sided, n_voxel
     safe = np.where(s_area > 0, s_area, 1.0)
     flat = np.linalg.norm(vec, axis=1) / safe
     perimeter = np.bincount(sheet, weights=geometry.perimeter - 2.0 * joins, minlength=F)
-    size = 4.0 * s_area / np.where(perimeter > 0, perimeter, np.inf) / grid.h
+    # the opaque area: a cut-out card's leaves are its alpha share of it (the pieces' S holds
+    # their texture's mean alpha; a thin shell's layer its weight, undone here)
+    S = surfels.S if face_weight is None else surfels.S / face_weight[surfels.face]
+    opaque = np.bincount(sheet[surfels.face], weights=S, minlength=F) * grid.h ** 2
+    size = 4.0 * opaque / np.where(perimeter > 0, perimeter, np.inf) / grid.h
     two = (np.array([m.two_sided and not one_sided for m in mesh.materials], dtype=bool)[mesh.material]
            if F else np.zeros(0, dtype=bool))
     return voxel_correlation(surfels.voxel, surfels.face, surfels.S, two, surfels.face_normals,
-                             sheet, size, n_voxels, flat)
+                             sheet, size, n_voxels, flat, face_weight)
 
 
 def bake(mesh: Mesh, grid: Grid, settings: BakeSettings | None = None, **kw) -> BakeResult:

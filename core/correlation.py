@@ -145,7 +145,8 @@ PIECE_BLOCK = 1 << 17
 
 def voxel_correlation(voxel: np.ndarray, face: np.ndarray, S: np.ndarray, face_two_sided: np.ndarray,
                       face_normals: np.ndarray, sheet: np.ndarray, sheet_size: np.ndarray,
-                      n_voxels: int, sheet_flat: np.ndarray | None = None) -> VoxelCorrelation:
+                      n_voxels: int, sheet_flat: np.ndarray | None = None,
+                      face_weight: np.ndarray | None = None) -> VoxelCorrelation:
     """:class:`VoxelCorrelation` from voxel-sorted pieces (voxel, face, S: relative area, alpha
     included), and per face ``face_two_sided``, ``face_normals``, ``sheet``
     (core.sheets.face_sheets); per sheet ``sheet_size`` (voxels) and ``sheet_flat`` (|sum A N|
@@ -188,6 +189,15 @@ def voxel_correlation(voxel: np.ndarray, face: np.ndarray, S: np.ndarray, face_t
         wx, wy, wz = (w * col[f] for col in n_cols)
         gx, gy, gz = (np.bincount(gid, weights=c, minlength=G) for c in (wx, wy, wz))
         two = face_two_sided[f[new]]
+        # a layer of a thin shell (core.shells: weight 1 - c/2 on its area) stands for the
+        # shell's one surface together with its other layer: it covers its whole footprint,
+        # u / wt, with the share wt of its transmittance, (1 - u / wt)^wt -- two twin layers
+        # then let 1 - u through, as one surface, where two half-weight sheets let (1 - u/2)^2
+        if face_weight is None:
+            wt = np.ones(G)
+        else:
+            geo = np.bincount(gid, weights=w / face_weight[f], minlength=G)
+            wt = np.where(geo > 0, g_S / np.where(geo > 0, geo, 1.0), 1.0)
         tau, nbar = np.empty((n, 7)), np.empty((n, 7))
         for k, (dx, dy, dz) in enumerate(dirs):  # column by column: contiguous work
             # both sides' projected area sum S |N.d|, per sheet
@@ -198,9 +208,10 @@ def voxel_correlation(voxel: np.ndarray, face: np.ndarray, S: np.ndarray, face_t
             # the exp model's depth: both sides of a two-sided sheet, the front of a one-sided
             nbar[:, k] = np.bincount(g_owner, weights=np.where(two, a * (1.0 / area[k]), u),
                                      minlength=n)
+            u /= wt
             np.minimum(u, 1.0 - T_SHEET_MIN, out=u)
             np.negative(u, out=u)
-            tau[:, k] = -np.bincount(g_owner, weights=np.log1p(u, out=u), minlength=n)
+            tau[:, k] = -np.bincount(g_owner, weights=np.log1p(u, out=u) * wt, minlength=n)
         tot = np.bincount(g_owner, weights=g_S, minlength=n)
         safe = np.where(tot > 0, tot, 1.0)
         # a flat own sheet never stands between a facet and the eye or the light; a curved one
@@ -221,7 +232,9 @@ def voxel_correlation(voxel: np.ndarray, face: np.ndarray, S: np.ndarray, face_t
         norm = np.linalg.norm(vec, axis=1, keepdims=True)
         # a sheet that closes on itself within the voxel (|sum S N| small) faces no side
         side = np.where(norm > 0.5 * g_S[first, None], vec / np.where(norm > 0, norm, 1.0), 0.0)
-        return tau, nbar, np.where(tot > 0, phi, 1.0), size, main, g_S[first] / safe, side
+        # (a shell's layer: the share of its surface, both layers)
+        return (tau, nbar, np.where(tot > 0, phi, 1.0), size, main,
+                g_S[first] / wt[first] / safe, side)
 
     parts = map_runs(block, voxel, PIECE_BLOCK)
     tau, nbar, phi, size, main, share, side = (np.concatenate([p[i] for p in parts])

@@ -27,7 +27,9 @@ The default correlated model (a texture with ``correlation``, core.correlation; 
 section 6.0): the eye-side extinction and the emission are omega(view) times the exp model's;
 light walks use omega(L) rho(L); a voxel's own facets are lit by their front-most share
 (:func:`own_light_depth`) plus the rest of the centre's half path at the other sheets' density
-(1 - phi); and the hot-spot term below is on, with each voxel's sheet size and 1 - phi.
+(1 - phi); the hot-spot term below is on, with each voxel's sheet size and 1 - phi; and
+a voxel's main sheet continues across voxels (:func:`_sheet_run` on eye rays; on light walks
+the neighbour term of the sheet correction below, fed by the correlation's main sheets).
 ``CORRELATION_TERMS`` lists the terms applied. A texture without it is the method's model.
 
 Hot-spot (eye/shadow correlation) correction, optional (``hotspot`` = the facets' size in
@@ -74,8 +76,9 @@ OPAQUE_TAU = 12.0
 SHEET_REACH = 2.0
 #: The correlated model's terms (core.correlation) a render applies: "eye" (omega on the eye
 #: side), "light" (omega on light paths and the own facets' front-most share), "hotspot" (the
-#: shared eye/light depth of finite sheets). All by default; bench/correlation.py drops some
-#: to attribute the bias term by term.
+#: shared eye/light depth of finite sheets), "continuity" (a main sheet spanning voxels: one
+#: crossing along eye rays, its own surface dropped near light paths). All by default;
+#: bench/correlation.py drops some to attribute the bias term by term.
 CORRELATION_TERMS = ("eye", "light", "hotspot", "continuity")
 #: Longest box axis the float32 DDA walks (voxels): along a diagonal its distances drift by
 #: ~0.004 voxel at 1,024 cells and ~0.34 at 4,096 (a review's measurement), still below the one

@@ -703,3 +703,42 @@ def test_main_sheet_arrays_round_trip_and_come_with_the_correlation(tmp_path):
         del arrays[name]
     with pytest.raises(ValueError, match="need the correlation arrays"):
         VoxelCorrelation.from_arrays(arrays, tex.n_voxels)
+
+
+def test_a_thin_shell_correlates_like_one_two_sided_leaf():
+    """A leaf built as two layers 0.002 voxel apart (core.shells weighs each by 1/2) covers the
+    voxel once, like one two-sided leaf: each layer stands for the shell's whole footprint
+    with half its transmittance, so along the leaf's normal the pair lets T_SHEET_MIN through
+    (two independent half-weight sheets: (1 - 1/2)^2 = 1/4, omega ln 4), and the main sheet's
+    share is the whole voxel's."""
+    from core.correlation import T_SHEET_MIN
+
+    grid = Grid((0, 0, 0), 1.0, (1, 1, 1))
+    front = square(1.0, 0.5, two_sided=True)
+    back = Mesh(front.vertices + [0.0, 0.0, 0.002], front.faces[:, ::-1], None, None, front.materials)
+    slab = Mesh(np.vstack([front.vertices, back.vertices]), np.vstack([front.faces, back.faces + 4]),
+                None, None, front.materials)
+    baked = bake(slab, grid)
+    assert baked.stats["double_layer_faces"] == 4
+    corr, one = baked.texture.correlation, bake(front, grid).texture.correlation
+    assert corr.omega[0, 2] == pytest.approx(-np.log(T_SHEET_MIN), rel=0.01)
+    np.testing.assert_allclose(corr.omega, one.omega, rtol=0.01)
+    assert corr.share[0] == pytest.approx(1.0) and one.share[0] == pytest.approx(1.0)
+
+
+def test_a_cut_out_cards_sheet_size_is_its_opaque_part():
+    """The hot-spot term's sheet size 4 A / P takes the opaque area (the pieces' alpha): a
+    2 x 2 card drawn at alpha 1/4 on a grid of edge 1/2 measures 4 voxels fully opaque and 1
+    voxel at alpha 1/4 (its leaves are smaller than the card)."""
+    v = np.array([[0, 0, 0.5], [2, 0, 0.5], [2, 2, 0.5], [0, 2, 0.5]], float)
+    f = np.array([[0, 1, 2], [0, 2, 3]])
+    uv = np.array([[[0, 0], [1, 0], [1, 1]], [[0, 0], [1, 1], [0, 1]]], float)
+    grid = Grid((0, 0, 0), 0.5, (4, 4, 2))
+    sizes = {}
+    for alpha in (1.0, 0.25):
+        img = np.ones((8, 8, 4), np.float32)
+        img[..., 3] = alpha
+        card = Mesh(v, f, None, uv, [Material("card", kd=(1, 1, 1), two_sided=True, image=img)])
+        sizes[alpha] = bake(card, grid, shells=False).texture.correlation.size
+    np.testing.assert_allclose(sizes[1.0], 4.0, rtol=1e-3)
+    np.testing.assert_allclose(sizes[0.25], 1.0, rtol=1e-3)
