@@ -7,7 +7,7 @@ at 50^3 and 128^3, improved:24 is baked with ``model="correlated"`` (the default
 and of the stored pair's bytes (.vdb + .a3t) (budget: both <= 1.25), and of the render
 time (256^2, bench/compare.py's default framing, one sun; not budgeted).
 
-    .venv/bin/python bench/correlation.py [--quick]
+    .venv/bin/python bench/correlation.py [--quick] [--runs N]
     .venv/bin/python bench/correlation.py --terms [--spp 32] [--assets tree bush ...]
         [--cache DIR] [--no-clouds]
 
@@ -92,8 +92,8 @@ def measure(mesh, res, runs):
     return out
 
 
-def run(quick: bool = False) -> dict:
-    runs = 1 if quick else 3
+def run(quick: bool = False, runs: int | None = None) -> dict:
+    runs = runs or (1 if quick else 3)
     out = {"bench": "correlation", "quick": quick, "budget": BUDGET, "type": "improved:24",
            "cases": {}}
     for name, mesh in meshes(quick):
@@ -182,6 +182,8 @@ def main(argv=None) -> int:
 
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--quick", action="store_true", help="the cost on the tree only, small")
+    p.add_argument("--runs", type=int, default=None,
+                   help="bakes per model and case (median; default 3, --quick 1)")
     p.add_argument("--terms", action="store_true", help="the bias term by term instead of the cost")
     p.add_argument("--spp", type=int, default=32)
     p.add_argument("--assets", nargs="+", default=None, help="fidelity_real assets (default all)")
@@ -190,7 +192,7 @@ def main(argv=None) -> int:
     p.add_argument("--no-clouds", action="store_true", help="the real assets only")
     a = p.parse_args(argv)
     if not a.terms:
-        print(json.dumps(run(a.quick), indent=2))
+        print(json.dumps(run(a.quick, a.runs), indent=2))
         return 0
     from bench import fidelity_real
 

@@ -186,8 +186,14 @@ def voxel_correlation(voxel: np.ndarray, face: np.ndarray, S: np.ndarray, face_t
         G = int(gid[-1]) + 1
         g_owner = key[new] // n_ids
         g_S = np.bincount(gid, weights=w, minlength=G)
-        wx, wy, wz = (w * col[f] for col in n_cols)
-        gx, gy, gz = (np.bincount(gid, weights=c, minlength=G) for c in (wx, wy, wz))
+        gx, gy, gz = (np.bincount(gid, weights=w * col[f], minlength=G) for col in n_cols)
+        # sum S |N.d| needs the pieces only where a sheet is curved in the voxel (flat ones,
+        # most leaves: |sum S N . d|); those pieces' area vectors, and their compact group ids
+        curved = np.sqrt(gx * gx + gy * gy + gz * gz) < g_S * (1.0 - 1e-9)
+        pc = np.flatnonzero(curved[gid])
+        c_gid = np.cumsum(curved)[gid[pc]] - 1
+        n_curved = int(np.count_nonzero(curved))
+        cx, cy, cz = (w[pc] * col[f[pc]] for col in n_cols)
         two = face_two_sided[f[new]]
         # a layer of a thin shell (core.shells: weight 1 - c/2 on its area) stands for the
         # shell's one surface together with its other layer: it covers its whole footprint,
@@ -201,8 +207,10 @@ def voxel_correlation(voxel: np.ndarray, face: np.ndarray, S: np.ndarray, face_t
         tau, nbar = np.empty((n, 7)), np.empty((n, 7))
         for k, (dx, dy, dz) in enumerate(dirs):  # column by column: contiguous work
             # both sides' projected area sum S |N.d|, per sheet
-            a = np.bincount(gid, weights=np.abs(wx * dx + wy * dy + wz * dz), minlength=G)
             u = np.abs(gx * dx + gy * dy + gz * dz)
+            a = u.copy()
+            a[curved] = np.bincount(c_gid, weights=np.abs(cx * dx + cy * dy + cz * dz),
+                                    minlength=n_curved)
             u += a
             u *= 0.5 / area[k]
             # the exp model's depth: both sides of a two-sided sheet, the front of a one-sided
