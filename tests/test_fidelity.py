@@ -364,8 +364,8 @@ def test_default_model_holds_the_targets(real_far_runs, name):
 
 
 @pytest.mark.xfail(strict=True, reason=(
-    "not reached yet (docs/fidelity.md): coverage +6.6 % (thin stems and the pot's rim "
-    "smeared over coarse voxels), luminance +0.6 %"))
+    "not reached yet (docs/fidelity.md): coverage +6.8 % (thin stems and the pot's rim "
+    "smeared over coarse voxels), luminance +1.2 % (bench/fidelity_real.py, 64 spp)"))
 def test_default_model_holds_the_targets_on_decorative_plant(real_far_runs):
     m = real_far_runs["decorativePlant"]["correlated"]
     assert abs(m["luminance_bias_pct"]) <= 5.0 and abs(m["alpha_bias_pct"]) <= 3.0, m
