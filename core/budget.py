@@ -350,6 +350,14 @@ CHUNK_RAY_BYTES = 600.0
 #: light) and one light pass's dense density, sheet id and sheet share.
 BOX_CELL_BYTES = 28.0
 BOX_CELL_BYTES_PER_LIGHT = 16.0
+#: Per cell and hot-spot-corrected light: the march table's j and H columns (4 float32). The
+#: correlated model boosts every light (core.render.iter_frame) without ``hotspot``.
+BOX_CELL_BYTES_PER_BOOSTED = 16.0
+#: The correlated model's sheet continuity (core.render._runs, _sheet_run): per box cell the
+#: dense main sheet (int32), its share (float32) and side (int8), beside the march table; per
+#: ray in flight its run state (int32 + 2 float32) and _sheet_run's float32 temporaries.
+CONTINUITY_CELL_BYTES = 9.0
+CONTINUITY_RAY_BYTES = 48.0
 #: Per active voxel: positions, directions, densities, emission, per light a few (V, 3).
 RENDER_VOXEL_BYTES = 400.0
 RENDER_VOXEL_BYTES_PER_LIGHT = 200.0
@@ -370,14 +378,22 @@ def estimate_render(texture, scene, samples: int = 1, chunk: int = 1 << 17,
     else:
         box = 0.0
     lights = len(scene.lights)
-    boosted = lights if hotspot is not None else 0
+    from . import render as _render  # (core.render imports this module)
+
+    corr = getattr(texture, "correlation", None)
+    boosted = lights if hotspot is not None or (
+        corr is not None and "hotspot" in _render.CORRELATION_TERMS) else 0
+    runs = bool(V and corr is not None and getattr(corr, "main", None) is not None
+                and "continuity" in _render.CORRELATION_TERMS)
     points = getattr(texture, "n_points", 0) or 0
     try:
         points = float(points)
     except (TypeError, ValueError):
         points = 0.0
-    return (FIXED_BYTES + rays * RAY_BYTES + min(rays, float(chunk)) * CHUNK_RAY_BYTES
-            + box * (BOX_CELL_BYTES + 4.0 * 4 * boosted + BOX_CELL_BYTES_PER_LIGHT)
+    return (FIXED_BYTES + rays * RAY_BYTES
+            + min(rays, float(chunk)) * (CHUNK_RAY_BYTES + CONTINUITY_RAY_BYTES * runs)
+            + box * (BOX_CELL_BYTES + BOX_CELL_BYTES_PER_BOOSTED * boosted
+                     + BOX_CELL_BYTES_PER_LIGHT + CONTINUITY_CELL_BYTES * runs)
             + V * (RENDER_VOXEL_BYTES + RENDER_VOXEL_BYTES_PER_LIGHT * lights)
             + points * RENDER_POINT_BYTES)
 

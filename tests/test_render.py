@@ -742,3 +742,33 @@ def test_a_cut_out_cards_sheet_size_is_its_opaque_part():
         sizes[alpha] = bake(card, grid, shells=False).texture.correlation.size
     np.testing.assert_allclose(sizes[1.0], 4.0, rtol=1e-3)
     np.testing.assert_allclose(sizes[0.25], 1.0, rtol=1e-3)
+
+
+def test_render_estimate_counts_the_default_models_box_columns():
+    """core.budget.estimate_render charges what the default model's render allocates per cell
+    of the active voxels' padded box: the march table's hot-spot columns (j and H, 16 bytes)
+    for every light, as the correlated model boosts every light without ``hotspot``, and the
+    continuity arrays (main sheet int32, share float32, side int8: 9 bytes). Two specks at
+    opposite corners make the box, not the voxels, the cost."""
+    from core import budget
+    from core.scene import load_scene
+
+    v = np.array([[0, 0, 0], [.01, 0, 0], [0, .01, 0], [1, 1, 1], [.99, 1, 1], [1, .99, 1]], float)
+    mesh = Mesh(v, np.array([[0, 1, 2], [3, 4, 5]]), None, None,
+                [Material("w", kd=(0.8,) * 3, two_sided=True)])
+    tex = bake(mesh, Grid.from_bounds(v.min(0), v.max(0), 48)).texture
+    assert tex.correlation is not None and tex.correlation.main is not None
+    ijk = tex.grid.unravel(tex.voxels)
+    box = float(np.prod(ijk.max(axis=0) - ijk.min(axis=0) + 3))
+    assert box > 1000 * tex.n_voxels
+
+    def estimate(lights, texture=tex):
+        return budget.estimate_render(texture, load_scene(
+            {"camera": {"type": "orthographic", "location": [0.5, -5, 0.5], "look_at": [0.5] * 3,
+                        "ortho_scale": 1.2, "resolution": [8, 8]},
+             "lights": [{"type": "sun", "direction": [0.3, -0.5, 0.8], "strength": 1}] * lights}))
+
+    assert estimate(8) - estimate(1) >= 7 * 16 * box
+    with_runs = estimate(1)
+    tex.correlation.main = tex.correlation.share = tex.correlation.side = None  # an older file
+    assert with_runs - estimate(1) >= 9 * box
