@@ -105,6 +105,9 @@ OPTIONAL = {
     },
 }
 
+#: Optional groups that only mean something beside another one (group -> the group it needs).
+NEEDS = {"continuity": "correlation"}
+
 
 def _fail(message):
     from .errors import FormatError
@@ -142,6 +145,11 @@ def check_table(kind: str, declared: dict, n_voxels: int, where: str = "") -> di
             missing = [n for n in names if n not in declared]
             raise _fail(f"{where}optional arrays {group!r} come together: {missing[0]!r} is "
                         f"missing beside {present[0]!r}")
+    for group, needed in NEEDS.items():
+        if any(n in declared for n in OPTIONAL[group]) \
+                and not any(n in declared for n in OPTIONAL[needed]):
+            raise _fail(f"{where}optional arrays {group!r} need the group {needed!r} beside "
+                        f"them ({', '.join(OPTIONAL[needed])})")
     for name in required:
         if name not in declared:
             raise _fail(f"{where}{kind} texture lacks the array {name!r}")

@@ -772,3 +772,20 @@ def test_render_estimate_counts_the_default_models_box_columns():
     with_runs = estimate(1)
     tex.correlation.main = tex.correlation.share = tex.correlation.side = None  # an older file
     assert with_runs - estimate(1) >= 9 * box
+
+
+def test_a_file_with_main_sheets_but_no_correlation_is_refused_by_the_schema(tmp_path):
+    """The "continuity" group needs the "correlation" group beside it: a file holding only the
+    former is refused on load with a FormatError naming the file and both groups (a bare
+    ValueError from core.correlation would reach the CLI as a traceback)."""
+    from core import sidecar, store
+    from core.errors import FormatError
+
+    tex = bake(_tube2(), Grid((0, 0, 0), 1 / 8, (8, 8, 8))).texture
+    store.save(str(tmp_path / "c"), tex)
+    header, arrays = sidecar.read_sidecar(str(tmp_path / "c.a3t"))
+    for name in ("corr_omega", "corr_phi", "corr_size"):
+        del arrays[name]
+    sidecar.write_sidecar(str(tmp_path / "c.a3t"), header, arrays)
+    with pytest.raises(FormatError, match=r"c\.a3t.*'continuity'.*'correlation'"):
+        store.load(str(tmp_path / "c"))
