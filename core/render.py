@@ -461,7 +461,13 @@ def _march(table, p, d, t_end, dims, runs=None):
                                             cpos, cneg)
         om = -np.expm1(-x)
         small = x < SMALL_X
-        f = np.where(small, seg * (1.0 - 0.5 * x), om / np.where(small, 1.0, s))
+        # the series of om / s: seg while x is s * seg; a sheet run changes x (to 0 where the
+        # voxel adds no coverage), so there it is x / s
+        if runs is None:
+            lead = seg
+        else:
+            lead = np.where(s > 0, x / np.where(s > 0, s, 1.0), seg)
+        f = np.where(small, lead * (1.0 - 0.5 * x), om / np.where(small, 1.0, s))
         w = T * f
         L += v[:, 1:4] * w[:, None]
         if boosted:

@@ -789,3 +789,27 @@ def test_a_file_with_main_sheets_but_no_correlation_is_refused_by_the_schema(tmp
     sidecar.write_sidecar(str(tmp_path / "c.a3t"), header, arrays)
     with pytest.raises(FormatError, match=r"c\.a3t.*'continuity'.*'correlation'"):
         store.load(str(tmp_path / "c"))
+
+
+def test_a_run_voxel_that_adds_no_coverage_adds_no_light():
+    """Continuity can bring a voxel's optical depth to 0 where its density is not small (the
+    far wall of a closed body behind its near one: max(C+, C-) does not grow). Such a voxel
+    lets every ray through, so its emission must not count either: the march's small-depth
+    series must use the run's depth, not the segment's length (it gave j * seg, the light of
+    a voxel of depth 2, to the rays that had missed the near wall)."""
+    dims = np.array([1, 1, 2])
+    pad = dims + 2
+    lin = ((np.array([[0, 0, 0], [0, 0, 1]]) + 1) * np.array([pad[1] * pad[2], pad[2], 1])).sum(1)
+    table = np.zeros((int(np.prod(pad)), 4), np.float32)
+    table[lin, 0] = 2.0
+    table[lin[1], 1:4] = 1.0  # only the far wall shines
+    main = np.full(len(table), -1, np.int32)
+    main[lin] = 7
+    share = np.zeros(len(table), np.float32)
+    share[lin] = 1.0
+    side = np.zeros(len(table), np.int8)
+    side[lin] = [1, -1]  # near wall faces the ray, the far wall away from it
+    p, d = np.array([[0.5, 0.5, 0.0]]), np.array([[0.0, 0.0, 1.0]])
+    L, T = _march(table, p, d, np.array([2.0]), dims, (main, share, side))
+    assert T[0] == pytest.approx(np.exp(-2.0), rel=1e-4)  # one crossing, as the near wall alone
+    assert float(L[0].max()) < 1e-4, L
