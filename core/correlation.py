@@ -46,8 +46,19 @@ def pair_directions() -> np.ndarray:
 T_SHEET_MIN = 2.0 ** -8
 #: Stored omega range (log2, uint8 code): 1/8 .. 8.
 OMEGA_LOG2 = 3.0
-#: Main sheet ids are kept modulo this (uint16): only neighbours' ids are ever compared.
+#: Main sheet ids are kept as codes below this (uint16, :func:`main_code`): only neighbours'
+#: codes are ever compared.
 MAIN_MOD = 1 << 16
+
+
+def main_code(ids: np.ndarray) -> np.ndarray:
+    """(n,) int64 codes in 0 .. MAIN_MOD - 1 of sheet ids (core.sheets: a sheet's lowest face
+    index). Multiplicative (Fibonacci) hashing, the top 16 bits of id * 2^32/golden ratio
+    modulo 2^32, not id modulo 2^16: a procedural mesh of leaves of 2^k faces has ids every
+    2^k, and modulo 2^16 every 2^(16-k)-th leaf would share a code; hashed, two sheets collide
+    with chance 2^-16 whatever their spacing."""
+    h = (np.asarray(ids).astype(np.uint64) * np.uint64(2654435769)) & np.uint64(0xFFFFFFFF)
+    return (h >> np.uint64(16)).astype(np.int64)
 
 
 @dataclass
@@ -57,8 +68,8 @@ class VoxelCorrelation:
     omega: np.ndarray
     phi: np.ndarray  # (V,) own-sheet share of the area, weighted by the sheet's flatness
     size: np.ndarray  # (V,) area-weighted mean sheet size 4 A / P, voxel units
-    #: (V,) the main (largest) sheet's id modulo MAIN_MOD: equal ids in neighbouring voxels
-    #: continue one surface (two different sheets collide with chance 1 / MAIN_MOD)
+    #: (V,) the main (largest) sheet's code (:func:`main_code`, < MAIN_MOD): equal codes in
+    #: neighbouring voxels continue one surface (two sheets collide with chance 1 / MAIN_MOD)
     main: np.ndarray | None = None
     share: np.ndarray | None = None  # (V,) the main sheet's share of the voxel's area
     #: (V, 3) the main sheet's area vector sum S N in the voxel, normalised (0: it closes
@@ -76,7 +87,7 @@ class VoxelCorrelation:
     def to_arrays(self, n_voxels: int) -> dict:
         """The stored arrays (10 bytes a voxel): omega as uint8 codes of log2 omega over
         [-OMEGA_LOG2, OMEGA_LOG2] (steps of 1.6 %), phi as unorm8, size as float16; with the
-        main sheet 6 more (schema group "continuity"): its id modulo MAIN_MOD as uint16, its
+        main sheet 6 more (schema group "continuity"): its code (main_code) as uint16, its
         share as unorm8, its area vector's components as x * 127 + 128."""
         from . import quantize
 
@@ -235,7 +246,7 @@ def voxel_correlation(voxel: np.ndarray, face: np.ndarray, S: np.ndarray, face_t
         first = np.flatnonzero(is_top & np.concatenate([[True], ~(is_top[1:] & (g_owner[1:] == g_owner[:-1])
                                                                  & is_top[:-1])]))
         first = first[np.concatenate([[True], g_owner[first][1:] != g_owner[first][:-1]])]
-        main = (key[new][first] % n_ids) % MAIN_MOD
+        main = main_code(key[new][first] % n_ids)
         vec = np.stack([gx[first], gy[first], gz[first]], 1)
         norm = np.linalg.norm(vec, axis=1, keepdims=True)
         # a sheet that closes on itself within the voxel (|sum S N| small) faces no side

@@ -99,7 +99,7 @@ OPTIONAL = {
         "corr_size": _a(F2, "V", values="nonneg"),
     },
     "continuity": {  # core.correlation.VoxelCorrelation's main sheet (with "correlation")
-        "corr_main": _a(U2, "V"),  # sheet id modulo 2^16
+        "corr_main": _a(U2, "V"),  # sheet id hashed to 16 bits (core.correlation.main_code)
         "corr_share": _a(U1, "V"),  # unorm8
         "corr_side": _a(U1, "V", 3),  # its unit area vector, x * 127 + 128 (all 128: none)
     },

@@ -645,11 +645,11 @@ def test_a_closed_body_across_voxels_covers_its_silhouette_once():
 
 
 def test_main_sheet_share_and_side_equal_a_brute_force_count():
-    """Per voxel: the main sheet (largest area, lowest id on ties) modulo MAIN_MOD, its share
+    """Per voxel: the main sheet (largest area, lowest id on ties) as its main_code, its share
     of the voxel's area and its normalised area vector (0 where it closes within the voxel:
     |sum S N| <= sum S / 2), against a per-voxel loop over the surfels (sample tree, 16^3)."""
     from core.bake import BakeSettings, iter_bake
-    from core.correlation import MAIN_MOD
+    from core.correlation import main_code
     from core.jobs import run
     from core.samples import make_tree
     from core.sheets import face_sheets
@@ -675,7 +675,7 @@ def test_main_sheet_share_and_side_equal_a_brute_force_count():
         tot = np.array([S[s == i].sum() for i in ids])
         best = ids[np.flatnonzero(tot == tot.max())[0]]
         vec = (S[s == best, None] * n[s == best]).sum(0)
-        assert corr.main[v] == best % MAIN_MOD
+        assert corr.main[v] == main_code(np.array([best]))[0]
         assert corr.share[v] == pytest.approx(tot.max() / S.sum(), rel=1e-9)
         norm = np.linalg.norm(vec)
         want = vec / norm if norm > 0.5 * tot.max() else np.zeros(3)
@@ -683,7 +683,7 @@ def test_main_sheet_share_and_side_equal_a_brute_force_count():
 
 
 def test_main_sheet_arrays_round_trip_and_come_with_the_correlation(tmp_path):
-    """The default bake also stores the main sheet (6 bytes a voxel: id modulo MAIN_MOD, share,
+    """The default bake also stores the main sheet (6 bytes a voxel: its code, share,
     side); load gives them back within their quantisation; they are refused without the
     correlation arrays, and a texture loaded without them renders with independent voxels."""
     from core import sidecar, store
@@ -813,3 +813,18 @@ def test_a_run_voxel_that_adds_no_coverage_adds_no_light():
     L, T = _march(table, p, d, np.array([2.0]), dims, (main, share, side))
     assert T[0] == pytest.approx(np.exp(-2.0), rel=1e-4)  # one crossing, as the near wall alone
     assert float(L[0].max()) < 1e-4, L
+
+
+def test_main_sheet_codes_do_not_collide_for_regularly_spaced_ids():
+    """A sheet's id is its lowest face index, so a procedural mesh of leaves of 2^k faces has
+    ids every 2^k: kept as id modulo 2^16, the leaves 2^(16-k) apart would all share a code
+    and continue each other's runs. core.correlation.main_code hashes first: ids 65,536 apart
+    (and every 256th id up to 2^20) get distinct codes, in 0 .. 2^16 - 1."""
+    from core.correlation import MAIN_MOD, main_code
+
+    ids = np.arange(4096, dtype=np.int64) * 256
+    codes = main_code(ids)
+    assert codes.min() >= 0 and codes.max() < MAIN_MOD
+    assert len(np.unique(codes)) == len(ids)
+    base = np.arange(1000, dtype=np.int64) * 7919
+    assert not np.any(main_code(base) == main_code(base + MAIN_MOD))
