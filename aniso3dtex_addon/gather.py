@@ -66,7 +66,8 @@ at the active Material Output's Surface:
   gives in Cycles: premultiplied by the alpha when the node's Alpha output feeds nothing
   (a byte image in its encoded values), straight when it does (a float image, which Blender
   holds premultiplied, divided by its alpha); Non-Color images and the alpha modes Channel
-  Packed and None are taken as they are (:func:`image_pixels`).
+  Packed and None are taken as they are, and alpha mode None reads alpha 1 as Cycles
+  ignores it (:func:`image_pixels`).
 * Whatever is not read gives ONE warning per material naming it and what was used instead.
 * ``two_sided`` is the caller's setting (Blender renders faces two-sided), and off for a
   material with Backface Culling on.
@@ -1053,7 +1054,9 @@ def image_pixels(image, warnings=None, cache=None, mat=None, associated=None):
     node outputs it in Cycles with its Alpha output unlinked / linked (measured in Cycles,
     tests/test_addon_materials.py): a colour image's straight colour times alpha (a byte
     image premultiplied in its encoded values, then decoded) / a float image's colour divided
-    by alpha. Non-Color images and alpha modes Channel Packed and None are never changed."""
+    by alpha. Non-Color images and alpha modes Channel Packed and None are never changed;
+    alpha mode None gives alpha 1 (Cycles ignores the alpha; Blender already drops a byte
+    image's, not a float one's)."""
     key = ("image", image.name, associated)
     if cache is not None and key in cache:
         return cache[key]
@@ -1087,6 +1090,8 @@ def _read_pixels(image, problems, associated=None):
     data = image.colorspace_settings.is_data
     # the alpha is an alpha (Cycles associates and un-associates it) unless said otherwise
     is_alpha = not data and image.alpha_mode not in ("CHANNEL_PACKED", "NONE")
+    if image.alpha_mode == "NONE":  # Cycles ignores the alpha (byte images come opaque already)
+        px[..., 3] = 1.0
     a = px[..., 3:4]
     if image.is_float:
         if associated is False and is_alpha:  # Blender holds float images premultiplied

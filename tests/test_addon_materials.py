@@ -607,6 +607,10 @@ def _cycles_colour_and_coverage(obj):
     ("byte", "Linear Rec.709", "STRAIGHT", False, "Color"),
     ("byte", "Non-Color", "STRAIGHT", False, "Color"),
     ("byte", "sRGB", "CHANNEL_PACKED", False, "Color"),
+    ("byte", "sRGB", "CHANNEL_PACKED", True, "Color"),
+    ("byte", "sRGB", "NONE", True, "Color"),
+    ("byte", "sRGB", "NONE", False, "Color"),
+    ("float", "Linear Rec.709", "NONE", True, "Color"),
     ("byte", "sRGB", "STRAIGHT", False, "Alpha-from-Color"),
     ("byte", "Non-Color", "STRAIGHT", False, "Alpha-from-Color"),
 ])
