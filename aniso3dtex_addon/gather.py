@@ -1022,8 +1022,8 @@ def _colour(socket, stack, mat, cache, depth=0) -> _Colour:
 @dataclass(frozen=True)
 class _Tex:
     """An Image Texture node's image and how Cycles gives its Color output: ``associated``
-    (colour times alpha) unless the node's Alpha output feeds something -- Cycles divides the
-    alpha out only then (svm_image: NODE_IMAGE_ALPHA_UNASSOCIATE)."""
+    (colour times alpha) unless the node's Alpha output feeds a node that reaches the output --
+    Cycles divides the alpha out only then, after dropping the nodes that reach nothing (svm_image: NODE_IMAGE_ALPHA_UNASSOCIATE)."""
 
     image: object  # bpy Image
     associated: bool
@@ -1031,12 +1031,30 @@ class _Tex:
     @classmethod
     def of(cls, node) -> "_Tex":
         alpha = node.outputs.get("Alpha")
+        used = _feeding_output(node.id_data)  # Cycles drops the rest, links and all
         return cls(node.image, not (alpha is not None and any(
-            not l.is_muted and l.is_valid for l in alpha.links)))
+            not l.is_muted and l.is_valid and l.to_node.name in used for l in alpha.links)))
 
     @property
     def name(self) -> str:
         return self.image.name
+
+
+def _feeding_output(tree) -> set:
+    """Names of the nodes of ``tree`` (a material's or a group's) that reach its output: the
+    Material Output Cycles renders, or the active Group Output."""
+    outs = [n for n in tree.nodes if n.type == "GROUP_OUTPUT"]
+    outs.sort(key=lambda n: not n.is_active_output)
+    surface = _surface_socket(tree)
+    todo = [surface.node] if surface is not None else outs[:1]
+    seen = set()
+    while todo:
+        n = todo.pop()
+        if n.name in seen:
+            continue
+        seen.add(n.name)
+        todo.extend(l.from_node for s in n.inputs for l in s.links if not l.is_muted and l.is_valid)
+    return seen
 
 
 def _texels(tex, cache, mat):

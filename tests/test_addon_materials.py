@@ -611,6 +611,8 @@ def _cycles_colour_and_coverage(obj):
     ("byte", "sRGB", "NONE", True, "Color"),
     ("byte", "sRGB", "NONE", False, "Color"),
     ("float", "Linear Rec.709", "NONE", True, "Color"),
+    ("byte", "sRGB", "STRAIGHT", False, "Color-and-dangling-Alpha"),
+    ("float", "Linear Rec.709", "STRAIGHT", False, "Color-and-dangling-Alpha"),
     ("byte", "sRGB", "STRAIGHT", False, "Alpha-from-Color"),
     ("byte", "Non-Color", "STRAIGHT", False, "Alpha-from-Color"),
 ])
@@ -642,6 +644,8 @@ def test_image_colour_and_alpha_are_what_cycles_renders(gather, tmp_path, kind, 
         nt.links.new(node.outputs["Color"], p.inputs["Base Color"])
         if linked:
             nt.links.new(node.outputs["Alpha"], p.inputs["Alpha"])
+        if out == "Color-and-dangling-Alpha":  # Alpha into a node that reaches no output
+            nt.links.new(node.outputs["Alpha"], nt.nodes.new("ShaderNodeMath").inputs[0])
     colour, coverage = _cycles_colour_and_coverage(obj)
     mesh, warnings = _gather(gather, obj)
     m = next(m for m in mesh.materials if m.name == "textured material")
