@@ -56,7 +56,9 @@ at the active Material Output's Surface:
   two, the map in A (with a plain colour the map becomes a white texture carrying it). A
   constant Alpha below 1 (or the constant factor of a Mix with Transparent) scales the
   alpha, as Cycles lets that share through (a 1 x 1 white image carries it on a plain
-  colour). Otherwise the image alpha is set to 1. A mesh without a UV map reads its images
+  colour). A Mix Shader of a cut-out shader and one without keeps the latter's share
+  covered everywhere (alpha (1 - t) a + t), as Cycles renders it. Otherwise the image alpha
+  is set to 1. A mesh without a UV map reads its images
   at UV (0, 0), as Cycles does.
 * Image pixels are read with ``image.pixels.foreach_get`` into (H, W, 4) float32, flipped to
   top row first. Float images hold linear values already; byte images hold the file's
@@ -677,6 +679,9 @@ class _Shader:
     # (_Tex, 'ALPHA' | 'COLOR'[, inverted]): the cut-out source
     alpha: tuple | None = None
     opacity: float = 1.0  # a constant Alpha (or Mix with Transparent): scales the alpha
+    # the share a mixed-in shader without a cut-out covers everywhere: with ``alpha`` the
+    # coverage is opacity x cut-out + floor (Cycles: the opaque shader's share stays opaque)
+    floor: float = 0.0
 
 
 def _read_material(bmat, two_sided, cache) -> tuple:
@@ -706,10 +711,11 @@ def _read_material(bmat, two_sided, cache) -> tuple:
         image = sh.front.image if sh.front.image is not None else (
             sh.back.image if sh.back is not None else None)
         mat.image = _rgba(image, sh.alpha, bmat.name, cache)
-        if sh.opacity < 1.0:  # a constant opacity scales the cut-out (a 1 x 1 image without one)
+        if sh.opacity < 1.0 or sh.floor > 0.0:  # a constant opacity scales the cut-out (a 1 x 1
             mat.image = (np.array([[[1.0, 1.0, 1.0, 1.0]]], np.float32) if mat.image is None
-                         else mat.image.copy())
-            mat.image[..., 3] *= np.float32(sh.opacity)
+                         else mat.image.copy())  # image without one), a floor lifts it
+            a = mat.image[..., 3] * np.float32(sh.opacity) + np.float32(sh.floor)
+            mat.image[..., 3] = np.minimum(a, 1.0)
     cache[key] = (mat, attribute)
     return cache[key]
 
@@ -813,7 +819,8 @@ def _shader(socket, stack, mat, cache, viewport, depth) -> _Shader:
                 sh.alpha = src
             elif _constant(fac, stack) is not None:
                 t = min(max(_constant(fac, stack), 0.0), 1.0)
-                sh.opacity *= t if opaque is b_sock else 1.0 - t
+                k = t if opaque is b_sock else 1.0 - t
+                sh.opacity, sh.floor = sh.opacity * k, sh.floor * k
             return sh
         t = _factor(fac, stack, mat, cache)
         sa = _shader(a_sock, stack, mat, cache, viewport, depth + 1)
@@ -858,8 +865,15 @@ def _blend_shaders(a: _Shader, b: _Shader, t: float, mat, cache) -> _Shader:
     alpha = a.alpha or b.alpha
     if a.alpha is not None and b.alpha is not None and a.alpha != b.alpha:
         _note(cache, mat, "two shaders with different opacity maps mixed, using the first's")
+    # coverage of each side: opacity x its cut-out + floor, or its opacity without a cut-out
+    # (then a share of the other side's cut-out that is covered everywhere: a floor)
+    gain_a, gain_b = (a.opacity if a.alpha is not None or alpha is None else 0.0,
+                      b.opacity if b.alpha is not None or alpha is None else 0.0)
+    floor_a = a.floor + (a.opacity - gain_a)
+    floor_b = b.floor + (b.opacity - gain_b)
     return _Shader(front, back, (1 - t) * a.ks + t * b.ks, a.n if t < 0.5 else b.n, alpha,
-                   (1 - t) * a.opacity + t * b.opacity)
+                   (1 - t) * gain_a + t * gain_b,
+                   (1 - t) * floor_a + t * floor_b if alpha is not None else 0.0)
 
 
 def _blend(a: _Colour, b: _Colour, t: float, mat, cache) -> _Colour:

@@ -686,3 +686,31 @@ def test_preview_materials_hold_images_premultiplied_and_faces_flat(gather, addo
     mesh, warnings = _gather(gather, obj)
     assert warnings == []
     np.testing.assert_allclose(mesh.materials[0].image, texel, atol=1e-6)
+
+
+@pytest.mark.parametrize("fac", [0.5, 0.25])
+def test_cut_out_mixed_with_an_opaque_shader_keeps_the_opaque_share(gather, fac):
+    """Mix Shader of a Principled cut out by its texture's alpha (half the texels clear) and a
+    Translucent BSDF (opaque): Cycles covers (1 - fac) of the cut-out plus all of fac, so the
+    gathered alpha is (1 - fac) alpha + fac, as measured in Cycles, not the bare cut-out."""
+    obj, nt, p = _facing_quad("cut and opaque")
+    texel = np.ones((4, 4, 4), np.float32)
+    texel[:, :2, 3] = 0.0
+    node = _tex(nt, _image("half clear", texel))
+    node.interpolation = "Closest"
+    nt.links.new(node.outputs["Color"], p.inputs["Base Color"])
+    nt.links.new(node.outputs["Alpha"], p.inputs["Alpha"])
+    tr = nt.nodes.new("ShaderNodeBsdfTranslucent")
+    nt.links.new(node.outputs["Color"], tr.inputs["Color"])
+    mix = nt.nodes.new("ShaderNodeMixShader")
+    mix.inputs["Fac"].default_value = fac
+    out = next(n for n in nt.nodes if n.type == "OUTPUT_MATERIAL")
+    nt.links.new(p.outputs["BSDF"], mix.inputs[1])
+    nt.links.new(tr.outputs["BSDF"], mix.inputs[2])
+    nt.links.new(mix.outputs["Shader"], out.inputs["Surface"])
+    _, coverage = _cycles_colour_and_coverage(obj)
+    assert coverage == pytest.approx((1 - fac) * 0.5 + fac, abs=0.03)
+    mesh, warnings = _gather(gather, obj)
+    m = next(m for m in mesh.materials if m.name == "cut and opaque material")
+    assert warnings == []
+    assert float(m.image[..., 3].mean()) == pytest.approx(coverage, abs=0.03)
