@@ -1088,7 +1088,8 @@ def image_pixels(image, warnings=None, cache=None, mat=None, associated=None):
     image premultiplied in its encoded values, then decoded) / a float image's colour divided
     by alpha. Non-Color images and alpha modes Channel Packed and None are never changed;
     alpha mode None gives alpha 1 (Cycles ignores the alpha; Blender already drops a byte
-    image's, not a float one's)."""
+    image's, not a float one's); a byte file on disk in alpha mode Premultiplied is read as
+    Cycles reads it, its values straight (Blender's pixels are them divided by alpha)."""
     key = ("image", image.name, associated)
     if cache is not None and key in cache:
         return cache[key]
@@ -1129,6 +1130,10 @@ def _read_pixels(image, problems, associated=None):
         if associated is False and is_alpha:  # Blender holds float images premultiplied
             px[..., :3] = np.where((a > 0) & (a < 1), px[..., :3] / np.where(a > 0, a, 1), px[..., :3])
         return px
+    if is_alpha and image.alpha_mode == "PREMUL" and image.source == "FILE" and not image.packed_file:
+        # Blender divides a premultiplied byte file by its alpha; Cycles reads the file itself
+        # and takes its values as straight (measured): back to the file's values
+        px[..., :3] *= a
     if associated and is_alpha:  # premultiplied in the byte image's own (encoded) values
         px[..., :3] *= a
     if not data and space not in LINEAR_SPACES:

@@ -612,6 +612,13 @@ def _cycles_colour_and_coverage(obj):
     ("byte", "sRGB", "NONE", False, "Color"),
     ("float", "Linear Rec.709", "NONE", True, "Color"),
     ("byte", "sRGB", "STRAIGHT", False, "Color-and-dangling-Alpha"),
+    ("byte", "sRGB", "PREMUL", True, "Color"),
+    ("byte", "sRGB", "PREMUL", False, "Color"),
+    ("packed", "sRGB", "PREMUL", True, "Color"),
+    ("packed", "sRGB", "PREMUL", False, "Color"),
+    ("packed", "sRGB", "STRAIGHT", False, "Color"),
+    ("float", "Non-Color", "STRAIGHT", True, "Color"),
+    ("float", "Linear Rec.709", "CHANNEL_PACKED", True, "Color"),
     ("float", "Linear Rec.709", "STRAIGHT", False, "Color-and-dangling-Alpha"),
     ("byte", "sRGB", "STRAIGHT", False, "Alpha-from-Color"),
     ("byte", "Non-Color", "STRAIGHT", False, "Alpha-from-Color"),
@@ -620,12 +627,15 @@ def test_image_colour_and_alpha_are_what_cycles_renders(gather, tmp_path, kind, 
     """A texel (0.8, 0.8, 0.8, 0.5) through an Image Texture node: Cycles gives its Color
     premultiplied unless the node's Alpha output is linked (then straight; a float image,
     held premultiplied, divided by alpha), a byte image premultiplied in its encoded values,
-    Non-Color and Channel Packed never changed. The gathered colour and alpha (the mean the
+    Non-Color and Channel Packed never changed, alpha mode None opaque, a Premultiplied byte
+    file on disk taken as straight (packed: through Blender's buffer), an Alpha output into a
+    node that reaches no output unused. The gathered colour and alpha (the mean the
     bake weights) match Cycles' render of a lit quad, against a white reference quad."""
     white, _, _ = _facing_quad("white")
     ref, _ = _cycles_colour_and_coverage(white)
     obj, nt, p = _facing_quad("textured")
-    texel = np.full((4, 4, 4), [0.8, 0.8, 0.8, 0.5], np.float32)
+    c = 0.4 if mode == "PREMUL" else 0.8  # a premultiplied file's colour is at most its alpha
+    texel = np.full((4, 4, 4), [c, c, c, 0.5], np.float32)
     img = bpy.data.images.new("texel", 4, 4, alpha=True, float_buffer=kind == "float")
     if kind == "float":
         img.colorspace_settings.name, img.alpha_mode = space, mode
@@ -637,6 +647,8 @@ def test_image_colour_and_alpha_are_what_cycles_renders(gather, tmp_path, kind, 
         bpy.data.images.remove(img)
         img = bpy.data.images.load(str(tmp_path / "texel.png"))
         img.colorspace_settings.name, img.alpha_mode = space, mode
+        if kind == "packed":  # Cycles reads it through Blender, not from the file
+            img.pack()
     node = _tex(nt, img)
     if out == "Alpha-from-Color":  # an opacity map through Color (its own alpha unlinked)
         nt.links.new(node.outputs["Color"], p.inputs["Alpha"])
