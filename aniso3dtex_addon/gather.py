@@ -500,8 +500,7 @@ def _read_curves(ob, two_sided, cache):
     cv.curve_offset_data.foreach_get("value", offsets)
     radius = _attribute(cv, "radius", "POINT", "FLOAT", n_points)
     radius = np.full(n_points, DEFAULT_CURVE_RADIUS) if radius is None else np.maximum(radius, 0.0)
-    cyclic = _attribute(cv, "cyclic", "CURVE", "BOOLEAN", n_curves)
-    start, end, curve = strands.segments(offsets, cyclic)
+    start, end, curve = strands.segments(offsets)  # open: Cycles ignores ``cyclic`` on hair
     if not len(start):
         return None
     verts, faces = strands.tubes(pos.reshape(-1, 3), radius, start, end)

@@ -23,10 +23,10 @@ SIDES = 3
 PRISM_SCALE = np.pi / (SIDES * np.sin(np.pi / SIDES))
 
 
-def segments(offsets: np.ndarray, cyclic: np.ndarray | None = None) -> tuple:
+def segments(offsets: np.ndarray) -> tuple:
     """``(start, end, curve)`` point indices (S,) of every segment of the curves whose points
-    run ``offsets[c]:offsets[c + 1]`` ((C + 1,) int); a cyclic curve also joins its last
-    point to its first."""
+    run ``offsets[c]:offsets[c + 1]`` ((C + 1,) int). Curves stay open: Cycles draws a hair
+    curve through its points and ignores its ``cyclic`` attribute (measured)."""
     offsets = np.asarray(offsets, dtype=np.int64)
     counts = np.diff(offsets)
     n = int(offsets[-1])
@@ -37,11 +37,6 @@ def segments(offsets: np.ndarray, cyclic: np.ndarray | None = None) -> tuple:
     start = start[keep]
     end = start + 1
     curve = np.repeat(np.arange(len(counts)), counts)[start] if n else start
-    if cyclic is not None and np.any(cyclic):
-        closed = np.flatnonzero(np.asarray(cyclic, bool) & (counts > 2))
-        start = np.concatenate([start, last[closed]])
-        end = np.concatenate([end, offsets[closed]])
-        curve = np.concatenate([curve, closed])
     return start, end, curve
 
 

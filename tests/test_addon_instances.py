@@ -596,12 +596,12 @@ def test_hair_curves_bake_as_prisms_covering_what_cycles_covers(addon, tmp_path,
 def test_prisms_are_two_radii_wide_on_average_and_face_outward(addon):
     """strands.tubes: a segment's prism, seen from directions around its axis, is 2 r wide
     on average (-9 / +5 % at most), its faces point away from the axis, and segments join
-    the points of each curve only (a cyclic one also its last to its first)."""
+    the points of each curve only (an empty or one-point curve has none)."""
     st = addon["strands"]
-    start, end, curve = st.segments(np.array([0, 3, 5, 9]), np.array([False, False, True]))
-    np.testing.assert_array_equal(start, [0, 1, 3, 5, 6, 7, 8])
-    np.testing.assert_array_equal(end, [1, 2, 4, 6, 7, 8, 5])
-    np.testing.assert_array_equal(curve, [0, 0, 1, 2, 2, 2, 2])
+    start, end, curve = st.segments(np.array([0, 3, 5, 5, 6, 10]))
+    np.testing.assert_array_equal(start, [0, 1, 3, 6, 7, 8])
+    np.testing.assert_array_equal(end, [1, 2, 4, 7, 8, 9])
+    np.testing.assert_array_equal(curve, [0, 0, 1, 4, 4, 4])
     axis = np.array([0.3, -0.5, 0.8]) / np.linalg.norm([0.3, -0.5, 0.8])
     r = 0.01
     verts, faces = st.tubes(np.stack([np.zeros(3), axis]), np.full(2, r), np.array([0]), np.array([1]))
@@ -760,3 +760,44 @@ def test_icosahedra_show_a_spheres_area_on_average_and_face_outward(addon):
     shown = (np.clip(views @ unit.T, 0, None) * area).sum(axis=1)
     assert shown.mean() == pytest.approx(np.pi * r * r, rel=5e-3)
     assert shown.min() >= 0.95 * np.pi * r * r and shown.max() <= 1.05 * np.pi * r * r
+
+
+def test_cyclic_hair_curves_stay_open_as_cycles_draws_them(addon):
+    """Cycles draws a hair curve through its points and ignores the ``cyclic`` attribute
+    (measured: a cyclic square of 4 points covers 3 sides), so the bake does not close it."""
+    curves = bpy.data.hair_curves.new("hair")
+    curves.add_curves([4])
+    curves.position_data.foreach_set("vector", np.array(
+        [(-0.4, 0, -0.4), (0.4, 0, -0.4), (0.4, 0, 0.4), (-0.4, 0, 0.4)], np.float32).ravel())
+    curves.attributes.new("radius", "FLOAT", "POINT").data.foreach_set("value", [0.02] * 4)
+    curves.attributes.new("cyclic", "BOOLEAN", "CURVE").data.foreach_set("value", [True])
+    hair = bpy.data.objects.new("Hair", curves)
+    bpy.context.scene.collection.objects.link(hair)
+    _camera_and_sun((-0.5, 0.0, -0.5), (0.5, 0.0, 0.5))
+    scene = bpy.context.scene
+    span = scene.camera.data.ortho_scale
+    covered = float(render_blender_scene(scene, RES, RES, spp=16)[..., 3].mean()) * span * span
+    assert covered == pytest.approx(3 * 0.8 * 0.04, rel=0.1)  # 3 sides 0.8 long, 2 r wide
+    mesh, warnings = addon["gather"].gather([hair], bpy.context.evaluated_depsgraph_get())
+    assert mesh.n_faces == 3 * 2 * addon["strands"].SIDES and warnings == []
+
+
+def test_bezier_hair_curves_are_baked_along_their_control_points_with_a_note(addon):
+    """A Bezier curve (the ``curve_type`` attribute) is baked along its control points, and
+    one note names it."""
+    curves = bpy.data.hair_curves.new("hair")
+    curves.add_curves([5, 5])
+    pos = np.random.default_rng(0).uniform(-1, 1, (10, 3)).astype(np.float32)
+    curves.position_data.foreach_set("vector", pos.ravel())
+    mat = bpy.data.materials.new("strands")
+    curves.materials.append(mat)
+    hair = bpy.data.objects.new("Hair", curves)
+    bpy.context.scene.collection.objects.link(hair)
+    bpy.context.view_layer.update()
+    mesh, warnings = addon["gather"].gather([hair], bpy.context.evaluated_depsgraph_get())
+    assert warnings == []
+    curves.set_types(type="BEZIER", indices=[1])
+    bpy.context.view_layer.update()
+    mesh, warnings = addon["gather"].gather([hair], bpy.context.evaluated_depsgraph_get())
+    assert mesh.n_faces == 2 * 4 * 2 * addon["strands"].SIDES
+    assert warnings == ["material 'strands': Bezier curves baked along their control points"]
