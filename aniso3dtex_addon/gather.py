@@ -464,7 +464,8 @@ def _read_geometry(ob, two_sided, cache):
         mat_index = np.empty(nt, dtype=np.int32)
         me.loop_triangles.foreach_get("material_index", mat_index)
         uvs = None
-        layer = me.uv_layers.active
+        # Cycles' default UVs are the map active for render, not the one active for editing
+        layer = next((u for u in me.uv_layers if u.active_render), me.uv_layers.active)
         if layer is not None and len(me.loops):
             uv = np.empty(len(me.loops) * 2, dtype=np.float32)
             layer.uv.foreach_get("vector", uv)

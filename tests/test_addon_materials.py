@@ -726,3 +726,34 @@ def test_cut_out_mixed_with_an_opaque_shader_keeps_the_opaque_share(gather, fac)
     m = next(m for m in mesh.materials if m.name == "cut and opaque material")
     assert warnings == []
     assert float(m.image[..., 3].mean()) == pytest.approx(coverage, abs=0.03)
+
+
+def test_image_is_read_through_the_uv_map_cycles_renders(gather):
+    """Two UV maps: Cycles reads an Image Texture (Vector unlinked) through the one active for
+    render, not the one active for editing; the gathered UVs are that map's (measured: the
+    quad renders the texel the render map points at)."""
+    obj, nt, p = _facing_quad("two maps")
+    texel = np.zeros((1, 2, 4), np.float32)
+    texel[0, 0] = (1.0, 0.0, 0.0, 1.0)  # left half red, right half green
+    texel[0, 1] = (0.0, 1.0, 0.0, 1.0)
+    node = _tex(nt, _image("red green", texel))
+    node.interpolation = "Closest"
+    nt.links.new(node.outputs["Color"], p.inputs["Base Color"])
+    uvs = obj.data.uv_layers
+    left = uvs.new(name="left")
+    left.uv.foreach_set("vector", np.full(8, 0.25, np.float32))
+    right = uvs.new(name="right")
+    right.uv.foreach_set("vector", np.tile([0.75, 0.5], 4).astype(np.float32))
+    left.active_render = True
+    uvs.active = right
+    from bench.cycles_reference import render_blender_scene
+
+    for o in bpy.context.scene.objects:
+        o.hide_render = o.type == "MESH" and o is not obj
+    bpy.context.view_layer.update()
+    img = render_blender_scene(bpy.context.scene, 16, 16, spp=4)
+    lit = img[img[..., 3] > 0.5][:, :3].mean(axis=0)
+    assert lit[0] > 10 * lit[1]  # Cycles: red, the render map's texel
+    mesh, warnings = _gather(gather, obj)
+    assert warnings == []
+    np.testing.assert_allclose(mesh.uvs, 0.25)
