@@ -70,6 +70,8 @@ at the active Material Output's Surface:
   holds premultiplied, divided by its alpha); Non-Color images and the alpha modes Channel
   Packed and None are taken as they are, and alpha mode None reads alpha 1 as Cycles
   ignores it (:func:`image_pixels`).
+* Textures are read through the mesh's UV map active for render (Cycles' default); a
+  Vector fed by anything but a UV Map or the UV of Texture Coordinate (a Mapping) is noted.
 * Whatever is not read gives ONE warning per material naming it and what was used instead.
 * ``two_sided`` is the caller's setting (Blender renders faces two-sided), and off for a
   material with Backface Culling on.
@@ -907,10 +909,11 @@ def _mean_rgb(tex, cache, mat) -> np.ndarray:
 def _alpha_source(socket, stack, mat, cache):
     """(_Tex, 'ALPHA' | 'COLOR') feeding an alpha/opacity input, or None (a constant, read by
     the caller, or not read)."""
-    node, out, _ = _from(socket, stack)
+    node, out, inner = _from(socket, stack)
     if node is None and out is not None:
         return None
     if node is not None and node.type == "TEX_IMAGE" and node.image is not None:
+        _coordinates_note(node, inner, cache, mat)
         return _Tex.of(node), ("ALPHA" if out.name == "Alpha" else "COLOR")
     what = node.bl_idname if node is not None else "a link"
     _note(cache, mat, f"Alpha fed by {what} not read, opaque")
@@ -986,6 +989,7 @@ def _colour(socket, stack, mat, cache, depth=0) -> _Colour:
             _note(cache, mat, "Image Texture node without an image, magenta as Blender renders it")
             return _Colour((1.0, 0.0, 1.0))
         tex = _Tex.of(node)
+        _coordinates_note(node, inner, cache, mat)
         if _texels(tex, cache, mat) is None:
             return _Colour((1.0, 0.0, 1.0))  # Blender renders a missing image magenta
         return _Colour((1.0, 1.0, 1.0), tex)
@@ -1069,6 +1073,17 @@ def _feeding_output(tree) -> set:
         seen.add(n.name)
         todo.extend(l.from_node for s in n.inputs for l in s.links if not l.is_muted and l.is_valid)
     return seen
+
+
+def _coordinates_note(node, stack, cache, mat) -> None:
+    """One note when an Image Texture's Vector comes from anything but the UV map (a Mapping,
+    another coordinate): the bake reads every texture through the mesh's render UV map."""
+    src, out, _ = _from(node.inputs["Vector"], stack)
+    if src is None or src.type == "UVMAP" or (src.type == "TEX_COORD" and out.name == "UV"):
+        return
+    text = f"texture coordinates from {src.bl_idname} not read, using the UV map"
+    if text not in cache.get("notes", {}).get(mat, []):
+        _note(cache, mat, text)
 
 
 def _texels(tex, cache, mat):

@@ -757,3 +757,28 @@ def test_image_is_read_through_the_uv_map_cycles_renders(gather):
     mesh, warnings = _gather(gather, obj)
     assert warnings == []
     np.testing.assert_allclose(mesh.uvs, 0.25)
+
+
+def test_texture_coordinates_other_than_the_uv_map_give_one_note(gather):
+    """A Mapping node (tiling) on the Vector of the colour and of the opacity texture: the bake
+    reads both through the UV map, and one note says so; a UV Map node gives none."""
+    obj = _quads(1, "tiled")
+    mat, nt, out = _material("tiled")
+    p = _principled(nt, (1, 1, 1))
+    colour = _tex(nt, _image("c", np.full((2, 2, 4), 0.5, np.float32)))
+    alpha = _tex(nt, _image("a", np.full((2, 2, 4), 1.0, np.float32), non_color=True))
+    nt.links.new(colour.outputs["Color"], p.inputs["Base Color"])
+    nt.links.new(alpha.outputs["Color"], p.inputs["Alpha"])
+    nt.links.new(p.outputs["BSDF"], out.inputs["Surface"])
+    uv = nt.nodes.new("ShaderNodeUVMap")
+    nt.links.new(uv.outputs["UV"], colour.inputs["Vector"])
+    nt.links.new(uv.outputs["UV"], alpha.inputs["Vector"])
+    obj.data.materials.append(mat)
+    assert _gather(gather, obj)[1] == []
+    mapping = nt.nodes.new("ShaderNodeMapping")
+    nt.links.new(mapping.outputs["Vector"], colour.inputs["Vector"])
+    nt.links.new(mapping.outputs["Vector"], alpha.inputs["Vector"])
+    bpy.data.materials["tiled"].name = "tiled 2"  # a fresh read (the cache is by name)
+    warnings = _gather(gather, obj)[1]
+    assert warnings == ["material 'tiled 2': texture coordinates from ShaderNodeMapping not read, "
+                        "using the UV map"], warnings
