@@ -8,6 +8,7 @@ import pytest
 
 import core
 import core.vdb
+import core.vdb_file
 from core import schema, sidecar, store
 from core.errors import FormatError
 from core.grid import Grid
@@ -105,6 +106,35 @@ def test_torn_save_is_detected(fake_kind, tmp_path, monkeypatch):
         store.load(tmp_path / "t")
 
 
+def test_reader_racing_a_writer_reads_the_new_pair(fake_kind, tmp_path, monkeypatch):
+    """A save that completes between the reader's sidecar read and its VDB read (the reader
+    then holds the old sidecar and sees the new VDB): the pair ids differ once, the retry
+    reads the new pair whole. A pair that still differs on the retry is refused."""
+    store.save(tmp_path / "r", make(1))
+    real = core.vdb.read_vdb_metadata
+    calls = []
+
+    def writer_in_between(path):
+        calls.append(path)
+        if len(calls) == 1:
+            store.save(tmp_path / "r", make(2))
+        return real(path)
+
+    monkeypatch.setattr(core.vdb, "read_vdb_metadata", writer_in_between)
+    u = store.load(tmp_path / "r")
+    assert len(calls) == 2  # the first pass saw the mismatch
+    assert u.params["seed"] == 2 and np.array_equal(u.voxels, make(2).voxels)
+
+    def always_torn(path):  # each read sees a newer VDB than its sidecar: still refused
+        store.save(tmp_path / "x", make(3))
+        os.replace(tmp_path / "x.vdb", tmp_path / "r.vdb")
+        return real(path)
+
+    monkeypatch.setattr(core.vdb, "read_vdb_metadata", always_torn)
+    with pytest.raises(FormatError, match="do not belong together"):
+        store.load(tmp_path / "r")
+
+
 def test_failure_before_renames_keeps_old_pair(fake_kind, tmp_path, monkeypatch):
     store.save(tmp_path / "t", make(1))
     before = {p: (tmp_path / p).read_bytes() for p in ("t.vdb", "t.a3t")}
@@ -112,13 +142,23 @@ def test_failure_before_renames_keeps_old_pair(fake_kind, tmp_path, monkeypatch)
     def boom(*a, **k):
         raise OSError("disk full")
 
-    with monkeypatch.context() as m:
-        m.setattr(sidecar, "prepare_sidecar", boom)
-        with pytest.raises(OSError):
-            store.save(tmp_path / "t", make(2))
-    assert {p: (tmp_path / p).read_bytes() for p in before} == before
-    assert sorted(os.listdir(tmp_path)) == ["t.a3t", "t.vdb"]
-    store.load(tmp_path / "t")
+    # either file's preparation failing (they are prepared at once, on two threads): the
+    # error is raised, the other's temp file removed, the old pair kept
+    real_write = core.vdb_file.write
+
+    def vdb_boom(*a, **k):
+        real_write(*a, **k)  # (the temp file exists by now)
+        raise OSError("disk full in the VDB")
+
+    for module, name, fake, message in ((sidecar, "prepare_sidecar", boom, "disk full"),
+                                        (core.vdb_file, "write", vdb_boom, "in the VDB")):
+        with monkeypatch.context() as m:
+            m.setattr(module, name, fake)
+            with pytest.raises(OSError, match=message):
+                store.save(tmp_path / "t", make(2))
+        assert {p: (tmp_path / p).read_bytes() for p in before} == before
+        assert sorted(os.listdir(tmp_path)) == ["t.a3t", "t.vdb"]
+        store.load(tmp_path / "t")
 
 
 def test_missing_partner_and_unknown_kind(fake_kind, tmp_path):
