@@ -151,6 +151,8 @@ def layout(ijk: np.ndarray) -> Layout:
         return Layout(none, np.zeros((0, 64), np.uint8), none, none, none, none, [], None)
     x, y, z = (np.ascontiguousarray(ijk[:, c]) for c in range(3))
     hi = max(int(x.max()), int(y.max()), int(z.max()))
+    if min(int(x.min()), int(y.min()), int(z.min())) < 0 or hi >= 2**31:
+        raise ValueError("vdb_file.layout needs voxel coordinates in [0, 2^31)")
     # tree order: 32^3 nodes by origin (lexicographic, as the root's std::map<Coord>), then
     # the 16^3 child's offset in it, the leaf's offset in that (all x-major), as one key per
     # leaf; within a leaf OpenVDB orders voxels by (x, y, z) offset, which is the callers'
@@ -161,8 +163,11 @@ def layout(ijk: np.ndarray) -> Layout:
     leaf_key = ((x >> 7) << 10 | (y >> 7 & 31) << 5 | (z >> 7 & 31)) << 12
     leaf_key |= (x >> 3 & 15) << 8 | (y >> 3 & 15) << 4 | (z >> 3 & 15)
     if wide:
-        dim = hi // 4096 + 1
-        root = ((x >> 12) * dim + (y >> 12)) * dim + (z >> 12)
+        # the 32^3 node's rank among the distinct origins (in their lexicographic order), not
+        # its packed origin: a packed (x, y, z) >> 12 takes up to 57 bits, and shifted past the
+        # 27 bits below it wraps int64 (coordinates past 2^24 then merged or misplaced nodes)
+        packed = (x >> 12) << 38 | (y >> 12) << 19 | (z >> 12)  # each < 2^19
+        root = np.unique(packed, return_inverse=True)[1].reshape(-1).astype(np.int64)
         leaf_key = (root << 27) | (leaf_key & ((1 << 27) - 1))
     order = np.argsort(leaf_key, kind="stable")
     leaf_key = leaf_key[order]

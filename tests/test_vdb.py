@@ -163,11 +163,33 @@ def test_writer_builds_the_tree_openvdb_builds(tmp_path):
             assert ra.probeValue(tuple(c)) == rb.probeValue(tuple(c))
 
 
+@pytest.mark.parametrize("big", [4096, 2**24, 2**30, 2**31 - 1])
+def test_writer_far_coordinates(tmp_path, big):
+    # voxels at 0 and far out on every axis (several 32^3 nodes under the root, the farthest
+    # at the coordinate limit): each reads back active with its own value, none merged
+    from core import vdb_file
+
+    vdb = V._vdb()
+    ijk = np.array([[0, 0, 0], [0, 0, big], [0, big, 0], [big, 0, 0], [big, big - 1, big],
+                    [big, big, big]])
+    values = np.arange(1, len(ijk) + 1, dtype=np.float32)
+    with open(tmp_path / "far.vdb", "wb") as f:
+        vdb_file.write(f, vdb_file.layout(ijk), [("f", "float", values, 0.0, {}, None)], {},
+                       vdb_file.transform_bytes(vdb, vdb.createLinearTransform(1.0)))
+    (g,), _ = vdb.readAll(str(tmp_path / "far.vdb"))
+    acc = g.getConstAccessor()
+    assert g.activeVoxelCount() == len(ijk)
+    assert [acc.probeValue(tuple(c)) for c in ijk.tolist()] == [(float(v), True) for v in values]
+
+
 def test_writer_refuses_unsorted_voxels():
     from core import vdb_file
 
     with pytest.raises(ValueError, match="sorted"):
         vdb_file.layout(np.array([[0, 0, 1], [0, 0, 0]]))
+    for bad in ([[-1, 0, 0]], [[0, 0, 2**31]]):  # the keys' bit fields would be wrong
+        with pytest.raises(ValueError, match=r"\[0, 2\^31\)"):
+            vdb_file.layout(np.array(bad))
 
 
 def test_empty_texture(tmp_path):
