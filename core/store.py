@@ -105,9 +105,12 @@ def save(prefix, texture) -> dict:
             try:
                 tmp_a3t = prepare_sidecar()
             finally:  # the VDB is waited for whatever happened here, so its temp is removed
+                interrupt = _wait_shielded(job)
                 failed = job.exception()
                 if failed is None:
                     tmp_vdb = job.result()
+                if interrupt is not None:
+                    raise interrupt
         if failed is not None:
             raise failed
         sizes = {vdb_path: os.path.getsize(tmp_vdb), a3t_path: os.path.getsize(tmp_a3t)}
@@ -121,6 +124,21 @@ def save(prefix, texture) -> dict:
                 with contextlib.suppress(OSError):
                     os.unlink(t)
     return sizes
+
+
+def _wait_shielded(job):
+    """Wait until ``job`` is done even if interrupted (Ctrl-C while waiting: the worker would
+    finish unseen and leave its temp file); returns the interrupt to raise afterwards, or
+    None. The wait lasts at most the rest of one VDB write."""
+    from concurrent.futures import wait
+
+    interrupt = None
+    while True:
+        try:
+            wait([job])
+            return interrupt
+        except BaseException as e:  # KeyboardInterrupt, SystemExit from a signal handler
+            interrupt = e
 
 
 def check_prefix(prefix) -> str:

@@ -161,6 +161,44 @@ def test_failure_before_renames_keeps_old_pair(fake_kind, tmp_path, monkeypatch)
         store.load(tmp_path / "t")
 
 
+def test_interrupt_while_waiting_for_the_vdb(fake_kind, tmp_path, monkeypatch):
+    """Ctrl-C while save waits for the VDB's worker (the sidecar done, the VDB still being
+    written): KeyboardInterrupt reaches the caller, but only after the worker has finished,
+    so no thread outlives save, neither temp file is left and the old pair stays whole."""
+    import signal
+    import threading
+    import time
+
+    store.save(tmp_path / "t", make(1))
+    before = {p: (tmp_path / p).read_bytes() for p in ("t.vdb", "t.a3t")}
+    sidecar_done = threading.Event()
+    main = threading.main_thread().ident
+    real_prepare, real_write = sidecar.prepare_sidecar, core.vdb_file.write
+    worker = []
+
+    def prepare_then_flag(*a, **k):
+        tmp = real_prepare(*a, **k)
+        sidecar_done.set()
+        return tmp
+
+    def interrupted_write(*a, **k):
+        worker.append(threading.current_thread())
+        digest = real_write(*a, **k)
+        sidecar_done.wait(10)
+        time.sleep(0.2)  # the main thread is waiting for this one by now
+        signal.pthread_kill(main, signal.SIGINT)
+        time.sleep(0.3)
+        return digest
+
+    monkeypatch.setattr(sidecar, "prepare_sidecar", prepare_then_flag)
+    monkeypatch.setattr(core.vdb_file, "write", interrupted_write)
+    with pytest.raises(KeyboardInterrupt):
+        store.save(tmp_path / "t", make(2))
+    assert worker and not worker[0].is_alive()
+    assert sorted(os.listdir(tmp_path)) == ["t.a3t", "t.vdb"]
+    assert {p: (tmp_path / p).read_bytes() for p in before} == before
+
+
 def test_missing_partner_and_unknown_kind(fake_kind, tmp_path):
     store.save(tmp_path / "t", make(1))
     os.remove(tmp_path / "t.vdb")
