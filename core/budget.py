@@ -111,15 +111,18 @@ BATCH_PIECE_BYTES = 450.0
 #: (W + 1, N) prefix tables, the coordinates and relative vertices (N, W) and one plane's
 #: crossing temporaries, W <= 9: ~2 KB.
 LAST_AXIS_POLYGON_BYTES = 2048.0
-#: OpenVDB's trees in the save: a leaf node (8^3 voxels) of the three grids (float, Vec3s,
-#: int32: 512 x 20 bytes, masks, node tables; 12.3 KB measured with one voxel per leaf) per
-#: leaf holding an active voxel, plus the six float grids of core.sggx (512 x 24 bytes and
-#: their masks: computed from the three grids' figure, not measured on its own).
-VDB_LEAF_BYTES = 12_500.0 + 12_800.0
-#: The save's other working sets: the VDB writer's dense slabs (core.vdb.SLAB_VOXELS values at
-#: most, and never more than the grid: float64 values, their float32 copy, the mask, ~16 B a
-#: value) and the SGGX fit's blocks (core.sggx.FIT_BLOCK voxels per thread, ~1 kB a voxel).
-SLAB_VALUE_BYTES = 16.0
+#: The save's working set (core.store.save prepares both files at once, so both sides are
+#: held together): per texture point (at most one per piece) the VDB side's density, colour
+#: and SGGX sums over the points and the sidecar's encoded copies (measured with tracemalloc:
+#: 170-190 B a point on the sample tree at 64^3 and decorativePlant at 128^3 and 256^3);
+#: per voxel the nine grids' float32 payloads, their tree-order copies and the sidecar's
+#: per-voxel arrays (~150 B measured; 350 B covers the fixed parts below a few 10^5 voxels);
+#: per leaf the writer's layout (a 512-byte mask row, its packing) and buffer scatter
+#: indices (~1.3 KB); and the SGGX fit's blocks (core.sggx.FIT_BLOCK voxels per thread,
+#: ~1 kB a voxel). The ``openvdb`` module's trees and dense slabs are no longer built.
+SAVE_PIECE_BYTES = 150.0
+SAVE_VOXEL_BYTES = 350.0
+WRITER_LEAF_BYTES = 1536.0
 FIT_VOXEL_BYTES = 1024.0
 #: Piece outlines (~8 barycentric vertices of 32 bytes): ``clip_mesh``'s default
 #: ``with_vertices`` (the bake never builds them).
@@ -265,8 +268,8 @@ def bake_phases(mesh, grid, settings, geometry=None, pieces=None) -> tuple:
       pyramids, per-corner colours, the sheets' edge arrays, the correlated model's
       per-voxel sums;
     * the save: the texture (per voxel, the basic type's spheres, the correlated model's
-      arrays), OpenVDB's leaves of its nine grids, the VDB writer's dense slabs and the SGGX
-      fit's blocks.
+      arrays), what the two files' preparation holds at once (per point, per voxel, per
+      leaf of the VDB writer) and the SGGX fit's blocks.
 
     ``mesh`` must be the mesh as it will be clipped (the bake calls this after the twin merge
     and the merge order); ``geometry``: ``mesh.face_geometry()`` when the caller has it.
@@ -291,11 +294,9 @@ def bake_phases(mesh, grid, settings, geometry=None, pieces=None) -> tuple:
             + THREADS * chunk * LAST_AXIS_POLYGON_BYTES)
     register = common + pieces * PIECE_BYTES + voxels * VOXEL_BYTES
     from .sggx import FIT_BLOCK
-    from .vdb import SLAB_VOXELS
 
-    save = (common + voxels * VOXEL_BYTES + leaves * VDB_LEAF_BYTES
-            + min(float(SLAB_VOXELS), float(grid.size)) * SLAB_VALUE_BYTES
-            + THREADS * min(voxels, FIT_BLOCK) * FIT_VOXEL_BYTES)
+    save = (common + voxels * (VOXEL_BYTES + SAVE_VOXEL_BYTES) + pieces * SAVE_PIECE_BYTES
+            + leaves * WRITER_LEAF_BYTES + THREADS * min(voxels, FIT_BLOCK) * FIT_VOXEL_BYTES)
     if textured:
         register += pieces * TEXTURE_PIECE_BYTES + _texture_lookup(mesh)
     if colours:

@@ -60,3 +60,33 @@ def test_overlapping_threads_restore_once(toggle):
         t.join()
     assert seen == [False, False]  # each still inside; the last one out restores
     assert current(toggle) == before
+
+
+def test_save_phase_estimate_covers_the_save():
+    """core.budget's save phase against what store.save allocates (tracemalloc: NumPy's
+    arrays, Python's bytes): both files are prepared at once, so the VDB side (density,
+    colour, the SGGX fit, the writer's payloads) and the sidecar's encoded arrays are held
+    together, above the texture and the mesh the phase's other terms stand for."""
+    import os
+    import tempfile
+    import tracemalloc
+
+    from core import budget, store
+    from core.bake import BakeSettings, bake
+    from core.cli import build_sample
+    from core.grid import Grid
+
+    mesh = build_sample("tree")
+    grid = Grid.from_bounds(*mesh.bounds(), 64)
+    settings = BakeSettings()
+    texture = bake(mesh, grid, settings).texture
+    _, phases = budget.bake_phases(mesh, grid, settings)
+    held = budget.FIXED_BYTES + len(mesh.faces) * budget.FACE_BYTES + len(texture.voxels) * budget.VOXEL_BYTES
+    tracemalloc.start()
+    try:
+        with tempfile.TemporaryDirectory() as tmp:
+            store.save(os.path.join(tmp, "t"), texture)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert peak <= phases["save"] - held <= 3 * peak, (peak, phases["save"] - held)
