@@ -169,9 +169,9 @@ def prepare_vdb(path, grid: Grid, voxels, *, density, color, index=None, metadat
     grids += [(name, "vec3s" if a.ndim == 2 else "float", a, (0.0, 0.0, 0.0) if a.ndim == 2 else 0.0,
                meta, None) for name, a in extra.items()]
     lay = vdb_file.layout(ijk)
-    xform = vdb_file.transform_bytes(vdb, vdb.createLinearTransform(transform_matrix(grid)))
     file_meta = {k: meta[k] for k in (META + "format_version", META + "pair_id", META + "grid")}
     with temp_path(path) as tmp:
+        xform = vdb_file.transform_bytes(vdb, vdb.createLinearTransform(transform_matrix(grid)), tmp)
         with open(tmp, "wb") as f:
             digest = vdb_file.write(f, lay, grids, file_meta, xform)
             length = f.tell()

@@ -85,23 +85,17 @@ def meta_map(items: dict) -> bytes:
     return b"".join(out)
 
 
-def transform_bytes(vdb, xform) -> bytes:
+def transform_bytes(vdb, xform, scratch) -> bytes:
     """The serialised transform (map type name + map) exactly as OpenVDB writes it: read
-    back from a file of one empty grid written by the ``openvdb`` module."""
-    import os
-    import tempfile
-
+    back from a file of one empty grid written by the ``openvdb`` module to ``scratch`` (the
+    writer's own temp file, overwritten next: the output's folder is the one place known to
+    be writable)."""
     g = vdb.FloatGrid(0.0)
     g.name = "t"
     g.transform = xform
-    fd, path = tempfile.mkstemp(suffix=".vdb")
-    os.close(fd)
-    try:
-        vdb.write(path, [g])
-        with open(path, "rb") as f:
-            data = f.read()
-    finally:
-        os.unlink(path)
+    vdb.write(scratch, [g])
+    with open(scratch, "rb") as f:
+        data = f.read()
     p = 20 + 1 + 36  # magic, versions, offsets flag, UUID
     p = _skip_meta(data, p)
     p += 4  # grid count

@@ -59,6 +59,17 @@ def fake_kind(monkeypatch):
     monkeypatch.setattr(core, "textures", mod, raising=False)
 
 
+def test_save_writes_only_beside_its_output(fake_kind, tmp_path, monkeypatch):
+    """The system temp folder may be missing or read-only on a farm node: a save needs only
+    the output's own folder."""
+    import tempfile
+
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path / "no such folder"))
+    store.save(tmp_path / "tex", make())
+    assert store.load(tmp_path / "tex", verify_vdb=True).params == make().params
+    assert sorted(os.listdir(tmp_path)) == ["tex.a3t", "tex.vdb"]
+
+
 def test_round_trip(fake_kind, tmp_path):
     t = make()
     sizes = store.save(tmp_path / "tex", t)

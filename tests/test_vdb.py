@@ -144,7 +144,7 @@ def test_writer_builds_the_tree_openvdb_builds(tmp_path):
     vdb.write(str(tmp_path / "ref.vdb"), refs, {"aniso3dtex_f": "y"})
     with open(tmp_path / "ours.vdb", "wb") as f:
         vdb_file.write(f, vdb_file.layout(ijk), [(n, t, v, bg, meta, k) for n, t, _, v, bg, k in cases],
-                       {"aniso3dtex_f": "y"}, vdb_file.transform_bytes(vdb, xform))
+                       {"aniso3dtex_f": "y"}, vdb_file.transform_bytes(vdb, xform, str(tmp_path / "t.vdb")))
     ref, ref_meta = vdb.readAll(str(tmp_path / "ref.vdb"))
     ours, our_meta = vdb.readAll(str(tmp_path / "ours.vdb"))
     assert dict(our_meta) == dict(ref_meta)
@@ -175,7 +175,7 @@ def test_writer_far_coordinates(tmp_path, big):
     values = np.arange(1, len(ijk) + 1, dtype=np.float32)
     with open(tmp_path / "far.vdb", "wb") as f:
         vdb_file.write(f, vdb_file.layout(ijk), [("f", "float", values, 0.0, {}, None)], {},
-                       vdb_file.transform_bytes(vdb, vdb.createLinearTransform(1.0)))
+                       vdb_file.transform_bytes(vdb, vdb.createLinearTransform(1.0), str(tmp_path / "t.vdb")))
     (g,), _ = vdb.readAll(str(tmp_path / "far.vdb"))
     acc = g.getConstAccessor()
     assert g.activeVoxelCount() == len(ijk)
