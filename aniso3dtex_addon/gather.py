@@ -56,7 +56,9 @@ at the active Material Output's Surface:
   two, the map in A (with a plain colour the map becomes a white texture carrying it). A
   constant Alpha below 1 (or the constant factor of a Mix with Transparent) scales the
   alpha, as Cycles lets that share through (a 1 x 1 white image carries it on a plain
-  colour). Otherwise the image alpha is set to 1. A mesh without a UV map reads its images
+  colour). A Mix Shader of a cut-out shader and one without keeps the latter's share
+  covered everywhere (alpha (1 - t) a + t), as Cycles renders it. Otherwise the image alpha
+  is set to 1. A mesh without a UV map reads its images
   at UV (0, 0), as Cycles does.
 * Image pixels are read with ``image.pixels.foreach_get`` into (H, W, 4) float32, flipped to
   top row first. Float images hold linear values already; byte images hold the file's
@@ -66,7 +68,10 @@ at the active Material Output's Surface:
   gives in Cycles: premultiplied by the alpha when the node's Alpha output feeds nothing
   (a byte image in its encoded values), straight when it does (a float image, which Blender
   holds premultiplied, divided by its alpha); Non-Color images and the alpha modes Channel
-  Packed and None are taken as they are (:func:`image_pixels`).
+  Packed and None are taken as they are, and alpha mode None reads alpha 1 as Cycles
+  ignores it (:func:`image_pixels`).
+* Textures are read through the mesh's UV map active for render (Cycles' default); a
+  Vector fed by anything but a UV Map or the UV of Texture Coordinate (a Mapping) is noted.
 * Whatever is not read gives ONE warning per material naming it and what was used instead.
 * ``two_sided`` is the caller's setting (Blender renders faces two-sided), and off for a
   material with Backface Culling on.
@@ -461,7 +466,8 @@ def _read_geometry(ob, two_sided, cache):
         mat_index = np.empty(nt, dtype=np.int32)
         me.loop_triangles.foreach_get("material_index", mat_index)
         uvs = None
-        layer = me.uv_layers.active
+        # Cycles' default UVs are the map active for render, not the one active for editing
+        layer = next((u for u in me.uv_layers if u.active_render), me.uv_layers.active)
         if layer is not None and len(me.loops):
             uv = np.empty(len(me.loops) * 2, dtype=np.float32)
             layer.uv.foreach_get("vector", uv)
@@ -497,8 +503,7 @@ def _read_curves(ob, two_sided, cache):
     cv.curve_offset_data.foreach_get("value", offsets)
     radius = _attribute(cv, "radius", "POINT", "FLOAT", n_points)
     radius = np.full(n_points, DEFAULT_CURVE_RADIUS) if radius is None else np.maximum(radius, 0.0)
-    cyclic = _attribute(cv, "cyclic", "CURVE", "BOOLEAN", n_curves)
-    start, end, curve = strands.segments(offsets, cyclic)
+    start, end, curve = strands.segments(offsets)  # open: Cycles ignores ``cyclic`` on hair
     if not len(start):
         return None
     verts, faces = strands.tubes(pos.reshape(-1, 3), radius, start, end)
@@ -676,6 +681,9 @@ class _Shader:
     # (_Tex, 'ALPHA' | 'COLOR'[, inverted]): the cut-out source
     alpha: tuple | None = None
     opacity: float = 1.0  # a constant Alpha (or Mix with Transparent): scales the alpha
+    # the share a mixed-in shader without a cut-out covers everywhere: with ``alpha`` the
+    # coverage is opacity x cut-out + floor (Cycles: the opaque shader's share stays opaque)
+    floor: float = 0.0
 
 
 def _read_material(bmat, two_sided, cache) -> tuple:
@@ -705,10 +713,11 @@ def _read_material(bmat, two_sided, cache) -> tuple:
         image = sh.front.image if sh.front.image is not None else (
             sh.back.image if sh.back is not None else None)
         mat.image = _rgba(image, sh.alpha, bmat.name, cache)
-        if sh.opacity < 1.0:  # a constant opacity scales the cut-out (a 1 x 1 image without one)
+        if sh.opacity < 1.0 or sh.floor > 0.0:  # a constant opacity scales the cut-out (a 1 x 1
             mat.image = (np.array([[[1.0, 1.0, 1.0, 1.0]]], np.float32) if mat.image is None
-                         else mat.image.copy())
-            mat.image[..., 3] *= np.float32(sh.opacity)
+                         else mat.image.copy())  # image without one), a floor lifts it
+            a = mat.image[..., 3] * np.float32(sh.opacity) + np.float32(sh.floor)
+            mat.image[..., 3] = np.minimum(a, 1.0)
     cache[key] = (mat, attribute)
     return cache[key]
 
@@ -812,7 +821,8 @@ def _shader(socket, stack, mat, cache, viewport, depth) -> _Shader:
                 sh.alpha = src
             elif _constant(fac, stack) is not None:
                 t = min(max(_constant(fac, stack), 0.0), 1.0)
-                sh.opacity *= t if opaque is b_sock else 1.0 - t
+                k = t if opaque is b_sock else 1.0 - t
+                sh.opacity, sh.floor = sh.opacity * k, sh.floor * k
             return sh
         t = _factor(fac, stack, mat, cache)
         sa = _shader(a_sock, stack, mat, cache, viewport, depth + 1)
@@ -857,8 +867,15 @@ def _blend_shaders(a: _Shader, b: _Shader, t: float, mat, cache) -> _Shader:
     alpha = a.alpha or b.alpha
     if a.alpha is not None and b.alpha is not None and a.alpha != b.alpha:
         _note(cache, mat, "two shaders with different opacity maps mixed, using the first's")
+    # coverage of each side: opacity x its cut-out + floor, or its opacity without a cut-out
+    # (then a share of the other side's cut-out that is covered everywhere: a floor)
+    gain_a, gain_b = (a.opacity if a.alpha is not None or alpha is None else 0.0,
+                      b.opacity if b.alpha is not None or alpha is None else 0.0)
+    floor_a = a.floor + (a.opacity - gain_a)
+    floor_b = b.floor + (b.opacity - gain_b)
     return _Shader(front, back, (1 - t) * a.ks + t * b.ks, a.n if t < 0.5 else b.n, alpha,
-                   (1 - t) * a.opacity + t * b.opacity)
+                   (1 - t) * gain_a + t * gain_b,
+                   (1 - t) * floor_a + t * floor_b if alpha is not None else 0.0)
 
 
 def _blend(a: _Colour, b: _Colour, t: float, mat, cache) -> _Colour:
@@ -892,10 +909,11 @@ def _mean_rgb(tex, cache, mat) -> np.ndarray:
 def _alpha_source(socket, stack, mat, cache):
     """(_Tex, 'ALPHA' | 'COLOR') feeding an alpha/opacity input, or None (a constant, read by
     the caller, or not read)."""
-    node, out, _ = _from(socket, stack)
+    node, out, inner = _from(socket, stack)
     if node is None and out is not None:
         return None
     if node is not None and node.type == "TEX_IMAGE" and node.image is not None:
+        _coordinates_note(node, inner, cache, mat)
         return _Tex.of(node), ("ALPHA" if out.name == "Alpha" else "COLOR")
     what = node.bl_idname if node is not None else "a link"
     _note(cache, mat, f"Alpha fed by {what} not read, opaque")
@@ -971,6 +989,7 @@ def _colour(socket, stack, mat, cache, depth=0) -> _Colour:
             _note(cache, mat, "Image Texture node without an image, magenta as Blender renders it")
             return _Colour((1.0, 0.0, 1.0))
         tex = _Tex.of(node)
+        _coordinates_note(node, inner, cache, mat)
         if _texels(tex, cache, mat) is None:
             return _Colour((1.0, 0.0, 1.0))  # Blender renders a missing image magenta
         return _Colour((1.0, 1.0, 1.0), tex)
@@ -1021,8 +1040,8 @@ def _colour(socket, stack, mat, cache, depth=0) -> _Colour:
 @dataclass(frozen=True)
 class _Tex:
     """An Image Texture node's image and how Cycles gives its Color output: ``associated``
-    (colour times alpha) unless the node's Alpha output feeds something -- Cycles divides the
-    alpha out only then (svm_image: NODE_IMAGE_ALPHA_UNASSOCIATE)."""
+    (colour times alpha) unless the node's Alpha output feeds a node that reaches the output --
+    Cycles divides the alpha out only then, after dropping the nodes that reach nothing (svm_image: NODE_IMAGE_ALPHA_UNASSOCIATE)."""
 
     image: object  # bpy Image
     associated: bool
@@ -1030,12 +1049,41 @@ class _Tex:
     @classmethod
     def of(cls, node) -> "_Tex":
         alpha = node.outputs.get("Alpha")
+        used = _feeding_output(node.id_data)  # Cycles drops the rest, links and all
         return cls(node.image, not (alpha is not None and any(
-            not l.is_muted and l.is_valid for l in alpha.links)))
+            not l.is_muted and l.is_valid and l.to_node.name in used for l in alpha.links)))
 
     @property
     def name(self) -> str:
         return self.image.name
+
+
+def _feeding_output(tree) -> set:
+    """Names of the nodes of ``tree`` (a material's or a group's) that reach its output: the
+    Material Output Cycles renders, or the active Group Output."""
+    outs = [n for n in tree.nodes if n.type == "GROUP_OUTPUT"]
+    outs.sort(key=lambda n: not n.is_active_output)
+    surface = _surface_socket(tree)
+    todo = [surface.node] if surface is not None else outs[:1]
+    seen = set()
+    while todo:
+        n = todo.pop()
+        if n.name in seen:
+            continue
+        seen.add(n.name)
+        todo.extend(l.from_node for s in n.inputs for l in s.links if not l.is_muted and l.is_valid)
+    return seen
+
+
+def _coordinates_note(node, stack, cache, mat) -> None:
+    """One note when an Image Texture's Vector comes from anything but the UV map (a Mapping,
+    another coordinate): the bake reads every texture through the mesh's render UV map."""
+    src, out, _ = _from(node.inputs["Vector"], stack)
+    if src is None or src.type == "UVMAP" or (src.type == "TEX_COORD" and out.name == "UV"):
+        return
+    text = f"texture coordinates from {src.bl_idname} not read, using the UV map"
+    if text not in cache.get("notes", {}).get(mat, []):
+        _note(cache, mat, text)
 
 
 def _texels(tex, cache, mat):
@@ -1053,7 +1101,10 @@ def image_pixels(image, warnings=None, cache=None, mat=None, associated=None):
     node outputs it in Cycles with its Alpha output unlinked / linked (measured in Cycles,
     tests/test_addon_materials.py): a colour image's straight colour times alpha (a byte
     image premultiplied in its encoded values, then decoded) / a float image's colour divided
-    by alpha. Non-Color images and alpha modes Channel Packed and None are never changed."""
+    by alpha. Non-Color images and alpha modes Channel Packed and None are never changed;
+    alpha mode None gives alpha 1 (Cycles ignores the alpha; Blender already drops a byte
+    image's, not a float one's); a byte file on disk in alpha mode Premultiplied is read as
+    Cycles reads it, its values straight (Blender's pixels are them divided by alpha)."""
     key = ("image", image.name, associated)
     if cache is not None and key in cache:
         return cache[key]
@@ -1087,11 +1138,17 @@ def _read_pixels(image, problems, associated=None):
     data = image.colorspace_settings.is_data
     # the alpha is an alpha (Cycles associates and un-associates it) unless said otherwise
     is_alpha = not data and image.alpha_mode not in ("CHANNEL_PACKED", "NONE")
+    if image.alpha_mode == "NONE":  # Cycles ignores the alpha (byte images come opaque already)
+        px[..., 3] = 1.0
     a = px[..., 3:4]
     if image.is_float:
         if associated is False and is_alpha:  # Blender holds float images premultiplied
             px[..., :3] = np.where((a > 0) & (a < 1), px[..., :3] / np.where(a > 0, a, 1), px[..., :3])
         return px
+    if is_alpha and image.alpha_mode == "PREMUL" and image.source == "FILE" and not image.packed_file:
+        # Blender divides a premultiplied byte file by its alpha; Cycles reads the file itself
+        # and takes its values as straight (measured): back to the file's values
+        px[..., :3] *= a
     if associated and is_alpha:  # premultiplied in the byte image's own (encoded) values
         px[..., :3] *= a
     if not data and space not in LINEAR_SPACES:

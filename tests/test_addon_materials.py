@@ -607,6 +607,19 @@ def _cycles_colour_and_coverage(obj):
     ("byte", "Linear Rec.709", "STRAIGHT", False, "Color"),
     ("byte", "Non-Color", "STRAIGHT", False, "Color"),
     ("byte", "sRGB", "CHANNEL_PACKED", False, "Color"),
+    ("byte", "sRGB", "CHANNEL_PACKED", True, "Color"),
+    ("byte", "sRGB", "NONE", True, "Color"),
+    ("byte", "sRGB", "NONE", False, "Color"),
+    ("float", "Linear Rec.709", "NONE", True, "Color"),
+    ("byte", "sRGB", "STRAIGHT", False, "Color-and-dangling-Alpha"),
+    ("byte", "sRGB", "PREMUL", True, "Color"),
+    ("byte", "sRGB", "PREMUL", False, "Color"),
+    ("packed", "sRGB", "PREMUL", True, "Color"),
+    ("packed", "sRGB", "PREMUL", False, "Color"),
+    ("packed", "sRGB", "STRAIGHT", False, "Color"),
+    ("float", "Non-Color", "STRAIGHT", True, "Color"),
+    ("float", "Linear Rec.709", "CHANNEL_PACKED", True, "Color"),
+    ("float", "Linear Rec.709", "STRAIGHT", False, "Color-and-dangling-Alpha"),
     ("byte", "sRGB", "STRAIGHT", False, "Alpha-from-Color"),
     ("byte", "Non-Color", "STRAIGHT", False, "Alpha-from-Color"),
 ])
@@ -614,12 +627,15 @@ def test_image_colour_and_alpha_are_what_cycles_renders(gather, tmp_path, kind, 
     """A texel (0.8, 0.8, 0.8, 0.5) through an Image Texture node: Cycles gives its Color
     premultiplied unless the node's Alpha output is linked (then straight; a float image,
     held premultiplied, divided by alpha), a byte image premultiplied in its encoded values,
-    Non-Color and Channel Packed never changed. The gathered colour and alpha (the mean the
+    Non-Color and Channel Packed never changed, alpha mode None opaque, a Premultiplied byte
+    file on disk taken as straight (packed: through Blender's buffer), an Alpha output into a
+    node that reaches no output unused. The gathered colour and alpha (the mean the
     bake weights) match Cycles' render of a lit quad, against a white reference quad."""
     white, _, _ = _facing_quad("white")
     ref, _ = _cycles_colour_and_coverage(white)
     obj, nt, p = _facing_quad("textured")
-    texel = np.full((4, 4, 4), [0.8, 0.8, 0.8, 0.5], np.float32)
+    c = 0.4 if mode == "PREMUL" else 0.8  # a premultiplied file's colour is at most its alpha
+    texel = np.full((4, 4, 4), [c, c, c, 0.5], np.float32)
     img = bpy.data.images.new("texel", 4, 4, alpha=True, float_buffer=kind == "float")
     if kind == "float":
         img.colorspace_settings.name, img.alpha_mode = space, mode
@@ -631,6 +647,8 @@ def test_image_colour_and_alpha_are_what_cycles_renders(gather, tmp_path, kind, 
         bpy.data.images.remove(img)
         img = bpy.data.images.load(str(tmp_path / "texel.png"))
         img.colorspace_settings.name, img.alpha_mode = space, mode
+        if kind == "packed":  # Cycles reads it through Blender, not from the file
+            img.pack()
     node = _tex(nt, img)
     if out == "Alpha-from-Color":  # an opacity map through Color (its own alpha unlinked)
         nt.links.new(node.outputs["Color"], p.inputs["Alpha"])
@@ -638,6 +656,8 @@ def test_image_colour_and_alpha_are_what_cycles_renders(gather, tmp_path, kind, 
         nt.links.new(node.outputs["Color"], p.inputs["Base Color"])
         if linked:
             nt.links.new(node.outputs["Alpha"], p.inputs["Alpha"])
+        if out == "Color-and-dangling-Alpha":  # Alpha into a node that reaches no output
+            nt.links.new(node.outputs["Alpha"], nt.nodes.new("ShaderNodeMath").inputs[0])
     colour, coverage = _cycles_colour_and_coverage(obj)
     mesh, warnings = _gather(gather, obj)
     m = next(m for m in mesh.materials if m.name == "textured material")
@@ -678,3 +698,87 @@ def test_preview_materials_hold_images_premultiplied_and_faces_flat(gather, addo
     mesh, warnings = _gather(gather, obj)
     assert warnings == []
     np.testing.assert_allclose(mesh.materials[0].image, texel, atol=1e-6)
+
+
+@pytest.mark.parametrize("fac", [0.5, 0.25])
+def test_cut_out_mixed_with_an_opaque_shader_keeps_the_opaque_share(gather, fac):
+    """Mix Shader of a Principled cut out by its texture's alpha (half the texels clear) and a
+    Translucent BSDF (opaque): Cycles covers (1 - fac) of the cut-out plus all of fac, so the
+    gathered alpha is (1 - fac) alpha + fac, as measured in Cycles, not the bare cut-out."""
+    obj, nt, p = _facing_quad("cut and opaque")
+    texel = np.ones((4, 4, 4), np.float32)
+    texel[:, :2, 3] = 0.0
+    node = _tex(nt, _image("half clear", texel))
+    node.interpolation = "Closest"
+    nt.links.new(node.outputs["Color"], p.inputs["Base Color"])
+    nt.links.new(node.outputs["Alpha"], p.inputs["Alpha"])
+    tr = nt.nodes.new("ShaderNodeBsdfTranslucent")
+    nt.links.new(node.outputs["Color"], tr.inputs["Color"])
+    mix = nt.nodes.new("ShaderNodeMixShader")
+    mix.inputs["Fac"].default_value = fac
+    out = next(n for n in nt.nodes if n.type == "OUTPUT_MATERIAL")
+    nt.links.new(p.outputs["BSDF"], mix.inputs[1])
+    nt.links.new(tr.outputs["BSDF"], mix.inputs[2])
+    nt.links.new(mix.outputs["Shader"], out.inputs["Surface"])
+    _, coverage = _cycles_colour_and_coverage(obj)
+    assert coverage == pytest.approx((1 - fac) * 0.5 + fac, abs=0.03)
+    mesh, warnings = _gather(gather, obj)
+    m = next(m for m in mesh.materials if m.name == "cut and opaque material")
+    assert warnings == []
+    assert float(m.image[..., 3].mean()) == pytest.approx(coverage, abs=0.03)
+
+
+def test_image_is_read_through_the_uv_map_cycles_renders(gather):
+    """Two UV maps: Cycles reads an Image Texture (Vector unlinked) through the one active for
+    render, not the one active for editing; the gathered UVs are that map's (measured: the
+    quad renders the texel the render map points at)."""
+    obj, nt, p = _facing_quad("two maps")
+    texel = np.zeros((1, 2, 4), np.float32)
+    texel[0, 0] = (1.0, 0.0, 0.0, 1.0)  # left half red, right half green
+    texel[0, 1] = (0.0, 1.0, 0.0, 1.0)
+    node = _tex(nt, _image("red green", texel))
+    node.interpolation = "Closest"
+    nt.links.new(node.outputs["Color"], p.inputs["Base Color"])
+    uvs = obj.data.uv_layers
+    left = uvs.new(name="left")
+    left.uv.foreach_set("vector", np.full(8, 0.25, np.float32))
+    right = uvs.new(name="right")
+    right.uv.foreach_set("vector", np.tile([0.75, 0.5], 4).astype(np.float32))
+    left.active_render = True
+    uvs.active = right
+    from bench.cycles_reference import render_blender_scene
+
+    for o in bpy.context.scene.objects:
+        o.hide_render = o.type == "MESH" and o is not obj
+    bpy.context.view_layer.update()
+    img = render_blender_scene(bpy.context.scene, 16, 16, spp=4)
+    lit = img[img[..., 3] > 0.5][:, :3].mean(axis=0)
+    assert lit[0] > 10 * lit[1]  # Cycles: red, the render map's texel
+    mesh, warnings = _gather(gather, obj)
+    assert warnings == []
+    np.testing.assert_allclose(mesh.uvs, 0.25)
+
+
+def test_texture_coordinates_other_than_the_uv_map_give_one_note(gather):
+    """A Mapping node (tiling) on the Vector of the colour and of the opacity texture: the bake
+    reads both through the UV map, and one note says so; a UV Map node gives none."""
+    obj = _quads(1, "tiled")
+    mat, nt, out = _material("tiled")
+    p = _principled(nt, (1, 1, 1))
+    colour = _tex(nt, _image("c", np.full((2, 2, 4), 0.5, np.float32)))
+    alpha = _tex(nt, _image("a", np.full((2, 2, 4), 1.0, np.float32), non_color=True))
+    nt.links.new(colour.outputs["Color"], p.inputs["Base Color"])
+    nt.links.new(alpha.outputs["Color"], p.inputs["Alpha"])
+    nt.links.new(p.outputs["BSDF"], out.inputs["Surface"])
+    uv = nt.nodes.new("ShaderNodeUVMap")
+    nt.links.new(uv.outputs["UV"], colour.inputs["Vector"])
+    nt.links.new(uv.outputs["UV"], alpha.inputs["Vector"])
+    obj.data.materials.append(mat)
+    assert _gather(gather, obj)[1] == []
+    mapping = nt.nodes.new("ShaderNodeMapping")
+    nt.links.new(mapping.outputs["Vector"], colour.inputs["Vector"])
+    nt.links.new(mapping.outputs["Vector"], alpha.inputs["Vector"])
+    bpy.data.materials["tiled"].name = "tiled 2"  # a fresh read (the cache is by name)
+    warnings = _gather(gather, obj)[1]
+    assert warnings == ["material 'tiled 2': texture coordinates from ShaderNodeMapping not read, "
+                        "using the UV map"], warnings
