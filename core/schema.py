@@ -99,11 +99,14 @@ OPTIONAL = {
         "corr_size": _a(F2, "V", values="nonneg"),
     },
     "continuity": {  # core.correlation.VoxelCorrelation's main sheet (with "correlation")
-        "corr_main": _a(U2, "V"),  # sheet id modulo 2^16
+        "corr_main": _a(U2, "V"),  # sheet id hashed to 16 bits (core.correlation.main_code)
         "corr_share": _a(U1, "V"),  # unorm8
         "corr_side": _a(U1, "V", 3),  # its unit area vector, x * 127 + 128 (all 128: none)
     },
 }
+
+#: Optional groups that only mean something beside another one (group -> the group it needs).
+NEEDS = {"continuity": "correlation"}
 
 
 def _fail(message):
@@ -142,6 +145,11 @@ def check_table(kind: str, declared: dict, n_voxels: int, where: str = "") -> di
             missing = [n for n in names if n not in declared]
             raise _fail(f"{where}optional arrays {group!r} come together: {missing[0]!r} is "
                         f"missing beside {present[0]!r}")
+    for group, needed in NEEDS.items():
+        if any(n in declared for n in OPTIONAL[group]) \
+                and not any(n in declared for n in OPTIONAL[needed]):
+            raise _fail(f"{where}optional arrays {group!r} need the group {needed!r} beside "
+                        f"them ({', '.join(OPTIONAL[needed])})")
     for name in required:
         if name not in declared:
             raise _fail(f"{where}{kind} texture lacks the array {name!r}")

@@ -645,11 +645,11 @@ def test_a_closed_body_across_voxels_covers_its_silhouette_once():
 
 
 def test_main_sheet_share_and_side_equal_a_brute_force_count():
-    """Per voxel: the main sheet (largest area, lowest id on ties) modulo MAIN_MOD, its share
+    """Per voxel: the main sheet (largest area, lowest id on ties) as its main_code, its share
     of the voxel's area and its normalised area vector (0 where it closes within the voxel:
     |sum S N| <= sum S / 2), against a per-voxel loop over the surfels (sample tree, 16^3)."""
     from core.bake import BakeSettings, iter_bake
-    from core.correlation import MAIN_MOD
+    from core.correlation import main_code
     from core.jobs import run
     from core.samples import make_tree
     from core.sheets import face_sheets
@@ -675,7 +675,7 @@ def test_main_sheet_share_and_side_equal_a_brute_force_count():
         tot = np.array([S[s == i].sum() for i in ids])
         best = ids[np.flatnonzero(tot == tot.max())[0]]
         vec = (S[s == best, None] * n[s == best]).sum(0)
-        assert corr.main[v] == best % MAIN_MOD
+        assert corr.main[v] == main_code(np.array([best]))[0]
         assert corr.share[v] == pytest.approx(tot.max() / S.sum(), rel=1e-9)
         norm = np.linalg.norm(vec)
         want = vec / norm if norm > 0.5 * tot.max() else np.zeros(3)
@@ -683,7 +683,7 @@ def test_main_sheet_share_and_side_equal_a_brute_force_count():
 
 
 def test_main_sheet_arrays_round_trip_and_come_with_the_correlation(tmp_path):
-    """The default bake also stores the main sheet (6 bytes a voxel: id modulo MAIN_MOD, share,
+    """The default bake also stores the main sheet (6 bytes a voxel: its code, share,
     side); load gives them back within their quantisation; they are refused without the
     correlation arrays, and a texture loaded without them renders with independent voxels."""
     from core import sidecar, store
@@ -742,3 +742,89 @@ def test_a_cut_out_cards_sheet_size_is_its_opaque_part():
         sizes[alpha] = bake(card, grid, shells=False).texture.correlation.size
     np.testing.assert_allclose(sizes[1.0], 4.0, rtol=1e-3)
     np.testing.assert_allclose(sizes[0.25], 1.0, rtol=1e-3)
+
+
+def test_render_estimate_counts_the_default_models_box_columns():
+    """core.budget.estimate_render charges what the default model's render allocates per cell
+    of the active voxels' padded box: the march table's hot-spot columns (j and H, 16 bytes)
+    for every light, as the correlated model boosts every light without ``hotspot``, and the
+    continuity arrays (main sheet int32, share float32, side int8: 9 bytes). Two specks at
+    opposite corners make the box, not the voxels, the cost."""
+    from core import budget
+    from core.scene import load_scene
+
+    v = np.array([[0, 0, 0], [.01, 0, 0], [0, .01, 0], [1, 1, 1], [.99, 1, 1], [1, .99, 1]], float)
+    mesh = Mesh(v, np.array([[0, 1, 2], [3, 4, 5]]), None, None,
+                [Material("w", kd=(0.8,) * 3, two_sided=True)])
+    tex = bake(mesh, Grid.from_bounds(v.min(0), v.max(0), 48)).texture
+    assert tex.correlation is not None and tex.correlation.main is not None
+    ijk = tex.grid.unravel(tex.voxels)
+    box = float(np.prod(ijk.max(axis=0) - ijk.min(axis=0) + 3))
+    assert box > 1000 * tex.n_voxels
+
+    def estimate(lights, texture=tex):
+        return budget.estimate_render(texture, load_scene(
+            {"camera": {"type": "orthographic", "location": [0.5, -5, 0.5], "look_at": [0.5] * 3,
+                        "ortho_scale": 1.2, "resolution": [8, 8]},
+             "lights": [{"type": "sun", "direction": [0.3, -0.5, 0.8], "strength": 1}] * lights}))
+
+    assert estimate(8) - estimate(1) >= 7 * 16 * box
+    with_runs = estimate(1)
+    tex.correlation.main = tex.correlation.share = tex.correlation.side = None  # an older file
+    assert with_runs - estimate(1) >= 9 * box
+
+
+def test_a_file_with_main_sheets_but_no_correlation_is_refused_by_the_schema(tmp_path):
+    """The "continuity" group needs the "correlation" group beside it: a file holding only the
+    former is refused on load with a FormatError naming the file and both groups (a bare
+    ValueError from core.correlation would reach the CLI as a traceback)."""
+    from core import sidecar, store
+    from core.errors import FormatError
+
+    tex = bake(_tube2(), Grid((0, 0, 0), 1 / 8, (8, 8, 8))).texture
+    store.save(str(tmp_path / "c"), tex)
+    header, arrays = sidecar.read_sidecar(str(tmp_path / "c.a3t"))
+    for name in ("corr_omega", "corr_phi", "corr_size"):
+        del arrays[name]
+    sidecar.write_sidecar(str(tmp_path / "c.a3t"), header, arrays)
+    with pytest.raises(FormatError, match=r"c\.a3t.*'continuity'.*'correlation'"):
+        store.load(str(tmp_path / "c"))
+
+
+def test_a_run_voxel_that_adds_no_coverage_adds_no_light():
+    """Continuity can bring a voxel's optical depth to 0 where its density is not small (the
+    far wall of a closed body behind its near one: max(C+, C-) does not grow). Such a voxel
+    lets every ray through, so its emission must not count either: the march's small-depth
+    series must use the run's depth, not the segment's length (it gave j * seg, the light of
+    a voxel of depth 2, to the rays that had missed the near wall)."""
+    dims = np.array([1, 1, 2])
+    pad = dims + 2
+    lin = ((np.array([[0, 0, 0], [0, 0, 1]]) + 1) * np.array([pad[1] * pad[2], pad[2], 1])).sum(1)
+    table = np.zeros((int(np.prod(pad)), 4), np.float32)
+    table[lin, 0] = 2.0
+    table[lin[1], 1:4] = 1.0  # only the far wall shines
+    main = np.full(len(table), -1, np.int32)
+    main[lin] = 7
+    share = np.zeros(len(table), np.float32)
+    share[lin] = 1.0
+    side = np.zeros(len(table), np.int8)
+    side[lin] = [1, -1]  # near wall faces the ray, the far wall away from it
+    p, d = np.array([[0.5, 0.5, 0.0]]), np.array([[0.0, 0.0, 1.0]])
+    L, T = _march(table, p, d, np.array([2.0]), dims, (main, share, side))
+    assert T[0] == pytest.approx(np.exp(-2.0), rel=1e-4)  # one crossing, as the near wall alone
+    assert float(L[0].max()) < 1e-4, L
+
+
+def test_main_sheet_codes_do_not_collide_for_regularly_spaced_ids():
+    """A sheet's id is its lowest face index, so a procedural mesh of leaves of 2^k faces has
+    ids every 2^k: kept as id modulo 2^16, the leaves 2^(16-k) apart would all share a code
+    and continue each other's runs. core.correlation.main_code hashes first: ids 65,536 apart
+    (and every 256th id up to 2^20) get distinct codes, in 0 .. 2^16 - 1."""
+    from core.correlation import MAIN_MOD, main_code
+
+    ids = np.arange(4096, dtype=np.int64) * 256
+    codes = main_code(ids)
+    assert codes.min() >= 0 and codes.max() < MAIN_MOD
+    assert len(np.unique(codes)) == len(ids)
+    base = np.arange(1000, dtype=np.int64) * 7919
+    assert not np.any(main_code(base) == main_code(base + MAIN_MOD))
