@@ -437,20 +437,26 @@ def _cards(n=60, size=0.3, seed=3):
     return cards
 
 
+def _camera_from_minus_y(scene, ortho_scale, sun_rotation):
+    """An orthographic camera at -5 Y looking along +Y, and a sun of that rotation."""
+    cam = bpy.data.cameras.new("camera")
+    cam.type, cam.ortho_scale = "ORTHO", ortho_scale
+    cam_obj = bpy.data.objects.new("camera", cam)
+    scene.collection.objects.link(cam_obj)
+    cam_obj.location, cam_obj.rotation_euler = (0.0, -5.0, 0.0), (np.pi / 2, 0.0, 0.0)
+    scene.camera = cam_obj
+    sun = bpy.data.objects.new("sun", bpy.data.lights.new("sun", "SUN"))
+    sun.rotation_euler = sun_rotation
+    scene.collection.objects.link(sun)
+
+
 def _card_scene(cards, tmp_path):
     """An orthographic camera from -Y framing the cards' box, a sun; the add-on's settings
     for a bake at 32 and a 64^2 preview. Returns ``coverages()``: (preview, Cycles) mean alpha."""
     from bench.cycles_reference import render_blender_scene
 
     scene = bpy.context.scene
-    cam = bpy.data.cameras.new("camera")
-    cam.type, cam.ortho_scale = "ORTHO", 1.6
-    cam_obj = bpy.data.objects.new("camera", cam)
-    scene.collection.objects.link(cam_obj)
-    cam_obj.location, cam_obj.rotation_euler = (0.0, -5.0, 0.0), (np.pi / 2, 0.0, 0.0)
-    scene.camera = cam_obj
-    sun_obj = bpy.data.objects.new("sun", bpy.data.lights.new("sun", "SUN"))
-    scene.collection.objects.link(sun_obj)
+    _camera_from_minus_y(scene, 1.6, sun_rotation=(0.0, 0.0, 0.0))  # the sun from above
     scene.render.resolution_x = scene.render.resolution_y = 64
     for o in bpy.context.view_layer.objects:
         o.select_set(False)
@@ -568,16 +574,8 @@ def _facing_quad(name):
     obj.rotation_euler = (np.pi / 2, 0.0, 0.0)
     obj.location = (-0.5, 0.0, -0.5)
     scene = bpy.context.scene
-    if scene.camera is None:
-        cam = bpy.data.cameras.new("camera")
-        cam.type, cam.ortho_scale = "ORTHO", 1.0
-        cam_obj = bpy.data.objects.new("camera", cam)
-        scene.collection.objects.link(cam_obj)
-        cam_obj.location, cam_obj.rotation_euler = (0.0, -5.0, 0.0), (np.pi / 2, 0.0, 0.0)
-        scene.camera = cam_obj
-        sun = bpy.data.objects.new("sun", bpy.data.lights.new("sun", "SUN"))
-        sun.rotation_euler = (np.pi / 2, 0.0, 0.0)  # shining along +Y, onto the quad's front
-        scene.collection.objects.link(sun)
+    if scene.camera is None:  # the sun shining along +Y, onto the quad's front
+        _camera_from_minus_y(scene, 1.0, sun_rotation=(np.pi / 2, 0.0, 0.0))
     mat, nt, out = _material(f"{name} material")
     p = _principled(nt, (1, 1, 1))
     p.inputs["Specular IOR Level"].default_value = 0.0

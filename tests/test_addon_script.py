@@ -77,27 +77,25 @@ def test_script_missing_blend(run_py, tmp_path):
     assert "no such .blend" in _one_line_error(r)
 
 
-def test_script_names_an_empty_that_instances_nothing(run_py, tmp_path):
+def _error_baking_one_object(run_py, tmp_path, name, data):
+    """The script's one-line error for a .blend holding only the object ``name`` (``data``:
+    a function returning its datablock, or None for an empty)."""
     import bpy
 
     bpy.ops.wm.read_factory_settings(use_empty=True)
-    bpy.context.scene.collection.objects.link(bpy.data.objects.new("marker", None))
-    blend = tmp_path / "marker.blend"
+    bpy.context.scene.collection.objects.link(bpy.data.objects.new(name, data and data(bpy)))
+    blend = tmp_path / f"{name}.blend"
     bpy.ops.wm.save_as_mainfile(filepath=str(blend))
     bpy.ops.wm.read_factory_settings(use_empty=True)
-    r = run_py(SCRIPT, str(blend), "--objects", "marker", "--out", str(tmp_path / "o"), cwd=tmp_path)
-    line = _one_line_error(r)
+    r = run_py(SCRIPT, str(blend), "--objects", name, "--out", str(tmp_path / "o"), cwd=tmp_path)
+    return _one_line_error(r)
+
+
+def test_script_names_an_empty_that_instances_nothing(run_py, tmp_path):
+    line = _error_baking_one_object(run_py, tmp_path, "marker", None)
     assert "object 'marker' is an empty that instances nothing, not a mesh" in line, line
 
 
 def test_script_says_an_empty_point_cloud_renders_no_faces(run_py, tmp_path):
-    import bpy
-
-    bpy.ops.wm.read_factory_settings(use_empty=True)
-    bpy.context.scene.collection.objects.link(bpy.data.objects.new("Points", bpy.data.pointclouds.new("p")))
-    blend = tmp_path / "points.blend"
-    bpy.ops.wm.save_as_mainfile(filepath=str(blend))
-    bpy.ops.wm.read_factory_settings(use_empty=True)
-    r = run_py(SCRIPT, str(blend), "--objects", "Points", "--out", str(tmp_path / "o"), cwd=tmp_path)
-    line = _one_line_error(r)
+    line = _error_baking_one_object(run_py, tmp_path, "Points", lambda bpy: bpy.data.pointclouds.new("p"))
     assert "nothing to bake: Points renders no faces" in line, line
