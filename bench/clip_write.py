@@ -30,7 +30,7 @@ if ROOT not in sys.path:
 
 import numpy as np  # noqa: E402
 
-from bench.textured import assets, is_textured, load  # noqa: E402
+from bench.textured import assets, load  # noqa: E402
 from bench.timing import main as bench_main, openvdb_level_set  # noqa: E402
 from core import sggx, store  # noqa: E402
 from core.bake import bake  # noqa: E402
@@ -53,7 +53,7 @@ def case(name, mesh, res, runs, out_dir):
         store.save(os.path.join(out_dir, "t"), r.texture)
         rows.append((t_vdb, r.stats["seconds"]["clip"], time.perf_counter() - t0, t_fit))
     t_vdb, clip, write, fit = (float(v) for v in np.median(np.array(rows), axis=0))
-    return {"asset": name, "resolution": res, "textured": is_textured(mesh),
+    return {"asset": name, "resolution": res, "textured": mesh.textured,
             "sub_polygons": r.stats["sub_polygons"], "active_voxels": int(len(r.texture.voxels)),
             "openvdb_s": round(t_vdb, 4), "clip_s": round(clip, 4), "write_s": round(write, 4),
             "sggx_fit_s": round(fit, 4),

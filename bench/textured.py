@@ -90,10 +90,6 @@ def untextured(mesh: Mesh) -> Mesh:
                 [replace(m, image=None) for m in mesh.materials])
 
 
-def is_textured(mesh: Mesh) -> bool:
-    return mesh.uvs is not None and any(m.image is not None for m in mesh.materials)
-
-
 def cpu_seconds() -> float:
     """This process's CPU seconds, all threads (user + system)."""
     r = resource.getrusage(resource.RUSAGE_SELF)
@@ -144,9 +140,9 @@ def timings(quick: bool, resolutions=None, runs=None) -> list:
             grid = Grid.from_bounds(*mesh.bounds(), res)
             t_vdb, c_vdb = openvdb_seconds(mesh, grid, runs)
             row = {"asset": name, "resolution": res, "triangles": mesh.n_faces,
-                   "textured_asset": is_textured(mesh), "load_s": round(t_load, 4),
+                   "textured_asset": mesh.textured, "load_s": round(t_load, 4),
                    "openvdb_s": round(t_vdb, 4), "openvdb_cpu_s": round(c_vdb, 4)}
-            variants = [("textured", mesh)] if is_textured(mesh) else []
+            variants = [("textured", mesh)] if mesh.textured else []
             variants.append(("untextured", untextured(mesh)))
             for label, m in variants:
                 t, stats = bake_and_write(m, grid, runs)

@@ -99,18 +99,18 @@ def iter_bake(mesh: Mesh, grid: Grid, settings: BakeSettings):
                     "lower the resolution or raise the memory budget")
         # after the estimate, which charges the search's bound (per face and one block of
         # candidate pairs, core.shells.search_bytes)
-        two_sided = np.array([bool(m.two_sided) and not settings.one_sided for m in mesh.materials])
+        two_sided = mesh.two_sided_materials(settings.one_sided)
         ts = time.perf_counter()
         shells = find_shells(mesh, geometry, grid.h, two_sided & bool(settings.shells))
         shell_seconds = time.perf_counter() - ts
         t0 = time.perf_counter()
         # textures are averaged over each piece's UV footprint: its centroid and second
         # moments (core.surfels); outlines are never needed
-        textured = mesh.uvs is not None and any(m.image is not None for m in mesh.materials)
+        textured = mesh.textured
         # (and per-corner colours at each piece's centroid)
         wanted = textured or mesh.colors is not None
         if textured and mesh.colors is None:  # only the textured materials' faces
-            wanted = np.array([m.image is not None for m in mesh.materials])[mesh.material]
+            wanted = mesh.textured_materials()[mesh.material]
         sub = yield from scaled(iter_clip(mesh, grid, with_vertices=False, with_centroids=wanted,
                                           validate=False, geometry=geometry),
                                 0.0, 0.8)
@@ -168,8 +168,7 @@ def _correlation(mesh, geometry, grid, surfels, sheet, joins, one_sided, n_voxel
     S = surfels.S if face_weight is None else surfels.S / face_weight[surfels.face]
     opaque = np.bincount(sheet[surfels.face], weights=S, minlength=F) * grid.h ** 2
     size = 4.0 * opaque / np.where(perimeter > 0, perimeter, np.inf) / grid.h
-    two = (np.array([m.two_sided and not one_sided for m in mesh.materials], dtype=bool)[mesh.material]
-           if F else np.zeros(0, dtype=bool))
+    two = mesh.two_sided_materials(one_sided)[mesh.material]
     return voxel_correlation(surfels.voxel, surfels.face, surfels.S, two, surfels.face_normals,
                              sheet, size, n_voxels, flat, face_weight)
 

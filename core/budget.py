@@ -286,7 +286,7 @@ def bake_phases(mesh, grid, settings, geometry=None, pieces=None) -> tuple:
     leaves = min(voxels, _pieces(g, 8.0 * grid.h, F), box_leaves)
     batch = min(F, _BATCH_FACES)
     chunk = min(batch, _LAST_AXIS_CHUNK)
-    textured = mesh.uvs is not None and any(m.image is not None for m in mesh.materials)
+    textured = mesh.textured
     colours = getattr(mesh, "colors", None) is not None
     common = FIXED_BYTES + F * FACE_BYTES
     clip = (common + pieces * (CLIP_HELD_BYTES + (CLIP_MOMENT_BYTES if textured or colours else 0))
@@ -313,8 +313,7 @@ def bake_phases(mesh, grid, settings, geometry=None, pieces=None) -> tuple:
         save += voxels * CORRELATION_VOXEL_BYTES
     phases = {"clip": clip, "register": register, "save": save}
     if getattr(settings, "shells", True):
-        two = np.array([bool(m.two_sided) and not getattr(settings, "one_sided", False)
-                        for m in mesh.materials], dtype=bool)
+        two = mesh.two_sided_materials(getattr(settings, "one_sided", False))
         # the search's own bound: per face and normal-bin entry, and one block of pairs
         # whatever their number (core.shells)
         phases["shells"] = common + search_bytes(mesh, g, two)

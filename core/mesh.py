@@ -119,6 +119,20 @@ class Mesh:
     def total_area(self) -> float:
         return float(self.face_areas().sum())
 
+    def two_sided_materials(self, one_sided: bool = False) -> np.ndarray:
+        """(T,) bool: the materials whose faces block and reflect on both sides (none when the
+        bake's one-sided override is on)."""
+        return np.array([bool(m.two_sided) and not one_sided for m in self.materials], dtype=bool)
+
+    def textured_materials(self) -> np.ndarray:
+        """(T,) bool: the materials with an image the UVs read (none without UVs)."""
+        return np.array([m.image is not None and self.uvs is not None for m in self.materials],
+                        dtype=bool)
+
+    @property
+    def textured(self) -> bool:
+        return bool(self.textured_materials().any())
+
     def facet_size(self, areas: np.ndarray | None = None) -> float:
         """Area-weighted mean of sqrt(2 A) over the triangles: the typical size of the flat
         pieces the surface is made of (a leaf quad's sqrt(area)), for the renderer's hot-spot
