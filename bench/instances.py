@@ -116,21 +116,28 @@ def build_forest(trees: int = 200, leaves: int = 250, realized: bool = False, se
     spots = np.column_stack([rng.uniform(0, side, (trees, 2)), np.zeros(trees)])
     forest = _mesh_object(bpy, "forest", [tuple(p) for p in spots], [], scene.collection)
     ng2, gin2, gout2 = _group(bpy, "forest")
-    iop2 = ng2.nodes.new("GeometryNodeInstanceOnPoints")
-    info2 = ng2.nodes.new("GeometryNodeObjectInfo")
-    info2.inputs["Object"].default_value = trunk
-    _socket(info2.inputs, "As Instance", "BOOLEAN").default_value = True
-    ng2.links.new(gin2.outputs[0], iop2.inputs["Points"])
-    ng2.links.new(_socket(info2.outputs, "Geometry"), iop2.inputs["Instance"])
-    last = iop2.outputs["Instances"]
-    if realized:
-        real = ng2.nodes.new("GeometryNodeRealizeInstances")
-        ng2.links.new(last, real.inputs[0])
-        last = real.outputs[0]
-    ng2.links.new(last, gout2.inputs[0])
+    _instance_on_points(bpy, ng2, gin2, gout2, trunk, realized)
     forest.modifiers.new("trees", "NODES").node_group = ng2
     bpy.context.view_layer.update()
     return forest
+
+
+def _instance_on_points(bpy, ng, gin, gout, obj, realized: bool):
+    """In node group ``ng``: Instance on Points of ``obj`` (as an instance) on the group's
+    input geometry, realized or not, into its output. Returns the Instance on Points node."""
+    iop = ng.nodes.new("GeometryNodeInstanceOnPoints")
+    info = ng.nodes.new("GeometryNodeObjectInfo")
+    info.inputs["Object"].default_value = obj
+    _socket(info.inputs, "As Instance", "BOOLEAN").default_value = True
+    ng.links.new(gin.outputs[0], iop.inputs["Points"])
+    ng.links.new(_socket(info.outputs, "Geometry"), iop.inputs["Instance"])
+    last = iop.outputs["Instances"]
+    if realized:
+        real = ng.nodes.new("GeometryNodeRealizeInstances")
+        ng.links.new(last, real.inputs[0])
+        last = real.outputs[0]
+    ng.links.new(last, gout.inputs[0])
+    return iop
 
 
 def build_asset_grid(mesh, count: int = 16, realized: bool = False, spacing: float | None = None):
@@ -151,19 +158,8 @@ def build_asset_grid(mesh, count: int = 16, realized: bool = False, spacing: flo
     spots = [(step * (i % side), step * (i // side), 0.0) for i in range(count)]
     grid = _mesh_object(bpy, "plants", spots, [], bpy.context.scene.collection)
     ng, gin, gout = _group(bpy, "plants")
-    iop = ng.nodes.new("GeometryNodeInstanceOnPoints")
-    info = ng.nodes.new("GeometryNodeObjectInfo")
-    info.inputs["Object"].default_value = asset
-    _socket(info.inputs, "As Instance", "BOOLEAN").default_value = True
-    ng.links.new(gin.outputs[0], iop.inputs["Points"])
-    ng.links.new(_socket(info.outputs, "Geometry"), iop.inputs["Instance"])
+    iop = _instance_on_points(bpy, ng, gin, gout, asset, realized)
     ng.links.new(_random_vector(ng, (0, 0, 0), (0, 0, 6.2832), 3), iop.inputs["Rotation"])
-    last = iop.outputs["Instances"]
-    if realized:
-        real = ng.nodes.new("GeometryNodeRealizeInstances")
-        ng.links.new(last, real.inputs[0])
-        last = real.outputs[0]
-    ng.links.new(last, gout.inputs[0])
     grid.modifiers.new("plants", "NODES").node_group = ng
     bpy.context.view_layer.update()
     return grid
