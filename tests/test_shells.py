@@ -149,6 +149,15 @@ def _brute_force_weights(m, h=H):
     return 1 - 0.5 * cov, int(np.count_nonzero(cov > 0))
 
 
+def _equals_brute_force(m, h=H):
+    """core.shells on ``m``, asserted equal to the brute force in weights and face count."""
+    sh = _shells(m, h=h)
+    want, faces = _brute_force_weights(m, h=h)
+    assert sh.faces == faces
+    np.testing.assert_allclose(sh.weight, want, atol=1e-12)
+    return sh
+
+
 def _leaf(rng, n, c, s, tilt=0.0):
     """A square leaf of side ``s`` at ``c`` facing ``n`` (two triangles), tilted by ``tilt``
     radians about one of its edges' directions."""
@@ -175,11 +184,7 @@ def test_matches_brute_force_on_random_leaves():
             quad = np.vstack([quad, back])
             F += [[4, 7, 5], [5, 7, 6]]
         meshes.append(Mesh(quad, np.array(F)))
-    m = Mesh.concatenate(meshes)
-    sh = _shells(m)
-    want, faces = _brute_force_weights(m)
-    assert sh.faces == faces > 20
-    np.testing.assert_allclose(sh.weight, want, atol=1e-12)
+    assert _equals_brute_force(Mesh.concatenate(meshes)).faces > 20
 
 
 @pytest.mark.parametrize("blocks", ["default", "tiny"])
@@ -219,12 +224,9 @@ def test_fast_search_equals_brute_force_on_shells_cards_and_slabs(monkeypatch, b
             F += [[4, 5, 6], [4, 6, 7]]
         meshes.append(Mesh(quad, np.array(F)))
     m = Mesh.concatenate(meshes)
-    sh = _shells(m)
-    want, faces = _brute_force_weights(m)
-    assert sh.faces == faces > 60
+    assert _equals_brute_force(m).faces > 60
     _, level = shells.reach_levels(np.linalg.norm(m.triangles() - m.triangles().mean(1)[:, None], axis=2).max(1))
     assert level.max() >= 3  # the search's levels are exercised
-    np.testing.assert_allclose(sh.weight, want, atol=1e-12)
 
 
 def _crowd(n, seed=0):
@@ -297,9 +299,6 @@ def test_coincident_faces_match_brute_force():
     t = np.array([[0.0, 0.0, 0.0], [0.05, 0.0, 0.0], [0.0, 0.05, 0.0]])
     V = np.vstack([t] * 6)
     F = np.array([[0, 1, 2], [3, 4, 5], [6, 7, 8], [9, 11, 10], [12, 14, 13], [15, 17, 16]])
-    m = Mesh(V, F)
-    sh = _shells(m)
-    want, faces = _brute_force_weights(m)
-    assert sh.faces == faces == 6
-    np.testing.assert_allclose(sh.weight, want, atol=1e-12)
+    sh = _equals_brute_force(Mesh(V, F))
+    assert sh.faces == 6
     np.testing.assert_allclose(sh.weight, 0.5, atol=1e-12)
