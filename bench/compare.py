@@ -52,20 +52,13 @@ def load_mesh_spec(spec: str, scale: float = 1.0, y_up: bool = False):
 
 def _mesh_from_blend(path: str, obj_name: str):
     """Gather one object of a .blend through the add-on's gatherer (bpy)."""
-    import importlib.util
-
     import bpy
 
     from core.mesh import Material, Mesh
 
-    name = "aniso3dtex"
-    if name not in sys.modules:
-        spec = importlib.util.spec_from_file_location(
-            name, os.path.join(_ROOT, "__init__.py"), submodule_search_locations=[_ROOT])
-        mod = importlib.util.module_from_spec(spec)
-        sys.modules[name] = mod
-        spec.loader.exec_module(mod)
-    gather = importlib.import_module(name + ".aniso3dtex_addon.gather")
+    from bench.cycles_reference import addon_module
+
+    gather = addon_module("gather")
     bpy.ops.wm.open_mainfile(filepath=os.path.abspath(path))
     obj = bpy.data.objects.get(obj_name)
     if obj is None:

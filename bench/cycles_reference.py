@@ -56,6 +56,24 @@ def _import_bpy():
     return _bpy
 
 
+def addon_module(name: str):
+    """``aniso3dtex.aniso3dtex_addon.<name>``, the repo root loaded as the package
+    ``aniso3dtex`` (as Blender loads the extension) the first time."""
+    import importlib
+    import importlib.util
+    import sys
+
+    package = "aniso3dtex"
+    if package not in sys.modules:
+        root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+        spec = importlib.util.spec_from_file_location(
+            package, os.path.join(root, "__init__.py"), submodule_search_locations=[root])
+        mod = importlib.util.module_from_spec(spec)
+        sys.modules[package] = mod
+        spec.loader.exec_module(mod)
+    return importlib.import_module(f"{package}.aniso3dtex_addon.{name}")
+
+
 def _blender_mesh_module():
     """aniso3dtex_addon.blender_mesh, imported as a plain module (it imports nothing relative)."""
     import importlib.util

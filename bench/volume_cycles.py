@@ -19,8 +19,6 @@ bench/cycles_reference.py does for the polygons, imports ``PREFIX.vdb`` with the
 from __future__ import annotations
 
 import argparse
-import importlib
-import importlib.util
 import json
 import os
 import sys
@@ -37,18 +35,11 @@ from bench import cycles_reference as cr  # noqa: E402
 from bench.compare import LUMA  # noqa: E402
 
 REAL = os.path.join(os.path.dirname(_ROOT), "shared", "data", "real")
-EXT_NAME = "aniso3dtex"
 
 
 def addon_volume():
-    """The add-on's volume module, the repo root loaded as the package ``aniso3dtex``."""
-    if EXT_NAME not in sys.modules:
-        spec = importlib.util.spec_from_file_location(
-            EXT_NAME, os.path.join(_ROOT, "__init__.py"), submodule_search_locations=[_ROOT])
-        mod = importlib.util.module_from_spec(spec)
-        sys.modules[EXT_NAME] = mod
-        spec.loader.exec_module(mod)
-    return importlib.import_module(EXT_NAME + ".aniso3dtex_addon.volume")
+    """The add-on's volume module (the repo root loaded as the package ``aniso3dtex``)."""
+    return cr.addon_module("volume")
 
 
 def render_volume(prefix, scene_dict, spp=16, material="ISOTROPIC", seed=0, stats=None,
