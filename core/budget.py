@@ -353,6 +353,9 @@ BOX_CELL_BYTES_PER_LIGHT = 16.0
 #: Per cell and hot-spot-corrected light: the march table's j and H columns (4 float32). The
 #: correlated model boosts every light (core.render.iter_frame) without ``hotspot``.
 BOX_CELL_BYTES_PER_BOOSTED = 16.0
+#: The correlated model's hot-spot term on a light pass (core.render.shared_light_depth): per
+#: box cell the dense sqrt(sigma_eye / sigma_light) and 1 / sheet size (float32 each).
+SHARED_CELL_BYTES = 8.0
 #: The correlated model's sheet continuity (core.render._runs, _sheet_run): per box cell the
 #: dense main sheet (int32), its share (float32) and side (int8), beside the march table; per
 #: ray in flight its run state (int32 + 2 float32) and _sheet_run's float32 temporaries.
@@ -383,6 +386,7 @@ def estimate_render(texture, scene, samples: int = 1, chunk: int = 1 << 17,
     corr = getattr(texture, "correlation", None)
     boosted = lights if hotspot is not None or (
         corr is not None and "hotspot" in _render.CORRELATION_TERMS) else 0
+    shared = bool(corr is not None and "hotspot" in _render.CORRELATION_TERMS)
     runs = bool(V and corr is not None and getattr(corr, "main", None) is not None
                 and "continuity" in _render.CORRELATION_TERMS)
     points = getattr(texture, "n_points", 0) or 0
@@ -393,7 +397,8 @@ def estimate_render(texture, scene, samples: int = 1, chunk: int = 1 << 17,
     return (FIXED_BYTES + rays * RAY_BYTES
             + min(rays, float(chunk)) * (CHUNK_RAY_BYTES + CONTINUITY_RAY_BYTES * runs)
             + box * (BOX_CELL_BYTES + BOX_CELL_BYTES_PER_BOOSTED * boosted
-                     + BOX_CELL_BYTES_PER_LIGHT + CONTINUITY_CELL_BYTES * runs)
+                     + BOX_CELL_BYTES_PER_LIGHT + SHARED_CELL_BYTES * shared
+                     + CONTINUITY_CELL_BYTES * runs)
             + V * (RENDER_VOXEL_BYTES + RENDER_VOXEL_BYTES_PER_LIGHT * lights)
             + points * RENDER_POINT_BYTES)
 

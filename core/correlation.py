@@ -21,7 +21,8 @@ sheet's flatness |sum A N| / sum A (a flat sheet never stands between its facets
 the light; a curved one can), and ``size``, the area-weighted mean size of its sheets in
 voxels (the hydraulic diameter 4 area / perimeter: a square leaf's edge, twice a strip's
 width). core.render uses them (omega toward eye and light, the own facets' front-most share
-(1 - T) / nbar toward the light, the hot-spot term's facet size and 1 - phi).
+(1 - T) / nbar toward the light, and each voxel's sheet size as an obstacle in the
+hot-spot term).
 """
 from __future__ import annotations
 

@@ -27,7 +27,8 @@ The default correlated model (a texture with ``correlation``, core.correlation; 
 section 6.0): the eye-side extinction and the emission are omega(view) times the exp model's;
 light walks use omega(L) rho(L); a voxel's own facets are lit by their front-most share
 (:func:`own_light_depth`) plus the rest of the centre's half path at the other sheets' density
-(1 - phi); the hot-spot term below is on, with each voxel's sheet size and 1 - phi; and
+(1 - phi); the hot-spot term is on, summed along each light walk over the obstacles it
+crosses, each with its own voxel's sheet size (:func:`shared_light_depth`); and
 a voxel's main sheet continues across voxels (:func:`_sheet_run` on eye rays; on light walks
 the neighbour term of the sheet correction below, fed by the correlation's main sheets).
 ``CORRELATION_TERMS`` lists the terms applied. A texture without it is the method's model.
@@ -227,12 +228,18 @@ class _Frame:
         return out
 
 
-def light_transmittance(texture, light, gamma=1.0, frame=None) -> np.ndarray:
-    """(V,) transmittance from each active voxel's centre toward ``light`` (core.scene.Light)."""
+def light_transmittance(texture, light, gamma=1.0, frame=None, shared=None):
+    """(V,) transmittance from each active voxel's centre toward ``light`` (core.scene.Light).
+
+    ``shared``: None, or ``(half_sin (V,), ratio (V,), inv_size (V,))`` per voxel -- sin(theta/2)
+    of the angle between its view and light directions, sqrt(sigma_eye / sigma_light) of its
+    pieces, 1 / its sheets' size (voxel units) -- and then ``(T, H)``: also the optical depth
+    that the eye path shares with the light path (:func:`shared_light_depth`), summed over the
+    obstacles the walk crosses."""
     frame = frame or _Frame(texture)
     V = texture.n_voxels
     if V == 0:
-        return np.zeros(0)
+        return np.zeros(0) if shared is None else (np.zeros(0), np.zeros(0))
     L, dist = light.toward(frame.centres)
     rho = gamma * texture.density_at(L)
     corr = getattr(texture, "correlation", None)
@@ -264,11 +271,19 @@ def light_transmittance(texture, light, gamma=1.0, frame=None) -> np.ndarray:
         # averaged over the voxel's points, the depth to anything beyond is the centre's
         # -- at the density of the voxel's other sheets, 1 - phi (its own never shadows it)
         excess = np.maximum(seg - 0.5 / np.abs(L).sum(axis=1), 0.0) * (1.0 - corr.phi)
-        acc += (own_depth + table[lin] * excess).astype(np.float32)
+        inc = (own_depth + table[lin] * excess).astype(np.float32)
     elif sheets is None:
-        acc += table[lin] * seg
+        inc = table[lin] * seg
     else:
-        acc += table[lin] * seg * (1.0 - sheets.phi).astype(np.float32)
+        inc = table[lin] * seg * (1.0 - sheets.phi).astype(np.float32)
+    acc += inc
+    if shared is not None:
+        half_sin = np.asarray(shared[0], dtype=np.float32)
+        ratio, inv_size = frame.dense(shared[1]), frame.dense(shared[2])
+        hacc = np.zeros(V, dtype=np.float32)
+        hout = np.zeros(V, dtype=np.float32)
+        # the own pieces lie about half the centre's half path away
+        hacc += inc * _overlap(0.5 * walk.t, half_sin, inv_size[lin]) * ratio[lin]
     if sheets is not None:
         # ids in the narrowest dtype (a dense copy per light pass; -1: no voxel)
         main = np.full(len(table), -1, dtype=np.int32 if sheets.main.max(initial=0) < 2 ** 31 - 1
@@ -281,6 +296,9 @@ def light_transmittance(texture, light, gamma=1.0, frame=None) -> np.ndarray:
         keep = walk.retire(stop)
         if keep is not None:
             tau[walk.ids[stop]] = acc[stop]
+            if shared is not None:
+                hout[walk.ids[stop]] = hacc[stop]
+                hacc = hacc[keep]
             walk.keep(keep)
             acc = acc[keep]
         if not len(walk):
@@ -291,12 +309,25 @@ def light_transmittance(texture, light, gamma=1.0, frame=None) -> np.ndarray:
                 sheets = None
         lin, seg = walk.step()
         if sheets is None:
-            acc += table[lin] * seg
+            inc = table[lin] * seg
         else:
             ids = walk.ids
             same = near & (main[lin] == own_main[ids])
-            acc += table[lin] * seg * np.where(same, 1.0 - own_share[ids] * share[lin], 1.0)
-    return np.exp(-tau.astype(np.float64))
+            inc = table[lin] * seg * np.where(same, 1.0 - own_share[ids] * share[lin], 1.0)
+        acc += inc
+        if shared is not None:
+            hacc += inc * _overlap(walk.t - 0.5 * seg, half_sin[walk.ids], inv_size[lin]) \
+                * ratio[lin]
+    T = np.exp(-tau.astype(np.float64))
+    # (a share of obstacles never outweighs them: H <= the light path's depth)
+    return T if shared is None else (T, np.minimum(hout, tau).astype(np.float64))
+
+
+def _overlap(s, half_sin, inv_size):
+    """(R,) share of the obstacles on a light path at distance ``s`` (voxels) from the shaded
+    point that block its eye path too: the two paths are 2 s sin(theta/2) apart there, and an
+    obstacle of size l shifted by d still covers 1 - d / l of itself (0 beyond l)."""
+    return np.maximum(1.0 - 2.0 * s * half_sin * inv_size, 0.0)
 
 
 class _MainSheets:
@@ -319,6 +350,32 @@ def own_light_depth(rho, omega, light):
     lit = np.where(small, omega * (1.0 - 0.5 * x), -np.expm1(-x) / np.where(small, 1.0, nbar))
     # (union <= sum: lit <= 1; an interpolated omega may overshoot it)
     return -np.log(np.clip(np.where(nbar > 0, lit, 1.0), 1e-300, 1.0))
+
+
+def shared_light_depth(texture, light, view, sigma_eye, gamma=1.0, frame=None):
+    """((V,) T, (V,) H): each voxel's light transmittance and the optical depth its eye path
+    shares with its light path, under the correlated model (core.correlation).
+
+    The two paths leave a shaded point at the angle theta and are 2 s sin(theta/2) apart at
+    distance s; an obstacle the light path crosses there blocks the eye path too with the
+    share max(0, 1 - 2 s sin(theta/2) / l) (:func:`_overlap`) of its own size l, the sheet
+    size of *its* voxel (core.correlation: the area-weighted 4 A / P of that voxel's sheets),
+    not the shaded voxel's. H sums, along the light walk, each crossed voxel's light depth
+    (as the walk counts it: omega, the own voxel's front-most share, the facet's own sheet
+    left out) times that share times sqrt(sigma_eye / sigma_light) of the crossed voxel (the
+    shared depth is the geometric mean of what the obstacles put on each path), at most the
+    light path's depth; the march caps it by the eye path's too."""
+    frame = frame or _Frame(texture)
+    corr = texture.correlation
+    L, _ = light.toward(frame.centres)
+    cos = np.clip(np.einsum("vk,vk->v", view, L), -1.0, 1.0)
+    half_sin = np.sqrt(np.maximum(0.5 * (1.0 - cos), 0.0))
+    sigma_light = gamma * texture.density_at(L) * corr.interpolate(L)
+    ok = sigma_light > 0
+    ratio = np.where(ok, np.sqrt(np.asarray(sigma_eye, np.float64)
+                                 / np.where(ok, sigma_light, 1.0)), 1.0)
+    inv_size = 1.0 / np.maximum(corr.size, 1e-6)
+    return light_transmittance(texture, light, gamma, frame, (half_sin, ratio, inv_size))
 
 
 def hotspot_depth(sigma_eye, sigma_light, tau_light, view, light, facet_voxels):
@@ -394,21 +451,26 @@ def iter_frame(texture, scene, gamma=1.0, hotspot=None, occlusion=0, cache=None)
         yield Progress(i / n, f"light {i + 1} of {len(scene.lights)}: transmittance")
         L, dist = light.toward(frame.centres)
         E = np.broadcast_to(light.irradiance(dist), (texture.n_voxels, 3))
-        T = cached_transmittance(texture, light, gamma, frame, cache)
-        j = texture.radiance(view, L, E * T[:, None]) * eye[:, None]
         corr_hot = corr is not None and "hotspot" in CORRELATION_TERMS
+        if corr_hot:
+            # the correlated model's own term: the obstacles the light walk crosses, each by
+            # its own sheets' size (shared_light_depth); depends on the camera, so only T is
+            # cached
+            T, H = shared_light_depth(texture, light, view, sigma, gamma, frame)
+            if cache is not None:
+                cache.setdefault(("T", json.dumps(light.to_dict(), sort_keys=True),
+                                  float(gamma)), T)
+        else:
+            T = cached_transmittance(texture, light, gamma, frame, cache)
+        j = texture.radiance(view, L, E * T[:, None]) * eye[:, None]
         if hotspot is None and not corr_hot:
             emission = emission + j
-        else:
+        elif corr_hot:
+            boosted.append((j, H))
+        else:  # section 6.1's option for bakes of the plain model: one facet size
             tau_light = -np.log(np.maximum(T, np.exp(-OPAQUE_TAU - 1.0)))
-            # the correlated model's own term: each voxel's sheet size (``hotspot`` is for
-            # bakes of the plain model)
-            size = corr.size if corr_hot else hotspot / frame.grid.h
-            H = hotspot_depth(sigma, gamma * texture.density_at(L) * (1.0 if corr is None else
-                                                                       corr.interpolate(L)),
-                              tau_light, view, L, size)
-            if corr is not None:  # a facet's own sheet is no obstacle to it (own_light_depth)
-                H = H * (1.0 - corr.phi)
+            H = hotspot_depth(sigma, gamma * texture.density_at(L), tau_light, view, L,
+                              hotspot / frame.grid.h)
             boosted.append((j, H))
     yield Progress(1.0, "per-voxel shading done")
     return frame, sigma, emission, boosted

@@ -489,7 +489,9 @@ def test_correlated_wall_is_opaque_and_lit_by_itself_unshadowed():
     """A white wall filling its voxel, seen and lit along its normal: the plain model gives
     alpha 1 - e^-1 and light e^-1/2; the default model covers it (1 - T_SHEET_MIN along the
     exact pair direction, 0.99 as interpolated) and lights it by its front-most share (~1:
-    its own sheet does not shadow it)."""
+    its own sheet does not shadow it); seen from the light's side (the opposition) the light
+    path is the eye path, so the shared depth (core.render.shared_light_depth) undoes that
+    share: every facet seen is lit, radiance alpha E / pi."""
     grid = Grid((0, 0, 0), 1.0, (1, 1, 1))
     scene = top_down((0.5, 0.5), 1.0)
     plain = render(bake(square(1.0, 0.5), grid, model="plain").texture, scene)
@@ -501,8 +503,13 @@ def test_correlated_wall_is_opaque_and_lit_by_itself_unshadowed():
     omega = float(tex.correlation.interpolate(np.array([[0.0, 0.0, 1.0]]))[0])
     assert a_c == pytest.approx(1 - math.exp(-omega), abs=1e-3) and a_c > 0.985
     assert float(plain[..., 0].mean()) == pytest.approx(a_p * E_SUN / math.pi * math.exp(-0.5), rel=1e-3)
-    # lit by the front-most share (1 - e^-omega) / nbar, nbar = 1: the same 1 - e^-omega
-    assert float(corr[..., 0].mean()) == pytest.approx(a_c * a_c * E_SUN / math.pi, rel=1e-3)
+    # lit by the front-most share (1 - e^-omega) / nbar, nbar = 1: the same 1 - e^-omega ...
+    from core.render import light_transmittance
+
+    T = light_transmittance(tex, load_scene(scene).lights[0])
+    assert T[0] == pytest.approx(a_c, rel=1e-3) and T[0] < 0.995
+    # ... which the eye path shares whole at the opposition
+    assert float(corr[..., 0].mean()) == pytest.approx(a_c * E_SUN / math.pi, rel=1e-3)
 
 
 def test_own_light_depth_is_the_poisson_mean_and_zero_for_one_sheet():
