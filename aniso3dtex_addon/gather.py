@@ -70,8 +70,11 @@ at the active Material Output's Surface:
   holds premultiplied, divided by its alpha); Non-Color images and the alpha modes Channel
   Packed and None are taken as they are, and alpha mode None reads alpha 1 as Cycles
   ignores it (:func:`image_pixels`).
-* Textures are read through the mesh's UV map active for render (Cycles' default); a
-  Vector fed by anything but a UV Map or the UV of Texture Coordinate (a Mapping) is noted.
+* Textures are read through the mesh's UV map active for render (Cycles' default) or the
+  layer a UV Map node names (a missing one reads (0, 0), noted); a Vector fed by anything but
+  a UV Map or the UV of Texture Coordinate (a Mapping) is noted, and so is an Extension other
+  than Repeat where the UVs leave [0, 1]. An Image Texture's Alpha output feeding a colour
+  is read as that grey.
 * Whatever is not read gives ONE warning per material naming it and what was used instead.
 * ``two_sided`` is the caller's setting (Blender renders faces two-sided), and off for a
   material with Backface Culling on.
@@ -79,6 +82,7 @@ at the active Material Output's Surface:
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
+from typing import NamedTuple
 
 import numpy as np
 
@@ -113,6 +117,9 @@ CURVE_TYPE_NAMES = {0: "Catmull Rom", 1: "Poly", 2: "Bezier", 3: "NURBS"}
 MAX_DEPTH = 16
 #: Blender's colour -> float conversion (scene-linear Rec.709 luminance).
 LUMINANCE = np.array([0.2126, 0.7152, 0.0722])
+#: How far outside [0, 1] a UV may lie before a non-Repeat extension is noted (UVs placed
+#: exactly on the border carry float32 rounding).
+UV_SLACK = 1e-4
 #: Vertices transformed per block when placing instances (bounds the temporaries).
 PLACE_BLOCK = 1 << 20
 
@@ -465,26 +472,55 @@ def _read_geometry(ob, two_sided, cache):
         me.loop_triangles.foreach_get("loops", loops)
         mat_index = np.empty(nt, dtype=np.int32)
         me.loop_triangles.foreach_get("material_index", mat_index)
-        uvs = None
-        # Cycles' default UVs are the map active for render, not the one active for editing
-        layer = next((u for u in me.uv_layers if u.active_render), me.uv_layers.active)
-        if layer is not None and len(me.loops):
-            uv = np.empty(len(me.loops) * 2, dtype=np.float32)
-            layer.uv.foreach_get("vector", uv)
-            uvs = uv.reshape(-1, 2)[loops].reshape(nt, 3, 2).astype(np.float64)
         slots = [s.material for s in ob.material_slots] or list(me.materials)
         reads = [_read_material(m, two_sided, cache) for m in slots]
         if not reads:
-            reads = [(Material("default", NEUTRAL, two_sided=two_sided), None)]
-        if uvs is None and any(m.image is not None for m, _ in reads):
-            uvs = np.zeros((nt, 3, 2))  # Cycles reads a missing UV map as (0, 0)
+            reads = [_Read(Material("default", NEUTRAL, two_sided=two_sided))]
         mat_index = np.clip(mat_index, 0, len(reads) - 1)
+        uvs = _face_uvs(me, ob, reads, mat_index, loops, cache)
         colors = _corner_colours(me, ob, reads, mat_index, tris.reshape(nt, 3),
                                  loops.reshape(nt, 3), cache)
         return _Source(co.reshape(-1, 3).astype(np.float64), tris.reshape(nt, 3).astype(np.int64),
-                       mat_index, uvs, colors, [m for m, _ in reads])
+                       mat_index, uvs, colors, [r.material for r in reads])
     finally:
         ob.to_mesh_clear()
+
+
+def _face_uvs(me, ob, reads, mat_index, loops, cache):
+    """(F, 3, 2) UVs of the triangles, each through the UV map its material's textures read:
+    the map active for render (Cycles' default, not the one active for editing), or the layer
+    a UV Map node names; None when no material is textured. A missing map reads (0, 0), as
+    Cycles reads it. An Image Texture extension other than Repeat gives a note where the
+    faces' UVs leave [0, 1] (the bake repeats every texture)."""
+    if not any(r.material.image is not None for r in reads):
+        return None
+    nt = len(mat_index)
+    render = next((u for u in me.uv_layers if u.active_render), me.uv_layers.active)
+
+    def through(layer, sel=slice(None)):
+        uv = np.empty(len(me.loops) * 2, dtype=np.float32)
+        layer.uv.foreach_get("vector", uv)
+        return uv.reshape(-1, 2)[loops.reshape(nt, 3)[sel]].astype(np.float64)
+
+    uvs = through(render) if render is not None and len(me.loops) else np.zeros((nt, 3, 2))
+    for i, r in enumerate(reads):
+        if r.material.image is None:
+            continue
+        sel = mat_index == i
+        if r.uv_map and (render is None or r.uv_map != render.name) and sel.any():
+            named = me.uv_layers.get(r.uv_map)
+            if named is None:
+                _note(cache, r.material.name, f"UV map {r.uv_map!r} not on "
+                                              f"{ob.original.name!r}, read as (0, 0) as Cycles does")
+                uvs[sel] = 0.0
+            else:
+                uvs[sel] = through(named, sel)
+        if r.extension != "REPEAT" and sel.any():
+            u = uvs[sel]
+            if ((u < -UV_SLACK) | (u > 1.0 + UV_SLACK)).any():
+                _note(cache, r.material.name, f"Image Texture extension {r.extension.title()} "
+                                              f"not read where the UVs leave 0-1, repeated")
+    return uvs
 
 
 def _read_curves(ob, two_sided, cache):
@@ -550,11 +586,11 @@ def _strand_materials(ob, data, two_sided, cache, what) -> tuple:
     textures and colour attributes are not read (a note)."""
     slots = [s.material for s in ob.material_slots] or list(data.materials)
     reads = [_read_material(m, two_sided, cache) for m in slots] or [
-        (Material("default", NEUTRAL, two_sided=two_sided), None)]
-    keep = [m.image is not None and m.image.shape[:2] == (1, 1) for m, _ in reads]
-    materials = [replace(m, two_sided=False, image=m.image if k else None)
-                 for (m, _), k in zip(reads, keep)]
-    for (m, attribute), bm, k in zip(reads, slots, keep):
+        _Read(Material("default", NEUTRAL, two_sided=two_sided))]
+    keep = [r.material.image is not None and r.material.image.shape[:2] == (1, 1) for r in reads]
+    materials = [replace(r.material, two_sided=False, image=r.material.image if k else None)
+                 for r, k in zip(reads, keep)]
+    for (m, attribute, *_), bm, k in zip(reads, slots, keep):
         if bm is not None and ((m.image is not None and not k) or attribute is not None):
             _note(cache, bm.name, f"{what} take the material's colour (textures and colour "
                                   f"attributes are not read on {what})")
@@ -583,12 +619,12 @@ _READERS = {CURVES_TYPE: _read_curves, POINTS_TYPE: _read_points}
 def _corner_colours(me, ob, reads, mat_index, tris, loops, cache):
     """(F, 3, 3) per-corner colours of the faces whose material reads a colour attribute
     (1 elsewhere), or None when no material does."""
-    wanted = [(i, attr) for i, (_, attr) in enumerate(reads) if attr is not None]
+    wanted = [(i, r.attribute) for i, r in enumerate(reads) if r.attribute is not None]
     if not wanted:
         return None
     out = np.ones((len(tris), 3, 3))
     for i, name in wanted:
-        mat = reads[i][0].name
+        mat = reads[i].material.name
         attrs = me.color_attributes
         attr = attrs.get(name) if name else (attrs.get(attrs.default_color_name)
                                              if attrs.default_color_name else attrs.active_color)
@@ -651,7 +687,7 @@ def material_from_blender(bmat, two_sided=True, cache=None, warnings=None) -> Ma
     What is not read is appended to ``warnings`` as one line for the material."""
     cache = {} if cache is None else cache
     before = {k: list(v) for k, v in cache.get("notes", {}).items()}
-    mat, _ = _read_material(bmat, two_sided, cache)
+    mat = _read_material(bmat, two_sided, cache).material
     if warnings is not None:
         for name, notes in cache.get("notes", {}).items():
             new = notes[len(before.get(name, [])):]
@@ -686,17 +722,27 @@ class _Shader:
     floor: float = 0.0
 
 
-def _read_material(bmat, two_sided, cache) -> tuple:
-    """``(Material, colour attribute name or None)``, cached by (name, two_sided)."""
+class _Read(NamedTuple):
+    """What a Blender material gives the bake: the core Material, the colour attribute it
+    reads (None: none, '' the mesh's default) and how its textures are looked up."""
+
+    material: Material
+    attribute: str | None = None
+    uv_map: str = ""  # '' = the UV map active for render
+    extension: str = "REPEAT"  # a texture's Image Texture extension other than Repeat
+
+
+def _read_material(bmat, two_sided, cache) -> _Read:
+    """The :class:`_Read` of ``bmat``, cached by (name, two_sided)."""
     if bmat is None:
-        return Material("default", NEUTRAL, two_sided=two_sided), None
+        return _Read(Material("default", NEUTRAL, two_sided=two_sided))
     key = ("material", bmat.name, two_sided)
     if key in cache:
         return cache[key]
     sided = bool(two_sided and not getattr(bmat, "use_backface_culling", False))
     viewport = tuple(float(c) for c in bmat.diffuse_color[:3])
     mat = Material(bmat.name, viewport, 0.0, 1.0, sided)
-    attribute = None
+    attribute, textures = None, []
     nt = bmat.node_tree
     surface = _surface_socket(nt) if nt is not None else None
     if surface is None:
@@ -713,12 +759,18 @@ def _read_material(bmat, two_sided, cache) -> tuple:
         image = sh.front.image if sh.front.image is not None else (
             sh.back.image if sh.back is not None else None)
         mat.image = _rgba(image, sh.alpha, bmat.name, cache)
+        textures = [t for t in (image, sh.alpha[0] if sh.alpha else None) if t is not None]
         if sh.opacity < 1.0 or sh.floor > 0.0:  # a constant opacity scales the cut-out (a 1 x 1
             mat.image = (np.array([[[1.0, 1.0, 1.0, 1.0]]], np.float32) if mat.image is None
                          else mat.image.copy())  # image without one), a floor lifts it
             a = mat.image[..., 3] * np.float32(sh.opacity) + np.float32(sh.floor)
             mat.image[..., 3] = np.minimum(a, 1.0)
-    cache[key] = (mat, attribute)
+    uv_map = textures[0].uv_map if textures else ""
+    if any(t.uv_map != uv_map for t in textures):
+        _note(cache, bmat.name, f"colour and opacity textures on different UV maps, using "
+                                f"{repr(uv_map) if uv_map else 'the render UV map'}")
+    extension = next((t.extension for t in textures if t.extension != "REPEAT"), "REPEAT")
+    cache[key] = _Read(mat, attribute, uv_map, extension)
     return cache[key]
 
 
@@ -846,7 +898,7 @@ def _factor(fac, stack, mat, cache) -> float:
     if node is None and out is not None:
         return min(max(float(out.default_value), 0.0), 1.0)
     if node is not None and node.type == "TEX_IMAGE" and node.image is not None:
-        px = _texels(_Tex.of(node), cache, mat)
+        px = _texels(_Tex.of(node, stack), cache, mat)
         if px is not None:
             v = px[..., 3] if out.name == "Alpha" else px[..., :3] @ LUMINANCE
             return float(np.clip(v, 0.0, 1.0).mean())
@@ -914,7 +966,7 @@ def _alpha_source(socket, stack, mat, cache):
         return None
     if node is not None and node.type == "TEX_IMAGE" and node.image is not None:
         _coordinates_note(node, inner, cache, mat)
-        return _Tex.of(node), ("ALPHA" if out.name == "Alpha" else "COLOR")
+        return _Tex.of(node, inner), ("ALPHA" if out.name == "Alpha" else "COLOR")
     what = node.bl_idname if node is not None else "a link"
     _note(cache, mat, f"Alpha fed by {what} not read, opaque")
     return None
@@ -988,7 +1040,7 @@ def _colour(socket, stack, mat, cache, depth=0) -> _Colour:
         if node.image is None:
             _note(cache, mat, "Image Texture node without an image, magenta as Blender renders it")
             return _Colour((1.0, 0.0, 1.0))
-        tex = _Tex.of(node)
+        tex = _Tex.of(node, inner, out.name)
         _coordinates_note(node, inner, cache, mat)
         if _texels(tex, cache, mat) is None:
             return _Colour((1.0, 0.0, 1.0))  # Blender renders a missing image magenta
@@ -1045,13 +1097,20 @@ class _Tex:
 
     image: object  # bpy Image
     associated: bool
+    grey_alpha: bool = False  # the node's Alpha output feeding a colour: (a, a, a)
+    uv_map: str = ""  # the layer a UV Map node names ('' = the map active for render)
+    extension: str = "REPEAT"
 
     @classmethod
-    def of(cls, node) -> "_Tex":
+    def of(cls, node, stack=(), output: str = "Color") -> "_Tex":
         alpha = node.outputs.get("Alpha")
         used = _feeding_output(node.id_data)  # Cycles drops the rest, links and all
+        src = _from(node.inputs["Vector"], stack)[0]
         return cls(node.image, not (alpha is not None and any(
-            not l.is_muted and l.is_valid and l.to_node.name in used for l in alpha.links)))
+            not l.is_muted and l.is_valid and l.to_node.name in used for l in alpha.links)),
+            grey_alpha=output == "Alpha",
+            uv_map=src.uv_map if src is not None and src.type == "UVMAP" else "",
+            extension=node.extension)
 
     @property
     def name(self) -> str:
@@ -1087,8 +1146,12 @@ def _coordinates_note(node, stack, cache, mat) -> None:
 
 
 def _texels(tex, cache, mat):
-    """(H, W, 4) of ``tex`` (a :class:`_Tex`) as its node's Color and Alpha outputs give them."""
-    return image_pixels(tex.image, cache=cache, mat=mat, associated=tex.associated)
+    """(H, W, 4) of ``tex`` (a :class:`_Tex`) as its node's Color and Alpha outputs give them
+    (the Alpha output read as a colour: the alpha in every channel)."""
+    px = image_pixels(tex.image, cache=cache, mat=mat, associated=tex.associated)
+    if px is None or not tex.grey_alpha:
+        return px
+    return np.repeat(px[..., 3:4], 4, axis=-1)
 
 
 def image_pixels(image, warnings=None, cache=None, mat=None, associated=None):

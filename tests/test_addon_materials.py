@@ -780,3 +780,98 @@ def test_texture_coordinates_other_than_the_uv_map_give_one_note(gather):
     warnings = _gather(gather, obj)[1]
     assert warnings == ["material 'tiled 2': texture coordinates from ShaderNodeMapping not read, "
                         "using the UV map"], warnings
+
+
+def test_image_alpha_feeding_the_base_colour_is_a_grey_colour(gather):
+    """An Image Texture's Alpha output linked into Base Color: Cycles shades the alpha as a
+    grey colour (the surface stays opaque); the gathered texture is that grey, measured against
+    Cycles' render of the lit quad."""
+    white, _, _ = _facing_quad("white")
+    ref, _ = _cycles_colour_and_coverage(white)
+    obj, nt, p = _facing_quad("alpha as colour")
+    texel = np.full((4, 4, 4), [0.9, 0.2, 0.1, 0.25], np.float32)
+    nt.links.new(_tex(nt, _image("quarter", texel)).outputs["Alpha"], p.inputs["Base Color"])
+    colour, coverage = _cycles_colour_and_coverage(obj)
+    mesh, warnings = _gather(gather, obj)
+    m = next(m for m in mesh.materials if m.name == "alpha as colour material")
+    assert warnings == []
+    assert coverage == pytest.approx(1.0, abs=0.02)
+    np.testing.assert_allclose(m.image[..., :3], 0.25, atol=1e-6)
+    np.testing.assert_allclose(m.image[..., 3], 1.0)
+    assert 0.25 == pytest.approx(colour / ref, rel=0.03)
+
+
+def _red_green_quad(name, uv_map):
+    """A facing quad textured left red / right green (Closest) through a UV Map node naming
+    ``uv_map``; its render map points at red, a layer 'right' at green."""
+    obj, nt, p = _facing_quad(name)
+    texel = np.zeros((1, 2, 4), np.float32)
+    texel[0, 0] = (1.0, 0.0, 0.0, 1.0)
+    texel[0, 1] = (0.0, 1.0, 0.0, 1.0)
+    node = _tex(nt, _image(f"{name} red green", texel))
+    node.interpolation = "Closest"
+    nt.links.new(node.outputs["Color"], p.inputs["Base Color"])
+    uv = nt.nodes.new("ShaderNodeUVMap")
+    uv.uv_map = uv_map
+    nt.links.new(uv.outputs["UV"], node.inputs["Vector"])
+    uvs = obj.data.uv_layers
+    uvs["UVMap"].uv.foreach_set("vector", np.full(8, 0.25, np.float32))
+    uvs["UVMap"].active_render = True
+    right = uvs.new(name="right")
+    right.uv.foreach_set("vector", np.tile([0.75, 0.5], 4).astype(np.float32))
+    return obj
+
+
+def _cycles_lit_rgb(obj):
+    from bench.cycles_reference import render_blender_scene
+
+    for o in bpy.context.scene.objects:
+        o.hide_render = o.type == "MESH" and o is not obj
+    bpy.context.view_layer.update()
+    img = render_blender_scene(bpy.context.scene, 16, 16, spp=4)
+    return img[img[..., 3] > 0.5][:, :3].mean(axis=0)
+
+
+def test_uv_map_node_naming_a_layer_reads_that_layer(gather):
+    """A UV Map node naming a layer other than the render map: Cycles looks the texture up
+    through that layer (green here), and so do the gathered UVs."""
+    obj = _red_green_quad("named map", "right")
+    lit = _cycles_lit_rgb(obj)
+    assert lit[1] > 10 * lit[0]  # Cycles: green, the named layer's texel
+    mesh, warnings = _gather(gather, obj)
+    assert warnings == []
+    np.testing.assert_allclose(mesh.uvs, np.broadcast_to([0.75, 0.5], mesh.uvs.shape))
+
+
+def test_uv_map_node_naming_a_missing_layer_reads_zero_with_one_note(gather):
+    """A UV Map node naming a layer the mesh lacks: Cycles reads UV (0, 0) (red here, as the
+    render map would also give: the measured texel is checked against the gathered UVs) and
+    the gatherer says so once."""
+    obj = _red_green_quad("missing map", "nope")
+    obj.data.uv_layers["UVMap"].uv.foreach_set("vector", np.tile([0.75, 0.5], 4).astype(np.float32))
+    lit = _cycles_lit_rgb(obj)
+    assert lit[0] > 10 * lit[1]  # Cycles: red at (0, 0), not the render map's green
+    mesh, warnings = _gather(gather, obj)
+    np.testing.assert_allclose(mesh.uvs, 0.0)
+    assert warnings == ["material 'missing map material': UV map 'nope' not on 'missing map', "
+                        "read as (0, 0) as Cycles does"], warnings
+
+
+@pytest.mark.parametrize("mode", ["CLIP", "EXTEND", "MIRROR"])
+def test_non_repeat_extension_is_noted_only_where_uvs_leave_the_image(gather, mode):
+    """The bake repeats every texture: an Image Texture whose extension is not Repeat is the
+    same inside [0, 1] (no note) and noted once when the faces' UVs leave it."""
+    obj = _quads(1, f"ext {mode}")
+    mat, nt, out = _material(f"ext {mode}")
+    p = _principled(nt, (1, 1, 1))
+    node = _tex(nt, _image(f"ext {mode}", np.full((2, 2, 4), 0.5, np.float32)))
+    node.extension = mode
+    nt.links.new(node.outputs["Color"], p.inputs["Base Color"])
+    nt.links.new(p.outputs["BSDF"], out.inputs["Surface"])
+    obj.data.materials.append(mat)
+    assert _gather(gather, obj)[1] == []
+    obj.data.uv_layers[0].uv.foreach_set("vector", np.tile([0, 0, 2, 0, 2, 2, 0, 2], 1).astype(np.float32))
+    bpy.data.materials[f"ext {mode}"].name = f"ext {mode} 2"  # a fresh read
+    assert _gather(gather, obj)[1] == [
+        f"material 'ext {mode} 2': Image Texture extension {mode.title()} not read "
+        f"where the UVs leave 0-1, repeated"]
