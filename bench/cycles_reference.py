@@ -57,21 +57,11 @@ def _import_bpy():
 
 
 def addon_module(name: str):
-    """``aniso3dtex.aniso3dtex_addon.<name>``, the repo root loaded as the package
-    ``aniso3dtex`` (as Blender loads the extension) the first time."""
-    import importlib
-    import importlib.util
-    import sys
+    """``aniso3dtex.aniso3dtex_addon.<name>`` (bench/extension.py: the repo root loaded as the
+    package ``aniso3dtex``, as Blender loads the extension, its core the top-level one)."""
+    from bench.extension import addon_module as load
 
-    package = "aniso3dtex"
-    if package not in sys.modules:
-        root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-        spec = importlib.util.spec_from_file_location(
-            package, os.path.join(root, "__init__.py"), submodule_search_locations=[root])
-        mod = importlib.util.module_from_spec(spec)
-        sys.modules[package] = mod
-        spec.loader.exec_module(mod)
-    return importlib.import_module(f"{package}.aniso3dtex_addon.{name}")
+    return load(name)
 
 
 def _blender_mesh_module():

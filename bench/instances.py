@@ -183,8 +183,7 @@ def _child(variant: str, trees: int, leaves: int, resolution: int, asset: str = 
 
     import bpy
 
-    sys.path.insert(0, os.path.join(ROOT, "tests"))
-    from conftest import load_extension
+    from bench.extension import load_extension
 
     bpy.ops.wm.read_factory_settings(use_empty=True)
     ext = load_extension()

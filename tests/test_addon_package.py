@@ -73,3 +73,27 @@ def test_zip_installs_bakes_and_uninstalls(tmp_path):
     r = subprocess.run([sys.executable, "-c", SCRIPT, str(zip_path), str(out)], cwd=tmp_path,
                        env=env, capture_output=True, text=True, timeout=180)
     assert r.returncode == 0 and "OK" in r.stdout, r.stdout + r.stderr
+
+
+def test_benches_and_tests_load_one_copy_of_the_extension(run_py):
+    """A bench's ``addon_module`` first, then the tests' ``load_extension``: one package whose
+    core is the top-level core, so a Grid built by ``core`` is the add-on's Grid (two copies
+    under one name made the add-on's save refuse it, depending on the test order)."""
+    code = textwrap.dedent("""
+        import bpy, core.grid
+        from bench.cycles_reference import addon_module
+        gather = addon_module("gather")
+        import sys
+        sys.path.insert(0, "tests")
+        from conftest import load_extension
+        ext = load_extension()
+        import importlib
+        assert gather.__name__.startswith(ext.__name__ + "."), gather.__name__
+        for name in ("core", "core.grid", "core.mesh"):
+            mine = importlib.import_module(ext.__name__ + "." + name)
+            assert mine is importlib.import_module(name), name
+        print("one copy")
+    """)
+    r = run_py("-c", code, cwd=str(Path(__file__).resolve().parents[1]))
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert "one copy" in r.stdout
