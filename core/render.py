@@ -231,11 +231,12 @@ class _Frame:
 def light_transmittance(texture, light, gamma=1.0, frame=None, shared=None):
     """(V,) transmittance from each active voxel's centre toward ``light`` (core.scene.Light).
 
-    ``shared``: None, or ``(half_sin (V,), ratio (V,), inv_size (V,))`` per voxel -- sin(theta/2)
-    of the angle between its view and light directions, sqrt(sigma_eye / sigma_light) of its
-    pieces, 1 / its sheets' size (voxel units) -- and then ``(T, H)``: also the optical depth
-    that the eye path shares with the light path (:func:`shared_light_depth`), summed over the
-    obstacles the walk crosses."""
+    ``shared``: None, or ``(view (V, 3), ratio (V,), inv_size (V,), plane (V, 3), flat (V,))``
+    per voxel -- its view direction, sqrt(sigma_eye / sigma_light) of its pieces, 1 / its
+    sheets' size (voxel units), its pieces' mean plane and flatness (:func:`mean_plane`) --
+    and then
+    ``(T, H)``: also the optical depth that the eye path shares with the light path
+    (:func:`shared_light_depth`), summed over the obstacles the walk crosses."""
     frame = frame or _Frame(texture)
     V = texture.n_voxels
     if V == 0:
@@ -278,12 +279,18 @@ def light_transmittance(texture, light, gamma=1.0, frame=None, shared=None):
         inc = table[lin] * seg * (1.0 - sheets.phi).astype(np.float32)
     acc += inc
     if shared is not None:
-        half_sin = np.asarray(shared[0], dtype=np.float32)
+        eye = np.asarray(shared[0], dtype=np.float32)
         ratio, inv_size = frame.dense(shared[1]), frame.dense(shared[2])
+        side, flat = frame.dense(shared[3]), frame.dense(shared[4])
+        Lf = np.asarray(L, dtype=np.float32)
+        # the paths' separation per unit of light path where no plane is known (a closed or
+        # mixed voxel): 2 sin(theta/2), theta between the view and the light
+        perp = np.sqrt(np.maximum(2.0 - 2.0 * np.einsum("vk,vk->v", eye, Lf), 0.0))
         hacc = np.zeros(V, dtype=np.float32)
         hout = np.zeros(V, dtype=np.float32)
-        # the own pieces lie about half the centre's half path away
-        hacc += inc * _overlap(0.5 * walk.t, half_sin, inv_size[lin]) * ratio[lin]
+        # the own pieces lie anywhere along the centre's half path
+        hacc += inc * _shared_share(0.0, walk.t, eye, Lf, perp, inv_size[lin], side[lin],
+                                    flat[lin]) * ratio[lin]
     if sheets is not None:
         # ids in the narrowest dtype (a dense copy per light pass; -1: no voxel)
         main = np.full(len(table), -1, dtype=np.int32 if sheets.main.max(initial=0) < 2 ** 31 - 1
@@ -316,18 +323,53 @@ def light_transmittance(texture, light, gamma=1.0, frame=None, shared=None):
             inc = table[lin] * seg * np.where(same, 1.0 - own_share[ids] * share[lin], 1.0)
         acc += inc
         if shared is not None:
-            hacc += inc * _overlap(walk.t - 0.5 * seg, half_sin[walk.ids], inv_size[lin]) \
-                * ratio[lin]
+            ids = walk.ids
+            hacc += inc * _shared_share(walk.t - seg, walk.t, eye[ids], Lf[ids], perp[ids],
+                                        inv_size[lin], side[lin], flat[lin]) * ratio[lin]
     T = np.exp(-tau.astype(np.float64))
     # (a share of obstacles never outweighs them: H <= the light path's depth)
     return T if shared is None else (T, np.minimum(hout, tau).astype(np.float64))
 
 
-def _overlap(s, half_sin, inv_size):
-    """(R,) share of the obstacles on a light path at distance ``s`` (voxels) from the shaded
-    point that block its eye path too: the two paths are 2 s sin(theta/2) apart there, and an
-    obstacle of size l shifted by d still covers 1 - d / l of itself (0 beyond l)."""
-    return np.maximum(1.0 - 2.0 * s * half_sin * inv_size, 0.0)
+def _shared_share(s0, s1, view, light, perp, inv_size, side, share):
+    """(R,) :func:`_overlap` of a crossed voxel's obstacles: the share ``share`` of them lying
+    in its mean plane (normal ``side``, :func:`mean_plane`) are flat, so the paths'
+    separation there is the shift between the points where they cross that plane,
+    s |L - (n.L / n.V) V| at distance s along the light path (none where the eye path never
+    reaches the plane: n.L / n.V <= 0; far where it is edge-on to the eye); the rest by the
+    paths' own separation 2 s sin(theta/2) (``perp``)."""
+    nl = np.einsum("rk,rk->r", side, light)
+    nv = np.einsum("rk,rk->r", side, view)
+    ok = (nl * nv > 0) & (np.abs(nv) > 1e-6)
+    r = np.where(ok, nl / np.where(ok, nv, 1.0), 0.0)
+    d = light - r[:, None] * view
+    shift = np.sqrt(np.einsum("rk,rk->r", d, d))
+    planar = np.where(ok, _overlap(s0, s1, shift, inv_size), 0.0)
+    return share * planar + (1.0 - share) * _overlap(s0, s1, perp, inv_size)
+
+
+def _overlap(s0, s1, spread, inv_size):
+    """(R,) share of the obstacles on a light path between distances ``s0`` and ``s1`` (voxels)
+    from the shaded point that block its eye path too, averaged over that segment: the two
+    paths are d = s * ``spread`` apart at distance s, and an obstacle shifted by d still
+    covers its set covariogram's share of itself -- that of a disc of the sheets' hydraulic
+    diameter l = 4 A / P, c(x) = (2/pi)(acos x - x sqrt(1 - x^2)), x = d / l (0 beyond l),
+    whose slope at 0, -4 / (pi l) = -P / (pi A), is every convex piece's for shifts in random
+    directions. The mean over the segment is exact, from c's antiderivative."""
+    k = spread * inv_size
+    x0, x1 = np.minimum(k * s0, 1.0), np.minimum(k * s1, 1.0)
+    dx = k * (s1 - s0)  # (not clipped: c is 0 beyond x = 1, and that part counts)
+    wide = dx > 1e-4
+    mean = (_covariogram_integral(x1) - _covariogram_integral(x0)) / np.where(wide, dx, 1.0)
+    xm = np.minimum(0.5 * k * (s0 + s1), 1.0)  # a short or unseparated segment: c at its middle
+    point = (2.0 / np.pi) * (np.arccos(xm) - xm * np.sqrt(1.0 - xm * xm))
+    return np.where(wide, mean, point)
+
+
+def _covariogram_integral(x):
+    """Antiderivative of the disc covariogram (2/pi)(acos x - x sqrt(1 - x^2)), 0 at x = 1."""
+    r = np.sqrt(1.0 - x * x)
+    return (2.0 / np.pi) * (x * np.arccos(x) - r + r * r * r / 3.0)
 
 
 class _MainSheets:
@@ -358,8 +400,9 @@ def shared_light_depth(texture, light, view, sigma_eye, gamma=1.0, frame=None):
 
     The two paths leave a shaded point at the angle theta and are 2 s sin(theta/2) apart at
     distance s; an obstacle the light path crosses there blocks the eye path too with the
-    share max(0, 1 - 2 s sin(theta/2) / l) (:func:`_overlap`) of its own size l, the sheet
-    size of *its* voxel (core.correlation: the area-weighted 4 A / P of that voxel's sheets),
+    share of itself that a shift by that much leaves over itself (:func:`_overlap`, for its
+    own size l: the sheet size of *its* voxel, core.correlation's area-weighted 4 A / P of that
+    voxel's sheets),
     not the shaded voxel's. H sums, along the light walk, each crossed voxel's light depth
     (as the walk counts it: omega, the own voxel's front-most share, the facet's own sheet
     left out) times that share times sqrt(sigma_eye / sigma_light) of the crossed voxel (the
@@ -368,14 +411,39 @@ def shared_light_depth(texture, light, view, sigma_eye, gamma=1.0, frame=None):
     frame = frame or _Frame(texture)
     corr = texture.correlation
     L, _ = light.toward(frame.centres)
-    cos = np.clip(np.einsum("vk,vk->v", view, L), -1.0, 1.0)
-    half_sin = np.sqrt(np.maximum(0.5 * (1.0 - cos), 0.0))
     sigma_light = gamma * texture.density_at(L) * corr.interpolate(L)
     ok = sigma_light > 0
     ratio = np.where(ok, np.sqrt(np.asarray(sigma_eye, np.float64)
                                  / np.where(ok, sigma_light, 1.0)), 1.0)
     inv_size = 1.0 / np.maximum(corr.size, 1e-6)
-    return light_transmittance(texture, light, gamma, frame, (half_sin, ratio, inv_size))
+    plane, planar = mean_plane(texture)
+    return light_transmittance(texture, light, gamma, frame,
+                               (view, ratio, inv_size, plane, planar))
+
+
+def mean_plane(texture):
+    """((V, 3) normal, (V,) weight): each voxel's pieces' mean plane, the principal axis of
+    their orientation tensor M = sum S N N^T / sum S (the improved type's points; its
+    isotropic remainder adds S_r I / 3), and how flat they lie, w = (3 lambda_max - 1) / 2:
+    1 for parallel pieces, 0 for isotropic ones. Other texture types hold no normals per
+    piece: w = 0 (the paths' own separation stands for every obstacle there)."""
+    V = texture.n_voxels
+    normal, S = getattr(texture, "normal", None), getattr(texture, "S", None)
+    offsets = getattr(texture, "offsets", None)
+    if normal is None or S is None or offsets is None or V == 0:
+        return np.zeros((V, 3)), np.zeros(V)
+    owner = texture.owner
+    M = np.zeros((V, 3, 3))
+    np.add.at(M, owner, S[:, None, None] * normal[:, :, None] * normal[:, None, :])
+    rS = getattr(texture, "rS", None)
+    tot = np.bincount(owner, weights=S, minlength=V)
+    if rS is not None:
+        M += (rS / 3.0)[:, None, None] * np.eye(3)
+        tot = tot + rS
+    M /= np.where(tot > 0, tot, 1.0)[:, None, None]
+    lam, vec = np.linalg.eigh(M)  # ascending
+    w = np.clip(1.5 * lam[:, 2] - 0.5, 0.0, 1.0)
+    return vec[:, :, 2], np.where(tot > 0, w, 0.0)
 
 
 def hotspot_depth(sigma_eye, sigma_light, tau_light, view, light, facet_voxels):

@@ -835,3 +835,35 @@ def test_main_sheet_codes_do_not_collide_for_regularly_spaced_ids():
     assert len(np.unique(codes)) == len(ids)
     base = np.arange(1000, dtype=np.int64) * 7919
     assert not np.any(main_code(base) == main_code(base + MAIN_MOD))
+
+
+def test_shared_light_depth_counts_the_obstacles_that_block_both_paths():
+    """core.render.shared_light_depth on a small leaf 3 voxels under a larger one, the sun
+    straight above: seen from the sun (the opposition) the paths coincide and every obstacle
+    is shared (H = the light path's depth); seen 60 degrees away the paths are 2 * 3 *
+    sin(30 deg) = 3 voxels apart at the upper leaf, beyond its size (0.8), so it is not
+    shared; in between H falls with the angle and never exceeds the light path's depth."""
+    from core.render import shared_light_depth
+    from core.scene import Light
+
+    low, high = square(0.5, 0.5, two_sided=True), square(0.8, 3.5, two_sided=True)
+    mesh = Mesh(np.vstack([low.vertices, high.vertices]),
+                np.vstack([low.faces, high.faces + 4]), None, None, low.materials)
+    tex = bake(mesh, Grid((0, 0, 0), 1.0, (1, 1, 6))).texture
+    sun = Light("sun", direction=(0.0, 0.0, 1.0), strength=1.0)
+    assert tex.correlation.size.max() == pytest.approx(0.8, rel=1e-3)
+    below = int(np.argmin(tex.grid.centers(tex.voxels)[:, 2]))
+    got = []
+    for deg in (0.0, 3.0, 8.0, 60.0):
+        a = np.radians(deg)
+        view = np.broadcast_to([np.sin(a), 0.0, np.cos(a)], (tex.n_voxels, 3))
+        sigma = tex.density_at(view) * tex.correlation.interpolate(view)
+        T, H = shared_light_depth(tex, sun, view, sigma)
+        tau = -np.log(T)
+        assert np.all(H <= tau + 1e-6)
+        got.append(H[below])
+    assert tau[below] > 0.9  # the upper leaf covers 0.64 of the column: -ln 0.36 = 1.02
+    assert got[0] == pytest.approx(tau[below], rel=1e-5)
+    # (60 degrees: what is left is the lower leaf's own voxel, its interpolated omega's
+    # small own depth)
+    assert got[0] > got[1] > got[2] > got[3] and got[3] < 0.01 * tau[below]
