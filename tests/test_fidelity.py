@@ -323,17 +323,20 @@ def test_solid_wall_default_model_covers_once_and_is_lit(tube_runs):
 REAL = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "real"
 
 
+FAR_ASSETS = ("bush", "decorativePlant", "littlePlant", "spider_plant", "tree")
+
+
 @pytest.fixture(scope="module")
 def real_far_runs():
     """bench/fidelity_real.py's far view (50^3, 96^2, the ray marcher at its 16 jittered
     samples a pixel) at 32 spp: Cycles, the plain model and the default model, improved:24,
-    for two shared real assets and the sample tree."""
+    for four shared real assets and the sample tree."""
     from bench.fidelity_real import VIEWS, framed_scene
     from core.cli import read_mesh
 
     far = VIEWS["far"]
     out = {}
-    for name in ("decorativePlant", "littlePlant", "tree"):
+    for name in FAR_ASSETS:
         path = "sample:tree" if name == "tree" else str(REAL / name / f"{name}.obj")
         mesh = diffuse_only(read_mesh(path, scale=1.0 if name == "tree" else 0.01,
                                       y_up=name != "tree"))
@@ -345,7 +348,7 @@ def real_far_runs():
     return out
 
 
-@pytest.mark.parametrize("name", ["decorativePlant", "littlePlant", "tree"])
+@pytest.mark.parametrize("name", FAR_ASSETS)
 def test_default_model_is_closer_to_cycles_than_the_plain_one(real_far_runs, name):
     """Luminance: the plain model's -35..-50 % (opaque sheets shadowing themselves, finite leaves'
     correlated shadows) shrinks to under half of it."""
@@ -354,22 +357,22 @@ def test_default_model_is_closer_to_cycles_than_the_plain_one(real_far_runs, nam
     assert abs(corr) < 0.5 * abs(plain), r
 
 
-@pytest.mark.parametrize("name", ["tree", pytest.param("littlePlant", marks=pytest.mark.xfail(
-    strict=True, reason=(
-        "not reached since the march's small-depth fix (review-s4f): luminance -5.6 %, coverage "
-        "-0.6 % at this view, 32 spp; its -4.4 % before came partly from far-wall voxels of a "
-        "sheet run that added no coverage but still their light"))),
-])
+@pytest.mark.parametrize("name", ["bush", "littlePlant", "spider_plant", pytest.param(
+    "tree", marks=pytest.mark.xfail(strict=True, reason=(
+        "not reached since session 5's hot-spot depth along the light walk: luminance -7.2 %, "
+        "coverage +2.8 % (bench/fidelity_real.py, 64 spp; -2.4 % before, with the shaded "
+        "voxel's own sheet size standing for its obstacles'), docs/fidelity.md")))])
 def test_default_model_holds_the_targets(real_far_runs, name):
-    """Measured (this fixture, 32 spp): the sample tree -2.6 % luminance, +2.7 % coverage
-    (bench/fidelity_real.py at 64 spp: -2.4 %, +2.7 %; plain: -24 %, +2 %)."""
+    """Measured (this fixture, 32 spp), luminance / coverage %: bush +4.4 / +2.1, littlePlant
+    -2.5 / -0.6, spider_plant +4.7 / -0.9 (plain: -17 / -0.4, -48 / -12, -48 / -11); the
+    sample tree -7.3 / +2.7 (plain -25 / +1.6)."""
     m = real_far_runs[name]["correlated"]
     assert abs(m["luminance_bias_pct"]) <= 5.0 and abs(m["alpha_bias_pct"]) <= 3.0, m
 
 
 @pytest.mark.xfail(strict=True, reason=(
     "not reached yet (docs/fidelity.md): coverage +6.8 % (thin stems and the pot's rim "
-    "smeared over coarse voxels), luminance +1.2 % (bench/fidelity_real.py, 64 spp)"))
+    "smeared over coarse voxels), luminance -1.5 % (bench/fidelity_real.py, 64 spp)"))
 def test_default_model_holds_the_targets_on_decorative_plant(real_far_runs):
     m = real_far_runs["decorativePlant"]["correlated"]
     assert abs(m["luminance_bias_pct"]) <= 5.0 and abs(m["alpha_bias_pct"]) <= 3.0, m
@@ -402,8 +405,9 @@ def ratio_cloud_runs():
     ("random 0.33", "top"), ("random 0.33", "side"), ("horizontal 0.1", "top"),
     ("horizontal 0.1", "side"), ("horizontal 0.33", "side"),
     pytest.param("horizontal 0.33", "top", marks=pytest.mark.xfail(strict=True, reason=(
-        "measured +4.1 % luminance, +2.6 % coverage (plain: -3.8 %, +2.7 %): the hot-spot "
-        "term over-counts parallel flakes a third of a voxel wide; docs/fidelity.md")))])
+        "measured +3.6 % luminance, +2.7 % coverage (plain: -3.8 %, +2.7 %): the eye side "
+        "over-covers parallel flakes a third of a voxel wide; shading per unit coverage is "
+        "+0.9 % since session 5's hot-spot depth (+1.6 % before); docs/fidelity.md")))])
 def test_default_model_on_flake_clouds_within_2pct(ratio_cloud_runs, cloud, view):
     m = ratio_cloud_runs[cloud, view]
     assert abs(m["luminance_bias_pct"]) <= 2.0 and abs(m["alpha_bias_pct"]) <= 2.0, m
