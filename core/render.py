@@ -280,17 +280,25 @@ def light_transmittance(texture, light, gamma=1.0, frame=None, shared=None):
     acc += inc
     if shared is not None:
         eye = np.asarray(shared[0], dtype=np.float32)
-        ratio, inv_size = frame.dense(shared[1]), frame.dense(shared[2])
-        side, flat = frame.dense(shared[3]), frame.dense(shared[4])
         Lf = np.asarray(L, dtype=np.float32)
         # the paths' separation per unit of light path where no plane is known (a closed or
         # mixed voxel): 2 sin(theta/2), theta between the view and the light
         perp = np.sqrt(np.maximum(2.0 - 2.0 * np.einsum("vk,vk->v", eye, Lf), 0.0))
+        # per ray and per cell, one gather each: [view, light, perp], [ratio, 1/size, n, w]
+        rays = np.concatenate([eye, Lf, perp[:, None]], axis=1)
+        cells = frame.dense(np.concatenate([np.asarray(shared[1])[:, None],
+                                            np.asarray(shared[2])[:, None],
+                                            np.asarray(shared[3]),
+                                            np.asarray(shared[4])[:, None]], axis=1))
+        # every separation per unit of light path is >= sin(theta) (the part of L across V),
+        # so a cell of size l shares nothing beyond s = l / sin(theta): a cheap first test
+        sin_t = np.sqrt(np.maximum(1.0 - np.einsum("vk,vk->v", eye, Lf) ** 2, 0.0))
+        inv_dense = cells[:, 1].copy()
         hacc = np.zeros(V, dtype=np.float32)
         hout = np.zeros(V, dtype=np.float32)
         # the own pieces lie anywhere along the centre's half path
-        hacc += inc * _shared_share(0.0, walk.t, eye, Lf, perp, inv_size[lin], side[lin],
-                                    flat[lin]) * ratio[lin]
+        c = cells[lin]
+        hacc += inc * c[:, 0] * _shared_share(0.0, walk.t, rays, c)
     if sheets is not None:
         # ids in the narrowest dtype (a dense copy per light pass; -1: no voxel)
         main = np.full(len(table), -1, dtype=np.int32 if sheets.main.max(initial=0) < 2 ** 31 - 1
@@ -322,30 +330,42 @@ def light_transmittance(texture, light, gamma=1.0, frame=None, shared=None):
             same = near & (main[lin] == own_main[ids])
             inc = table[lin] * seg * np.where(same, 1.0 - own_share[ids] * share[lin], 1.0)
         acc += inc
-        if shared is not None:
-            ids = walk.ids
-            hacc += inc * _shared_share(walk.t - seg, walk.t, eye[ids], Lf[ids], perp[ids],
-                                        inv_size[lin], side[lin], flat[lin]) * ratio[lin]
+        if shared is not None:  # (only where the step crossed pieces: most cells are empty)
+            t0 = walk.t - seg
+            nz = np.flatnonzero((inc > 0) & (t0 * sin_t[walk.ids] * inv_dense[lin] < 1.0))
+            if len(nz):
+                c = cells[lin[nz]]
+                t = walk.t[nz]
+                hacc[nz] += inc[nz] * c[:, 0] * _shared_share(t0[nz], t, rays[walk.ids[nz]], c)
     T = np.exp(-tau.astype(np.float64))
     # (a share of obstacles never outweighs them: H <= the light path's depth)
     return T if shared is None else (T, np.minimum(hout, tau).astype(np.float64))
 
 
-def _shared_share(s0, s1, view, light, perp, inv_size, side, share):
+def _shared_share(s0, s1, rays, cells):
+    """:func:`_plane_share` from the walk's gathered rows: ``rays`` (R, 7) [view, light, perp],
+    ``cells`` (R, 6) [ratio, 1 / size, plane normal, flat weight]."""
+    return _plane_share(s0, s1, rays[:, 0:3], rays[:, 3:6], rays[:, 6], cells[:, 1],
+                        cells[:, 2:5], cells[:, 5])
+
+
+def _plane_share(s0, s1, view, light, perp, inv_size, side, share):
     """(R,) :func:`_overlap` of a crossed voxel's obstacles: the share ``share`` of them lying
     in its mean plane (normal ``side``, :func:`mean_plane`) are flat, so the paths'
     separation there is the shift between the points where they cross that plane,
     s |L - (n.L / n.V) V| at distance s along the light path (none where the eye path never
     reaches the plane: n.L / n.V <= 0; far where it is edge-on to the eye); the rest by the
     paths' own separation 2 s sin(theta/2) (``perp``)."""
+    out = (1.0 - share) * _overlap(s0, s1, perp, inv_size)
     nl = np.einsum("rk,rk->r", side, light)
     nv = np.einsum("rk,rk->r", side, view)
-    ok = (nl * nv > 0) & (np.abs(nv) > 1e-6)
-    r = np.where(ok, nl / np.where(ok, nv, 1.0), 0.0)
-    d = light - r[:, None] * view
-    shift = np.sqrt(np.einsum("rk,rk->r", d, d))
-    planar = np.where(ok, _overlap(s0, s1, shift, inv_size), 0.0)
-    return share * planar + (1.0 - share) * _overlap(s0, s1, perp, inv_size)
+    ok = np.flatnonzero((nl * nv > 0) & (np.abs(nv) > 1e-6) & (share > 0))
+    if len(ok):
+        d = light[ok] - (nl[ok] / nv[ok])[:, None] * view[ok]
+        shift = np.sqrt(np.einsum("rk,rk->r", d, d))
+        out[ok] += share[ok] * _overlap(s0 if np.ndim(s0) == 0 else s0[ok], s1[ok], shift,
+                                        inv_size[ok])
+    return out
 
 
 def _overlap(s0, s1, spread, inv_size):
@@ -360,10 +380,13 @@ def _overlap(s0, s1, spread, inv_size):
     x0, x1 = np.minimum(k * s0, 1.0), np.minimum(k * s1, 1.0)
     dx = k * (s1 - s0)  # (not clipped: c is 0 beyond x = 1, and that part counts)
     wide = dx > 1e-4
-    mean = (_covariogram_integral(x1) - _covariogram_integral(x0)) / np.where(wide, dx, 1.0)
-    xm = np.minimum(0.5 * k * (s0 + s1), 1.0)  # a short or unseparated segment: c at its middle
-    point = (2.0 / np.pi) * (np.arccos(xm) - xm * np.sqrt(1.0 - xm * xm))
-    return np.where(wide, mean, point)
+    out = (_covariogram_integral(x1) - _covariogram_integral(x0)) / np.where(wide, dx, 1.0)
+    short = np.flatnonzero(~wide & (x0 < 1.0))  # a short or unseparated segment: c at its middle
+    if len(short):
+        xm = np.minimum(0.5 * k[short] * (s0[short] + s1[short]) if np.ndim(s0) else
+                        0.5 * k[short] * (s0 + s1[short]), 1.0)
+        out[short] = (2.0 / np.pi) * (np.arccos(xm) - xm * np.sqrt(1.0 - xm * xm))
+    return out
 
 
 def _covariogram_integral(x):
@@ -429,12 +452,19 @@ def mean_plane(texture):
     piece: w = 0 (the paths' own separation stands for every obstacle there)."""
     V = texture.n_voxels
     normal, S = getattr(texture, "normal", None), getattr(texture, "S", None)
+    key = (id(normal), id(S), V)
+    cached = getattr(texture, "_mean_plane", None)
+    if cached is not None and cached[0] == key:
+        return cached[1]
     offsets = getattr(texture, "offsets", None)
     if normal is None or S is None or offsets is None or V == 0:
         return np.zeros((V, 3)), np.zeros(V)
     owner = texture.owner
     M = np.zeros((V, 3, 3))
-    np.add.at(M, owner, S[:, None, None] * normal[:, :, None] * normal[:, None, :])
+    for a in range(3):
+        for b in range(a, 3):
+            M[:, a, b] = M[:, b, a] = np.bincount(owner, weights=S * normal[:, a] * normal[:, b],
+                                                  minlength=V)
     rS = getattr(texture, "rS", None)
     tot = np.bincount(owner, weights=S, minlength=V)
     if rS is not None:
@@ -443,7 +473,12 @@ def mean_plane(texture):
     M /= np.where(tot > 0, tot, 1.0)[:, None, None]
     lam, vec = np.linalg.eigh(M)  # ascending
     w = np.clip(1.5 * lam[:, 2] - 0.5, 0.0, 1.0)
-    return vec[:, :, 2], np.where(tot > 0, w, 0.0)
+    out = (vec[:, :, 2], np.where(tot > 0, w, 0.0))
+    try:  # kept for the next render while the texture holds the same point arrays
+        texture._mean_plane = (key, out)
+    except AttributeError:
+        pass
+    return out
 
 
 def hotspot_depth(sigma_eye, sigma_light, tau_light, view, light, facet_voxels):
