@@ -207,8 +207,10 @@ def test_world_shadows_darken_a_world_lit_preview(tree_bake, addon):
 
 
 def test_repeated_previews_reuse_the_loaded_bake_and_its_light_walks(tree_bake, addon):
-    """A second preview of the same bake from another viewpoint loads nothing and walks no
-    light (core.render's transmittance cache), and renders what a fresh load renders."""
+    """A second preview of the same bake from another viewpoint loads nothing and repeats no
+    camera-independent light walk (core.render's transmittance cache), and renders what a
+    fresh load renders. The default model's suns are walked again, each once: their shared
+    hot-spot depth depends on the camera (docs/method.md section 6.0, item 4)."""
     ops = addon["operators"]
     # the add-on reaches the core inside its own package (not the top-level ``core``)
     render_mod = importlib.import_module(f"{ops.__package__.rsplit('.', 1)[0]}.core.render")
@@ -219,14 +221,17 @@ def test_repeated_previews_reuse_the_loaded_bake_and_its_light_walks(tree_bake, 
     first = _preview(addon, s)
     walks = []
     real = render_mod.light_transmittance
-    render_mod.light_transmittance = lambda *a, **k: walks.append(1) or real(*a, **k)
+    # each walk: whether it carries the camera-dependent shared depth (its ``shared`` argument)
+    render_mod.light_transmittance = lambda *a, **k: walks.append(
+        (a[4] if len(a) > 4 else k.get("shared")) is not None) or real(*a, **k)
     try:
         scene.camera.location.x += 0.5
         moved = _preview(addon, s)
-        assert walks == []
+        n_lights = sum(o.type == "LIGHT" for o in scene.objects)
+        assert walks == [True] * n_lights and n_lights >= 1, walks
         ops.clear_preview_cache()  # a fresh load: the walks run again, same image
         fresh = _preview(addon, s)
-        assert walks
+        assert len(walks) > n_lights
     finally:
         render_mod.light_transmittance = real
     np.testing.assert_array_equal(moved, fresh)
