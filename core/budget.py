@@ -22,7 +22,7 @@ import os
 
 import numpy as np
 
-from .clip import BATCH_FACES as _BATCH_FACES  # the clipper's batches, as it forms them
+from .clip import batch_faces as _batch_faces  # the clipper's batches, as it forms them
 from .clip import LAST_AXIS_CHUNK as _LAST_AXIS_CHUNK
 from .errors import InputError
 from .jobs import THREADS
@@ -172,7 +172,7 @@ def _batch_pieces(geometry, h: float) -> float:
         return 0.0
     per_face = (1.0 + geometry.perimeter[good_idx] / h
                 + 2.0 * (geometry.area[good_idx] / h / h))
-    per_batch = np.add.reduceat(per_face, np.arange(0, len(good_idx), _BATCH_FACES))
+    per_batch = np.add.reduceat(per_face, np.arange(0, len(good_idx), _batch_faces(len(good_idx))))
     return float(np.sort(per_batch)[::-1][:THREADS].sum())
 
 
@@ -284,7 +284,7 @@ def bake_phases(mesh, grid, settings, geometry=None, pieces=None) -> tuple:
     box_voxels, box_leaves = _occupancy(mesh, g, grid)
     voxels = min(pieces, float(grid.size), box_voxels)
     leaves = min(voxels, _pieces(g, 8.0 * grid.h, F), box_leaves)
-    batch = min(F, _BATCH_FACES)
+    batch = min(F, _batch_faces(int(g.good.sum())))
     chunk = min(batch, _LAST_AXIS_CHUNK)
     textured = mesh.textured
     colours = getattr(mesh, "colors", None) is not None
@@ -327,7 +327,7 @@ def estimate_clip(mesh, grid, geometry=None) -> tuple:
     F = len(mesh.faces)
     pieces = _pieces(g, grid.h, F)
     peak = (pieces * (CLIP_PIECE_BYTES + OUTLINE_BYTES) + F * FACE_BYTES
-            + min(F, _BATCH_FACES) * BATCH_FACE_BYTES * 2)
+            + min(F, _batch_faces(int(g.good.sum()))) * BATCH_FACE_BYTES * 2)
     return pieces, peak
 
 

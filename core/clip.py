@@ -45,6 +45,21 @@ from .tolerances import PIECE_AREA_REL, SNAP_VOXEL
 #: few % faster than 8192 or 4096.
 BATCH_FACES = 1 << 14
 
+#: Batches per worker thread at least, down to :data:`MIN_BATCH_FACES` faces a batch: a 40k
+#: -face asset in 16k-face batches made 3 batches, which 2 threads clipped no faster than one
+#: (bush at 128^3: 1.0x; in 4 batches per thread, 1.4x; the same CPU seconds).
+BATCHES_PER_THREAD = 4
+MIN_BATCH_FACES = 1 << 12
+
+
+def batch_faces(n_good: int, threads: int | None = None) -> int:
+    """Faces per clip batch for ``n_good`` faces: :data:`BATCH_FACES`, smaller where that
+    would leave the threads fewer than :data:`BATCHES_PER_THREAD` batches each. (Results do
+    not depend on it: pieces are computed per polygon and merged by key.)"""
+    threads = THREADS if threads is None else threads
+    want = -(-int(n_good) // (BATCHES_PER_THREAD * max(1, threads)))
+    return int(min(BATCH_FACES, max(MIN_BATCH_FACES, want)))
+
 # Reductions along the short last axis of (N, W) arrays (W ~ 3-12): NumPy's axis=1 reduce
 # and cumsum run a tiny inner loop per row and are 4-10x slower than a loop over the columns
 # (each column op one vectorised pass over N), so these loop over columns.
@@ -194,10 +209,11 @@ def iter_clip(mesh: Mesh, grid: Grid, with_vertices: bool = True, with_centroids
 
         parts = []
         outside = 0
-        nbatch = max(1, -(-len(good_idx) // BATCH_FACES))
+        batch = batch_faces(len(good_idx))
+        nbatch = max(1, -(-len(good_idx) // batch))
 
         def work(b):
-            faces = good_idx[b * BATCH_FACES:(b + 1) * BATCH_FACES]
+            faces = good_idx[b * batch:(b + 1) * batch]
             u = grid.to_voxel_units(mesh.vertices[mesh.faces[faces]])
             nearest = np.round(u)
             u = np.where(np.abs(u - nearest) <= SNAP_VOXEL, nearest, u)
@@ -219,7 +235,7 @@ def iter_clip(mesh: Mesh, grid: Grid, with_vertices: bool = True, with_centroids
                     piece, n_out = pending.popleft().result()
                 parts.append(list(piece))
                 outside += n_out
-                done = min((b + 1) * BATCH_FACES, len(good_idx))
+                done = min((b + 1) * batch, len(good_idx))
                 yield Progress((b + 1) / nbatch, f"clipping faces {done}/{len(good_idx)}")
         finally:
             if pool is not None:
