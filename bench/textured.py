@@ -22,7 +22,9 @@ bake time against sub-polygons (target <= 1.1), beside the untextured exponent (
 CPU seconds).
 
 Each row also has ``total_s`` (the whole bake + write, what the user waits for, load
-excluded) and ``total_over_openvdb``, ``register_over_openvdb``, and for textured assets
+excluded) and ``total_over_openvdb``, ``clip_over_openvdb``, ``register_over_openvdb``,
+register's parts (``texture_s`` the lookup, ``registration_s``, ``sheets_s``,
+``correlation_s``; ``texture_over_openvdb``), and for textured assets
 ``textured_over_untextured`` (total_s of the two bakes: target ~1.1).
 
     .venv/bin/python bench/textured.py [--quick] [--only bush,palm] [--res 128]
@@ -111,11 +113,14 @@ def bake_and_write(mesh, grid, runs):
             t2 = time.perf_counter()
             c1 = cpu_seconds()
             s = r.stats["seconds"]
+            parts = s["register_parts"]
             rows.append((s["clip"], s["register"], t2 - t1, s["clip"] + s["register"] + t2 - t1,
-                         t1 - t0, c1 - c0))
+                         t1 - t0, c1 - c0, parts["texture"], parts["registration"],
+                         parts["sheets"], parts["correlation"]))
             stats = r.stats
     med = np.median(np.array(rows), axis=0)
-    return dict(zip(("clip_s", "register_s", "write_s", "crw_s", "bake_s", "bake_write_cpu_s"),
+    return dict(zip(("clip_s", "register_s", "write_s", "crw_s", "bake_s", "bake_write_cpu_s",
+                     "texture_s", "registration_s", "sheets_s", "correlation_s"),
                     (round(float(v), 4) for v in med))), stats
 
 
@@ -148,6 +153,8 @@ def timings(quick: bool, resolutions=None, runs=None) -> list:
                 t, stats = bake_and_write(m, grid, runs)
                 t["over_openvdb"] = round(t["crw_s"] / t_vdb, 3)
                 t["register_over_openvdb"] = round(t["register_s"] / t_vdb, 3)
+                t["clip_over_openvdb"] = round(t["clip_s"] / t_vdb, 3)
+                t["texture_over_openvdb"] = round(t["texture_s"] / t_vdb, 3)
                 t["total_s"] = round(t["bake_s"] + t["write_s"], 4)
                 t["total_over_openvdb"] = round(t["total_s"] / t_vdb, 3)
                 t["cpu_over_openvdb_cpu"] = round(t["bake_write_cpu_s"] / max(c_vdb, 1e-9), 3)

@@ -117,6 +117,7 @@ def iter_bake(mesh: Mesh, grid: Grid, settings: BakeSettings):
         t1 = time.perf_counter()
         yield Progress(0.8, "registering micro-surfaces")
         surfels = surfels_from(sub, mesh, one_sided=settings.one_sided)
+        t_texture = time.perf_counter()
         sub.moments_b12 = None  # read by surfels_from only: freed before registration's peak
         if shells.faces:
             surfels.S = surfels.S * shells.weight[surfels.face]
@@ -130,12 +131,14 @@ def iter_bake(mesh: Mesh, grid: Grid, settings: BakeSettings):
             tex = BasicTexture.register(surfels, grid, params, n_dirs=settings.points or 24, m=settings.m)
         else:
             tex = IsotropicTexture.register(surfels, grid, params)
+        t_registered = time.perf_counter()
         sheet = joins = None
         if settings.sheets or settings.model == "correlated":
             yield Progress(0.95, "finding sheets")
             sheet, joins = face_sheets(mesh, geometry, with_joins=True)
         if settings.sheets:
             tex.sheets = voxel_sheets(surfels.voxel, surfels.face, surfels.S, sheet, tex.n_voxels)
+        t_sheets = time.perf_counter()
         if settings.model == "correlated":
             tex.correlation = _correlation(mesh, geometry, grid, surfels, sheet, joins,
                                            settings.one_sided, tex.n_voxels,
@@ -144,7 +147,13 @@ def iter_bake(mesh: Mesh, grid: Grid, settings: BakeSettings):
         yield Progress(1.0, "baked")
         stats = dict(sub.summary(), points=tex.n_points,
                      seconds={"shells": shell_seconds, "clip": t1 - t0, "register": t2 - t1,
-                              "total": t2 - t0 + shell_seconds})
+                              "total": t2 - t0 + shell_seconds,
+                              # register's parts: the texture lookup (surfels), registration
+                              # proper, the sheets and the correlation data
+                              "register_parts": {"texture": t_texture - t1,
+                                                 "registration": t_registered - t_texture,
+                                                 "sheets": t_sheets - t_registered,
+                                                 "correlation": t2 - t_sheets}})
         stats.update(active_voxels=tex.n_voxels, polygons=n_input, twin_faces=twins,
                      **shells.stats())
         return BakeResult(tex, stats)
