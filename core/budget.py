@@ -22,7 +22,10 @@ import os
 
 import numpy as np
 
-from .clip import batch_faces as _batch_faces  # the clipper's batches, as it forms them
+# the clipper's largest batches: core.clip.batch_faces makes smaller ones for small meshes, but
+# they are charged at this size (which also covers peak parts not proportional to a batch:
+# charged at their own size, decorativePlant at 64^3 came out at 0.95x its peak)
+from .clip import BATCH_FACES as _BATCH_FACES
 from .clip import LAST_AXIS_CHUNK as _LAST_AXIS_CHUNK
 from .errors import InputError
 from .jobs import THREADS
@@ -165,14 +168,14 @@ def _pieces(geometry, h: float, n_faces: int) -> float:
 
 def _batch_pieces(geometry, h: float) -> float:
     """Pieces of the clipper's largest batches, summed over the ones its threads clip at once
-    (batches formed as core.clip forms them: consecutive good faces; per face the estimate of
+    (batches of consecutive good faces at core.clip's largest size; per face the estimate of
     :func:`_pieces`)."""
     good_idx = np.flatnonzero(geometry.good)
     if not len(good_idx):
         return 0.0
     per_face = (1.0 + geometry.perimeter[good_idx] / h
                 + 2.0 * (geometry.area[good_idx] / h / h))
-    per_batch = np.add.reduceat(per_face, np.arange(0, len(good_idx), _batch_faces(len(good_idx))))
+    per_batch = np.add.reduceat(per_face, np.arange(0, len(good_idx), _BATCH_FACES))
     return float(np.sort(per_batch)[::-1][:THREADS].sum())
 
 
@@ -284,7 +287,7 @@ def bake_phases(mesh, grid, settings, geometry=None, pieces=None) -> tuple:
     box_voxels, box_leaves = _occupancy(mesh, g, grid)
     voxels = min(pieces, float(grid.size), box_voxels)
     leaves = min(voxels, _pieces(g, 8.0 * grid.h, F), box_leaves)
-    batch = min(F, _batch_faces(int(g.good.sum())))
+    batch = min(F, _BATCH_FACES)
     chunk = min(batch, _LAST_AXIS_CHUNK)
     textured = mesh.textured
     colours = getattr(mesh, "colors", None) is not None
@@ -327,7 +330,7 @@ def estimate_clip(mesh, grid, geometry=None) -> tuple:
     F = len(mesh.faces)
     pieces = _pieces(g, grid.h, F)
     peak = (pieces * (CLIP_PIECE_BYTES + OUTLINE_BYTES) + F * FACE_BYTES
-            + min(F, _batch_faces(int(g.good.sum()))) * BATCH_FACE_BYTES * 2)
+            + min(F, _BATCH_FACES) * BATCH_FACE_BYTES * 2)
     return pieces, peak
 
 
