@@ -40,25 +40,27 @@ from .mesh import FaceGeometry, Mesh
 from .memory import small_pages
 from .tolerances import PIECE_AREA_REL, SNAP_VOXEL
 
-#: Faces clipped per batch: bounds the padded arrays (a few MB per batch, cache-friendly).
+#: Faces clipped per batch at most: bounds the padded arrays (a few MB per batch,
+#: cache-friendly; smaller meshes get smaller batches, :func:`batch_faces`).
 #: On 2 cores with 2 threads 16384 clipped the 200k-triangle tree ~35% faster than 65536 and a
 #: few % faster than 8192 or 4096.
 BATCH_FACES = 1 << 14
 
-#: Batches per worker thread at least, down to :data:`MIN_BATCH_FACES` faces a batch: a 40k
-#: -face asset in 16k-face batches made 3 batches, which 2 threads clipped no faster than one
-#: (bush at 128^3: 1.0x; in 4 batches per thread, 1.4x; the same CPU seconds).
-BATCHES_PER_THREAD = 4
+#: Batches at least, down to :data:`MIN_BATCH_FACES` faces a batch: the 40k-face bush in
+#: 16k-face batches made 3 batches, which 2 threads clipped no faster than one (at 128^3:
+#: 1.0x; in 10 batches, 1.4x; the same CPU seconds). 8: 2 or more per thread for any THREADS.
+MIN_BATCHES = 8
 MIN_BATCH_FACES = 1 << 12
 
 
-def batch_faces(n_good: int, threads: int | None = None) -> int:
+def batch_faces(n_good: int) -> int:
     """Faces per clip batch for ``n_good`` faces: :data:`BATCH_FACES`, smaller where that
-    would leave the threads fewer than :data:`BATCHES_PER_THREAD` batches each. (Results do
-    not depend on it: pieces are computed per polygon and merged by key.)"""
-    threads = THREADS if threads is None else threads
-    want = -(-int(n_good) // (BATCHES_PER_THREAD * max(1, threads)))
+    would make fewer than :data:`MIN_BATCHES` batches. Not a function of THREADS: the
+    batching changes the pieces' areas and moments to rounding (1e-12 relative; a batch's
+    polygons are padded to its widest), and a bake must not depend on the machine's cores."""
+    want = -(-int(n_good) // MIN_BATCHES)
     return int(min(BATCH_FACES, max(MIN_BATCH_FACES, want)))
+
 
 # Reductions along the short last axis of (N, W) arrays (W ~ 3-12): NumPy's axis=1 reduce
 # and cumsum run a tiny inner loop per row and are 4-10x slower than a loop over the columns

@@ -412,6 +412,24 @@ def test_batch_size_does_not_matter(tree, tree_clip, monkeypatch):
     assert np.allclose(sub.vertex_bary, tree_clip.vertex_bary, rtol=0, atol=1e-12)
 
 
+def test_batches_sized_for_the_threads(tree, tree_clip, monkeypatch):
+    # a mesh of a few batches is cut finer so that the threads get several each; never above
+    # BATCH_FACES nor below MIN_BATCH_FACES; not a function of the thread count, so the
+    # result is bit-identical at any
+    bf, lo, nb = clip_module.BATCH_FACES, clip_module.MIN_BATCH_FACES, clip_module.MIN_BATCHES
+    assert clip_module.batch_faces(40_292) == -(-40_292 // nb)
+    assert -(-40_292 // clip_module.batch_faces(40_292)) >= nb
+    assert clip_module.batch_faces(10 ** 7) == bf
+    assert clip_module.batch_faces(1000) == lo
+    results = []
+    for threads in (1, 3):
+        monkeypatch.setattr(clip_module, "THREADS", threads)
+        results.append(clip_mesh(tree, tree_clip.grid, with_vertices=False))
+    one, three = results
+    for name in ("voxel", "face", "area", "moments_b12"):
+        assert np.array_equal(getattr(one, name), getattr(three, name)), name
+
+
 def test_without_vertices_identical(tree, tree_clip):
     sub = clip_mesh(tree, tree_clip.grid, with_vertices=False)
     for name in ("voxel", "area", "face", "normal", "centroid_bary"):
