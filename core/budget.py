@@ -357,8 +357,9 @@ BOX_CELL_BYTES_PER_LIGHT = 16.0
 #: correlated model boosts every light (core.render.iter_frame) without ``hotspot``.
 BOX_CELL_BYTES_PER_BOOSTED = 16.0
 #: The correlated model's hot-spot term on a light pass (core.render.shared_light_depth): per
-#: box cell the dense sqrt(sigma_eye / sigma_light) and 1 / sheet size (float32 each).
-SHARED_CELL_BYTES = 8.0
+#: box cell the dense [sqrt(sigma_eye / sigma_light), 1 / sheet size, mean plane (3), its
+#: weight] and a copy of 1 / sheet size (float32 each).
+SHARED_CELL_BYTES = 28.0
 #: The correlated model's sheet continuity (core.render._runs, _sheet_run): per box cell the
 #: dense main sheet (int32), its share (float32) and side (int8), beside the march table; per
 #: ray in flight its run state (int32 + 2 float32) and _sheet_run's float32 temporaries.
