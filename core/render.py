@@ -27,7 +27,8 @@ The default correlated model (a texture with ``correlation``, core.correlation; 
 section 6.0): the eye-side extinction and the emission are omega(view) times the exp model's;
 light walks use omega(L) rho(L); a voxel's own facets are lit by their front-most share
 (:func:`own_light_depth`) plus the rest of the centre's half path at the other sheets' density
-(1 - phi); the hot-spot term below is on, with each voxel's sheet size and 1 - phi; and
+(1 - phi); the hot-spot term is on, summed along each light walk over the obstacles it
+crosses, each with its own voxel's sheet size (:func:`shared_light_depth`); and
 a voxel's main sheet continues across voxels (:func:`_sheet_run` on eye rays; on light walks
 the neighbour term of the sheet correction below, fed by the correlation's main sheets).
 ``CORRELATION_TERMS`` lists the terms applied. A texture without it is the method's model.
@@ -227,12 +228,19 @@ class _Frame:
         return out
 
 
-def light_transmittance(texture, light, gamma=1.0, frame=None) -> np.ndarray:
-    """(V,) transmittance from each active voxel's centre toward ``light`` (core.scene.Light)."""
+def light_transmittance(texture, light, gamma=1.0, frame=None, shared=None):
+    """(V,) transmittance from each active voxel's centre toward ``light`` (core.scene.Light).
+
+    ``shared``: None, or ``(view (V, 3), ratio (V,), inv_size (V,), plane (V, 3), flat (V,))``
+    per voxel -- its view direction, sqrt(sigma_eye / sigma_light) of its pieces, 1 / its
+    sheets' size (voxel units), its pieces' mean plane and flatness (:func:`mean_plane`) --
+    and then
+    ``(T, H)``: also the optical depth that the eye path shares with the light path
+    (:func:`shared_light_depth`), summed over the obstacles the walk crosses."""
     frame = frame or _Frame(texture)
     V = texture.n_voxels
     if V == 0:
-        return np.zeros(0)
+        return np.zeros(0) if shared is None else (np.zeros(0), np.zeros(0))
     L, dist = light.toward(frame.centres)
     rho = gamma * texture.density_at(L)
     corr = getattr(texture, "correlation", None)
@@ -264,11 +272,33 @@ def light_transmittance(texture, light, gamma=1.0, frame=None) -> np.ndarray:
         # averaged over the voxel's points, the depth to anything beyond is the centre's
         # -- at the density of the voxel's other sheets, 1 - phi (its own never shadows it)
         excess = np.maximum(seg - 0.5 / np.abs(L).sum(axis=1), 0.0) * (1.0 - corr.phi)
-        acc += (own_depth + table[lin] * excess).astype(np.float32)
+        inc = (own_depth + table[lin] * excess).astype(np.float32)
     elif sheets is None:
-        acc += table[lin] * seg
+        inc = table[lin] * seg
     else:
-        acc += table[lin] * seg * (1.0 - sheets.phi).astype(np.float32)
+        inc = table[lin] * seg * (1.0 - sheets.phi).astype(np.float32)
+    acc += inc
+    if shared is not None:
+        eye = np.asarray(shared[0], dtype=np.float32)
+        Lf = np.asarray(L, dtype=np.float32)
+        # the paths' separation per unit of light path where no plane is known (a closed or
+        # mixed voxel): 2 sin(theta/2), theta between the view and the light
+        perp = np.sqrt(np.maximum(2.0 - 2.0 * np.einsum("vk,vk->v", eye, Lf), 0.0))
+        # per ray and per cell, one gather each: [view, light, perp], [ratio, 1/size, n, w]
+        rays = np.concatenate([eye, Lf, perp[:, None]], axis=1)
+        cells = frame.dense(np.concatenate([np.asarray(shared[1])[:, None],
+                                            np.asarray(shared[2])[:, None],
+                                            np.asarray(shared[3]),
+                                            np.asarray(shared[4])[:, None]], axis=1))
+        # every separation per unit of light path is >= sin(theta) (the part of L across V),
+        # so a cell of size l shares nothing beyond s = l / sin(theta): a cheap first test
+        sin_t = np.sqrt(np.maximum(1.0 - np.einsum("vk,vk->v", eye, Lf) ** 2, 0.0))
+        inv_dense = cells[:, 1].copy()
+        hacc = np.zeros(V, dtype=np.float32)
+        hout = np.zeros(V, dtype=np.float32)
+        # the own pieces lie anywhere along the centre's half path
+        c = cells[lin]
+        hacc += inc * c[:, 0] * _shared_share(0.0, walk.t, rays, c)
     if sheets is not None:
         # ids in the narrowest dtype (a dense copy per light pass; -1: no voxel)
         main = np.full(len(table), -1, dtype=np.int32 if sheets.main.max(initial=0) < 2 ** 31 - 1
@@ -281,6 +311,9 @@ def light_transmittance(texture, light, gamma=1.0, frame=None) -> np.ndarray:
         keep = walk.retire(stop)
         if keep is not None:
             tau[walk.ids[stop]] = acc[stop]
+            if shared is not None:
+                hout[walk.ids[stop]] = hacc[stop]
+                hacc = hacc[keep]
             walk.keep(keep)
             acc = acc[keep]
         if not len(walk):
@@ -291,12 +324,75 @@ def light_transmittance(texture, light, gamma=1.0, frame=None) -> np.ndarray:
                 sheets = None
         lin, seg = walk.step()
         if sheets is None:
-            acc += table[lin] * seg
+            inc = table[lin] * seg
         else:
             ids = walk.ids
             same = near & (main[lin] == own_main[ids])
-            acc += table[lin] * seg * np.where(same, 1.0 - own_share[ids] * share[lin], 1.0)
-    return np.exp(-tau.astype(np.float64))
+            inc = table[lin] * seg * np.where(same, 1.0 - own_share[ids] * share[lin], 1.0)
+        acc += inc
+        if shared is not None:  # (only where the step crossed pieces: most cells are empty)
+            t0 = walk.t - seg
+            nz = np.flatnonzero((inc > 0) & (t0 * sin_t[walk.ids] * inv_dense[lin] < 1.0))
+            if len(nz):
+                c = cells[lin[nz]]
+                t = walk.t[nz]
+                hacc[nz] += inc[nz] * c[:, 0] * _shared_share(t0[nz], t, rays[walk.ids[nz]], c)
+    T = np.exp(-tau.astype(np.float64))
+    # (a share of obstacles never outweighs them: H <= the light path's depth)
+    return T if shared is None else (T, np.minimum(hout, tau).astype(np.float64))
+
+
+def _shared_share(s0, s1, rays, cells):
+    """:func:`_plane_share` from the walk's gathered rows: ``rays`` (R, 7) [view, light, perp],
+    ``cells`` (R, 6) [ratio, 1 / size, plane normal, flat weight]."""
+    return _plane_share(s0, s1, rays[:, 0:3], rays[:, 3:6], rays[:, 6], cells[:, 1],
+                        cells[:, 2:5], cells[:, 5])
+
+
+def _plane_share(s0, s1, view, light, perp, inv_size, side, share):
+    """(R,) :func:`_overlap` of a crossed voxel's obstacles: the share ``share`` of them lying
+    in its mean plane (normal ``side``, :func:`mean_plane`) are flat, so the paths'
+    separation there is the shift between the points where they cross that plane,
+    s |L - (n.L / n.V) V| at distance s along the light path (none where the eye path never
+    reaches the plane: n.L / n.V <= 0; far where it is edge-on to the eye); the rest by the
+    paths' own separation 2 s sin(theta/2) (``perp``)."""
+    out = (1.0 - share) * _overlap(s0, s1, perp, inv_size)
+    nl = np.einsum("rk,rk->r", side, light)
+    nv = np.einsum("rk,rk->r", side, view)
+    ok = np.flatnonzero((nl * nv > 0) & (np.abs(nv) > 1e-6) & (share > 0))
+    if len(ok):
+        d = light[ok] - (nl[ok] / nv[ok])[:, None] * view[ok]
+        shift = np.sqrt(np.einsum("rk,rk->r", d, d))
+        out[ok] += share[ok] * _overlap(s0 if np.ndim(s0) == 0 else s0[ok], s1[ok], shift,
+                                        inv_size[ok])
+    return out
+
+
+def _overlap(s0, s1, spread, inv_size):
+    """(R,) share of the obstacles on a light path between distances ``s0`` and ``s1`` (voxels)
+    from the shaded point that block its eye path too, averaged over that segment: the two
+    paths are d = s * ``spread`` apart at distance s, and an obstacle shifted by d still
+    covers its set covariogram's share of itself -- that of a disc of the sheets' hydraulic
+    diameter l = 4 A / P, c(x) = (2/pi)(acos x - x sqrt(1 - x^2)), x = d / l (0 beyond l),
+    whose slope at 0, -4 / (pi l) = -P / (pi A), is every convex piece's for shifts in random
+    directions. The mean over the segment is exact, from c's antiderivative."""
+    k = spread * inv_size
+    x0, x1 = np.minimum(k * s0, 1.0), np.minimum(k * s1, 1.0)
+    dx = k * (s1 - s0)  # (not clipped: c is 0 beyond x = 1, and that part counts)
+    wide = dx > 1e-4
+    out = (_covariogram_integral(x1) - _covariogram_integral(x0)) / np.where(wide, dx, 1.0)
+    short = np.flatnonzero(~wide & (x0 < 1.0))  # a short or unseparated segment: c at its middle
+    if len(short):
+        xm = np.minimum(0.5 * k[short] * (s0[short] + s1[short]) if np.ndim(s0) else
+                        0.5 * k[short] * (s0 + s1[short]), 1.0)
+        out[short] = (2.0 / np.pi) * (np.arccos(xm) - xm * np.sqrt(1.0 - xm * xm))
+    return out
+
+
+def _covariogram_integral(x):
+    """Antiderivative of the disc covariogram (2/pi)(acos x - x sqrt(1 - x^2)), 0 at x = 1."""
+    r = np.sqrt(1.0 - x * x)
+    return (2.0 / np.pi) * (x * np.arccos(x) - r + r * r * r / 3.0)
 
 
 class _MainSheets:
@@ -319,6 +415,70 @@ def own_light_depth(rho, omega, light):
     lit = np.where(small, omega * (1.0 - 0.5 * x), -np.expm1(-x) / np.where(small, 1.0, nbar))
     # (union <= sum: lit <= 1; an interpolated omega may overshoot it)
     return -np.log(np.clip(np.where(nbar > 0, lit, 1.0), 1e-300, 1.0))
+
+
+def shared_light_depth(texture, light, view, sigma_eye, gamma=1.0, frame=None):
+    """((V,) T, (V,) H): each voxel's light transmittance and the optical depth its eye path
+    shares with its light path, under the correlated model (core.correlation).
+
+    The two paths leave a shaded point at the angle theta and are 2 s sin(theta/2) apart at
+    distance s; an obstacle the light path crosses there blocks the eye path too with the
+    share of itself that a shift by that much leaves over itself (:func:`_overlap`, for its
+    own size l: the sheet size of *its* voxel, core.correlation's area-weighted 4 A / P of that
+    voxel's sheets),
+    not the shaded voxel's. H sums, along the light walk, each crossed voxel's light depth
+    (as the walk counts it: omega, the own voxel's front-most share, the facet's own sheet
+    left out) times that share times sqrt(sigma_eye / sigma_light) of the crossed voxel (the
+    shared depth is the geometric mean of what the obstacles put on each path), at most the
+    light path's depth; the march caps it by the eye path's too."""
+    frame = frame or _Frame(texture)
+    corr = texture.correlation
+    L, _ = light.toward(frame.centres)
+    sigma_light = gamma * texture.density_at(L) * corr.interpolate(L)
+    ok = sigma_light > 0
+    ratio = np.where(ok, np.sqrt(np.asarray(sigma_eye, np.float64)
+                                 / np.where(ok, sigma_light, 1.0)), 1.0)
+    inv_size = 1.0 / np.maximum(corr.size, 1e-6)
+    plane, planar = mean_plane(texture)
+    return light_transmittance(texture, light, gamma, frame,
+                               (view, ratio, inv_size, plane, planar))
+
+
+def mean_plane(texture):
+    """((V, 3) normal, (V,) weight): each voxel's pieces' mean plane, the principal axis of
+    their orientation tensor M = sum S N N^T / sum S (the improved type's points; its
+    isotropic remainder adds S_r I / 3), and how flat they lie, w = (3 lambda_max - 1) / 2:
+    1 for parallel pieces, 0 for isotropic ones. Other texture types hold no normals per
+    piece: w = 0 (the paths' own separation stands for every obstacle there)."""
+    V = texture.n_voxels
+    normal, S = getattr(texture, "normal", None), getattr(texture, "S", None)
+    key = (id(normal), id(S), V)
+    cached = getattr(texture, "_mean_plane", None)
+    if cached is not None and cached[0] == key:
+        return cached[1]
+    offsets = getattr(texture, "offsets", None)
+    if normal is None or S is None or offsets is None or V == 0:
+        return np.zeros((V, 3)), np.zeros(V)
+    owner = texture.owner
+    M = np.zeros((V, 3, 3))
+    for a in range(3):
+        for b in range(a, 3):
+            M[:, a, b] = M[:, b, a] = np.bincount(owner, weights=S * normal[:, a] * normal[:, b],
+                                                  minlength=V)
+    rS = getattr(texture, "rS", None)
+    tot = np.bincount(owner, weights=S, minlength=V)
+    if rS is not None:
+        M += (rS / 3.0)[:, None, None] * np.eye(3)
+        tot = tot + rS
+    M /= np.where(tot > 0, tot, 1.0)[:, None, None]
+    lam, vec = np.linalg.eigh(M)  # ascending
+    w = np.clip(1.5 * lam[:, 2] - 0.5, 0.0, 1.0)
+    out = (vec[:, :, 2], np.where(tot > 0, w, 0.0))
+    try:  # kept for the next render while the texture holds the same point arrays
+        texture._mean_plane = (key, out)
+    except AttributeError:
+        pass
+    return out
 
 
 def hotspot_depth(sigma_eye, sigma_light, tau_light, view, light, facet_voxels):
@@ -394,21 +554,26 @@ def iter_frame(texture, scene, gamma=1.0, hotspot=None, occlusion=0, cache=None)
         yield Progress(i / n, f"light {i + 1} of {len(scene.lights)}: transmittance")
         L, dist = light.toward(frame.centres)
         E = np.broadcast_to(light.irradiance(dist), (texture.n_voxels, 3))
-        T = cached_transmittance(texture, light, gamma, frame, cache)
-        j = texture.radiance(view, L, E * T[:, None]) * eye[:, None]
         corr_hot = corr is not None and "hotspot" in CORRELATION_TERMS
+        if corr_hot:
+            # the correlated model's own term: the obstacles the light walk crosses, each by
+            # its own sheets' size (shared_light_depth); depends on the camera, so only T is
+            # cached
+            T, H = shared_light_depth(texture, light, view, sigma, gamma, frame)
+            if cache is not None:
+                cache.setdefault(("T", json.dumps(light.to_dict(), sort_keys=True),
+                                  float(gamma)), T)
+        else:
+            T = cached_transmittance(texture, light, gamma, frame, cache)
+        j = texture.radiance(view, L, E * T[:, None]) * eye[:, None]
         if hotspot is None and not corr_hot:
             emission = emission + j
-        else:
+        elif corr_hot:
+            boosted.append((j, H))
+        else:  # section 6.1's option for bakes of the plain model: one facet size
             tau_light = -np.log(np.maximum(T, np.exp(-OPAQUE_TAU - 1.0)))
-            # the correlated model's own term: each voxel's sheet size (``hotspot`` is for
-            # bakes of the plain model)
-            size = corr.size if corr_hot else hotspot / frame.grid.h
-            H = hotspot_depth(sigma, gamma * texture.density_at(L) * (1.0 if corr is None else
-                                                                       corr.interpolate(L)),
-                              tau_light, view, L, size)
-            if corr is not None:  # a facet's own sheet is no obstacle to it (own_light_depth)
-                H = H * (1.0 - corr.phi)
+            H = hotspot_depth(sigma, gamma * texture.density_at(L), tau_light, view, L,
+                              hotspot / frame.grid.h)
             boosted.append((j, H))
     yield Progress(1.0, "per-voxel shading done")
     return frame, sigma, emission, boosted
