@@ -76,20 +76,29 @@ def find_shells(mesh, geometry, h: float, two_sided: np.ndarray) -> Shells:
     tri = mesh.vertices[mesh.faces[cand]]  # (C, 3, 3)
     normal = geometry.normal[cand]
     area = geometry.area[cand]
-    centre = tri.mean(axis=1)
-    reach = np.linalg.norm(tri - centre[:, None, :], axis=2).max(axis=1)
+    centre, reach = _centres_reaches(tri)
     gap = SHELL_GAP_VOXEL * h
     cos_tol = np.cos(np.radians(SHELL_ANGLE_DEG))
     # a centroid lies within the gap of a plane when every corner does: a cheap test first
     # (widened by the rounding of the offsets, so it only drops pairs the corners fail)
     offset = np.einsum("pk,pk->p", normal, centre)
     slack = gap + 1e-9 * float(np.abs(centre).max(initial=0.0) + gap)
-    # per face, one row gathered per candidate: centroid, reach, normal, plane offset
-    feat = np.column_stack([centre, reach, normal, offset])
+    # per face (a column), gathered per candidate: centroid, reach, normal, plane offset
+    feat = np.ascontiguousarray(np.vstack([centre.T, reach, normal.T, offset]))
     covered = np.zeros(len(cand))
     limit = MAX_PAIRS + MAX_PAIRS_PER_FACE * len(cand)
-    for qs, other in _candidate_pairs(centre, reach, normal, slack, cos_tol, limit):
-        qi, bj, o = _double_layers(qs, other, feat, tri, cos_tol, slack, gap, covered, area)
+
+    def measure(block):
+        found = [_double_layers(qs, other, feat, tri, cos_tol, slack, gap, covered, area)
+                 for qs, other in _block_pairs(block)]
+        return [np.concatenate(col) for col in zip(*found)] if found else None
+
+    # query blocks are independent: THREADS workers measure them (NumPy releases the GIL in
+    # its loops) while this thread keys the next ones; their overlaps are added in block
+    # order, so the weights do not depend on THREADS. A worker reads ``covered`` as the blocks
+    # before have left it: a pair it skips has both faces wholly covered already, which the
+    # later blocks' overlaps only add to (the weights are the same whatever it skips).
+    for qi, bj, o in _in_order(measure, _query_blocks(centre, reach, normal, slack, cos_tol, limit)):
         np.add.at(covered, qi, o)
         np.add.at(covered, bj, o)
     c = np.minimum(covered / area, 1.0)
@@ -97,23 +106,78 @@ def find_shells(mesh, geometry, h: float, two_sided: np.ndarray) -> Shells:
     return Shells(weight, int(np.count_nonzero(c > 0)), float(0.5 * (area * c).sum()))
 
 
+def _centres_reaches(tri):
+    """(centroid, reach) of triangles (C, 3, 3): ``tri.mean(axis=1)`` and the largest
+    ``np.linalg.norm`` of a corner's offset, in the same operations (the same bits), per
+    column instead of reductions over short strided axes."""
+    centre = (tri[:, 0] + tri[:, 1] + tri[:, 2]) / 3.0
+    r2 = []
+    for c in range(3):
+        d = tri[:, c] - centre
+        d *= d
+        r2.append(d[:, 0] + d[:, 1] + d[:, 2])
+    return centre, np.sqrt(np.maximum(np.maximum(r2[0], r2[1]), r2[2]))
+
+
+def _in_order(fn, tasks):
+    """Yield ``fn(task)`` (skipping None) for each task in order, THREADS at a time; a task
+    that is None is a barrier: the work before it is finished first (so that a level's sorted
+    entries are freed before the next level's are built)."""
+    from collections import deque
+    from concurrent.futures import ThreadPoolExecutor
+
+    from .jobs import THREADS
+
+    if THREADS == 1:
+        for t in tasks:
+            r = None if t is None else fn(t)
+            if r is not None:
+                yield r
+        return
+    pool = ThreadPoolExecutor(THREADS)
+    pending = deque()
+    try:
+        for t in tasks:
+            if t is not None:
+                pending.append(pool.submit(fn, t))
+            while pending and (t is None or len(pending) > THREADS):
+                r = pending.popleft().result()
+                if r is not None:
+                    yield r
+        while pending:
+            r = pending.popleft().result()
+            if r is not None:
+                yield r
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
+
+
 def _double_layers(qs, other, feat, tri, cos_tol, slack, gap, covered, area):
-    """(i, j, overlap) of the candidate pairs (qs, other) that are double layers: normals
-    opposite, each centroid within the slack of the other's plane, then every corner within
-    the gap, and the overlap measured. Pairs of two faces already wholly ``covered`` (their
+    """(i, j, overlap) of the candidate pairs (qs, other) that are double layers: centroids
+    within the sum of the reaches, normals opposite, each centroid within the slack of the
+    other's plane (those in one pass over the gathered rows), then every corner within the
+    gap, and the overlap measured. Pairs of two faces already wholly ``covered`` (their
     weight is 1/2 whatever else overlaps them) are not measured: a crowd of coincident
     layers then costs its candidates, not a clip per pair."""
-    fq, fo = feat[qs], feat[other]
-    ok = fq[:, 4] * fo[:, 4] + fq[:, 5] * fo[:, 5] + fq[:, 6] * fo[:, 6] < -cos_tol
-    ok &= np.abs(fq[:, 4] * fo[:, 0] + fq[:, 5] * fo[:, 1] + fq[:, 6] * fo[:, 2] - fq[:, 7]) <= slack
-    ok &= np.abs(fo[:, 4] * fq[:, 0] + fo[:, 5] * fq[:, 1] + fo[:, 6] * fq[:, 2] - fo[:, 7]) <= slack
+    fq, fo = feat.take(qs, axis=1), feat.take(other, axis=1)  # (8, M) rows: contiguous
+    d = fq[0] - fo[0]
+    d2 = d * d
+    d = fq[1] - fo[1]
+    d2 += d * d
+    d = fq[2] - fo[2]
+    d2 += d * d
+    lim = fq[3] + fo[3]
+    ok = d2 <= lim * lim
+    ok &= fq[4] * fo[4] + fq[5] * fo[5] + fq[6] * fo[6] < -cos_tol
+    ok &= np.abs(fq[4] * fo[0] + fq[5] * fo[1] + fq[6] * fo[2] - fq[7]) <= slack
+    ok &= np.abs(fo[4] * fq[0] + fo[5] * fq[1] + fo[6] * fq[2] - fo[7]) <= slack
     qs, other = qs[ok], other[ok]
     ok = (covered[qs] < area[qs]) | (covered[other] < area[other])
     qs, other = qs[ok], other[ok]
     if len(qs):
-        nq, no = feat[qs, 4:7], feat[other, 4:7]
-        ok = (_max_plane_distance(tri[other], feat[qs, :3], nq) <= gap) & \
-             (_max_plane_distance(tri[qs], feat[other, :3], no) <= gap)
+        nq, no = feat[4:7, qs].T, feat[4:7, other].T
+        ok = (_max_plane_distance(tri[other], feat[:3, qs].T, nq) <= gap) & \
+             (_max_plane_distance(tri[qs], feat[:3, other].T, no) <= gap)
         qs, other, nq = qs[ok], other[ok], nq[ok]
     if not len(qs):
         return qs, other, np.zeros(0)
@@ -153,17 +217,23 @@ def _chord(cos_tol):
 
 
 def _normal_entries(normal, delta):
-    """(face, bin) of each normal bin the face's tolerance box touches, in one pass."""
+    """(face, bin) of each normal bin the face's tolerance box touches: one pass over the
+    faces per offset (dx, dy, dz) from the box's lowest bin (at most 3 a side)."""
     k = int(round(2.0 / NORMAL_BIN))
     lo_b, nb = _bins_per_axis(normal, delta)
-    count = nb.prod(axis=1)
-    ent_face = np.repeat(np.arange(len(normal)), count)
-    t = np.arange(len(ent_face)) - np.repeat(np.cumsum(count) - count, count)
-    nb_e, lo_e = nb[ent_face], lo_b[ent_face]
-    b2 = t % nb_e[:, 2]
-    t //= nb_e[:, 2]
-    ent_bin = ((lo_e[:, 0] + t // nb_e[:, 1]) * k + lo_e[:, 1] + t % nb_e[:, 1]) * k + lo_e[:, 2] + b2
-    return ent_face, ent_bin
+    base = (lo_b[:, 0] * k + lo_b[:, 1]) * k + lo_b[:, 2]
+    faces, bins = [], []
+    for dx in range(int(nb[:, 0].max(initial=0))):
+        fx = np.flatnonzero(nb[:, 0] > dx)
+        for dy in range(int(nb[fx, 1].max(initial=0))):
+            fy = fx[nb[fx, 1] > dy]
+            for dz in range(int(nb[fy, 2].max(initial=0))):
+                f = fy[nb[fy, 2] > dz]
+                faces.append(f)
+                bins.append(base[f] + ((dx * k + dy) * k + dz))
+    if not faces:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    return np.concatenate(faces), np.concatenate(bins)
 
 
 def _bin_frames():
@@ -186,11 +256,48 @@ MAX_PAIRS_PER_FACE = 256
 
 
 def _candidate_pairs(centre, reach, normal, slack, cos_tol, limit=float("inf")):
-    """Yield (i, j) index arrays (at most ``PAIR_BLOCK`` long) of face pairs whose centroids
-    lie within reach_i + reach_j, among them every pair whose normals are opposite within the
+    """Yield (i, j) index arrays (at most ``PAIR_BLOCK`` long) of face pairs among which are
+    all whose centroids lie within reach_i + reach_j, whose normals are opposite within the
     angle of ``cos_tol`` and whose centroids lie within ``slack`` of each other's plane
     (:func:`_double_layers` tests those); each unordered pair once (i the face of higher
-    level, or the lower index of two of one level).
+    level, or the lower index of two of one level). :func:`_query_blocks` keys them,
+    :func:`_block_pairs` expands a block."""
+    for block in _query_blocks(centre, reach, normal, slack, cos_tol, limit):
+        if block is not None:
+            yield from _block_pairs(block)
+
+
+@dataclass
+class _QueryBlock:
+    """Query faces ``q`` of level ``L`` and, per face and column (9 a face), the range
+    ``start .. start + n`` of the sorted entries ``sface`` it reads (``lev``: each face's
+    level)."""
+
+    q: np.ndarray
+    start: np.ndarray
+    n: np.ndarray
+    sface: np.ndarray
+    lev: np.ndarray
+    L: int
+
+
+def _block_pairs(block):
+    """(i, j) arrays of a block's candidates, at most ``PAIR_BLOCK`` long: each unordered
+    pair once (a smaller face meets a level-L face only here; two level-L faces meet twice:
+    keep i < j)."""
+    for slot, idx in _expand(block.start, block.n, PAIR_BLOCK):
+        qs = block.q[slot // 9].astype(np.int32)
+        other = block.sface[idx]
+        keep = (block.lev[other] < block.L) | (qs < other)
+        yield qs[keep], other[keep]
+
+
+def _query_blocks(centre, reach, normal, slack, cos_tol, limit=float("inf")):
+    """Yield :class:`_QueryBlock` s (and None after each level's last) whose candidate pairs
+    hold every pair of faces whose centroids lie within reach_i + reach_j, whose normals are
+    opposite within the angle of ``cos_tol`` and whose centroids lie within ``slack`` of
+    each other's plane (:func:`_double_layers` tests those). Raises (the work bound) once the
+    candidates counted so far pass ``limit``, before the block that passes it is yielded.
 
     Faces are put in levels by reach (a factor ``LEVEL_RATIO`` each). Each face enters every
     normal bin its tolerance box touches, with its position in the bin's frame (t1, t2, a):
@@ -212,9 +319,9 @@ def _candidate_pairs(centre, reach, normal, slack, cos_tol, limit=float("inf")):
     qbin = _normal_bin(-normal)
     q_uvs = np.einsum("fij,fj->fi", frames[qbin], rel)
     tilt = np.linalg.norm(frames[qbin, 2] + normal, axis=1)
+    q_n = np.einsum("fij,fj->fi", frames[qbin], normal)  # the normal in the frame: n_s < 0
     nbins = len(frames)
     lev8 = level.astype(np.int8) if level.max() < 127 else level
-    cx, cy, cz = (np.ascontiguousarray(centre[:, a]) for a in range(3))
     du = np.repeat(np.arange(-1, 2), 3)
     dv = np.tile(np.arange(-1, 2), 3)
     world = rel - rel.min(axis=0)  # >= 0, for the occupancy cells
@@ -251,12 +358,25 @@ def _candidate_pairs(centre, reach, normal, slack, cos_tol, limit=float("inf")):
             gx = np.maximum(np.maximum(lo_u - u[:, None], u[:, None] - lo_u - cell), 0.0)
             gy = np.maximum(np.maximum(lo_v - v[:, None], v[:, None] - lo_v - cell), 0.0)
             near = gx * gx + gy * gy <= (R * R)[:, None] * (1.0 + 1e-9)
-            half = slack * (1.0 + 1e-9) + tilt[q] * R + 1e-9 * D
+            half = (slack * (1.0 + 1e-9) + tilt[q] * R + 1e-9 * D)[:, None]
+            # tighter per column: the plane's rise over the part of the column within R
+            # (n_u du + n_v dv + n_s ds = -n.(c_j - c_q), within the slack)
+            nu, nv, ns = q_n[q].T
+            du_lo = np.maximum(lo_u - u[:, None], -R[:, None])
+            du_hi = np.minimum(lo_u + cell - u[:, None], R[:, None])
+            dv_lo = np.maximum(lo_v - v[:, None], -R[:, None])
+            dv_hi = np.minimum(lo_v + cell - v[:, None], R[:, None])
+            a_u, b_u = nu[:, None] * du_lo, nu[:, None] * du_hi
+            a_v, b_v = nv[:, None] * dv_lo, nv[:, None] * dv_hi
+            c = (-ns * (1.0 - 1e-9))[:, None]  # a.(-n) > 0.9 (a normal's bin axis)
+            pad = (slack * (1.0 + 1e-9) + 1e-9 * D * (1.0 + 2.0 * np.abs(nu) + 2.0 * np.abs(nv)))[:, None]
+            lo = np.maximum((np.minimum(a_u, b_u) + np.minimum(a_v, b_v) - pad) / c, -half)
+            hi = np.minimum((np.maximum(a_u, b_u) + np.maximum(a_v, b_v) + pad) / c, half)
             g = ((qbin[q][:, None] * side + cu) * side + cv) << kbits
-            t_lo = np.clip(np.floor((s - half + D) / tick) - 1, 0, ticks - 1).astype(np.int64)
-            t_hi = np.clip(np.floor((s + half + D) / tick) + 1, 0, ticks - 1).astype(np.int64)
-            start = np.searchsorted(skey, (g + t_lo[:, None]).ravel(), side="left")
-            stop = np.searchsorted(skey, (g + t_hi[:, None]).ravel(), side="right")
+            t_lo = np.clip(np.floor((s[:, None] + lo + D) / tick) - 1, 0, ticks - 1).astype(np.int64)
+            t_hi = np.clip(np.floor((s[:, None] + hi + D) / tick) + 1, 0, ticks - 1).astype(np.int64)
+            start = np.searchsorted(skey, (g + t_lo).ravel(), side="left")
+            stop = np.searchsorted(skey, (g + t_hi).ravel(), side="right")
             n = np.where(near.ravel(), stop - start, 0)
             seen += int(n.sum())
             if seen > limit:
@@ -264,23 +384,9 @@ def _candidate_pairs(centre, reach, normal, slack, cos_tol, limit=float("inf")):
                     f"the thin-shell search would compare more than {int(limit):,} face pairs "
                     f"({len(centre):,} two-sided faces, many stacked on one another); "
                     "bake with --no-shells (the add-on: Thin Shells Once off) to count every layer")
-            for slot, idx in _expand(start, n, PAIR_BLOCK):
-                qs = q[slot // 9].astype(np.int32)
-                other = sface[idx]
-                # each unordered pair once: a smaller face meets a level-L face only here; two
-                # level-L faces meet twice (keep i < j)
-                keep = (lev8[other] < L) | (qs < other)
-                qs, other = qs[keep], other[keep]
-                # per axis: (M,) temporaries instead of (M, 3) gathers
-                da = cx[qs] - cx[other]
-                d2 = da * da
-                da = cy[qs] - cy[other]
-                d2 += da * da
-                da = cz[qs] - cz[other]
-                d2 += da * da
-                lim = reach[qs] + reach[other]
-                ok = d2 <= lim * lim
-                yield qs[ok], other[ok]
+            yield _QueryBlock(q, start, n, sface, lev8, int(L))
+        del skey, sface
+        yield None
 
 
 #: Cells x normal bins of _occupied_queries' byte tables at most (coarser cells beyond: a few
@@ -361,10 +467,13 @@ SEARCH_QUERY_BYTES = 9 * 120.0
 
 def search_bytes(mesh, geometry, two_sided) -> float:
     """Upper bound on the extra bytes :func:`find_shells` allocates: per considered face,
-    per normal-bin entry (counted as the search forms them), and one block of pairs and of
-    queries, whatever the number of candidate pairs (a block holds at most ``PAIR_BLOCK``
-    pairs, and never more than all the candidates: each face reads at most the entries of the
-    one bin it reads)."""
+    per normal-bin entry (counted as the search forms them), and a block of pairs per worker
+    thread and a block of queries per block in flight (the workers', the next ones queued
+    and the one being keyed), whatever the number of candidate pairs (a block holds at most
+    ``PAIR_BLOCK`` pairs, and never more than all the candidates: each face reads at most the
+    entries of the one bin it reads)."""
+    from .jobs import THREADS
+
     cand = shell_faces(mesh, geometry, two_sided)
     C = len(cand)
     if C < 2:
@@ -374,7 +483,8 @@ def search_bytes(mesh, geometry, two_sided) -> float:
     per_bin = np.bincount(ent_bin, minlength=int(round(2.0 / NORMAL_BIN)) ** 3)
     candidates = float(per_bin[_normal_bin(-normal)].sum())
     return (C * SEARCH_FACE_BYTES + len(ent_bin) * SEARCH_ENTRY_BYTES
-            + min(PAIR_BLOCK, candidates) * SEARCH_PAIR_BYTES + min(QUERY_BLOCK, C) * SEARCH_QUERY_BYTES)
+            + THREADS * min(PAIR_BLOCK, candidates) * SEARCH_PAIR_BYTES
+            + (THREADS + 2) * min(QUERY_BLOCK, C) * SEARCH_QUERY_BYTES)
 
 
 def _max_plane_distance(tri, point, normal):

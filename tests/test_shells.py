@@ -302,3 +302,25 @@ def test_coincident_faces_match_brute_force():
     sh = _equals_brute_force(Mesh(V, F))
     assert sh.faces == 6
     np.testing.assert_allclose(sh.weight, 0.5, atol=1e-12)
+
+
+@pytest.mark.parametrize("name", ["palm", "decorativePlant", "bush"])
+def test_real_asset_shells_match_brute_force_whatever_the_threads(real_assets, monkeypatch, name):
+    """About 1,500 faces of a shared asset around one of its double layers (its own layers,
+    triangulations and leaf sizes), on its 50^3 grid's voxel: the search's weights equal the
+    brute force of every pair, and are the same bits with one worker thread or two."""
+    import core.jobs
+    from core.meshio import load_mesh
+
+    mesh = load_mesh(real_assets / name / f"{name}.obj", scale=0.01, y_up=True)
+    h = Grid.from_bounds(*mesh.bounds(), 50).h
+    c = mesh.triangles().mean(axis=1)
+    shells = _shells(mesh, h=h)
+    seed = np.flatnonzero(shells.weight < 1)[len(np.flatnonzero(shells.weight < 1)) // 2]
+    near = np.argsort(np.linalg.norm(c - c[seed], axis=1))[:1500]
+    crop = Mesh(mesh.vertices, mesh.faces[np.sort(near)])
+    monkeypatch.setattr(core.jobs, "THREADS", 2)
+    two = _equals_brute_force(crop, h=h)
+    assert two.faces > 100
+    monkeypatch.setattr(core.jobs, "THREADS", 1)
+    np.testing.assert_array_equal(_shells(crop, h=h).weight, two.weight)
