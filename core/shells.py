@@ -236,6 +236,27 @@ def _normal_entries(normal, delta):
     return np.concatenate(faces), np.concatenate(bins)
 
 
+def _entry_counts(normal, delta):
+    """(entries, (bins,) entries per bin) of :func:`_normal_entries` without forming them:
+    each face's box of bins added to a difference array (+-1 at its 8 corners, summed along
+    the three axes)."""
+    k = int(round(2.0 / NORMAL_BIN))
+    lo, nb = _bins_per_axis(normal, delta)
+    hi = lo + nb
+    m = k + 1
+    diff = np.zeros(m ** 3, np.int64)
+    for cx in (0, 1):
+        for cy in (0, 1):
+            for cz in (0, 1):
+                key = ((hi[:, 0] if cx else lo[:, 0]) * m + (hi[:, 1] if cy else lo[:, 1])) * m \
+                    + (hi[:, 2] if cz else lo[:, 2])
+                diff += (-1 if (cx + cy + cz) % 2 else 1) * np.bincount(key, minlength=m ** 3)
+    diff = diff.reshape(m, m, m)
+    for axis in range(3):
+        np.cumsum(diff, axis=axis, out=diff)
+    return int(nb.prod(axis=1).sum()), diff[:-1, :-1, :-1].ravel()
+
+
 def _bin_frames():
     """(bins, 3, 3): per normal bin the rows (t1, t2, a), a its centre's direction."""
     k = int(round(2.0 / NORMAL_BIN))
@@ -345,6 +366,12 @@ def _query_blocks(centre, reach, normal, slack, cos_tol, limit=float("inf")):
         order = np.argsort(key)
         skey, sface = key[order], ent_face[sel][order].astype(np.int32)
         del key, order, iu, iv, e_uvs
+        # queries in key order: each block's column lookups then walk the sorted entries
+        # forwards (cache-friendly binary searches and gathers)
+        qu = np.floor((q_uvs[big, 0] + D) / cell).astype(np.int64)
+        qv = np.floor((q_uvs[big, 1] + D) / cell).astype(np.int64)
+        big = big[np.argsort((qbin[big] * side + qu) * side + qv, kind="stable")]
+        del qu, qv
         for s0 in range(0, len(big), QUERY_BLOCK):
             q = big[s0:s0 + QUERY_BLOCK]
             u, v, s = q_uvs[q].T
@@ -479,10 +506,9 @@ def search_bytes(mesh, geometry, two_sided) -> float:
     if C < 2:
         return 0.0
     normal = geometry.normal[cand]
-    _, ent_bin = _normal_entries(normal, _chord(np.cos(np.radians(SHELL_ANGLE_DEG))))
-    per_bin = np.bincount(ent_bin, minlength=int(round(2.0 / NORMAL_BIN)) ** 3)
+    entries, per_bin = _entry_counts(normal, _chord(np.cos(np.radians(SHELL_ANGLE_DEG))))
     candidates = float(per_bin[_normal_bin(-normal)].sum())
-    return (C * SEARCH_FACE_BYTES + len(ent_bin) * SEARCH_ENTRY_BYTES
+    return (C * SEARCH_FACE_BYTES + entries * SEARCH_ENTRY_BYTES
             + THREADS * min(PAIR_BLOCK, candidates) * SEARCH_PAIR_BYTES
             + (THREADS + 2) * min(QUERY_BLOCK, C) * SEARCH_QUERY_BYTES)
 
