@@ -563,54 +563,48 @@ def clipped_area(subject, clip):
     out[inside] = 0.5 * np.abs(twice[inside])
     rest = np.flatnonzero(~apart & ~inside)
     if len(rest):
-        out[rest] = _sutherland_hodgman(sx[:, rest].T, sy[:, rest].T, cx[:, rest], cy[:, rest])
+        out[rest] = _sutherland_hodgman(sx[:, rest], sy[:, rest], cx[:, rest], cy[:, rest])
     return out
 
 
+#: Pairs per chunk of the clip's stages (their 24-vertex paths stay a few MB).
+CLIP_CHUNK = 1 << 12
+
+
 def _sutherland_hodgman(x, y, cx, cy):
-    """Area of polygons (x, y) (P, 3) clipped by the CCW triangles (cx, cy) (3, P)."""
-    count = np.full(len(x), 3)
-    for e in range(3):
-        f = (e + 1) % 3
-        x, y, count = _clip_half_plane(x, y, count, cx[e], cy[e], cx[f], cy[f])
-    xq, yq = _next_vertex(x, count), _next_vertex(y, count)
-    valid = np.arange(x.shape[1])[None] < count[:, None]
-    return 0.5 * np.abs(np.where(valid, x * yq - y * xq, 0.0).sum(axis=1))
+    """Area of triangles (x, y) (3, P) clipped by the CCW triangles (cx, cy) (3, P).
+
+    No stage compacts its polygons: each keeps twice its input's vertices, per vertex itself
+    if inside the edge's line or else its projection onto the line, then the crossing of its
+    edge with the line if it crosses (else the vertex again). That path differs from the
+    clipped polygon by runs out and back along the line, which add no area (the area of a
+    closed path is the integral of its winding number, which the runs leave unchanged inside
+    the half-plane), so the shoelace of the last stage's 24 vertices is the clipped area."""
+    out = np.empty(x.shape[1])
+    for c0 in range(0, x.shape[1], CLIP_CHUNK):
+        c = slice(c0, c0 + CLIP_CHUNK)
+        px, py = x[:, c], y[:, c]
+        for e in range(3):
+            f = (e + 1) % 3
+            px, py = _clip_half_plane(px, py, cx[e, c], cy[e, c], cx[f, c], cy[f, c])
+        qx, qy = np.roll(px, -1, axis=0), np.roll(py, -1, axis=0)
+        out[c] = 0.5 * np.abs((px * qy - py * qx).sum(axis=0))
+    return out
 
 
-def _next_vertex(x, count):
-    """(P, M): each vertex's successor along its polygon of ``count`` vertices."""
-    nxt = np.empty_like(x)
-    nxt[:, :-1] = x[:, 1:]
-    last = np.arange(x.shape[1] - 1)[None] + 1 >= count[:, None]  # (vertex count - 1: back to 0)
-    nxt[:, :-1][last] = np.broadcast_to(x[:, :1], last.shape)[last]
-    nxt[:, -1] = x[:, 0]
-    return nxt
-
-
-def _clip_half_plane(x, y, count, ax, ay, bx, by):
-    """Keep the part of each convex polygon (x, y) (P, M) left of the line a -> b (the inside
-    of a CCW edge): (P, M + 1) polygons and their vertex counts."""
-    P, M = x.shape
-    valid = np.arange(M)[None] < count[:, None]
-    ex, ey = (bx - ax)[:, None], (by - ay)[:, None]
-    sp = ex * (y - ay[:, None]) - ey * (x - ax[:, None])
-    sq = _next_vertex(sp, count)
-    inp, inq = sp >= 0, sq >= 0
-    den = sp - sq
-    t = np.where(den != 0, sp / np.where(den != 0, den, 1.0), 0.0)
-    keep = np.empty((P, 2 * M), dtype=bool)
-    keep[:, 0::2] = valid & inp
-    keep[:, 1::2] = valid & (inp != inq)
-    pos = np.cumsum(keep, axis=1) - 1
-    r, c = np.nonzero(keep & (pos <= M))  # (a convex polygon gains one vertex at most)
-    slot = pos[r, c]
-    outs = []
-    for v in (x, y):
-        cand = np.empty((P, 2 * M))
-        cand[:, 0::2] = v
-        cand[:, 1::2] = v + t * (_next_vertex(v, count) - v)
-        o = np.zeros((P, M + 1))
-        o[r, slot] = cand[r, c]
-        outs.append(o)
-    return outs[0], outs[1], np.minimum(pos[:, -1] + 1, M + 1)
+def _clip_half_plane(x, y, ax, ay, bx, by):
+    """The paths (x, y) (M, P) kept left of the lines a -> b (the inside of a CCW edge), as
+    (2M, P) paths (see :func:`_sutherland_hodgman`)."""
+    ex, ey = bx - ax, by - ay
+    s = ex * (y - ay) - ey * (x - ax)
+    inside = s >= 0
+    k = s / (ex * ex + ey * ey)
+    ox, oy = np.empty((2 * len(x), x.shape[1])), np.empty((2 * len(x), x.shape[1]))
+    ox[0::2] = np.where(inside, x, x + k * ey)
+    oy[0::2] = np.where(inside, y, y - k * ex)
+    sn = np.roll(s, -1, axis=0)
+    cross = inside != (sn >= 0)
+    t = s / np.where(cross, s - sn, 1.0)
+    ox[1::2] = np.where(cross, x + t * (np.roll(x, -1, axis=0) - x), ox[0::2])
+    oy[1::2] = np.where(cross, y + t * (np.roll(y, -1, axis=0) - y), oy[0::2])
+    return ox, oy
