@@ -32,6 +32,7 @@ already count from their own side only, which is the shell.
 """
 from __future__ import annotations
 
+import threading
 from dataclasses import dataclass
 
 import numpy as np
@@ -88,19 +89,39 @@ def find_shells(mesh, geometry, h: float, two_sided: np.ndarray) -> Shells:
     covered = np.zeros(len(cand))
     limit = MAX_PAIRS + MAX_PAIRS_PER_FACE * len(cand)
 
+    own = threading.local()  # per worker: its block's overlaps so far, by face
+    stop = threading.Event()
+
     def measure(block):
-        found = [_double_layers(qs, other, feat, tri, cos_tol, slack, gap, covered, area)
-                 for qs, other in _block_pairs(block)]
-        return [np.concatenate(col) for col in zip(*found)] if found else None
+        if getattr(own, "acc", None) is None:
+            own.acc, own.mark = np.zeros(len(cand)), np.zeros(len(cand), bool)
+        acc, mark, touched = own.acc, own.mark, []
+        for qs, other in _block_pairs(block):
+            if stop.is_set():  # refused or failed: the blocks in flight stop within a chunk
+                return None
+            qi, bj, o = _double_layers(qs, other, feat, tri, cos_tol, slack, gap, covered, acc, area)
+            np.add.at(acc, qi, o)
+            np.add.at(acc, bj, o)
+            new = np.unique(np.concatenate([qi, bj]))
+            new = new[~mark[new]]
+            mark[new] = True
+            touched.append(new)  # (each face once a block: at most all faces)
+        if not touched:
+            return None
+        faces = np.concatenate(touched)
+        sums = acc[faces]
+        acc[faces] = 0.0
+        mark[faces] = False
+        return faces, sums
 
     # query blocks are independent: THREADS workers measure them (NumPy releases the GIL in
-    # its loops) while this thread keys the next ones; their overlaps are added in block
-    # order, so the weights do not depend on THREADS. A worker reads ``covered`` as the blocks
-    # before have left it: a pair it skips has both faces wholly covered already, which the
-    # later blocks' overlaps only add to (the weights are the same whatever it skips).
-    for qi, bj, o in _in_order(measure, _query_blocks(centre, reach, normal, slack, cos_tol, limit)):
-        np.add.at(covered, qi, o)
-        np.add.at(covered, bj, o)
+    # its loops) while this thread keys the next ones; each block's overlaps are summed per
+    # face by its worker, in its pairs' order, and added here in block order, so the weights
+    # do not depend on THREADS. A worker skips pairs whose faces are both wholly covered by
+    # ``covered`` as the blocks before have left it plus its own block's overlaps so far: both
+    # only grow, so such a face ends covered whatever is skipped.
+    for faces, sums in _in_order(measure, _query_blocks(centre, reach, normal, slack, cos_tol, limit), stop):
+        covered[faces] += sums
     c = np.minimum(covered / area, 1.0)
     weight[cand] = 1.0 - 0.5 * c
     return Shells(weight, int(np.count_nonzero(c > 0)), float(0.5 * (area * c).sum()))
@@ -119,10 +140,11 @@ def _centres_reaches(tri):
     return centre, np.sqrt(np.maximum(np.maximum(r2[0], r2[1]), r2[2]))
 
 
-def _in_order(fn, tasks):
+def _in_order(fn, tasks, stop):
     """Yield ``fn(task)`` (skipping None) for each task in order, THREADS at a time; a task
     that is None is a barrier: the work before it is finished first (so that a level's sorted
-    entries are freed before the next level's are built)."""
+    entries are freed before the next level's are built). ``stop`` (an Event that ``fn``
+    polls) is set on the way out, so that an error stops the work in flight at once."""
     from collections import deque
     from concurrent.futures import ThreadPoolExecutor
 
@@ -149,16 +171,18 @@ def _in_order(fn, tasks):
             if r is not None:
                 yield r
     finally:
+        stop.set()
         pool.shutdown(wait=True, cancel_futures=True)
 
 
-def _double_layers(qs, other, feat, tri, cos_tol, slack, gap, covered, area):
+def _double_layers(qs, other, feat, tri, cos_tol, slack, gap, covered, own, area):
     """(i, j, overlap) of the candidate pairs (qs, other) that are double layers: centroids
     within the sum of the reaches, normals opposite, each centroid within the slack of the
     other's plane (those in one pass over the gathered rows), then every corner within the
     gap, and the overlap measured. Pairs of two faces already wholly ``covered`` (their
-    weight is 1/2 whatever else overlaps them) are not measured: a crowd of coincident
-    layers then costs its candidates, not a clip per pair."""
+    weight is 1/2 whatever else overlaps them: ``covered`` + ``own``, lower bounds of their
+    final sums) are not measured: a crowd of coincident layers then costs its candidates, not
+    a clip per pair."""
     fq, fo = feat.take(qs, axis=1), feat.take(other, axis=1)  # (8, M) rows: contiguous
     d = fq[0] - fo[0]
     d2 = d * d
@@ -172,7 +196,7 @@ def _double_layers(qs, other, feat, tri, cos_tol, slack, gap, covered, area):
     ok &= np.abs(fq[4] * fo[0] + fq[5] * fo[1] + fq[6] * fo[2] - fq[7]) <= slack
     ok &= np.abs(fo[4] * fq[0] + fo[5] * fq[1] + fo[6] * fq[2] - fo[7]) <= slack
     qs, other = qs[ok], other[ok]
-    ok = (covered[qs] < area[qs]) | (covered[other] < area[other])
+    ok = (covered[qs] + own[qs] < area[qs]) | (covered[other] + own[other] < area[other])
     qs, other = qs[ok], other[ok]
     if len(qs):
         nq, no = feat[4:7, qs].T, feat[4:7, other].T
@@ -490,6 +514,10 @@ SEARCH_FACE_BYTES = 400.0
 SEARCH_ENTRY_BYTES = 120.0
 SEARCH_PAIR_BYTES = 1200.0
 SEARCH_QUERY_BYTES = 9 * 120.0
+#: Per face and worker thread: its block's overlaps by face and their marks; per face and
+#: block in flight: a block's result (the faces it touched and their sums).
+SEARCH_WORKER_FACE_BYTES = 9.0
+SEARCH_RESULT_FACE_BYTES = 16.0
 
 
 def search_bytes(mesh, geometry, two_sided) -> float:
@@ -508,7 +536,8 @@ def search_bytes(mesh, geometry, two_sided) -> float:
     normal = geometry.normal[cand]
     entries, per_bin = _entry_counts(normal, _chord(np.cos(np.radians(SHELL_ANGLE_DEG))))
     candidates = float(per_bin[_normal_bin(-normal)].sum())
-    return (C * SEARCH_FACE_BYTES + entries * SEARCH_ENTRY_BYTES
+    return (C * (SEARCH_FACE_BYTES + THREADS * SEARCH_WORKER_FACE_BYTES
+                 + (THREADS + 2) * SEARCH_RESULT_FACE_BYTES) + entries * SEARCH_ENTRY_BYTES
             + THREADS * min(PAIR_BLOCK, candidates) * SEARCH_PAIR_BYTES
             + (THREADS + 2) * min(QUERY_BLOCK, C) * SEARCH_QUERY_BYTES)
 
