@@ -32,6 +32,7 @@ already count from their own side only, which is the shell.
 """
 from __future__ import annotations
 
+import threading
 from dataclasses import dataclass
 
 import numpy as np
@@ -76,44 +77,131 @@ def find_shells(mesh, geometry, h: float, two_sided: np.ndarray) -> Shells:
     tri = mesh.vertices[mesh.faces[cand]]  # (C, 3, 3)
     normal = geometry.normal[cand]
     area = geometry.area[cand]
-    centre = tri.mean(axis=1)
-    reach = np.linalg.norm(tri - centre[:, None, :], axis=2).max(axis=1)
+    centre, reach = _centres_reaches(tri)
     gap = SHELL_GAP_VOXEL * h
     cos_tol = np.cos(np.radians(SHELL_ANGLE_DEG))
     # a centroid lies within the gap of a plane when every corner does: a cheap test first
     # (widened by the rounding of the offsets, so it only drops pairs the corners fail)
     offset = np.einsum("pk,pk->p", normal, centre)
     slack = gap + 1e-9 * float(np.abs(centre).max(initial=0.0) + gap)
-    # per face, one row gathered per candidate: centroid, reach, normal, plane offset
-    feat = np.column_stack([centre, reach, normal, offset])
+    # per face (a column), gathered per candidate: centroid, reach, normal, plane offset
+    feat = np.ascontiguousarray(np.vstack([centre.T, reach, normal.T, offset]))
     covered = np.zeros(len(cand))
     limit = MAX_PAIRS + MAX_PAIRS_PER_FACE * len(cand)
-    for qs, other in _candidate_pairs(centre, reach, normal, slack, cos_tol, limit):
-        qi, bj, o = _double_layers(qs, other, feat, tri, cos_tol, slack, gap, covered, area)
-        np.add.at(covered, qi, o)
-        np.add.at(covered, bj, o)
+
+    own = threading.local()  # per worker: its block's overlaps so far, by face
+    stop = threading.Event()
+
+    def measure(block):
+        if getattr(own, "acc", None) is None:
+            own.acc, own.mark = np.zeros(len(cand)), np.zeros(len(cand), bool)
+        acc, mark, touched = own.acc, own.mark, []
+        for qs, other in _block_pairs(block):
+            if stop.is_set():  # refused or failed: the blocks in flight stop within a chunk
+                return None
+            qi, bj, o = _double_layers(qs, other, feat, tri, cos_tol, slack, gap, covered, acc, area)
+            np.add.at(acc, qi, o)
+            np.add.at(acc, bj, o)
+            new = np.unique(np.concatenate([qi, bj]))
+            new = new[~mark[new]]
+            mark[new] = True
+            touched.append(new)  # (each face once a block: at most all faces)
+        if not touched:
+            return None
+        faces = np.concatenate(touched)
+        sums = acc[faces]
+        acc[faces] = 0.0
+        mark[faces] = False
+        return faces, sums
+
+    # query blocks are independent: THREADS workers measure them (NumPy releases the GIL in
+    # its loops) while this thread keys the next ones; each block's overlaps are summed per
+    # face by its worker, in its pairs' order, and added here in block order, so the weights
+    # do not depend on THREADS. A worker skips pairs whose faces are both wholly covered by
+    # ``covered`` as the blocks before have left it plus its own block's overlaps so far: both
+    # only grow, so such a face ends covered whatever is skipped.
+    for faces, sums in _in_order(measure, _query_blocks(centre, reach, normal, slack, cos_tol, limit), stop):
+        covered[faces] += sums
     c = np.minimum(covered / area, 1.0)
     weight[cand] = 1.0 - 0.5 * c
     return Shells(weight, int(np.count_nonzero(c > 0)), float(0.5 * (area * c).sum()))
 
 
-def _double_layers(qs, other, feat, tri, cos_tol, slack, gap, covered, area):
-    """(i, j, overlap) of the candidate pairs (qs, other) that are double layers: normals
-    opposite, each centroid within the slack of the other's plane, then every corner within
-    the gap, and the overlap measured. Pairs of two faces already wholly ``covered`` (their
-    weight is 1/2 whatever else overlaps them) are not measured: a crowd of coincident
-    layers then costs its candidates, not a clip per pair."""
-    fq, fo = feat[qs], feat[other]
-    ok = fq[:, 4] * fo[:, 4] + fq[:, 5] * fo[:, 5] + fq[:, 6] * fo[:, 6] < -cos_tol
-    ok &= np.abs(fq[:, 4] * fo[:, 0] + fq[:, 5] * fo[:, 1] + fq[:, 6] * fo[:, 2] - fq[:, 7]) <= slack
-    ok &= np.abs(fo[:, 4] * fq[:, 0] + fo[:, 5] * fq[:, 1] + fo[:, 6] * fq[:, 2] - fo[:, 7]) <= slack
+def _centres_reaches(tri):
+    """(centroid, reach) of triangles (C, 3, 3): ``tri.mean(axis=1)`` and the largest
+    ``np.linalg.norm`` of a corner's offset, in the same operations (the same bits), per
+    column instead of reductions over short strided axes."""
+    centre = (tri[:, 0] + tri[:, 1] + tri[:, 2]) / 3.0
+    r2 = []
+    for c in range(3):
+        d = tri[:, c] - centre
+        d *= d
+        r2.append(d[:, 0] + d[:, 1] + d[:, 2])
+    return centre, np.sqrt(np.maximum(np.maximum(r2[0], r2[1]), r2[2]))
+
+
+def _in_order(fn, tasks, stop):
+    """Yield ``fn(task)`` (skipping None) for each task in order, THREADS at a time; a task
+    that is None is a barrier: the work before it is finished first (so that a level's sorted
+    entries are freed before the next level's are built). ``stop`` (an Event that ``fn``
+    polls) is set on the way out, so that an error stops the work in flight at once."""
+    from collections import deque
+    from concurrent.futures import ThreadPoolExecutor
+
+    from .jobs import THREADS
+
+    if THREADS == 1:
+        for t in tasks:
+            r = None if t is None else fn(t)
+            if r is not None:
+                yield r
+        return
+    pool = ThreadPoolExecutor(THREADS)
+    pending = deque()
+    try:
+        for t in tasks:
+            if t is not None:
+                pending.append(pool.submit(fn, t))
+            while pending and (t is None or len(pending) > THREADS):
+                r = pending.popleft().result()
+                if r is not None:
+                    yield r
+        while pending:
+            r = pending.popleft().result()
+            if r is not None:
+                yield r
+    finally:
+        stop.set()
+        pool.shutdown(wait=True, cancel_futures=True)
+
+
+def _double_layers(qs, other, feat, tri, cos_tol, slack, gap, covered, own, area):
+    """(i, j, overlap) of the candidate pairs (qs, other) that are double layers: centroids
+    within the sum of the reaches, normals opposite, each centroid within the slack of the
+    other's plane (those in one pass over the gathered rows), then every corner within the
+    gap, and the overlap measured. Pairs of two faces already wholly ``covered`` (their
+    weight is 1/2 whatever else overlaps them: ``covered`` + ``own``, lower bounds of their
+    final sums) are not measured: a crowd of coincident layers then costs its candidates, not
+    a clip per pair."""
+    fq, fo = feat.take(qs, axis=1), feat.take(other, axis=1)  # (8, M) rows: contiguous
+    d = fq[0] - fo[0]
+    d2 = d * d
+    d = fq[1] - fo[1]
+    d2 += d * d
+    d = fq[2] - fo[2]
+    d2 += d * d
+    lim = fq[3] + fo[3]
+    ok = d2 <= lim * lim
+    ok &= fq[4] * fo[4] + fq[5] * fo[5] + fq[6] * fo[6] < -cos_tol
+    ok &= np.abs(fq[4] * fo[0] + fq[5] * fo[1] + fq[6] * fo[2] - fq[7]) <= slack
+    ok &= np.abs(fo[4] * fq[0] + fo[5] * fq[1] + fo[6] * fq[2] - fo[7]) <= slack
     qs, other = qs[ok], other[ok]
-    ok = (covered[qs] < area[qs]) | (covered[other] < area[other])
+    ok = (covered[qs] + own[qs] < area[qs]) | (covered[other] + own[other] < area[other])
     qs, other = qs[ok], other[ok]
     if len(qs):
-        nq, no = feat[qs, 4:7], feat[other, 4:7]
-        ok = (_max_plane_distance(tri[other], feat[qs, :3], nq) <= gap) & \
-             (_max_plane_distance(tri[qs], feat[other, :3], no) <= gap)
+        nq, no = feat[4:7, qs].T, feat[4:7, other].T
+        ok = (_max_plane_distance(tri[other], feat[:3, qs].T, nq) <= gap) & \
+             (_max_plane_distance(tri[qs], feat[:3, other].T, no) <= gap)
         qs, other, nq = qs[ok], other[ok], nq[ok]
     if not len(qs):
         return qs, other, np.zeros(0)
@@ -153,17 +241,44 @@ def _chord(cos_tol):
 
 
 def _normal_entries(normal, delta):
-    """(face, bin) of each normal bin the face's tolerance box touches, in one pass."""
+    """(face, bin) of each normal bin the face's tolerance box touches: one pass over the
+    faces per offset (dx, dy, dz) from the box's lowest bin (at most 3 a side)."""
     k = int(round(2.0 / NORMAL_BIN))
     lo_b, nb = _bins_per_axis(normal, delta)
-    count = nb.prod(axis=1)
-    ent_face = np.repeat(np.arange(len(normal)), count)
-    t = np.arange(len(ent_face)) - np.repeat(np.cumsum(count) - count, count)
-    nb_e, lo_e = nb[ent_face], lo_b[ent_face]
-    b2 = t % nb_e[:, 2]
-    t //= nb_e[:, 2]
-    ent_bin = ((lo_e[:, 0] + t // nb_e[:, 1]) * k + lo_e[:, 1] + t % nb_e[:, 1]) * k + lo_e[:, 2] + b2
-    return ent_face, ent_bin
+    base = (lo_b[:, 0] * k + lo_b[:, 1]) * k + lo_b[:, 2]
+    faces, bins = [], []
+    for dx in range(int(nb[:, 0].max(initial=0))):
+        fx = np.flatnonzero(nb[:, 0] > dx)
+        for dy in range(int(nb[fx, 1].max(initial=0))):
+            fy = fx[nb[fx, 1] > dy]
+            for dz in range(int(nb[fy, 2].max(initial=0))):
+                f = fy[nb[fy, 2] > dz]
+                faces.append(f)
+                bins.append(base[f] + ((dx * k + dy) * k + dz))
+    if not faces:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    return np.concatenate(faces), np.concatenate(bins)
+
+
+def _entry_counts(normal, delta):
+    """(entries, (bins,) entries per bin) of :func:`_normal_entries` without forming them:
+    each face's box of bins added to a difference array (+-1 at its 8 corners, summed along
+    the three axes)."""
+    k = int(round(2.0 / NORMAL_BIN))
+    lo, nb = _bins_per_axis(normal, delta)
+    hi = lo + nb
+    m = k + 1
+    diff = np.zeros(m ** 3, np.int64)
+    for cx in (0, 1):
+        for cy in (0, 1):
+            for cz in (0, 1):
+                key = ((hi[:, 0] if cx else lo[:, 0]) * m + (hi[:, 1] if cy else lo[:, 1])) * m \
+                    + (hi[:, 2] if cz else lo[:, 2])
+                diff += (-1 if (cx + cy + cz) % 2 else 1) * np.bincount(key, minlength=m ** 3)
+    diff = diff.reshape(m, m, m)
+    for axis in range(3):
+        np.cumsum(diff, axis=axis, out=diff)
+    return int(nb.prod(axis=1).sum()), diff[:-1, :-1, :-1].ravel()
 
 
 def _bin_frames():
@@ -186,11 +301,48 @@ MAX_PAIRS_PER_FACE = 256
 
 
 def _candidate_pairs(centre, reach, normal, slack, cos_tol, limit=float("inf")):
-    """Yield (i, j) index arrays (at most ``PAIR_BLOCK`` long) of face pairs whose centroids
-    lie within reach_i + reach_j, among them every pair whose normals are opposite within the
+    """Yield (i, j) index arrays (at most ``PAIR_BLOCK`` long) of face pairs among which are
+    all whose centroids lie within reach_i + reach_j, whose normals are opposite within the
     angle of ``cos_tol`` and whose centroids lie within ``slack`` of each other's plane
     (:func:`_double_layers` tests those); each unordered pair once (i the face of higher
-    level, or the lower index of two of one level).
+    level, or the lower index of two of one level). :func:`_query_blocks` keys them,
+    :func:`_block_pairs` expands a block."""
+    for block in _query_blocks(centre, reach, normal, slack, cos_tol, limit):
+        if block is not None:
+            yield from _block_pairs(block)
+
+
+@dataclass
+class _QueryBlock:
+    """Query faces ``q`` of level ``L`` and, per face and column (9 a face), the range
+    ``start .. start + n`` of the sorted entries ``sface`` it reads (``lev``: each face's
+    level)."""
+
+    q: np.ndarray
+    start: np.ndarray
+    n: np.ndarray
+    sface: np.ndarray
+    lev: np.ndarray
+    L: int
+
+
+def _block_pairs(block):
+    """(i, j) arrays of a block's candidates, at most ``PAIR_BLOCK`` long: each unordered
+    pair once (a smaller face meets a level-L face only here; two level-L faces meet twice:
+    keep i < j)."""
+    for slot, idx in _expand(block.start, block.n, PAIR_BLOCK):
+        qs = block.q[slot // 9].astype(np.int32)
+        other = block.sface[idx]
+        keep = (block.lev[other] < block.L) | (qs < other)
+        yield qs[keep], other[keep]
+
+
+def _query_blocks(centre, reach, normal, slack, cos_tol, limit=float("inf")):
+    """Yield :class:`_QueryBlock` s (and None after each level's last) whose candidate pairs
+    hold every pair of faces whose centroids lie within reach_i + reach_j, whose normals are
+    opposite within the angle of ``cos_tol`` and whose centroids lie within ``slack`` of
+    each other's plane (:func:`_double_layers` tests those). Raises (the work bound) once the
+    candidates counted so far pass ``limit``, before the block that passes it is yielded.
 
     Faces are put in levels by reach (a factor ``LEVEL_RATIO`` each). Each face enters every
     normal bin its tolerance box touches, with its position in the bin's frame (t1, t2, a):
@@ -212,9 +364,9 @@ def _candidate_pairs(centre, reach, normal, slack, cos_tol, limit=float("inf")):
     qbin = _normal_bin(-normal)
     q_uvs = np.einsum("fij,fj->fi", frames[qbin], rel)
     tilt = np.linalg.norm(frames[qbin, 2] + normal, axis=1)
+    q_n = np.einsum("fij,fj->fi", frames[qbin], normal)  # the normal in the frame: n_s < 0
     nbins = len(frames)
     lev8 = level.astype(np.int8) if level.max() < 127 else level
-    cx, cy, cz = (np.ascontiguousarray(centre[:, a]) for a in range(3))
     du = np.repeat(np.arange(-1, 2), 3)
     dv = np.tile(np.arange(-1, 2), 3)
     world = rel - rel.min(axis=0)  # >= 0, for the occupancy cells
@@ -238,6 +390,12 @@ def _candidate_pairs(centre, reach, normal, slack, cos_tol, limit=float("inf")):
         order = np.argsort(key)
         skey, sface = key[order], ent_face[sel][order].astype(np.int32)
         del key, order, iu, iv, e_uvs
+        # queries in key order: each block's column lookups then walk the sorted entries
+        # forwards (cache-friendly binary searches and gathers)
+        qu = np.floor((q_uvs[big, 0] + D) / cell).astype(np.int64)
+        qv = np.floor((q_uvs[big, 1] + D) / cell).astype(np.int64)
+        big = big[np.argsort((qbin[big] * side + qu) * side + qv, kind="stable")]
+        del qu, qv
         for s0 in range(0, len(big), QUERY_BLOCK):
             q = big[s0:s0 + QUERY_BLOCK]
             u, v, s = q_uvs[q].T
@@ -251,12 +409,25 @@ def _candidate_pairs(centre, reach, normal, slack, cos_tol, limit=float("inf")):
             gx = np.maximum(np.maximum(lo_u - u[:, None], u[:, None] - lo_u - cell), 0.0)
             gy = np.maximum(np.maximum(lo_v - v[:, None], v[:, None] - lo_v - cell), 0.0)
             near = gx * gx + gy * gy <= (R * R)[:, None] * (1.0 + 1e-9)
-            half = slack * (1.0 + 1e-9) + tilt[q] * R + 1e-9 * D
+            half = (slack * (1.0 + 1e-9) + tilt[q] * R + 1e-9 * D)[:, None]
+            # tighter per column: the plane's rise over the part of the column within R
+            # (n_u du + n_v dv + n_s ds = -n.(c_j - c_q), within the slack)
+            nu, nv, ns = q_n[q].T
+            du_lo = np.maximum(lo_u - u[:, None], -R[:, None])
+            du_hi = np.minimum(lo_u + cell - u[:, None], R[:, None])
+            dv_lo = np.maximum(lo_v - v[:, None], -R[:, None])
+            dv_hi = np.minimum(lo_v + cell - v[:, None], R[:, None])
+            a_u, b_u = nu[:, None] * du_lo, nu[:, None] * du_hi
+            a_v, b_v = nv[:, None] * dv_lo, nv[:, None] * dv_hi
+            c = (-ns * (1.0 - 1e-9))[:, None]  # a.(-n) > 0.9 (a normal's bin axis)
+            pad = (slack * (1.0 + 1e-9) + 1e-9 * D * (1.0 + 2.0 * np.abs(nu) + 2.0 * np.abs(nv)))[:, None]
+            lo = np.maximum((np.minimum(a_u, b_u) + np.minimum(a_v, b_v) - pad) / c, -half)
+            hi = np.minimum((np.maximum(a_u, b_u) + np.maximum(a_v, b_v) + pad) / c, half)
             g = ((qbin[q][:, None] * side + cu) * side + cv) << kbits
-            t_lo = np.clip(np.floor((s - half + D) / tick) - 1, 0, ticks - 1).astype(np.int64)
-            t_hi = np.clip(np.floor((s + half + D) / tick) + 1, 0, ticks - 1).astype(np.int64)
-            start = np.searchsorted(skey, (g + t_lo[:, None]).ravel(), side="left")
-            stop = np.searchsorted(skey, (g + t_hi[:, None]).ravel(), side="right")
+            t_lo = np.clip(np.floor((s[:, None] + lo + D) / tick) - 1, 0, ticks - 1).astype(np.int64)
+            t_hi = np.clip(np.floor((s[:, None] + hi + D) / tick) + 1, 0, ticks - 1).astype(np.int64)
+            start = np.searchsorted(skey, (g + t_lo).ravel(), side="left")
+            stop = np.searchsorted(skey, (g + t_hi).ravel(), side="right")
             n = np.where(near.ravel(), stop - start, 0)
             seen += int(n.sum())
             if seen > limit:
@@ -264,23 +435,9 @@ def _candidate_pairs(centre, reach, normal, slack, cos_tol, limit=float("inf")):
                     f"the thin-shell search would compare more than {int(limit):,} face pairs "
                     f"({len(centre):,} two-sided faces, many stacked on one another); "
                     "bake with --no-shells (the add-on: Thin Shells Once off) to count every layer")
-            for slot, idx in _expand(start, n, PAIR_BLOCK):
-                qs = q[slot // 9].astype(np.int32)
-                other = sface[idx]
-                # each unordered pair once: a smaller face meets a level-L face only here; two
-                # level-L faces meet twice (keep i < j)
-                keep = (lev8[other] < L) | (qs < other)
-                qs, other = qs[keep], other[keep]
-                # per axis: (M,) temporaries instead of (M, 3) gathers
-                da = cx[qs] - cx[other]
-                d2 = da * da
-                da = cy[qs] - cy[other]
-                d2 += da * da
-                da = cz[qs] - cz[other]
-                d2 += da * da
-                lim = reach[qs] + reach[other]
-                ok = d2 <= lim * lim
-                yield qs[ok], other[ok]
+            yield _QueryBlock(q, start, n, sface, lev8, int(L))
+        del skey, sface
+        yield None
 
 
 #: Cells x normal bins of _occupied_queries' byte tables at most (coarser cells beyond: a few
@@ -357,24 +514,32 @@ SEARCH_FACE_BYTES = 400.0
 SEARCH_ENTRY_BYTES = 120.0
 SEARCH_PAIR_BYTES = 1200.0
 SEARCH_QUERY_BYTES = 9 * 120.0
+#: Per face and worker thread: its block's overlaps by face and their marks; per face and
+#: block in flight: a block's result (the faces it touched and their sums).
+SEARCH_WORKER_FACE_BYTES = 9.0
+SEARCH_RESULT_FACE_BYTES = 16.0
 
 
 def search_bytes(mesh, geometry, two_sided) -> float:
     """Upper bound on the extra bytes :func:`find_shells` allocates: per considered face,
-    per normal-bin entry (counted as the search forms them), and one block of pairs and of
-    queries, whatever the number of candidate pairs (a block holds at most ``PAIR_BLOCK``
-    pairs, and never more than all the candidates: each face reads at most the entries of the
-    one bin it reads)."""
+    per normal-bin entry (counted as the search forms them), and a block of pairs per worker
+    thread and a block of queries per block in flight (the workers', the next ones queued
+    and the one being keyed), whatever the number of candidate pairs (a block holds at most
+    ``PAIR_BLOCK`` pairs, and never more than all the candidates: each face reads at most the
+    entries of the one bin it reads)."""
+    from .jobs import THREADS
+
     cand = shell_faces(mesh, geometry, two_sided)
     C = len(cand)
     if C < 2:
         return 0.0
     normal = geometry.normal[cand]
-    _, ent_bin = _normal_entries(normal, _chord(np.cos(np.radians(SHELL_ANGLE_DEG))))
-    per_bin = np.bincount(ent_bin, minlength=int(round(2.0 / NORMAL_BIN)) ** 3)
+    entries, per_bin = _entry_counts(normal, _chord(np.cos(np.radians(SHELL_ANGLE_DEG))))
     candidates = float(per_bin[_normal_bin(-normal)].sum())
-    return (C * SEARCH_FACE_BYTES + len(ent_bin) * SEARCH_ENTRY_BYTES
-            + min(PAIR_BLOCK, candidates) * SEARCH_PAIR_BYTES + min(QUERY_BLOCK, C) * SEARCH_QUERY_BYTES)
+    return (C * (SEARCH_FACE_BYTES + THREADS * SEARCH_WORKER_FACE_BYTES
+                 + (THREADS + 2) * SEARCH_RESULT_FACE_BYTES) + entries * SEARCH_ENTRY_BYTES
+            + THREADS * min(PAIR_BLOCK, candidates) * SEARCH_PAIR_BYTES
+            + (THREADS + 2) * min(QUERY_BLOCK, C) * SEARCH_QUERY_BYTES)
 
 
 def _max_plane_distance(tri, point, normal):
@@ -427,54 +592,48 @@ def clipped_area(subject, clip):
     out[inside] = 0.5 * np.abs(twice[inside])
     rest = np.flatnonzero(~apart & ~inside)
     if len(rest):
-        out[rest] = _sutherland_hodgman(sx[:, rest].T, sy[:, rest].T, cx[:, rest], cy[:, rest])
+        out[rest] = _sutherland_hodgman(sx[:, rest], sy[:, rest], cx[:, rest], cy[:, rest])
     return out
 
 
+#: Pairs per chunk of the clip's stages (their 24-vertex paths stay a few MB).
+CLIP_CHUNK = 1 << 12
+
+
 def _sutherland_hodgman(x, y, cx, cy):
-    """Area of polygons (x, y) (P, 3) clipped by the CCW triangles (cx, cy) (3, P)."""
-    count = np.full(len(x), 3)
-    for e in range(3):
-        f = (e + 1) % 3
-        x, y, count = _clip_half_plane(x, y, count, cx[e], cy[e], cx[f], cy[f])
-    xq, yq = _next_vertex(x, count), _next_vertex(y, count)
-    valid = np.arange(x.shape[1])[None] < count[:, None]
-    return 0.5 * np.abs(np.where(valid, x * yq - y * xq, 0.0).sum(axis=1))
+    """Area of triangles (x, y) (3, P) clipped by the CCW triangles (cx, cy) (3, P).
+
+    No stage compacts its polygons: each keeps twice its input's vertices, per vertex itself
+    if inside the edge's line or else its projection onto the line, then the crossing of its
+    edge with the line if it crosses (else the vertex again). That path differs from the
+    clipped polygon by runs out and back along the line, which add no area (the area of a
+    closed path is the integral of its winding number, which the runs leave unchanged inside
+    the half-plane), so the shoelace of the last stage's 24 vertices is the clipped area."""
+    out = np.empty(x.shape[1])
+    for c0 in range(0, x.shape[1], CLIP_CHUNK):
+        c = slice(c0, c0 + CLIP_CHUNK)
+        px, py = x[:, c], y[:, c]
+        for e in range(3):
+            f = (e + 1) % 3
+            px, py = _clip_half_plane(px, py, cx[e, c], cy[e, c], cx[f, c], cy[f, c])
+        qx, qy = np.roll(px, -1, axis=0), np.roll(py, -1, axis=0)
+        out[c] = 0.5 * np.abs((px * qy - py * qx).sum(axis=0))
+    return out
 
 
-def _next_vertex(x, count):
-    """(P, M): each vertex's successor along its polygon of ``count`` vertices."""
-    nxt = np.empty_like(x)
-    nxt[:, :-1] = x[:, 1:]
-    last = np.arange(x.shape[1] - 1)[None] + 1 >= count[:, None]  # (vertex count - 1: back to 0)
-    nxt[:, :-1][last] = np.broadcast_to(x[:, :1], last.shape)[last]
-    nxt[:, -1] = x[:, 0]
-    return nxt
-
-
-def _clip_half_plane(x, y, count, ax, ay, bx, by):
-    """Keep the part of each convex polygon (x, y) (P, M) left of the line a -> b (the inside
-    of a CCW edge): (P, M + 1) polygons and their vertex counts."""
-    P, M = x.shape
-    valid = np.arange(M)[None] < count[:, None]
-    ex, ey = (bx - ax)[:, None], (by - ay)[:, None]
-    sp = ex * (y - ay[:, None]) - ey * (x - ax[:, None])
-    sq = _next_vertex(sp, count)
-    inp, inq = sp >= 0, sq >= 0
-    den = sp - sq
-    t = np.where(den != 0, sp / np.where(den != 0, den, 1.0), 0.0)
-    keep = np.empty((P, 2 * M), dtype=bool)
-    keep[:, 0::2] = valid & inp
-    keep[:, 1::2] = valid & (inp != inq)
-    pos = np.cumsum(keep, axis=1) - 1
-    r, c = np.nonzero(keep & (pos <= M))  # (a convex polygon gains one vertex at most)
-    slot = pos[r, c]
-    outs = []
-    for v in (x, y):
-        cand = np.empty((P, 2 * M))
-        cand[:, 0::2] = v
-        cand[:, 1::2] = v + t * (_next_vertex(v, count) - v)
-        o = np.zeros((P, M + 1))
-        o[r, slot] = cand[r, c]
-        outs.append(o)
-    return outs[0], outs[1], np.minimum(pos[:, -1] + 1, M + 1)
+def _clip_half_plane(x, y, ax, ay, bx, by):
+    """The paths (x, y) (M, P) kept left of the lines a -> b (the inside of a CCW edge), as
+    (2M, P) paths (see :func:`_sutherland_hodgman`)."""
+    ex, ey = bx - ax, by - ay
+    s = ex * (y - ay) - ey * (x - ax)
+    inside = s >= 0
+    k = s / (ex * ex + ey * ey)
+    ox, oy = np.empty((2 * len(x), x.shape[1])), np.empty((2 * len(x), x.shape[1]))
+    ox[0::2] = np.where(inside, x, x + k * ey)
+    oy[0::2] = np.where(inside, y, y - k * ex)
+    sn = np.roll(s, -1, axis=0)
+    cross = inside != (sn >= 0)
+    t = s / np.where(cross, s - sn, 1.0)
+    ox[1::2] = np.where(cross, x + t * (np.roll(x, -1, axis=0) - x), ox[0::2])
+    oy[1::2] = np.where(cross, y + t * (np.roll(y, -1, axis=0) - y), oy[0::2])
+    return ox, oy
