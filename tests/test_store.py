@@ -182,30 +182,38 @@ def test_interrupt_while_waiting_for_the_vdb(fake_kind, tmp_path, monkeypatch):
 
     store.save(tmp_path / "t", make(1))
     before = {p: (tmp_path / p).read_bytes() for p in ("t.vdb", "t.a3t")}
-    sidecar_done = threading.Event()
+    # events, not sleeps: under load a sleep did not guarantee the main thread was waiting
+    waiting, handled = threading.Event(), threading.Event()
     main = threading.main_thread().ident
-    real_prepare, real_write = sidecar.prepare_sidecar, core.vdb_file.write
+    real_wait, real_write = store._wait_shielded, core.vdb_file.write
     worker = []
 
-    def prepare_then_flag(*a, **k):
-        tmp = real_prepare(*a, **k)
-        sidecar_done.set()
-        return tmp
+    def flag_then_wait(job):
+        waiting.set()
+        return real_wait(job)
+
+    def interrupt(signum, frame):
+        handled.set()
+        raise KeyboardInterrupt
 
     def interrupted_write(*a, **k):
         worker.append(threading.current_thread())
         digest = real_write(*a, **k)
-        sidecar_done.wait(10)
-        time.sleep(0.2)  # the main thread is waiting for this one by now
+        assert waiting.wait(60)  # the sidecar is done and save waits for this thread
         signal.pthread_kill(main, signal.SIGINT)
-        time.sleep(0.3)
+        assert handled.wait(60)  # the interrupt reached the main thread while it waited
+        time.sleep(0.5)  # still writing: a save that did not wait would return before this
         return digest
 
-    monkeypatch.setattr(sidecar, "prepare_sidecar", prepare_then_flag)
+    monkeypatch.setattr(store, "_wait_shielded", flag_then_wait)
     monkeypatch.setattr(core.vdb_file, "write", interrupted_write)
-    with pytest.raises(KeyboardInterrupt):
-        store.save(tmp_path / "t", make(2))
-    assert worker and not worker[0].is_alive()
+    previous = signal.signal(signal.SIGINT, interrupt)
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            store.save(tmp_path / "t", make(2))
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    assert handled.is_set() and worker and not worker[0].is_alive()
     assert sorted(os.listdir(tmp_path)) == ["t.a3t", "t.vdb"]
     assert {p: (tmp_path / p).read_bytes() for p in before} == before
 
