@@ -63,12 +63,47 @@ def _fingerprint(path: str):
 
 def remember_bake(obj, prefix: str, files) -> None:
     """Record on ``obj`` the files its bake just wrote, with their size and mtime."""
+    from ..core import directional_vdb
+
     record = {"prefix": os.path.abspath(prefix), "name": obj.name, "blend": bpy.data.filepath,
               "files": {}}
+    # a Directional Volume file derived from the previous bake at this prefix stays recorded
+    # (unchanged since, it is cleaned with the pair on a rename; stale, Import remakes it)
+    derived = os.path.abspath(directional_vdb.path_for(prefix))
+    with contextlib.suppress(ValueError, TypeError, AttributeError):
+        old = json.loads(getattr(obj, properties.OBJECT_RECORD, "") or "{}")
+        if old.get("prefix") == record["prefix"] and derived in old.get("files", {}):
+            record["files"][derived] = old["files"][derived]
     for path in files:
         with contextlib.suppress(OSError):
             record["files"][os.path.abspath(path)] = _fingerprint(path)
     setattr(obj, properties.OBJECT_RECORD, json.dumps(record))
+
+
+def remember_volume_file(obj, path: str) -> None:
+    """Add ``path`` (a Directional Volume's file, derived from ``obj``'s last bake) to the
+    files recorded on ``obj``, so a rename cleans it with the pair."""
+    from ..core import directional_vdb
+
+    raw = getattr(obj, properties.OBJECT_RECORD, "")
+    try:
+        record = json.loads(raw) if raw else {}
+        prefix = str(record.get("prefix", ""))
+    except (ValueError, TypeError, AttributeError):
+        return
+    path = os.path.abspath(path)
+    if not prefix or path != os.path.abspath(directional_vdb.path_for(prefix)):
+        return
+    with contextlib.suppress(OSError):
+        record.setdefault("files", {})[path] = _fingerprint(path)
+        setattr(obj, properties.OBJECT_RECORD, json.dumps(record))
+
+
+def _pair_files(prefix: str) -> set:
+    """The files a bake at ``prefix`` owns: the pair and its derived Directional Volume file."""
+    from ..core import directional_vdb, store
+
+    return {os.path.abspath(p) for p in (*store.paths(prefix), directional_vdb.path_for(prefix))}
 
 
 def forget_renamed_bake(obj, prefix: str) -> tuple:
@@ -98,9 +133,7 @@ def forget_renamed_bake(obj, prefix: str) -> tuple:
         return [], []
     if not old_name or old_name == obj.name or old_name in bpy.data.objects:
         return [], []  # not renamed: a copy (Shift+D copies the record) or another object's name
-    from ..core import store
-
-    pair = {os.path.abspath(p) for p in store.paths(old)}  # never any other file
+    pair = _pair_files(old)  # never any other file
     present = {}
     for path, fp in files.items():
         with contextlib.suppress(OSError):
@@ -507,12 +540,15 @@ class ANISO3DTEX_OT_import_volume(bpy.types.Operator):
                             and properties.safe_name(o.name) == base), None)
             obj = volume.volume_from_vdb(prefix + ".vdb", name=f"Aniso3DTex {base}",
                                          collection=None, source=src, material=kind)
+            if src is not None:  # a derived directional file goes with the pair on a rename
+                remember_volume_file(src, bpy.path.abspath(obj.data.filepath))
         except (InputError, OSError, RuntimeError) as exc:
             msg = _describe(exc)
             self.report({"ERROR"}, msg)
             settings.last_message = msg
             return {"CANCELLED"}
-        msg = f"Volume object '{obj.name}' shows {prefix}.vdb ({kind.title()} material: {why})"
+        shown = os.path.normpath(bpy.path.abspath(obj.data.filepath))
+        msg = f"Volume object '{obj.name}' shows {shown} ({kind.title()} material: {why})"
         settings.last_message = msg
         self.report({"INFO"}, msg)
         return {"FINISHED"}

@@ -15,7 +15,8 @@ Two materials:
   would apply it twice), Color <- Attribute ``color`` (albedo; Absorption Color black, so
   extinction = density and scattering = colour x density), Anisotropy ``ISOTROPIC_ANISOTROPY``.
 * **Directional** (Cycles with OSL, CPU or OptiX): the OSL script ``shaders/aniso_volume.osl``
-  reads the per-voxel SGGX matrix (core.sggx: six float grids ``sggx_xx`` ... ``sggx_yz``) and
+  reads the per-voxel SGGX matrix (core.sggx: six float grids ``sggx_xx`` ... ``sggx_yz``, in
+  ``PREFIX.directional.vdb``, derived from the bake's ``.a3t`` on first use: core.directional_vdb) and
   the colour through Attribute nodes (an Attribute node is also what makes Cycles load a grid) and
   returns the direction-dependent extinction sqrt(w^T S w) / h. The script is stored in the
   .blend as a text block, its bytecode in the node. The material has a second output for
@@ -166,6 +167,27 @@ def material_kind(obj) -> str | None:
     return "ISOTROPIC" if PRINCIPLED_NODE in mat.node_tree.nodes else None
 
 
+def directional_file(vdb_path) -> str:
+    """The file a Directional Volume of the bake ``vdb_path`` (its ``PREFIX.vdb``) shows:
+    that file if it carries the directional grids (an older bake, or a VDB written with
+    them), else ``PREFIX.directional.vdb``, derived from ``PREFIX.a3t`` now unless it is
+    current (core.directional_vdb). RuntimeError naming the problem if neither can be."""
+    from ..core import directional_vdb
+    from ..core.errors import FormatError, InputError
+
+    path = os.path.abspath(os.fspath(vdb_path))
+    prefix = directional_vdb.prefix_of(path)
+    try:
+        if prefix is None:
+            if not directional_vdb.has_grids(path):
+                raise InputError(f"{path} lacks the directional grids (and is not a bake's .vdb "
+                                 f"with its .a3t beside it): use the Isotropic material")
+            return path
+        return directional_vdb.ensure(prefix)
+    except (InputError, FormatError, OSError) as e:
+        raise RuntimeError(str(e)) from None
+
+
 def _find_by_source(source):
     for o in bpy.data.objects:
         if o.type == "VOLUME" and source is not None and o.get(SOURCE_PROP) == source:
@@ -181,8 +203,9 @@ def volume_from_vdb(vdb_path, name: str = "Aniso3DTex Volume", collection=None, 
         follows Blender's *Relative Paths* preference (on by default).
     source : the baked object; a Volume made from it before (under another name) is updated
         and renamed to ``name`` instead of adding a second one.
-    material : 'ISOTROPIC' or 'DIRECTIONAL' (needs the VDB's sggx grids and Cycles' OSL:
-        ``scene.cycles.shading_system`` is switched on).
+    material : 'ISOTROPIC' or 'DIRECTIONAL' (the Volume then shows :func:`directional_file`,
+        the file with the sggx grids; needs Cycles' OSL: ``scene.cycles.shading_system`` is
+        switched on).
     Returns the object. Raises RuntimeError if Blender cannot read the file.
     """
     if material not in ("ISOTROPIC", "DIRECTIONAL"):
@@ -190,6 +213,8 @@ def volume_from_vdb(vdb_path, name: str = "Aniso3DTex Volume", collection=None, 
     if relative is None:
         relative = bool(bpy.context.preferences.filepaths.use_relative_paths)
     path = os.path.abspath(os.fspath(vdb_path))
+    if material == "DIRECTIONAL":
+        path = directional_file(path)
     stored = bpy.path.relpath(path) if relative and bpy.data.filepath else path
     obj = _find_by_source(source)
     if obj is not None and obj.name != name:
@@ -216,7 +241,7 @@ def volume_from_vdb(vdb_path, name: str = "Aniso3DTex Volume", collection=None, 
     h = _voxel_size(volume)
     if material == "DIRECTIONAL":
         missing = set(sggx.GRIDS) - {g.name for g in volume.grids}
-        if missing:
+        if missing:  # (directional_file made sure they are there: a file changed meanwhile)
             raise RuntimeError(f"{path} lacks the directional grids {', '.join(sorted(missing))}: "
                                f"bake again with this version, or use the Isotropic material")
     old = volume.materials[0] if volume.materials else None

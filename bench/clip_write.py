@@ -8,8 +8,8 @@ For each, medians of ``runs`` in this process:
   voxel size (bench.timing), the reference;
 * ``clip_s``: the default bake's clip (``core.bake``'s own timing: with the piece centroids
   and second moments when the mesh is textured, as the texture lookup needs);
-* ``write_s``: ``core.store.save`` of the bake's texture (encodings, sidecar, VDB grids),
-  with ``sggx_fit_s``, the Volume material's SGGX fit inside it (``core.sggx.volume_grids``);
+* ``write_s``: ``core.store.save`` of the bake's texture (encodings, sidecar, VDB grids; the
+  Directional Volume's SGGX grids are derived at import, not here: core.directional_vdb);
 * ``clip_over_openvdb`` (budget 0.45) and ``write_over_openvdb`` (budget 0.2).
 
     .venv/bin/python bench/clip_write.py [--quick]
@@ -32,7 +32,7 @@ import numpy as np  # noqa: E402
 
 from bench.textured import assets, load  # noqa: E402
 from bench.timing import main as bench_main, openvdb_level_set  # noqa: E402
-from core import sggx, store  # noqa: E402
+from core import store  # noqa: E402
 from core.bake import bake  # noqa: E402
 from core.grid import Grid  # noqa: E402
 
@@ -47,18 +47,13 @@ def case(name, mesh, res, runs, out_dir):
         t_vdb = time.perf_counter() - t0
         r = bake(mesh, grid, kind="improved", points=24)
         t0 = time.perf_counter()
-        sggx.volume_grids(r.texture)
-        t_fit = time.perf_counter() - t0
-        t0 = time.perf_counter()
         store.save(os.path.join(out_dir, "t"), r.texture)
-        rows.append((t_vdb, r.stats["seconds"]["clip"], time.perf_counter() - t0, t_fit))
-    t_vdb, clip, write, fit = (float(v) for v in np.median(np.array(rows), axis=0))
+        rows.append((t_vdb, r.stats["seconds"]["clip"], time.perf_counter() - t0))
+    t_vdb, clip, write = (float(v) for v in np.median(np.array(rows), axis=0))
     return {"asset": name, "resolution": res, "textured": mesh.textured,
             "sub_polygons": r.stats["sub_polygons"], "active_voxels": int(len(r.texture.voxels)),
             "openvdb_s": round(t_vdb, 4), "clip_s": round(clip, 4), "write_s": round(write, 4),
-            "sggx_fit_s": round(fit, 4),
-            "clip_over_openvdb": round(clip / t_vdb, 3), "write_over_openvdb": round(write / t_vdb, 3),
-            "write_without_fit_over_openvdb": round(max(write - fit, 0.0) / t_vdb, 3)}
+            "clip_over_openvdb": round(clip / t_vdb, 3), "write_over_openvdb": round(write / t_vdb, 3)}
 
 
 def run(quick: bool = False) -> dict:

@@ -3,9 +3,11 @@ VDB grids) beside the clip of the same bake.
 
 Prints one JSON document: per case (the sample tree at 128^3 and 256^3, two real assets as
 shipped, textured), the bake's clip seconds, the median of ``runs`` saves of its texture
-(wall and CPU seconds of this process, all threads), the parts of it spent in the texture's
-``to_arrays`` encodings and in the Volume material's SGGX fit (``core.sggx.volume_grids``), ``write_over_clip`` (the figure to compare between builds: both
-terms are measured in the same process, so it holds under load) and the files' bytes.
+(wall and CPU seconds of this process, all threads), the part of it spent in the texture's
+``to_arrays`` encodings, ``write_over_clip`` (the figure to compare between builds: both
+terms are measured in the same process, so it holds under load) and the files' bytes; and
+``directional_s``: deriving the Directional Volume's ``PREFIX.directional.vdb`` from the pair
+(core.directional_vdb: at Import as Volume, no longer in the save).
 
     .venv/bin/python bench/write.py [--quick]
 """
@@ -27,10 +29,10 @@ from core.grid import Grid  # noqa: E402
 from core.meshio import load_mesh  # noqa: E402
 from core.samples import make_tree  # noqa: E402
 
-try:  # (absent before the Volume material's grids)
-    from core import sggx  # noqa: E402
+try:  # (absent before session 5: the save fitted the directional grids itself)
+    from core import directional_vdb  # noqa: E402
 except ImportError:  # pragma: no cover
-    sggx = None
+    directional_vdb = None
 
 REAL = os.path.join(os.path.dirname(ROOT), "shared", "data", "real")
 
@@ -52,15 +54,15 @@ def case(name, mesh, res, runs, out_dir):
     tex = r.texture
     prefix = os.path.join(out_dir, f"w{res}")
     t_enc, c_enc, _ = _timed(tex.to_arrays, runs)
-    # the Volume material's SGGX fit (core.sggx), part of every save where it exists
-    t_fit, c_fit, _ = _timed(lambda: sggx.volume_grids(tex), runs) if sggx else (0.0, 0.0, None)
     t_save, c_save, sizes = _timed(lambda: store.save(prefix, tex), runs)
+    # the Directional Volume's file, derived from the pair when a Volume first needs it
+    t_dir, c_dir, _ = (_timed(lambda: directional_vdb.write(prefix, store.load(prefix)), runs)
+                       if directional_vdb else (0.0, 0.0, None))
     clip = r.stats["seconds"]["clip"]
     return {"case": name, "resolution": res, "active_voxels": int(len(tex.voxels)),
             "clip_s": round(clip, 3), "write_s": round(t_save, 3), "write_cpu_s": round(c_save, 3),
             "encode_s": round(t_enc, 3), "encode_cpu_s": round(c_enc, 3),
-            "sggx_fit_s": round(t_fit, 3), "sggx_fit_cpu_s": round(c_fit, 3),
-            "write_without_fit_cpu_s": round(c_save - c_fit, 3),
+            "directional_s": round(t_dir, 3), "directional_cpu_s": round(c_dir, 3),
             "write_over_clip": round(t_save / clip, 3),
             "bytes": {os.path.basename(k): v for k, v in sizes.items()}}
 

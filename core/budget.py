@@ -112,18 +112,17 @@ BATCH_PIECE_BYTES = 450.0
 #: crossing temporaries, W <= 9: ~2 KB.
 LAST_AXIS_POLYGON_BYTES = 2048.0
 #: The save's working set (core.store.save prepares both files at once, so both sides are
-#: held together): per texture point (at most one per piece) the VDB side's density, colour
-#: and SGGX sums over the points and the sidecar's encoded copies (measured with tracemalloc:
-#: 170-190 B a point on the sample tree at 64^3 and decorativePlant at 128^3 and 256^3);
-#: per voxel the nine grids' float32 payloads, their tree-order copies and the sidecar's
-#: per-voxel arrays (~150 B measured; 350 B covers the fixed parts below a few 10^5 voxels);
-#: per leaf the writer's layout (a 512-byte mask row, its packing) and buffer scatter
-#: indices (~1.3 KB); and the SGGX fit's blocks (core.sggx.FIT_BLOCK voxels per thread,
-#: ~1 kB a voxel). The ``openvdb`` module's trees and dense slabs are no longer built.
+#: held together): per texture point (at most one per piece) the VDB side's density and
+#: colour sums over the points and the sidecar's encoded copies (measured with tracemalloc:
+#: 170-190 B a point on the sample tree at 64^3 and decorativePlant at 128^3 and 256^3,
+#: with the SGGX fit the save no longer runs: core.directional_vdb); per voxel the three
+#: grids' float32 payloads, their tree-order copies and the sidecar's per-voxel arrays
+#: (~150 B measured; 350 B covers the fixed parts below a few 10^5 voxels); per leaf the
+#: writer's layout (a 512-byte mask row, its packing) and buffer scatter indices (~1.3 KB).
+#: The ``openvdb`` module's trees and dense slabs are no longer built.
 SAVE_PIECE_BYTES = 150.0
 SAVE_VOXEL_BYTES = 350.0
 WRITER_LEAF_BYTES = 1536.0
-FIT_VOXEL_BYTES = 1024.0
 #: Piece outlines (~8 barycentric vertices of 32 bytes): ``clip_mesh``'s default
 #: ``with_vertices`` (the bake never builds them).
 OUTLINE_BYTES = 8 * 32.0
@@ -293,10 +292,9 @@ def bake_phases(mesh, grid, settings, geometry=None, pieces=None) -> tuple:
             + batch * BATCH_FACE_BYTES * 2 + _batch_pieces(g, grid.h) * BATCH_PIECE_BYTES
             + THREADS * chunk * LAST_AXIS_POLYGON_BYTES)
     register = common + pieces * PIECE_BYTES + voxels * VOXEL_BYTES
-    from .sggx import FIT_BLOCK
 
     save = (common + voxels * (VOXEL_BYTES + SAVE_VOXEL_BYTES) + pieces * SAVE_PIECE_BYTES
-            + leaves * WRITER_LEAF_BYTES + THREADS * min(voxels, FIT_BLOCK) * FIT_VOXEL_BYTES)
+            + leaves * WRITER_LEAF_BYTES)
     if textured:
         register += pieces * TEXTURE_PIECE_BYTES + _texture_lookup(mesh)
     if colours:

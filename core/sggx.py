@@ -47,7 +47,8 @@ FIT_BLOCK = 1 << 13
 #: two of equal area); |a.d| + |b.d| then differs from |(a + b).d| only in a band of that
 #: width around their common plane. Bush at 128^3: 1e-8 -> 13 % of the voxels, 1e-4 -> 60 %.
 RANK_ONE_SLACK = 1e-4
-#: The grids' names, in the order of the six entries.
+#: The grids' names, in the order of the six entries: exactly the keys ``volume_grids``
+#: returns (core.directional_vdb checks a derived file carries them all).
 GRIDS = ("sggx_xx", "sggx_yy", "sggx_zz", "sggx_xy", "sggx_xz", "sggx_yz")
 
 

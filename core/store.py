@@ -27,7 +27,7 @@ import uuid
 
 import numpy as np
 
-from . import files, quantize, schema, sggx, sidecar, vdb
+from . import files, quantize, schema, sidecar, vdb
 from .errors import FormatError, InputError
 from .grid import Grid
 from .correlation import VoxelCorrelation
@@ -35,6 +35,8 @@ from .sheets import VoxelSheets
 
 VDB_EXT = ".vdb"
 SIDECAR_EXT = ".a3t"
+#: PREFIX.directional.vdb: the Directional Volume material's file (core.directional_vdb)
+DIRECTIONAL_SUFFIX = ".directional"
 RESERVED = ("voxels", "sheet_phi", "sheet_main", "sheet_share", "corr_omega", "corr_phi",
             "corr_size")
 
@@ -51,7 +53,7 @@ def new_pair_id() -> str:
 def save(prefix, texture) -> dict:
     """Write ``PREFIX.vdb`` and ``PREFIX.a3t``; returns {path: size in bytes}.
 
-    The two files are prepared at once: the VDB (the SGGX fit and the grids) on a worker
+    The two files are prepared at once: the VDB on a worker
     thread while this one encodes and compresses the sidecar -- NumPy, zlib and the file
     writes release the GIL, so the one-threaded stretches of each overlap the other."""
     from concurrent.futures import ThreadPoolExecutor
@@ -80,10 +82,11 @@ def save(prefix, texture) -> dict:
     def prepare_vdb():
         density = np.asarray(texture.isotropic_density(), dtype=np.float32)
         color = np.asarray(texture.mean_color(), dtype=np.float32)
-        # the directional Volume material's grids (core.sggx): every kind has a density
+        # the base grids only: the Directional Volume material's grids are derived from the
+        # sidecar when a Volume needs them (core.directional_vdb)
         return vdb.prepare_vdb(vdb_path, grid, voxels, density=density, color=color,
                                metadata={"kind": header["kind"], "params": params},
-                               pair_id=pair_id, extra=sggx.volume_grids(texture))
+                               pair_id=pair_id)
 
     def prepare_sidecar():
         arrays = dict(texture.to_arrays())
@@ -155,6 +158,9 @@ def check_prefix(prefix) -> str:
         stem = text[: -len(VDB_EXT if text.endswith(VDB_EXT) else SIDECAR_EXT)]
         raise InputError(f"the output prefix {text!r} ends in a file extension; give the prefix "
                          f"alone: {stem!r} writes {stem}{VDB_EXT} and {stem}{SIDECAR_EXT}")
+    if text.endswith(DIRECTIONAL_SUFFIX):  # PREFIX.directional.vdb is a bake's derived file
+        raise InputError(f"the output prefix {text!r} ends in {DIRECTIONAL_SUFFIX!r}, the name of "
+                         f"a bake's Directional Volume file; choose another name")
     for path in paths(text):  # both checked before either is replaced
         files.check_target(path, "texture file")
     return text

@@ -293,11 +293,12 @@ def _parse_meta(path, by_name):
     return {"format_version": version, "pair_id": pair_id, "grid": grid, "origin": grid.lower,
             "h": grid.h, "dims": grid.dims, "metadata": params,
             "active_voxels": m0[META + "active_voxels"], "digest": m0[META + "digest"],
-            "translation": got_t, "grid_metadata": metas}
+            "translation": got_t, "grid_metadata": metas, "grids": sorted(by_name)}
 
 
 def read_vdb_metadata(path) -> dict:
-    """Grid geometry, pair id and bake parameters, without reading the voxel trees."""
+    """Grid geometry, pair id, bake parameters and ``grids`` (the names of all the file's
+    grids, the base ones and any extra), without reading the voxel trees."""
     return _parse_meta(os.fspath(path), _open(path, metadata_only=True))
 
 

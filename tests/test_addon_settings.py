@@ -224,6 +224,28 @@ def test_renamed_object_replaces_its_previous_files(addon, tmp_path):
     assert all(p.is_file() for p in _pair(tmp_path, "shrub"))
 
 
+def test_renamed_object_takes_its_directional_volume_file_along(addon, tmp_path):
+    obj = _plane("plant")
+    _select(obj)
+    s = _bake(tmp_path)
+    s.volume_material = "DIRECTIONAL"
+    assert bpy.ops.aniso3dtex.import_volume() == {"FINISHED"}, s.last_message
+    derived = tmp_path / "plant.directional.vdb"
+    assert derived.is_file() and "plant.directional.vdb" in s.last_message
+    vol = next(o for o in bpy.data.objects if o.type == "VOLUME")
+    data = vol.data
+    bpy.data.objects.remove(vol, do_unlink=True)
+    bpy.data.volumes.remove(data)  # nothing shows the files any more
+    bpy.context.view_layer.update()
+    _select(obj)
+    _bake(tmp_path)  # baking again under the same name keeps the (now stale) derived file
+    assert derived.is_file()
+    obj.name = "shrub"
+    _bake(tmp_path)
+    assert not any(p.exists() for p in _pair(tmp_path, "plant") + [derived])
+    assert all(p.is_file() for p in _pair(tmp_path, "shrub"))
+
+
 def test_files_changed_since_are_kept(addon, tmp_path):
     obj = _plane("plant")
     _select(obj)

@@ -99,19 +99,6 @@ def test_vdb_extra_grids_bad_input(tmp_path, extra, msg):
     assert not list(tmp_path.iterdir())
 
 
-def test_store_writes_the_directional_grids(tmp_path):
-    from core import store
-
-    mesh = make_flakes(500, "horizontal", seed=4)
-    lo, hi = mesh.bounds()
-    tex = bake(mesh, Grid.from_bounds(lo, hi, 4), kind="improved", points=24).texture
-    store.save(str(tmp_path / "f"), tex)
-    ov = pytest.importorskip("core.bundled").openvdb()
-    names = {gr.name for gr in ov.readAllGridMetadata(str(tmp_path / "f.vdb"))}
-    assert set(sggx.GRIDS) <= names
-    store.load(str(tmp_path / "f"), verify_vdb=True)
-
-
 def test_textures_without_directional_density_get_their_isotropic_density():
     class Plain:
         def isotropic_density(self):

@@ -158,6 +158,27 @@ def test_directional_needs_the_grids(volume, tmp_path):
         volume.volume_from_vdb(str(tmp_path / "old.vdb"), material="DIRECTIONAL")
 
 
+def test_directional_volume_of_a_bake_shows_its_derived_file(volume, tmp_path):
+    from core import directional_vdb, store
+    from core.bake import bake
+    from core.samples import make_flakes
+
+    mesh = make_flakes(400, "horizontal", seed=2)
+    tex = bake(mesh, Grid.from_bounds(*mesh.bounds(), 5), kind="improved", points=24).texture
+    (tmp_path / "out").mkdir()
+    prefix = str(tmp_path / "out" / "flakes")
+    store.save(prefix, tex)
+    bpy.ops.wm.save_as_mainfile(filepath=str(tmp_path / "scene.blend"))
+    obj = volume.volume_from_vdb(prefix + ".vdb", material="DIRECTIONAL")
+    assert obj.data.filepath == "//out/flakes.directional.vdb"  # relative, like the pair
+    assert obj.data.grids.load(), obj.data.grids.error_message
+    assert set(sggx.GRIDS) | {"density", "color"} <= {g.name for g in obj.data.grids}
+    assert directional_vdb.is_current(prefix)
+    # the isotropic material keeps showing the bake's own file
+    obj = volume.volume_from_vdb(prefix + ".vdb", material="ISOTROPIC")
+    assert obj.data.filepath == "//out/flakes.vdb"
+
+
 def test_osl_script_compiles_with_bundled_oslquery(volume):
     nt = bpy.data.materials.new("m").node_tree
     node = nt.nodes.new("ShaderNodeScript")
