@@ -99,7 +99,8 @@ def _encode_arrays(arrays: dict, compress: bool, level: int = ZLIB_LEVEL):
         raws.append(memoryview(np.ascontiguousarray(a, dtype=dt).reshape(-1).view(np.uint8)))
         table.append({"name": name, "dtype": dt.str, "shape": [int(s) for s in a.shape],
                       "encoding": "raw", "offset": 0, "length": 0, "nbytes": len(raws[-1])})
-    packed = _deflate_all(raws, level) if compress else [None] * len(raws)
+    packed = _deflate_all(raws, level, [_worth_deflating(r, level) for r in raws]) if compress \
+        else [None] * len(raws)
     parts = []
     for raw, z, entry in zip(raws, packed, table):
         data = raw
@@ -117,14 +118,34 @@ DEFLATE_PIECE = 1 << 20
 _WINDOW = 1 << 15
 
 
-def _deflate_all(raws: list, level: int) -> list:
+#: An array is stored raw, without trying to deflate it whole, when a sample of it
+#: (``_SAMPLE`` bytes at each of its start, middle and end) deflates to more than this share of
+#: its size: float16 areas, the correlation's per-voxel codes (sample tree at 128^3: 0.89-0.92,
+#: 2.9-9 MB/s of one loaded core at level 1, the slowest pieces of the write). Storing them raw
+#: costs ~3 % of the sidecar's bytes (docs/performance.md, "Session 5: the write").
+RAW_ABOVE = 0.88
+_SAMPLE = 1 << 14
+
+
+def _worth_deflating(raw, level) -> bool:
+    n = len(raw)
+    if n <= 3 * _SAMPLE:
+        return True  # small: one deflate costs little, and decides exactly
+    sample = b"".join(bytes(raw[a:a + _SAMPLE]) for a in (0, (n - _SAMPLE) // 2, n - _SAMPLE))
+    return len(zlib.compress(sample, level)) <= RAW_ABOVE * len(sample)
+
+
+def _deflate_all(raws: list, level: int, wanted=None) -> list:
     """One zlib stream (RFC 1950) per buffer, the way pigz builds them: raw deflate pieces,
     each but the last ended by a sync flush (a byte-aligned empty stored block, so pieces
     concatenate into one valid deflate stream), between zlib's 2-byte header and the Adler-32
-    of the whole buffer. Any zlib reader inflates it as one stream; ``_inflate`` included."""
+    of the whole buffer. Any zlib reader inflates it as one stream; ``_inflate`` included.
+    ``wanted``: per buffer, False leaves it undeflated (None in the result)."""
     from .jobs import map_blocks
 
-    tasks = [(i, a) for i, raw in enumerate(raws) for a in range(0, len(raw), DEFLATE_PIECE)]
+    wanted = [True] * len(raws) if wanted is None else wanted
+    tasks = [(i, a) for i, raw in enumerate(raws) if wanted[i]
+             for a in range(0, len(raw), DEFLATE_PIECE)]
 
     def piece(k, _stop):
         i, a = tasks[k]
@@ -139,8 +160,8 @@ def _deflate_all(raws: list, level: int) -> list:
     out = [[] for _ in raws]
     for (i, _), p in zip(tasks, pieces):
         out[i].append(p)
-    return [head + b"".join(p) + struct.pack(">I", zlib.adler32(raw)) if len(raw) else None
-            for raw, p in zip(raws, out)]
+    return [head + b"".join(p) + struct.pack(">I", zlib.adler32(raw)) if len(raw) and w else None
+            for raw, p, w in zip(raws, out, wanted)]
 
 
 def _header_bytes(header, table, payload_start_guess):

@@ -308,3 +308,24 @@ def test_pieced_deflate_is_as_small_as_one_pass():
         (z,) = sidecar._deflate_all([view], level)
         assert zlib.decompress(z) == raw.tobytes()
         assert len(z) <= 1.01 * len(zlib.compress(raw.tobytes(), level))
+
+
+def test_arrays_that_barely_deflate_are_stored_raw_without_deflating_them(tmp_path, monkeypatch):
+    # the decision is taken on a sample; a compressible array is still deflated, and both read back
+    rng = np.random.default_rng(8)
+    n = 8 * sidecar._SAMPLE
+    a = {"f16": rng.lognormal(0, 2, n // 2).astype(np.float16),  # ~0.9 of its size deflated
+         "codes": np.repeat(rng.integers(0, 50, n // 8, dtype=np.uint8), 8)}
+    assert len(zlib.compress(a["f16"].tobytes(), 1)) > sidecar.RAW_ABOVE * a["f16"].nbytes
+    seen = []
+    real = sidecar._deflate_all
+    monkeypatch.setattr(sidecar, "_deflate_all",
+                        lambda raws, level, wanted=None: seen.append(list(wanted)) or real(raws, level, wanted))
+    p = tmp_path / "r.a3t"
+    sidecar.write_sidecar(p, HEADER, a)
+    table = {e["name"]: e for e in sidecar.read_table(p)}
+    assert table["f16"]["encoding"] == "raw" and table["codes"]["encoding"] == "zlib"
+    assert seen == [[False, True]]  # the raw one was never deflated whole
+    _, back = sidecar.read_sidecar(p)
+    for k in a:
+        assert np.array_equal(back[k], a[k])
