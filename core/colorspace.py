@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from .quantize import clip
+
 
 def srgb_to_linear(c: np.ndarray) -> np.ndarray:
     c = np.asarray(c, dtype=np.float32)
@@ -16,7 +18,7 @@ def srgb_to_linear(c: np.ndarray) -> np.ndarray:
 
 
 def linear_to_srgb(c: np.ndarray) -> np.ndarray:
-    c = np.clip(np.asarray(c, dtype=np.float32), 0.0, 1.0)
+    c = clip(np.asarray(c, dtype=np.float32), 0.0, 1.0)
     return np.where(c <= 0.0031308, c * 12.92, 1.055 * c ** (1 / 2.4) - 0.055).astype(np.float32)
 
 

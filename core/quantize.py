@@ -31,6 +31,13 @@ from .errors import InputError
 FLOAT16_MAX = float(np.finfo(np.float16).max)
 
 
+def clip(a: np.ndarray, lo: float, hi: float) -> np.ndarray:
+    """``np.clip(a, lo, hi)`` for float arrays and scalar bounds, NaN kept as NaN: NumPy 1.26's
+    np.clip costs 2.5x np.maximum + np.minimum (4M float64: 70 vs 28 ms), and the write
+    clips every per-point and per-voxel array it encodes."""
+    return np.minimum(np.maximum(a, lo), hi)
+
+
 def _dtype_for(bits: int):
     if bits == 16:
         return np.uint16
@@ -160,7 +167,7 @@ def angular_error_deg(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 def to_float16(values: np.ndarray) -> np.ndarray:
     """float -> float16, clipping finite values to +-65504 (NaN stays NaN)."""
     v = np.asarray(values, dtype=np.float64)
-    return np.clip(v, -FLOAT16_MAX, FLOAT16_MAX).astype(np.float16)
+    return clip(v, -FLOAT16_MAX, FLOAT16_MAX).astype(np.float16)
 
 
 def from_float16(values: np.ndarray, dtype=np.float32) -> np.ndarray:
@@ -171,7 +178,7 @@ def unorm_encode(values: np.ndarray, bits: int = 8) -> np.ndarray:
     """[0, 1] floats (clipped) -> uint8 / uint16."""
     dt = _dtype_for(bits)
     scale = float(2**bits - 1)
-    return np.rint(np.clip(np.asarray(values, dtype=np.float64), 0.0, 1.0) * scale).astype(dt)
+    return np.rint(clip(np.asarray(values, dtype=np.float64), 0.0, 1.0) * scale).astype(dt)
 
 
 def unorm_decode(codes: np.ndarray, bits: int | None = None, dtype=np.float32) -> np.ndarray:

@@ -30,6 +30,7 @@ import numpy as np
 from . import files, quantize, schema, sidecar, vdb
 from .errors import FormatError, InputError
 from .grid import Grid
+from .memory import small_pages
 from .correlation import VoxelCorrelation
 from .sheets import VoxelSheets
 
@@ -55,7 +56,14 @@ def save(prefix, texture) -> dict:
 
     The two files are prepared at once: the VDB on a worker
     thread while this one encodes and compresses the sidecar -- NumPy, zlib and the file
-    writes release the GIL, so the one-threaded stretches of each overlap the other."""
+    writes release the GIL, so the one-threaded stretches of each overlap the other. NumPy's
+    huge-page advice is off meanwhile (core.memory: the encodings' many short-lived arrays of
+    a few MB; sample tree at 256^3: system time 1.0 -> 0.3 s of a 3.8 CPU s save)."""
+    with small_pages():
+        return _save(prefix, texture)
+
+
+def _save(prefix, texture) -> dict:
     from concurrent.futures import ThreadPoolExecutor
 
     vdb_path, a3t_path = paths(check_prefix(prefix))
