@@ -13,7 +13,8 @@ is), selects the named objects (meshes, or instancers of meshes: particle emitte
 Nodes objects, an Empty instancing a collection), and runs the add-on's operators: Bake Selected writes
 DIR/NAME.vdb and DIR/NAME.a3t (NAME = the first object's name), --preview renders
 DIR/NAME_preview.png from the scene camera, --import-volume adds a Volume object (its
-material: --volume-material auto, directional or isotropic) and
+material: --volume-material auto, directional or isotropic; directional derives
+DIR/NAME.directional.vdb from the .a3t) and
 saves the .blend as DIR/NAME_volume.blend. Prints where the files went; exit code 0 on success,
 2 with one line ``aniso3dtex: error: ...`` on stderr otherwise.
 """
