@@ -93,13 +93,18 @@ def test_import_volume(tree_bake):
     _open_tree()
     s = bpy.context.scene.aniso3dtex
     s.last_prefix = tree_bake["prefix"]
+    s.volume_material = "ISOTROPIC"
     assert bpy.ops.aniso3dtex.import_volume() == {"FINISHED"}
     obj = bpy.data.objects["Aniso3DTex tree"]
     assert obj.type == "VOLUME"
     assert os.path.samefile(bpy.path.abspath(obj.data.filepath), tree_bake["prefix"] + ".vdb")
     n = len(bpy.data.objects)
+    # the Directional material shows the grids derived from the .a3t, beside the pair
+    s.volume_material = "DIRECTIONAL"
     assert bpy.ops.aniso3dtex.import_volume() == {"FINISHED"}  # updates, never duplicates
     assert len(bpy.data.objects) == n
+    assert os.path.samefile(bpy.path.abspath(obj.data.filepath),
+                            tree_bake["prefix"] + ".directional.vdb")
 
 
 def test_preview(tree_bake, addon):
