@@ -68,7 +68,8 @@ def remember_bake(obj, prefix: str, files) -> None:
     record = {"prefix": os.path.abspath(prefix), "name": obj.name, "blend": bpy.data.filepath,
               "files": {}}
     # a Directional Volume file derived from the previous bake at this prefix stays recorded
-    # (unchanged since, it is cleaned with the pair on a rename; stale, Import remakes it)
+    # (rewritten by this bake, its new fingerprint is in ``files``; it goes with the pair on a
+    # rename)
     derived = os.path.abspath(directional_vdb.path_for(prefix))
     with contextlib.suppress(ValueError, TypeError, AttributeError):
         old = json.loads(getattr(obj, properties.OBJECT_RECORD, "") or "{}")
@@ -201,8 +202,9 @@ def iter_bake_selected(objects, depsgraph, settings, prefix: str):
     Closing the job before it returns (Esc, an error) deletes the files it wrote and any
     output folder it created that is still empty.
     """
-    from ..core import store
+    from ..core import directional_vdb, store
     from ..core.bake import iter_bake
+    from ..core.errors import FormatError, InputError
     from ..core.grid import Grid
 
     t0 = time.perf_counter()
@@ -229,8 +231,16 @@ def iter_bake_selected(objects, depsgraph, settings, prefix: str):
         os.makedirs(folder, exist_ok=True)
         written = list(store.paths(prefix))
         sizes = store.save(prefix, result.texture)
+        complete = True  # the new pair is whole: nothing below may remove it
+        derived = directional_vdb.path_for(prefix)
+        if os.path.isfile(derived):  # a Directional Volume shows this bake: keep it current
+            yield Progress(0.95, "fitting the Directional Volume's grids")
+            try:
+                directional_vdb.write(prefix, result.texture)
+                sizes[derived] = os.path.getsize(derived)
+            except (InputError, FormatError, OSError) as exc:
+                warnings.append(f"{derived} was not updated ({exc}); Import as Volume makes it again")
         yield Progress(1.0, "saved")
-        complete = True
         return {"prefix": prefix, "files": sizes, "stats": result.stats, "grid": grid,
                 "warnings": warnings, "seconds": time.perf_counter() - t0,
                 "instances": counts.get("instances", 0)}

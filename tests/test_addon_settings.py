@@ -238,12 +238,33 @@ def test_renamed_object_takes_its_directional_volume_file_along(addon, tmp_path)
     bpy.data.volumes.remove(data)  # nothing shows the files any more
     bpy.context.view_layer.update()
     _select(obj)
-    _bake(tmp_path)  # baking again under the same name keeps the (now stale) derived file
+    _bake(tmp_path)  # baking again under the same name rewrites the derived file
     assert derived.is_file()
     obj.name = "shrub"
     _bake(tmp_path)
     assert not any(p.exists() for p in _pair(tmp_path, "plant") + [derived])
     assert all(p.is_file() for p in _pair(tmp_path, "shrub"))
+
+
+def test_baking_again_keeps_the_directional_volume_current(addon, tmp_path):
+    """A Directional Volume shows PREFIX.directional.vdb, derived from the bake: baking again
+    (another resolution) rewrites it from the new texture, so the Volume never shows the
+    previous bake's grids (same pair id and voxels as the new pair)."""
+    from core import sidecar, vdb
+
+    obj = _plane("plant")
+    _select(obj)
+    s = _bake(tmp_path, resolution=6)
+    s.volume_material = "DIRECTIONAL"
+    assert bpy.ops.aniso3dtex.import_volume() == {"FINISHED"}, s.last_message
+    derived = tmp_path / "plant.directional.vdb"
+    before = vdb.read_vdb_metadata(str(derived))
+    _select(obj)
+    _bake(tmp_path, resolution=12)
+    header = sidecar.read_declared(str(tmp_path / "plant.a3t"))[0]
+    after = vdb.read_vdb_metadata(str(derived))
+    assert after["pair_id"] == header["pair_id"] != before["pair_id"]
+    assert after["active_voxels"] == header["active_voxels"] != before["active_voxels"]
 
 
 def test_files_changed_since_are_kept(addon, tmp_path):
