@@ -17,9 +17,14 @@ Two materials:
 * **Directional** (Cycles with OSL, CPU or OptiX): the OSL script ``shaders/aniso_volume.osl``
   reads the per-voxel SGGX matrix (core.sggx: six float grids ``sggx_xx`` ... ``sggx_yz``) and
   the colour through Attribute nodes (an Attribute node is also what makes Cycles load a grid) and
-  returns the direction-dependent extinction sqrt(w^T S w) / h. The script is stored in the
-  .blend as a text block, its bytecode in the node. The material has a second output for
-  EEVEE (the isotropic Principled Volume), since EEVEE runs no OSL.
+  returns the direction-dependent extinction sqrt(w^T S w) / h. With a sun in the scene at
+  import, drivers feed the script the direction toward it (``_link_sun``): its scattering is
+  then the diffuse facets' phase function for that pair of directions, in the colour of the
+  side the eye sees (core.side_color's grids ``side_*``), instead of a Henyey-Greenstein lobe
+  in the mean colour (docs/fidelity.md: the tree's luminance -33 % -> within 10 % of the
+  preview). The script is stored in the .blend as a text block, its bytecode in the node.
+  The material has a second output for EEVEE (the isotropic Principled Volume), since EEVEE
+  runs no OSL.
 
 A Volume object records its source object (custom property ``SOURCE_PROP``), so baking the
 same object again under a new name updates (and renames) the existing Volume.
@@ -30,7 +35,7 @@ import os
 
 import bpy
 
-from ..core import bundled, sggx
+from ..core import bundled, sggx, side_color
 
 MATERIAL_SUFFIX = " Material"
 SOURCE_PROP = "aniso3dtex_source"
@@ -39,6 +44,8 @@ SHADER_PATH = os.path.join(os.path.dirname(os.path.abspath(__file__)), "shaders"
 SCRIPT_NODE = "Aniso3DTex directional extinction"
 #: The script's inputs fed by the grids ``core.sggx.GRIDS``, in that order.
 SCRIPT_INPUTS = ("Sxx", "Syy", "Szz", "Sxy", "Sxz", "Syz")
+#: The script's inputs fed by the grids ``core.side_color.GRIDS``, in that order.
+SIDE_INPUTS = ("SideX", "SideY", "SideZ", "SideR", "SideG", "SideB")
 PRINCIPLED_NODE = "Aniso3DTex isotropic volume"
 #: Henyey-Greenstein mean cosine of both materials. Diffuse facets send light back toward it:
 #: a Lambertian flake medium's mean cosine is -2/3 (sum S c^2 / sum S c) seen along a facet's
@@ -119,12 +126,13 @@ def compile_script(node) -> None:
         raise RuntimeError(f"the OSL shader {SCRIPT_NAME} does not compile: {'; '.join(messages)}")
 
 
-def _material(name: str, h: float, kind: str):
+def _material(name: str, h: float, kind: str, side: bool = True):
     if kind == "DIRECTIONAL":
         bundled.import_bundled("oslquery")  # before the script is set: Cycles compiles on set
     mat = bpy.data.materials.get(name) or bpy.data.materials.new(name)
     nt = mat.node_tree
     nt.nodes.clear()
+    nt.animation_data_clear()  # the drivers of the sockets just removed
     if kind == "ISOTROPIC":
         out = nt.nodes.new("ShaderNodeOutputMaterial")
         out.location = (400, 0)
@@ -143,10 +151,14 @@ def _material(name: str, h: float, kind: str):
     for k, (sock, grid) in enumerate(zip(SCRIPT_INPUTS, sggx.GRIDS)):
         a = _attribute(nt, grid, (-200, 400 - 120 * k))
         nt.links.new(a.outputs["Fac"], script.inputs[sock])
-    col = _attribute(nt, "color", (-200, -320))
+    for k, (sock, grid) in enumerate(zip(SIDE_INPUTS, side_color.GRIDS) if side else ()):
+        a = _attribute(nt, grid, (-200, -320 - 120 * k))
+        nt.links.new(a.outputs["Fac"], script.inputs[sock])
+    col = _attribute(nt, "color", (-200, -1100))
     nt.links.new(col.outputs["Color"], script.inputs["Albedo"])
     script.inputs["Scale"].default_value = 1.0 / h
     script.inputs["Anisotropy"].default_value = DIRECTIONAL_ANISOTROPY
+    _link_sun(script, bpy.context.scene)
     nt.links.new(script.outputs["Volume"], out.inputs["Volume"])
     eevee = nt.nodes.new("ShaderNodeOutputMaterial")
     eevee.target = "EEVEE"
@@ -154,6 +166,37 @@ def _material(name: str, h: float, kind: str):
     pv = _principled(nt, h, (150, -350))
     nt.links.new(pv.outputs["Volume"], eevee.inputs["Volume"])
     return mat
+
+
+def scene_sun(scene):
+    """The scene's first sun lamp that renders (by name), or None."""
+    suns = [o for o in scene.objects if o.type == "LIGHT" and o.data.type == "SUN" and not o.hide_render]
+    return min(suns, key=lambda o: o.name) if suns else None
+
+
+def _link_sun(script, scene) -> None:
+    """Give the script the direction toward ``scene``'s sun: drivers on its Light input read
+    the sun's local Z axis (world space; a sun shines along its local -Z), so rotating the
+    sun keeps the shading right. No sun: UseLight off, the lobe alone (any light).
+    SINGLE_PROP drivers, no Python expression: they run with auto-run scripts off."""
+    light = script.inputs["Light"]
+    light.driver_remove("default_value")
+    sun = scene_sun(scene)
+    script.inputs["UseLight"].default_value = int(sun is not None)
+    if sun is None:
+        return
+    z = sun.matrix_world.col[2].xyz.normalized()
+    light.default_value = z  # what the drivers give, before the first depsgraph update
+    for r in range(3):
+        fc = light.driver_add("default_value", r)
+        drv = fc.driver
+        drv.type = "SUM"
+        var = drv.variables.new()
+        var.type = "SINGLE_PROP"
+        var.targets[0].id_type = "OBJECT"
+        var.targets[0].id = sun
+        # an RNA path indexes a matrix column first: [2][r] is row r of the local Z column
+        var.targets[0].data_path = f"matrix_world[2][{r}]"
 
 
 def material_kind(obj) -> str | None:
@@ -223,7 +266,8 @@ def volume_from_vdb(vdb_path, name: str = "Aniso3DTex Volume", collection=None, 
     mat_name = name + MATERIAL_SUFFIX
     if old is not None and old.name != mat_name and old.name.endswith(MATERIAL_SUFFIX):
         old.name = mat_name  # follows the object's rename
-    mat = _material(mat_name, h, material)
+    # a .vdb written before the side grids: one colour for all directions
+    mat = _material(mat_name, h, material, side=set(side_color.GRIDS) <= {g.name for g in volume.grids})
     if mat.name not in volume.materials:
         volume.materials.clear()
         volume.materials.append(mat)

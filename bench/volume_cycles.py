@@ -5,10 +5,12 @@ and against the preview (the ray marcher), from the same camera and sun.
 
 Prints one JSON document: per case (horizontal flakes from the top and the side, the sample
 tree, two real assets near and far) the coverage (mean alpha) and mean luminance of the
-polygons, the preview and the Volume object with each material (isotropic, directional), the
-Volume's biases against the polygons and against the preview, the flakes' side/top coverage
-ratios, and the render seconds of the Volume against the polygons at the same samples (a
-ratio measured in the same run). ``blender --background --python bench/volume_cycles.py --
+polygons, the preview (the default correlated model, what Render Preview shows, and the plain
+model) and the Volume object with each material (isotropic; directional, which follows the
+scene's sun; directional_lobe, the same with UseLight off: the Henyey-Greenstein lobe alone),
+the Volume's biases against the polygons and against both previews, the flakes' side/top
+coverage ratios, and the render seconds of the Volume against the polygons at the same
+samples (a ratio measured in the same run). ``blender --background --python bench/volume_cycles.py --
 ...`` works too.
 
 ``render_volume(prefix, scene_dict, spp, material)`` is the callable form: it resets bpy to
@@ -19,6 +21,7 @@ bench/cycles_reference.py does for the polygons, imports ``PREFIX.vdb`` with the
 from __future__ import annotations
 
 import argparse
+import copy
 import json
 import os
 import sys
@@ -119,9 +122,9 @@ def near_far(mesh, size: int) -> dict:
     return {"near": near, "far": far}
 
 
-def bake_to(mesh, prefix, resolution=50, kind="improved", points=24, model="plain"):
-    """Bake and save; the plain model by default, which is what a Cycles volume (independent
-    scatterers) reproduces (docs/fidelity.md, Blender's Volume object in Cycles)."""
+def bake_to(mesh, prefix, resolution=50, kind="improved", points=24, model="correlated"):
+    """Bake and save (the add-on's default model; the model changes the preview, not the
+    ``.vdb``)."""
     from core import store
     from core.bake import bake
     from core.grid import Grid
@@ -135,9 +138,21 @@ def bake_to(mesh, prefix, resolution=50, kind="improved", points=24, model="plai
     return tex, {"bake_seconds": t1 - t0, "save_seconds": time.perf_counter() - t1}
 
 
-def run_case(mesh, scenes: dict, tmp, name, spp, resolution, materials=("ISOTROPIC", "DIRECTIONAL"),
+#: The bench's Volume materials: {key: (volume_from_vdb's material, script inputs)}.
+MATERIALS = {"ISOTROPIC": ("ISOTROPIC", None), "DIRECTIONAL": ("DIRECTIONAL", None),
+             "DIRECTIONAL_LOBE": ("DIRECTIONAL", {"UseLight": 0})}
+
+
+def plain_preview_texture(tex):
+    """``tex`` under the method's plain model (no clumping): what independent scatterers show."""
+    plain = copy.copy(tex)
+    plain.correlation = None
+    return plain
+
+
+def run_case(mesh, scenes: dict, tmp, name, spp, resolution, materials=tuple(MATERIALS),
              preview=True):
-    """Polygons, preview and Volume renders of ``mesh`` for each scene in ``scenes``."""
+    """Polygons, previews and Volume renders of ``mesh`` for each scene in ``scenes``."""
     from bench.compare import render_texture
 
     mesh_d = cr.diffuse_only(mesh)
@@ -149,18 +164,22 @@ def run_case(mesh, scenes: dict, tmp, name, spp, resolution, materials=("ISOTROP
         poly = cr.render_polygons(mesh_d, sc, spp=spp, stats=st)
         row = {"polygons": summary(poly), "polygons_seconds": round(st["seconds"], 3)}
         if preview:
-            prev = render_texture(tex, sc)
-            row["preview"] = summary(prev)
-        for mat in materials:
+            row["preview"] = summary(render_texture(tex, sc))
+            row["preview_plain"] = summary(render_texture(plain_preview_texture(tex), sc))
+            for k in ("preview", "preview_plain"):
+                row[k]["vs_polygons"] = bias(row[k], row["polygons"])
+        for key in materials:
+            mat, inputs = MATERIALS[key]
             vs = {}
-            img = render_volume(prefix, sc, spp=spp, material=mat, stats=vs)
-            key = mat.lower()
+            img = render_volume(prefix, sc, spp=spp, material=mat, stats=vs, script_inputs=inputs)
+            key = key.lower()
             row[key] = summary(img)
             row[key]["seconds"] = round(vs["seconds"], 3)
             row[key]["time_ratio_vs_polygons"] = round(vs["seconds"] / max(st["seconds"], 1e-9), 2)
             row[key]["vs_polygons"] = bias(row[key], row["polygons"])
             if preview:
                 row[key]["vs_preview"] = bias(row[key], row["preview"])
+                row[key]["vs_preview_plain"] = bias(row[key], row["preview_plain"])
         out["views"][view] = row
     return out
 
@@ -171,7 +190,9 @@ PHASE_G = (0.0, -4.0 / 9.0, -2.0 / 3.0)
 
 
 def phase_study(tmp, spp, size, resolution):
-    """Luminance of the directional Volume against the polygons for each of ``PHASE_G``."""
+    """Luminance of the directional Volume against the polygons for each of ``PHASE_G``, with
+    the lobe alone (UseLight off: with the sun's direction the script's scattering is the
+    facets' phase function, whatever the lobe)."""
     from core import samples
     from core.cli import read_mesh
 
@@ -190,7 +211,8 @@ def phase_study(tmp, spp, size, resolution):
         poly = summary(cr.render_polygons(mesh_d, scene, spp=spp))
         row = {}
         for g in PHASE_G:
-            img = summary(render_volume(prefix, scene, spp=spp, material="DIRECTIONAL", anisotropy=g))
+            img = summary(render_volume(prefix, scene, spp=spp, material="DIRECTIONAL", anisotropy=g,
+                                        script_inputs={"UseLight": 0}))
             row[f"{g:.3f}"] = round(bias(img, poly)["luminance_pct"], 1)
         out[name] = row
     return out
@@ -204,6 +226,8 @@ def main(argv=None):
     p.add_argument("--quick", action="store_true", help="64^2, 16 spp, flakes and the tree only")
     p.add_argument("--phase-study", action="store_true",
                    help="only the luminance bias of the directional Volume per HG mean cosine")
+    p.add_argument("--materials", nargs="+", default=list(MATERIALS), choices=list(MATERIALS),
+                   help="the Volume materials to render (default: all)")
     p.add_argument("--cases", nargs="+", default=None,
                    help="subset of: flakes tree decorativePlant bush")
     if "--" in sys.argv:
@@ -225,18 +249,18 @@ def main(argv=None):
             if case == "flakes":
                 mesh = samples.make_flakes(20000, "horizontal", edge=0.01)
                 scenes = {v: flakes_scene(v, a.size) for v in ("top", "side")}
-                res = run_case(mesh, scenes, tmp, case, a.spp, 20)
+                res = run_case(mesh, scenes, tmp, case, a.spp, 20, a.materials)
                 v = res["views"]
                 res["side_top_coverage_ratio"] = {
                     k: v["side"][k]["coverage"] / max(v["top"][k]["coverage"], 1e-12)
                     for k in v["top"] if isinstance(v["top"][k], dict) and "coverage" in v["top"][k]}
             elif case == "tree":
                 mesh = samples.make_tree(seed=0)
-                res = run_case(mesh, near_far(mesh, a.size), tmp, case, a.spp, a.resolution)
+                res = run_case(mesh, near_far(mesh, a.size), tmp, case, a.spp, a.resolution, a.materials)
             else:
                 obj = os.path.join(REAL, case, f"{case}.obj")
                 mesh = read_mesh(obj, scale=0.01, y_up=True)
-                res = run_case(mesh, near_far(mesh, a.size), tmp, case, a.spp, a.resolution)
+                res = run_case(mesh, near_far(mesh, a.size), tmp, case, a.spp, a.resolution, a.materials)
             result["cases"][case] = res
     print(json.dumps(result, indent=2))
     return result

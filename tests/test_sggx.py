@@ -64,7 +64,7 @@ def test_other_kinds_fit(kind):
     lo, hi = mesh.bounds()
     tex = bake(mesh, Grid.from_bounds(lo, hi, 6), kind=kind, points=24).texture
     grids = sggx.volume_grids(tex)
-    assert set(grids) == set(sggx.GRIDS)
+    assert set(grids) == set(sggx.VOLUME_GRIDS)
     assert all(g.shape == (tex.n_voxels,) and g.dtype == np.float32 for g in grids.values())
 
 

@@ -150,6 +150,54 @@ def test_directional_material_depends_on_direction(volume, tmp_path):
     assert side < 0.02, side
 
 
+def _render_rgba(name, tmp_path):
+    sc = bpy.context.scene
+    sc.render.filepath = str(tmp_path / f"{name}.exr")
+    bpy.ops.render.render(write_still=True)
+    img = bpy.data.images.load(str(tmp_path / f"{name}.exr"))
+    px = np.empty(64 * 64 * 4, np.float32)
+    img.pixels.foreach_get(px)
+    return px.reshape(64, 64, 4)
+
+
+def test_directional_follows_the_scenes_sun(volume, tmp_path):
+    # Horizontal flakes (sigma = 0.25 |w_z| per voxel, optical depth 2 through the cube) seen
+    # from above. Lit from straight above, each flake's top is seen and lit: single
+    # scattering gives albedo E / (2 pi) (1 - e^-4) (eye and light paths both of depth
+    # 2 per unit depth); lit from below, the tops the eye sees are unlit: black, where the
+    # Henyey-Greenstein lobe alone would show the light coming through.
+    sun = bpy.data.objects.new("sun", bpy.data.lights.new("sun", "SUN"))
+    sun.data.energy, sun.data.angle = 1.0, 0.0
+    bpy.context.scene.collection.objects.link(sun)
+    _cube(str(tmp_path / "cube.vdb"), density=0.125, flakes=0.25)
+    obj = volume.volume_from_vdb(str(tmp_path / "cube.vdb"), material="DIRECTIONAL")
+    script = obj.data.materials[0].node_tree.nodes[volume.SCRIPT_NODE]
+    assert script.inputs["UseLight"].default_value == 1
+    _render_setup(tmp_path, location=(0, 0, 4), rotation=(0, 0, 0))
+    above = _render_rgba("above", tmp_path)[24:40, 24:40].mean(axis=(0, 1))
+    expected = 0.8 / (2 * np.pi) * (1 - np.exp(-4.0))
+    assert above[0] == pytest.approx(expected, rel=0.1), (above, expected)
+    assert above[1] / above[0] == pytest.approx(0.25, rel=0.1)  # the colour grid's hue
+    sun.rotation_euler = (0.4, 1.1, 0.3)  # after the import: the drivers follow it
+    bpy.context.view_layer.update()
+    toward = tuple(sun.matrix_world.col[2].xyz)  # a sun shines along its local -Z
+    assert tuple(script.inputs["Light"].default_value) == pytest.approx(toward, abs=1e-6)
+    sun.rotation_euler = (np.pi, 0, 0)
+    bpy.context.view_layer.update()
+    assert tuple(script.inputs["Light"].default_value) == pytest.approx((0, 0, -1), abs=1e-6)
+    below = _render_rgba("below", tmp_path)[24:40, 24:40].mean(axis=(0, 1))
+    assert below[0] < 0.02 * above[0], (below, above)
+
+
+def test_directional_without_a_sun_uses_the_lobe(volume, tmp_path):
+    _cube(str(tmp_path / "cube.vdb"), density=0.125, flakes=0.25)
+    obj = volume.volume_from_vdb(str(tmp_path / "cube.vdb"), material="DIRECTIONAL")
+    script = obj.data.materials[0].node_tree.nodes[volume.SCRIPT_NODE]
+    assert script.inputs["UseLight"].default_value == 0
+    assert not obj.data.materials[0].node_tree.animation_data or \
+        not obj.data.materials[0].node_tree.animation_data.drivers
+
+
 def test_directional_needs_the_grids(volume, tmp_path):
     g = Grid((0, 0, 0), 0.5, (2, 2, 2))
     V.write_vdb(str(tmp_path / "old.vdb"), g, np.arange(8), density=np.ones(8),
@@ -166,7 +214,8 @@ def test_osl_script_compiles_with_bundled_oslquery(volume):
     node.script = volume._script_text()
     volume.compile_script(node)
     assert node.bytecode.startswith("OpenShadingLanguage")
-    assert set(volume.SCRIPT_INPUTS) | {"Albedo", "Scale", "Anisotropy"} <= set(node.inputs.keys())
+    assert set(volume.SCRIPT_INPUTS) | set(volume.SIDE_INPUTS) | {
+        "Albedo", "Scale", "Anisotropy", "UseLight", "Light"} <= set(node.inputs.keys())
     assert list(node.outputs.keys()) == ["Volume"]
 
 
