@@ -11,7 +11,11 @@ preview and against the polygons in Cycles, from the same camera and sun
   each leaf turns to the eye (mostly fronts, from outside the crown), the Volume's one colour
   per voxel is the mean of both sides (docs/fidelity.md).
 * Directional material: horizontal flakes' side/top coverage ratio within 15 % of the
-  polygons' (the isotropic material: 1.0 against 0.13).
+  polygons' (the isotropic material: 1.0 against 0.13). With the scene's sun linked (the
+  facets' phase function toward it, the colour of the side the eye sees), the sample tree's
+  Volume looks like the default preview, what Render Preview shows: coverage and mean colour
+  within 10 % (issue 13; measured 1.4 / 9.6 % near, 4.9 / 6.4 % far). Not on the real assets
+  (decorativePlant 47 %, bush 16-18 % mean colour: docs/fidelity.md).
 """
 from __future__ import annotations
 
@@ -89,3 +93,19 @@ def test_directional_flakes_side_top_ratio(tmp_path):
     assert 0.05 < poly < 0.3  # the scene shows what it should: flakes thin from the side
     assert vol == pytest.approx(poly, rel=0.15), (vol, poly)
     assert cov["vol", "top"] == pytest.approx(cov["poly", "top"], rel=0.05)
+
+
+def test_directional_tree_looks_like_the_default_preview(tmp_path):
+    mesh = diffuse_only(_sample_tree())
+    prefix = str(tmp_path / "t")
+    tex, _ = vc.bake_to(mesh, prefix, 50)  # the default (correlated) model, as the add-on bakes
+    assert tex.correlation is not None
+    scene = vc.near_far(mesh, SIZE)["near"]
+    preview = vc.summary(render_texture(tex, scene))
+    vol = vc.summary(vc.render_volume(prefix, scene, spp=SPP, material="DIRECTIONAL"))
+    b = vc.bias(vol, preview)
+    assert abs(b["coverage_pct"]) < 10 and b["color_pct"] < 10, b
+    # the lobe alone (no sun direction) is what the sun brought it from
+    lobe = vc.summary(vc.render_volume(prefix, scene, spp=SPP, material="DIRECTIONAL",
+                                       script_inputs={"UseLight": 0}))
+    assert vc.bias(lobe, preview)["color_pct"] > 20
