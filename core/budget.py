@@ -22,7 +22,10 @@ import os
 
 import numpy as np
 
-from .clip import BATCH_FACES as _BATCH_FACES  # the clipper's batches, as it forms them
+# the clipper's largest batches: core.clip.batch_faces makes smaller ones for small meshes, but
+# they are charged at this size (which also covers peak parts not proportional to a batch:
+# charged at their own size, decorativePlant at 64^3 came out at 0.95x its peak)
+from .clip import BATCH_FACES as _BATCH_FACES
 from .clip import LAST_AXIS_CHUNK as _LAST_AXIS_CHUNK
 from .errors import InputError
 from .jobs import THREADS
@@ -165,7 +168,7 @@ def _pieces(geometry, h: float, n_faces: int) -> float:
 
 def _batch_pieces(geometry, h: float) -> float:
     """Pieces of the clipper's largest batches, summed over the ones its threads clip at once
-    (batches formed as core.clip forms them: consecutive good faces; per face the estimate of
+    (batches of consecutive good faces at core.clip's largest size; per face the estimate of
     :func:`_pieces`)."""
     good_idx = np.flatnonzero(geometry.good)
     if not len(good_idx):
