@@ -7,7 +7,7 @@ tree at 256^3: ~1 s of a 3.7 s save). So ``core.store.save`` writes ``PREFIX.vdb
 base grids alone, and :func:`ensure` makes the directional file from ``PREFIX.a3t`` (which
 holds the whole texture): the base grids of the loaded texture plus the directional ones,
 with the pair's ``pair_id``. The file is reused while its pair id matches the sidecar's and
-it carries every grid ``volume_grids`` lists today; otherwise it is written again (a temp
+it carries every grid ``volume_grids`` lists today (``VOLUME_GRIDS``); otherwise it is written again (a temp
 file, then a rename: never half-written). A ``PREFIX.vdb`` of an older bake that carries the
 directional grids itself is used as it is.
 
@@ -36,13 +36,14 @@ def prefix_of(vdb_path) -> str | None:
 
 
 def has_grids(path) -> bool:
-    """Whether the VDB ``path`` carries every directional grid (core.sggx.GRIDS)."""
-    return set(sggx.GRIDS) <= set(vdb.read_vdb_metadata(path)["grids"])
+    """Whether the VDB ``path`` carries every grid the Directional material reads
+    (core.sggx.VOLUME_GRIDS: the SGGX matrix and the side colour)."""
+    return set(sggx.VOLUME_GRIDS) <= set(vdb.read_vdb_metadata(path)["grids"])
 
 
 def is_current(prefix) -> bool:
     """Whether ``PREFIX.directional.vdb`` exists, belongs to the pair (same pair id as the
-    sidecar) and carries every directional grid."""
+    sidecar) and carries every grid of ``core.sggx.VOLUME_GRIDS``."""
     target = path_for(prefix)
     if not os.path.isfile(target):
         return False
@@ -51,7 +52,7 @@ def is_current(prefix) -> bool:
         meta = vdb.read_vdb_metadata(target)
     except FormatError:  # a corrupt derived file is made again; a corrupt sidecar fails in ensure
         return False
-    return meta["pair_id"] == header.get("pair_id") and set(sggx.GRIDS) <= set(meta["grids"])
+    return meta["pair_id"] == header.get("pair_id") and set(sggx.VOLUME_GRIDS) <= set(meta["grids"])
 
 
 def ensure(prefix) -> str:

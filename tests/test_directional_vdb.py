@@ -37,7 +37,7 @@ def test_save_writes_no_directional_grids_and_ensure_derives_them(tmp_path):
     path = D.ensure(prefix)
     assert path == prefix + ".directional.vdb" and os.path.isfile(path)
     meta = V.read_vdb_metadata(path)
-    assert set(sggx.GRIDS) <= set(meta["grids"])
+    assert set(sggx.VOLUME_GRIDS) <= set(meta["grids"])
     assert meta["pair_id"] == V.read_vdb_metadata(prefix + ".vdb")["pair_id"]
     # the grids are the fit of the texture the pair holds, on the same active voxels
     loaded = store.load(prefix)
@@ -91,6 +91,26 @@ def test_an_older_vdb_with_the_grids_is_used_as_it_is(tmp_path):
     assert D.ensure(prefix) == prefix + ".vdb"
     assert not os.path.exists(D.path_for(prefix))
     store.load(prefix, verify_vdb=True)  # and the pair still loads
+
+
+def test_files_missing_the_side_colour_are_made_again(tmp_path):
+    """The Directional material reads the SGGX and the side-colour grids (VOLUME_GRIDS): a
+    derived file or a session-4 PREFIX.vdb carrying the SGGX grids alone is not enough (the
+    Volume would show one colour), so ensure derives a file with all of them."""
+    tex = _texture()
+    prefix = str(tmp_path / "f")
+    store.save(prefix, tex)
+    pair_id = V.read_vdb_metadata(prefix + ".vdb")["pair_id"]
+    sggx_only = {k: v for k, v in sggx.volume_grids(tex).items() if k in sggx.GRIDS}
+    for target in (D.path_for(prefix), prefix + ".vdb"):
+        V.write_vdb(target, tex.grid, tex.voxels, density=tex.isotropic_density(),
+                    color=tex.mean_color(), metadata={"kind": tex.kind, "params": tex.params},
+                    pair_id=pair_id, extra=sggx_only)
+    assert not D.is_current(prefix)
+    path = D.ensure(prefix)
+    assert path == D.path_for(prefix)
+    assert set(sggx.VOLUME_GRIDS) <= set(V.read_vdb_metadata(path)["grids"])
+    assert D.is_current(prefix)
 
 
 def test_a_failed_derivation_leaves_no_file(tmp_path, monkeypatch):
