@@ -84,6 +84,10 @@ def iter_bake(mesh: Mesh, grid: Grid, settings: BakeSettings):
         # the surface twice
         mesh, twins = mesh.merge_twin_faces()
         geometry = mesh.face_geometry()
+        closed_faces = 0
+        if settings.model == "correlated":
+            mesh, closed_faces = _one_sided_bodies(mesh, geometry, settings.one_sided)
+            geometry = mesh.face_geometry()
         if settings.kind == "improved":
             # faces numbered in merge order: the clipper's (voxel, face) order is then already
             # registration's grouping, which skips a sort of every piece
@@ -130,15 +134,16 @@ def iter_bake(mesh: Mesh, grid: Grid, settings: BakeSettings):
             tex = BasicTexture.register(surfels, grid, params, n_dirs=settings.points or 24, m=settings.m)
         else:
             tex = IsotropicTexture.register(surfels, grid, params)
-        sheet = joins = None
+        sheet = joins = flip = shell = None
         if settings.sheets or settings.model == "correlated":
             yield Progress(0.95, "finding sheets")
-            sheet, joins = face_sheets(mesh, geometry, with_joins=True)
+            sheet, joins, flip, shell = face_sheets(mesh, geometry, with_joins=True,
+                                                    with_flip=True, with_shells=True)
         if settings.sheets:
             tex.sheets = voxel_sheets(surfels.voxel, surfels.face, surfels.S, sheet, tex.n_voxels)
         if settings.model == "correlated":
-            tex.correlation = _correlation(mesh, geometry, grid, surfels, sheet, joins,
-                                           settings.one_sided, tex.n_voxels,
+            tex.correlation = _correlation(mesh, geometry, grid, surfels, sheet, joins, flip,
+                                           shell, settings.one_sided, tex.n_voxels,
                                            shells.weight if shells.faces else None)
         t2 = time.perf_counter()
         yield Progress(1.0, "baked")
@@ -146,19 +151,41 @@ def iter_bake(mesh: Mesh, grid: Grid, settings: BakeSettings):
                      seconds={"shells": shell_seconds, "clip": t1 - t0, "register": t2 - t1,
                               "total": t2 - t0 + shell_seconds})
         stats.update(active_voxels=tex.n_voxels, polygons=n_input, twin_faces=twins,
+                     closed_faces=closed_faces,
                      **shells.stats())
         return BakeResult(tex, stats)
 
 
-def _correlation(mesh, geometry, grid, surfels, sheet, joins, one_sided, n_voxels,
+def _one_sided_bodies(mesh, geometry, one_sided):
+    """The correlated model's closed bodies (core.sheets.closed_bodies): a closed surface's
+    inside is never seen nor lit from outside, so its two-sided faces are one-sided facing
+    out -- two walls a ray crosses count once, on the eye side and the light side alike, and
+    only the outer facets reflect. Cut-out materials (an image with alpha below 1 somewhere:
+    the inside shows through) stay two-sided. (mesh, faces made one-sided)."""
+    from .sheets import closed_bodies
+
+    eligible = mesh.two_sided_materials(one_sided) & np.array(
+        [m.image is None or m.image.shape[-1] < 4 or bool(np.all(m.image[..., 3] >= 1.0))
+         for m in mesh.materials], dtype=bool)
+    if not eligible.any():
+        return mesh, 0
+    closed, inward = closed_bodies(mesh, geometry)
+    n = int(np.count_nonzero(closed & eligible[mesh.material]))
+    return mesh.one_sided_bodies(closed, inward, eligible), n
+
+
+def _correlation(mesh, geometry, grid, surfels, sheet, joins, flip, shell, one_sided, n_voxels,
                  face_weight=None):
     """core.correlation's data: per sheet its flatness |sum A N| / sum A and its size
-    4 A / P in voxels (P: the faces' perimeters less the edges they share); ``face_weight``:
-    core.shells' per-face weights (None: no thin shell)."""
+    4 A / P in voxels (P: the faces' perimeters less the edges they share); ``flip``: the
+    faces wound against their shell (core.sheets.face_sheets), whose normals are negated for
+    the sheets' and shells' area vectors; ``shell``: the faces' shells; ``face_weight``: core.shells' per-face weights (None: no thin
+    shell)."""
     F = mesh.n_faces
     area = geometry.area
+    oriented = np.where(flip[:, None], -geometry.normal, geometry.normal)
     s_area = np.bincount(sheet, weights=area, minlength=F)
-    vec = np.stack([np.bincount(sheet, weights=area * geometry.normal[:, c], minlength=F)
+    vec = np.stack([np.bincount(sheet, weights=area * oriented[:, c], minlength=F)
                     for c in range(3)], 1)
     safe = np.where(s_area > 0, s_area, 1.0)
     flat = np.linalg.norm(vec, axis=1) / safe
@@ -169,8 +196,9 @@ def _correlation(mesh, geometry, grid, surfels, sheet, joins, one_sided, n_voxel
     opaque = np.bincount(sheet[surfels.face], weights=S, minlength=F) * grid.h ** 2
     size = 4.0 * opaque / np.where(perimeter > 0, perimeter, np.inf) / grid.h
     two = mesh.two_sided_materials(one_sided)[mesh.material]
-    return voxel_correlation(surfels.voxel, surfels.face, surfels.S, two, surfels.face_normals,
-                             sheet, size, n_voxels, flat, face_weight)
+    normals = np.where(flip[:, None], -surfels.face_normals, surfels.face_normals)
+    return voxel_correlation(surfels.voxel, surfels.face, surfels.S, two, normals,
+                             sheet, size, n_voxels, flat, face_weight, shell)
 
 
 def bake(mesh: Mesh, grid: Grid, settings: BakeSettings | None = None, **kw) -> BakeResult:

@@ -157,28 +157,42 @@ PIECE_BLOCK = 1 << 17
 def voxel_correlation(voxel: np.ndarray, face: np.ndarray, S: np.ndarray, face_two_sided: np.ndarray,
                       face_normals: np.ndarray, sheet: np.ndarray, sheet_size: np.ndarray,
                       n_voxels: int, sheet_flat: np.ndarray | None = None,
-                      face_weight: np.ndarray | None = None) -> VoxelCorrelation:
+                      face_weight: np.ndarray | None = None,
+                      shell: np.ndarray | None = None) -> VoxelCorrelation:
     """:class:`VoxelCorrelation` from voxel-sorted pieces (voxel, face, S: relative area, alpha
-    included), and per face ``face_two_sided``, ``face_normals``, ``sheet``
-    (core.sheets.face_sheets); per sheet ``sheet_size`` (voxels) and ``sheet_flat`` (|sum A N|
-    / sum A; None: every sheet flat). A sheet is taken as two-sided
-    when its first piece in the voxel is (sheets rarely mix the two).
+    included), and per face ``face_two_sided``, ``face_normals`` (oriented along their sheet:
+    core.sheets.face_sheets' flip), ``sheet`` and ``shell`` (core.sheets.face_sheets; None:
+    every sheet its own shell); per sheet ``sheet_size`` (voxels) and ``sheet_flat`` (|sum A N|
+    / sum A; None: every sheet flat). A sheet is taken as two-sided when its first piece in the
+    voxel is (sheets rarely mix the two).
 
-    A sheet's coverage toward d is estimated from two sums over its pieces, the area S and the
-    area vector sum S N: ``u = (|sum S N . d| + (sum S - |sum S N|) / 4) / A`` -- exact for a
-    flat piece of sheet (its projected area), the mean silhouette of a closed body (Cauchy:
-    area / 4) when the vector sum vanishes, and in between for a curved sheet. The exp
-    model's depth nbar_k = max(rho(d_k), rho(-d_k)) / A_k from the same two sums: a two-sided
-    sheet counts |sum S N . d| + (sum S - |sum S N|) / 2 (its residual's mean |cos| is 1/2), a
-    one-sided one its coverage (front faces only: a closed body's silhouette both ways)."""
+    The coverage is per *shell* (a sheet, or sheets joined across fold-backs: a thin closed
+    leaf's two layers, whose rays cross both or neither), estimated from two sums over its
+    pieces, the area S and the area vector sum S N: ``u = (|sum S N . d| + sum S |N . d|) /
+    (2 A)`` -- exact for a flat piece of sheet (its projected area), the silhouette of a closed
+    convex body (its area vector vanishes; each ray crosses it twice), in between for a curved
+    sheet. The exp model's depth nbar_k = max(rho(d_k), rho(-d_k)) / A_k, per sheet: a two-sided
+    sheet counts sum S |N . d|, a one-sided one its coverage (front faces only: a closed body's
+    silhouette both ways). phi, size (and the flatness) stay per sheet: shading reads them."""
     V = n_voxels
     if len(voxel) == 0:
         return VoxelCorrelation(np.ones((0, 7)), np.ones(0), np.zeros(0),
                                 np.zeros(0, dtype=np.int64), np.ones(0), np.zeros((0, 3)))
     dirs = pair_directions()
     area = np.abs(dirs).sum(axis=1)  # (7,) projected area of the unit cube
-    n_ids = int(sheet.max(initial=0)) + 1
-    s_face = sheet[face]
+    if shell is None:
+        shell = sheet
+    # sheets ranked by (shell, sheet): grouping pieces by (voxel, rank) leaves each shell's
+    # sheets side by side, so the shells' sums are sums over runs of sheet groups
+    ids = np.unique(sheet)
+    by = np.lexsort((ids, shell[ids]))
+    rank_of = np.empty(int(ids.max()) + 1, dtype=np.int64)
+    rank_of[ids[by]] = np.arange(len(ids))
+    n_ids = len(ids)
+    rank_face = rank_of[sheet]
+    sheet_of_rank = ids[by]
+    shell_of_rank = shell[sheet_of_rank]
+    s_face = rank_face[face]
     n_cols = [np.ascontiguousarray(face_normals[:, c]) for c in range(3)]
 
     def block(a, b):
@@ -195,7 +209,15 @@ def voxel_correlation(voxel: np.ndarray, face: np.ndarray, S: np.ndarray, face_t
         new = np.concatenate([[True], key[1:] != key[:-1]])
         gid = np.cumsum(new) - 1
         G = int(gid[-1]) + 1
-        g_owner = key[new] // n_ids
+        g_owner, g_rank = np.divmod(key[new], n_ids)
+        g_sheet = sheet_of_rank[g_rank]
+        # the shells: runs of sheet groups of one voxel and one shell
+        g_shell = shell_of_rank[g_rank]
+        h_new = np.concatenate([[True], (g_owner[1:] != g_owner[:-1])
+                                | (g_shell[1:] != g_shell[:-1])])
+        hid = np.cumsum(h_new) - 1
+        H = int(hid[-1]) + 1
+        h_owner = g_owner[h_new]
         g_S = np.bincount(gid, weights=w, minlength=G)
         gx, gy, gz = (np.bincount(gid, weights=w * col[f], minlength=G) for col in n_cols)
         # sum S |N.d| needs the pieces only where a sheet is curved in the voxel (flat ones,
@@ -206,54 +228,67 @@ def voxel_correlation(voxel: np.ndarray, face: np.ndarray, S: np.ndarray, face_t
         n_curved = int(np.count_nonzero(curved))
         cx, cy, cz = (w[pc] * col[f[pc]] for col in n_cols)
         two = face_two_sided[f[new]]
+        one = not two.all()
+        if one:  # the one-sided sheets' area vectors per shell
+            ox, oy, oz = (np.bincount(hid, weights=np.where(two, 0.0, c), minlength=H)
+                          for c in (gx, gy, gz))
+        h_S = np.bincount(hid, weights=g_S, minlength=H)
+        hx, hy, hz = (np.bincount(hid, weights=c, minlength=H) for c in (gx, gy, gz))
         # a layer of a thin shell (core.shells: weight 1 - c/2 on its area) stands for the
         # shell's one surface together with its other layer: it covers its whole footprint,
         # u / wt, with the share wt of its transmittance, (1 - u / wt)^wt -- two twin layers
         # then let 1 - u through, as one surface, where two half-weight sheets let (1 - u/2)^2
         if face_weight is None:
-            wt = np.ones(G)
+            wt = np.ones(H)
         else:
-            geo = np.bincount(gid, weights=w / face_weight[f], minlength=G)
-            wt = np.where(geo > 0, g_S / np.where(geo > 0, geo, 1.0), 1.0)
+            geo = np.bincount(hid, weights=np.bincount(gid, weights=w / face_weight[f],
+                                                       minlength=G), minlength=H)
+            wt = np.where(geo > 0, h_S / np.where(geo > 0, geo, 1.0), 1.0)
         tau, nbar = np.empty((n, 7)), np.empty((n, 7))
         for k, (dx, dy, dz) in enumerate(dirs):  # column by column: contiguous work
             # both sides' projected area sum S |N.d|, per sheet
-            u = np.abs(gx * dx + gy * dy + gz * dz)
-            a = u.copy()
+            a = np.abs(gx * dx + gy * dy + gz * dz)
             a[curved] = np.bincount(c_gid, weights=np.abs(cx * dx + cy * dy + cz * dz),
                                     minlength=n_curved)
-            u += a
+            # the exp model's depth: both sides of a two-sided sheet, the front of one-sided
+            # ones, per shell (a closed body's silhouette both ways, each wall one side)
+            u = np.bincount(hid, weights=a, minlength=H)
+            u += np.abs(hx * dx + hy * dy + hz * dz)
             u *= 0.5 / area[k]
-            # the exp model's depth: both sides of a two-sided sheet, the front of a one-sided
-            nbar[:, k] = np.bincount(g_owner, weights=np.where(two, a * (1.0 / area[k]), u),
-                                     minlength=n)
+            if one:
+                u_one = np.bincount(hid, weights=np.where(two, 0.0, a), minlength=H)
+                u_one += np.abs(ox * dx + oy * dy + oz * dz)
+                u_one *= 0.5 / area[k]
+                nbar[:, k] = (np.bincount(g_owner, weights=np.where(two, a, 0.0), minlength=n)
+                              * (1.0 / area[k]) + np.bincount(h_owner, weights=u_one, minlength=n))
+            else:
+                nbar[:, k] = np.bincount(g_owner, weights=a, minlength=n) * (1.0 / area[k])
             u /= wt
             np.minimum(u, 1.0 - T_SHEET_MIN, out=u)
             np.negative(u, out=u)
-            tau[:, k] = -np.bincount(g_owner, weights=np.log1p(u, out=u) * wt, minlength=n)
+            tau[:, k] = -np.bincount(h_owner, weights=np.log1p(u, out=u) * wt, minlength=n)
         tot = np.bincount(g_owner, weights=g_S, minlength=n)
         safe = np.where(tot > 0, tot, 1.0)
         # a flat own sheet never stands between a facet and the eye or the light; a curved one
         # (a blade, a pot) can beyond the voxel, so it counts as the others do by 1 - flatness
-        fl = 1.0 if sheet_flat is None else sheet_flat[key[new] % n_ids]
+        fl = 1.0 if sheet_flat is None else sheet_flat[g_sheet]
         phi = np.bincount(g_owner, weights=g_S * g_S * fl, minlength=n) / safe ** 2
-        size = np.bincount(g_owner, weights=g_S * sheet_size[key[new] % n_ids],
-                           minlength=n) / safe
-        # the main sheet: each voxel's largest group (groups come sorted by voxel)
-        g_start = np.flatnonzero(np.concatenate([[True], g_owner[1:] != g_owner[:-1]]))
-        top = np.maximum.reduceat(g_S, g_start)
-        is_top = g_S >= top[g_owner]
-        first = np.flatnonzero(is_top & np.concatenate([[True], ~(is_top[1:] & (g_owner[1:] == g_owner[:-1])
+        size = np.bincount(g_owner, weights=g_S * sheet_size[g_sheet], minlength=n) / safe
+        # the main shell: each voxel's largest (shells come sorted by voxel; ties: the first)
+        h_start = np.flatnonzero(np.concatenate([[True], h_owner[1:] != h_owner[:-1]]))
+        top = np.maximum.reduceat(h_S, h_start)
+        is_top = h_S >= top[h_owner]
+        first = np.flatnonzero(is_top & np.concatenate([[True], ~(is_top[1:] & (h_owner[1:] == h_owner[:-1])
                                                                  & is_top[:-1])]))
-        first = first[np.concatenate([[True], g_owner[first][1:] != g_owner[first][:-1]])]
-        main = main_code(key[new][first] % n_ids)
-        vec = np.stack([gx[first], gy[first], gz[first]], 1)
+        first = first[np.concatenate([[True], h_owner[first][1:] != h_owner[first][:-1]])]
+        main = main_code(g_shell[h_new][first])
+        vec = np.stack([hx[first], hy[first], hz[first]], 1)
         norm = np.linalg.norm(vec, axis=1, keepdims=True)
-        # a sheet that closes on itself within the voxel (|sum S N| small) faces no side
-        side = np.where(norm > 0.5 * g_S[first, None], vec / np.where(norm > 0, norm, 1.0), 0.0)
+        # a shell that closes on itself within the voxel (|sum S N| small) faces no side
+        side = np.where(norm > 0.5 * h_S[first, None], vec / np.where(norm > 0, norm, 1.0), 0.0)
         # (a shell's layer: the share of its surface, both layers)
         return (tau, nbar, np.where(tot > 0, phi, 1.0), size, main,
-                g_S[first] / wt[first] / safe, side)
+                h_S[first] / wt[first] / safe, side)
 
     parts = map_runs(block, voxel, PIECE_BLOCK)
     tau, nbar, phi, size, main, share, side = (np.concatenate([p[i] for p in parts])

@@ -14,7 +14,7 @@ Shapes and dtypes:
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -115,6 +115,31 @@ class Mesh:
         return Mesh(self.vertices, self.faces[idx], self.material[idx],
                     None if self.uvs is None else self.uvs[idx], self.materials,
                     None if self.colors is None else self.colors[idx])
+
+    def one_sided_bodies(self, closed: np.ndarray, inward: np.ndarray,
+                         eligible: np.ndarray) -> "Mesh":
+        """The mesh with the ``closed`` faces (F,) of ``eligible`` materials (T,) one-sided,
+        facing out: their material a one-sided copy (the outside colour as its front), the
+        ``inward`` faces rewound (corners, UVs, colours reversed). Faces, their order and
+        the vertices are kept: per-face arrays of the mesh still index the result."""
+        sel = closed & np.asarray(eligible, bool)[self.material]
+        if not sel.any():
+            return self
+        T = len(self.materials)
+        mats = list(self.materials)
+        for m in self.materials:  # T + i: faces already outward, 2T + i: rewound ones
+            mats.append(replace(m, two_sided=False, kd_back=None))
+        for m in self.materials:
+            mats.append(replace(m, two_sided=False, kd=m.back_color(), kd_back=None))
+        flip = sel & inward
+        material = np.where(sel, self.material + np.where(flip, 2 * T, T), self.material)
+        faces = np.where(flip[:, None], self.faces[:, ::-1], self.faces)
+        uvs = None if self.uvs is None else np.where(flip[:, None, None], self.uvs[:, ::-1],
+                                                      self.uvs)
+        colors = self.colors
+        if colors is not None and colors.ndim == 3:
+            colors = np.where(flip[:, None, None], colors[:, ::-1], colors)
+        return Mesh(self.vertices, faces, material, uvs, mats, colors)
 
     def total_area(self) -> float:
         return float(self.face_areas().sum())

@@ -40,15 +40,56 @@ SMOOTH_DEG = 65.0
 
 
 def face_sheets(mesh: Mesh, geometry: FaceGeometry | None = None,
-                smooth_deg: float = SMOOTH_DEG, with_joins: bool = False):
+                smooth_deg: float = SMOOTH_DEG, with_joins: bool = False,
+                with_flip: bool = False, with_shells: bool = False):
     """(F,) int64 sheet id of each face (ids are the smallest face index of the sheet).
     ``with_joins``: also ``(F,)`` the length of the edges each face shares with a later face
-    of its sheet (the sheet's perimeter is its faces' perimeters less twice their sum)."""
+    of its sheet (the sheet's perimeter is its faces' perimeters less twice their sum).
+    ``with_flip``: also ``(F,)`` bool, the faces wound against their sheet's first face: their
+    normals negated, every face of a sheet faces one side of it (an area vector sum S N, and
+    which side a ray meets, then mean the same over the whole sheet; a non-orientable sheet
+    keeps one of its possible orientations). ``with_shells``: also ``(F,)`` int64 the
+    *shell* of each face (sheets joined across fold-backs, faces folded back within
+    ``smooth_deg`` of lying on each other: a thin closed leaf's two layers meeting at its rim); ``flip`` is then relative to the shell's first face."""
     g = mesh.face_geometry() if geometry is None else geometry
     F = mesh.n_faces
     if F == 0:
         z = np.zeros(0, dtype=np.int64)
-        return (z, np.zeros(0)) if with_joins else z
+        extra = (((np.zeros(0),) if with_joins else ()) + ((np.zeros(0, bool),) if with_flip else ())
+                 + ((z,) if with_shells else ()))
+        return (z, *extra) if extra else z
+    f1, f2, sign, order, two, _ = _edge_pairs(mesh)
+    cos = sign * np.einsum("ij,ij->i", g.normal[f1], g.normal[f2])
+    good = g.good[f1] & g.good[f2]
+    keep = good & (cos >= np.cos(np.radians(smooth_deg)))
+    if with_shells:
+        # a fold back within the same angle of lying flat on itself: the rim of a thin shell
+        fold = keep | (good & (cos <= -np.cos(np.radians(smooth_deg))))
+        shell, flip = _components(F, f1[fold], f2[fold], sign[fold] < 0)
+        sheet = _components(F, f1[keep], f2[keep])
+    else:
+        sheet, flip = _components(F, f1[keep], f2[keep], sign[keep] < 0)
+    extra = ()
+    if with_joins:
+        e = order[two[keep]]  # the joined edges: edge e runs from corner e % 3 of face e // 3
+        f, c = np.divmod(e, 3)
+        seg = mesh.vertices[mesh.faces[f, c]] - mesh.vertices[mesh.faces[f, (c + 1) % 3]]
+        extra += (np.bincount(f, weights=np.sqrt(np.einsum("ij,ij->i", seg, seg)), minlength=F),)
+    if with_flip:
+        extra += (flip,)
+    if with_shells:
+        extra += (shell,)
+    return (sheet, *extra) if extra else sheet
+
+
+def _edge_pairs(mesh: Mesh):
+    """The faces meeting at each manifold edge (exactly two faces), on positions welded by
+    value: ``(f1, f2, sign, order, two, open_face)`` -- ``sign`` +1 where the two run the edge
+    in opposite directions (consistently wound), -1 where one of them is flipped; ``order``
+    and ``two`` locate the edges among the faces' corners (edge e = order[two] runs from
+    corner e % 3 of face e // 3); ``open_face`` (F,) bool: a face with an edge of one face
+    (a boundary) or of three or more."""
+    F = mesh.n_faces
     vid = _position_ids(mesh.vertices)[mesh.faces]  # (F, 3) welded corner ids
     a = vid.reshape(-1)
     b = np.roll(vid, -1, axis=1).reshape(-1)
@@ -66,38 +107,79 @@ def face_sheets(mesh: Mesh, geometry: FaceGeometry | None = None,
     two = starts[(count == 2) & (key[starts] >= 0)]
     f1, f2 = edge_face[two], edge_face[two + 1]
     # consistently wound neighbours run the shared edge in opposite directions; where they run
-    # it the same way one of them is flipped, so compare its reversed normal. A fold back onto
-    # itself (a thin shell's rim, a knife edge) then has cos ~ -1 and splits the sheet.
+    # it the same way one of them is flipped
     sign = np.where(forward[two] != forward[two + 1], 1.0, -1.0)
-    cos = sign * np.einsum("ij,ij->i", g.normal[f1], g.normal[f2])
-    keep = g.good[f1] & g.good[f2] & (cos >= np.cos(np.radians(smooth_deg)))
-    sheet = _components(F, f1[keep], f2[keep])
-    if not with_joins:
-        return sheet
-    e = order[two[keep]]  # the joined edges: edge e runs from corner e % 3 of face e // 3
-    f, c = np.divmod(e, 3)
-    seg = mesh.vertices[mesh.faces[f, c]] - mesh.vertices[mesh.faces[f, (c + 1) % 3]]
-    return sheet, np.bincount(f, weights=np.sqrt(np.einsum("ij,ij->i", seg, seg)), minlength=F)
+    open_edge = np.repeat((count != 2) & (key[starts] >= 0), count)
+    open_face = np.zeros(F, dtype=bool)
+    open_face[edge_face[open_edge]] = True
+    return f1, f2, sign, order, two, open_face
 
 
-def _components(n: int, u: np.ndarray, w: np.ndarray) -> np.ndarray:
+def closed_bodies(mesh: Mesh, geometry: FaceGeometry | None = None):
+    """Closed surfaces: ``(closed (F,) bool, inward (F,) bool)``. A body is a connected
+    component of faces joined at manifold edges whatever their angle; it is closed when none
+    of its faces has a boundary or a non-manifold edge (and it encloses a volume); ``inward``:
+    the faces of a closed body whose winding points into it (oriented against their body by
+    the winding parity, the body outward by the sign of its enclosed volume)."""
+    g = mesh.face_geometry() if geometry is None else geometry
+    F = mesh.n_faces
+    if F == 0:
+        return np.zeros(0, bool), np.zeros(0, bool)
+    f1, f2, sign, _, _, open_face = _edge_pairs(mesh)
+    ok = g.good[f1] & g.good[f2]
+    body, flip = _components(F, f1[ok], f2[ok], sign[ok] < 0)
+    open_body = np.zeros(F, dtype=bool)
+    open_body[body[open_face | ~g.good]] = True
+    # the enclosed volume, oriented as each body's first face (divergence theorem)
+    t = mesh.triangles()
+    vol = np.einsum("ij,ij->i", t[:, 0], np.cross(t[:, 1], t[:, 2])) / 6.0
+    body_vol = np.bincount(body, weights=np.where(flip, -vol, vol), minlength=F)
+    body_area = np.bincount(body, weights=0.5 * g.double_area, minlength=F)
+    # its outside is defined where the volume is more than rounding (two coincident layers
+    # sewn at their rim enclose none)
+    thick = np.abs(body_vol) > 1e-9 * body_area ** 1.5
+    closed = ~open_body[body] & thick[body]
+    inward = closed & (flip ^ (body_vol[body] < 0))
+    return closed, inward
+
+
+def _components(n: int, u: np.ndarray, w: np.ndarray, odd: np.ndarray | None = None):
     """Connected components of the graph on ``n`` nodes with edges (u, w): each node's label
     is the smallest node of its component. Hooking roots onto the smaller root, then pointer
-    jumping to the roots, until no edge joins two roots (a few rounds, each O(n + edges))."""
+    jumping to the roots, until no edge joins two roots (a few rounds, each O(n + edges)).
+
+    ``odd`` (per edge, bool): the edge's two nodes differ in parity (a face wound against its
+    neighbour); then also each node's parity relative to its label, (labels, parity). The
+    parity to the parent is carried along: hooking a root sets it from the hooking edge (the
+    edge of the smallest new parent where several hook one root), jumping composes it by XOR.
+    An odd cycle (a non-orientable sheet) keeps the parities of the edges that hooked it."""
     parent = np.arange(n)
+    par = np.zeros(n, dtype=bool)  # parity to parent
+    with_par = odd is not None
+    odd = np.zeros(len(u), dtype=bool) if odd is None else np.asarray(odd, dtype=bool)
     while len(u):
         pu, pw = parent[u], parent[w]
         join = pu != pw
         if not join.any():
             break
-        u, w, pu, pw = u[join], w[join], pu[join], pw[join]
-        np.minimum.at(parent, np.maximum(pu, pw), np.minimum(pu, pw))
+        u, w, odd, pu, pw = u[join], w[join], odd[join], pu[join], pw[join]
+        hi, lo = np.maximum(pu, pw), np.minimum(pu, pw)
+        if with_par:  # parent[] is fully jumped here: par[] is each node's parity to its root
+            rel = par[u] ^ par[w] ^ odd
+            first = np.lexsort((lo, hi))  # per root hi, its smallest new parent first
+            first = first[np.concatenate([[True], hi[first][1:] != hi[first][:-1]])]
+            par[hi[first]] = rel[first]
+            parent[hi[first]] = lo[first]
+        else:
+            np.minimum.at(parent, hi, lo)
         while True:
             up = parent[parent]
             if np.array_equal(up, parent):
                 break
+            if with_par:
+                par = par ^ par[parent]
             parent = up
-    return parent
+    return (parent, par) if with_par else parent
 
 
 @dataclass

@@ -354,7 +354,7 @@ def test_default_model_is_closer_to_cycles_than_the_plain_one(real_far_runs, nam
     assert abs(corr) < 0.5 * abs(plain), r
 
 
-@pytest.mark.parametrize("name", ["tree", pytest.param("littlePlant", marks=pytest.mark.xfail(
+@pytest.mark.parametrize("name", ["tree", "decorativePlant", pytest.param("littlePlant", marks=pytest.mark.xfail(
     strict=True, reason=(
         "not reached since the march's small-depth fix (review-s4f): luminance -5.6 %, coverage "
         "-0.6 % at this view, 32 spp; its -4.4 % before came partly from far-wall voxels of a "
@@ -362,17 +362,61 @@ def test_default_model_is_closer_to_cycles_than_the_plain_one(real_far_runs, nam
 ])
 def test_default_model_holds_the_targets(real_far_runs, name):
     """Measured (this fixture, 32 spp): the sample tree -2.6 % luminance, +2.7 % coverage
-    (bench/fidelity_real.py at 64 spp: -2.4 %, +2.7 %; plain: -24 %, +2 %)."""
+    (bench/fidelity_real.py at 64 spp: -2.4 %, +2.7 %; plain: -24 %, +2 %); decorativePlant
+    since its closed leaves count once (core.sheets.closed_bodies; +6.8 % coverage before)."""
     m = real_far_runs[name]["correlated"]
     assert abs(m["luminance_bias_pct"]) <= 5.0 and abs(m["alpha_bias_pct"]) <= 3.0, m
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "not reached yet (docs/fidelity.md): coverage +6.8 % (thin stems and the pot's rim "
-    "smeared over coarse voxels), luminance +1.2 % (bench/fidelity_real.py, 64 spp)"))
-def test_default_model_holds_the_targets_on_decorative_plant(real_far_runs):
-    m = real_far_runs["decorativePlant"]["correlated"]
-    assert abs(m["luminance_bias_pct"]) <= 5.0 and abs(m["alpha_bias_pct"]) <= 3.0, m
+@pytest.mark.parametrize("name", ["decorativePlant", "littlePlant", "tree"])
+def test_default_model_coverage_within_3pct(real_far_runs, name):
+    """Coverage alone, the part the eye side owns: within the 3 % target on both shared real
+    assets and the sample tree (littlePlant's miss above is its luminance)."""
+    assert abs(real_far_runs[name]["correlated"]["alpha_bias_pct"]) <= 3.0, real_far_runs[name]
+
+
+# -- closed thin bodies: a leaf built as a closed slab counts once -----------------------------
+
+def _slabs(n, edge, thick, seed):
+    """``n`` closed slabs (thin boxes, edge x edge x thick, 12 triangles each, two-sided
+    material) on core.samples.make_flakes' random squares, half their triangles rewound at
+    random: a leaf modelled with a thickness, as decorativePlant's."""
+    flakes = make_flakes(n, "random", seed=seed, edge=edge)
+    quad = flakes.vertices.reshape(n, 4, 3)  # corners counter-clockwise about the normal
+    nrm = np.cross(quad[:, 1] - quad[:, 0], quad[:, 2] - quad[:, 0])
+    nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
+    v = np.concatenate([quad + nrm[:, None] * thick / 2, quad - nrm[:, None] * thick / 2], 1)
+    box = np.array([[0, 1, 2], [0, 2, 3], [4, 6, 5], [4, 7, 6], [0, 4, 5], [0, 5, 1],
+                    [1, 5, 6], [1, 6, 2], [2, 6, 7], [2, 7, 3], [3, 7, 4], [3, 4, 0]])
+    f = (box[None] + 8 * np.arange(n)[:, None, None]).reshape(-1, 3)
+    rewound = np.random.default_rng(seed).random(len(f)) < 0.5
+    f[rewound] = f[rewound][:, ::-1]
+    return Mesh(v.reshape(-1, 3), f, None, None, [Material("leaf", kd=(0.8, 0.8, 0.8))])
+
+
+@pytest.fixture(scope="module")
+def slab_runs():
+    mesh = _slabs(1500, 0.04, 0.004, seed=1)
+    out = {}
+    for view in ("top", "side"):
+        scene = {"camera": _ortho(*VIEWS[view]), "lights": [SUN], "world": [0, 0, 0]}
+        ref = render_polygons(mesh, scene, spp=32, seed=3)
+        out[view] = {model: metrics(ref, render_texture(
+            bake_type(mesh, "improved", 24, FLAKE_RES, model=model).texture, scene,
+            samples=4))["full"] for model in ("plain", "correlated")}
+    return out
+
+
+@pytest.mark.parametrize("view", ["top", "side"])
+def test_closed_slabs_count_once(slab_runs, view):
+    """1,500 closed slabs 4 cm x 4 mm in 5 cm voxels (20^3), wound at random: each slab is a
+    closed body, one-sided facing out (core.sheets.closed_bodies), so its two walls count once
+    on the eye and the light side. Measured: +2.1 % / -0.2 % (top), +0.4 % / +0.3 % (side);
+    with the slabs' faces left two-sided +5.5 % / +17.4 % and -0.4 % / +17.8 %, the plain
+    model -17 % / +15 %."""
+    m = slab_runs[view]["correlated"]
+    assert abs(m["alpha_bias_pct"]) <= 2.0 and abs(m["luminance_bias_pct"]) <= 5.0, m
+    assert slab_runs[view]["plain"]["alpha_bias_pct"] > 10.0  # the test can tell
 
 
 # -- the default model on flake clouds of two flake/voxel ratios -------------------------------

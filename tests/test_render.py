@@ -627,6 +627,28 @@ def test_a_wall_across_voxels_covers_each_ray_once():
     assert independent < run - 0.05 and plain < independent
 
 
+def test_a_wall_wound_both_ways_renders_as_the_wall_wound_one_way():
+    """The tilted wall with a random half of its triangles rewound is the same surface: its
+    sheet's faces are oriented by their flip parity (core.sheets.face_sheets), so the
+    correlation data, and the render, equal the consistently wound wall's exactly (before
+    the parity: the sides along a ray and the area vectors cancelled, alpha 0.40 for 0.51)."""
+    grid = Grid((0, 0, 0), 1 / 12, (12, 12, 12))
+    scene = _ortho([0.5, 0.5, 5.0], [0, 1, 0])
+    wall = _tilted_wall()
+    f = wall.faces.copy()
+    rewound = np.random.default_rng(1).random(len(f)) < 0.5
+    f[rewound] = f[rewound][:, ::-1]
+    mixed = Mesh(wall.vertices, f, None, None, wall.materials)
+    a, b = bake(wall, grid).texture, bake(mixed, grid).texture
+    for name in ("omega", "phi", "share"):
+        np.testing.assert_allclose(getattr(b.correlation, name), getattr(a.correlation, name),
+                                   rtol=1e-12)
+    # (the sheet is oriented as its first face: the whole sheet's side turns with it)
+    np.testing.assert_allclose(b.correlation.side * (-1.0 if rewound[0] else 1.0),
+                               a.correlation.side, rtol=1e-12, atol=1e-15)
+    np.testing.assert_array_equal(render(a, scene, samples=4), render(b, scene, samples=4))
+
+
 def test_a_closed_body_across_voxels_covers_its_silhouette_once():
     """A two-sided tube seen from the side: its near and far walls lie in different voxels of
     one main sheet facing opposite ways along the ray, so the run covers max(C+, C-), not their
@@ -665,12 +687,13 @@ def test_main_sheet_share_and_side_equal_a_brute_force_count():
 
     order, _ = merge_order(m2.face_geometry().normal, m2.material, DEFAULT_MERGE_DEG)
     m2 = m2.take_faces(order)
-    sheet = face_sheets(m2)
+    sheet, flip = face_sheets(m2, with_flip=True)
     sf = surfels_from(clip_mesh(m2, grid, with_vertices=False), m2)
+    oriented = np.where(flip[:, None], -sf.face_normals, sf.face_normals)
     rows = np.searchsorted(tex.voxels, sf.voxel)
     for v in np.random.default_rng(0).choice(tex.n_voxels, 60, replace=False):
         sel = rows == v
-        s, S, n = sheet[sf.face[sel]], sf.S[sel], sf.face_normals[sf.face[sel]]
+        s, S, n = sheet[sf.face[sel]], sf.S[sel], oriented[sf.face[sel]]
         ids = np.unique(s)
         tot = np.array([S[s == i].sum() for i in ids])
         best = ids[np.flatnonzero(tot == tot.max())[0]]

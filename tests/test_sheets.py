@@ -17,7 +17,7 @@ from core.render import light_transmittance, render
 from core.samples import make_tree
 from core.scene import load_scene
 from core.render import SHEET_REACH
-from core.sheets import SMOOTH_DEG, _components, face_sheets, voxel_sheets
+from core.sheets import SMOOTH_DEG, _components, closed_bodies, face_sheets, voxel_sheets
 
 E_SUN = 3.0
 
@@ -115,6 +115,60 @@ def test_components_label_is_the_smallest_node():
     w = np.array([3, 1, 0, 8, 6])
     lab = _components(10, u, w)
     assert lab.tolist() == [0, 0, 2, 0, 4, 0, 6, 6, 6, 9]
+
+
+def test_components_carry_the_parity_of_each_node_to_its_label():
+    """Chains given in scrambled order with odd edges (a face wound against its neighbour):
+    each node's parity to its label is the XOR of the odd edges on its path to the label."""
+    u = np.array([5, 3, 1, 7, 8, 4])
+    w = np.array([3, 1, 0, 8, 6, 2])
+    odd = np.array([True, False, True, True, True, False])
+    lab, par = _components(10, u, w, odd)
+    assert lab.tolist() == [0, 0, 2, 0, 2, 0, 6, 6, 6, 9]
+    assert par.tolist() == [False, True, False, True, False, False, False, False, True, False]
+
+
+def test_flip_marks_the_faces_wound_against_their_sheet():
+    """A tessellated plane with a random half of its faces rewound, beside a second plane
+    wound consistently: one sheet each, and ``flip`` is exactly the rewound faces (relative
+    to each sheet's first face)."""
+    v1, f1 = grid_plane(5)
+    v2, f2 = grid_plane(3, z=0.7)
+    f = np.concatenate([f1, f2 + len(v1)])
+    rewound = np.random.default_rng(4).random(len(f)) < 0.5
+    f[rewound] = f[rewound][:, ::-1]
+    s, flip = face_sheets(Mesh(np.concatenate([v1, v2]), f), with_flip=True)
+    assert len(np.unique(s)) == 2
+    want = rewound ^ rewound[s]  # relative to the sheet's first face (its id)
+    np.testing.assert_array_equal(flip, want)
+
+
+def test_a_fold_back_joins_the_two_layers_in_one_shell():
+    """A blade folded back onto itself (175 deg) is two sheets but one shell; the fold is
+    oriented as one surface (the second face's normal turned along with its winding)."""
+    fold = Mesh(np.array([[0, 0, 0], [0, 1, 0], [1, 0.5, 0], [1, 0.5, 0.05]], float),
+                np.array([[0, 1, 2], [1, 0, 3]]))
+    sheet, flip, shell = face_sheets(fold, with_flip=True, with_shells=True)
+    assert sheet.tolist() == [0, 1] and shell.tolist() == [0, 0] and flip.tolist() == [False, False]
+    crossing = box_mesh()  # 90 deg creases: six sheets, six shells
+    _, shell = face_sheets(crossing, with_shells=True)
+    assert len(np.unique(shell)) == 6
+
+
+def test_closed_bodies_find_the_inside_whatever_the_winding():
+    """A closed box wound at random: closed, and ``inward`` is exactly its faces wound into
+    it (the box's faces are outward as built); an open box (one side removed) is not closed,
+    nor is a plane."""
+    box = box_mesh()
+    rewound = np.random.default_rng(2).random(box.n_faces) < 0.5
+    f = box.faces.copy()
+    f[rewound] = f[rewound][:, ::-1]
+    closed, inward = closed_bodies(Mesh(box.vertices, f))
+    assert closed.all()
+    np.testing.assert_array_equal(inward, rewound)
+    opened = Mesh(box.vertices, box.faces[2:])
+    assert not closed_bodies(opened)[0].any()
+    assert not closed_bodies(mesh_of([grid_plane(3)]))[0].any()
 
 
 def test_leaves_of_the_sample_tree_are_two_triangle_sheets():
