@@ -20,7 +20,7 @@ from .grid import Grid
 from .jobs import Progress, run, scaled
 from .mesh import Mesh
 from .memory import small_pages
-from .sheets import face_sheets, voxel_sheets
+from .sheets import closed_bodies, edge_pairs, face_sheets, voxel_sheets
 from .shells import find_shells
 from .surfels import surfels_from
 from .textures import KINDS, BasicTexture, ImprovedTexture, IsotropicTexture
@@ -85,14 +85,18 @@ def iter_bake(mesh: Mesh, grid: Grid, settings: BakeSettings):
         mesh, twins = mesh.merge_twin_faces()
         geometry = mesh.face_geometry()
         closed_faces = 0
+        # the faces' edge pairs, once: the meshes below only rewind or renumber faces
+        pairs = edge_pairs(mesh) if settings.sheets or settings.model == "correlated" else None
         if settings.model == "correlated":
-            mesh, closed_faces = _one_sided_bodies(mesh, geometry, settings.one_sided)
+            mesh, closed_faces, pairs = _one_sided_bodies(mesh, geometry, settings.one_sided,
+                                                          pairs)
             geometry = mesh.face_geometry()
         if settings.kind == "improved":
             # faces numbered in merge order: the clipper's (voxel, face) order is then already
             # registration's grouping, which skips a sort of every piece
             order, face_bins = merge_order(geometry.normal, mesh.material, settings.merge_deg)
             mesh, geometry = mesh.take_faces(order), geometry.take(order)
+            pairs = None if pairs is None else pairs.take(order)
         else:
             face_bins = None
         # estimated on the faces in the order the clipper batches them (core.budget)
@@ -138,7 +142,8 @@ def iter_bake(mesh: Mesh, grid: Grid, settings: BakeSettings):
         if settings.sheets or settings.model == "correlated":
             yield Progress(0.95, "finding sheets")
             sheet, joins, flip, shell = face_sheets(mesh, geometry, with_joins=True,
-                                                    with_flip=True, with_shells=True)
+                                                    with_flip=True, with_shells=True,
+                                                    pairs=pairs)
         if settings.sheets:
             tex.sheets = voxel_sheets(surfels.voxel, surfels.face, surfels.S, sheet, tex.n_voxels)
         if settings.model == "correlated":
@@ -156,22 +161,21 @@ def iter_bake(mesh: Mesh, grid: Grid, settings: BakeSettings):
         return BakeResult(tex, stats)
 
 
-def _one_sided_bodies(mesh, geometry, one_sided):
+def _one_sided_bodies(mesh, geometry, one_sided, pairs):
     """The correlated model's closed bodies (core.sheets.closed_bodies): a closed surface's
     inside is never seen nor lit from outside, so its two-sided faces are one-sided facing
     out -- two walls a ray crosses count once, on the eye side and the light side alike, and
     only the outer facets reflect. Cut-out materials (an image with alpha below 1 somewhere:
-    the inside shows through) stay two-sided. (mesh, faces made one-sided)."""
-    from .sheets import closed_bodies
-
+    the inside shows through) stay two-sided. (mesh, faces made one-sided, its edge pairs)."""
     eligible = mesh.two_sided_materials(one_sided) & np.array(
         [m.image is None or m.image.shape[-1] < 4 or bool(np.all(m.image[..., 3] >= 1.0))
          for m in mesh.materials], dtype=bool)
     if not eligible.any():
-        return mesh, 0
-    closed, inward = closed_bodies(mesh, geometry)
-    n = int(np.count_nonzero(closed & eligible[mesh.material]))
-    return mesh.one_sided_bodies(closed, inward, eligible), n
+        return mesh, 0, pairs
+    closed, inward = closed_bodies(mesh, geometry, pairs)
+    sel = closed & eligible[mesh.material]
+    return (mesh.one_sided_bodies(closed, inward, eligible), int(np.count_nonzero(sel)),
+            pairs.rewound(sel & inward))
 
 
 def _correlation(mesh, geometry, grid, surfels, sheet, joins, flip, shell, one_sided, n_voxels,
@@ -179,8 +183,8 @@ def _correlation(mesh, geometry, grid, surfels, sheet, joins, flip, shell, one_s
     """core.correlation's data: per sheet its flatness |sum A N| / sum A and its size
     4 A / P in voxels (P: the faces' perimeters less the edges they share); ``flip``: the
     faces wound against their shell (core.sheets.face_sheets), whose normals are negated for
-    the sheets' and shells' area vectors; ``shell``: the faces' shells; ``face_weight``: core.shells' per-face weights (None: no thin
-    shell)."""
+    the sheets' and shells' area vectors; ``shell``: the faces' shells; ``face_weight``:
+    core.shells' per-face weights (None: no thin shell)."""
     F = mesh.n_faces
     area = geometry.area
     oriented = np.where(flip[:, None], -geometry.normal, geometry.normal)
@@ -190,11 +194,16 @@ def _correlation(mesh, geometry, grid, surfels, sheet, joins, flip, shell, one_s
     safe = np.where(s_area > 0, s_area, 1.0)
     flat = np.linalg.norm(vec, axis=1) / safe
     perimeter = np.bincount(sheet, weights=geometry.perimeter - 2.0 * joins, minlength=F)
+    # a closed sheet's perimeter is 0 up to rounding (every edge joined; the rounding decided
+    # before between a size of 0 and of ~1e16): its size is a square's of its area, sqrt(A),
+    # which 4 A / P gives a square leaf
+    closed = perimeter <= 1e-9 * np.bincount(sheet, weights=geometry.perimeter, minlength=F)
     # the opaque area: a cut-out card's leaves are its alpha share of it (the pieces' S holds
     # their texture's mean alpha; a thin shell's layer its weight, undone here)
     S = surfels.S if face_weight is None else surfels.S / face_weight[surfels.face]
     opaque = np.bincount(sheet[surfels.face], weights=S, minlength=F) * grid.h ** 2
-    size = 4.0 * opaque / np.where(perimeter > 0, perimeter, np.inf) / grid.h
+    size = np.where(closed, np.sqrt(opaque),
+                    4.0 * opaque / np.where(closed, 1.0, perimeter)) / grid.h
     two = mesh.two_sided_materials(one_sided)[mesh.material]
     normals = np.where(flip[:, None], -surfels.face_normals, surfels.face_normals)
     return voxel_correlation(surfels.voxel, surfels.face, surfels.S, two, normals,

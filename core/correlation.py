@@ -6,12 +6,13 @@ pieces are not: an opaque sheet crossing a voxel covers its cross-section once (
 a voxel lets nothing through where exp(-1) lets 37 % through), and a facet is never behind its
 own flat sheet (where exp(-rho/2) shadows it). Per active voxel and per direction pair d_k (the
 3 axes and 4 diagonals of core.directions' 14-set; d and -d cross the same rays), from the
-voxel's pieces grouped by sheet (core.sheets):
+voxel's pieces grouped by shell (core.sheets: sheets, joined across fold-backs; normals
+oriented by their winding parity):
 
-* a sheet's coverage of the cross-section, ``u = (|sum S N.d| + (sum S - |sum S N|) / 4) / A``
+* a shell's coverage of the cross-section, ``u = (|sum S N.d| + sum S |N.d|) / (2 A)``
   (A = |dx|+|dy|+|dz|, the unit cube's projected area): a flat piece's projected area, a closed
-  body's mean silhouette (Cauchy) when its area vector vanishes; capped at 1 - T_SHEET_MIN;
-* the voxel's transmittance with its sheets opaque and independent of each other (the Boolean
+  body's silhouette when its area vector vanishes; capped at 1 - T_SHEET_MIN;
+* the voxel's transmittance with its shells opaque and independent of each other (the Boolean
   model), ``T = prod (1 - u)``: Poisson flakes give exp(-sum u), the exp model;
 * the clumping index ``omega = -ln T / nbar`` (nbar: the exp model's mean depth rho / A from
   the same sums): Nilson's canopy clumping index, 1 for independent scatterers.

@@ -41,16 +41,19 @@ SMOOTH_DEG = 65.0
 
 def face_sheets(mesh: Mesh, geometry: FaceGeometry | None = None,
                 smooth_deg: float = SMOOTH_DEG, with_joins: bool = False,
-                with_flip: bool = False, with_shells: bool = False):
+                with_flip: bool = False, with_shells: bool = False,
+                pairs: EdgePairs | None = None):
     """(F,) int64 sheet id of each face (ids are the smallest face index of the sheet).
-    ``with_joins``: also ``(F,)`` the length of the edges each face shares with a later face
-    of its sheet (the sheet's perimeter is its faces' perimeters less twice their sum).
+    ``with_joins``: also ``(F,)`` the length of the joined edges, each on one of its two faces
+    (a sheet's perimeter is its faces' perimeters less twice their sum over the sheet).
     ``with_flip``: also ``(F,)`` bool, the faces wound against their sheet's first face: their
     normals negated, every face of a sheet faces one side of it (an area vector sum S N, and
     which side a ray meets, then mean the same over the whole sheet; a non-orientable sheet
-    keeps one of its possible orientations). ``with_shells``: also ``(F,)`` int64 the
+    keeps one of its possible orientations). ``pairs``: the mesh's :func:`edge_pairs`, when
+    the caller has them. ``with_shells``: also ``(F,)`` int64 the
     *shell* of each face (sheets joined across fold-backs, faces folded back within
-    ``smooth_deg`` of lying on each other: a thin closed leaf's two layers meeting at its rim); ``flip`` is then relative to the shell's first face."""
+    ``smooth_deg`` of lying on each other: a thin closed leaf's two layers meeting at its
+    rim); ``flip`` is then relative to the shell's first face."""
     g = mesh.face_geometry() if geometry is None else geometry
     F = mesh.n_faces
     if F == 0:
@@ -58,7 +61,8 @@ def face_sheets(mesh: Mesh, geometry: FaceGeometry | None = None,
         extra = (((np.zeros(0),) if with_joins else ()) + ((np.zeros(0, bool),) if with_flip else ())
                  + ((z,) if with_shells else ()))
         return (z, *extra) if extra else z
-    f1, f2, sign, order, two, _ = _edge_pairs(mesh)
+    p = edge_pairs(mesh) if pairs is None else pairs
+    f1, f2, sign = p.f1, p.f2, p.sign
     cos = sign * np.einsum("ij,ij->i", g.normal[f1], g.normal[f2])
     good = g.good[f1] & g.good[f2]
     keep = good & (cos >= np.cos(np.radians(smooth_deg)))
@@ -70,11 +74,8 @@ def face_sheets(mesh: Mesh, geometry: FaceGeometry | None = None,
     else:
         sheet, flip = _components(F, f1[keep], f2[keep], sign[keep] < 0)
     extra = ()
-    if with_joins:
-        e = order[two[keep]]  # the joined edges: edge e runs from corner e % 3 of face e // 3
-        f, c = np.divmod(e, 3)
-        seg = mesh.vertices[mesh.faces[f, c]] - mesh.vertices[mesh.faces[f, (c + 1) % 3]]
-        extra += (np.bincount(f, weights=np.sqrt(np.einsum("ij,ij->i", seg, seg)), minlength=F),)
+    if with_joins:  # each joined edge's length on one of its two faces
+        extra += (np.bincount(f1[keep], weights=p.length[keep], minlength=F),)
     if with_flip:
         extra += (flip,)
     if with_shells:
@@ -82,14 +83,40 @@ def face_sheets(mesh: Mesh, geometry: FaceGeometry | None = None,
     return (sheet, *extra) if extra else sheet
 
 
-def _edge_pairs(mesh: Mesh):
-    """The faces meeting at each manifold edge (exactly two faces), on positions welded by
-    value: ``(f1, f2, sign, order, two, open_face)`` -- ``sign`` +1 where the two run the edge
-    in opposite directions (consistently wound), -1 where one of them is flipped; ``order``
-    and ``two`` locate the edges among the faces' corners (edge e = order[two] runs from
-    corner e % 3 of face e // 3); ``open_face`` (F,) bool: a face with an edge of one face
-    (a boundary) or of three or more."""
+@dataclass
+class EdgePairs:
+    """The faces meeting at each manifold edge (exactly two faces) of a mesh, on positions
+    welded by value (:func:`edge_pairs`). Computed once per bake: the bake's later meshes
+    keep the edges and only rewind or renumber faces (:meth:`rewound`, :meth:`take`)."""
+
+    f1: np.ndarray  # (E,) int64
+    f2: np.ndarray  # (E,) int64
+    #: (E,) +1 where the two faces run the edge in opposite directions (consistently wound),
+    #: -1 where one of them is wound the other way
+    sign: np.ndarray
+    length: np.ndarray  # (E,) the edge's length
+    #: (F,) bool: a face with a boundary edge (one face) or one of three or more faces
+    open_face: np.ndarray
+
+    def rewound(self, flipped: np.ndarray) -> "EdgePairs":
+        """The pairs after the faces ``flipped`` (F,) bool had their winding reversed."""
+        s = np.where(flipped[self.f1] != flipped[self.f2], -self.sign, self.sign)
+        return EdgePairs(self.f1, self.f2, s, self.length, self.open_face)
+
+    def take(self, order: np.ndarray) -> "EdgePairs":
+        """The pairs of ``mesh.take_faces(order)`` (a reordering of every face)."""
+        new = np.empty(len(order), dtype=np.int64)
+        new[order] = np.arange(len(order))
+        return EdgePairs(new[self.f1], new[self.f2], self.sign, self.length,
+                         self.open_face[order])
+
+
+def edge_pairs(mesh: Mesh) -> EdgePairs:
+    """:class:`EdgePairs` of ``mesh``: one sort of its faces' edges."""
     F = mesh.n_faces
+    if F == 0:
+        z = np.zeros(0, dtype=np.int64)
+        return EdgePairs(z, z, np.zeros(0), np.zeros(0), np.zeros(0, dtype=bool))
     vid = _position_ids(mesh.vertices)[mesh.faces]  # (F, 3) welded corner ids
     a = vid.reshape(-1)
     b = np.roll(vid, -1, axis=1).reshape(-1)
@@ -109,13 +136,16 @@ def _edge_pairs(mesh: Mesh):
     # consistently wound neighbours run the shared edge in opposite directions; where they run
     # it the same way one of them is flipped
     sign = np.where(forward[two] != forward[two + 1], 1.0, -1.0)
+    f, c = np.divmod(order[two], 3)  # the edge runs from corner c of face f
+    seg = mesh.vertices[mesh.faces[f, c]] - mesh.vertices[mesh.faces[f, (c + 1) % 3]]
     open_edge = np.repeat((count != 2) & (key[starts] >= 0), count)
     open_face = np.zeros(F, dtype=bool)
     open_face[edge_face[open_edge]] = True
-    return f1, f2, sign, order, two, open_face
+    return EdgePairs(f1, f2, sign, np.sqrt(np.einsum("ij,ij->i", seg, seg)), open_face)
 
 
-def closed_bodies(mesh: Mesh, geometry: FaceGeometry | None = None):
+def closed_bodies(mesh: Mesh, geometry: FaceGeometry | None = None,
+                  pairs: EdgePairs | None = None):
     """Closed surfaces: ``(closed (F,) bool, inward (F,) bool)``. A body is a connected
     component of faces joined at manifold edges whatever their angle; it is closed when none
     of its faces has a boundary or a non-manifold edge (and it encloses a volume); ``inward``:
@@ -125,7 +155,8 @@ def closed_bodies(mesh: Mesh, geometry: FaceGeometry | None = None):
     F = mesh.n_faces
     if F == 0:
         return np.zeros(0, bool), np.zeros(0, bool)
-    f1, f2, sign, _, _, open_face = _edge_pairs(mesh)
+    p = edge_pairs(mesh) if pairs is None else pairs
+    f1, f2, sign, open_face = p.f1, p.f2, p.sign, p.open_face
     ok = g.good[f1] & g.good[f2]
     body, flip = _components(F, f1[ok], f2[ok], sign[ok] < 0)
     open_body = np.zeros(F, dtype=bool)

@@ -390,3 +390,81 @@ def test_cli_bake_default_model_and_model_plain(tmp_path, cli):
     r = cli("bake", "sample:flakes-random", "--resolution", "8", "--model", "exact",
             "--out", os.path.join(tmp_path, "x"))
     assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1, r.stderr
+
+
+def test_closed_bodies_are_one_sided_in_the_default_model_only():
+    """A closed box of a two-sided material, half its triangles rewound: the default bake makes
+    its 12 faces one-sided facing out (``closed_faces``), so from above only the top wall
+    blocks -- the voxel's density toward the eye is the top's, as a one-sided box wound
+    outward gives; the plain model keeps the material two-sided (both walls), and a cut-out
+    material (an image with alpha < 1) stays two-sided too."""
+    box = box_mesh()
+    rewound = np.random.default_rng(5).random(box.n_faces) < 0.5
+    f = box.faces.copy()
+    f[rewound] = f[rewound][:, ::-1]
+    mixed = Mesh(box.vertices * 0.5 + 0.25, f, None, None, [Material("m", two_sided=True)])
+    outward = Mesh(box.vertices * 0.5 + 0.25, box.faces, None, None,
+                   [Material("m", two_sided=False)])
+    grid = Grid((0, 0, 0), 1.0, (1, 1, 1))
+    up = np.array([[0.0, 0.0, 1.0]])
+    default = bake(mixed, grid)
+    assert default.stats["closed_faces"] == 12
+    one = bake(outward, grid, model="plain").texture.density_at(up)
+    np.testing.assert_allclose(default.texture.density_at(up), one, rtol=1e-9)
+    plain = bake(mixed, grid, model="plain")
+    assert plain.stats["closed_faces"] == 0
+    assert plain.texture.density_at(up)[0] == pytest.approx(2.0 * one[0], rel=1e-9)
+    image = np.ones((2, 2, 4), np.float32)
+    image[0, 0, 3] = 0.5
+    uvs = np.zeros((box.n_faces, 3, 2))
+    cut = Mesh(mixed.vertices, f, None, uvs, [Material("m", two_sided=True, image=image)])
+    assert bake(cut, grid).stats["closed_faces"] == 0
+
+
+def test_edge_pairs_follow_rewound_and_renumbered_faces():
+    """The bake sorts the edges once (core.sheets.edge_pairs) and carries them through its
+    rewound (closed bodies) and renumbered (merge order) meshes: face_sheets on the carried
+    pairs equals face_sheets recomputed on the final mesh (sheets, shells, flips; the joined
+    lengths summed per sheet)."""
+    from core.sheets import edge_pairs
+
+    tree = make_tree(seed=3, polygons=600)
+    box = box_mesh()
+    mesh = Mesh(np.concatenate([tree.vertices, box.vertices + 5.0]),
+                np.concatenate([tree.faces, box.faces + len(tree.vertices)]))
+    rng = np.random.default_rng(7)
+    flipped = rng.random(mesh.n_faces) < 0.3
+    order = rng.permutation(mesh.n_faces)
+    f = np.where(flipped[:, None], mesh.faces[:, ::-1], mesh.faces)
+    final = Mesh(mesh.vertices, f).take_faces(order)
+    carried = edge_pairs(mesh).rewound(flipped).take(order)
+    want = face_sheets(final, with_joins=True, with_flip=True, with_shells=True)
+    got = face_sheets(final, with_joins=True, with_flip=True, with_shells=True, pairs=carried)
+    for a, b in zip(want[:1] + want[2:], got[:1] + got[2:]):
+        np.testing.assert_array_equal(a, b)
+    sheet = want[0]
+    np.testing.assert_allclose(np.bincount(sheet, weights=got[1]),
+                               np.bincount(sheet, weights=want[1]), rtol=1e-12, atol=1e-15)
+    np.testing.assert_array_equal(closed_bodies(final, pairs=carried)[1], closed_bodies(final)[1])
+
+
+def _icosahedron(r=0.3, c=0.5):
+    p = (1 + 5 ** 0.5) / 2
+    v = np.array([[-1, p, 0], [1, p, 0], [-1, -p, 0], [1, -p, 0], [0, -1, p], [0, 1, p],
+                  [0, -1, -p], [0, 1, -p], [p, 0, -1], [p, 0, 1], [-p, 0, -1], [-p, 0, 1]], float)
+    f = np.array([[0, 11, 5], [0, 5, 1], [0, 1, 7], [0, 7, 10], [0, 10, 11], [1, 5, 9],
+                  [5, 11, 4], [11, 10, 2], [10, 7, 6], [7, 1, 8], [3, 9, 4], [3, 4, 2],
+                  [3, 2, 6], [3, 6, 8], [3, 8, 9], [4, 9, 5], [2, 4, 11], [6, 2, 10],
+                  [8, 6, 7], [9, 8, 1]])
+    return Mesh(v / np.linalg.norm(v[0]) * r + c, f)
+
+
+def test_a_closed_sheet_has_the_size_of_a_square_of_its_area():
+    """An icosahedron is one closed sheet (42 deg between neighbours' normals, no free edge):
+    its perimeter less its joined edges is 0 up to rounding, so its size is sqrt(A), the
+    size 4 A / P gives a square leaf -- not 0 or ~1e16 as the rounding fell before."""
+    ico = _icosahedron()
+    assert len(np.unique(face_sheets(ico))) == 1 and closed_bodies(ico)[0].all()
+    grid = Grid((0, 0, 0), 1.0, (1, 1, 1))
+    size = bake(ico, grid).texture.correlation.size
+    assert size[0] == pytest.approx(np.sqrt(ico.total_area()), rel=1e-9)
