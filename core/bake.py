@@ -85,12 +85,14 @@ def iter_bake(mesh: Mesh, grid: Grid, settings: BakeSettings):
         mesh, twins = mesh.merge_twin_faces()
         geometry = mesh.face_geometry()
         closed_faces = 0
+        tb = time.perf_counter()
         # the faces' edge pairs, once: the meshes below only rewind or renumber faces
         pairs = edge_pairs(mesh) if settings.sheets or settings.model == "correlated" else None
         if settings.model == "correlated":
             mesh, closed_faces, pairs = _one_sided_bodies(mesh, geometry, settings.one_sided,
                                                           pairs)
             geometry = mesh.face_geometry()
+        bodies_seconds = time.perf_counter() - tb  # the edge pairs and the closed bodies
         if settings.kind == "improved":
             # faces numbered in merge order: the clipper's (voxel, face) order is then already
             # registration's grouping, which skips a sort of every piece
@@ -125,6 +127,7 @@ def iter_bake(mesh: Mesh, grid: Grid, settings: BakeSettings):
         t1 = time.perf_counter()
         yield Progress(0.8, "registering micro-surfaces")
         surfels = surfels_from(sub, mesh, one_sided=settings.one_sided)
+        t_texture = time.perf_counter()
         sub.moments_b12 = None  # read by surfels_from only: freed before registration's peak
         if shells.faces:
             surfels.S = surfels.S * shells.weight[surfels.face]
@@ -138,6 +141,7 @@ def iter_bake(mesh: Mesh, grid: Grid, settings: BakeSettings):
             tex = BasicTexture.register(surfels, grid, params, n_dirs=settings.points or 24, m=settings.m)
         else:
             tex = IsotropicTexture.register(surfels, grid, params)
+        t_registered = time.perf_counter()
         sheet = joins = flip = shell = None
         if settings.sheets or settings.model == "correlated":
             yield Progress(0.95, "finding sheets")
@@ -146,6 +150,7 @@ def iter_bake(mesh: Mesh, grid: Grid, settings: BakeSettings):
                                                     pairs=pairs)
         if settings.sheets:
             tex.sheets = voxel_sheets(surfels.voxel, surfels.face, surfels.S, sheet, tex.n_voxels)
+        t_sheets = time.perf_counter()
         if settings.model == "correlated":
             tex.correlation = _correlation(mesh, geometry, grid, surfels, sheet, joins, flip,
                                            shell, settings.one_sided, tex.n_voxels,
@@ -154,7 +159,14 @@ def iter_bake(mesh: Mesh, grid: Grid, settings: BakeSettings):
         yield Progress(1.0, "baked")
         stats = dict(sub.summary(), points=tex.n_points,
                      seconds={"shells": shell_seconds, "clip": t1 - t0, "register": t2 - t1,
-                              "total": t2 - t0 + shell_seconds})
+                              "bodies": bodies_seconds,
+                              "total": t2 - t0 + shell_seconds + bodies_seconds,
+                              # register's parts: the texture lookup (surfels), registration
+                              # proper, the sheets and the correlation data
+                              "register_parts": {"texture": t_texture - t1,
+                                                 "registration": t_registered - t_texture,
+                                                 "sheets": t_sheets - t_registered,
+                                                 "correlation": t2 - t_sheets}})
         stats.update(active_voxels=tex.n_voxels, polygons=n_input, twin_faces=twins,
                      closed_faces=closed_faces,
                      **shells.stats())
