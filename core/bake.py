@@ -25,6 +25,7 @@ from .shells import find_shells
 from .surfels import surfels_from
 from .textures import KINDS, BasicTexture, ImprovedTexture, IsotropicTexture
 from .textures.improved import DEFAULT_MERGE_DEG, merge_order
+from .tolerances import CLOSED_PERIMETER_REL
 
 
 #: The renderer's attenuation models (core.correlation): the default first.
@@ -209,7 +210,8 @@ def _correlation(mesh, geometry, grid, surfels, sheet, joins, flip, shell, one_s
     # a closed sheet's perimeter is 0 up to rounding (every edge joined; the rounding decided
     # before between a size of 0 and of ~1e16): its size is a square's of its area, sqrt(A),
     # which 4 A / P gives a square leaf
-    closed = perimeter <= 1e-9 * np.bincount(sheet, weights=geometry.perimeter, minlength=F)
+    closed = perimeter <= CLOSED_PERIMETER_REL * np.bincount(sheet, weights=geometry.perimeter,
+                                                             minlength=F)
     # the opaque area: a cut-out card's leaves are its alpha share of it (the pieces' S holds
     # their texture's mean alpha; a thin shell's layer its weight, undone here)
     S = surfels.S if face_weight is None else surfels.S / face_weight[surfels.face]

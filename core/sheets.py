@@ -31,6 +31,7 @@ import numpy as np
 
 from .jobs import map_runs
 from .mesh import FaceGeometry, Mesh, _position_ids
+from .tolerances import CLOSED_VOLUME_REL
 
 #: Faces meeting at a smaller dihedral angle continue one sheet. 65 deg keeps a hexagonal
 #: branch (60 deg between sides; a convex body never shadows its own lit side) and a pot's
@@ -168,7 +169,7 @@ def closed_bodies(mesh: Mesh, geometry: FaceGeometry | None = None,
     body_area = np.bincount(body, weights=0.5 * g.double_area, minlength=F)
     # its outside is defined where the volume is more than rounding (two coincident layers
     # sewn at their rim enclose none)
-    thick = np.abs(body_vol) > 1e-9 * body_area ** 1.5
+    thick = np.abs(body_vol) > CLOSED_VOLUME_REL * body_area ** 1.5
     closed = ~open_body[body] & thick[body]
     inward = closed & (flip ^ (body_vol[body] < 0))
     return closed, inward

@@ -14,6 +14,15 @@ DEGENERATE_AREA_REL = 1e-14
 #: touching contact (an edge or vertex on a voxel face), not a piece, and is dropped.
 PIECE_AREA_REL = 1e-13
 
+#: A closed body's enclosed volume at most this times its area^1.5 is rounding (two coincident
+#: layers sewn at their rim enclose none): its outside is undefined and it stays two-sided
+#: (core.sheets.closed_bodies). Sums of ~1e5 triples products round at ~1e-12 of them.
+CLOSED_VOLUME_REL = 1e-9
+
+#: A sheet's perimeter less twice its joined edges at most this times its faces' perimeters
+#: is 0 up to rounding: a closed sheet (core.bake's sheet sizes).
+CLOSED_PERIMETER_REL = 1e-9
+
 #: Largest vertex coordinate accepted (scene units). Face geometry squares and multiplies
 #: coordinates (edge lengths, areas, cross products): beyond ~1e150 they overflow to inf, and
 #: far below that a mesh is no longer anything a scene holds; 1e30 leaves every product
