@@ -296,9 +296,10 @@ def light_transmittance(texture, light, gamma=1.0, frame=None, shared=None):
         inv_dense = cells[:, 1].copy()
         hacc = np.zeros(V, dtype=np.float32)
         hout = np.zeros(V, dtype=np.float32)
-        # the own pieces lie anywhere along the centre's half path
+        # the own pieces lie anywhere along the centre's half path (up to a point light
+        # inside the voxel: a step's far end is min(t, t_end), walk.t runs on to the face)
         c = cells[lin]
-        hacc += inc * c[:, 0] * _shared_share(0.0, walk.t, rays, c)
+        hacc += inc * c[:, 0] * _shared_share(0.0, np.minimum(walk.t, walk.t_end), rays, c)
     if sheets is not None:
         # ids in the narrowest dtype (a dense copy per light pass; -1: no voxel)
         main = np.full(len(table), -1, dtype=np.int32 if sheets.main.max(initial=0) < 2 ** 31 - 1
@@ -331,11 +332,12 @@ def light_transmittance(texture, light, gamma=1.0, frame=None, shared=None):
             inc = table[lin] * seg * np.where(same, 1.0 - own_share[ids] * share[lin], 1.0)
         acc += inc
         if shared is not None:  # (only where the step crossed pieces: most cells are empty)
-            t0 = walk.t - seg
+            t1 = np.minimum(walk.t, walk.t_end)
+            t0 = t1 - seg
             nz = np.flatnonzero((inc > 0) & (t0 * sin_t[walk.ids] * inv_dense[lin] < 1.0))
             if len(nz):
                 c = cells[lin[nz]]
-                t = walk.t[nz]
+                t = t1[nz]
                 hacc[nz] += inc[nz] * c[:, 0] * _shared_share(t0[nz], t, rays[walk.ids[nz]], c)
     T = np.exp(-tau.astype(np.float64))
     # (a share of obstacles never outweighs them: H <= the light path's depth)

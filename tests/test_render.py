@@ -867,3 +867,39 @@ def test_shared_light_depth_counts_the_obstacles_that_block_both_paths():
     # (60 degrees: what is left is the lower leaf's own voxel, its interpolated omega's
     # small own depth)
     assert got[0] > got[1] > got[2] > got[3] and got[3] < 0.01 * tau[below]
+
+
+def test_shared_light_depth_averages_a_point_lights_last_cell_up_to_the_light():
+    """A point light inside a voxel ends the walk there: that cell's obstacles lie between the
+    voxel's entry and the light, so their share c-bar is averaged over that segment (here
+    [0.5, 1.4] voxels from the shaded centre), not over a segment of the same length shifted
+    to the voxel's far face ([0.6, 1.5]: 0.168 where the right mean is 0.224). Both leaves
+    lie flat (weight 1, normal Z) and are seen 30 degrees off the light, so the in-plane
+    shift is s tan 30 deg; sigma_eye = sigma_light makes the square-root factor 1."""
+    from core.render import mean_plane, shared_light_depth
+    from core.scene import Light
+
+    low, high = square(0.5, 0.5, two_sided=True), square(0.8, 1.5, two_sided=True)
+    mesh = Mesh(np.vstack([low.vertices, high.vertices]),
+                np.vstack([low.faces, high.faces + 4]), None, None, low.materials)
+    tex = bake(mesh, Grid((0, 0, 0), 1.0, (1, 1, 2))).texture
+    below = int(np.argmin(tex.grid.centers(tex.voxels)[:, 2]))
+    above = 1 - below
+    normal, flat = mean_plane(tex)
+    assert np.allclose(np.abs(normal[:, 2]), 1.0) and np.allclose(flat, 1.0)
+    a = np.radians(30.0)
+    view = np.broadcast_to([np.sin(a), 0.0, np.cos(a)], (tex.n_voxels, 3))
+    up = np.broadcast_to([0.0, 0.0, 1.0], (tex.n_voxels, 3))
+    sigma = tex.density_at(up) * tex.correlation.interpolate(up)
+    got = {}
+    for z in (1.0 + 1e-4, 1.9):  # just past the shaded voxel's face; inside the upper voxel
+        T, H = shared_light_depth(tex, Light("point", location=(0.5, 0.5, z), power=1.0),
+                                  view, sigma)
+        got[z] = (-np.log(T[below]), H[below])
+    d_tau = got[1.9][0] - got[1.0 + 1e-4][0]
+    d_h = got[1.9][1] - got[1.0 + 1e-4][1]
+    assert d_tau > 0.5
+    x = np.linspace(0.5, 1.4, 20001) * np.tan(a) / tex.correlation.size[above]
+    xc = np.minimum(x, 1.0)
+    cbar = float(np.mean((2 / np.pi) * (np.arccos(xc) - xc * np.sqrt(1 - xc * xc))))
+    assert d_h / d_tau == pytest.approx(cbar, rel=2e-3)
