@@ -53,6 +53,7 @@ exit distance, so no per-step bounds test is needed.
 """
 from __future__ import annotations
 
+import hashlib
 import json
 import time
 
@@ -559,12 +560,19 @@ def iter_frame(texture, scene, gamma=1.0, hotspot=None, occlusion=0, cache=None)
         corr_hot = corr is not None and "hotspot" in CORRELATION_TERMS
         if corr_hot:
             # the correlated model's own term: the obstacles the light walk crosses, each by
-            # its own sheets' size (shared_light_depth); depends on the camera, so only T is
-            # cached
-            T, H = shared_light_depth(texture, light, view, sigma, gamma, frame)
-            if cache is not None:
-                cache.setdefault(("T", json.dumps(light.to_dict(), sort_keys=True),
-                                  float(gamma)), T)
+            # its own sheets' size (shared_light_depth); it depends on the camera through the
+            # voxels' view directions only, so (T, H) is kept for the last camera per light
+            # (a re-render with other samples or size walks nothing)
+            light_key = json.dumps(light.to_dict(), sort_keys=True)
+            seen = hashlib.blake2b(np.ascontiguousarray(view).tobytes(), digest_size=16).digest()
+            hit = None if cache is None else cache.get(("TH", light_key, float(gamma)))
+            if hit is not None and hit[0] == seen:
+                T, H = hit[1], hit[2]
+            else:
+                T, H = shared_light_depth(texture, light, view, sigma, gamma, frame)
+                if cache is not None:
+                    cache[("TH", light_key, float(gamma))] = (seen, T, H)
+                    cache.setdefault(("T", light_key, float(gamma)), T)
         else:
             T = cached_transmittance(texture, light, gamma, frame, cache)
         j = texture.radiance(view, L, E * T[:, None]) * eye[:, None]

@@ -903,3 +903,38 @@ def test_shared_light_depth_averages_a_point_lights_last_cell_up_to_the_light():
     xc = np.minimum(x, 1.0)
     cbar = float(np.mean((2 / np.pi) * (np.arccos(xc) - xc * np.sqrt(1 - xc * xc))))
     assert d_h / d_tau == pytest.approx(cbar, rel=2e-3)
+
+
+def test_a_repeated_render_from_the_same_camera_walks_no_light(monkeypatch):
+    """The default model's shared hot-spot depth depends on the camera only through each
+    voxel's view direction: a second render of one texture from the same camera (other
+    samples, other resolution) finds every light's (T, H) in the cache and walks no light,
+    with the same image; a moved camera walks each light once again."""
+    import core.render as render_mod
+    from core.samples import make_tree
+
+    mesh = make_tree(polygons=2000)
+    lo, hi = mesh.bounds()
+    tex = bake(mesh, Grid.from_bounds(lo, hi, 12)).texture
+    c = ((lo + hi) / 2).tolist()
+    lights = [{"type": "sun", "direction": [0.3, -0.5, 0.8], "strength": 3},
+              {"type": "point", "location": [c[0] + 2, c[1], c[2] + 2], "power": 500}]
+
+    def scene(x, res):
+        return {"camera": {"type": "perspective", "location": [x, c[1] - 6, c[2]],
+                           "look_at": c, "fov_y_deg": 40, "resolution": [res, res]},
+                "lights": lights, "world": [0, 0, 0]}
+
+    cache = {}
+    first = render(tex, scene(c[0], 16), cache=cache)
+    walks = []
+    real = render_mod.light_transmittance
+    monkeypatch.setattr(render_mod, "light_transmittance",
+                        lambda *a, **k: walks.append(1) or real(*a, **k))
+    again = render(tex, scene(c[0], 16), cache=cache)
+    assert walks == []
+    np.testing.assert_array_equal(again, first)
+    render(tex, scene(c[0], 24), samples=2, cache=cache)
+    assert walks == []
+    render(tex, scene(c[0] + 0.5, 16), cache=cache)
+    assert walks == [1, 1]
