@@ -53,6 +53,7 @@ exit distance, so no per-step bounds test is needed.
 """
 from __future__ import annotations
 
+import hashlib
 import json
 import time
 
@@ -296,9 +297,10 @@ def light_transmittance(texture, light, gamma=1.0, frame=None, shared=None):
         inv_dense = cells[:, 1].copy()
         hacc = np.zeros(V, dtype=np.float32)
         hout = np.zeros(V, dtype=np.float32)
-        # the own pieces lie anywhere along the centre's half path
+        # the own pieces lie anywhere along the centre's half path (up to a point light
+        # inside the voxel: a step's far end is min(t, t_end), walk.t runs on to the face)
         c = cells[lin]
-        hacc += inc * c[:, 0] * _shared_share(0.0, walk.t, rays, c)
+        hacc += inc * c[:, 0] * _shared_share(0.0, np.minimum(walk.t, walk.t_end), rays, c)
     if sheets is not None:
         # ids in the narrowest dtype (a dense copy per light pass; -1: no voxel)
         main = np.full(len(table), -1, dtype=np.int32 if sheets.main.max(initial=0) < 2 ** 31 - 1
@@ -331,11 +333,12 @@ def light_transmittance(texture, light, gamma=1.0, frame=None, shared=None):
             inc = table[lin] * seg * np.where(same, 1.0 - own_share[ids] * share[lin], 1.0)
         acc += inc
         if shared is not None:  # (only where the step crossed pieces: most cells are empty)
-            t0 = walk.t - seg
+            t1 = np.minimum(walk.t, walk.t_end)
+            t0 = t1 - seg
             nz = np.flatnonzero((inc > 0) & (t0 * sin_t[walk.ids] * inv_dense[lin] < 1.0))
             if len(nz):
                 c = cells[lin[nz]]
-                t = walk.t[nz]
+                t = t1[nz]
                 hacc[nz] += inc[nz] * c[:, 0] * _shared_share(t0[nz], t, rays[walk.ids[nz]], c)
     T = np.exp(-tau.astype(np.float64))
     # (a share of obstacles never outweighs them: H <= the light path's depth)
@@ -557,12 +560,19 @@ def iter_frame(texture, scene, gamma=1.0, hotspot=None, occlusion=0, cache=None)
         corr_hot = corr is not None and "hotspot" in CORRELATION_TERMS
         if corr_hot:
             # the correlated model's own term: the obstacles the light walk crosses, each by
-            # its own sheets' size (shared_light_depth); depends on the camera, so only T is
-            # cached
-            T, H = shared_light_depth(texture, light, view, sigma, gamma, frame)
-            if cache is not None:
-                cache.setdefault(("T", json.dumps(light.to_dict(), sort_keys=True),
-                                  float(gamma)), T)
+            # its own sheets' size (shared_light_depth); it depends on the camera through the
+            # voxels' view directions only, so (T, H) is kept for the last camera per light
+            # (a re-render with other samples or size walks nothing)
+            light_key = json.dumps(light.to_dict(), sort_keys=True)
+            seen = hashlib.blake2b(np.ascontiguousarray(view).tobytes(), digest_size=16).digest()
+            hit = None if cache is None else cache.get(("TH", light_key, float(gamma)))
+            if hit is not None and hit[0] == seen:
+                T, H = hit[1], hit[2]
+            else:
+                T, H = shared_light_depth(texture, light, view, sigma, gamma, frame)
+                if cache is not None:
+                    cache[("TH", light_key, float(gamma))] = (seen, T, H)
+                    cache.setdefault(("T", light_key, float(gamma)), T)
         else:
             T = cached_transmittance(texture, light, gamma, frame, cache)
         j = texture.radiance(view, L, E * T[:, None]) * eye[:, None]
