@@ -222,7 +222,7 @@ def directional_file(vdb_path) -> str:
     prefix = directional_vdb.prefix_of(path)
     try:
         if prefix is None:
-            if not directional_vdb.has_grids(path):
+            if not directional_vdb.has_grids(path, sggx.GRIDS):
                 raise InputError(f"{path} lacks the directional grids (and is not a bake's .vdb "
                                  f"with its .a3t beside it): use the Isotropic material")
             return path

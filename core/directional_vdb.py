@@ -35,10 +35,11 @@ def prefix_of(vdb_path) -> str | None:
     return p[: -len(store.VDB_EXT)] if p.endswith(store.VDB_EXT) else None
 
 
-def has_grids(path) -> bool:
-    """Whether the VDB ``path`` carries every grid the Directional material reads
-    (core.sggx.VOLUME_GRIDS: the SGGX matrix and the side colour)."""
-    return set(sggx.VOLUME_GRIDS) <= set(vdb.read_vdb_metadata(path)["grids"])
+def has_grids(path, names=sggx.VOLUME_GRIDS) -> bool:
+    """Whether the VDB ``path`` carries every grid of ``names``: by default all the Directional
+    material reads (core.sggx.VOLUME_GRIDS: the SGGX matrix and the side colour);
+    ``sggx.GRIDS`` is enough for it to render (one colour per voxel)."""
+    return set(names) <= set(vdb.read_vdb_metadata(path)["grids"])
 
 
 def is_current(prefix) -> bool:
@@ -57,13 +58,15 @@ def is_current(prefix) -> bool:
 
 def ensure(prefix) -> str:
     """The path of a VDB with the directional grids for the bake ``prefix``: ``PREFIX.vdb``
-    if it carries them (older bakes), else ``PREFIX.directional.vdb``, derived from the pair
-    now unless it is current. InputError / FormatError naming the problem otherwise."""
+    if it carries them all (or the SGGX ones and no ``.a3t`` is beside it to derive the rest
+    from), else ``PREFIX.directional.vdb``, derived from the pair now unless it is current. InputError / FormatError naming the problem otherwise."""
     prefix = os.fspath(prefix)
     vdb_path, a3t_path = store.paths(prefix)
     if os.path.isfile(vdb_path) and has_grids(vdb_path):
         return vdb_path
     if not os.path.isfile(a3t_path):
+        if os.path.isfile(vdb_path) and has_grids(vdb_path, sggx.GRIDS):
+            return vdb_path  # an older bake without its sidecar: one colour per voxel
         raise InputError(f"{vdb_path} lacks the directional grids and {a3t_path}, which they are "
                          f"derived from, is missing: bake again, or use the Isotropic material")
     if is_current(prefix):

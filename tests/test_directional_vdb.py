@@ -111,6 +111,10 @@ def test_files_missing_the_side_colour_are_made_again(tmp_path):
     assert path == D.path_for(prefix)
     assert set(sggx.VOLUME_GRIDS) <= set(V.read_vdb_metadata(path)["grids"])
     assert D.is_current(prefix)
+    # without the sidecar to derive the rest from, the SGGX grids alone still render
+    os.unlink(path)
+    os.unlink(prefix + ".a3t")
+    assert D.ensure(prefix) == prefix + ".vdb"
 
 
 def test_a_failed_derivation_leaves_no_file(tmp_path, monkeypatch):
