@@ -72,8 +72,8 @@ at the active Material Output's Surface:
   ignores it (:func:`image_pixels`).
 * Textures are read through the mesh's UV map active for render (Cycles' default) or the
   layer a UV Map node names (a missing one reads (0, 0), noted); a Vector fed by anything but
-  a UV Map or the UV of Texture Coordinate (a Mapping) is noted, and so is an Extension other
-  than Repeat where the UVs leave [0, 1]. An Image Texture's Alpha output feeding a colour
+  a UV Map or the UV of Texture Coordinate (a Mapping; either From Instancer) is noted, and
+  so is an Extension other than Repeat where the UVs leave [0, 1]. An Image Texture's Alpha output feeding a colour
   is read as that grey.
 * Whatever is not read gives ONE warning per material naming it and what was used instead.
 * ``two_sided`` is the caller's setting (Blender renders faces two-sided), and off for a
@@ -1138,9 +1138,15 @@ def _coordinates_note(node, stack, cache, mat) -> None:
     """One note when an Image Texture's Vector comes from anything but the UV map (a Mapping,
     another coordinate): the bake reads every texture through the mesh's render UV map."""
     src, out, _ = _from(node.inputs["Vector"], stack)
-    if src is None or src.type == "UVMAP" or (src.type == "TEX_COORD" and out.name == "UV"):
+    if src is None:
         return
-    text = f"texture coordinates from {src.bl_idname} not read, using the UV map"
+    if src.type == "UVMAP" or (src.type == "TEX_COORD" and out.name == "UV"):
+        if not getattr(src, "from_instancer", False):
+            return
+        # Cycles reads geom:dupli_uv then, one UV per instance ((0, 0) on no instance)
+        text = "UV from the instancer not read, using the UV map"
+    else:
+        text = f"texture coordinates from {src.bl_idname} not read, using the UV map"
     if text not in cache.get("notes", {}).get(mat, []):
         _note(cache, mat, text)
 

@@ -875,3 +875,26 @@ def test_non_repeat_extension_is_noted_only_where_uvs_leave_the_image(gather, mo
     assert _gather(gather, obj)[1] == [
         f"material 'ext {mode} 2': Image Texture extension {mode.title()} not read "
         f"where the UVs leave 0-1, repeated"]
+
+
+@pytest.mark.parametrize("node_type", ["ShaderNodeUVMap", "ShaderNodeTexCoord"])
+def test_uv_from_the_instancer_is_noted(gather, node_type):
+    """A UV Map node (or Texture Coordinate's UV) with From Instancer: Cycles reads the
+    instancer's UV (geom:dupli_uv, (0, 0) on an object that is no instance: red here, where
+    the render map points at green), not the mesh's map the bake reads: one note says so."""
+    name = f"from instancer {node_type[10:]}"
+    obj = _red_green_quad(name, "")
+    obj.data.uv_layers["UVMap"].uv.foreach_set("vector", np.tile([0.75, 0.5], 4).astype(np.float32))
+    nt = obj.data.materials[0].node_tree
+    tex = next(n for n in nt.nodes if n.type == "TEX_IMAGE")
+    if node_type == "ShaderNodeUVMap":
+        src = next(n for n in nt.nodes if n.type == "UVMAP")
+    else:
+        src = nt.nodes.new(node_type)
+        nt.links.new(src.outputs["UV"], tex.inputs["Vector"])
+    src.from_instancer = True
+    lit = _cycles_lit_rgb(obj)
+    assert lit[0] > 10 * lit[1]  # Cycles: red at the instancer's (0, 0), not the map's green
+    warnings = _gather(gather, obj)[1]
+    assert warnings == [f"material '{name} material': UV from the instancer not read, "
+                        f"using the UV map"], warnings
