@@ -1139,8 +1139,13 @@ def _coordinates_note(node, stack, cache, mat) -> None:
     another coordinate): the bake reads every texture through the mesh's render UV map."""
     src, out, _ = _from(node.inputs["Vector"], stack)
     if src is None:
-        return
-    if src.type == "UVMAP" or (src.type == "TEX_COORD" and out.name == "UV"):
+        # the chain ended at a node group's unlinked input: Cycles reads that socket's value
+        # there, not the UV map an unlinked Image Texture Vector reads
+        if out is None or out.node.type != "GROUP":
+            return
+        text = (f"texture coordinates from the unlinked {out.name} of node group "
+                f"{out.node.name!r} not read, using the UV map")
+    elif src.type == "UVMAP" or (src.type == "TEX_COORD" and out.name == "UV"):
         if not getattr(src, "from_instancer", False):
             return
         # Cycles reads geom:dupli_uv then, one UV per instance ((0, 0) on no instance)

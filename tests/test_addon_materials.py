@@ -898,3 +898,31 @@ def test_uv_from_the_instancer_is_noted(gather, node_type):
     warnings = _gather(gather, obj)[1]
     assert warnings == [f"material '{name} material': UV from the instancer not read, "
                         f"using the UV map"], warnings
+
+
+def test_texture_in_a_group_whose_vector_input_is_unlinked_is_noted(gather):
+    """An Image Texture inside a node group, its Vector from the Group Input, the group node's
+    Vector socket unlinked: Cycles looks the texture up at that socket's value ((0, 0, 0):
+    red here), not through the UV map the bake reads (green): one note says so."""
+    obj = _red_green_quad("grouped", "right")
+    obj.data.uv_layers["UVMap"].uv.foreach_set("vector", np.tile([0.75, 0.5], 4).astype(np.float32))
+    nt = obj.data.materials[0].node_tree
+    tex = next(n for n in nt.nodes if n.type == "TEX_IMAGE")
+    p = next(n for n in nt.nodes if n.type == "BSDF_PRINCIPLED")
+    g = bpy.data.node_groups.new("grouped texture", "ShaderNodeTree")
+    g.interface.new_socket("Vector", in_out="INPUT", socket_type="NodeSocketVector")
+    g.interface.new_socket("Color", in_out="OUTPUT", socket_type="NodeSocketColor")
+    gi, go = g.nodes.new("NodeGroupInput"), g.nodes.new("NodeGroupOutput")
+    inner = g.nodes.new("ShaderNodeTexImage")
+    inner.image, inner.interpolation = tex.image, "Closest"
+    g.links.new(gi.outputs[0], inner.inputs["Vector"])
+    g.links.new(inner.outputs["Color"], go.inputs[0])
+    group = nt.nodes.new("ShaderNodeGroup")
+    group.node_tree = g
+    nt.nodes.remove(tex)
+    nt.links.new(group.outputs[0], p.inputs["Base Color"])
+    lit = _cycles_lit_rgb(obj)
+    assert lit[0] > 10 * lit[1]  # Cycles: red at the socket's (0, 0), not the map's green
+    warnings = _gather(gather, obj)[1]
+    assert warnings == ["material 'grouped material': texture coordinates from the unlinked "
+                        "Vector of node group 'Group' not read, using the UV map"], warnings
