@@ -71,10 +71,11 @@ at the active Material Output's Surface:
   Packed and None are taken as they are, and alpha mode None reads alpha 1 as Cycles
   ignores it (:func:`image_pixels`).
 * Textures are read through the mesh's UV map active for render (Cycles' default) or the
-  layer a UV Map node names (a missing one reads (0, 0), noted); a Vector fed by anything but
-  a UV Map or the UV of Texture Coordinate (a Mapping; either From Instancer) is noted, and
-  so is an Extension other than Repeat where the UVs leave [0, 1]. An Image Texture's Alpha output feeding a colour
-  is read as that grey.
+  layer a UV Map node names (or a vector attribute of that name, as Cycles looks it up; a
+  missing one reads (0, 0), noted); a Vector fed by anything but a UV Map or the UV of
+  Texture Coordinate (a Mapping; either From Instancer) is noted, and so is an Extension
+  other than Repeat where the UVs leave [0, 1]. An Image Texture's Alpha output feeding a
+  colour is read as that grey.
 * Whatever is not read gives ONE warning per material naming it and what was used instead.
 * ``two_sided`` is the caller's setting (Blender renders faces two-sided), and off for a
   material with Backface Culling on.
@@ -509,18 +510,52 @@ def _face_uvs(me, ob, reads, mat_index, loops, cache):
         sel = mat_index == i
         if r.uv_map and (render is None or r.uv_map != render.name) and sel.any():
             named = me.uv_layers.get(r.uv_map)
-            if named is None:
+            if named is not None:
+                uvs[sel] = through(named, sel)
+                continue
+            # Cycles looks the name up among all attributes: a vector one is read as the UV
+            attr = me.attributes.get(r.uv_map)
+            read = _attribute_uvs(me, attr, loops.reshape(nt, 3)[sel]) if attr is not None else None
+            if read is not None:
+                uvs[sel] = read
+            elif attr is not None:
+                _note(cache, r.material.name, f"UV map {r.uv_map!r} is a {attr.domain.lower()} "
+                                              f"{attr.data_type} attribute, not read, (0, 0)")
+                uvs[sel] = 0.0
+            else:
                 _note(cache, r.material.name, f"UV map {r.uv_map!r} not on "
                                               f"{ob.original.name!r}, read as (0, 0) as Cycles does")
                 uvs[sel] = 0.0
-            else:
-                uvs[sel] = through(named, sel)
         if r.extension != "REPEAT" and sel.any():
             u = uvs[sel]
             if ((u < -UV_SLACK) | (u > 1.0 + UV_SLACK)).any():
                 _note(cache, r.material.name, f"Image Texture extension {r.extension.title()} "
                                               f"not read where the UVs leave 0-1, repeated")
     return uvs
+
+
+def _attribute_uvs(me, attr, corners):
+    """(n, 3, 2) UVs of the triangles whose loops are ``corners`` (n, 3) from a generic 2D or
+    3D vector attribute on points, corners or faces (its first two components, as Cycles'
+    UV Map node reads an attribute it names); None for any other attribute."""
+    width = {"FLOAT2": 2, "FLOAT_VECTOR": 3}.get(attr.data_type)
+    if width is None or attr.domain not in ("POINT", "CORNER", "FACE") or attr.is_internal:
+        return None
+    values = np.empty(len(attr.data) * width, dtype=np.float32)
+    attr.data.foreach_get("vector", values)
+    values = values.reshape(-1, width)[:, :2]
+    if attr.domain == "CORNER":
+        index = corners
+    else:
+        per_loop = np.empty(len(me.loops), dtype=np.int32)
+        if attr.domain == "POINT":
+            me.loops.foreach_get("vertex_index", per_loop)
+        else:  # the face of each loop (a face's loops follow the previous face's since 4.0)
+            size = np.empty(len(me.polygons), dtype=np.int32)
+            me.polygons.foreach_get("loop_total", size)
+            per_loop = np.repeat(np.arange(len(me.polygons), dtype=np.int32), size)
+        index = per_loop[corners]
+    return values[index].astype(np.float64)
 
 
 def _read_curves(ob, two_sided, cache):

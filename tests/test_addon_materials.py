@@ -926,3 +926,31 @@ def test_texture_in_a_group_whose_vector_input_is_unlinked_is_noted(gather):
     warnings = _gather(gather, obj)[1]
     assert warnings == ["material 'grouped material': texture coordinates from the unlinked "
                         "Vector of node group 'Group' not read, using the UV map"], warnings
+
+
+@pytest.mark.parametrize("data_type, domain", [("FLOAT_VECTOR", "POINT"), ("FLOAT_VECTOR", "CORNER"),
+                                               ("FLOAT2", "POINT"), ("FLOAT_VECTOR", "FACE")])
+def test_uv_map_node_naming_a_vector_attribute_reads_it(gather, data_type, domain):
+    """A UV Map node naming a generic vector attribute (not a UV map): Cycles looks any
+    attribute up by that name and reads it as the UV (green here), so the gathered UVs are
+    the attribute's first two components, without the "missing map" note."""
+    obj = _red_green_quad(f"attr {data_type} {domain}", "vec")
+    a = obj.data.attributes.new("vec", data_type, domain)
+    width = 3 if data_type == "FLOAT_VECTOR" else 2
+    a.data.foreach_set("vector", np.tile([0.75, 0.5, 0.0][:width], len(a.data)).astype(np.float32))
+    lit = _cycles_lit_rgb(obj)
+    assert lit[1] > 10 * lit[0]  # Cycles: green, the attribute's (0.75, 0.5)
+    mesh, warnings = _gather(gather, obj)
+    assert warnings == []
+    np.testing.assert_allclose(mesh.uvs, np.broadcast_to([0.75, 0.5], mesh.uvs.shape))
+
+
+def test_uv_map_node_naming_another_attribute_is_noted(gather):
+    """A UV Map node naming an attribute that is no vector (a float here): not read, (0, 0),
+    one note naming it."""
+    obj = _red_green_quad("float attr", "f")
+    obj.data.attributes.new("f", "FLOAT", "POINT")
+    mesh, warnings = _gather(gather, obj)
+    np.testing.assert_allclose(mesh.uvs, 0.0)
+    assert warnings == ["material 'float attr material': UV map 'f' is a point FLOAT attribute, "
+                        "not read, (0, 0)"], warnings
