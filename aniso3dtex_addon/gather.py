@@ -510,13 +510,12 @@ def _face_uvs(me, ob, reads, mat_index, loops, cache):
         sel = mat_index == i
         if r.uv_map and (render is None or r.uv_map != render.name) and sel.any():
             named = me.uv_layers.get(r.uv_map)
+            # Cycles looks the name up among all attributes: a vector one is read as the UV
+            attr = me.attributes.get(r.uv_map) if named is None else None
+            read = _attribute_uvs(me, attr, loops.reshape(nt, 3)[sel]) if attr is not None else None
             if named is not None:
                 uvs[sel] = through(named, sel)
-                continue
-            # Cycles looks the name up among all attributes: a vector one is read as the UV
-            attr = me.attributes.get(r.uv_map)
-            read = _attribute_uvs(me, attr, loops.reshape(nt, 3)[sel]) if attr is not None else None
-            if read is not None:
+            elif read is not None:
                 uvs[sel] = read
             elif attr is not None:
                 _note(cache, r.material.name, f"UV map {r.uv_map!r} is a {attr.domain.lower()} "

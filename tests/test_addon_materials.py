@@ -954,3 +954,15 @@ def test_uv_map_node_naming_another_attribute_is_noted(gather):
     np.testing.assert_allclose(mesh.uvs, 0.0)
     assert warnings == ["material 'float attr material': UV map 'f' is a point FLOAT attribute, "
                         "not read, (0, 0)"], warnings
+
+
+def test_non_repeat_extension_through_a_named_uv_map_is_noted(gather):
+    """The Extension note reads the UVs the texture is looked up through: a named layer
+    leaving [0, 1] (the render map inside it) gives the note."""
+    obj = _red_green_quad("ext named", "right")
+    obj.data.uv_layers["right"].uv.foreach_set("vector", np.tile([1.5, 0.5], 4).astype(np.float32))
+    next(n for n in obj.data.materials[0].node_tree.nodes if n.type == "TEX_IMAGE").extension = "EXTEND"
+    mesh, warnings = _gather(gather, obj)
+    np.testing.assert_allclose(mesh.uvs, np.broadcast_to([1.5, 0.5], mesh.uvs.shape))
+    assert warnings == ["material 'ext named material': Image Texture extension Extend not read "
+                        "where the UVs leave 0-1, repeated"], warnings
