@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import os
 
-from . import sggx, sidecar, store, vdb
+from . import files, sggx, sidecar, store, vdb
 from .errors import FormatError, InputError
 
 DIRECTIONAL_SUFFIX = store.DIRECTIONAL_SUFFIX
@@ -67,12 +67,18 @@ def ensure(prefix) -> str:
                          f"derived from, is missing: bake again, or use the Isotropic material")
     if is_current(prefix):
         return path_for(prefix)
+    _check_target(prefix)  # before the load and the fit, not at the final rename
     return write(prefix, store.load(prefix))
+
+
+def _check_target(prefix) -> None:
+    files.check_target(path_for(prefix), "Directional Volume file")
 
 
 def write(prefix, texture, pair_id: str | None = None) -> str:
     """Write ``PREFIX.directional.vdb`` for ``texture`` (the base grids and the directional
     ones) atomically; ``pair_id``: the pair's (default: read from ``PREFIX.a3t``)."""
+    _check_target(prefix)
     target = path_for(prefix)
     if pair_id is None:
         pair_id = sidecar.read_declared(store.paths(prefix)[1])[0]["pair_id"]

@@ -119,3 +119,17 @@ def test_a_prefix_cannot_name_a_derived_file(tmp_path):
     with pytest.raises(InputError, match="directional"):
         store.save(str(tmp_path / "tree.directional"), _texture())
     assert not list(tmp_path.iterdir())
+
+
+def test_a_folder_in_the_derived_files_place_is_refused_before_the_fit(tmp_path, monkeypatch):
+    """A folder named PREFIX.directional.vdb: one InputError naming it, before the texture is
+    loaded and fitted (not an OSError about a hidden temp file after all the work)."""
+    prefix = str(tmp_path / "f")
+    store.save(prefix, _texture())
+    os.mkdir(D.path_for(prefix))
+    fitted = []
+    monkeypatch.setattr(sggx, "volume_grids", lambda *a, **k: fitted.append(1) or {})
+    with pytest.raises(InputError, match=r"f\.directional\.vdb: .*existing folder"):
+        D.ensure(prefix)
+    assert not fitted
+    assert sorted(os.listdir(tmp_path)) == ["f.a3t", "f.directional.vdb", "f.vdb"]
