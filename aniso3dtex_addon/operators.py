@@ -427,14 +427,17 @@ class ANISO3DTEX_OT_bake(_JobOperator, bpy.types.Operator):
     def done(self, context, out):
         s = context.scene.aniso3dtex
         st = out["stats"]
-        sizes = {os.path.splitext(p)[1]: n for p, n in out["files"].items()}
+        from ..core import store
+
+        # by the pair's own paths: a rewritten PREFIX.directional.vdb also ends in .vdb
+        vdb_path, a3t_path = store.paths(out["prefix"])
         s.last_prefix = properties.stored_path(out["prefix"], context)
         s.last_polygons = int(st.get("polygons", 0))
         s.last_instances = int(out.get("instances", 0))
         s.last_active_voxels = int(st.get("active_voxels", 0))
         s.last_points = int(st.get("points", 0))
-        s.last_vdb_bytes = float(sizes.get(".vdb", 0))
-        s.last_a3t_bytes = float(sizes.get(".a3t", 0))
+        s.last_vdb_bytes = float(out["files"].get(vdb_path, 0))
+        s.last_a3t_bytes = float(out["files"].get(a3t_path, 0))
         s.last_seconds = float(out["seconds"])
         source = getattr(self, "_source", None)
         try:

@@ -267,6 +267,22 @@ def test_baking_again_keeps_the_directional_volume_current(addon, tmp_path):
     assert after["active_voxels"] == header["active_voxels"] != before["active_voxels"]
 
 
+def test_a_rewritten_directional_file_does_not_pass_for_the_bakes_vdb(addon, tmp_path):
+    """Baking again rewrites PREFIX.directional.vdb too (it also ends in .vdb): the Last Bake's
+    .vdb size, in the panel and the message, stays PREFIX.vdb's own."""
+    obj = _plane("plant")
+    _select(obj)
+    s = _bake(tmp_path)
+    s.volume_material = "DIRECTIONAL"
+    assert bpy.ops.aniso3dtex.import_volume() == {"FINISHED"}, s.last_message
+    _select(obj)
+    _bake(tmp_path)
+    vdb_size = os.path.getsize(tmp_path / "plant.vdb")
+    assert vdb_size != os.path.getsize(tmp_path / "plant.directional.vdb")
+    assert s.last_vdb_bytes == vdb_size
+    assert s.last_a3t_bytes == os.path.getsize(tmp_path / "plant.a3t")
+
+
 def test_files_changed_since_are_kept(addon, tmp_path):
     obj = _plane("plant")
     _select(obj)
