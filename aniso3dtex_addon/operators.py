@@ -231,16 +231,17 @@ def iter_bake_selected(objects, depsgraph, settings, prefix: str):
         os.makedirs(folder, exist_ok=True)
         written = list(store.paths(prefix))
         sizes = store.save(prefix, result.texture)
-        complete = True  # the new pair is whole: nothing below may remove it
         derived = directional_vdb.path_for(prefix)
         if os.path.isfile(derived):  # a Directional Volume shows this bake: keep it current
             yield Progress(0.95, "fitting the Directional Volume's grids")
             try:
                 directional_vdb.write(prefix, result.texture)
+                written.append(derived)  # this bake's now: closed before it returns, it goes too
                 sizes[derived] = os.path.getsize(derived)
             except (InputError, FormatError, OSError) as exc:
                 warnings.append(f"{derived} was not updated ({exc}); Import as Volume makes it again")
         yield Progress(1.0, "saved")
+        complete = True
         return {"prefix": prefix, "files": sizes, "stats": result.stats, "grid": grid,
                 "warnings": warnings, "seconds": time.perf_counter() - t0,
                 "instances": counts.get("instances", 0)}

@@ -292,6 +292,25 @@ def test_cancel_after_writing_deletes_the_files(addon, tmp_path):
     assert list(tmp_path.iterdir()) == []
 
 
+
+def test_cancel_after_rewriting_the_directional_file_deletes_it_too(addon, tmp_path):
+    """A bake that rewrote PREFIX.directional.vdb (a Directional Volume shows the bake),
+    closed before it returns: it leaves none of the files it wrote, that one included."""
+    from core import directional_vdb
+
+    _open_tree()
+    job, prefix = _tree_job(addon, tmp_path)
+    while not job.done:
+        job.step(budget=0.0)
+    derived = directional_vdb.ensure(prefix)
+    job, prefix = _tree_job(addon, tmp_path)
+    while not job.done and job.progress.message != "saved":
+        job.step(budget=0.0)
+    assert not job.done and directional_vdb.is_current(prefix)  # rewritten for the new pair
+    job.cancel()
+    assert not any(os.path.exists(p) for p in (*store.paths(prefix), derived))
+    assert list(tmp_path.iterdir()) == []
+
 def test_job_driver_runs_to_the_end(addon):
     def gen():
         for i in range(5):
