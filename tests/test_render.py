@@ -634,6 +634,28 @@ def test_a_wall_across_voxels_covers_each_ray_once():
     assert independent < run - 0.05 and plain < independent
 
 
+def test_a_wall_wound_both_ways_renders_as_the_wall_wound_one_way():
+    """The tilted wall with a random half of its triangles rewound is the same surface: its
+    sheet's faces are oriented by their flip parity (core.sheets.face_sheets), so the
+    correlation data, and the render, equal the consistently wound wall's exactly (before
+    the parity: the sides along a ray and the area vectors cancelled, alpha 0.40 for 0.51)."""
+    grid = Grid((0, 0, 0), 1 / 12, (12, 12, 12))
+    scene = _ortho([0.5, 0.5, 5.0], [0, 1, 0])
+    wall = _tilted_wall()
+    f = wall.faces.copy()
+    rewound = np.random.default_rng(1).random(len(f)) < 0.5
+    f[rewound] = f[rewound][:, ::-1]
+    mixed = Mesh(wall.vertices, f, None, None, wall.materials)
+    a, b = bake(wall, grid).texture, bake(mixed, grid).texture
+    for name in ("omega", "phi", "share"):
+        np.testing.assert_allclose(getattr(b.correlation, name), getattr(a.correlation, name),
+                                   rtol=1e-12)
+    # (the sheet is oriented as its first face: the whole sheet's side turns with it)
+    np.testing.assert_allclose(b.correlation.side * (-1.0 if rewound[0] else 1.0),
+                               a.correlation.side, rtol=1e-12, atol=1e-15)
+    np.testing.assert_array_equal(render(a, scene, samples=4), render(b, scene, samples=4))
+
+
 def test_a_closed_body_across_voxels_covers_its_silhouette_once():
     """A two-sided tube seen from the side: its near and far walls lie in different voxels of
     one main sheet facing opposite ways along the ray, so the run covers max(C+, C-), not their
@@ -672,12 +694,13 @@ def test_main_sheet_share_and_side_equal_a_brute_force_count():
 
     order, _ = merge_order(m2.face_geometry().normal, m2.material, DEFAULT_MERGE_DEG)
     m2 = m2.take_faces(order)
-    sheet = face_sheets(m2)
+    sheet, flip = face_sheets(m2, with_flip=True)
     sf = surfels_from(clip_mesh(m2, grid, with_vertices=False), m2)
+    oriented = np.where(flip[:, None], -sf.face_normals, sf.face_normals)
     rows = np.searchsorted(tex.voxels, sf.voxel)
     for v in np.random.default_rng(0).choice(tex.n_voxels, 60, replace=False):
         sel = rows == v
-        s, S, n = sheet[sf.face[sel]], sf.S[sel], sf.face_normals[sf.face[sel]]
+        s, S, n = sheet[sf.face[sel]], sf.S[sel], oriented[sf.face[sel]]
         ids = np.unique(s)
         tot = np.array([S[s == i].sum() for i in ids])
         best = ids[np.flatnonzero(tot == tot.max())[0]]
@@ -867,3 +890,74 @@ def test_shared_light_depth_counts_the_obstacles_that_block_both_paths():
     # (60 degrees: what is left is the lower leaf's own voxel, its interpolated omega's
     # small own depth)
     assert got[0] > got[1] > got[2] > got[3] and got[3] < 0.01 * tau[below]
+
+
+def test_shared_light_depth_averages_a_point_lights_last_cell_up_to_the_light():
+    """A point light inside a voxel ends the walk there: that cell's obstacles lie between the
+    voxel's entry and the light, so their share c-bar is averaged over that segment (here
+    [0.5, 1.4] voxels from the shaded centre), not over a segment of the same length shifted
+    to the voxel's far face ([0.6, 1.5]: 0.168 where the right mean is 0.224). Both leaves
+    lie flat (weight 1, normal Z) and are seen 30 degrees off the light, so the in-plane
+    shift is s tan 30 deg; sigma_eye = sigma_light makes the square-root factor 1."""
+    from core.render import mean_plane, shared_light_depth
+    from core.scene import Light
+
+    low, high = square(0.5, 0.5, two_sided=True), square(0.8, 1.5, two_sided=True)
+    mesh = Mesh(np.vstack([low.vertices, high.vertices]),
+                np.vstack([low.faces, high.faces + 4]), None, None, low.materials)
+    tex = bake(mesh, Grid((0, 0, 0), 1.0, (1, 1, 2))).texture
+    below = int(np.argmin(tex.grid.centers(tex.voxels)[:, 2]))
+    above = 1 - below
+    normal, flat = mean_plane(tex)
+    assert np.allclose(np.abs(normal[:, 2]), 1.0) and np.allclose(flat, 1.0)
+    a = np.radians(30.0)
+    view = np.broadcast_to([np.sin(a), 0.0, np.cos(a)], (tex.n_voxels, 3))
+    up = np.broadcast_to([0.0, 0.0, 1.0], (tex.n_voxels, 3))
+    sigma = tex.density_at(up) * tex.correlation.interpolate(up)
+    got = {}
+    for z in (1.0 + 1e-4, 1.9):  # just past the shaded voxel's face; inside the upper voxel
+        T, H = shared_light_depth(tex, Light("point", location=(0.5, 0.5, z), power=1.0),
+                                  view, sigma)
+        got[z] = (-np.log(T[below]), H[below])
+    d_tau = got[1.9][0] - got[1.0 + 1e-4][0]
+    d_h = got[1.9][1] - got[1.0 + 1e-4][1]
+    assert d_tau > 0.5
+    x = np.linspace(0.5, 1.4, 20001) * np.tan(a) / tex.correlation.size[above]
+    xc = np.minimum(x, 1.0)
+    cbar = float(np.mean((2 / np.pi) * (np.arccos(xc) - xc * np.sqrt(1 - xc * xc))))
+    assert d_h / d_tau == pytest.approx(cbar, rel=2e-3)
+
+
+def test_a_repeated_render_from_the_same_camera_walks_no_light(monkeypatch):
+    """The default model's shared hot-spot depth depends on the camera only through each
+    voxel's view direction: a second render of one texture from the same camera (other
+    samples, other resolution) finds every light's (T, H) in the cache and walks no light,
+    with the same image; a moved camera walks each light once again."""
+    import core.render as render_mod
+    from core.samples import make_tree
+
+    mesh = make_tree(polygons=2000)
+    lo, hi = mesh.bounds()
+    tex = bake(mesh, Grid.from_bounds(lo, hi, 12)).texture
+    c = ((lo + hi) / 2).tolist()
+    lights = [{"type": "sun", "direction": [0.3, -0.5, 0.8], "strength": 3},
+              {"type": "point", "location": [c[0] + 2, c[1], c[2] + 2], "power": 500}]
+
+    def scene(x, res):
+        return {"camera": {"type": "perspective", "location": [x, c[1] - 6, c[2]],
+                           "look_at": c, "fov_y_deg": 40, "resolution": [res, res]},
+                "lights": lights, "world": [0, 0, 0]}
+
+    cache = {}
+    first = render(tex, scene(c[0], 16), cache=cache)
+    walks = []
+    real = render_mod.light_transmittance
+    monkeypatch.setattr(render_mod, "light_transmittance",
+                        lambda *a, **k: walks.append(1) or real(*a, **k))
+    again = render(tex, scene(c[0], 16), cache=cache)
+    assert walks == []
+    np.testing.assert_array_equal(again, first)
+    render(tex, scene(c[0], 24), samples=2, cache=cache)
+    assert walks == []
+    render(tex, scene(c[0] + 0.5, 16), cache=cache)
+    assert walks == [1, 1]
