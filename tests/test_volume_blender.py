@@ -7,7 +7,7 @@ import importlib
 import numpy as np
 import pytest
 
-from core import sggx, vdb as V
+from core import sggx, side_color, vdb as V
 from core.grid import Grid
 
 bpy = pytest.importorskip("bpy")
@@ -33,7 +33,10 @@ def _cube(path, origin=(-0.5, -0.5, -0.5), h=0.125, n=8, density=1.0, flakes=Non
         s[:, 2] = flakes ** 2
     V.write_vdb(path, g, vox, density=np.full(g.size, density),
                 color=np.tile([0.8, 0.2, 0.1], (g.size, 1)), metadata={"test": True}, pair_id="cube",
-                extra={name: s[:, k] for k, name in enumerate(sggx.GRIDS)})
+                extra={**{name: s[:, k] for k, name in enumerate(sggx.GRIDS)},
+                       # one colour per voxel: no side term (core.side_color), but the
+                       # Directional material reads the grids (core.sggx.VOLUME_GRIDS)
+                       **{name: np.zeros(g.size) for name in side_color.GRIDS}})
     return g
 
 
