@@ -875,3 +875,94 @@ def test_non_repeat_extension_is_noted_only_where_uvs_leave_the_image(gather, mo
     assert _gather(gather, obj)[1] == [
         f"material 'ext {mode} 2': Image Texture extension {mode.title()} not read "
         f"where the UVs leave 0-1, repeated"]
+
+
+@pytest.mark.parametrize("node_type", ["ShaderNodeUVMap", "ShaderNodeTexCoord"])
+def test_uv_from_the_instancer_is_noted(gather, node_type):
+    """A UV Map node (or Texture Coordinate's UV) with From Instancer: Cycles reads the
+    instancer's UV (geom:dupli_uv, (0, 0) on an object that is no instance: red here, where
+    the render map points at green), not the mesh's map the bake reads: one note says so."""
+    name = f"from instancer {node_type[10:]}"
+    obj = _red_green_quad(name, "")
+    obj.data.uv_layers["UVMap"].uv.foreach_set("vector", np.tile([0.75, 0.5], 4).astype(np.float32))
+    nt = obj.data.materials[0].node_tree
+    tex = next(n for n in nt.nodes if n.type == "TEX_IMAGE")
+    if node_type == "ShaderNodeUVMap":
+        src = next(n for n in nt.nodes if n.type == "UVMAP")
+    else:
+        src = nt.nodes.new(node_type)
+        nt.links.new(src.outputs["UV"], tex.inputs["Vector"])
+    src.from_instancer = True
+    lit = _cycles_lit_rgb(obj)
+    assert lit[0] > 10 * lit[1]  # Cycles: red at the instancer's (0, 0), not the map's green
+    warnings = _gather(gather, obj)[1]
+    assert warnings == [f"material '{name} material': UV from the instancer not read, "
+                        f"using the UV map"], warnings
+
+
+def test_texture_in_a_group_whose_vector_input_is_unlinked_is_noted(gather):
+    """An Image Texture inside a node group, its Vector from the Group Input, the group node's
+    Vector socket unlinked: Cycles looks the texture up at that socket's value ((0, 0, 0):
+    red here), not through the UV map the bake reads (green): one note says so."""
+    obj = _red_green_quad("grouped", "right")
+    obj.data.uv_layers["UVMap"].uv.foreach_set("vector", np.tile([0.75, 0.5], 4).astype(np.float32))
+    nt = obj.data.materials[0].node_tree
+    tex = next(n for n in nt.nodes if n.type == "TEX_IMAGE")
+    p = next(n for n in nt.nodes if n.type == "BSDF_PRINCIPLED")
+    g = bpy.data.node_groups.new("grouped texture", "ShaderNodeTree")
+    g.interface.new_socket("Vector", in_out="INPUT", socket_type="NodeSocketVector")
+    g.interface.new_socket("Color", in_out="OUTPUT", socket_type="NodeSocketColor")
+    gi, go = g.nodes.new("NodeGroupInput"), g.nodes.new("NodeGroupOutput")
+    inner = g.nodes.new("ShaderNodeTexImage")
+    inner.image, inner.interpolation = tex.image, "Closest"
+    g.links.new(gi.outputs[0], inner.inputs["Vector"])
+    g.links.new(inner.outputs["Color"], go.inputs[0])
+    group = nt.nodes.new("ShaderNodeGroup")
+    group.node_tree = g
+    nt.nodes.remove(tex)
+    nt.links.new(group.outputs[0], p.inputs["Base Color"])
+    lit = _cycles_lit_rgb(obj)
+    assert lit[0] > 10 * lit[1]  # Cycles: red at the socket's (0, 0), not the map's green
+    warnings = _gather(gather, obj)[1]
+    assert warnings == ["material 'grouped material': texture coordinates from the unlinked "
+                        "Vector of node group 'Group' not read, using the UV map"], warnings
+
+
+@pytest.mark.parametrize("data_type, domain", [("FLOAT_VECTOR", "POINT"), ("FLOAT_VECTOR", "CORNER"),
+                                               ("FLOAT2", "POINT"), ("FLOAT_VECTOR", "FACE")])
+def test_uv_map_node_naming_a_vector_attribute_reads_it(gather, data_type, domain):
+    """A UV Map node naming a generic vector attribute (not a UV map): Cycles looks any
+    attribute up by that name and reads it as the UV (green here), so the gathered UVs are
+    the attribute's first two components, without the "missing map" note."""
+    obj = _red_green_quad(f"attr {data_type} {domain}", "vec")
+    a = obj.data.attributes.new("vec", data_type, domain)
+    width = 3 if data_type == "FLOAT_VECTOR" else 2
+    a.data.foreach_set("vector", np.tile([0.75, 0.5, 0.0][:width], len(a.data)).astype(np.float32))
+    lit = _cycles_lit_rgb(obj)
+    assert lit[1] > 10 * lit[0]  # Cycles: green, the attribute's (0.75, 0.5)
+    mesh, warnings = _gather(gather, obj)
+    assert warnings == []
+    np.testing.assert_allclose(mesh.uvs, np.broadcast_to([0.75, 0.5], mesh.uvs.shape))
+
+
+def test_uv_map_node_naming_another_attribute_is_noted(gather):
+    """A UV Map node naming an attribute that is no vector (a float here): not read, (0, 0),
+    one note naming it."""
+    obj = _red_green_quad("float attr", "f")
+    obj.data.attributes.new("f", "FLOAT", "POINT")
+    mesh, warnings = _gather(gather, obj)
+    np.testing.assert_allclose(mesh.uvs, 0.0)
+    assert warnings == ["material 'float attr material': UV map 'f' is a point FLOAT attribute, "
+                        "not read, (0, 0)"], warnings
+
+
+def test_non_repeat_extension_through_a_named_uv_map_is_noted(gather):
+    """The Extension note reads the UVs the texture is looked up through: a named layer
+    leaving [0, 1] (the render map inside it) gives the note."""
+    obj = _red_green_quad("ext named", "right")
+    obj.data.uv_layers["right"].uv.foreach_set("vector", np.tile([1.5, 0.5], 4).astype(np.float32))
+    next(n for n in obj.data.materials[0].node_tree.nodes if n.type == "TEX_IMAGE").extension = "EXTEND"
+    mesh, warnings = _gather(gather, obj)
+    np.testing.assert_allclose(mesh.uvs, np.broadcast_to([1.5, 0.5], mesh.uvs.shape))
+    assert warnings == ["material 'ext named material': Image Texture extension Extend not read "
+                        "where the UVs leave 0-1, repeated"], warnings
