@@ -103,13 +103,7 @@ def _render_setup(tmp_path, location=(0, -4, 0), rotation=(np.pi / 2, 0, 0)):
 
 
 def _render_alpha(tmp_path, name="r"):
-    sc = bpy.context.scene
-    sc.render.filepath = str(tmp_path / f"{name}.exr")
-    bpy.ops.render.render(write_still=True)
-    img = bpy.data.images.load(str(tmp_path / f"{name}.exr"))
-    px = np.empty(64 * 64 * 4, np.float32)
-    img.pixels.foreach_get(px)
-    return px.reshape(64, 64, 4)[..., 3]
+    return _render_rgba(name, tmp_path)[..., 3]
 
 
 def test_cycles_render_alpha(volume, tmp_path):
