@@ -48,9 +48,22 @@ def pair_directions() -> np.ndarray:
 T_SHEET_MIN = 2.0 ** -8
 #: Stored omega range (log2, uint8 code): 1/8 .. 8.
 OMEGA_LOG2 = 3.0
+#: Stored code grids (:meth:`VoxelCorrelation.to_arrays`), coarser than their dtypes, each
+#: rounded to nearest (unbiased): omega every 4th code around omega ~ 1 (within 3.3 %; 0.8 %
+#: on the full grid), phi and the main share every 4th with 1 kept exact (within 0.8 %), the
+#: size's float16 on 4 mantissa bits (within 3.2 %), and the main sheet's side every 16th
+#: code (the renderer reads only its sign toward a ray: within 8 deg).
+CODE_STEPS = {"omega": 4, "phi": 4, "share": 4, "size_bits": 4, "side": 16}
 #: Main sheet ids are kept as codes below this (uint16, :func:`main_code`): only neighbours'
 #: codes are ever compared.
 MAIN_MOD = 1 << 16
+
+
+def _unorm8(values, step):
+    """[0, 1] -> unorm8 codes every ``step`` from 255 down (1 stays exact)."""
+    from . import quantize
+
+    return quantize.snap_codes(np.clip(values, 0.0, 1.0) * 255.0, step, 255, 255).astype(np.uint8)
 
 
 def main_code(ids: np.ndarray) -> np.ndarray:
@@ -88,25 +101,32 @@ class VoxelCorrelation:
 
     def to_arrays(self, n_voxels: int) -> dict:
         """The stored arrays (10 bytes a voxel): omega as uint8 codes of log2 omega over
-        [-OMEGA_LOG2, OMEGA_LOG2] (steps of 1.6 %), phi as unorm8, size as float16; with the
-        main sheet 6 more (schema group "continuity"): its code (main_code) as uint16, its
-        share as unorm8, its area vector's components as x * 127 + 128."""
+        [-OMEGA_LOG2, OMEGA_LOG2], phi as unorm8, size as float16; with the main sheet 6 more
+        (schema group "continuity"): its code (main_code) as uint16, its share as unorm8, its
+        area vector's components as x * 127 + 128.
+
+        Each is rounded to what the renderer needs (``CODE_STEPS``), on the grid its reader
+        decodes: the dropped low bits are noise to deflate, and the correlation's bytes drop
+        by a quarter (the sample tree at 128^3: 9.9 -> 7.2 bytes a voxel stored)."""
         from . import quantize
 
         if self.omega.shape != (n_voxels, 7) or self.phi.shape != (n_voxels,) \
                 or self.size.shape != (n_voxels,):
             raise ValueError(f"correlation arrays do not match {n_voxels} voxels")
         x = np.clip(np.log2(self.omega) / OMEGA_LOG2, -1.0, 1.0)
-        out = {"corr_omega": np.rint((x * 0.5 + 0.5) * 255.0).astype(np.uint8),
-               "corr_phi": quantize.unorm_encode(np.clip(self.phi, 0.0, 1.0), 8),
-               "corr_size": quantize.to_float16(self.size)}
+        steps = CODE_STEPS
+        out = {"corr_omega": quantize.snap_codes((x * 0.5 + 0.5) * 255.0, steps["omega"], 128,
+                                                 255).astype(np.uint8),
+               "corr_phi": _unorm8(self.phi, steps["phi"]),
+               "corr_size": quantize.to_float16_coarse(self.size, steps["size_bits"])}
         if self.main is not None:  # the "continuity" group (5 bytes a voxel)
             if self.main.shape != (n_voxels,) or self.share.shape != (n_voxels,) \
                     or self.side.shape != (n_voxels, 3):
                 raise ValueError(f"main sheet arrays do not match {n_voxels} voxels")
             out.update(corr_main=(self.main % MAIN_MOD).astype(np.uint16),
-                       corr_share=quantize.unorm_encode(np.clip(self.share, 0.0, 1.0), 8),
-                       corr_side=np.rint(np.clip(self.side, -1.0, 1.0) * 127.0 + 128.0)
+                       corr_share=_unorm8(self.share, steps["share"]),
+                       corr_side=quantize.snap_codes(np.clip(self.side, -1.0, 1.0) * 127.0
+                                                     + 128.0, steps["side"], 128, 255)
                        .astype(np.uint8))
         return out
 
@@ -148,6 +168,32 @@ class VoxelCorrelation:
         return cls(omega, quantize.unorm_decode(got["corr_phi"], 8, np.float64), size,
                    main, share, side)
 
+
+def _pair_abs(x, y, z):
+    """(7, m) |v . d_k| of the vectors (x, y, z) (m,) each for :func:`pair_directions` (the 3
+    axes, then the diagonals (1, +-1, +-1) / sqrt 3), without a matrix product."""
+    out = np.empty((7, len(x)))
+    np.abs(x, out=out[0])
+    np.abs(y, out=out[1])
+    np.abs(z, out=out[2])
+    p, m = x + y, x - y
+    for k, (a, sz) in enumerate(((p, 1.0), (p, -1.0), (m, 1.0), (m, -1.0)), 3):
+        r = out[k]
+        (np.add if sz > 0 else np.subtract)(a, z, out=r)
+        np.abs(r, out=r)
+    out[3:] *= _DIAG
+    return out
+
+
+def _row_sums(ids, rows, n):
+    """(k, n) sums of each row of ``rows`` (k, m) over ``ids`` (m,) < n: one bincount."""
+    k = len(rows)
+    at = ids + (np.arange(k) * n)[:, None]
+    return np.bincount(at.ravel(), weights=rows.ravel(), minlength=k * n).reshape(k, n)
+
+
+#: The diagonals' components (tests/test_render.py checks _pair_abs against pair_directions).
+_DIAG = float(pair_directions()[3, 0])
 
 #: Interpolation exponent over the 7 pairs (45-55 deg apart): the basic type's measured
 #: exponent for the 14-direction set (core.textures.basic.DEFAULT_M[14]).
@@ -231,9 +277,6 @@ def voxel_correlation(voxel: np.ndarray, face: np.ndarray, S: np.ndarray, face_t
         cx, cy, cz = (w[pc] * col[f[pc]] for col in n_cols)
         two = face_two_sided[f[new]]
         one = not two.all()
-        if one:  # the one-sided sheets' area vectors per shell
-            ox, oy, oz = (np.bincount(hid, weights=np.where(two, 0.0, c), minlength=H)
-                          for c in (gx, gy, gz))
         h_S = np.bincount(hid, weights=g_S, minlength=H)
         hx, hy, hz = (np.bincount(hid, weights=c, minlength=H) for c in (gx, gy, gz))
         # a layer of a thin shell (core.shells: weight 1 - c/2 on its area) stands for the
@@ -246,29 +289,35 @@ def voxel_correlation(voxel: np.ndarray, face: np.ndarray, S: np.ndarray, face_t
             geo = np.bincount(hid, weights=np.bincount(gid, weights=w / face_weight[f],
                                                        minlength=G), minlength=H)
             wt = np.where(geo > 0, h_S / np.where(geo > 0, geo, 1.0), 1.0)
-        tau, nbar = np.empty((n, 7)), np.empty((n, 7))
-        for k, (dx, dy, dz) in enumerate(dirs):  # column by column: contiguous work
-            # both sides' projected area sum S |N.d|, per sheet
-            a = np.abs(gx * dx + gy * dy + gz * dz)
-            a[curved] = np.bincount(c_gid, weights=np.abs(cx * dx + cy * dy + cz * dz),
-                                    minlength=n_curved)
-            # the exp model's depth: both sides of a two-sided sheet, the front of one-sided
-            # ones, per shell (a closed body's silhouette both ways, each wall one side)
-            u = np.bincount(hid, weights=a, minlength=H)
-            u += np.abs(hx * dx + hy * dy + hz * dz)
-            u *= 0.5 / area[k]
-            if one:
-                u_one = np.bincount(hid, weights=np.where(two, 0.0, a), minlength=H)
-                u_one += np.abs(ox * dx + oy * dy + oz * dz)
-                u_one *= 0.5 / area[k]
-                nbar[:, k] = (np.bincount(g_owner, weights=np.where(two, a, 0.0), minlength=n)
-                              * (1.0 / area[k]) + np.bincount(h_owner, weights=u_one, minlength=n))
-            else:
-                nbar[:, k] = np.bincount(g_owner, weights=a, minlength=n) * (1.0 / area[k])
-            u /= wt
-            np.minimum(u, 1.0 - T_SHEET_MIN, out=u)
-            np.negative(u, out=u)
-            tau[:, k] = -np.bincount(h_owner, weights=np.log1p(u, out=u) * wt, minlength=n)
+        # the 7 direction pairs as rows (7, groups): each sum over groups below is one
+        # bincount of all 7 rows (row k's ids offset by k times the count), or none where
+        # the groups are already the runs (a voxel of one shell, a shell of one sheet)
+        proj = _pair_abs(gx, gy, gz)  # both sides' sum S |N.d|, per sheet
+        if n_curved:
+            proj[:, curved] = _row_sums(c_gid, _pair_abs(cx, cy, cz), n_curved)
+        # the exp model's depth: both sides of a two-sided sheet, the front of one-sided
+        # ones, per shell (a closed body's silhouette both ways, each wall one side)
+        u = _row_sums(hid, proj, H) if H < G else proj.copy()
+        u += _pair_abs(hx, hy, hz)
+        u *= (0.5 / area)[:, None]
+        if one:  # the one-sided sheets (closed bodies, few): their shells' front coverage
+            o = np.flatnonzero(~two)
+            o_shell, o_h = np.unique(hid[o], return_inverse=True)
+            k = len(o_shell)
+            u_one = _row_sums(o_h, proj[:, o], k)
+            u_one += _pair_abs(*(np.bincount(o_h, weights=c[o], minlength=k) for c in (gx, gy, gz)))
+            u_one *= (0.5 / area)[:, None]
+            nbar = _row_sums(g_owner, np.where(two, proj, 0.0), n) if n < G else np.where(two, proj, 0.0)
+            nbar *= (1.0 / area)[:, None]
+            nbar += _row_sums(h_owner[o_shell], u_one, n)
+        else:
+            nbar = (_row_sums(g_owner, proj, n) if n < G else proj) * (1.0 / area)[:, None]
+        u /= wt
+        np.minimum(u, 1.0 - T_SHEET_MIN, out=u)
+        np.negative(u, out=u)
+        np.log1p(u, out=u)
+        u *= wt
+        tau = -(_row_sums(h_owner, u, n) if n < H else u)
         tot = np.bincount(g_owner, weights=g_S, minlength=n)
         safe = np.where(tot > 0, tot, 1.0)
         # a flat own sheet never stands between a facet and the eye or the light; a curved one
@@ -289,7 +338,7 @@ def voxel_correlation(voxel: np.ndarray, face: np.ndarray, S: np.ndarray, face_t
         # a shell that closes on itself within the voxel (|sum S N| small) faces no side
         side = np.where(norm > 0.5 * h_S[first, None], vec / np.where(norm > 0, norm, 1.0), 0.0)
         # (a shell's layer: the share of its surface, both layers)
-        return (tau, nbar, np.where(tot > 0, phi, 1.0), size, main,
+        return (tau.T, nbar.T, np.where(tot > 0, phi, 1.0), size, main,
                 h_S[first] / wt[first] / safe, side)
 
     parts = map_runs(block, voxel, PIECE_BLOCK)

@@ -170,6 +170,36 @@ def to_float16(values: np.ndarray) -> np.ndarray:
     return clip(v, -FLOAT16_MAX, FLOAT16_MAX).astype(np.float16)
 
 
+def to_float16_coarse(values: np.ndarray, mantissa_bits: int) -> np.ndarray:
+    """:func:`to_float16` rounded to ``mantissa_bits`` of its 10 (relative steps of
+    2^-mantissa_bits; the low bits zero, so the array deflates to about half): a float16 that
+    any reader decodes as before. Finite values stay finite."""
+    if not 0 <= mantissa_bits <= 10:
+        raise ValueError(f"float16 has 10 mantissa bits, got {mantissa_bits}")
+    h = to_float16(values)
+    drop = 10 - mantissa_bits
+    if drop == 0:
+        return h
+    bits = h.view(np.uint16).astype(np.int32)
+    sign, mag = bits & 0x8000, bits & 0x7FFF
+    finite = mag < 0x7C00
+    # round half up on the magnitude's pattern (exponent and mantissa in one: a carry out of
+    # the mantissa raises the exponent), never past the largest finite value on the grid
+    r = ((mag + (1 << (drop - 1))) >> drop) << drop
+    r = np.minimum(r, (0x7BFF >> drop) << drop)
+    return np.where(finite, sign | r, bits).astype(np.uint16).view(np.float16)
+
+
+def snap_codes(codes: np.ndarray, step: int, anchor: int, top: int) -> np.ndarray:
+    """Real-valued codes -> the integer codes ``anchor + step k`` nearest them within
+    [0, top] (a coarser grid of an existing code: readers decode it unchanged; ``anchor``
+    keeps an exact value exact, e.g. a unorm's 1 at ``top``)."""
+    lo = anchor - step * (anchor // step)
+    hi = anchor + step * ((top - anchor) // step)
+    c = anchor + step * np.rint((np.asarray(codes, dtype=np.float64) - anchor) / step)
+    return np.clip(c, lo, hi).astype(np.int64)
+
+
 def from_float16(values: np.ndarray, dtype=np.float32) -> np.ndarray:
     return np.asarray(values, dtype=np.float16).astype(dtype)
 

@@ -84,3 +84,32 @@ def test_unorm_error(bits):
     v = np.linspace(0, 1, 100_001)
     back = q.unorm_decode(q.unorm_encode(v, bits), dtype=np.float64)
     assert np.max(np.abs(back - v)) <= 0.5 / (2**bits - 1) + 1e-12
+
+
+def test_float16_coarse_is_a_float16_on_fewer_mantissa_bits():
+    """Relative error within 2^-(bits+1) (and float16's own 2^-11) over the whole finite range, the low bits zero,
+    exact values on the grid kept, finite stays finite (65504 does not round to inf), signs and
+    zero kept."""
+    rng = np.random.default_rng(3)
+    v = np.concatenate([10.0 ** rng.uniform(-4, 4.8, 100_000), [0.0, 1.0, 1.5, 65504.0, 7e4]])
+    v = np.concatenate([v, -v])
+    for bits in (3, 5, 8):
+        h = q.to_float16_coarse(v, bits)
+        assert h.dtype == np.float16 and np.all(np.isfinite(h))
+        assert np.all(h.view(np.uint16) & ((1 << (10 - bits)) - 1) == 0)
+        normal = np.abs(v) >= 2.0 ** -14  # (subnormals step absolutely)
+        ref = np.clip(v, -65504.0, 65504.0)
+        rel = np.abs(h.astype(np.float64) / np.where(ref == 0, 1, ref) - 1)[normal]
+        assert rel.max() <= 2.0 ** -(bits + 1) + 2.0 ** -11 and rel.max() > 2.0 ** -(bits + 2)
+        assert np.all(np.sign(h) == np.sign(v)) and h[list(v).index(1.0)] == 1.0
+    assert np.array_equal(q.to_float16_coarse(v, 10), q.to_float16(v))
+
+
+def test_snap_codes_lie_on_the_coarse_grid_and_keep_the_anchor():
+    c = np.linspace(-3.0, 258.0, 10_001)
+    for step, anchor in ((3, 128), (2, 255), (8, 128)):
+        s = q.snap_codes(c, step, anchor, 255)
+        assert s.min() >= 0 and s.max() <= 255 and np.all((s - anchor) % step == 0)
+        inside = (c >= s.min()) & (c <= s.max())
+        assert np.abs(s - c)[inside].max() <= step / 2 + 1e-9
+        assert q.snap_codes(np.array([anchor]), step, anchor, 255)[0] == anchor

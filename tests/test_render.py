@@ -554,9 +554,11 @@ def test_correlation_arrays_round_trip_and_are_checked(tmp_path):
     assert tex.params["model"] == "correlated"
     store.save(str(tmp_path / "c"), tex)
     back = store.load(str(tmp_path / "c")).correlation
-    np.testing.assert_allclose(back.omega, tex.correlation.omega, rtol=0.02)
-    np.testing.assert_allclose(back.phi, tex.correlation.phi, atol=1 / 255)
-    np.testing.assert_allclose(back.size, tex.correlation.size, rtol=1e-3)
+    # (core.correlation.CODE_STEPS: omega every 4th code of 2^(6/255), size on 4 mantissa
+    # bits, phi every 4th unorm8 code)
+    np.testing.assert_allclose(back.omega, tex.correlation.omega, rtol=2 ** (12 / 255) - 1)
+    np.testing.assert_allclose(back.phi, tex.correlation.phi, atol=2.01 / 255)
+    np.testing.assert_allclose(back.size, tex.correlation.size, rtol=2 ** -5 + 2 ** -11)
     plain = bake(mesh, grid, model="plain").texture
     assert plain.correlation is None
     store.save(str(tmp_path / "p"), plain)
@@ -725,9 +727,17 @@ def test_main_sheet_arrays_round_trip_and_come_with_the_correlation(tmp_path):
     store.save(str(tmp_path / "c"), tex)
     back = store.load(str(tmp_path / "c")).correlation
     np.testing.assert_array_equal(back.main, tex.correlation.main % MAIN_MOD)
-    np.testing.assert_allclose(back.share, tex.correlation.share, atol=0.5 / 255 + 1e-9)
-    np.testing.assert_allclose(back.side, tex.correlation.side, atol=0.5 / 127 + 1e-9)
-    assert np.array_equal(back.side == 0, tex.correlation.side == 0)
+    # (core.correlation.CODE_STEPS: the share every 4th unorm8 code, the side every 16th of
+    # x * 127 + 128: only its sign toward a ray is read)
+    np.testing.assert_allclose(back.share, tex.correlation.share, atol=2 / 255 + 1e-9)
+    some = ~(tex.correlation.side == 0).all(axis=1)
+    from core.quantize import angular_error_deg
+    assert angular_error_deg(back.side[some], tex.correlation.side[some]).max() < 8.0
+    assert np.array_equal((back.side == 0).all(axis=1), (tex.correlation.side == 0).all(axis=1))
+    views = np.random.default_rng(0).normal(size=(64, 3))
+    exact, stored = tex.correlation.side @ views.T, back.side @ views.T
+    clear = np.abs(exact) > 0.13 * np.linalg.norm(views, axis=1)  # (beyond 7.5 deg of grazing)
+    assert np.array_equal(np.sign(stored[clear]), np.sign(exact[clear]))
     _, arrays = sidecar.read_sidecar(str(tmp_path / "c.a3t"))
     for name in ("corr_omega", "corr_phi", "corr_size"):
         del arrays[name]
@@ -961,3 +971,13 @@ def test_a_repeated_render_from_the_same_camera_walks_no_light(monkeypatch):
     assert walks == []
     render(tex, scene(c[0] + 0.5, 16), cache=cache)
     assert walks == [1, 1]
+
+
+def test_pair_projections_are_the_pair_directions():
+    """core.correlation's |v . d_k| without a matrix product: the same (to rounding) as
+    against pair_directions() for any vectors."""
+    from core.correlation import _pair_abs, pair_directions
+
+    v = np.vstack([np.random.default_rng(2).normal(size=(500, 3)), np.eye(3), -np.eye(3)])
+    np.testing.assert_allclose(_pair_abs(*v.T), np.abs(pair_directions() @ v.T),
+                               rtol=1e-14, atol=1e-15)
