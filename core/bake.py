@@ -18,7 +18,7 @@ from .correlation import voxel_correlation
 from .errors import InputError
 from .grid import Grid
 from .jobs import Progress, run, scaled
-from .mesh import Mesh
+from .mesh import FaceGeometry, Mesh
 from .memory import small_pages
 from .sheets import closed_bodies, edge_pairs, face_sheets, voxel_sheets
 from .shells import find_shells
@@ -90,9 +90,9 @@ def iter_bake(mesh: Mesh, grid: Grid, settings: BakeSettings):
         # the faces' edge pairs, once: the meshes below only rewind or renumber faces
         pairs = edge_pairs(mesh) if settings.sheets or settings.model == "correlated" else None
         if settings.model == "correlated":
-            mesh, closed_faces, pairs = _one_sided_bodies(mesh, geometry, settings.one_sided,
-                                                          pairs)
-            geometry = mesh.face_geometry()
+            mesh, closed_faces, pairs, rewound = _one_sided_bodies(mesh, geometry,
+                                                                   settings.one_sided, pairs)
+            geometry = _rewound_geometry(mesh, geometry, rewound)
         bodies_seconds = time.perf_counter() - tb  # the edge pairs and the closed bodies
         if settings.kind == "improved":
             # faces numbered in merge order: the clipper's (voxel, face) order is then already
@@ -111,67 +111,84 @@ def iter_bake(mesh: Mesh, grid: Grid, settings: BakeSettings):
         # after the estimate, which charges the search's bound (per face and one block of
         # candidate pairs, core.shells.search_bytes)
         two_sided = mesh.two_sided_materials(settings.one_sided)
-        ts = time.perf_counter()
-        shells = find_shells(mesh, geometry, grid.h, two_sided & bool(settings.shells))
-        shell_seconds = time.perf_counter() - ts
-        t0 = time.perf_counter()
-        # textures are averaged over each piece's UV footprint: its centroid and second
-        # moments (core.surfels); outlines are never needed
-        textured = mesh.textured
-        # (and per-corner colours at each piece's centroid)
-        wanted = textured or mesh.colors is not None
-        if textured and mesh.colors is None:  # only the textured materials' faces
-            wanted = mesh.textured_materials()[mesh.material]
-        sub = yield from scaled(iter_clip(mesh, grid, with_vertices=False, with_centroids=wanted,
-                                          validate=False, geometry=geometry),
-                                0.0, 0.8)
-        t1 = time.perf_counter()
-        yield Progress(0.8, "registering micro-surfaces")
-        surfels = surfels_from(sub, mesh, one_sided=settings.one_sided)
-        t_texture = time.perf_counter()
-        sub.moments_b12 = None  # read by surfels_from only: freed before registration's peak
-        if shells.faces:
-            surfels.S = surfels.S * shells.weight[surfels.face]
-        if len(surfels) == 0:
-            raise InputError("nothing to bake: no face of the mesh has visible area inside the grid")
-        params = dict(settings.params(), grid=grid.to_dict(), facet_size=mesh.facet_size(geometry.area))
-        if settings.kind == "improved":
-            tex = ImprovedTexture.register(surfels, grid, params, points=settings.points,
-                                           merge_deg=settings.merge_deg, face_bins=face_bins)
-        elif settings.kind == "basic":
-            tex = BasicTexture.register(surfels, grid, params, n_dirs=settings.points or 24, m=settings.m)
-        else:
-            tex = IsotropicTexture.register(surfels, grid, params)
-        t_registered = time.perf_counter()
-        sheet = joins = flip = shell = None
-        if settings.sheets or settings.model == "correlated":
-            yield Progress(0.95, "finding sheets")
-            sheet, joins, flip, shell = face_sheets(mesh, geometry, with_joins=True,
-                                                    with_flip=True, with_shells=True,
-                                                    pairs=pairs)
-        if settings.sheets:
-            tex.sheets = voxel_sheets(surfels.voxel, surfels.face, surfels.S, sheet, tex.n_voxels)
-        t_sheets = time.perf_counter()
-        if settings.model == "correlated":
-            tex.correlation = _correlation(mesh, geometry, grid, surfels, sheet, joins, flip,
-                                           shell, settings.one_sided, tex.n_voxels,
-                                           shells.weight if shells.faces else None)
-        t2 = time.perf_counter()
-        yield Progress(1.0, "baked")
-        stats = dict(sub.summary(), points=tex.n_points,
-                     seconds={"shells": shell_seconds, "clip": t1 - t0, "register": t2 - t1,
-                              "bodies": bodies_seconds,
-                              "total": t2 - t0 + shell_seconds + bodies_seconds,
-                              # register's parts: the texture lookup (surfels), registration
-                              # proper, the sheets and the correlation data
-                              "register_parts": {"texture": t_texture - t1,
-                                                 "registration": t_registered - t_texture,
-                                                 "sheets": t_sheets - t_registered,
-                                                 "correlation": t2 - t_sheets}})
-        stats.update(active_voxels=tex.n_voxels, polygons=n_input, twin_faces=twins,
-                     closed_faces=closed_faces,
+        # the sheets and the correlation's per-sheet data need the final mesh only: found on
+        # one more thread beside the thin-shell search and the clip (whose serial parts leave
+        # a core idle), collected after registration
+        side_job = _SideJob(_sheet_data, mesh, geometry, pairs, settings.one_sided) \
+            if settings.sheets or settings.model == "correlated" else None
+        try:
+            ts = time.perf_counter()
+            shells = find_shells(mesh, geometry, grid.h, two_sided & bool(settings.shells))
+            shell_seconds = time.perf_counter() - ts
+            result = yield from _clip_and_register(mesh, grid, geometry, settings, shells,
+                                                   face_bins, side_job)
+        finally:
+            if side_job is not None:
+                side_job.close()
+        tex, stats = result
+        stats["seconds"]["shells"] = shell_seconds
+        stats["seconds"]["bodies"] = bodies_seconds
+        stats["seconds"]["total"] += shell_seconds + bodies_seconds
+        stats.update(polygons=n_input, twin_faces=twins, closed_faces=closed_faces,
                      **shells.stats())
         return BakeResult(tex, stats)
+
+
+def _clip_and_register(mesh, grid, geometry, settings, shells, face_bins, side_job):
+    """Job: the clip, the texture lookup, registration, the sheets and the correlation data
+    -> (texture, stats)."""
+    t0 = time.perf_counter()
+    # textures are averaged over each piece's UV footprint: its centroid and second
+    # moments (core.surfels); outlines are never needed
+    textured = mesh.textured
+    # (and per-corner colours at each piece's centroid)
+    wanted = textured or mesh.colors is not None
+    if textured and mesh.colors is None:  # only the textured materials' faces
+        wanted = mesh.textured_materials()[mesh.material]
+    sub = yield from scaled(iter_clip(mesh, grid, with_vertices=False, with_centroids=wanted,
+                                      validate=False, geometry=geometry),
+                            0.0, 0.8)
+    t1 = time.perf_counter()
+    yield Progress(0.8, "registering micro-surfaces")
+    surfels = surfels_from(sub, mesh, one_sided=settings.one_sided)
+    t_texture = time.perf_counter()
+    sub.moments_b12 = None  # read by surfels_from only: freed before registration's peak
+    if shells.faces:
+        surfels.S = surfels.S * shells.weight[surfels.face]
+    if len(surfels) == 0:
+        raise InputError("nothing to bake: no face of the mesh has visible area inside the grid")
+    params = dict(settings.params(), grid=grid.to_dict(), facet_size=mesh.facet_size(geometry.area))
+    if settings.kind == "improved":
+        tex = ImprovedTexture.register(surfels, grid, params, points=settings.points,
+                                       merge_deg=settings.merge_deg, face_bins=face_bins)
+    elif settings.kind == "basic":
+        tex = BasicTexture.register(surfels, grid, params, n_dirs=settings.points or 24, m=settings.m)
+    else:
+        tex = IsotropicTexture.register(surfels, grid, params)
+    t_registered = time.perf_counter()
+    sheets = None
+    if side_job is not None:
+        yield Progress(0.95, "finding sheets")
+        sheets = side_job.result()
+    if settings.sheets:
+        tex.sheets = voxel_sheets(surfels.voxel, surfels.face, surfels.S, sheets.sheet,
+                                  tex.n_voxels)
+    t_sheets = time.perf_counter()
+    if settings.model == "correlated":
+        tex.correlation = _correlation(sheets, grid, surfels, tex.n_voxels,
+                                       shells.weight if shells.faces else None)
+    t2 = time.perf_counter()
+    yield Progress(1.0, "baked")
+    stats = dict(sub.summary(), points=tex.n_points,
+                 seconds={"clip": t1 - t0, "register": t2 - t1, "total": t2 - t0,
+                          # register's parts: the texture lookup (surfels), registration
+                          # proper, the sheets and the correlation data
+                          "register_parts": {"texture": t_texture - t1,
+                                             "registration": t_registered - t_texture,
+                                             "sheets": t_sheets - t_registered,
+                                             "correlation": t2 - t_sheets}})
+    stats.update(active_voxels=tex.n_voxels)
+    return tex, stats
 
 
 def _one_sided_bodies(mesh, geometry, one_sided, pairs):
@@ -184,20 +201,77 @@ def _one_sided_bodies(mesh, geometry, one_sided, pairs):
         [m.image is None or m.image.shape[-1] < 4 or bool(np.all(m.image[..., 3] >= 1.0))
          for m in mesh.materials], dtype=bool)
     if not eligible.any():
-        return mesh, 0, pairs
+        return mesh, 0, pairs, None
     closed, inward = closed_bodies(mesh, geometry, pairs)
     sel = closed & eligible[mesh.material]
+    if not sel.any():
+        return mesh, 0, pairs, None
+    rewound = sel & inward
     return (mesh.one_sided_bodies(closed, inward, eligible), int(np.count_nonzero(sel)),
-            pairs.rewound(sel & inward))
+            pairs.rewound(rewound), rewound)
 
 
-def _correlation(mesh, geometry, grid, surfels, sheet, joins, flip, shell, one_sided, n_voxels,
-                 face_weight=None):
-    """core.correlation's data: per sheet its flatness |sum A N| / sum A and its size
-    4 A / P in voxels (P: the faces' perimeters less the edges they share); ``flip``: the
-    faces wound against their shell (core.sheets.face_sheets), whose normals are negated for
-    the sheets' and shells' area vectors; ``shell``: the faces' shells; ``face_weight``:
-    core.shells' per-face weights (None: no thin shell)."""
+def _rewound_geometry(mesh, geometry, rewound):
+    """``mesh.face_geometry()`` from the geometry before the faces ``rewound`` (F,) bool (or
+    None) had their corners reversed: those faces computed again (the same bits as a whole
+    recomputation), the others kept."""
+    if rewound is None or not rewound.any():
+        return geometry
+    idx = np.flatnonzero(rewound)
+    part = mesh.take_faces(idx).face_geometry()
+    out = FaceGeometry(geometry.normal.copy(), geometry.double_area.copy(),
+                       geometry.perimeter.copy(), geometry.good.copy())
+    out.normal[idx], out.double_area[idx] = part.normal, part.double_area
+    out.perimeter[idx], out.good[idx] = part.perimeter, part.good
+    return out
+
+
+class _SideJob:
+    """``fn(*args)`` on one more thread (``core.jobs.THREADS`` > 1; else when asked), its
+    result or error at :meth:`result`; :meth:`close` waits for it (a cancelled bake leaves
+    no work behind)."""
+
+    def __init__(self, fn, *args):
+        from .jobs import THREADS
+
+        self._pool = self._future = None
+        self._call = (fn, args)
+        if THREADS > 1:
+            from concurrent.futures import ThreadPoolExecutor
+
+            self._pool = ThreadPoolExecutor(1)
+            self._future = self._pool.submit(fn, *args)
+
+    def result(self):
+        if self._future is None:
+            fn, args = self._call
+            return fn(*args)
+        return self._future.result()
+
+    def close(self):
+        if self._pool is not None:
+            self._pool.shutdown(wait=True, cancel_futures=True)
+
+
+@dataclass
+class _Sheets:
+    """The mesh's sheets (core.sheets.face_sheets) and the correlation's per-sheet data."""
+
+    sheet: np.ndarray  # (F,) sheet id per face
+    shell: np.ndarray  # (F,) shell id per face
+    flip: np.ndarray  # (F,) bool: wound against its shell
+    flat: np.ndarray  # per sheet id: |sum A N| / sum A
+    perimeter: np.ndarray  # per sheet id: the faces' perimeters less the edges they share
+    closed: np.ndarray  # per sheet id: no free edge
+    two: np.ndarray  # (F,) bool: a two-sided face
+
+
+def _sheet_data(mesh, geometry, pairs, one_sided) -> _Sheets:
+    """:class:`_Sheets` of ``mesh``: per sheet its flatness |sum A N| / sum A and perimeter
+    (``flip``: the faces wound against their shell, whose normals are negated for the
+    sheets' and shells' area vectors)."""
+    sheet, joins, flip, shell = face_sheets(mesh, geometry, with_joins=True, with_flip=True,
+                                            with_shells=True, pairs=pairs)
     F = mesh.n_faces
     area = geometry.area
     oriented = np.where(flip[:, None], -geometry.normal, geometry.normal)
@@ -212,16 +286,26 @@ def _correlation(mesh, geometry, grid, surfels, sheet, joins, flip, shell, one_s
     # which 4 A / P gives a square leaf
     closed = perimeter <= CLOSED_PERIMETER_REL * np.bincount(sheet, weights=geometry.perimeter,
                                                              minlength=F)
+    return _Sheets(sheet, shell, flip, flat, perimeter, closed,
+                   mesh.two_sided_materials(one_sided)[mesh.material])
+
+
+def _correlation(sheets, grid, surfels, n_voxels, face_weight=None):
+    """core.correlation's data: per sheet (``sheets``: :func:`_sheet_data`) its flatness and
+    its size 4 A / P in voxels (A its opaque area, P its perimeter); ``face_weight``:
+    core.shells' per-face weights (None: no thin shell)."""
+    F = len(sheets.sheet)
+    sheet = sheets.sheet
     # the opaque area: a cut-out card's leaves are its alpha share of it (the pieces' S holds
     # their texture's mean alpha; a thin shell's layer its weight, undone here)
     S = surfels.S if face_weight is None else surfels.S / face_weight[surfels.face]
     opaque = np.bincount(sheet[surfels.face], weights=S, minlength=F) * grid.h ** 2
+    closed = sheets.closed
     size = np.where(closed, np.sqrt(opaque),
-                    4.0 * opaque / np.where(closed, 1.0, perimeter)) / grid.h
-    two = mesh.two_sided_materials(one_sided)[mesh.material]
-    normals = np.where(flip[:, None], -surfels.face_normals, surfels.face_normals)
-    return voxel_correlation(surfels.voxel, surfels.face, surfels.S, two, normals,
-                             sheet, size, n_voxels, flat, face_weight, shell)
+                    4.0 * opaque / np.where(closed, 1.0, sheets.perimeter)) / grid.h
+    normals = np.where(sheets.flip[:, None], -surfels.face_normals, surfels.face_normals)
+    return voxel_correlation(surfels.voxel, surfels.face, surfels.S, sheets.two, normals,
+                             sheet, size, n_voxels, sheets.flat, face_weight, sheets.shell)
 
 
 def bake(mesh: Mesh, grid: Grid, settings: BakeSettings | None = None, **kw) -> BakeResult:

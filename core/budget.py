@@ -307,8 +307,11 @@ def bake_phases(mesh, grid, settings, geometry=None, pieces=None) -> tuple:
         register += spheres
         save += spheres
     correlated = getattr(settings, "model", "plain") == "correlated"
-    if settings.sheets or correlated:  # (the correlated model groups pieces by sheet too)
-        register += F * SHEET_FACE_BYTES
+    # the sheets (core.bake._sheet_data) are found beside the search and the clip and held
+    # until registration's end: their edge arrays count in all three phases
+    sheets = F * SHEET_FACE_BYTES if settings.sheets or correlated else 0.0
+    register += sheets
+    clip += sheets
     if correlated:
         register += voxels * CORRELATION_VOXEL_BYTES
         save += voxels * CORRELATION_VOXEL_BYTES
@@ -317,7 +320,7 @@ def bake_phases(mesh, grid, settings, geometry=None, pieces=None) -> tuple:
         two = mesh.two_sided_materials(getattr(settings, "one_sided", False))
         # the search's own bound: per face and normal-bin entry, and one block of pairs
         # whatever their number (core.shells)
-        phases["shells"] = common + search_bytes(mesh, g, two)
+        phases["shells"] = common + sheets + search_bytes(mesh, g, two)
     return pieces, phases
 
 

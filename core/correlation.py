@@ -186,10 +186,12 @@ def _pair_abs(x, y, z):
 
 
 def _row_sums(ids, rows, n):
-    """(k, n) sums of each row of ``rows`` (k, m) over ``ids`` (m,) < n: one bincount."""
-    k = len(rows)
-    at = ids + (np.arange(k) * n)[:, None]
-    return np.bincount(at.ravel(), weights=rows.ravel(), minlength=k * n).reshape(k, n)
+    """(k, n) sums of each row of ``rows`` (k, m) over ``ids`` (m,) < n: a bincount a row
+    (one bincount of all rows, ids offset per row, is slower: it builds k m indices)."""
+    out = np.empty((len(rows), n))
+    for k, r in enumerate(rows):
+        out[k] = np.bincount(ids, weights=r, minlength=n)
+    return out
 
 
 #: The diagonals' components (tests/test_render.py checks _pair_abs against pair_directions).
@@ -277,28 +279,37 @@ def voxel_correlation(voxel: np.ndarray, face: np.ndarray, S: np.ndarray, face_t
         cx, cy, cz = (w[pc] * col[f[pc]] for col in n_cols)
         two = face_two_sided[f[new]]
         one = not two.all()
-        h_S = np.bincount(hid, weights=g_S, minlength=H)
-        hx, hy, hz = (np.bincount(hid, weights=c, minlength=H) for c in (gx, gy, gz))
+        # a voxel's shells are mostly one sheet each (H == G): their sums are the sheets'
+        same = H == G
+        h_S = g_S if same else np.bincount(hid, weights=g_S, minlength=H)
+        hx, hy, hz = (gx, gy, gz) if same else \
+            (np.bincount(hid, weights=c, minlength=H) for c in (gx, gy, gz))
         # a layer of a thin shell (core.shells: weight 1 - c/2 on its area) stands for the
         # shell's one surface together with its other layer: it covers its whole footprint,
         # u / wt, with the share wt of its transmittance, (1 - u / wt)^wt -- two twin layers
         # then let 1 - u through, as one surface, where two half-weight sheets let (1 - u/2)^2
-        if face_weight is None:
-            wt = np.ones(H)
-        else:
-            geo = np.bincount(hid, weights=np.bincount(gid, weights=w / face_weight[f],
-                                                       minlength=G), minlength=H)
+        wt = None
+        if face_weight is not None:
+            geo = np.bincount(gid, weights=w / face_weight[f], minlength=G)
+            if not same:
+                geo = np.bincount(hid, weights=geo, minlength=H)
             wt = np.where(geo > 0, h_S / np.where(geo > 0, geo, 1.0), 1.0)
-        # the 7 direction pairs as rows (7, groups): each sum over groups below is one
-        # bincount of all 7 rows (row k's ids offset by k times the count), or none where
-        # the groups are already the runs (a voxel of one shell, a shell of one sheet)
-        proj = _pair_abs(gx, gy, gz)  # both sides' sum S |N.d|, per sheet
+            if np.all(wt == 1.0):
+                wt = None
+        # the 7 direction pairs as rows (7, groups), summed over groups row by row, or not
+        # where the groups are already the runs (a voxel of one shell, a shell of one sheet)
+        flat_proj = _pair_abs(gx, gy, gz)  # |sum S N . d| per sheet
+        proj = flat_proj  # both sides' sum S |N.d|, per sheet
         if n_curved:
+            proj = flat_proj.copy()
             proj[:, curved] = _row_sums(c_gid, _pair_abs(cx, cy, cz), n_curved)
         # the exp model's depth: both sides of a two-sided sheet, the front of one-sided
         # ones, per shell (a closed body's silhouette both ways, each wall one side)
-        u = _row_sums(hid, proj, H) if H < G else proj.copy()
-        u += _pair_abs(hx, hy, hz)
+        if same:
+            u = proj + flat_proj
+        else:
+            u = _row_sums(hid, proj, H)
+            u += _pair_abs(hx, hy, hz)
         u *= (0.5 / area)[:, None]
         if one:  # the one-sided sheets (closed bodies, few): their shells' front coverage
             o = np.flatnonzero(~two)
@@ -307,16 +318,22 @@ def voxel_correlation(voxel: np.ndarray, face: np.ndarray, S: np.ndarray, face_t
             u_one = _row_sums(o_h, proj[:, o], k)
             u_one += _pair_abs(*(np.bincount(o_h, weights=c[o], minlength=k) for c in (gx, gy, gz)))
             u_one *= (0.5 / area)[:, None]
-            nbar = _row_sums(g_owner, np.where(two, proj, 0.0), n) if n < G else np.where(two, proj, 0.0)
+            nbar = np.where(two, proj, 0.0)
+            if n < G:
+                nbar = _row_sums(g_owner, nbar, n)
             nbar *= (1.0 / area)[:, None]
             nbar += _row_sums(h_owner[o_shell], u_one, n)
         else:
             nbar = (_row_sums(g_owner, proj, n) if n < G else proj) * (1.0 / area)[:, None]
-        u /= wt
+        if wt is not None:
+            u /= wt
         np.minimum(u, 1.0 - T_SHEET_MIN, out=u)
         np.negative(u, out=u)
         np.log1p(u, out=u)
-        u *= wt
+        if wt is not None:
+            u *= wt
+        else:
+            wt = np.ones(H)
         tau = -(_row_sums(h_owner, u, n) if n < H else u)
         tot = np.bincount(g_owner, weights=g_S, minlength=n)
         safe = np.where(tot > 0, tot, 1.0)
@@ -338,14 +355,15 @@ def voxel_correlation(voxel: np.ndarray, face: np.ndarray, S: np.ndarray, face_t
         # a shell that closes on itself within the voxel (|sum S N| small) faces no side
         side = np.where(norm > 0.5 * h_S[first, None], vec / np.where(norm > 0, norm, 1.0), 0.0)
         # (a shell's layer: the share of its surface, both layers)
-        return (tau.T, nbar.T, np.where(tot > 0, phi, 1.0), size, main,
+        omega = np.divide(tau, nbar, out=np.ones_like(tau), where=nbar > 0)
+        np.clip(omega, 2.0 ** -OMEGA_LOG2, 2.0 ** OMEGA_LOG2, out=omega)
+        return (np.ascontiguousarray(omega.T), np.where(tot > 0, phi, 1.0), size, main,
                 h_S[first] / wt[first] / safe, side)
 
     parts = map_runs(block, voxel, PIECE_BLOCK)
-    tau, nbar, phi, size, main, share, side = (np.concatenate([p[i] for p in parts])
-                                               for i in range(7))
-    if len(tau) != V:
-        raise ValueError(f"pieces cover {len(tau)} voxels, expected {V}")
-    omega = np.where(nbar > 0, tau / np.where(nbar > 0, nbar, 1.0), 1.0)
-    return VoxelCorrelation(np.clip(omega, 2.0 ** -OMEGA_LOG2, 2.0 ** OMEGA_LOG2), phi, size,
-                            main.astype(np.int64), np.clip(share, 0.0, 1.0), side)
+    omega, phi, size, main, share, side = (np.concatenate([p[i] for p in parts])
+                                           for i in range(6))
+    if len(omega) != V:
+        raise ValueError(f"pieces cover {len(omega)} voxels, expected {V}")
+    return VoxelCorrelation(omega, phi, size, main.astype(np.int64), np.clip(share, 0.0, 1.0),
+                            side)

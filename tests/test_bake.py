@@ -479,3 +479,21 @@ def test_back_to_back_twins_count_once():
             # one-sided: each side counts toward its own hemisphere -> |cos| S overall
             np.testing.assert_allclose(twins.texture.density(dirs), [[0.64, 0.64, 0.64 * 0.8]], rtol=1e-9)
         assert twins.stats["polygons"] == 4
+
+
+def test_rewound_geometry_is_a_whole_recomputation():
+    """The bake recomputes only the rewound faces' geometry after the closed bodies: the same
+    bits as ``face_geometry()`` of the rewound mesh."""
+    from core.bake import _rewound_geometry
+    from core.samples import make_tree
+
+    mesh = make_tree(seed=2, polygons=2_000)
+    rewound = np.random.default_rng(0).random(mesh.n_faces) < 0.3
+    after = Mesh(mesh.vertices, np.where(rewound[:, None], mesh.faces[:, ::-1], mesh.faces),
+                 mesh.material, None, mesh.materials)
+    got, want = _rewound_geometry(after, mesh.face_geometry(), rewound), after.face_geometry()
+    for name in ("normal", "double_area", "perimeter", "good"):
+        assert np.array_equal(getattr(got, name), getattr(want, name)), name
+    assert not np.array_equal(got.normal, mesh.face_geometry().normal)
+    same = mesh.face_geometry()
+    assert _rewound_geometry(mesh, same, None) is same
