@@ -157,20 +157,31 @@ def closed_bodies(mesh: Mesh, geometry: FaceGeometry | None = None,
     if F == 0:
         return np.zeros(0, bool), np.zeros(0, bool)
     p = edge_pairs(mesh) if pairs is None else pairs
-    f1, f2, sign, open_face = p.f1, p.f2, p.sign, p.open_face
+    f1, f2, sign = p.f1, p.f2, p.sign
+    # a face with a free or non-manifold edge (or degenerate) is in no closed body, nor is any
+    # face joined to it: the components are labelled over the other faces only (most faces
+    # of foliage are open: a leaf, a card), and those touching an open face are open
+    open_f = p.open_face | ~g.good
     ok = g.good[f1] & g.good[f2]
-    body, flip = _components(F, f1[ok], f2[ok], sign[ok] < 0)
+    inner = ok & ~open_f[f1] & ~open_f[f2]
+    body, flip = _components(F, f1[inner], f2[inner], sign[inner] < 0)
+    touch = ok & (open_f[f1] != open_f[f2])
     open_body = np.zeros(F, dtype=bool)
-    open_body[body[open_face | ~g.good]] = True
+    open_body[body[np.where(open_f[f1[touch]], f2[touch], f1[touch])]] = True
+    closed = ~open_f & ~open_body[body]
+    cand = np.flatnonzero(closed)
+    if not len(cand):
+        return closed, np.zeros(F, dtype=bool)
     # the enclosed volume, oriented as each body's first face (divergence theorem)
-    t = mesh.triangles()
+    t = mesh.vertices[mesh.faces[cand]]
     vol = np.einsum("ij,ij->i", t[:, 0], np.cross(t[:, 1], t[:, 2])) / 6.0
-    body_vol = np.bincount(body, weights=np.where(flip, -vol, vol), minlength=F)
-    body_area = np.bincount(body, weights=0.5 * g.double_area, minlength=F)
+    b = body[cand]
+    body_vol = np.bincount(b, weights=np.where(flip[cand], -vol, vol), minlength=F)
+    body_area = np.bincount(b, weights=0.5 * g.double_area[cand], minlength=F)
     # its outside is defined where the volume is more than rounding (two coincident layers
     # sewn at their rim enclose none)
     thick = np.abs(body_vol) > CLOSED_VOLUME_REL * body_area ** 1.5
-    closed = ~open_body[body] & thick[body]
+    closed[cand] = thick[b]
     inward = closed & (flip ^ (body_vol[body] < 0))
     return closed, inward
 

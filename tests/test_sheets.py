@@ -169,6 +169,16 @@ def test_closed_bodies_find_the_inside_whatever_the_winding():
     opened = Mesh(box.vertices, box.faces[2:])
     assert not closed_bodies(opened)[0].any()
     assert not closed_bodies(mesh_of([grid_plane(3)]))[0].any()
+    # beside open faces (labelled apart from them): exactly the box's faces, whatever order
+    plane = mesh_of([grid_plane(3)])
+    both = Mesh(np.concatenate([plane.vertices + 5.0, box.vertices]),
+                np.concatenate([plane.faces, f + len(plane.vertices)]))
+    order = np.random.default_rng(3).permutation(both.n_faces)
+    closed, inward = closed_bodies(both.take_faces(order))
+    is_box = np.arange(both.n_faces)[order] >= plane.n_faces
+    np.testing.assert_array_equal(closed, is_box)
+    np.testing.assert_array_equal(inward[is_box], rewound[np.arange(both.n_faces)[order][is_box]
+                                                          - plane.n_faces])
 
 
 def test_leaves_of_the_sample_tree_are_two_triangle_sheets():
