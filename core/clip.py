@@ -529,8 +529,10 @@ def _tri_terms(u1, u2, v1, v2, moments, out=None):
 
 
 #: Polygons per pass of :func:`_last_axis_areas`: bounds its prefix tables (6 per edge with
-#: moments) to a few MB.
-LAST_AXIS_CHUNK = 1 << 12
+#: moments, 8 edges at most: 3 MB). Bush at 128^3, one thread, CPU: 2,048 / 4,096 / 8,192 /
+#: 16,384 polygons 0.51 / 0.45 / 0.42 / 0.41 s (fewer NumPy calls; a pass's per-polygon
+#: arithmetic does not depend on the chunk, so the result is the same bit for bit).
+LAST_AXIS_CHUNK = 1 << 13
 
 
 def _last_axis_split(args, need):
@@ -609,6 +611,11 @@ def _last_axis_pass(b1, b2, count, parent, cell, coef, n, moments=False):
     del e1T, e2T
     flat = prefix.reshape(nt, -1)  # (nt, (width + 1) * npoly): entry (edge e, polygon q) at e * npoly + q
     smax = int(nslab[0]) if npoly else 0
+    # flat row starts: a (row, column) lookup is one take on the raveled array (2D fancy
+    # indexing costs ~3x a take; 13 of them a call)
+    rw = np.arange(npoly) * width
+    f1, f2 = e1.ravel(), e2.ravel()
+
     def below(rows, plane):
         # shoelace terms of the part of polygons ``rows`` (a prefix slice or an index array)
         # with x <= plane, (nt, len(rows))
@@ -617,11 +624,13 @@ def _last_axis_pass(b1, b2, count, parent, cell, coef, n, moments=False):
         bn = np.empty_like(b); bn[:, :-1] = b[:, 1:]; bn[:, -1] = b[:, 0]
         ex = b & ~bn
         en = bn & ~b
-        r = np.arange(len(d))
-        g = r if isinstance(rows, slice) else rows  # rows of e1, e2 (slices start at 0)
+        lr = rw[:len(d)]  # the rows' starts in d
+        sliced = isinstance(rows, slice)
+        g = np.arange(len(d)) if sliced else rows  # rows of e1, e2 (slices start at 0)
+        gr = lr if sliced else rw[rows]
         ie = _rowfirst(ex)
         ii = _rowfirst(en)
-        has = ex[r, ie]
+        has = ex.ravel().take(lr + ie)
         # the edges wholly below: the cyclic run from vertex ii + 1 to vertex ie (a convex
         # polygon's padding repeats vertex 0, so it adds no transitions), summed from the
         # prefix sums; without a crossing the polygon is all below or all above
@@ -634,15 +643,16 @@ def _last_axis_pass(b1, b2, count, parent, cell, coef, n, moments=False):
         v -= flat.take(start * npoly + g, axis=1)
         np.add(v, whole, out=v, where=wrap)
         s = np.where(has, v, np.where(all_below, whole, 0.0))
+        df = d.ravel()
         xs = []
         for i in (ie, ii):
             i1 = i + 1
             i1[i1 == width] = 0
-            da, db = d[r, i], d[r, i1]
+            da, db = df.take(lr + i), df.take(lr + i1)
             with np.errstate(invalid="ignore", divide="ignore"):
                 t = np.where(has, da / (da - db), 0.0)
-            a1, a2 = e1[g, i], e2[g, i]
-            m1, m2 = e1[g, i1], e2[g, i1]
+            a1, a2 = f1.take(gr + i), f2.take(gr + i)
+            m1, m2 = f1.take(gr + i1), f2.take(gr + i1)
             xs.append((a1, a2, a1 + t * (m1 - a1), a2 + t * (m2 - a2), m1, m2))
         (a1, a2, p1, p2, _, _), (_, _, q1, q2, c1, c2) = xs
         extra = _tri_terms(a1, a2, p1, p2, moments)
