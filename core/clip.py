@@ -35,7 +35,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .grid import Grid
-from .jobs import THREADS, Progress, run
+from .jobs import THREADS, Progress, map_blocks, run
 from .mesh import FaceGeometry, Mesh
 from .memory import small_pages
 from .tolerances import PIECE_AREA_REL, SNAP_VOXEL
@@ -51,6 +51,9 @@ BATCH_FACES = 1 << 14
 #: 1.0x; in 10 batches, 1.4x; the same CPU seconds). 8: 2 or more per thread for any THREADS.
 MIN_BATCHES = 8
 MIN_BATCH_FACES = 1 << 12
+
+#: Pieces per block of the merge's per-piece gathers (core.jobs.map_blocks).
+TAIL_BLOCK = 1 << 16
 
 
 def batch_faces(n_good: int) -> int:
@@ -249,29 +252,45 @@ def iter_clip(mesh: Mesh, grid: Grid, with_vertices: bool = True, with_centroids
         nf = max(mesh.n_faces, 1)
         key = np.concatenate([p[0] for p in parts])
         order = np.argsort(key, kind="stable")
-        key = key[order]
-        voxel = key // nf
-        face = key - voxel * nf
-        del key
-        area = np.concatenate([p[1] for p in parts])[order]
-        area *= double_area[face]
+        n = len(order)
+        # the rest is per row or per batch with disjoint targets: in blocks on the threads
+        # (the serial tail was ~10 % of the clip's CPU; jobs.map_blocks)
+        voxel = np.empty(n, dtype=np.int64)
+        face = np.empty(n, dtype=np.int64)
+        area = np.empty(n)
+        area_in_batches = np.concatenate([p[1] for p in parts])
+
+        def gather(a, b):
+            k = key[order[a:b]]
+            np.floor_divide(k, nf, out=voxel[a:b])
+            np.subtract(k, voxel[a:b] * nf, out=face[a:b])
+            np.multiply(area_in_batches[order[a:b]], double_area[face[a:b]], out=area[a:b])
+
+        map_blocks(gather, n, TAIL_BLOCK)
+        del key, area_in_batches
         c12 = None
         if with_centroids:  # (M, 5): scattered batch by batch, each batch's copy freed after
-            c12 = np.empty((len(order), 5))
+            c12 = np.empty((n, 5))
             where = np.empty_like(order)
-            where[order] = np.arange(len(order))
-            pos = 0
-            for p in parts:
-                n_single, multi_mom, rank, single_need = p[2]
-                dest = where[pos + rank]
+
+            def invert(a, b):
+                where[order[a:b]] = np.arange(a, b)
+
+            map_blocks(invert, n, TAIL_BLOCK)
+            first_row = np.cumsum([0] + [len(p[2][2]) for p in parts])  # each batch's, unsorted
+
+            def scatter(i, _stop):
+                n_single, multi_mom, rank, single_need = parts[i][2]
+                dest = where[first_row[i] + rank]
                 if single_need is None:
                     c12[dest[:n_single]] = WHOLE_MOMENTS
                 else:
                     c12[dest[:n_single][single_need]] = WHOLE_MOMENTS
                     c12[dest[:n_single][~single_need]] = np.nan
                 c12[dest[n_single:]] = multi_mom
-                p[2] = None
-                pos += len(rank)
+                parts[i][2] = None
+
+            map_blocks(scatter, len(parts), 1)
             del where
         offsets = vbary = None
         if with_vertices:
