@@ -96,27 +96,38 @@ def _save(prefix, texture) -> dict:
                                metadata={"kind": header["kind"], "params": params},
                                pair_id=pair_id)
 
-    def prepare_sidecar():
+    def extra_arrays():  # the optional per-voxel data, beside the texture's own arrays
+        extra = {}
+        sheets = getattr(texture, "sheets", None)
+        if sheets is not None:  # optional, every kind: core.sheets.VoxelSheets
+            extra.update(_sheet_arrays(sheets, V))
+        corr = getattr(texture, "correlation", None)
+        if corr is not None:  # optional, every kind: core.correlation.VoxelCorrelation
+            extra.update(corr.to_arrays(V))
+        return extra
+
+    def prepare_sidecar(extra_job):
         arrays = dict(texture.to_arrays())
         for name in RESERVED:
             if name in arrays:
                 raise InputError(f"texture arrays may not use the reserved name {name!r}")
-        sheets = getattr(texture, "sheets", None)
-        if sheets is not None:  # optional, every kind: core.sheets.VoxelSheets
-            arrays.update(_sheet_arrays(sheets, V))
-        corr = getattr(texture, "correlation", None)
-        if corr is not None:  # optional, every kind: core.correlation.VoxelCorrelation
-            arrays.update(corr.to_arrays(V))
+        arrays.update(extra_job.result())
         return sidecar.prepare_sidecar(a3t_path, header, {"voxels": voxels, **arrays})
 
     tmp_vdb = tmp_a3t = None
     try:
-        with ThreadPoolExecutor(1) as pool:
+        # three jobs on two workers and this thread: the VDB (its colours, grids and file),
+        # the optional per-voxel arrays, the texture's arrays and then the sidecar's deflate
+        # and file, which waits for the second (sample tree at 256^3 on 2 cores: the sidecar's
+        # encodings were the critical path, ~2x the VDB's)
+        with ThreadPoolExecutor(2) as pool:
             job = pool.submit(prepare_vdb)
+            extra_job = pool.submit(extra_arrays)
             try:
-                tmp_a3t = prepare_sidecar()
+                tmp_a3t = prepare_sidecar(extra_job)
             finally:  # the VDB is waited for whatever happened here, so its temp is removed
-                interrupt = _wait_shielded(job)
+                interrupt = _wait_shielded(extra_job)
+                interrupt = _wait_shielded(job) or interrupt
                 failed = job.exception()
                 if failed is None:
                     tmp_vdb = job.result()

@@ -172,6 +172,33 @@ def test_failure_before_renames_keeps_old_pair(fake_kind, tmp_path, monkeypatch)
         store.load(tmp_path / "t")
 
 
+def test_failure_of_the_optional_arrays_keeps_old_pair(fake_kind, tmp_path, monkeypatch):
+    """The sheets' and correlation's arrays are encoded on a worker of their own: their
+    error reaches the caller, the VDB's temp file (written meanwhile) is removed and the
+    old pair kept."""
+    store.save(tmp_path / "t", make(1))
+    before = {p: (tmp_path / p).read_bytes() for p in ("t.vdb", "t.a3t")}
+    wrote = []
+    real_write = core.vdb_file.write
+
+    def counted_write(*a, **k):
+        wrote.append(1)
+        return real_write(*a, **k)
+
+    def boom(sheets, n_voxels):
+        raise OSError("no sheets today")
+
+    texture = make(2)
+    texture.sheets = object()  # any non-None: store._sheet_arrays is what encodes it
+    monkeypatch.setattr(store, "_sheet_arrays", boom)
+    monkeypatch.setattr(core.vdb_file, "write", counted_write)
+    with pytest.raises(OSError, match="no sheets today"):
+        store.save(tmp_path / "t", texture)
+    assert wrote  # the VDB was prepared at the same time, and its temp file removed
+    assert {p: (tmp_path / p).read_bytes() for p in before} == before
+    assert sorted(os.listdir(tmp_path)) == ["t.a3t", "t.vdb"]
+
+
 def test_interrupt_while_waiting_for_the_vdb(fake_kind, tmp_path, monkeypatch):
     """Ctrl-C while save waits for the VDB's worker (the sidecar done, the VDB still being
     written): KeyboardInterrupt reaches the caller, but only after the worker has finished,
