@@ -171,7 +171,7 @@ def prepare_vdb(path, grid: Grid, voxels, *, density, color, index=None, metadat
     lay = vdb_file.layout(ijk)
     file_meta = {k: meta[k] for k in (META + "format_version", META + "pair_id", META + "grid")}
     with temp_path(path) as tmp:
-        xform = vdb_file.transform_bytes(vdb, vdb.createLinearTransform(transform_matrix(grid)), tmp)
+        xform = vdb_file.linear_transform_bytes(vdb, transform_matrix(grid), tmp)
         with open(tmp, "wb") as f:
             digest = vdb_file.write(f, lay, grids, file_meta, xform)
             length = f.tell()

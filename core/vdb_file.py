@@ -108,6 +108,25 @@ def transform_bytes(vdb, xform, scratch) -> bytes:
     return data[p:block_pos - 16]
 
 
+#: :func:`linear_transform_bytes`'s results by matrix (a few grids a session; bounded).
+_TRANSFORMS: dict = {}
+
+
+def linear_transform_bytes(vdb, matrix, scratch) -> bytes:
+    """:func:`transform_bytes` of ``vdb.createLinearTransform(matrix)``, once per matrix in a
+    process: the bytes depend on the matrix alone, and each save wrote, read back and then
+    overwrote a scratch file for them (one more file operation in the output folder, whose
+    wall time under load was up to 15 ms of a 20 ms save)."""
+    key = tuple(tuple(float(v) for v in row) for row in matrix)
+    data = _TRANSFORMS.get(key)
+    if data is None:
+        data = transform_bytes(vdb, vdb.createLinearTransform(matrix), scratch)
+        if len(_TRANSFORMS) >= 64:
+            _TRANSFORMS.clear()
+        _TRANSFORMS[key] = data
+    return data
+
+
 def _skip_meta(data: bytes, p: int) -> int:
     (count,) = struct.unpack_from("<I", data, p)
     p += 4

@@ -254,3 +254,18 @@ def test_atomic_failure_keeps_old(written, tmp_path, monkeypatch):
         V.write_vdb(p, g, vox, density=d, color=c, metadata={}, pair_id="new")
     monkeypatch.undo()
     assert p.read_bytes() == before and os.listdir(tmp_path) == ["s.vdb"]
+
+
+def test_linear_transform_bytes_cached_per_matrix(tmp_path):
+    """The cached transform bytes are OpenVDB's own for that matrix, the same on a second
+    call (no scratch file written then), and differ for another matrix."""
+    from core import vdb_file
+
+    vdb = V._vdb()
+    a = [[0.5, 0, 0, 0], [0, 0.5, 0, 0], [0, 0, 0.5, 0], [1, 2, 3.25, 1]]
+    b = [[0.25, 0, 0, 0], [0, 0.25, 0, 0], [0, 0, 0.25, 0], [1, 2, 3.25, 1]]
+    direct = vdb_file.transform_bytes(vdb, vdb.createLinearTransform(a), str(tmp_path / "d.vdb"))
+    assert vdb_file.linear_transform_bytes(vdb, a, str(tmp_path / "s1.vdb")) == direct
+    assert vdb_file.linear_transform_bytes(vdb, a, str(tmp_path / "s2.vdb")) == direct
+    assert not (tmp_path / "s2.vdb").exists()  # the second came from the cache
+    assert vdb_file.linear_transform_bytes(vdb, b, str(tmp_path / "s3.vdb")) != direct
