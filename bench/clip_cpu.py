@@ -11,7 +11,7 @@ main) beside this one's and alternates the two run by run in this process, then 
 their pieces, areas and moments are bit-identical.
 
     .venv/bin/python bench/clip_cpu.py [bush:128 palm:256 tree:128 ...] [--runs 5]
-        [--threads 1] [--against /tmp/main-before] [--untextured] [--quick]
+        [--threads 1] [--against ../before] [--untextured] [--quick]
 """
 from __future__ import annotations
 
