@@ -35,7 +35,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .grid import Grid
-from .jobs import THREADS, Progress, run
+from .jobs import THREADS, Progress, map_blocks, run
 from .mesh import FaceGeometry, Mesh
 from .memory import small_pages
 from .tolerances import PIECE_AREA_REL, SNAP_VOXEL
@@ -51,6 +51,9 @@ BATCH_FACES = 1 << 14
 #: 1.0x; in 10 batches, 1.4x; the same CPU seconds). 8: 2 or more per thread for any THREADS.
 MIN_BATCHES = 8
 MIN_BATCH_FACES = 1 << 12
+
+#: Pieces per block of the merge's per-piece gathers (core.jobs.map_blocks).
+TAIL_BLOCK = 1 << 16
 
 
 def batch_faces(n_good: int) -> int:
@@ -249,29 +252,45 @@ def iter_clip(mesh: Mesh, grid: Grid, with_vertices: bool = True, with_centroids
         nf = max(mesh.n_faces, 1)
         key = np.concatenate([p[0] for p in parts])
         order = np.argsort(key, kind="stable")
-        key = key[order]
-        voxel = key // nf
-        face = key - voxel * nf
-        del key
-        area = np.concatenate([p[1] for p in parts])[order]
-        area *= double_area[face]
+        n = len(order)
+        # the rest is per row or per batch with disjoint targets: in blocks on the threads
+        # (the serial tail was ~10 % of the clip's CPU; jobs.map_blocks)
+        voxel = np.empty(n, dtype=np.int64)
+        face = np.empty(n, dtype=np.int64)
+        area = np.empty(n)
+        area_in_batches = np.concatenate([p[1] for p in parts])
+
+        def gather(a, b):
+            k = key[order[a:b]]
+            np.floor_divide(k, nf, out=voxel[a:b])
+            np.subtract(k, voxel[a:b] * nf, out=face[a:b])
+            np.multiply(area_in_batches[order[a:b]], double_area[face[a:b]], out=area[a:b])
+
+        map_blocks(gather, n, TAIL_BLOCK)
+        del key, area_in_batches
         c12 = None
         if with_centroids:  # (M, 5): scattered batch by batch, each batch's copy freed after
-            c12 = np.empty((len(order), 5))
+            c12 = np.empty((n, 5))
             where = np.empty_like(order)
-            where[order] = np.arange(len(order))
-            pos = 0
-            for p in parts:
-                n_single, multi_mom, rank, single_need = p[2]
-                dest = where[pos + rank]
+
+            def invert(a, b):
+                where[order[a:b]] = np.arange(a, b)
+
+            map_blocks(invert, n, TAIL_BLOCK)
+            first_row = np.cumsum([0] + [len(p[2][2]) for p in parts])  # each batch's, unsorted
+
+            def scatter(i, _stop):
+                n_single, multi_mom, rank, single_need = parts[i][2]
+                dest = where[first_row[i] + rank]
                 if single_need is None:
                     c12[dest[:n_single]] = WHOLE_MOMENTS
                 else:
                     c12[dest[:n_single][single_need]] = WHOLE_MOMENTS
                     c12[dest[:n_single][~single_need]] = np.nan
                 c12[dest[n_single:]] = multi_mom
-                p[2] = None
-                pos += len(rank)
+                parts[i][2] = None
+
+            map_blocks(scatter, len(parts), 1)
             del where
         offsets = vbary = None
         if with_vertices:
@@ -529,8 +548,10 @@ def _tri_terms(u1, u2, v1, v2, moments, out=None):
 
 
 #: Polygons per pass of :func:`_last_axis_areas`: bounds its prefix tables (6 per edge with
-#: moments) to a few MB.
-LAST_AXIS_CHUNK = 1 << 12
+#: moments, 8 edges at most: 3 MB). Bush at 128^3, one thread, CPU: 2,048 / 4,096 / 8,192 /
+#: 16,384 polygons 0.51 / 0.45 / 0.42 / 0.41 s (fewer NumPy calls; a pass's per-polygon
+#: arithmetic does not depend on the chunk, so the result is the same bit for bit).
+LAST_AXIS_CHUNK = 1 << 13
 
 
 def _last_axis_split(args, need):
@@ -609,6 +630,11 @@ def _last_axis_pass(b1, b2, count, parent, cell, coef, n, moments=False):
     del e1T, e2T
     flat = prefix.reshape(nt, -1)  # (nt, (width + 1) * npoly): entry (edge e, polygon q) at e * npoly + q
     smax = int(nslab[0]) if npoly else 0
+    # flat row starts: a (row, column) lookup is one take on the raveled array (2D fancy
+    # indexing costs ~3x a take; 13 of them a call)
+    rw = np.arange(npoly) * width
+    f1, f2 = e1.ravel(), e2.ravel()
+
     def below(rows, plane):
         # shoelace terms of the part of polygons ``rows`` (a prefix slice or an index array)
         # with x <= plane, (nt, len(rows))
@@ -617,11 +643,13 @@ def _last_axis_pass(b1, b2, count, parent, cell, coef, n, moments=False):
         bn = np.empty_like(b); bn[:, :-1] = b[:, 1:]; bn[:, -1] = b[:, 0]
         ex = b & ~bn
         en = bn & ~b
-        r = np.arange(len(d))
-        g = r if isinstance(rows, slice) else rows  # rows of e1, e2 (slices start at 0)
+        lr = rw[:len(d)]  # the rows' starts in d
+        sliced = isinstance(rows, slice)
+        g = np.arange(len(d)) if sliced else rows  # rows of e1, e2 (slices start at 0)
+        gr = lr if sliced else rw[rows]
         ie = _rowfirst(ex)
         ii = _rowfirst(en)
-        has = ex[r, ie]
+        has = ex.ravel().take(lr + ie)
         # the edges wholly below: the cyclic run from vertex ii + 1 to vertex ie (a convex
         # polygon's padding repeats vertex 0, so it adds no transitions), summed from the
         # prefix sums; without a crossing the polygon is all below or all above
@@ -634,15 +662,16 @@ def _last_axis_pass(b1, b2, count, parent, cell, coef, n, moments=False):
         v -= flat.take(start * npoly + g, axis=1)
         np.add(v, whole, out=v, where=wrap)
         s = np.where(has, v, np.where(all_below, whole, 0.0))
+        df = d.ravel()
         xs = []
         for i in (ie, ii):
             i1 = i + 1
             i1[i1 == width] = 0
-            da, db = d[r, i], d[r, i1]
+            da, db = df.take(lr + i), df.take(lr + i1)
             with np.errstate(invalid="ignore", divide="ignore"):
                 t = np.where(has, da / (da - db), 0.0)
-            a1, a2 = e1[g, i], e2[g, i]
-            m1, m2 = e1[g, i1], e2[g, i1]
+            a1, a2 = f1.take(gr + i), f2.take(gr + i)
+            m1, m2 = f1.take(gr + i1), f2.take(gr + i1)
             xs.append((a1, a2, a1 + t * (m1 - a1), a2 + t * (m2 - a2), m1, m2))
         (a1, a2, p1, p2, _, _), (_, _, q1, q2, c1, c2) = xs
         extra = _tri_terms(a1, a2, p1, p2, moments)
