@@ -351,9 +351,9 @@ CHUNK_RAY_BYTES = 600.0
 #: light) and one light pass's dense density, sheet id and sheet share.
 BOX_CELL_BYTES = 28.0
 BOX_CELL_BYTES_PER_LIGHT = 16.0
-#: Per cell and hot-spot-corrected light: the march table's j and H columns (4 float32). The
+#: Per cell and hot-spot-corrected light: the march table's j, H and g columns (7 float32). The
 #: correlated model boosts every light (core.render.iter_frame) without ``hotspot``.
-BOX_CELL_BYTES_PER_BOOSTED = 16.0
+BOX_CELL_BYTES_PER_BOOSTED = 28.0
 #: The correlated model's hot-spot term on a light pass (core.render.shared_light_depth): per
 #: box cell the dense [sqrt(sigma_eye / sigma_light), 1 / sheet size, mean plane (3), its
 #: weight] and a copy of 1 / sheet size (float32 each).

@@ -79,9 +79,14 @@ SHEET_REACH = 2.0
 #: The correlated model's terms (core.correlation) a render applies: "eye" (omega on the eye
 #: side), "light" (omega on light paths and the own facets' front-most share), "hotspot" (the
 #: shared eye/light depth of finite sheets), "continuity" (a main sheet spanning voxels: one
-#: crossing along eye rays, its own surface dropped near light paths). All by default;
-#: bench/correlation.py drops some to attribute the bias term by term.
-CORRELATION_TERMS = ("eye", "light", "hotspot", "continuity")
+#: crossing along eye rays, its own surface dropped near light paths), "position" (a voxel's
+#: light varies across it: the facets an eye ray reaches first are lit as where they lie,
+#: :func:`light_depth_gradient`). All by default; bench/correlation.py drops some to
+#: attribute the bias term by term.
+CORRELATION_TERMS = ("eye", "light", "hotspot", "continuity", "position")
+#: The march table's columns per boosted light: its emission (3), shared depth H and light
+#: depth gradient g (3).
+BOOSTED_COLUMNS = 7
 #: Longest box axis the float32 DDA walks (voxels): along a diagonal its distances drift by
 #: ~0.004 voxel at 1,024 cells and ~0.34 at 4,096 (a review's measurement), still below the one
 #: cell a ray may step past the border before it stops.
@@ -435,16 +440,23 @@ def shared_light_depth(texture, light, view, sigma_eye, gamma=1.0, frame=None):
     shared depth is the geometric mean of what the obstacles put on each path), at most the
     light path's depth; the march caps it by the eye path's too."""
     frame = frame or _Frame(texture)
-    corr = texture.correlation
     L, _ = light.toward(frame.centres)
+    return light_transmittance(texture, light, gamma, frame,
+                               (view,) + _sharing(texture, L, sigma_eye, gamma))
+
+
+def _sharing(texture, L, sigma_eye, gamma):
+    """Per voxel, toward the light directions ``L`` (V, 3): sqrt(sigma_eye / sigma_light) of
+    its pieces, 1 / its sheets' size (voxel units) and its pieces' mean plane and flatness
+    (:func:`mean_plane`) -- what :func:`_plane_share` needs of an obstacle."""
+    corr = texture.correlation
     sigma_light = gamma * texture.density_at(L) * corr.interpolate(L)
     ok = sigma_light > 0
     ratio = np.where(ok, np.sqrt(np.asarray(sigma_eye, np.float64)
                                  / np.where(ok, sigma_light, 1.0)), 1.0)
     inv_size = 1.0 / np.maximum(corr.size, 1e-6)
     plane, planar = mean_plane(texture)
-    return light_transmittance(texture, light, gamma, frame,
-                               (view, ratio, inv_size, plane, planar))
+    return ratio, inv_size, plane, planar
 
 
 def mean_plane(texture):
@@ -529,12 +541,14 @@ def world_occlusion(texture, view, directions, gamma=1.0, frame=None, cache=None
 
 def iter_frame(texture, scene, gamma=1.0, hotspot=None, occlusion=0, cache=None):
     """Job: the per-voxel quantities of one frame: ``(frame, sigma (V,), emission (V, 3),
-    boosted)``. ``boosted`` lists ``(j (V, 3), H (V,))`` per light when ``hotspot`` (facet size
-    in scene units) is given -- that light's emission and its shared depth, kept apart because
-    the march scales each by exp(min(H, tau_eye)); otherwise it is empty and every light is in
-    ``emission``. ``occlusion`` > 0 shadows the world light through that many directions
-    (:func:`world_occlusion`); 0 leaves it unshadowed. ``cache``: see
-    :func:`cached_transmittance`."""
+    boosted)``. ``boosted`` lists ``(j (V, 3), H (V,), g (V, 3))`` per light when ``hotspot``
+    (facet size in scene units) is given or the texture is correlated -- that light's
+    emission, its shared depth and the gradient of its light depth across the voxel
+    (:func:`light_depth_gradient`; 0 but in the correlated model), kept apart because the
+    march scales each by exp(min(H, tau_eye)) and by where along the ray it is; otherwise it
+    is empty and every light is in ``emission``. ``occlusion`` > 0 shadows the world light
+    through that many directions (:func:`world_occlusion`); 0 leaves it unshadowed.
+    ``cache``: see :func:`cached_transmittance`."""
     frame = _Frame(texture)
     cam = scene.camera
     view = cam.view_dirs(frame.centres)
@@ -579,12 +593,20 @@ def iter_frame(texture, scene, gamma=1.0, hotspot=None, occlusion=0, cache=None)
         if hotspot is None and not corr_hot:
             emission = emission + j
         elif corr_hot:
-            boosted.append((j, H))
+            if "position" in CORRELATION_TERMS:
+                # the unshared light depth's gradient: H moves with the seen point by the own
+                # voxel's shared share of the depth (own_shared_share)
+                tau_light = -np.log(np.maximum(T, np.exp(-OPAQUE_TAU - 1.0)))
+                grad = light_depth_gradient(frame, tau_light) * (
+                    1.0 - own_shared_share(texture, L, view, sigma, gamma))[:, None]
+            else:
+                grad = np.zeros((len(L), 3))
+            boosted.append((j, H, grad))
         else:  # section 6.1's option for bakes of the plain model: one facet size
             tau_light = -np.log(np.maximum(T, np.exp(-OPAQUE_TAU - 1.0)))
             H = hotspot_depth(sigma, gamma * texture.density_at(L), tau_light, view, L,
                               hotspot / frame.grid.h)
-            boosted.append((j, H))
+            boosted.append((j, H, np.zeros((len(L), 3))))
     yield Progress(1.0, "per-voxel shading done")
     return frame, sigma, emission, boosted
 
@@ -606,9 +628,10 @@ def pixel_positions(width, height, samples, seed=JITTER_SEED):
 
 
 def _march(table, p, d, t_end, dims, runs=None):
-    """Integrate rays through the (N, 4 + 4k) table [sigma, j, (j_i, H_i) x k]:
+    """Integrate rays through the (N, 4 + 7k) table [sigma, j, (j_i, H_i, g_i) x k]:
     (radiance (R, 3), transmittance (R,)). The k hot-spot-corrected lights' emission j_i is
-    scaled by exp(min(H_i, tau)) with tau the ray's optical depth at the segment's middle.
+    scaled by exp(min(H_i, tau)) with tau the ray's optical depth at the segment's middle, and
+    by where along the segment its light is (g_i, :func:`_position_factor`).
     ``runs``: (main sheet id (N,) int, its share (N,) float32, its side (N,) int8) per dense
     voxel, or None: a ray's consecutive voxels of one main sheet cover it as one surface
     (:func:`_sheet_run`)."""
@@ -617,7 +640,11 @@ def _march(table, p, d, t_end, dims, runs=None):
     Tout = np.ones(R, dtype=np.float32)
     if R == 0:
         return Lout, Tout
-    boosted = (table.shape[1] - 4) // 4
+    boosted = (table.shape[1] - 4) // BOOSTED_COLUMNS
+    # the boosted lights' depth gradients across their voxels (light_depth_gradient): none,
+    # no work
+    graded = [c for c in range(4, 4 + BOOSTED_COLUMNS * boosted, BOOSTED_COLUMNS)
+              if np.any(table[:, c + 4:c + 7])]
     walk = _Walk(p, d, t_end, dims)
     T = np.ones(R, dtype=np.float32)
     L = np.zeros((R, 3), dtype=np.float32)
@@ -647,8 +674,13 @@ def _march(table, p, d, t_end, dims, runs=None):
         L += v[:, 1:4] * w[:, None]
         if boosted:
             mid = tau + 0.5 * x
-            for c in range(4, 4 + 4 * boosted, 4):
-                L += v[:, c:c + 3] * (w * np.exp(np.minimum(v[:, c + 3], mid)))[:, None]
+            if graded:
+                e0, dr = _segment_offsets(p, d, walk, seg)
+            for c in range(4, 4 + BOOSTED_COLUMNS * boosted, BOOSTED_COLUMNS):
+                wc = w * np.exp(np.minimum(v[:, c + 3], mid))
+                if c in graded:
+                    wc = wc * _position_factor(v[:, c + 4:c + 7], e0, dr, seg, x)
+                L += v[:, c:c + 3] * wc[:, None]
             tau += x
         T -= T * om
         stop = walk.done() | (T < OPAQUE_T)
@@ -664,6 +696,75 @@ def _march(table, p, d, t_end, dims, runs=None):
             if runs is not None:
                 cur, cpos, cneg = cur[keep], cpos[keep], cneg[keep]
     return Lout, Tout
+
+
+def _segment_offsets(p, d, walk, seg):
+    """((R, 3) float32, (R, 3) float32): where each ray's last segment starts, from its voxel's
+    centre (voxel units), and its direction."""
+    ids = walk.ids
+    t0 = (np.minimum(walk.t, walk.t_end) - seg).astype(np.float64)
+    pi, di = p[ids], d[ids]
+    q0 = pi + di * t0[:, None]
+    centre = np.floor(q0 + di * (0.5 * seg)[:, None]) + 0.5  # (the segment's middle is inside)
+    return (q0 - centre).astype(np.float32), di.astype(np.float32)
+
+
+def _position_factor(g, e0, d, seg, x):
+    """(R,) how much more light the facets an eye segment reaches carry than its voxel's mean,
+    when the voxel's light varies linearly across it, T(q) = T_centre (1 - g . q)
+    (:func:`light_depth_gradient`; its mean over the voxel is the centre's): the segment from
+    e0 along d weighs its points by exp(-x s / seg), so its facets sit on average at
+    e0 + d seg m(x), m(x) = 1/x - 1/(e^x - 1) (1/2 for a transparent voxel, the entry for an
+    opaque one), and are lit 1 - g . (e0 + d seg m(x)) times the mean (never below 0).
+    Linear in g: a gradient measured with noise, symmetric about the true one, adds nothing
+    on average."""
+    small = x < 1e-3
+    safe = np.where(small, 1.0, x)
+    m = np.where(small, 0.5 - x / 12.0, 1.0 / safe - 1.0 / np.expm1(np.minimum(safe, 80.0)))
+    q = e0 + d * (seg * m)[:, None]
+    return np.maximum(1.0 - np.einsum("rk,rk->r", g, q), 0.0)
+
+
+def own_shared_share(texture, light, view, sigma_eye, gamma=1.0):
+    """(V,) the share of a voxel's own light depth that its eye path shares: the overlap of
+    its own obstacles over the centre's half path toward ``light`` (V, 3) (the first step of
+    :func:`shared_light_depth`'s walk, :func:`_plane_share`) times sqrt(sigma_eye /
+    sigma_light), at most 1. Moving a point across the voxel by q changes its light depth by
+    g . q and the depth its paths share by this share of it, so the light the march gives it,
+    exp(-tau + min(H, tau_eye)), changes by (1 - share) g . q: 1 at the opposition (the two
+    paths one, every seen facet lit wherever it lies), 0 for obstacles far smaller than the
+    paths' separation."""
+    ratio, inv_size, plane, planar = _sharing(texture, light, sigma_eye, gamma)
+    L = np.asarray(light, dtype=np.float64)
+    perp = np.sqrt(np.maximum(2.0 - 2.0 * np.einsum("vk,vk->v", view, L), 0.0))
+    with np.errstate(divide="ignore"):
+        half = np.min(0.5 / np.abs(L), axis=1)  # the centre to the voxel's face along L
+    c = _plane_share(0.0, half, np.asarray(view, np.float64), L, perp, inv_size, plane, planar)
+    return np.clip(ratio * c, 0.0, 1.0)
+
+
+def light_depth_gradient(frame, tau):
+    """(V, 3): the gradient of the light depth ``tau`` (V,) across each voxel (voxel units),
+    the correlated model's "position" term (:func:`_position_factor`), by central differences
+    between its active neighbours' depths (one-sided beside an empty voxel, 0 with neither):
+    the voxel's own extinction along the light and the canopy's shape across it.
+
+    The walk measures one light depth per voxel, at its centre, for all its facets; but the
+    facets an eye ray reaches first lie toward the eye, and where the light comes from the
+    eye's side they are lit more than the voxel's mean, from behind less -- on a coarse grid
+    of a dense crown, a whole voxel's worth of depth (the sample tree far, 50^3: -7 % without
+    it, docs/fidelity.md)."""
+    tau = np.asarray(tau, dtype=np.float64)
+    dense = frame.dense(tau)
+    on = frame.dense(np.ones(len(tau), dtype=np.float32)) > 0
+    pad = frame.pad
+    g = np.zeros((len(tau), 3))
+    for k, stride in enumerate((pad[1] * pad[2], pad[2], 1)):
+        up, down = frame.lin + stride, frame.lin - stride
+        hu, hd = on[up], on[down]
+        g[:, k] = np.where(hu & hd, 0.5 * (dense[up] - dense[down]),
+                           np.where(hu, dense[up] - tau, np.where(hd, tau - dense[down], 0.0)))
+    return g
 
 
 def _sheet_run(x, main, share, side, cur, cpos, cneg):
@@ -722,12 +823,15 @@ def iter_render(texture, scene, samples=1, gamma=1.0, chunk=DEFAULT_CHUNK, hotsp
     world = np.asarray(scene.world, dtype=np.float32)
     frame, sigma, emission, boosted = yield from scaled(
         iter_frame(texture, scene, gamma, hotspot, int(occlusion), cache), 0.0, 0.3)
-    table = np.zeros((int(np.prod(frame.pad)), 4 + 4 * len(boosted)), dtype=np.float32)
+    table = np.zeros((int(np.prod(frame.pad)), 4 + BOOSTED_COLUMNS * len(boosted)),
+                     dtype=np.float32)
     table[frame.lin, 0] = sigma
     table[frame.lin, 1:4] = emission
-    for i, (j, shared) in enumerate(boosted):
-        table[frame.lin, 4 + 4 * i:7 + 4 * i] = j
-        table[frame.lin, 7 + 4 * i] = shared
+    for i, (j, shared, grad) in enumerate(boosted):
+        c = 4 + BOOSTED_COLUMNS * i
+        table[frame.lin, c:c + 3] = j
+        table[frame.lin, c + 3] = shared
+        table[frame.lin, c + 4:c + 7] = grad
     runs = _runs(texture, frame, cam.view_dirs(frame.centres))
     xs, ys = pixel_positions(W, H, samples)
     n = len(xs)

@@ -357,16 +357,13 @@ def test_default_model_is_closer_to_cycles_than_the_plain_one(real_far_runs, nam
     assert abs(corr) < 0.5 * abs(plain), r
 
 
-@pytest.mark.parametrize("name", ["bush", "decorativePlant", "littlePlant", "spider_plant", pytest.param(
-    "tree", marks=pytest.mark.xfail(strict=True, reason=(
-        "not reached since session 5's hot-spot depth along the light walk: luminance -7.2 %, "
-        "coverage +2.8 % (bench/fidelity_real.py, 64 spp; -2.4 % before, with the shaded "
-        "voxel's own sheet size standing for its obstacles'), docs/fidelity.md")))])
+@pytest.mark.parametrize("name", FAR_ASSETS)
 def test_default_model_holds_the_targets(real_far_runs, name):
-    """Measured (this fixture, 32 spp), luminance / coverage %: bush +4.4 / +2.1, littlePlant
-    -2.5 / -0.6, spider_plant +4.7 / -0.9 (plain: -17 / -0.4, -48 / -12, -48 / -11); the
-    sample tree -7.3 / +2.7 (plain -25 / +1.6); decorativePlant since its closed leaves count
-    once (core.sheets.closed_bodies; +6.8 % coverage before)."""
+    """Measured (this fixture, 32 spp), luminance / coverage %: bush +4.9 / +1.1, the sample
+    tree -4.1 / +2.7 (plain -25 / +1.6; -7.3 % before session 6's position term, which lights
+    a voxel's seen facets where they lie across it: its 6 cm leaves in 20 cm voxels);
+    decorativePlant since its closed leaves count once (core.sheets.closed_bodies; +6.8 %
+    coverage before)."""
     m = real_far_runs[name]["correlated"]
     assert abs(m["luminance_bias_pct"]) <= 5.0 and abs(m["alpha_bias_pct"]) <= 3.0, m
 
@@ -441,7 +438,17 @@ def ratio_cloud_runs():
         for view in ("top", "side"):
             scene = _cloud_scene(orientation, view, IMAGE)
             ref = render_polygons(mesh, scene, spp=32, seed=3)
-            runs[cloud, view] = metrics(ref, render_texture(tex, scene, samples=4))["full"]
+            img = render_texture(tex, scene, samples=4)
+            runs[cloud, view] = metrics(ref, img)["full"]
+            if view == "top":  # the pixels inside the grid less its outermost voxel columns
+                grid = tex.grid
+                lo, hi = grid.lower, grid.lower + grid.h * np.asarray(grid.dims)
+                inner = min(-lo[0], -lo[1], hi[0], hi[1]) - grid.h
+                scale = scene["camera"]["ortho_scale"]
+                x = (np.arange(IMAGE) + 0.5) / IMAGE * scale - scale / 2
+                c = np.flatnonzero(np.abs(x) < inner)
+                box = np.ix_(c, c)
+                runs[cloud, "top inside"] = metrics(ref[box], img[box])["full"]
     return runs
 
 
@@ -449,9 +456,22 @@ def ratio_cloud_runs():
     ("random 0.33", "top"), ("random 0.33", "side"), ("horizontal 0.1", "top"),
     ("horizontal 0.1", "side"), ("horizontal 0.33", "side"),
     pytest.param("horizontal 0.33", "top", marks=pytest.mark.xfail(strict=True, reason=(
-        "measured +3.6 % luminance, +2.7 % coverage (plain: -3.8 %, +2.7 %): the eye side "
-        "over-covers parallel flakes a third of a voxel wide; shading per unit coverage is "
-        "+0.9 % since session 5's hot-spot depth (+1.6 % before); docs/fidelity.md")))])
+        "measured +3.8 % luminance, +2.7 % coverage (plain: -4.5 %, +2.1 %), all of the "
+        "coverage excess in the grid's outermost voxel columns: the flakes poke 1.4 cm (0.22 "
+        "voxel) beyond their centres' box, and a saturated column (16 flakes deep) smeared "
+        "over its boundary voxel covers more than its sparse fringe; inside, -0.0 % coverage "
+        "(the next test); docs/fidelity.md")))])
 def test_default_model_on_flake_clouds_within_2pct(ratio_cloud_runs, cloud, view):
     m = ratio_cloud_runs[cloud, view]
+    assert abs(m["luminance_bias_pct"]) <= 2.0 and abs(m["alpha_bias_pct"]) <= 2.0, m
+
+
+@pytest.mark.parametrize("cloud", ["random 0.33", "horizontal 0.1", "horizontal 0.33"])
+def test_default_model_on_flake_clouds_inside_the_outer_voxels_within_2pct(ratio_cloud_runs,
+                                                                           cloud):
+    """The top view without the grid's outermost voxel columns, where a voxel holds part of
+    the cloud's fringe (flakes poking beyond their centres' box) smeared over it: the flakes'
+    own correlation, measured apart from the grid's boundary. Horizontal 0.33: +1.7 % / +0.0 %
+    (the whole image: +3.8 % / +2.7 %)."""
+    m = ratio_cloud_runs[cloud, "top inside"]
     assert abs(m["luminance_bias_pct"]) <= 2.0 and abs(m["alpha_bias_pct"]) <= 2.0, m

@@ -961,3 +961,119 @@ def test_a_repeated_render_from_the_same_camera_walks_no_light(monkeypatch):
     assert walks == []
     render(tex, scene(c[0] + 0.5, 16), cache=cache)
     assert walks == [1, 1]
+
+
+# -- the correlated model's "position" term: a voxel's light across it ----------------------
+
+def _chords(d, n=160):
+    """Parallel chords along ``d`` through the unit voxel [0, 1]^3 on an n x n grid of its
+    projection: (start offsets from the centre (R, 3), directions (R, 3), lengths (R,))."""
+    from core.render import _box_entry
+
+    d = np.asarray(d, float) / np.linalg.norm(d)
+    a = np.cross(d, [0.3, 0.5, 0.8])
+    a /= np.linalg.norm(a)
+    b = np.cross(d, a)
+    u, v = np.meshgrid((np.arange(n) + 0.5) / n * 2 - 1, (np.arange(n) + 0.5) / n * 2 - 1)
+    p = 0.5 + u.ravel()[:, None] * a + v.ravel()[:, None] * b - 3.0 * d
+    D = np.broadcast_to(d, p.shape).copy()
+    t0, t1 = _box_entry(p, D, (1, 1, 1))
+    hit = t1 > t0
+    return (p[hit] + D[hit] * t0[hit, None] - 0.5), D[hit], (t1 - t0)[hit]
+
+
+def test_position_factor_keeps_the_voxels_mean_light_and_lights_the_front_most_facets():
+    """A voxel whose light varies linearly across it, T(q) = T_c (1 - g . q): over every
+    chord of a transparent voxel (each point weighed alike) the factor's length-weighted mean
+    is 1 -- the voxel's mean light stays the walk's; an opaque voxel shows its entry points,
+    lit as there, 1 - g . e0; g = 0 changes nothing."""
+    from core.render import _position_factor
+
+    g1 = np.array([0.8, -0.5, 0.3], np.float32)
+    for d in ([0.0, 0.0, 1.0], [0.3, -0.5, 0.8], [-0.7, 0.2, 0.1]):
+        e0, D, seg = (a.astype(np.float32) for a in _chords(d))
+        g = np.broadcast_to(g1, e0.shape).astype(np.float32)
+
+        def factor(x, grad=g):
+            return _position_factor(grad, e0, D, seg, np.full(len(seg), x, np.float32))
+
+        assert abs(np.sum(factor(1e-7) * seg) / np.sum(seg) - 1.0) < 1e-3
+        np.testing.assert_allclose(factor(1e4), 1.0 - e0 @ g1, atol=1e-3)
+        np.testing.assert_allclose(factor(0.7, np.zeros_like(g)), 1.0, rtol=1e-6)
+        # the front-most facets of a voxel lit from the eye's side (g . d > 0) are lit more
+        toward = np.sign(D[0] @ g1)
+        assert toward * (np.sum(factor(3.0) * seg) / np.sum(seg) - 1.0) > 0.0
+
+
+def test_light_depth_gradient_of_a_linear_field():
+    """Central differences recover a linear light depth's gradient inside a block of voxels,
+    one-sided differences at its faces; a lone voxel has none."""
+    from core.render import _Frame, light_depth_gradient
+
+    class Block:
+        def __init__(self, grid, voxels):
+            self.grid, self.voxels = grid, voxels
+
+    grid = Grid(origin=(0.0, 0.0, 0.0), h=0.5, dims=(4, 4, 4))
+    frame = _Frame(Block(grid, np.arange(64)))
+    slope = np.array([0.7, -1.2, 0.25])
+    tau = 5.0 + frame.local @ slope
+    np.testing.assert_allclose(light_depth_gradient(frame, tau),
+                               np.broadcast_to(slope, (64, 3)), atol=1e-5)
+    lone = _Frame(Block(grid, np.array([21])))
+    assert np.all(light_depth_gradient(lone, np.array([3.0])) == 0.0)
+
+
+def test_own_shared_share_is_whole_at_the_opposition_and_falls_with_the_angle():
+    """The share of a voxel's own light depth its eye path shares: all of it with the light
+    behind the eye (the position term then moves nothing: every seen facet is lit), less at
+    90 degrees, never above 1."""
+    from core.render import own_shared_share
+
+    mesh = make_flakes(3000, "random", seed=2, edge=0.05)
+    tex = bake(mesh, Grid.from_bounds(*mesh.bounds(), 8)).texture
+    V = tex.n_voxels
+    view = np.broadcast_to([0.0, 0.0, 1.0], (V, 3))
+    side = np.broadcast_to([1.0, 0.0, 0.0], (V, 3))
+    sig = tex.density_at(view) * tex.correlation.interpolate(view)
+    same = own_shared_share(tex, view, view, sig)
+    np.testing.assert_allclose(same, 1.0, atol=1e-6)
+    apart = own_shared_share(tex, side, view, sig)
+    assert np.all(apart <= 1.0) and apart.mean() < 0.9 * same.mean()
+
+
+def test_position_term_halves_a_coarse_grids_shading_error():
+    """A dense cloud of 30,000 random 1.5 cm flakes in 1 m: baked at 4^3 (voxels 25 cm, light
+    depth ~2 per voxel), every facet of a voxel lit at its centre leaves the lit side's seen
+    facets (those toward the eye, the sun from the eye's side) too dark: luminance per unit
+    coverage -13 % against the 16^3 bake; lit where they lie (the "position" term), -7 %.
+    Measured: 0.2517 and 0.2705 against 0.2899."""
+    import core.render as R
+    from bench.cycles_reference import diffuse_only
+
+    mesh = diffuse_only(make_flakes(30000, "random", seed=4, edge=0.015))
+    v = np.array([0.0, -0.8, 0.6])
+    scene = {"camera": {"type": "orthographic", "location": (3 * v).tolist(),
+                        "look_at": [0, 0, 0], "up": [0, 0, 1], "ortho_scale": 1.6,
+                        "resolution": [32, 32]},
+             "lights": [{"type": "sun", "direction": [0.0, -0.6, 0.8], "strength": 3.0}],
+             "world": [0, 0, 0]}
+
+    def shade(tex, terms=None):
+        saved = R.CORRELATION_TERMS
+        R.CORRELATION_TERMS = saved if terms is None else terms
+        try:
+            img = render(tex, scene, samples=4)
+        finally:
+            R.CORRELATION_TERMS = saved
+        return float((img[..., :3] @ [0.2126, 0.7152, 0.0722]).mean() / img[..., 3].mean())
+
+    def texture(res):
+        return bake(mesh, Grid.from_bounds(*mesh.bounds(), res), kind="improved",
+                    points=24).texture
+
+    fine, coarse = shade(texture(16)), texture(4)
+    with_it = shade(coarse)
+    without = shade(coarse, tuple(t for t in R.CORRELATION_TERMS if t != "position"))
+    assert without < with_it < fine
+    assert abs(with_it - fine) < 0.6 * abs(without - fine), (without, with_it, fine)
