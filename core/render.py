@@ -631,7 +631,7 @@ def _march(table, p, d, t_end, dims, runs=None):
     """Integrate rays through the (N, 4 + 7k) table [sigma, j, (j_i, H_i, g_i) x k]:
     (radiance (R, 3), transmittance (R,)). The k hot-spot-corrected lights' emission j_i is
     scaled by exp(min(H_i, tau)) with tau the ray's optical depth at the segment's middle, and
-    by where along the segment its light is (g_i, :func:`_position_factor`).
+    by where along the segment its facets are lit (g_i, :func:`_position_factor`).
     ``runs``: (main sheet id (N,) int, its share (N,) float32, its side (N,) int8) per dense
     voxel, or None: a ray's consecutive voxels of one main sheet cover it as one surface
     (:func:`_sheet_run`)."""
@@ -674,12 +674,15 @@ def _march(table, p, d, t_end, dims, runs=None):
         L += v[:, 1:4] * w[:, None]
         if boosted:
             mid = tau + 0.5 * x
-            if graded:
-                e0, dr = _segment_offsets(p, d, walk, seg)
+            if graded:  # (only where the step crossed pieces: most cells are empty)
+                hit = np.flatnonzero(x > 0)
+                ids = walk.ids[hit]
+                q = _seen_offset(p[ids], d[ids], np.minimum(walk.t[hit], walk.t_end[hit]),
+                                 seg[hit], x[hit])
             for c in range(4, 4 + BOOSTED_COLUMNS * boosted, BOOSTED_COLUMNS):
                 wc = w * np.exp(np.minimum(v[:, c + 3], mid))
                 if c in graded:
-                    wc = wc * _position_factor(v[:, c + 4:c + 7], e0, dr, seg, x)
+                    wc[hit] *= _position_factor(v[hit, c + 4:c + 7], q)
                 L += v[:, c:c + 3] * wc[:, None]
             tau += x
         T -= T * om
@@ -698,30 +701,26 @@ def _march(table, p, d, t_end, dims, runs=None):
     return Lout, Tout
 
 
-def _segment_offsets(p, d, walk, seg):
-    """((R, 3) float32, (R, 3) float32): where each ray's last segment starts, from its voxel's
-    centre (voxel units), and its direction."""
-    ids = walk.ids
-    t0 = (np.minimum(walk.t, walk.t_end) - seg).astype(np.float64)
-    pi, di = p[ids], d[ids]
-    q0 = pi + di * t0[:, None]
-    centre = np.floor(q0 + di * (0.5 * seg)[:, None]) + 0.5  # (the segment's middle is inside)
-    return (q0 - centre).astype(np.float32), di.astype(np.float32)
-
-
-def _position_factor(g, e0, d, seg, x):
-    """(R,) how much more light the facets an eye segment reaches carry than its voxel's mean,
-    when the voxel's light varies linearly across it, T(q) = T_centre (1 - g . q)
-    (:func:`light_depth_gradient`; its mean over the voxel is the centre's): the segment from
-    e0 along d weighs its points by exp(-x s / seg), so its facets sit on average at
-    e0 + d seg m(x), m(x) = 1/x - 1/(e^x - 1) (1/2 for a transparent voxel, the entry for an
-    opaque one), and are lit 1 - g . (e0 + d seg m(x)) times the mean (never below 0).
-    Linear in g: a gradient measured with noise, symmetric about the true one, adds nothing
-    on average."""
+def _seen_offset(p, d, t1, seg, x):
+    """(R, 3) float32: where the facets an eye segment reaches sit on average, from its
+    voxel's centre (voxel units): rays ``p + t d`` (box coordinates), the segment ending at
+    ``t1`` after ``seg``, of optical depth ``x``, which weighs its points by exp(-x s / seg),
+    so they sit at s = seg m(x) from its start, m(x) = 1/x - 1/(e^x - 1) (1/2 for a
+    transparent voxel, the entry point of an opaque one)."""
     small = x < 1e-3
     safe = np.where(small, 1.0, x)
     m = np.where(small, 0.5 - x / 12.0, 1.0 / safe - 1.0 / np.expm1(np.minimum(safe, 80.0)))
-    q = e0 + d * (seg * m)[:, None]
+    t0 = (t1 - seg).astype(np.float64)
+    centre = np.floor(p + d * (t0 + 0.5 * seg)[:, None]) + 0.5  # (the middle is inside)
+    return (p + d * (t0 + seg * m)[:, None] - centre).astype(np.float32)
+
+
+def _position_factor(g, q):
+    """(R,) how much more light the facets at ``q`` (:func:`_seen_offset`) carry than their
+    voxel's mean when its light varies linearly across it, T(q) = T_centre (1 - g . q)
+    (:func:`light_depth_gradient`; its mean over the voxel is the centre's): 1 - g . q, never
+    below 0. Linear in g: a gradient measured with noise, symmetric about the true one, adds
+    nothing on average."""
     return np.maximum(1.0 - np.einsum("rk,rk->r", g, q), 0.0)
 
 

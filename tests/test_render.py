@@ -987,15 +987,19 @@ def test_position_factor_keeps_the_voxels_mean_light_and_lights_the_front_most_f
     chord of a transparent voxel (each point weighed alike) the factor's length-weighted mean
     is 1 -- the voxel's mean light stays the walk's; an opaque voxel shows its entry points,
     lit as there, 1 - g . e0; g = 0 changes nothing."""
-    from core.render import _position_factor
+    from core.render import _position_factor, _seen_offset
 
     g1 = np.array([0.8, -0.5, 0.3], np.float32)
     for d in ([0.0, 0.0, 1.0], [0.3, -0.5, 0.8], [-0.7, 0.2, 0.1]):
-        e0, D, seg = (a.astype(np.float32) for a in _chords(d))
+        e0, D, seg = _chords(d)
         g = np.broadcast_to(g1, e0.shape).astype(np.float32)
+        # the chords as rays from a voxel at (3, 4, 5) of a box, ending after seg
+        start = e0 + np.array([3.5, 4.5, 5.5])
 
         def factor(x, grad=g):
-            return _position_factor(grad, e0, D, seg, np.full(len(seg), x, np.float32))
+            q = _seen_offset(start, D, seg.astype(np.float32), seg.astype(np.float32),
+                             np.full(len(seg), x, np.float32))
+            return _position_factor(grad, q)
 
         assert abs(np.sum(factor(1e-7) * seg) / np.sum(seg) - 1.0) < 1e-3
         np.testing.assert_allclose(factor(1e4), 1.0 - e0 @ g1, atol=1e-3)
