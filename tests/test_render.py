@@ -982,6 +982,7 @@ def test_pair_projections_are_the_pair_directions():
     np.testing.assert_allclose(_pair_abs(*v.T), np.abs(pair_directions() @ v.T),
                                rtol=1e-14, atol=1e-15)
 
+
 # -- the correlated model's "position" term: a voxel's light across it ----------------------
 
 def _chords(d, n=160):
