@@ -497,3 +497,42 @@ def test_rewound_geometry_is_a_whole_recomputation():
     assert not np.array_equal(got.normal, mesh.face_geometry().normal)
     same = mesh.face_geometry()
     assert _rewound_geometry(mesh, same, None) is same
+
+
+def test_the_sheets_thread_reports_its_error_and_is_joined_on_cancel(monkeypatch):
+    """core.bake._SideJob: an error while finding the sheets on their own thread reaches the
+    bake's caller; a bake cancelled during the clip waits for that thread (no work left
+    running after the job is closed)."""
+    import threading
+    import time
+
+    import core.bake as B
+    import core.jobs
+    from core.errors import Cancelled
+    from core.jobs import run
+
+    monkeypatch.setattr(core.jobs, "THREADS", 2)  # (the thread whatever the machine)
+    mesh = make_flakes(500, orientation="random", seed=2)
+    grid = Grid.from_bounds(*mesh.bounds(), 4)
+
+    class SheetsFailed(RuntimeError):
+        pass
+
+    def failing(*args):
+        raise SheetsFailed("sheets")
+
+    real, finished = B._sheet_data, []
+    monkeypatch.setattr(B, "_sheet_data", failing)
+    with pytest.raises(SheetsFailed):
+        bake(mesh, grid)
+
+    def slow(*args):
+        time.sleep(0.3)
+        finished.append(threading.current_thread() is not threading.main_thread())
+        return real(*args)
+
+    monkeypatch.setattr(B, "_sheet_data", slow)
+    before = threading.active_count()
+    with pytest.raises(Cancelled):  # cancelled at the clip's first step
+        run(B.iter_bake(mesh, grid, BakeSettings()), should_cancel=lambda: True)
+    assert finished == [True] and threading.active_count() == before
