@@ -50,8 +50,9 @@ T_SHEET_MIN = 2.0 ** -8
 OMEGA_LOG2 = 3.0
 #: Stored code grids (:meth:`VoxelCorrelation.to_arrays`), coarser than their dtypes, each
 #: rounded to nearest (unbiased): omega every 4th code around omega ~ 1 (within 3.3 %; 0.8 %
-#: on the full grid), phi and the main share every 4th with 1 kept exact (within 0.8 %), the
-#: size's float16 on 4 mantissa bits (within 3.2 %), and the main sheet's side every 16th
+#: on the full grid; 4.8 % low at the clip's 8: the grid ends at code 252), phi and the main
+#: share every 4th with 1 kept exact (within 0.8 %; 1.2 % at 0: the grid starts at code 3),
+#: the size's float16 on 4 mantissa bits (within 3.2 %), and the main sheet's side every 16th
 #: code (the renderer reads only its sign toward a ray: within 8 deg).
 CODE_STEPS = {"omega": 4, "phi": 4, "share": 4, "size_bits": 4, "side": 16}
 #: Main sheet ids are kept as codes below this (uint16, :func:`main_code`): only neighbours'
