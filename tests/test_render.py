@@ -786,8 +786,9 @@ def test_a_cut_out_cards_sheet_size_is_its_opaque_part():
 
 def test_render_estimate_counts_the_default_models_box_columns():
     """core.budget.estimate_render charges what the default model's render allocates per cell
-    of the active voxels' padded box: the march table's hot-spot columns (j and H, 16 bytes)
-    for every light, as the correlated model boosts every light without ``hotspot``, and the
+    of the active voxels' padded box: the march table's hot-spot columns (j, H and the light
+    depth gradient g: BOOSTED_COLUMNS float32) for every light, as the correlated model boosts
+    every light without ``hotspot``, and the
     continuity arrays (main sheet int32, share float32, side int8: 9 bytes). Two specks at
     opposite corners make the box, not the voxels, the cost."""
     from core import budget
@@ -808,7 +809,9 @@ def test_render_estimate_counts_the_default_models_box_columns():
                         "ortho_scale": 1.2, "resolution": [8, 8]},
              "lights": [{"type": "sun", "direction": [0.3, -0.5, 0.8], "strength": 1}] * lights}))
 
-    assert estimate(8) - estimate(1) >= 7 * 16 * box
+    from core.render import BOOSTED_COLUMNS
+
+    assert estimate(8) - estimate(1) >= 7 * 4 * BOOSTED_COLUMNS * box
     with_runs = estimate(1)
     tex.correlation.main = tex.correlation.share = tex.correlation.side = None  # an older file
     assert with_runs - estimate(1) >= 9 * box
