@@ -283,12 +283,14 @@ def _tap_sums(pyr: MipPyramid, x0, y0, sx, sy, level, ntap) -> tuple:
         w10 = v - w11
         w00 = 1.0 - u
         w00 -= w10
+        # (mode "wrap": the indices are in range by construction, and a wrapping take skips
+        # the bounds test of the default "raise")
         for ch, p in enumerate(planes):
-            acc = p.take(i00)
+            acc = p.take(i00, mode="wrap")
             acc *= w00
-            acc += p.take(i01) * w01
-            acc += p.take(i10) * w10
-            acc += p.take(i11) * w11
+            acc += p.take(i01, mode="wrap") * w01
+            acc += p.take(i10, mode="wrap") * w10
+            acc += p.take(i11, mode="wrap") * w11
             out[ch, g] = acc.sum(axis=0) if nt > 1 else acc[0]
         if not pyr.has_alpha:
             out[3, g] = nt
@@ -366,8 +368,10 @@ def piece_means(pyramid: MipPyramid, table: np.ndarray, face: np.ndarray, moment
     second moments ``moments`` (P, 5) = (b1, b2, b1 b1, b1 b2, b2 b2) (core.clip), over the
     image of ``pyramid``. With a table of the faces' corners the taps stay inside the
     pieces' faces and voxels."""
-    t = table.take(face, axis=0).T  # (K, P) of strided columns (a row gather is the cheap one)
-    m = moments.astype(_F).T
+    # (K, P) contiguous columns: a row gather, then one transposing copy (the passes below
+    # run on contiguous arrays)
+    t = np.ascontiguousarray(table.take(face, axis=0).T)
+    m = np.ascontiguousarray(moments.T, dtype=_F)
     b1, b2, s11, s12, s22 = m
     p0x, p0y, j1x, j1y, j2x, j2y = t[:6]
     cx = p0x + j1x * b1 + j2x * b2
