@@ -186,13 +186,19 @@ def texture_means(sub: SubPolygons, sel: np.ndarray, mesh: Mesh, image):
     tri_vox = grid.to_voxel_units(mesh.vertices[mesh.faces[faces]])
     table = face_table(mesh.uvs[faces], tri_vox, pyramid.size)
 
+    # the blocks write into arrays allocated before them: no block leaves a result of its own
+    # among the next blocks' temporaries (small long-lived chunks between freed ones kept the
+    # heap from shrinking: +25 MB of peak RSS on palm at 128^3)
+    rgb = np.empty((len(sel), 3), np.float32)
+    alpha = np.empty(len(sel), np.float32) if pyramid.has_alpha else None
+
     def block(a, b):
         s = sel[a:b]
-        return piece_means(pyramid, table, row[sub.face[s]], mom[s])
+        rgb[a:b], al = piece_means(pyramid, table, row[sub.face[s]], mom[s])
+        if alpha is not None:
+            alpha[a:b] = al
 
-    parts = map_blocks(block, len(sel), TEXTURE_BLOCK)
-    rgb = np.concatenate([p[0] for p in parts])
-    alpha = None if parts[0][1] is None else np.concatenate([p[1] for p in parts])
+    map_blocks(block, len(sel), TEXTURE_BLOCK)
     return rgb, alpha
 
 

@@ -73,19 +73,27 @@ class MipPyramid:
         if self.has_alpha:
             pre[..., 3] = img[..., 3]
             pre[..., :3] *= pre[..., 3:]
-        levels, sizes = [pre], [(h, w)]
-        while levels[-1].shape[:2] != (1, 1):
-            levels.append(_halve(levels[-1]))
-            sizes.append(levels[-1].shape[:2])
-        padded = [np.pad(lvl, ((0, 1), (0, 1), (0, 0)), mode="wrap").reshape(-1, 4)
-                  for lvl in levels]
-        # channel planes: a tap gathers one float32 per channel and corner, and its blend
-        # runs on contiguous arrays (gathering RGBA rows and splitting them cost 2.5x)
-        self.planes = np.ascontiguousarray(np.concatenate(padded).T)
+        sizes = [(h, w)]
+        while sizes[-1] != (1, 1):
+            sizes.append(((sizes[-1][0] + 1) // 2, (sizes[-1][1] + 1) // 2))
         sizes = np.array(sizes, dtype=np.int64)
         self.height, self.width = sizes[:, 0], sizes[:, 1]
         n = (sizes[:, 0] + 1) * (sizes[:, 1] + 1)
         self.base = np.concatenate([[0], np.cumsum(n)[:-1]]).astype(np.int64)
+        # channel planes: a tap gathers one float32 per channel and corner, and its blend
+        # runs on contiguous arrays (gathering RGBA rows and splitting them cost 2.5x); each
+        # level written into them as it is made (one level alive beside them: the build's
+        # peak is the planes plus the image, not three copies of the pyramid)
+        self.planes = np.empty((4, int(n.sum())), np.float32)
+        lvl = pre
+        for k, (lh, lw) in enumerate(sizes):
+            cells = self.planes[:, self.base[k]:self.base[k] + n[k]].reshape(4, lh + 1, lw + 1)
+            cells[:, :lh, :lw] = lvl.transpose(2, 0, 1)
+            cells[:, lh, :] = cells[:, 0, :]  # the wrapped row and column
+            cells[:, :, lw] = cells[:, :, 0]
+            if k + 1 < len(sizes):
+                lvl = _halve(lvl)
+        del lvl, pre
         self.scale = np.column_stack([w / self.width, h / self.height]).astype(np.float64)
         self.size = (h, w)
         # per level, float32 (the taps' arithmetic; texel indices exact below 2^24)
@@ -344,22 +352,24 @@ def face_table(uvs: np.ndarray, tri_vox: np.ndarray | None, size: tuple) -> np.n
     chord), and with ``tri_vox`` (F, 3, 3), the face's corners in voxel units, corner 0 and
     the edges to corners 1 and 2."""
     h, w = size
-    px = np.empty(uvs.shape)
-    px[..., 0] = uvs[..., 0] * w
-    px[..., 1] = (1.0 - uvs[..., 1]) * h
-    j1 = px[:, 1] - px[:, 0]
-    j2 = px[:, 2] - px[:, 0]
-    det = j1[:, 0] * j2[:, 1] - j2[:, 0] * j1[:, 1]
-    good = np.abs(det) > 1e-12 * np.abs(j1).sum(1) * np.abs(j2).sum(1)
+    # computed in float64 (texel positions of large atlases), stored as float32 column by
+    # column: no (F, K) float64 stack (its peak was 4x the table's)
+    out = np.empty((len(uvs), 10 if tri_vox is None else 19), _F)
+    x = [uvs[:, c, 0] * w for c in range(3)]
+    y = [(1.0 - uvs[:, c, 1]) * h for c in range(3)]
+    j1x, j1y, j2x, j2y = x[1] - x[0], y[1] - y[0], x[2] - x[0], y[2] - y[0]
+    det = j1x * j2y - j2x * j1y
+    good = np.abs(det) > 1e-12 * (np.abs(j1x) + np.abs(j1y)) * (np.abs(j2x) + np.abs(j2y))
     inv = np.where(good, 1.0 / np.where(good, det, 1.0), 0.0)
-    cols = [px[:, 0, 0], px[:, 0, 1], j1[:, 0], j1[:, 1], j2[:, 0], j2[:, 1],
-            j2[:, 1] * inv, -j2[:, 0] * inv, -j1[:, 1] * inv, j1[:, 0] * inv]
+    cols = [x[0], y[0], j1x, j1y, j2x, j2y, j2y * inv, -j2x * inv, -j1y * inv, j1x * inv]
+    for k, col in enumerate(cols):
+        out[:, k] = col
     if tri_vox is not None:
         c0 = tri_vox[:, 0]
-        d1, d2 = tri_vox[:, 1] - c0, tri_vox[:, 2] - c0
-        cols += [c0[:, 0], c0[:, 1], c0[:, 2], d1[:, 0], d1[:, 1], d1[:, 2],
-                 d2[:, 0], d2[:, 1], d2[:, 2]]
-    return np.stack(cols, axis=1).astype(_F)
+        out[:, 10:13] = c0
+        out[:, 13:16] = tri_vox[:, 1] - c0
+        out[:, 16:19] = tri_vox[:, 2] - c0
+    return out
 
 
 def piece_means(pyramid: MipPyramid, table: np.ndarray, face: np.ndarray, moments: np.ndarray):
