@@ -32,8 +32,10 @@ import numpy as np
 MAX_TAPS = 8
 
 #: Footprints at least this many texels wide (their uniform-equivalent width across) get
-#: two rows of taps.
-ROWS_FROM = 3.0
+#: two rows of taps. 5 rather than 3: a second row is a line with its own chord and twice
+#: the taps, 8-10 % of the lookup's CPU on bush at 128^3 for +0.0002 on the tests' worst
+#: real-asset error (0.0093 against 0.0091; 6: 0.0096 for 13 %; one row always: 0.0113).
+ROWS_FROM = 5.0
 
 #: Closest spacing of taps along a footprint, texels: thin slivers then take half as many
 #: taps as at one texel, for +0.0003 mean error on the real assets (the tests' measure).
