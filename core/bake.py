@@ -136,8 +136,11 @@ def iter_bake(mesh: Mesh, grid: Grid, settings: BakeSettings):
             raise InputError("nothing to bake: no face of the mesh has visible area inside the grid")
         params = dict(settings.params(), grid=grid.to_dict(), facet_size=mesh.facet_size(geometry.area))
         if settings.kind == "improved":
+            # the correlated bake folds the pieces beyond K into their nearest points (their
+            # orientation kept); the plain model keeps the method's isotropic remainder
             tex = ImprovedTexture.register(surfels, grid, params, points=settings.points,
-                                           merge_deg=settings.merge_deg, face_bins=face_bins)
+                                           merge_deg=settings.merge_deg, face_bins=face_bins,
+                                           fold=settings.model == "correlated")
         elif settings.kind == "basic":
             tex = BasicTexture.register(surfels, grid, params, n_dirs=settings.points or 24, m=settings.m)
         else:

@@ -104,17 +104,23 @@ def test_improved_all_points_equals_brute_force(tree, tree_exact):
     np.testing.assert_allclose(tex.density_at(dirs[q]), want, rtol=1e-9, atol=1e-15)
 
 
+@pytest.mark.parametrize("model", ["plain", "correlated"])
 @pytest.mark.parametrize("K", [1, 3, 6, 24, None])
-def test_reducing_points_conserves_area(tree, K):
+def test_reducing_points_conserves_area(tree, K, model):
+    # the method's remainder (plain) and the correlated bake's fold into the nearest points
+    # (tests/test_fold.py) both keep every voxel's area
     mesh, grid = tree
-    full = bake(mesh, grid, kind="improved", points=None, merge_deg=0, shells=False).texture
-    tex = bake(mesh, grid, kind="improved", points=K, merge_deg=0, shells=False).texture
+    full = bake(mesh, grid, kind="improved", points=None, merge_deg=0, shells=False,
+                model=model).texture
+    tex = bake(mesh, grid, kind="improved", points=K, merge_deg=0, shells=False,
+               model=model).texture
     assert np.array_equal(tex.voxels, full.voxels)
     np.testing.assert_allclose(tex.total_area(), full.total_area(), rtol=1e-9)
     counts = np.diff(tex.offsets)
     if K is not None:
         assert counts.max() <= K
-        assert tex.rS.sum() > 0  # the tree's voxels hold more than K distinct normals
+        if model == "plain":
+            assert tex.rS.sum() > 0  # the tree's voxels hold more than K distinct normals
     else:
         assert np.all(tex.rS == 0)
     # the total is the sub-polygons' one-sided-equivalent area (two-sided counts twice)
@@ -137,9 +143,10 @@ def _points_by_voxel(tex):
 
 @pytest.mark.parametrize("K", [1, 3, 8])
 def test_kept_points_are_the_largest(tree, K):
+    # the method's rule (the plain model; the correlated bake folds the rest into them)
     mesh, grid = tree
-    full = bake(mesh, grid, kind="improved", points=None).texture
-    tex = bake(mesh, grid, kind="improved", points=K).texture
+    full = bake(mesh, grid, kind="improved", points=None, model="plain").texture
+    tex = bake(mesh, grid, kind="improved", points=K, model="plain").texture
     counts = np.diff(full.offsets)
     assert counts.max() > K  # some voxels are ranked
     for i in np.flatnonzero(counts > K)[:50]:
@@ -152,7 +159,8 @@ def test_kept_points_are_the_largest(tree, K):
         assert tex.rS[i] == pytest.approx((full.S[pts] * sides)[order][K:].sum(), rel=1e-9)
 
 
-def test_registration_does_not_depend_on_face_order(tree):
+@pytest.mark.parametrize("fold", [False, True])
+def test_registration_does_not_depend_on_face_order(tree, fold):
     """The bake numbers faces in merge order so registration needs no sort; surfels of any
     other face order (the sorting path) must register to the same points."""
     from core.surfels import surfels_from
@@ -165,7 +173,7 @@ def test_registration_does_not_depend_on_face_order(tree):
     texs = []
     for m in (shuffled, ordered):
         sub = clip_mesh(m, grid, with_vertices=False, with_centroids=False)
-        texs.append(ImprovedTexture.register(surfels_from(sub, m), grid, {}, points=6))
+        texs.append(ImprovedTexture.register(surfels_from(sub, m), grid, {}, points=6, fold=fold))
     a, b = texs
     assert np.array_equal(a.voxels, b.voxels)
     assert np.array_equal(np.diff(a.offsets), np.diff(b.offsets))

@@ -378,6 +378,59 @@ def test_default_model_coverage_within_3pct(real_far_runs, name):
     assert abs(real_far_runs[name]["correlated"]["alpha_bias_pct"]) <= 3.0, real_far_runs[name]
 
 
+# -- the palm: a voxel's pieces beyond its K points ---------------------------------------------
+
+@pytest.fixture(scope="module")
+def palm_far_runs():
+    """The palm's far view (as real_far_runs, 32 spp): the default bake (the pieces beyond a
+    voxel's 24 points folded into their nearest point), the same bake with the method's
+    isotropic remainder instead (core.textures.improved.fold_rest folding nothing), and
+    improved:all (no remainder)."""
+    import core.textures.improved as improved
+    from bench.fidelity_real import VIEWS, framed_scene
+    from core.cli import read_mesh
+
+    far = VIEWS["far"]
+    mesh = diffuse_only(read_mesh(str(REAL / "palm" / "palm.obj"), scale=0.01, y_up=True))
+    scene = framed_scene(mesh, far["size"], far["distance"])
+    ref = render_polygons(mesh, scene, spp=32, seed=3)
+
+    def run(points):
+        tex = bake_type(mesh, "improved", points, far["resolution"]).texture
+        return metrics(ref, render_texture(tex, scene, samples=far["samples"]))["full"]
+
+    out = {"fold": run(24), "all": run(None)}
+    fold = improved.fold_rest
+    improved.fold_rest = lambda rest, *a: rest
+    try:
+        out["remainder"] = run(24)
+    finally:
+        improved.fold_rest = fold
+    return out
+
+
+def test_palm_pieces_beyond_K_fold_into_their_nearest_points(palm_far_runs):
+    """The palm's fronds at 50^3: 27 % of their area lies beyond the voxels' 24 points, and
+    the method's isotropic remainder shades it 10 % brighter than its facets
+    (bench/visibility_study.py). Folded into the nearest points, the 24 points render as all
+    the points do (this fixture, 32 spp, luminance / coverage %: +21.9 / +5.9; improved:all
+    +22.0 / +5.9; the remainder +28.2 / +7.7)."""
+    r = palm_far_runs
+    fold, rem, every = (r[k]["luminance_bias_pct"] for k in ("fold", "remainder", "all"))
+    assert fold < rem - 4.0, r
+    assert abs(fold - every) < 1.5, r
+    assert r["fold"]["alpha_bias_pct"] < r["remainder"]["alpha_bias_pct"], r
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "not reached: +22.5 % luminance, +6.0 % coverage (bench/fidelity_real.py, 64 spp): the "
+    "fronds' voxels are too opaque where their leaflets crowd part of the voxel's "
+    "cross-section (docs/fidelity.md, the palm in session 6)"))
+def test_palm_far_holds_the_targets(palm_far_runs):
+    m = palm_far_runs["fold"]
+    assert abs(m["luminance_bias_pct"]) <= 5.0 and abs(m["alpha_bias_pct"]) <= 3.0, m
+
+
 # -- closed thin bodies: a leaf built as a closed slab counts once -----------------------------
 
 def _slabs(n, edge, thick, seed):

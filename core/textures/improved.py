@@ -79,9 +79,12 @@ class ImprovedTexture(Texture):
     # -- registration ---------------------------------------------------------------------
     @classmethod
     def register(cls, surfels: Surfels, grid, params, points: int | None = 24,
-                 merge_deg: float = DEFAULT_MERGE_DEG, face_bins=None) -> "ImprovedTexture":
+                 merge_deg: float = DEFAULT_MERGE_DEG, face_bins=None,
+                 fold: bool = False) -> "ImprovedTexture":
         """``face_bins``: :func:`merge_order`'s bins of the surfels' faces, when the caller
-        has them (they must be of ``merge_deg``)."""
+        has them (they must be of ``merge_deg``). ``fold``: the groups beyond a voxel's K
+        join their nearest kept point (:func:`fold_rest`; the correlated bake's) instead of
+        the method's isotropic remainder."""
         vox, fn = surfels.voxel, surfels.face_normals
         face_bin, n_bins = _face_bins(fn, merge_deg) if face_bins is None else face_bins
         n_mat = len(surfels.table.ks)
@@ -89,7 +92,7 @@ class ImprovedTexture(Texture):
         # surfels register independently -- in THREADS threads -- and concatenate to exactly
         # the result of one pass
         fn_cols = [np.ascontiguousarray(fn[:, c]) for c in range(3)]
-        args = (fn_cols, face_bin, n_bins, n_mat, grid.size, surfels.table, points)
+        args = (fn_cols, face_bin, n_bins, n_mat, grid.size, surfels.table, points, fold)
         parts = map_runs(lambda a, b: _register_part(surfels.slice(a, b), *args), vox,
                          REGISTER_CHUNK)
         cat = [None if parts[0][i] is None else np.concatenate([p[i] for p in parts])
@@ -239,7 +242,7 @@ def merge_order(face_normals, material, merge_deg: float = DEFAULT_MERGE_DEG) ->
     return order, (face_bin[order], n_bins)
 
 
-def _register_part(surfels, fn_cols, face_bin, n_bins, n_mat, grid_size, table, points):
+def _register_part(surfels, fn_cols, face_bin, n_bins, n_mat, grid_size, table, points, fold):
     """Registration of voxel-complete surfels: (voxels, kept points per voxel, the points'
     normal, S, material, tint, and the voxels' remainder rS, r_kd, r_ks, r_n)."""
     vox, mat, face = surfels.voxel, surfels.material, surfels.face
@@ -309,10 +312,14 @@ def _register_part(surfels, fn_cols, face_bin, n_bins, n_mat, grid_size, table, 
         keep = np.ones(len(g_vox), dtype=bool)
         keep[rest] = False
         sel = np.flatnonzero(keep)
+        if fold:
+            rest = fold_rest(rest, sel, np.repeat(np.arange(V), counts), V, gS, g_normal, g_mat,
+                             g_tint, table.two_sided)
         rest_owner = np.repeat(np.arange(V), counts)[rest]
     else:
         sel, rest, rest_owner = slice(None), np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
-    kept_counts = counts - np.bincount(rest_owner, minlength=V)
+    kept_counts = counts - (np.bincount(np.repeat(np.arange(V), counts)[~keep], minlength=V)
+                            if over.any() else 0)
 
     table = surfels.table
     r_mat = g_mat[rest]
@@ -328,6 +335,54 @@ def _register_part(surfels, fn_cols, face_bin, n_bins, n_mat, grid_size, table, 
     k_tint = None if g_tint is None else g_tint[sel]
     return (voxels, kept_counts, g_normal[sel], gS[sel], g_mat[sel], k_tint,
             rS, r_kd, r_ks, r_n)
+
+
+def fold_rest(rest, sel, owner, V, gS, g_normal, g_mat, g_tint, two_sided):
+    """The groups ``rest`` (beyond their voxel's K) that join a kept group: each joins the
+    kept group of its voxel and material whose normal is nearest (|N . N_k| for two-sided
+    materials, a two-sided group joining with its normal turned to the kept one's side;
+    N . N_k > 0 for one-sided ones), adding its S, its S-weighted normal and tint -- so
+    the voxel's area, and with it its mean density over all directions, is kept exactly,
+    and every piece keeps roughly its orientation, where the method's remainder spreads
+    the rest over the sphere. Updates ``gS``, ``g_normal`` and ``g_tint`` in place; returns
+    the groups that found no kept group (no kept point of their material facing their way),
+    which stay the isotropic remainder."""
+    if len(rest) == 0:
+        return rest
+    kept_counts = np.bincount(owner[sel], minlength=V)
+    kept_start = np.concatenate([[0], np.cumsum(kept_counts)[:-1]])
+    # each voxel's kept groups in a padded (V, K) table (empty slots: material -1), so a rest
+    # group meets its voxel's K candidates in one batched product (float32: a ranking)
+    K = int(kept_counts.max())
+    slot = np.arange(len(sel)) - kept_start[owner[sel]]
+    k_normal = np.zeros((V, K, 3), np.float32)
+    k_normal[owner[sel], slot] = g_normal[sel]
+    k_mat = np.full((V, K), -1, np.int64)
+    k_mat[owner[sel], slot] = g_mat[sel]
+    k_index = np.zeros((V, K), np.int64)
+    k_index[owner[sel], slot] = sel
+    own = owner[rest]
+    dot = np.matmul(k_normal[own], g_normal[rest].astype(np.float32)[:, :, None])[:, :, 0]
+    two = two_sided[g_mat[rest]]
+    score = np.where(two[:, None], np.abs(dot), dot)
+    score[k_mat[own] != g_mat[rest][:, None]] = -np.inf
+    best = np.argmax(score, axis=1)
+    rows = np.arange(len(rest))
+    ok = score[rows, best] > 0
+    src, dst = rest[ok], k_index[own[ok], best[ok]]
+    w = gS[src] * np.where(two[ok] & (dot[rows, best][ok] < 0), -1.0, 1.0)
+    n = len(gS)
+    summed = [np.bincount(dst, weights=w * g_normal[src, c], minlength=n) for c in range(3)]
+    grown = np.unique(dst)
+    S_new = gS + np.bincount(dst, weights=gS[src], minlength=n)
+    if g_tint is not None:
+        tint_sum = np.stack([np.bincount(dst, weights=gS[src] * g_tint[src, c], minlength=n)
+                             for c in range(3)], axis=1)
+        g_tint[grown] = (gS[grown, None] * g_tint[grown] + tint_sum[grown]) / S_new[grown, None]
+    g_normal[grown] = _unit_rows([gS[grown] * g_normal[grown, c] + summed[c][grown]
+                                  for c in range(3)])
+    gS[grown] = S_new[grown]
+    return rest[~ok]
 
 
 def _unit_rows(cols):
