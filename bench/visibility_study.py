@@ -23,8 +23,15 @@ sees of it (the rays whose first hit lies in it).
    cross-section their projected spread covers, sqrt(det) of their projected second
    moments over a uniformly filled voxel's): 1 - f + f exp(-omega rho / (A f)).
 
+4. ``shadows`` (with ``--shadows``): the share of the seen facets' unshadowed light that
+   reaches them, g-weighted -- the true one from a shadow map of the same triangles toward
+   the sun (``--texel`` metres, a facet lit when nothing lies more than 1 cm nearer the sun
+   along its texel) -- against the textures' own: their mean luminance per unit coverage
+   with shadows over the same without (the light transmittance 1, no light or hot-spot
+   term), for the terms added one at a time.
+
     .venv/bin/python bench/visibility_study.py [--asset palm] [--materials Leaves OldLeaves]
-        [--view far] [--resolution 50] [--supersample 16]
+        [--view far] [--resolution 50] [--supersample 16] [--shadows [--texel 0.003]]
 
 The materials are flat grey 0.5 (the texture is not what is measured). Prints JSON. A study,
 no timings: it checks a reading before a model is built on it.
@@ -126,7 +133,7 @@ def _fronds(asset, materials, view, resolution):
 
 
 def _hits(part, scene, grid, supersample):
-    """Per hit, sorted by (ray, depth): ray, voxel, g, depth; ``first`` (of its ray) and
+    """Per hit, sorted by (ray, depth): ray, voxel, g, depth, point; ``first`` (of its ray) and
     ``front`` (first of its ray inside its voxel)."""
     tris = part.vertices[part.faces]
     light = np.asarray(scene.lights[0].direction, float)
@@ -138,12 +145,12 @@ def _hits(part, scene, grid, supersample):
     cell = np.clip(cell, 0, np.asarray(grid.dims) - 1)
     vox = (cell[:, 0] * grid.dims[1] + cell[:, 1]) * grid.dims[2] + cell[:, 2]
     order = np.lexsort((s, ray))
-    ray, vox, g, s = ray[order], vox[order], g[order], s[order]
+    ray, vox, g, s, p = ray[order], vox[order], g[order], s[order], p[order]
     first = np.r_[True, ray[1:] != ray[:-1]]
     o2 = np.lexsort((s, vox, ray))
     front = np.zeros(len(ray), bool)
     front[o2] = np.r_[True, (ray[o2][1:] != ray[o2][:-1]) | (vox[o2][1:] != vox[o2][:-1])]
-    return ray, vox, g, s, first, front
+    return ray, vox, g, s, p, first, front
 
 
 def _footprint(part, grid, tex, view):
@@ -179,15 +186,89 @@ def _footprint(part, grid, tex, view):
     return np.clip(np.sqrt(np.maximum(m11 * m22 - m12 ** 2, 0.0)) / (grid.h ** 2 / 12.0), 1e-3, 1.0)
 
 
+def _shadow_map(tris, light, texel):
+    """(lookup(points) -> the largest depth toward the sun over each point's texel): an
+    orthographic depth map of ``tris`` along ``light`` (toward the sun), ``texel`` metres."""
+    e1 = np.cross(light, [0.0, 0.0, 1.0])
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(light, e1)
+    X, Y, Z = tris @ e1, tris @ e2, tris @ light
+    x0, y0 = X.min(), Y.min()
+    px, py = (X - x0) / texel, (Y - y0) / texel
+    W, H = int(px.max()) + 2, int(py.max()) + 2
+    zbuf = np.full(W * H, -np.inf)
+    xa = np.floor(px.min(1) - 0.5).astype(np.int64) + 1
+    ya = np.floor(py.min(1) - 0.5).astype(np.int64) + 1
+    nx = np.maximum(np.floor(px.max(1) - 0.5).astype(np.int64) + 1 - xa, 0)
+    ny = np.maximum(np.floor(py.max(1) - 0.5).astype(np.int64) + 1 - ya, 0)
+    count = nx * ny
+    starts = np.concatenate([[0], np.cumsum(count)])
+    lo, n = 0, len(tris)
+    while lo < n:  # blocks of triangles whose candidate texels fit PAIR_BLOCK
+        hi = max(int(np.searchsorted(starts, starts[lo] + PAIR_BLOCK, side="right")) - 1, lo + 1)
+        idx = np.arange(lo, hi)
+        t = np.repeat(idx, count[idx])
+        k = np.arange(len(t)) - np.repeat(starts[idx] - starts[lo], count[idx])
+        xs, ys = xa[t] + k % np.maximum(nx[t], 1), ya[t] + k // np.maximum(nx[t], 1)
+        qx, qy = xs + 0.5, ys + 0.5
+        ax, ay, bx, by, cx, cy = px[t, 0], py[t, 0], px[t, 1], py[t, 1], px[t, 2], py[t, 2]
+        den = (by - cy) * (ax - cx) + (cx - bx) * (ay - cy)
+        ok = np.abs(den) > 1e-18
+        den = np.where(ok, den, 1.0)
+        l1 = ((by - cy) * (qx - cx) + (cx - bx) * (qy - cy)) / den
+        l2 = ((cy - ay) * (qx - cx) + (ax - cx) * (qy - cy)) / den
+        inside = ok & (l1 >= 0) & (l2 >= 0) & (1 - l1 - l2 >= 0)
+        z = l1 * Z[t, 0] + l2 * Z[t, 1] + (1 - l1 - l2) * Z[t, 2]
+        np.maximum.at(zbuf, (ys * W + xs)[inside], z[inside])
+        lo = hi
+
+    def lookup(points):
+        qx = np.clip(((points @ e1 - x0) / texel).astype(np.int64), 0, W - 1)
+        qy = np.clip(((points @ e2 - y0) / texel).astype(np.int64), 0, H - 1)
+        return zbuf[qy * W + qx]
+    return lookup
+
+
+def _shadow_factors(part, scene_d, scene, tex, light, hit_points, g, texel, samples):
+    """The true and the textures' share of the seen facets' light that reaches them."""
+    import core.render as R
+    from bench.compare import LUMA
+    from core.render import render
+
+    depth = _shadow_map(part.vertices[part.faces], light, texel)(hit_points)
+    lit = depth <= hit_points @ light + 0.01
+    out = {"true": round(float((g * lit).mean() / g.mean()), 4)}
+
+    def per_coverage(terms, unshadowed=False):
+        saved, saved_t = R.CORRELATION_TERMS, R.cached_transmittance
+        R.CORRELATION_TERMS = terms
+        if unshadowed:
+            R.cached_transmittance = lambda texture, *a, **k: np.ones(texture.n_voxels)
+        try:
+            img = render(tex, scene_d, samples=samples)
+        finally:
+            R.CORRELATION_TERMS, R.cached_transmittance = saved, saved_t
+        return (img[..., :3] @ LUMA).sum() / img[..., 3].sum()
+
+    every = R.CORRELATION_TERMS
+    off = per_coverage(tuple(t for t in every if t not in ("light", "hotspot")), unshadowed=True)
+    for name, terms in (("plain", ()), ("eye+light", ("eye", "light")),
+                        ("eye+light+hotspot", ("eye", "light", "hotspot")), ("default", every)):
+        f = per_coverage(terms) / off
+        out[name] = {"factor": round(float(f), 4),
+                     "vs_true_pct": round(float(100 * (f / out["true"] - 1)), 1)}
+    return out
+
+
 def study(asset="palm", materials=("Leaves", "OldLeaves"), view="far", resolution=None,
-          supersample=16):
+          supersample=16, shadows=False, texel=0.003):
     from core.bake import bake
 
     part, scene_d, grid, v = _fronds(asset, materials, view, resolution)
     scene = load_scene(scene_d)
     cam = scene.camera
     light = np.asarray(scene.lights[0].direction, float)
-    ray, vox, g, s, first, front = _hits(part, scene, grid, supersample)
+    ray, vox, g, s, p, first, front = _hits(part, scene, grid, supersample)
     out = {"asset": asset, "materials": list(materials), "view": view,
            "resolution": int(max(grid.dims)), "supersample": supersample,
            "covered_rays": int(first.sum()), "hits": int(len(g)),
@@ -244,6 +325,9 @@ def study(asset="palm", materials=("Leaves", "OldLeaves"), view="far", resolutio
                           "footprint_vs_true_pct": round(float(100 * (foot_cov[m].sum() / true[m].sum() - 1)), 1),
                           "mean_footprint": round(float((f * true)[m].sum() / true[m].sum()), 2)}
         out["coverage"] = rows
+        if shadows:
+            out["shadows"] = _shadow_factors(part, scene_d, scene, tex, light, p[first],
+                                             g[first], texel, v["samples"])
     return out
 
 
@@ -254,8 +338,11 @@ def main(argv=None) -> int:
     ap.add_argument("--view", default="far", choices=sorted(VIEWS))
     ap.add_argument("--resolution", type=int, default=None)
     ap.add_argument("--supersample", type=int, default=16)
+    ap.add_argument("--shadows", action="store_true", help="also the seen facets' shadows")
+    ap.add_argument("--texel", type=float, default=0.003, help="shadow map texel, metres")
     a = ap.parse_args(argv)
-    print(json.dumps(study(a.asset, a.materials, a.view, a.resolution, a.supersample), indent=1))
+    print(json.dumps(study(a.asset, a.materials, a.view, a.resolution, a.supersample,
+                           a.shadows, a.texel), indent=1))
     return 0
 
 
