@@ -88,3 +88,18 @@ def test_the_remainder_colour_is_kept_by_the_points_it_joins():
     assert fold.rS[0] == 0.0
     # the S-weighted tint of the white UP face and the grey tilted one
     np.testing.assert_allclose(fold.tint[i], (0.2 * 1.0 + 0.1 * 0.25) / 0.3, rtol=1e-6)
+
+
+def test_the_fold_does_not_depend_on_its_block_size(monkeypatch):
+    import core.textures.improved as improved
+    from core.samples import make_tree
+
+    mesh = make_tree(polygons=3000)
+    grid = Grid.from_bounds(*mesh.bounds(), 12)
+    whole = bake(mesh, grid, points=3).texture
+    monkeypatch.setattr(improved, "FOLD_BLOCK", 7)
+    blocks = bake(mesh, grid, points=3).texture
+    assert whole.S.size == blocks.S.size and np.count_nonzero(whole.rS) < whole.n_voxels
+    np.testing.assert_array_equal(whole.S, blocks.S)
+    np.testing.assert_array_equal(whole.normal, blocks.normal)
+    np.testing.assert_array_equal(whole.rS, blocks.rS)

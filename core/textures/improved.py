@@ -337,6 +337,11 @@ def _register_part(surfels, fn_cols, face_bin, n_bins, n_mat, grid_size, table, 
             rS, r_kd, r_ks, r_n)
 
 
+#: Groups beyond K ranked against their voxel's kept points at once (fold_rest): ~40 bytes
+#: per group and candidate, so a block's arrays stay near 8 MB at K = 24.
+FOLD_BLOCK = 1 << 13
+
+
 def fold_rest(rest, sel, owner, V, gS, g_normal, g_mat, g_tint, two_sided):
     """The groups ``rest`` (beyond their voxel's K) that join a kept group: each joins the
     kept group of its voxel and material whose normal is nearest (|N . N_k| for two-sided
@@ -357,20 +362,27 @@ def fold_rest(rest, sel, owner, V, gS, g_normal, g_mat, g_tint, two_sided):
     slot = np.arange(len(sel)) - kept_start[owner[sel]]
     k_normal = np.zeros((V, K, 3), np.float32)
     k_normal[owner[sel], slot] = g_normal[sel]
-    k_mat = np.full((V, K), -1, np.int64)
+    k_mat = np.full((V, K), -1, np.int32)
     k_mat[owner[sel], slot] = g_mat[sel]
     k_index = np.zeros((V, K), np.int64)
     k_index[owner[sel], slot] = sel
-    own = owner[rest]
-    dot = np.matmul(k_normal[own], g_normal[rest].astype(np.float32)[:, :, None])[:, :, 0]
-    two = two_sided[g_mat[rest]]
-    score = np.where(two[:, None], np.abs(dot), dot)
-    score[k_mat[own] != g_mat[rest][:, None]] = -np.inf
-    best = np.argmax(score, axis=1)
-    rows = np.arange(len(rest))
-    ok = score[rows, best] > 0
-    src, dst = rest[ok], k_index[own[ok], best[ok]]
-    w = gS[src] * np.where(two[ok] & (dot[rows, best][ok] < 0), -1.0, 1.0)
+    best = np.zeros(len(rest), np.int64)
+    score = np.zeros(len(rest), np.float32)
+    sign = np.ones(len(rest))
+    for a in range(0, len(rest), FOLD_BLOCK):  # blocks bound the (rows, K) arrays
+        r = rest[a:a + FOLD_BLOCK]
+        own = owner[r]
+        dot = np.matmul(k_normal[own], g_normal[r].astype(np.float32)[:, :, None])[:, :, 0]
+        two = two_sided[g_mat[r]]
+        sc = np.where(two[:, None], np.abs(dot), dot)
+        sc[k_mat[own] != g_mat[r][:, None]] = -np.inf
+        b = np.argmax(sc, axis=1)
+        rows = np.arange(len(r))
+        best[a:a + len(r)], score[a:a + len(r)] = b, sc[rows, b]
+        sign[a:a + len(r)] = np.where(two & (dot[rows, b] < 0), -1.0, 1.0)
+    ok = score > 0
+    src, dst = rest[ok], k_index[owner[rest[ok]], best[ok]]
+    w = gS[src] * sign[ok]
     n = len(gS)
     summed = [np.bincount(dst, weights=w * g_normal[src, c], minlength=n) for c in range(3)]
     grown = np.unique(dst)
