@@ -69,7 +69,11 @@ def side_terms(texture) -> tuple:
     d_, e_, f_ = sums[3], sums[4], sums[5]  # M = [[a d e] [d b f] [e f c]]
     adj = np.stack([b_ * c_ - f_ * f_, e_ * f_ - d_ * c_, d_ * f_ - e_ * b_,
                     a_ * c_ - e_ * e_, d_ * e_ - a_ * f_, a_ * b_ - d_ * d_])
-    det = a_ * adj[0] + d_ * adj[1] + e_ * adj[2]  # > 0: M >= iso I, iso > 0 here
+    det = a_ * adj[0] + d_ * adj[1] + e_ * adj[2]  # M >= iso I: > 0 unless iso is
+    # a voxel whose stored areas are all 0 (the sidecar's quantised S of a point of ~1e-10
+    # area: decorativePlant at 50^3, read back from its .a3t) sees no side: k = 0
+    solid = det > 0
+    det = np.where(solid, det, 1.0)
     rx, ry, rz = sums[7:10], sums[10:13], sums[13:16]  # (3 channels, W) each
     mc = mean[vox].T  # (3, W)
     scale = (4.0 / 3.0) / det / np.where(mc > 0, mc, 1.0)  # (3, W)
@@ -82,6 +86,7 @@ def side_terms(texture) -> tuple:
     kk = np.einsum("kw,kw->w", ky, ky)
     gw = np.einsum("kcw,kw->cw", kc, ky) / np.where(kk > 0, kk, 1.0)
     gw[:, kk <= 0] = 0.0
+    ky[:, ~solid], gw[:, ~solid] = 0.0, 0.0
     k[vox], g[vox] = ky.T, gw.T
     return k, g
 

@@ -86,3 +86,23 @@ def test_other_kinds_have_no_side_term(kind):
     grids = side_color.side_grids(tex)
     assert set(grids) == set(side_color.GRIDS)
     assert all(np.all(a == 0) and a.dtype == np.float32 for a in grids.values())
+
+
+def test_a_voxel_whose_areas_are_all_zero_has_no_side_term():
+    """The sidecar quantises a point's relative area: one of ~1e-10 reads back as 0
+    (decorativePlant at 50^3), and a voxel holding only such points has no side to fit; its
+    grids must stay finite (core.vdb refuses NaN), its neighbours' terms unchanged."""
+    mesh = make_flakes(1, "horizontal", seed=0, edge=0.2)
+    mesh.materials = [dataclasses.replace(m, kd=(0.6, 0.3, 0.1), kd_back=(0.2, 0.3, 0.5))
+                      for m in mesh.materials]
+    lo, hi = mesh.bounds()
+    tex = bake(mesh, Grid.from_bounds(lo - 0.01, hi + 0.01, 2), kind="improved", points=24).texture
+    k0, g0 = side_color.side_terms(tex)
+    zero = tex.owner == 0
+    assert zero.any() and (~zero).any() and tex.rS[0] == 0
+    tex.S = np.where(zero, 0.0, tex.S)
+    k, g = side_color.side_terms(tex)
+    assert np.all(np.isfinite(k)) and np.all(np.isfinite(g))
+    assert np.all(k[0] == 0) and np.all(g[0] == 0)
+    assert np.allclose(k[1:], k0[1:]) and np.allclose(g[1:], g0[1:])
+    assert all(np.all(np.isfinite(a)) for a in side_color.side_grids(tex).values())
