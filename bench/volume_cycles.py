@@ -140,7 +140,8 @@ def bake_to(mesh, prefix, resolution=50, kind="improved", points=24, model="corr
 
 #: The bench's Volume materials: {key: (volume_from_vdb's material, script inputs)}.
 MATERIALS = {"ISOTROPIC": ("ISOTROPIC", None), "DIRECTIONAL": ("DIRECTIONAL", None),
-             "DIRECTIONAL_LOBE": ("DIRECTIONAL", {"UseLight": 0})}
+             "DIRECTIONAL_LOBE": ("DIRECTIONAL", {"UseLight": 0}),
+             "DIRECTIONAL_INDEPENDENT": ("DIRECTIONAL", {"UseGain": 0})}
 
 
 def plain_preview_texture(tex):
@@ -230,6 +231,8 @@ def main(argv=None):
                    help="the Volume materials to render (default: all)")
     p.add_argument("--cases", nargs="+", default=None,
                    help="subset of: flakes tree decorativePlant bush")
+    p.add_argument("--views", nargs="+", default=None,
+                   help="subset of the views (near far; top side for the flakes)")
     if "--" in sys.argv:
         argv = sys.argv[sys.argv.index("--") + 1:] if argv is None else argv
     a = p.parse_args(argv)
@@ -240,6 +243,7 @@ def main(argv=None):
 
     cases = a.cases or (["flakes", "tree"] if a.quick else ["flakes", "tree", "decorativePlant", "bush"])
     result = {"spp": a.spp, "size": a.size, "resolution": a.resolution, "cases": {}}
+    pick = lambda scenes: {v: sc for v, sc in scenes.items() if a.views is None or v in a.views}
     with tempfile.TemporaryDirectory(prefix="a3t_volbench_") as tmp:
         if a.phase_study:
             result["phase_study_luminance_pct"] = phase_study(tmp, a.spp, a.size, a.resolution)
@@ -248,19 +252,22 @@ def main(argv=None):
         for case in cases:
             if case == "flakes":
                 mesh = samples.make_flakes(20000, "horizontal", edge=0.01)
-                scenes = {v: flakes_scene(v, a.size) for v in ("top", "side")}
+                scenes = pick({v: flakes_scene(v, a.size) for v in ("top", "side")})
                 res = run_case(mesh, scenes, tmp, case, a.spp, 20, a.materials)
                 v = res["views"]
-                res["side_top_coverage_ratio"] = {
-                    k: v["side"][k]["coverage"] / max(v["top"][k]["coverage"], 1e-12)
-                    for k in v["top"] if isinstance(v["top"][k], dict) and "coverage" in v["top"][k]}
+                if {"top", "side"} <= set(v):
+                    res["side_top_coverage_ratio"] = {
+                        k: v["side"][k]["coverage"] / max(v["top"][k]["coverage"], 1e-12)
+                        for k in v["top"] if isinstance(v["top"][k], dict) and "coverage" in v["top"][k]}
             elif case == "tree":
                 mesh = samples.make_tree(seed=0)
-                res = run_case(mesh, near_far(mesh, a.size), tmp, case, a.spp, a.resolution, a.materials)
+                res = run_case(mesh, pick(near_far(mesh, a.size)), tmp, case, a.spp, a.resolution,
+                               a.materials)
             else:
                 obj = os.path.join(REAL, case, f"{case}.obj")
                 mesh = read_mesh(obj, scale=0.01, y_up=True)
-                res = run_case(mesh, near_far(mesh, a.size), tmp, case, a.spp, a.resolution, a.materials)
+                res = run_case(mesh, pick(near_far(mesh, a.size)), tmp, case, a.spp, a.resolution,
+                               a.materials)
             result["cases"][case] = res
     print(json.dumps(result, indent=2))
     return result
