@@ -23,9 +23,7 @@ Two materials:
   then the diffuse facets' phase function for that pair of directions, in the colour of the
   side the eye sees (core.side_color's grids ``side_*``), instead of a Henyey-Greenstein lobe
   in the mean colour (docs/fidelity.md: the tree's luminance -33 % -> within 10 % of the
-  preview), times the light gain toward the sun (core.light_gain's grids ``light_*``: the
-  bake's correlated model's light over the independent scatterers' that Cycles' shadow rays
-  see). The script is stored in the .blend as a text block, its bytecode in the node.
+  preview). The script is stored in the .blend as a text block, its bytecode in the node.
   The material has a second output for EEVEE (the isotropic Principled Volume), since EEVEE
   runs no OSL.
 
@@ -38,7 +36,7 @@ import os
 
 import bpy
 
-from ..core import bundled, light_gain, sggx, side_color
+from ..core import bundled, sggx, side_color
 
 MATERIAL_SUFFIX = " Material"
 SOURCE_PROP = "aniso3dtex_source"
@@ -49,8 +47,6 @@ SCRIPT_NODE = "Aniso3DTex directional extinction"
 SCRIPT_INPUTS = ("Sxx", "Syy", "Szz", "Sxy", "Sxz", "Syz")
 #: The script's inputs fed by the grids ``core.side_color.GRIDS``, in that order.
 SIDE_INPUTS = ("SideX", "SideY", "SideZ", "SideR", "SideG", "SideB")
-#: The script's inputs fed by the grids ``core.light_gain.GRIDS``, in that order.
-GAIN_INPUTS = tuple(f"Gain{k:02d}" for k in range(len(light_gain.GRIDS)))
 PRINCIPLED_NODE = "Aniso3DTex isotropic volume"
 #: Henyey-Greenstein mean cosine of both materials. Diffuse facets send light back toward it:
 #: a Lambertian flake medium's mean cosine is -2/3 (sum S c^2 / sum S c) seen along a facet's
@@ -131,7 +127,7 @@ def compile_script(node) -> None:
         raise RuntimeError(f"the OSL shader {SCRIPT_NAME} does not compile: {'; '.join(messages)}")
 
 
-def _material(name: str, h: float, kind: str, side: bool = True, gain: bool = True):
+def _material(name: str, h: float, kind: str, side: bool = True):
     if kind == "DIRECTIONAL":
         bundled.import_bundled("oslquery")  # before the script is set: Cycles compiles on set
     mat = bpy.data.materials.get(name) or bpy.data.materials.new(name)
@@ -159,10 +155,6 @@ def _material(name: str, h: float, kind: str, side: bool = True, gain: bool = Tr
     for k, (sock, grid) in enumerate(zip(SIDE_INPUTS, side_color.GRIDS) if side else ()):
         a = _attribute(nt, grid, (-200, -320 - 120 * k))
         nt.links.new(a.outputs["Fac"], script.inputs[sock])
-    for k, (sock, grid) in enumerate(zip(GAIN_INPUTS, light_gain.GRIDS) if gain else ()):
-        a = _attribute(nt, grid, (-500, 400 - 120 * k))
-        nt.links.new(a.outputs["Fac"], script.inputs[sock])
-    script.inputs["UseGain"].default_value = int(gain)
     col = _attribute(nt, "color", (-200, -1100))
     nt.links.new(col.outputs["Color"], script.inputs["Albedo"])
     script.inputs["Scale"].default_value = 1.0 / h
@@ -299,11 +291,8 @@ def volume_from_vdb(vdb_path, name: str = "Aniso3DTex Volume", collection=None, 
     mat_name = name + MATERIAL_SUFFIX
     if old is not None and old.name != mat_name and old.name.endswith(MATERIAL_SUFFIX):
         old.name = mat_name  # follows the object's rename
-    # a .vdb written before the side grids: one colour for all directions; before the light
-    # gains: independent scatterers' light
-    have = {g.name for g in volume.grids}
-    mat = _material(mat_name, h, material, side=set(side_color.GRIDS) <= have,
-                    gain=set(light_gain.GRIDS) <= have)
+    # a .vdb written before the side grids: one colour for all directions
+    mat = _material(mat_name, h, material, side=set(side_color.GRIDS) <= {g.name for g in volume.grids})
     if mat.name not in volume.materials:
         volume.materials.clear()
         volume.materials.append(mat)

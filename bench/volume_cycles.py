@@ -140,8 +140,7 @@ def bake_to(mesh, prefix, resolution=50, kind="improved", points=24, model="corr
 
 #: The bench's Volume materials: {key: (volume_from_vdb's material, script inputs)}.
 MATERIALS = {"ISOTROPIC": ("ISOTROPIC", None), "DIRECTIONAL": ("DIRECTIONAL", None),
-             "DIRECTIONAL_LOBE": ("DIRECTIONAL", {"UseLight": 0}),
-             "DIRECTIONAL_INDEPENDENT": ("DIRECTIONAL", {"UseGain": 0})}
+             "DIRECTIONAL_LOBE": ("DIRECTIONAL", {"UseLight": 0})}
 
 
 def plain_preview_texture(tex):

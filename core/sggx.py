@@ -33,7 +33,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from . import light_gain, side_color
+from . import side_color
 from .directions import direction_set
 from .jobs import map_blocks
 
@@ -52,9 +52,8 @@ RANK_ONE_SLACK = 1e-4
 #: returns (core.directional_vdb checks a derived file carries them all).
 GRIDS = ("sggx_xx", "sggx_yy", "sggx_zz", "sggx_xy", "sggx_xz", "sggx_yz")
 #: Every extra grid of the Directional material (``volume_grids``): S, then the colour's
-#: dependence on the side the eye sees (core.side_color), then the light gain of the
-#: correlated model per light direction (core.light_gain).
-VOLUME_GRIDS = GRIDS + side_color.GRIDS + light_gain.GRIDS
+#: dependence on the side the eye sees (core.side_color).
+VOLUME_GRIDS = GRIDS + side_color.GRIDS
 
 
 def design(dirs: np.ndarray) -> np.ndarray:
@@ -305,16 +304,15 @@ def volume_grids(texture, n_dirs: int = FIT_DIRECTIONS) -> dict:
     """The extra VDB grids of the directional material: {name: (V,) float32} for
     ``VOLUME_GRIDS``. A texture without ``density(dirs)`` (core.store's protocol needs only
     the isotropic density) gets S = d^2 I: its isotropic density d in every direction, and no
-    side term nor light gain."""
+    side term."""
     if hasattr(texture, "density"):
         s = fit_texture(texture, n_dirs).astype(np.float32)
-        side = {**side_color.side_grids(texture), **light_gain.light_grids(texture)}
+        side = side_color.side_grids(texture)
     else:
         d2 = np.asarray(texture.isotropic_density(), dtype=np.float64) ** 2
         s = np.zeros((len(d2), 6), dtype=np.float32)
         s[:, :3] = d2[:, None]
-        side = {name: np.zeros(len(d2), dtype=np.float32)
-                for name in side_color.GRIDS + light_gain.GRIDS}
+        side = {name: np.zeros(len(d2), dtype=np.float32) for name in side_color.GRIDS}
     return {**{name: np.ascontiguousarray(s[:, k]) for k, name in enumerate(GRIDS)}, **side}
 
 

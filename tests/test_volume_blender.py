@@ -7,7 +7,7 @@ import importlib
 import numpy as np
 import pytest
 
-from core import light_gain, sggx, side_color, vdb as V
+from core import sggx, side_color, vdb as V
 from core.grid import Grid
 
 bpy = pytest.importorskip("bpy")
@@ -20,12 +20,10 @@ def volume(extension):
     bpy.ops.wm.read_factory_settings(use_empty=True)
 
 
-def _cube(path, origin=(-0.5, -0.5, -0.5), h=0.125, n=8, density=1.0, flakes=None,
-          gains=None):
+def _cube(path, origin=(-0.5, -0.5, -0.5), h=0.125, n=8, density=1.0, flakes=None):
     """An n^3 cube of constant density; its SGGX grids are those of horizontal flakes of
     projected area ``flakes`` per voxel seen from above (sigma(w) = flakes |w_z|), or of the
-    isotropic density when None; ``gains`` (14,): the light gains' grids (core.light_gain),
-    one ln gain per direction in every voxel (none when None)."""
+    isotropic density when None."""
     g = Grid(origin, h, (n, n, n))
     vox = np.arange(g.size)
     s = np.zeros((g.size, 6))
@@ -38,9 +36,7 @@ def _cube(path, origin=(-0.5, -0.5, -0.5), h=0.125, n=8, density=1.0, flakes=Non
                 extra={**{name: s[:, k] for k, name in enumerate(sggx.GRIDS)},
                        # one colour per voxel: no side term (core.side_color), but the
                        # Directional material reads the grids (core.sggx.VOLUME_GRIDS)
-                       **{name: np.zeros(g.size) for name in side_color.GRIDS},
-                       **({} if gains is None else
-                          {name: np.full(g.size, gains[k]) for k, name in enumerate(light_gain.GRIDS)})})
+                       **{name: np.zeros(g.size) for name in side_color.GRIDS}})
     return g
 
 
@@ -190,30 +186,6 @@ def test_directional_follows_the_scenes_sun(volume, tmp_path):
     assert below[0] < 0.02 * above[0], (below, above)
 
 
-def test_light_gain_scales_the_suns_light_by_the_direction_facing_it(volume, tmp_path):
-    # The flakes cube lit and seen from straight above (test_directional_follows_the_scenes_sun:
-    # albedo E / (2 pi) (1 - e^-4)), its light gain ln 2 toward +z and 0 elsewhere: the shader
-    # interpolates ln gain over the directions facing the sun, weights max(0, L . d_k)^6 --
-    # toward +z the axis' 1 and 3^-3 for each of the 4 upper diagonals -- so the light scales by
-    # 2^(1 / (1 + 4 / 27)); shadow rays are untouched (the alpha stays 1 - e^-2)
-    sun = bpy.data.objects.new("sun", bpy.data.lights.new("sun", "SUN"))
-    sun.data.energy, sun.data.angle = 1.0, 0.0
-    bpy.context.scene.collection.objects.link(sun)
-    gains = np.zeros(len(light_gain.GRIDS))
-    gains[2] = np.log(2.0)
-    _cube(str(tmp_path / "cube.vdb"), density=0.125, flakes=0.25, gains=gains)
-    obj = volume.volume_from_vdb(str(tmp_path / "cube.vdb"), material="DIRECTIONAL")
-    script = obj.data.materials[0].node_tree.nodes[volume.SCRIPT_NODE]
-    assert script.inputs["UseGain"].default_value == 1
-    _render_setup(tmp_path, location=(0, 0, 4), rotation=(0, 0, 0))
-    img = _render_rgba("gain", tmp_path)
-    assert _centre_alpha(img[..., 3]) == pytest.approx(1 - np.exp(-2.0), rel=0.08)
-    script.inputs["UseGain"].default_value = 0
-    plain = _render_rgba("plain", tmp_path)
-    ratio = img[24:40, 24:40, 0].mean() / plain[24:40, 24:40, 0].mean()
-    assert ratio == pytest.approx(2.0 ** (1.0 / (1.0 + 4.0 / 27.0)), rel=0.06), ratio
-
-
 def test_directional_without_a_sun_uses_the_lobe(volume, tmp_path):
     _cube(str(tmp_path / "cube.vdb"), density=0.125, flakes=0.25)
     obj = volume.volume_from_vdb(str(tmp_path / "cube.vdb"), material="DIRECTIONAL")
@@ -245,15 +217,8 @@ def test_directional_volume_of_a_bake_shows_its_derived_file(volume, tmp_path):
     obj = volume.volume_from_vdb(prefix + ".vdb", material="DIRECTIONAL")
     assert obj.data.filepath == "//out/flakes.directional.vdb"  # relative, like the pair
     assert obj.data.grids.load(), obj.data.grids.error_message
-    assert set(sggx.VOLUME_GRIDS) | {"density", "color"} <= {g.name for g in obj.data.grids}
+    assert set(sggx.GRIDS) | {"density", "color"} <= {g.name for g in obj.data.grids}
     assert directional_vdb.is_current(prefix)
-    # the light gains (core.light_gain) feed the script through Attribute nodes, one per grid
-    nt = obj.data.materials[0].node_tree
-    script = nt.nodes[volume.SCRIPT_NODE]
-    assert script.inputs["UseGain"].default_value == 1
-    for sock, grid in zip(volume.GAIN_INPUTS, light_gain.GRIDS):
-        link = script.inputs[sock].links[0]
-        assert link.from_node.attribute_name == grid
     # the isotropic material keeps showing the bake's own file
     obj = volume.volume_from_vdb(prefix + ".vdb", material="ISOTROPIC")
     assert obj.data.filepath == "//out/flakes.vdb"
