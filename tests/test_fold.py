@@ -103,3 +103,20 @@ def test_the_fold_does_not_depend_on_its_block_size(monkeypatch):
     np.testing.assert_array_equal(whole.S, blocks.S)
     np.testing.assert_array_equal(whole.normal, blocks.normal)
     np.testing.assert_array_equal(whole.rS, blocks.rS)
+
+
+def test_a_piece_whose_sides_differ_in_colour_is_not_turned_to_a_point():
+    """A two-sided piece joins a point facing away from it only when its two sides have one
+    colour: turned, its front would show where its back faces (the sample tree's leaves,
+    kd_back paler than kd), so such a piece joins a point facing its way or stays the
+    remainder (whose colour is the mean of both sides)."""
+    mats = [Material("leaf", kd=(0.1, 0.3, 0.05), kd_back=(0.3, 0.5, 0.2), two_sided=True)]
+    away = one_voxel_mesh([(UP, 0.2, 0), (SIDE, 0.1, 0), (-TILT, 0.05, 0)], mats)
+    fold = bake(away, GRID, points=2, model="correlated", shells=False).texture
+    assert fold.rS[0] == pytest.approx(2 * 0.05, rel=1e-9)
+    np.testing.assert_allclose(np.sort(fold.S), [0.1, 0.2], rtol=1e-9)
+    # facing the point's way, it joins it as before
+    toward = one_voxel_mesh([(UP, 0.2, 0), (SIDE, 0.1, 0), (TILT, 0.05, 0)], mats)
+    fold = bake(toward, GRID, points=2, model="correlated", shells=False).texture
+    assert fold.rS[0] == 0.0
+    np.testing.assert_allclose(np.sort(fold.S), [0.1, 0.25], rtol=1e-9)

@@ -313,8 +313,11 @@ def _register_part(surfels, fn_cols, face_bin, n_bins, n_mat, grid_size, table, 
         keep[rest] = False
         sel = np.flatnonzero(keep)
         if fold:
+            # a two-sided piece turns to a point facing away only if its sides have one
+            # colour (turned, its front would show where its back faces)
+            turn = table.two_sided & np.all(table.kd == table.kd_back, axis=1)
             rest = fold_rest(rest, sel, np.repeat(np.arange(V), counts), V, gS, g_normal, g_mat,
-                             g_tint, table.two_sided)
+                             g_tint, turn)
         rest_owner = np.repeat(np.arange(V), counts)[rest]
     else:
         sel, rest, rest_owner = slice(None), np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
@@ -344,9 +347,10 @@ FOLD_BLOCK = 1 << 13
 
 def fold_rest(rest, sel, owner, V, gS, g_normal, g_mat, g_tint, two_sided):
     """The groups ``rest`` (beyond their voxel's K) that join a kept group: each joins the
-    kept group of its voxel and material whose normal is nearest (|N . N_k| for two-sided
-    materials, a two-sided group joining with its normal turned to the kept one's side;
-    N . N_k > 0 for one-sided ones), adding its S, its S-weighted normal and tint -- so
+    kept group of its voxel and material whose normal is nearest (|N . N_k| for the
+    materials ``two_sided`` marks -- two-sided ones whose sides have one colour -- a group
+    joining with its normal turned to the kept one's side; N . N_k > 0 for the others),
+    adding its S, its S-weighted normal and tint -- so
     the voxel's area, and with it its mean density over all directions, is kept exactly,
     and every piece keeps roughly its orientation, where the method's remainder spreads
     the rest over the sphere. Updates ``gS``, ``g_normal`` and ``g_tint`` in place; returns
