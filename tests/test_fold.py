@@ -120,3 +120,37 @@ def test_a_piece_whose_sides_differ_in_colour_is_not_turned_to_a_point():
     fold = bake(toward, GRID, points=2, model="correlated", shells=False).texture
     assert fold.rS[0] == 0.0
     np.testing.assert_allclose(np.sort(fold.S), [0.1, 0.25], rtol=1e-9)
+
+
+def test_the_folds_table_covers_only_the_voxels_that_fold():
+    """fold_rest's padded (voxel, K) table of kept normals holds only the voxels with groups
+    beyond K: a chunk of many one-group voxels and a single crowded one must not cost
+    ~580 bytes per voxel at K = 24 (core.budget charges registration per piece and voxel,
+    not per voxel and point)."""
+    import tracemalloc
+
+    from core.textures.improved import fold_rest
+
+    V, K = 200_000, 24
+    rng = np.random.default_rng(1)
+    # voxels 0 .. V-2 hold one group each; the last one K kept groups and 10 beyond K
+    counts = np.ones(V, np.int64)
+    counts[-1] = K + 10
+    owner = np.repeat(np.arange(V), counts)
+    G = len(owner)
+    normal = rng.normal(size=(G, 3))
+    normal /= np.linalg.norm(normal, axis=1)[:, None]
+    gS = rng.uniform(0.5, 1.0, G)
+    g_mat = np.zeros(G, np.int64)
+    rest = np.arange(G - 10, G)
+    sel = np.arange(G - 10)
+    area = gS.sum()
+    tracemalloc.start()
+    try:
+        left = fold_rest(rest, sel, owner, V, gS, normal, g_mat, None, np.array([True]))
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert len(left) < len(rest)  # some groups folded
+    assert gS[sel].sum() + gS[left].sum() == pytest.approx(area, rel=1e-12)
+    assert peak < 80 * G, peak  # the per-group sums; the (V, K) table was ~580 bytes a voxel

@@ -358,18 +358,27 @@ def fold_rest(rest, sel, owner, V, gS, g_normal, g_mat, g_tint, two_sided):
     which stay the isotropic remainder."""
     if len(rest) == 0:
         return rest
-    kept_counts = np.bincount(owner[sel], minlength=V)
+    # the table covers only the voxels that fold (each holds more than K groups, so it is
+    # bounded by their groups; all of the part's voxels would be ~580 bytes each at K = 24)
+    folding = np.unique(owner[rest])
+    row = np.full(V, -1, np.int64)
+    row[folding] = np.arange(len(folding))
+    sel = sel[row[owner[sel]] >= 0]
+    kept_owner = row[owner[sel]]
+    kept_counts = np.bincount(kept_owner, minlength=len(folding))
     kept_start = np.concatenate([[0], np.cumsum(kept_counts)[:-1]])
-    # each voxel's kept groups in a padded (V, K) table (empty slots: material -1), so a rest
-    # group meets its voxel's K candidates in one batched product (float32: a ranking)
+    # each folding voxel's kept groups in a padded (rows, K) table (empty slots: material
+    # -1), so a rest group meets its voxel's K candidates in one batched product (float32:
+    # a ranking)
     K = int(kept_counts.max())
-    slot = np.arange(len(sel)) - kept_start[owner[sel]]
-    k_normal = np.zeros((V, K, 3), np.float32)
-    k_normal[owner[sel], slot] = g_normal[sel]
-    k_mat = np.full((V, K), -1, np.int32)
-    k_mat[owner[sel], slot] = g_mat[sel]
-    k_index = np.zeros((V, K), np.int64)
-    k_index[owner[sel], slot] = sel
+    slot = np.arange(len(sel)) - kept_start[kept_owner]
+    k_normal = np.zeros((len(folding), K, 3), np.float32)
+    k_normal[kept_owner, slot] = g_normal[sel]
+    k_mat = np.full((len(folding), K), -1, np.int32)
+    k_mat[kept_owner, slot] = g_mat[sel]
+    k_index = np.zeros((len(folding), K), np.int64)
+    k_index[kept_owner, slot] = sel
+    owner = row[owner]  # (the rest's rows in the table)
     best = np.zeros(len(rest), np.int64)
     score = np.zeros(len(rest), np.float32)
     sign = np.ones(len(rest))
