@@ -363,7 +363,11 @@ def face_table(uvs: np.ndarray, tri_vox: np.ndarray | None, size: tuple) -> np.n
     det = j1x * j2y - j2x * j1y
     good = np.abs(det) > 1e-12 * (np.abs(j1x) + np.abs(j1y)) * (np.abs(j2x) + np.abs(j2y))
     inv = np.where(good, 1.0 / np.where(good, det, 1.0), 0.0)
-    cols = [x[0], y[0], j1x, j1y, j2x, j2y, j2y * inv, -j2x * inv, -j1y * inv, j1x * inv]
+    # corner 0 taken to the first tile (the lookup repeats the image): float32 texels of UVs
+    # many tiles away would lose the fraction
+    x0 = x[0] - w * np.floor(x[0] / w)
+    y0 = y[0] - h * np.floor(y[0] / h)
+    cols = [x0, y0, j1x, j1y, j2x, j2y, j2y * inv, -j2x * inv, -j1y * inv, j1x * inv]
     for k, col in enumerate(cols):
         out[:, k] = col
     if tri_vox is not None:

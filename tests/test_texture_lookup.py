@@ -279,3 +279,23 @@ def test_degenerate_uvs_read_one_texel_position():
     want = bilinear(pre, uv[None])[0]
     np.testing.assert_allclose(alpha, want[3], atol=1e-5)
     np.testing.assert_allclose(rgb, np.broadcast_to(want[:3] / want[3], rgb.shape), atol=1e-5)
+
+
+@pytest.mark.parametrize("shape", [(1, 1), (37, 100), (64, 64)])
+def test_uvs_whole_tiles_away_read_as_inside(shape):
+    """A repeating image reads the same under UVs shifted by whole tiles: the face table keeps
+    corner 0 as float32 texels, so it is taken to the first tile in float64 first (10^4 tiles
+    away it was off by ~1 % of the colour range, 10^5 tiles by ~10 %)."""
+    from core.texture_lookup import MipPyramid, face_table, piece_means
+
+    rng = np.random.default_rng(4)
+    pyr = MipPyramid(rng.random(shape + (4,)).astype(np.float32))
+    F = 300
+    uvs = rng.random((F, 1, 2)) + rng.normal(scale=0.02, size=(F, 3, 2))
+    mom = np.tile([1 / 3, 1 / 3, 1 / 6, 1 / 12, 1 / 6], (F, 1))
+    face = np.arange(F)
+    want = piece_means(pyr, face_table(uvs, None, pyr.size), face, mom)
+    for tiles in ((1e4, -3e3), (-2e5, 1e5)):
+        got = piece_means(pyr, face_table(uvs + np.array(tiles), None, pyr.size), face, mom)
+        np.testing.assert_allclose(got[0], want[0], atol=1e-4)
+        np.testing.assert_allclose(got[1], want[1], atol=1e-4)
