@@ -242,6 +242,10 @@ def main(argv=None):
 
     cases = a.cases or (["flakes", "tree"] if a.quick else ["flakes", "tree", "decorativePlant", "bush"])
     result = {"spp": a.spp, "size": a.size, "resolution": a.resolution, "cases": {}}
+    for case in cases:  # a case none of whose views is asked for would bake and render nothing
+        names = ("top", "side") if case == "flakes" else ("near", "far")
+        if a.views is not None and not set(a.views) & set(names):
+            p.error(f"--views {' '.join(a.views)}: none of {case}'s views ({' '.join(names)})")
     pick = lambda scenes: {v: sc for v, sc in scenes.items() if a.views is None or v in a.views}
     with tempfile.TemporaryDirectory(prefix="a3t_volbench_") as tmp:
         if a.phase_study:

@@ -109,3 +109,12 @@ def test_directional_tree_looks_like_the_default_preview(tmp_path):
     lobe = vc.summary(vc.render_volume(prefix, scene, spp=SPP, material="DIRECTIONAL",
                                        script_inputs={"UseLight": 0}))
     assert vc.bias(lobe, preview)["color_pct"] > 20
+
+
+def test_views_that_match_none_of_a_cases_views_are_refused(capsys):
+    """bench/volume_cycles.py --views: a case none of whose views is asked for (the tree has
+    near and far, the flakes top and side) is a one-line error before anything is baked,
+    not a case baked and rendered for nothing."""
+    with pytest.raises(SystemExit):
+        vc.main(["--cases", "flakes", "tree", "--views", "top"])
+    assert "none of tree's views (near far)" in capsys.readouterr().err
