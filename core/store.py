@@ -115,24 +115,26 @@ def _save(prefix, texture) -> dict:
         return sidecar.prepare_sidecar(a3t_path, header, {"voxels": voxels, **arrays})
 
     tmp_vdb = tmp_a3t = None
+    job = extra_job = None
     try:
         # three jobs on two workers and this thread: the VDB (its colours, grids and file),
         # the optional per-voxel arrays, the texture's arrays and then the sidecar's deflate
         # and file, which waits for the second (sample tree at 256^3 on 2 cores: the sidecar's
         # encodings were the critical path, ~2x the VDB's)
         with ThreadPoolExecutor(2) as pool:
-            job = pool.submit(prepare_vdb)
-            extra_job = pool.submit(extra_arrays)
-            try:
+            try:  # (the second submit starts a thread: a Ctrl-C there must reach the finally)
+                job = pool.submit(prepare_vdb)
+                extra_job = pool.submit(extra_arrays)
                 tmp_a3t = prepare_sidecar(extra_job)
             finally:  # the VDB is waited for whatever happened here, so its temp is removed
-                interrupt = _wait_shielded(extra_job)
-                interrupt = _wait_shielded(job) or interrupt
-                failed = job.exception()
-                if failed is None:
-                    tmp_vdb = job.result()
+                interrupt = None if extra_job is None else _wait_shielded(extra_job)
+                if job is not None:
+                    interrupt = _wait_shielded(job) or interrupt
+                    if job.exception() is None:
+                        tmp_vdb = job.result()
                 if interrupt is not None:
                     raise interrupt
+        failed = job.exception()
         if failed is not None:
             raise failed
         sizes = {vdb_path: os.path.getsize(tmp_vdb), a3t_path: os.path.getsize(tmp_a3t)}

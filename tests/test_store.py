@@ -245,6 +245,33 @@ def test_interrupt_while_waiting_for_the_vdb(fake_kind, tmp_path, monkeypatch):
     assert {p: (tmp_path / p).read_bytes() for p in before} == before
 
 
+def test_interrupt_while_starting_the_second_worker(fake_kind, tmp_path, monkeypatch):
+    """Ctrl-C while save submits its second job (starting a thread waits on a lock, which a
+    signal interrupts), the VDB's job already running: KeyboardInterrupt reaches the caller
+    and the VDB's temp file, finished after the interrupt, is removed too."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    store.save(tmp_path / "t", make(1))
+    before = {p: (tmp_path / p).read_bytes() for p in ("t.vdb", "t.a3t")}
+    real_submit = ThreadPoolExecutor.submit
+    submitted = []
+
+    def interrupted_submit(self, fn, *a, **k):
+        future = real_submit(self, fn, *a, **k)
+        submitted.append(fn.__name__)
+        if fn.__name__ == "extra_arrays":  # queued, but the interrupt loses its future
+            raise KeyboardInterrupt
+        return future
+
+    monkeypatch.setattr(ThreadPoolExecutor, "submit", interrupted_submit)
+    with pytest.raises(KeyboardInterrupt):
+        store.save(tmp_path / "t", make(2))
+    monkeypatch.undo()
+    assert "prepare_vdb" in submitted  # the VDB's job was running when the interrupt came
+    assert sorted(os.listdir(tmp_path)) == ["t.a3t", "t.vdb"]
+    assert {p: (tmp_path / p).read_bytes() for p in before} == before
+
+
 def test_missing_partner_and_unknown_kind(fake_kind, tmp_path):
     store.save(tmp_path / "t", make(1))
     os.remove(tmp_path / "t.vdb")
