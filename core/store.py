@@ -54,11 +54,12 @@ def new_pair_id() -> str:
 def save(prefix, texture) -> dict:
     """Write ``PREFIX.vdb`` and ``PREFIX.a3t``; returns {path: size in bytes}.
 
-    The two files are prepared at once: the VDB on a worker
-    thread while this one encodes and compresses the sidecar -- NumPy, zlib and the file
-    writes release the GIL, so the one-threaded stretches of each overlap the other. NumPy's
-    huge-page advice is off meanwhile (core.memory: the encodings' many short-lived arrays of
-    a few MB; sample tree at 256^3: system time 1.0 -> 0.3 s of a 3.8 CPU s save)."""
+    The two files are prepared at once: the VDB on a worker thread (the optional sheets' and
+    correlation's arrays on a second) while this one encodes and compresses the sidecar --
+    NumPy, zlib and the file writes release the GIL, so the one-threaded stretches of each
+    overlap the other. NumPy's huge-page advice is off meanwhile (core.memory: the encodings'
+    many short-lived arrays of a few MB; sample tree at 256^3: system time 1.0 -> 0.3 s of a
+    3.8 CPU s save)."""
     with small_pages():
         return _save(prefix, texture)
 
