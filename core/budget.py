@@ -307,8 +307,11 @@ def bake_phases(mesh, grid, settings, geometry=None, pieces=None) -> tuple:
         register += spheres
         save += spheres
     correlated = getattr(settings, "model", "plain") == "correlated"
-    if settings.sheets or correlated:  # (the correlated model groups pieces by sheet too)
-        register += F * SHEET_FACE_BYTES
+    # the sheets (core.bake._sheet_data) are found beside the search and the clip and held
+    # until registration's end: their edge arrays count in all three phases
+    sheets = F * SHEET_FACE_BYTES if settings.sheets or correlated else 0.0
+    register += sheets
+    clip += sheets
     if correlated:
         register += voxels * CORRELATION_VOXEL_BYTES
         save += voxels * CORRELATION_VOXEL_BYTES
@@ -317,7 +320,7 @@ def bake_phases(mesh, grid, settings, geometry=None, pieces=None) -> tuple:
         two = mesh.two_sided_materials(getattr(settings, "one_sided", False))
         # the search's own bound: per face and normal-bin entry, and one block of pairs
         # whatever their number (core.shells)
-        phases["shells"] = common + search_bytes(mesh, g, two)
+        phases["shells"] = common + sheets + search_bytes(mesh, g, two)
     return pieces, phases
 
 
@@ -351,9 +354,9 @@ CHUNK_RAY_BYTES = 600.0
 #: light) and one light pass's dense density, sheet id and sheet share.
 BOX_CELL_BYTES = 28.0
 BOX_CELL_BYTES_PER_LIGHT = 16.0
-#: Per cell and hot-spot-corrected light: the march table's j and H columns (4 float32). The
+#: Per cell and hot-spot-corrected light: the march table's j, H and g columns (7 float32). The
 #: correlated model boosts every light (core.render.iter_frame) without ``hotspot``.
-BOX_CELL_BYTES_PER_BOOSTED = 16.0
+BOX_CELL_BYTES_PER_BOOSTED = 28.0
 #: The correlated model's hot-spot term on a light pass (core.render.shared_light_depth): per
 #: box cell the dense [sqrt(sigma_eye / sigma_light), 1 / sheet size, mean plane (3), its
 #: weight] and a copy of 1 / sheet size (float32 each).
