@@ -88,14 +88,18 @@ def _save(prefix, texture) -> dict:
     if not os.path.isdir(d):
         raise InputError(f"output folder {d} does not exist")
 
+    written = []  # the VDB worker's temp file, known even when a Ctrl-C loses its future
+
     def prepare_vdb():
         density = np.asarray(texture.isotropic_density(), dtype=np.float32)
         color = np.asarray(texture.mean_color(), dtype=np.float32)
         # the base grids only: the Directional Volume material's grids are derived from the
         # sidecar when a Volume needs them (core.directional_vdb)
-        return vdb.prepare_vdb(vdb_path, grid, voxels, density=density, color=color,
+        path = vdb.prepare_vdb(vdb_path, grid, voxels, density=density, color=color,
                                metadata={"kind": header["kind"], "params": params},
                                pair_id=pair_id)
+        written.append(path)
+        return path
 
     def extra_arrays():  # the optional per-voxel data, beside the texture's own arrays
         extra = {}
@@ -141,10 +145,11 @@ def _save(prefix, texture) -> dict:
         sizes = {vdb_path: os.path.getsize(tmp_vdb), a3t_path: os.path.getsize(tmp_a3t)}
         sidecar.commit(tmp_vdb, vdb_path)
         tmp_vdb = None
+        written.clear()
         sidecar.commit(tmp_a3t, a3t_path)
         tmp_a3t = None
     finally:
-        for t in (tmp_vdb, tmp_a3t):
+        for t in (tmp_vdb, tmp_a3t, *written):
             if t is not None:
                 with contextlib.suppress(OSError):
                     os.unlink(t)

@@ -272,6 +272,28 @@ def test_interrupt_while_starting_the_second_worker(fake_kind, tmp_path, monkeyp
     assert {p: (tmp_path / p).read_bytes() for p in before} == before
 
 
+def test_interrupt_while_starting_the_first_worker(fake_kind, tmp_path, monkeypatch):
+    """Ctrl-C inside the first submit, its job already queued (the interrupt loses the
+    VDB's future): KeyboardInterrupt reaches the caller, the old pair stays and the temp
+    file the VDB's worker finishes afterwards is removed too."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    store.save(tmp_path / "t", make(1))
+    before = {p: (tmp_path / p).read_bytes() for p in ("t.vdb", "t.a3t")}
+    real_submit = ThreadPoolExecutor.submit
+
+    def interrupted_submit(self, fn, *a, **k):
+        real_submit(self, fn, *a, **k)
+        raise KeyboardInterrupt  # queued, but its future never reaches save
+
+    monkeypatch.setattr(ThreadPoolExecutor, "submit", interrupted_submit)
+    with pytest.raises(KeyboardInterrupt):
+        store.save(tmp_path / "t", make(2))
+    monkeypatch.undo()
+    assert sorted(os.listdir(tmp_path)) == ["t.a3t", "t.vdb"]
+    assert {p: (tmp_path / p).read_bytes() for p in before} == before
+
+
 def test_missing_partner_and_unknown_kind(fake_kind, tmp_path):
     store.save(tmp_path / "t", make(1))
     os.remove(tmp_path / "t.vdb")
