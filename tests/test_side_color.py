@@ -36,10 +36,16 @@ def _brute_force(tex, n_dirs=6000):
     return out
 
 
-def test_one_two_sided_leaf_sees_its_own_side():
+def _two_coloured_leaf():
+    """One horizontal two-sided flake, front (0.6, 0.3, 0.1) and back (0.2, 0.3, 0.5)."""
     mesh = make_flakes(1, "horizontal", seed=0, edge=0.2)
     mesh.materials = [dataclasses.replace(m, kd=(0.6, 0.3, 0.1), kd_back=(0.2, 0.3, 0.5))
                       for m in mesh.materials]
+    return mesh
+
+
+def test_one_two_sided_leaf_sees_its_own_side():
+    mesh = _two_coloured_leaf()
     lo, hi = mesh.bounds()
     tex = bake(mesh, Grid.from_bounds(lo - 0.01, hi + 0.01, 2), kind="improved", points=24).texture
     k, g = side_color.side_terms(tex)
@@ -92,9 +98,7 @@ def test_a_voxel_whose_areas_are_all_zero_has_no_side_term():
     """The sidecar quantises a point's relative area: one of ~1e-10 reads back as 0
     (decorativePlant at 50^3), and a voxel holding only such points has no side to fit; its
     grids must stay finite (core.vdb refuses NaN), its neighbours' terms unchanged."""
-    mesh = make_flakes(1, "horizontal", seed=0, edge=0.2)
-    mesh.materials = [dataclasses.replace(m, kd=(0.6, 0.3, 0.1), kd_back=(0.2, 0.3, 0.5))
-                      for m in mesh.materials]
+    mesh = _two_coloured_leaf()
     lo, hi = mesh.bounds()
     tex = bake(mesh, Grid.from_bounds(lo - 0.01, hi + 0.01, 2), kind="improved", points=24).texture
     k0, g0 = side_color.side_terms(tex)
