@@ -16,7 +16,9 @@ Two materials:
   extinction = density and scattering = colour x density), Anisotropy ``ISOTROPIC_ANISOTROPY``.
 * **Directional** (Cycles with OSL, CPU or OptiX): the OSL script ``shaders/aniso_volume.osl``
   reads the per-voxel SGGX matrix (core.sggx: six float grids ``sggx_xx`` ... ``sggx_yz``, in
-  ``PREFIX.directional.vdb``, derived from the bake's ``.a3t`` on first use: core.directional_vdb) and
+  ``PREFIX.directional.vdb``, derived from the bake's ``.a3t`` on first use: core.directional_vdb,
+  which holds each voxel as k^3 smaller ones and dilates the colours for Cycles' stochastic
+  trilinear lookups) and
   the colour through Attribute nodes (an Attribute node is also what makes Cycles load a grid) and
   returns the direction-dependent extinction sqrt(w^T S w) / h. With a sun in the scene at
   import, drivers feed the script the direction toward it (``_link_sun``): its scattering is

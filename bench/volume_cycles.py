@@ -10,8 +10,9 @@ model) and the Volume object with each material (isotropic; directional, which f
 scene's sun; directional_lobe, the same with UseLight off: the Henyey-Greenstein lobe alone),
 the Volume's biases against the polygons and against both previews, the flakes' side/top
 coverage ratios, and the render seconds of the Volume against the polygons at the same
-samples (a ratio measured in the same run). ``blender --background --python bench/volume_cycles.py --
-...`` works too.
+samples (a ratio measured in the same run), and the Directional file's bytes.
+``--supersample K`` sets the Directional file's supersampling (core.directional_vdb.SUPERSAMPLE).
+``blender --background --python bench/volume_cycles.py -- ...`` works too.
 
 ``render_volume(prefix, scene_dict, spp, material)`` is the callable form: it resets bpy to
 an empty scene, builds the camera, lights, world and render settings exactly as
@@ -76,6 +77,13 @@ def render_volume(prefix, scene_dict, spp=16, material="ISOTROPIC", seed=0, stat
     if stats is not None:
         stats["seconds"] = t1 - t0
     return img
+
+
+def _directional_vdb():
+    """The add-on's core.directional_vdb (the module Import as Volume derives files with)."""
+    import importlib
+
+    return importlib.import_module(addon_volume().__name__.rsplit(".", 2)[0] + ".core.directional_vdb")
 
 
 def summary(img) -> dict:
@@ -177,6 +185,9 @@ def run_case(mesh, scenes: dict, tmp, name, spp, resolution, materials=tuple(MAT
             row[key]["seconds"] = round(vs["seconds"], 3)
             row[key]["time_ratio_vs_polygons"] = round(vs["seconds"] / max(st["seconds"], 1e-9), 2)
             row[key]["vs_polygons"] = bias(row[key], row["polygons"])
+            derived = _directional_vdb().path_for(prefix)
+            if mat == "DIRECTIONAL" and os.path.isfile(derived):
+                row[key]["file_bytes"] = os.path.getsize(derived)
             if preview:
                 row[key]["vs_preview"] = bias(row[key], row["preview"])
                 row[key]["vs_preview_plain"] = bias(row[key], row["preview_plain"])
@@ -232,16 +243,24 @@ def main(argv=None):
                    help="subset of: flakes tree decorativePlant bush")
     p.add_argument("--views", nargs="+", default=None,
                    help="subset of the views (near far; top side for the flakes)")
+    p.add_argument("--supersample", type=int, default=None,
+                   help="the Directional file's supersampling (core.directional_vdb.SUPERSAMPLE; "
+                        "default: the module's)")
     if "--" in sys.argv:
         argv = sys.argv[sys.argv.index("--") + 1:] if argv is None else argv
     a = p.parse_args(argv)
     if a.quick:
         a.spp, a.size = 16, 64
+    if a.supersample is not None:
+        if a.supersample < 1:
+            p.error("--supersample must be at least 1")
+        _directional_vdb().SUPERSAMPLE = a.supersample
     from core import samples
     from core.cli import read_mesh
 
     cases = a.cases or (["flakes", "tree"] if a.quick else ["flakes", "tree", "decorativePlant", "bush"])
-    result = {"spp": a.spp, "size": a.size, "resolution": a.resolution, "cases": {}}
+    result = {"spp": a.spp, "size": a.size, "resolution": a.resolution,
+              "supersample": _directional_vdb().SUPERSAMPLE, "cases": {}}
     for case in cases:  # a case none of whose views is asked for would bake and render nothing
         names = ("top", "side") if case == "flakes" else ("near", "far")
         if a.views is not None and not set(a.views) & set(names):

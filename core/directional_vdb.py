@@ -13,15 +13,47 @@ directional grids itself is used as it is.
 
 The name cannot be another bake's ``.vdb``: ``core.store.check_prefix`` refuses prefixes
 ending in ``DIRECTIONAL_SUFFIX``.
+
+Reconstruction (``reconstruct``). Cycles reads a volume grid with a stochastic trilinear
+lookup: each lookup picks one of the eight voxels around the point with the trilinear
+weights, each grid independently. The ray marcher holds one constant value per voxel. Two
+consequences on foliage, a sparse cloud of dense card voxels:
+
+* trilinear spreads a voxel over the cells around it (a tent of +-1 voxel instead of a box
+  of +-1/2), which keeps each ray's depth on average but covers more of the image (1 - e^-t
+  is concave): the bush's Directional Volume covered 11 % more than the ray marcher with the
+  same depth toward the eye. So the derived file holds each voxel as ``SUPERSAMPLE``^3 voxels
+  of edge h / k (densities per the new voxel length: density / k, S / k^2): the blend then
+  spans a band of h / k at the voxels' faces (docs/fidelity.md measures the gain and cost);
+* a lookup in that band picks the colour's voxel and S's independently, so beside empty space
+  the colour reads empty (black) while S reads the voxel: a pure absorber. So the colour and
+  the side grids are dilated by one voxel into empty space (density and S zero there): their
+  value there is the density-weighted mean of the occupied neighbours'.
 """
 from __future__ import annotations
 
 import os
 
+import numpy as np
+
 from . import files, sggx, sidecar, store, vdb
 from .errors import FormatError, InputError
+from .grid import Grid
 
 DIRECTIONAL_SUFFIX = store.DIRECTIONAL_SUFFIX
+#: Each voxel of the derived file becomes k^3 voxels of edge h / k (``reconstruct``); 3 brings
+#: the bush's Directional Volume within 5 % of the polygons' coverage (2: +5.7 %, 1: +11.6 %;
+#: docs/fidelity.md).
+SUPERSAMPLE = 3
+#: Supersampling is lowered (down to 1) while k^3 times the bake's voxels pass this: the file
+#: takes ~73 bytes a voxel (16 float grids), so ~150 MB here, plus the ring (8 % on the sample
+#: tree at k = 3, 60 % on the bush).
+MAX_RECONSTRUCTED_VOXELS = 1 << 21
+#: Version of the reconstruction policy, stored in the derived file's parameters: a file of
+#: another version (or none) is derived again.
+RECONSTRUCTION_VERSION = 1
+#: The metadata key holding {"version", "supersample", "dilation"}.
+RECONSTRUCTION_KEY = "cycles_reconstruction"
 
 
 def path_for(prefix) -> str:
@@ -44,7 +76,8 @@ def has_grids(path, names=sggx.VOLUME_GRIDS) -> bool:
 
 def is_current(prefix) -> bool:
     """Whether ``PREFIX.directional.vdb`` exists, belongs to the pair (same pair id as the
-    sidecar) and carries every grid of ``core.sggx.VOLUME_GRIDS``."""
+    sidecar), carries every grid of ``core.sggx.VOLUME_GRIDS`` and was reconstructed by this
+    version's policy (``RECONSTRUCTION_VERSION``)."""
     target = path_for(prefix)
     if not os.path.isfile(target):
         return False
@@ -53,7 +86,9 @@ def is_current(prefix) -> bool:
         meta = vdb.read_vdb_metadata(target)
     except FormatError:  # a corrupt derived file is made again; a corrupt sidecar fails in ensure
         return False
-    return meta["pair_id"] == header.get("pair_id") and set(sggx.VOLUME_GRIDS) <= set(meta["grids"])
+    rec = meta["metadata"].get(RECONSTRUCTION_KEY) if isinstance(meta["metadata"], dict) else None
+    return (meta["pair_id"] == header.get("pair_id") and set(sggx.VOLUME_GRIDS) <= set(meta["grids"])
+            and isinstance(rec, dict) and rec.get("version") == RECONSTRUCTION_VERSION)
 
 
 def ensure(prefix) -> str:
@@ -86,8 +121,107 @@ def write(prefix, texture, pair_id: str | None = None) -> str:
     target = path_for(prefix)
     if pair_id is None:
         pair_id = sidecar.read_declared(store.paths(prefix)[1])[0]["pair_id"]
-    vdb.write_vdb(target, texture.grid, texture.voxels, density=texture.isotropic_density(),
-                  color=texture.mean_color(), metadata={"kind": str(texture.kind),
-                                                        "params": dict(texture.params)},
-                  pair_id=pair_id, extra=sggx.volume_grids(texture))
+    k = supersample_for(len(texture.voxels))
+    grid, voxels, density, color, index, extra = reconstruct(
+        texture.grid, texture.voxels, texture.isotropic_density(), texture.mean_color(),
+        sggx.volume_grids(texture), k)
+    vdb.write_vdb(target, grid, voxels, density=density, color=color, index=index,
+                  metadata={"kind": str(texture.kind), "params": dict(texture.params),
+                            RECONSTRUCTION_KEY: {"version": RECONSTRUCTION_VERSION,
+                                                 "supersample": k, "dilation": 1}},
+                  pair_id=pair_id, extra=extra)
     return target
+
+
+def supersample_for(n_voxels: int) -> int:
+    """The supersampling of a derived file of ``n_voxels`` voxels: ``SUPERSAMPLE``, lowered
+    while k^3 n passes ``MAX_RECONSTRUCTED_VOXELS``."""
+    k = max(int(SUPERSAMPLE), 1)
+    while k > 1 and k ** 3 * int(n_voxels) > MAX_RECONSTRUCTED_VOXELS:
+        k -= 1
+    return k
+
+
+#: The 26 neighbours of a voxel (trilinear lookups pick among a cell's eight corners).
+_NEIGHBOURS = np.array([(i, j, l) for i in (-1, 0, 1) for j in (-1, 0, 1) for l in (-1, 0, 1)
+                        if (i, j, l) != (0, 0, 0)], dtype=np.int64)
+
+
+def reconstruct(grid: Grid, voxels, density, color, extra: dict, k: int):
+    """What the derived file holds for Cycles' lookups (module docstring): each voxel as k^3
+    voxels of edge h / k (density / k, the SGGX entries / k^2, colours and side terms as they
+    are), then one ring of voxels around them (in a grid padded by one voxel) with density
+    and S zero, colour and side terms the density-weighted mean of their occupied neighbours'
+    (the plain mean where those are all empty). Returns (grid, voxels, density, color, index,
+    extra) for ``core.vdb.write_vdb``; index: each new voxel's source record."""
+    k = int(k)
+    voxels = np.asarray(voxels, dtype=np.int64)
+    density = np.asarray(density, dtype=np.float64).reshape(-1)
+    color = np.asarray(color, dtype=np.float64).reshape(-1, 3)
+    s_names = [n for n in sggx.GRIDS if n in extra]
+    c_names = [n for n in extra if n not in s_names]  # colour-like: side terms, anything else
+    fine = Grid(tuple(np.asarray(grid.origin, dtype=np.float64) - grid.h / k),
+                grid.h / k, tuple(int(d) * k + 2 for d in grid.dims))
+    # supersample: voxel v -> its k^3 children, in the padded fine grid
+    sub = np.stack(np.meshgrid(*(np.arange(k),) * 3, indexing="ij"), axis=-1).reshape(-1, 3)
+    ijk = (grid.unravel(voxels).astype(np.int64) * k + 1)[:, None, :] + sub[None, :, :]
+    lin = fine.ravel(ijk.reshape(-1, 3))
+    src = np.repeat(np.arange(len(voxels)), len(sub))
+    order = np.argsort(lin, kind="stable")
+    lin, src = lin[order], src[order]
+    # the ring: empty voxels with an occupied neighbour (all inside the padded grid)
+    fijk = fine.unravel(lin).astype(np.int64)
+    ring = []
+    for d in _NEIGHBOURS:  # 26 passes, each over the children (a (V k^3, 26) array is too big)
+        nb = fine.ravel(fijk + d)
+        ring.append(nb[~_member(nb, lin)])
+    ring = np.unique(np.concatenate(ring))
+    rijk = fine.unravel(ring).astype(np.int64)
+    n = len(ring)
+    cols = [color[:, c] for c in range(3)] + [np.asarray(extra[name], dtype=np.float64).reshape(-1)
+                                                 for name in c_names]
+    wsum, wcount = np.zeros(n), np.zeros(n)
+    acc_w, acc_n = np.zeros((n, len(cols))), np.zeros((n, len(cols)))
+    best_w, best_src = np.full(n, -1.0), np.zeros(n, dtype=np.int64)
+    for d in _NEIGHBOURS:  # 26 passes over the ring
+        nb = fine.ravel(rijk + d)
+        pos = np.minimum(np.searchsorted(lin, nb), max(len(lin) - 1, 0))
+        hit = _member(nb, lin)
+        r, s = np.nonzero(hit)[0], src[pos[hit]]
+        w = density[s]
+        wsum += np.bincount(r, w, minlength=n)
+        wcount += np.bincount(r, minlength=n)
+        for j, c in enumerate(cols):
+            acc_w[:, j] += np.bincount(r, c[s] * w, minlength=n)
+            acc_n[:, j] += np.bincount(r, c[s], minlength=n)
+        better = w > best_w[r]  # r is unique within one pass
+        best_w[r[better]], best_src[r[better]] = w[better], s[better]
+    ring_vals = np.where((wsum > 0)[:, None], acc_w / np.maximum(wsum, 1e-300)[:, None],
+                         acc_n / np.maximum(wcount, 1.0)[:, None])
+    all_lin = np.concatenate([lin, ring])
+    order = np.argsort(all_lin, kind="stable")
+
+    def merged(inside, outside):
+        return np.concatenate([inside, outside])[order]
+
+    out_density = merged(density[src] / k, np.zeros(len(ring)))
+    out_color = merged(color[src], ring_vals[:, :3])
+    out_index = merged(src, best_src).astype(np.int32)
+    out_extra = {}
+    for n in extra:
+        a = np.asarray(extra[n], dtype=np.float64).reshape(-1)
+        if n in s_names:
+            out_extra[n] = merged(a[src] / k ** 2, np.zeros(len(ring))).astype(np.float32)
+        else:
+            j = 3 + c_names.index(n)
+            out_extra[n] = merged(a[src], ring_vals[:, j]).astype(np.float32)
+    return (fine, all_lin[order], out_density.astype(np.float32), out_color.astype(np.float32),
+            out_index, out_extra)
+
+
+def _member(a, sorted_b):
+    """Whether each of ``a`` is in the sorted array ``sorted_b``."""
+    if len(sorted_b) == 0:
+        return np.zeros(len(a), dtype=bool)
+    pos = np.minimum(np.searchsorted(sorted_b, a), len(sorted_b) - 1)
+    return sorted_b[pos] == a

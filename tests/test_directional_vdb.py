@@ -6,7 +6,7 @@ import os
 import numpy as np
 import pytest
 
-from core import directional_vdb as D, sggx, store, vdb as V
+from core import directional_vdb as D, sggx, side_color, store, vdb as V
 from core.bake import bake
 from core.errors import InputError
 from core.grid import Grid
@@ -39,14 +39,33 @@ def test_save_writes_no_directional_grids_and_ensure_derives_them(tmp_path):
     meta = V.read_vdb_metadata(path)
     assert set(sggx.VOLUME_GRIDS) <= set(meta["grids"])
     assert meta["pair_id"] == V.read_vdb_metadata(prefix + ".vdb")["pair_id"]
-    # the grids are the fit of the texture the pair holds, on the same active voxels
+    # the grids are the fit of the texture the pair holds, each voxel held as k^3 voxels of
+    # edge h / k (S / k^2, density / k) and a ring of empty voxels around them
     loaded = store.load(prefix)
     want = sggx.volume_grids(loaded)
+    k = D.supersample_for(len(loaded.voxels))
+    assert k == D.SUPERSAMPLE > 1
+    assert meta["metadata"][D.RECONSTRUCTION_KEY] == {"version": D.RECONSTRUCTION_VERSION,
+                                                      "supersample": k, "dilation": 1}
+    assert meta["h"] == pytest.approx(loaded.grid.h / k)
+    assert np.allclose(meta["origin"], loaded.grid.lower - loaded.grid.h / k)
+    fine = meta["grid"]
+    corner = loaded.grid.unravel(loaded.voxels) * k + 1  # each voxel's first child
+    for off in ((0, 0, 0), (k - 1, k - 1, k - 1), (0, k - 1, 0)):
+        ijk = corner + np.array(off)
+        for name in sggx.GRIDS:
+            assert np.allclose(_grid_values(path, name, ijk), want[name] / k ** 2, rtol=1e-6,
+                               atol=1e-9), name
+        assert np.allclose(_grid_values(path, "density", ijk), loaded.isotropic_density() / k,
+                           rtol=1e-6)
     info = V.read_vdb(path)
-    assert np.array_equal(info["voxels"], loaded.voxels)
-    ijk = loaded.grid.unravel(loaded.voxels)
-    for name in sggx.GRIDS:
-        assert np.allclose(_grid_values(path, name, ijk), want[name], rtol=1e-6, atol=1e-9), name
+    children = len(loaded.voxels) * k ** 3
+    assert len(info["voxels"]) > children  # the ring
+    d = np.asarray(info["density"])
+    assert (d > 0).sum() == (loaded.isotropic_density() > 0).sum() * k ** 3
+    # the extinction is kept: sum of density x h^2 (a column's depth times its area)
+    assert (d.astype(np.float64) * fine.h ** 2).sum() == pytest.approx(
+        (loaded.isotropic_density() * loaded.grid.h ** 2).sum(), rel=1e-5)
     assert np.abs(want["sggx_zz"]).max() > 0  # horizontal flakes: S_zz carries the density
     assert not [p for p in os.listdir(tmp_path) if ".tmp" in p]
 
@@ -65,6 +84,22 @@ def test_a_current_file_is_reused_and_a_new_bake_makes_it_again(tmp_path):
     D.ensure(prefix)
     assert D.is_current(prefix)
     assert V.read_vdb_metadata(path)["pair_id"] == V.read_vdb_metadata(prefix + ".vdb")["pair_id"]
+
+
+def test_a_file_of_another_reconstruction_is_made_again(tmp_path):
+    # a derived file written before the reconstruction (session 6: the bake's voxels as they
+    # are) carries every grid and the pair id, and is derived again
+    tex = _texture()
+    prefix = str(tmp_path / "f")
+    store.save(prefix, tex)
+    pair_id = V.read_vdb_metadata(prefix + ".vdb")["pair_id"]
+    V.write_vdb(D.path_for(prefix), tex.grid, tex.voxels, density=tex.isotropic_density(),
+                color=tex.mean_color(), metadata={"kind": tex.kind, "params": tex.params},
+                pair_id=pair_id, extra=sggx.volume_grids(tex))
+    assert not D.is_current(prefix)
+    D.ensure(prefix)
+    assert D.is_current(prefix)
+    assert V.read_vdb_metadata(D.path_for(prefix))["h"] < tex.grid.h
 
 
 def test_a_corrupt_derived_file_is_made_again(tmp_path):
@@ -157,3 +192,51 @@ def test_a_folder_in_the_derived_files_place_is_refused_before_the_fit(tmp_path,
         D.ensure(prefix)
     assert not fitted
     assert sorted(os.listdir(tmp_path)) == ["f.a3t", "f.directional.vdb", "f.vdb"]
+
+
+def _two_voxels():
+    g = Grid((0.0, 0.0, 0.0), 0.1, (4, 4, 4))
+    vox = np.sort(g.ravel(np.array([[1, 1, 1], [2, 1, 1]])))
+    extra = {**{n: np.array([1.0, 4.0]) for n in sggx.GRIDS},
+             **{n: np.array([0.5, -0.5]) for n in side_color.GRIDS}}
+    return g, vox, np.array([1.0, 3.0]), np.array([[1.0, 0, 0], [0, 0, 1.0]]), extra
+
+
+def test_reconstruct_supersamples_and_dilates_exactly():
+    g, vox, dens, col, extra = _two_voxels()
+    for k in (1, 2, 3):
+        fine, fv, d, c, idx, ex = D.reconstruct(g, vox, dens, col, extra, k)
+        assert fine.h == pytest.approx(g.h / k)
+        assert np.allclose(fine.lower, g.lower - g.h / k)  # padded by one new voxel
+        assert np.all(np.diff(fv) > 0)
+        # the block of 2k x k x k children and its ring: (2k + 2) x (k + 2) x (k + 2)
+        assert len(fv) == (2 * k + 2) * (k + 2) ** 2
+        inside = d > 0
+        assert inside.sum() == 2 * k ** 3
+        assert (d * fine.h ** 2).sum() == pytest.approx((dens * g.h ** 2).sum())  # the depth kept
+        src = idx[inside]
+        assert np.allclose(d[inside], dens[src] / k)
+        assert np.allclose(ex["sggx_xx"][inside], extra["sggx_xx"][src] / k ** 2)
+        assert np.all(ex["sggx_zz"][~inside] == 0)  # S (extinction) is not dilated
+        assert np.allclose(c[inside], col[src])
+        # every ring voxel: the density-weighted mean colour and side term of the children
+        # among its 26 neighbours (brute force over this small block)
+        ijk = fine.unravel(fv)
+        occupied = {tuple(p): n for n, p in enumerate(ijk) if inside[n]}
+        mixed = 0
+        for n in np.nonzero(~inside)[0]:
+            nbs = [occupied[q] for q in (tuple(ijk[n] + o) for o in D._NEIGHBOURS) if q in occupied]
+            assert nbs, "a ring voxel without an occupied neighbour"
+            w = d[nbs] / d[nbs].sum()
+            assert np.allclose(c[n], w @ c[nbs], atol=1e-6)
+            assert np.allclose(ex["side_x"][n], w @ ex["side_x"][nbs], atol=1e-6)
+            mixed += len(set(idx[nbs])) > 1
+        assert mixed > 0  # some ring voxels border both
+
+
+def test_the_supersampling_is_lowered_for_large_files(monkeypatch):
+    monkeypatch.setattr(D, "SUPERSAMPLE", 3)
+    monkeypatch.setattr(D, "MAX_RECONSTRUCTED_VOXELS", 1000)
+    assert D.supersample_for(37) == 3  # 27 x 37 <= 1000
+    assert D.supersample_for(38) == 2  # 27 x 38 > 1000 >= 8 x 38
+    assert D.supersample_for(126) == 1

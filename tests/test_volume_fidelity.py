@@ -16,6 +16,9 @@ preview and against the polygons in Cycles, from the same camera and sun
   Volume looks like the default preview, what Render Preview shows: coverage and mean colour
   within 10 % (issue 13; measured 1.4 / 9.6 % near, 4.9 / 6.4 % far). Not on the real assets
   (decorativePlant 47 %, bush 16-18 % mean colour: docs/fidelity.md).
+* Directional material against the polygons (issue 15): the bush near, coverage within 5 %,
+  luminance within 10 % (measured +4.4 / +2.5 % with the derived file's reconstruction,
+  core.directional_vdb; +11.9 / -11.4 % before it).
 """
 from __future__ import annotations
 
@@ -50,6 +53,15 @@ def _sample_tree():
     from core.samples import make_tree
 
     return make_tree(seed=0)
+
+
+def _real(name):
+    from core.cli import read_mesh
+
+    path = REAL / name / f"{name}.obj"
+    if not path.is_file():
+        pytest.skip(f"shared real assets not found at {REAL}")
+    return read_mesh(str(path), scale=0.01, y_up=True)
 
 
 def _decorative_plant():
@@ -109,6 +121,17 @@ def test_directional_tree_looks_like_the_default_preview(tmp_path):
     lobe = vc.summary(vc.render_volume(prefix, scene, spp=SPP, material="DIRECTIONAL",
                                        script_inputs={"UseLight": 0}))
     assert vc.bias(lobe, preview)["color_pct"] > 20
+
+
+def test_directional_bush_looks_like_its_polygons(tmp_path):
+    mesh = diffuse_only(_real("bush"))
+    prefix = str(tmp_path / "b")
+    vc.bake_to(mesh, prefix, 50)
+    scene = vc.near_far(mesh, SIZE)["near"]
+    poly = vc.summary(render_polygons(mesh, scene, spp=SPP))
+    vol = vc.summary(vc.render_volume(prefix, scene, spp=SPP, material="DIRECTIONAL"))
+    b = vc.bias(vol, poly)
+    assert abs(b["coverage_pct"]) < 5 and abs(b["luminance_pct"]) < 10, b
 
 
 def test_views_that_match_none_of_a_cases_views_are_refused(capsys):
