@@ -3,7 +3,7 @@
     .venv/bin/python bench/fidelity_real.py [--assets bush palm ...] [--views near far]
         [--types improved:24 basic:24 isotropic] [--spp 64] [--quick] [--out DIR]
         [--sweep-asset bush] [--sweep 32 256] [--sheets] [--hotspot auto]
-        [--bake-opt KEY=VALUE ...] [--render-opt KEY=VALUE ...] [--plain] [--json]
+        [--bake-opt KEY=VALUE ...] [--render-opt KEY=VALUE ...] [--plain] [--in-memory] [--json]
 
 Assets: the folders of ``../shared/data/real`` (OBJ + MTL as shipped, centimetres, +Y up:
 read with scale 0.01 and y_up) and ``tree`` (core.samples' sample tree). Views (camera framed
@@ -18,7 +18,9 @@ front-left, black world):
   samples=1`` for the old figures).
 
 Each texture type is baked from the mesh with ks = 0 (Cycles renders Diffuse BSDFs,
-``cycles_reference.diffuse_only``) and rendered by the ray marcher; rows give the luminance
+``cycles_reference.diffuse_only``), written to disk and read back as a user's render reads it
+(the sidecar rounds areas, colours and correlation codes; ``--in-memory`` renders the bake's
+own arrays instead), and rendered by the ray marcher; rows give the luminance
 bias and coverage (mean alpha) bias in % of Cycles' mean, alpha and RGB RMSE on 4x
 box-downsampled images, bake and render seconds. The sweep adds the near view of one asset
 at 32^3 and 256^3 (``--sweep-types``, improved:24 by default).
@@ -193,7 +195,13 @@ def row_metrics(ref, img) -> dict:
             "rgb_rmse_down4": float(np.sqrt(np.mean((b[..., :3] - a[..., :3]) ** 2)))}
 
 
-def bake_and_render(mesh_d, scene, type_str, resolution, bake_opts, render_opts):
+def bake_and_render(mesh_d, scene, type_str, resolution, bake_opts, render_opts, stored=True):
+    """Bake, then render what a user renders: the texture written to disk and read back
+    (``stored``; the sidecar rounds areas, colours and correlation codes), or the bake's own
+    arrays in memory (``stored=False``)."""
+    import tempfile
+
+    from core import store
     from core.bake import bake
     from core.grid import Grid
     from core.render import render
@@ -205,24 +213,32 @@ def bake_and_render(mesh_d, scene, type_str, resolution, bake_opts, render_opts)
     t0 = time.perf_counter()
     baked = bake(mesh_d, grid, kind=kind, points=points, **bake_opts)
     t1 = time.perf_counter()
+    texture, t_render = baked.texture, t1
+    if stored:
+        with tempfile.TemporaryDirectory(prefix="fidelity_real_") as tmp:
+            prefix = os.path.join(tmp, "texture")
+            store.save(prefix, texture)
+            texture = store.load(prefix)
+        t_render = time.perf_counter()  # the seconds leave the round trip out
     opts = dict(render_opts)
     if opts.get("hotspot") == "auto":
         opts["hotspot"] = mesh_d.facet_size()
-    img = np.asarray(render(baked.texture, load_scene(scene), **opts), dtype=np.float32)
+    img = np.asarray(render(texture, load_scene(scene), **opts), dtype=np.float32)
     t2 = time.perf_counter()
-    return img, t1 - t0, t2 - t1, baked.stats
+    return img, t1 - t0, t2 - t_render, baked.stats
 
 
 def run(assets=ASSETS, views=("near", "far"), types=TYPES, spp=64, quick=False, out_dir=None,
         sweep_asset="bush", sweep=(32, 256), sweep_types=("improved:24",), bake_opts=None,
-        render_opts=None, real_dir=REAL, log=print, cache_dir=None) -> dict:
+        render_opts=None, real_dir=REAL, log=print, cache_dir=None, stored=True) -> dict:
     from bench.cycles_reference import diffuse_only
 
     out_dir = out_dir or os.path.join(ROOT, "out", "fidelity_real")
     cache_dir = cache_dir or os.path.join(out_dir, "cycles")
     table = QUICK_VIEWS if quick else VIEWS
     bake_opts, render_opts = dict(bake_opts or {}), dict(render_opts or {})
-    doc = {"bench": "fidelity_real", "quick": quick, "spp": spp, "bake_options": bake_opts,
+    doc = {"bench": "fidelity_real", "quick": quick, "spp": spp, "stored": stored,
+           "bake_options": bake_opts,
            "render_options": render_opts, "views": {v: table[v] for v in views}, "rows": []}
     if quick:
         sweep = tuple(max(4, r // 8) for r in sweep)
@@ -246,7 +262,7 @@ def run(assets=ASSETS, views=("near", "far"), types=TYPES, spp=64, quick=False, 
             log(f"  {asset} {view} {t} at {resolution}^3")
             img, bake_s, render_s, stats = bake_and_render(
                 mesh_d, scene, t, resolution, bake_opts,
-                dict({"samples": table[view]["samples"]}, **render_opts))
+                dict({"samples": table[view]["samples"]}, **render_opts), stored)
             row = {"asset": asset, "view": view, "type": t, "resolution": resolution,
                    "image": table[view]["size"], "faces": int(mesh_d.n_faces),
                    "samples": int(render_opts.get("samples", table[view]["samples"])),
@@ -310,6 +326,8 @@ def main(argv=None) -> int:
     p.add_argument("--cache", default=None,
                    help="folder of the cached Cycles references (default OUT/cycles)")
     p.add_argument("--json", action="store_true", help="print the JSON document, not the table")
+    p.add_argument("--in-memory", action="store_true",
+                   help="render the bake's arrays, not the texture written and read back")
     a = p.parse_args(argv)
     for t in a.types + a.sweep_types:
         if parse_type(t)[0] not in ("improved", "basic", "isotropic"):
@@ -324,7 +342,8 @@ def main(argv=None) -> int:
         bake_opts["model"] = "plain"
     log = (lambda s: print(s, file=sys.stderr, flush=True))
     doc = run(a.assets, a.views, a.types, a.spp, a.quick, a.out, a.sweep_asset,
-              tuple(a.sweep), tuple(a.sweep_types), bake_opts, render_opts, a.real, log, a.cache)
+              tuple(a.sweep), tuple(a.sweep_types), bake_opts, render_opts, a.real, log, a.cache,
+              not a.in_memory)
     print(json.dumps(doc, indent=1) if a.json else markdown(doc))
     return 0
 

@@ -82,6 +82,14 @@ def test_fidelity_real_smoke_and_cache(tmp_path):
     assert [r["luminance_bias_pct"] for r in second["rows"]] == pytest.approx(
         [r["luminance_bias_pct"] for r in rows], abs=1e-9)
     assert "| tree | far | improved:24 |" in fidelity_real.markdown(first)
+    # by default the bench renders the texture as written to disk and read back; the
+    # sidecar's rounding moves the picture, by little
+    assert first["stored"] is True
+    memory = fidelity_real.run(**dict(kw, types=("improved:24",), sweep=(), stored=False))
+    assert memory["stored"] is False
+    lum = [r["luminance_bias_pct"] for r in (rows[0], memory["rows"][0])]
+    assert lum[0] != lum[1]
+    assert lum[0] == pytest.approx(lum[1], abs=1.0)
 
 
 def test_framed_scene_fits_the_mesh():
