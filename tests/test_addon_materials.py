@@ -85,6 +85,19 @@ def _principled(nt, rgb):
     return p
 
 
+def _mix_shader(nt, out, first, second, fac):
+    """A Mix Shader of two BSDF nodes into the output's Surface; ``fac`` a number or a socket."""
+    mix = nt.nodes.new("ShaderNodeMixShader")
+    if isinstance(fac, (int, float)):
+        mix.inputs["Fac"].default_value = fac
+    else:
+        nt.links.new(fac, mix.inputs["Fac"])
+    nt.links.new(first.outputs["BSDF"], mix.inputs[1])
+    nt.links.new(second.outputs["BSDF"], mix.inputs[2])
+    nt.links.new(mix.outputs["Shader"], out.inputs["Surface"])
+    return mix
+
+
 # -- Mix Shader ---------------------------------------------------------------------------------
 
 def test_mix_of_principled_and_translucent_blends_the_colours(gather):
@@ -94,11 +107,7 @@ def test_mix_of_principled_and_translucent_blends_the_colours(gather):
     p.inputs["Specular IOR Level"].default_value = 0.5
     tr = nt.nodes.new("ShaderNodeBsdfTranslucent")
     tr.inputs["Color"].default_value = (0.0, 0.4, 0.0, 1.0)
-    mix = nt.nodes.new("ShaderNodeMixShader")
-    mix.inputs["Fac"].default_value = 0.25
-    nt.links.new(p.outputs["BSDF"], mix.inputs[1])
-    nt.links.new(tr.outputs["BSDF"], mix.inputs[2])
-    nt.links.new(mix.outputs["Shader"], out.inputs["Surface"])
+    _mix_shader(nt, out, p, tr, 0.25)
     obj.data.materials.append(mat)
     mesh, warnings = _gather(gather, obj)
     m = mesh.materials[0]
@@ -119,11 +128,7 @@ def test_mix_shader_sharing_a_texture_keeps_it_exactly(gather):
         nt.links.new(_tex(nt, img).outputs["Color"], mul.inputs[6])
         mul.inputs[7].default_value = (0.2, 0.6, 0.2, 1.0) if bsdf is p else (0.6, 0.6, 0.2, 1.0)
         nt.links.new(mul.outputs[2], bsdf.inputs[socket])
-    mix = nt.nodes.new("ShaderNodeMixShader")
-    mix.inputs["Fac"].default_value = 0.5
-    nt.links.new(p.outputs["BSDF"], mix.inputs[1])
-    nt.links.new(tr.outputs["BSDF"], mix.inputs[2])
-    nt.links.new(mix.outputs["Shader"], out.inputs["Surface"])
+    _mix_shader(nt, out, p, tr, 0.5)
     obj.data.materials.append(mat)
     mesh, warnings = _gather(gather, obj)
     m = mesh.materials[0]
@@ -140,58 +145,35 @@ def test_mix_shader_texture_factor_is_the_image_mean(gather):
     fac[:1, :, :3] = 1.0  # a quarter white: mean luminance 0.25
     img = _image("factor", fac, non_color=True)
     a, b = _principled(nt, (1, 0, 0)), _principled(nt, (0, 0, 1))
-    mix = nt.nodes.new("ShaderNodeMixShader")
-    nt.links.new(_tex(nt, img).outputs["Color"], mix.inputs["Fac"])
-    nt.links.new(a.outputs["BSDF"], mix.inputs[1])
-    nt.links.new(b.outputs["BSDF"], mix.inputs[2])
-    nt.links.new(mix.outputs["Shader"], out.inputs["Surface"])
+    _mix_shader(nt, out, a, b, _tex(nt, img).outputs["Color"])
     obj.data.materials.append(mat)
     mesh, warnings = _gather(gather, obj)
     assert warnings == []
     assert mesh.materials[0].kd == pytest.approx((0.75, 0.0, 0.25), abs=1e-5)
 
 
-def test_mix_with_transparent_by_an_image_is_a_cut_out(gather):
+@pytest.mark.parametrize("transparent_on_top, transparent_columns, opaque, rel", [
+    (True, 2, 0.5, 0.1),      # factor 1 shows the Principled: the image's alpha is the opacity
+    (False, 1, 0.25, 0.15),   # Transparent on the bottom socket: opacity 1 - image, not 0.75
+])
+def test_mix_with_transparent_by_an_image_is_a_cut_out(gather, transparent_on_top,
+                                                         transparent_columns, opaque, rel):
     obj = _quads(1)
     mat, nt, out = _material("cut-out")
     alpha = np.ones((4, 4, 4), np.float32)
-    alpha[:, :2, 3] = 0.0  # left half transparent
+    alpha[:, :transparent_columns, 3] = 0.0
     img = _image("card", alpha)
     p = _principled(nt, (0.2, 0.5, 0.1))
     tr = nt.nodes.new("ShaderNodeBsdfTransparent")
-    mix = nt.nodes.new("ShaderNodeMixShader")
-    nt.links.new(_tex(nt, img).outputs["Alpha"], mix.inputs["Fac"])
-    nt.links.new(tr.outputs["BSDF"], mix.inputs[1])
-    nt.links.new(p.outputs["BSDF"], mix.inputs[2])
-    nt.links.new(mix.outputs["Shader"], out.inputs["Surface"])
+    first, second = (tr, p) if transparent_on_top else (p, tr)
+    _mix_shader(nt, out, first, second, _tex(nt, img).outputs["Alpha"])
     obj.data.materials.append(mat)
     mesh, warnings = _gather(gather, obj)
     m = mesh.materials[0]
     assert warnings == [] and m.kd == pytest.approx((0.2, 0.5, 0.1))
-    np.testing.assert_array_equal(m.image[..., 3], alpha[..., 3])
-    assert _opaque_share(mesh) == pytest.approx(0.5, rel=0.1)  # half the quad is opaque
-
-
-def test_mix_with_transparent_on_the_bottom_inverts_the_cut_out(gather):
-    """Transparent on the bottom socket: factor 1 is transparent, the opacity is 1 - image."""
-    obj = _quads(1)
-    mat, nt, out = _material("inverted cut-out")
-    alpha = np.ones((4, 4, 4), np.float32)
-    alpha[:, :1, 3] = 0.0  # a quarter 0: that quarter shows the Principled (top socket)
-    img = _image("card", alpha)
-    p = _principled(nt, (0.2, 0.5, 0.1))
-    tr = nt.nodes.new("ShaderNodeBsdfTransparent")
-    mix = nt.nodes.new("ShaderNodeMixShader")
-    nt.links.new(_tex(nt, img).outputs["Alpha"], mix.inputs["Fac"])
-    nt.links.new(p.outputs["BSDF"], mix.inputs[1])
-    nt.links.new(tr.outputs["BSDF"], mix.inputs[2])
-    nt.links.new(mix.outputs["Shader"], out.inputs["Surface"])
-    obj.data.materials.append(mat)
-    mesh, warnings = _gather(gather, obj)
-    m = mesh.materials[0]
-    assert warnings == [] and m.kd == pytest.approx((0.2, 0.5, 0.1))
-    np.testing.assert_array_equal(m.image[..., 3], 1.0 - alpha[..., 3])
-    assert _opaque_share(mesh) == pytest.approx(0.25, rel=0.15)  # not 0.75
+    expected = alpha[..., 3] if transparent_on_top else 1.0 - alpha[..., 3]
+    np.testing.assert_array_equal(m.image[..., 3], expected)
+    assert _opaque_share(mesh) == pytest.approx(opaque, rel=rel)
 
 
 # -- a separate opacity map ----------------------------------------------------------------------
@@ -379,11 +361,7 @@ def test_what_is_not_read_gives_one_warning_naming_the_material(gather):
     fresnel = nt.nodes.new("ShaderNodeFresnel")
     noise = nt.nodes.new("ShaderNodeTexNoise")
     nt.links.new(noise.outputs["Color"], a.inputs["Base Color"])
-    mix = nt.nodes.new("ShaderNodeMixShader")
-    nt.links.new(fresnel.outputs["Fac"], mix.inputs["Fac"])
-    nt.links.new(a.outputs["BSDF"], mix.inputs[1])
-    nt.links.new(b.outputs["BSDF"], mix.inputs[2])
-    nt.links.new(mix.outputs["Shader"], out.inputs["Surface"])
+    _mix_shader(nt, out, a, b, fresnel.outputs["Fac"])
     obj.data.materials.append(mat)
     mesh, warnings = _gather(gather, obj)
     assert len(warnings) == 1, warnings
@@ -545,11 +523,7 @@ def test_constant_opacity_scales_an_image_alpha_and_a_transparent_mix(gather):
     nt.links.new(tex.outputs["Color"], p.inputs["Base Color"])
     nt.links.new(tex.outputs["Alpha"], p.inputs["Alpha"])
     tr = nt.nodes.new("ShaderNodeBsdfTransparent")
-    mix = nt.nodes.new("ShaderNodeMixShader")
-    mix.inputs["Fac"].default_value = 0.3  # 30 % Transparent on the bottom: opacity 0.7
-    nt.links.new(p.outputs["BSDF"], mix.inputs[1])
-    nt.links.new(tr.outputs["BSDF"], mix.inputs[2])
-    nt.links.new(mix.outputs["Shader"], out.inputs["Surface"])
+    _mix_shader(nt, out, p, tr, 0.3)  # 30 % Transparent on the bottom: opacity 0.7
     obj.data.materials.append(mat)
     mesh, warnings = _gather(gather, obj)
     assert warnings == []
@@ -712,12 +686,8 @@ def test_cut_out_mixed_with_an_opaque_shader_keeps_the_opaque_share(gather, fac)
     nt.links.new(node.outputs["Alpha"], p.inputs["Alpha"])
     tr = nt.nodes.new("ShaderNodeBsdfTranslucent")
     nt.links.new(node.outputs["Color"], tr.inputs["Color"])
-    mix = nt.nodes.new("ShaderNodeMixShader")
-    mix.inputs["Fac"].default_value = fac
     out = next(n for n in nt.nodes if n.type == "OUTPUT_MATERIAL")
-    nt.links.new(p.outputs["BSDF"], mix.inputs[1])
-    nt.links.new(tr.outputs["BSDF"], mix.inputs[2])
-    nt.links.new(mix.outputs["Shader"], out.inputs["Surface"])
+    _mix_shader(nt, out, p, tr, fac)
     _, coverage = _cycles_colour_and_coverage(obj)
     assert coverage == pytest.approx((1 - fac) * 0.5 + fac, abs=0.03)
     mesh, warnings = _gather(gather, obj)
