@@ -264,7 +264,11 @@ def test_baking_again_keeps_the_directional_volume_current(addon, tmp_path):
     header = sidecar.read_declared(str(tmp_path / "plant.a3t"))[0]
     after = vdb.read_vdb_metadata(str(derived))
     assert after["pair_id"] == header["pair_id"] != before["pair_id"]
-    assert after["active_voxels"] == header["active_voxels"] != before["active_voxels"]
+    # the new texture's voxels, each as k^3 smaller ones for Cycles (core.directional_vdb)
+    k = after["metadata"]["cycles_reconstruction"]["supersample"]
+    assert after["h"] * k == pytest.approx(vdb.read_vdb_metadata(str(tmp_path / "plant.vdb"))["h"])
+    assert after["active_voxels"] > header["active_voxels"] * k ** 3
+    assert after["active_voxels"] != before["active_voxels"]
 
 
 def test_a_rewritten_directional_file_does_not_pass_for_the_bakes_vdb(addon, tmp_path):
