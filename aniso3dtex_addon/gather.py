@@ -73,9 +73,10 @@ at the active Material Output's Surface:
 * Textures are read through the mesh's UV map active for render (Cycles' default) or the
   layer a UV Map node names (or a vector attribute of that name, as Cycles looks it up; a
   missing one reads (0, 0), noted); a Vector fed by anything but a UV Map or the UV of
-  Texture Coordinate (a Mapping; either From Instancer) is noted, and so is an Extension
-  other than Repeat where the UVs leave [0, 1]. An Image Texture's Alpha output feeding a
-  colour is read as that grey.
+  Texture Coordinate (a Mapping; either From Instancer) is noted. The colour texture's
+  Extension (Repeat, Extend, Clip, Mirror) is the material's: the lookup reads the image
+  outside [0, 1] as it says. An Image Texture's Alpha output feeding a colour is read as
+  that grey.
 * Whatever is not read gives ONE warning per material naming it and what was used instead.
 * ``two_sided`` is the caller's setting (Blender renders faces two-sided), and off for a
   material with Backface Culling on.
@@ -90,6 +91,7 @@ import numpy as np
 from ..core.colorspace import srgb_to_linear
 from ..core.errors import InputError
 from ..core.mesh import Material, Mesh
+from ..core.texture_lookup import EXTENSIONS
 from ..core.meshio import _on_grid as on_grid  # one resampling (bilinear, Repeat) for both
 from . import strands
 from .blender_mesh import ks_from_level, n_from_roughness
@@ -118,9 +120,6 @@ CURVE_TYPE_NAMES = {0: "Catmull Rom", 1: "Poly", 2: "Bezier", 3: "NURBS"}
 MAX_DEPTH = 16
 #: Blender's colour -> float conversion (scene-linear Rec.709 luminance).
 LUMINANCE = np.array([0.2126, 0.7152, 0.0722])
-#: How far outside [0, 1] a UV may lie before a non-Repeat extension is noted (UVs placed
-#: exactly on the border carry float32 rounding).
-UV_SLACK = 1e-4
 #: Vertices transformed per block when placing instances (bounds the temporaries).
 PLACE_BLOCK = 1 << 20
 
@@ -491,8 +490,7 @@ def _face_uvs(me, ob, reads, mat_index, loops, cache):
     """(F, 3, 2) UVs of the triangles, each through the UV map its material's textures read:
     the map active for render (Cycles' default, not the one active for editing), or the layer
     a UV Map node names; None when no material is textured. A missing map reads (0, 0), as
-    Cycles reads it. An Image Texture extension other than Repeat gives a note where the
-    faces' UVs leave [0, 1] (the bake repeats every texture)."""
+    Cycles reads it."""
     if not any(r.material.image is not None for r in reads):
         return None
     nt = len(mat_index)
@@ -525,11 +523,6 @@ def _face_uvs(me, ob, reads, mat_index, loops, cache):
                 _note(cache, r.material.name, f"UV map {r.uv_map!r} not on "
                                               f"{ob.original.name!r}, read as (0, 0) as Cycles does")
                 uvs[sel] = 0.0
-        if r.extension != "REPEAT" and sel.any():
-            u = uvs[sel]
-            if ((u < -UV_SLACK) | (u > 1.0 + UV_SLACK)).any():
-                _note(cache, r.material.name, f"Image Texture extension {r.extension.title()} "
-                                              f"not read where the UVs leave 0-1, repeated")
     return uvs
 
 
@@ -763,7 +756,6 @@ class _Read(NamedTuple):
     material: Material
     attribute: str | None = None
     uv_map: str = ""  # '' = the UV map active for render
-    extension: str = "REPEAT"  # a texture's Image Texture extension other than Repeat
 
 
 def _read_material(bmat, two_sided, cache) -> _Read:
@@ -803,8 +795,15 @@ def _read_material(bmat, two_sided, cache) -> _Read:
     if any(t.uv_map != uv_map for t in textures):
         _note(cache, bmat.name, f"colour and opacity textures on different UV maps, using "
                                 f"{repr(uv_map) if uv_map else 'the render UV map'}")
-    extension = next((t.extension for t in textures if t.extension != "REPEAT"), "REPEAT")
-    cache[key] = _Read(mat, attribute, uv_map, extension)
+    if textures:  # the lookup reads the material's one image as its colour texture's extension
+        mat.extension = textures[0].extension if textures[0].extension in EXTENSIONS else "REPEAT"
+        if mat.extension != textures[0].extension:
+            _note(cache, bmat.name, f"Image Texture extension {textures[0].extension.title()} "
+                                    f"not read, repeated")
+        if any(t.extension != textures[0].extension for t in textures):
+            _note(cache, bmat.name, f"colour and opacity textures with different extensions, "
+                                    f"using the colour's ({mat.extension.title()})")
+    cache[key] = _Read(mat, attribute, uv_map)
     return cache[key]
 
 

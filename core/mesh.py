@@ -50,6 +50,9 @@ class Material:
     (H, W, 4) float32 linear RGBA, top row first, sampled at UV (u, v) with v = 0 at the
     bottom as in Blender and OBJ. The effective diffuse colour is ``kd * image.rgb`` (Blender
     multiplies a colour into the texture the same way) and ``image.a`` scales the area.
+    ``extension`` is how the image reads outside [0, 1] (Blender's Image Texture extension:
+    REPEAT, EXTEND, CLIP or MIRROR; an OBJ's textures repeat, as Blender's importer builds
+    them).
     """
 
     name: str = "default"
@@ -59,6 +62,7 @@ class Material:
     two_sided: bool = True
     kd_back: tuple | None = None
     image: np.ndarray | None = None
+    extension: str = "REPEAT"
 
     def back_color(self) -> tuple:
         return self.kd if self.kd_back is None else self.kd_back
@@ -249,6 +253,12 @@ class Mesh:
                 raise InputError(f"uvs must be (F, 3, 2) = ({len(f)}, 3, 2), got {self.uvs.shape}")
             if not np.all(np.isfinite(self.uvs)):
                 raise InputError(f"{int((~np.isfinite(self.uvs)).any(axis=(1, 2)).sum())} faces have NaN or infinite UVs")
+        from .texture_lookup import EXTENSIONS
+
+        bad = [m.name for m in self.materials if getattr(m, "extension", "REPEAT") not in EXTENSIONS]
+        if bad:
+            raise InputError(f"material {bad[0]!r} has an unknown image extension; use one of "
+                             f"{', '.join(EXTENSIONS)}")
         if self.colors is not None and self.colors.shape != (len(f), 3, 3):
             raise InputError(f"colors must be (F, 3, 3) = ({len(f)}, 3, 3), got {self.colors.shape}")
         return self

@@ -142,7 +142,7 @@ def surfels_from(sub: SubPolygons, mesh: Mesh, one_sided: bool = False) -> Surfe
         key = _image_key(mat.image)
         if key not in pyramids:
             pyramids[key] = MipPyramid(mat.image)
-        rgb, alpha = texture_means(sub, sel, mesh, pyramids[key])
+        rgb, alpha = texture_means(sub, sel, mesh, pyramids[key], mat.extension)
         if tint is None:  # float32: a colour factor, half the memory of float64
             tint = np.ones((len(face_mat), 3), dtype=np.float32)
         tint[sel] = rgb
@@ -169,10 +169,11 @@ def _image_key(image) -> tuple:
     return a.shape, a.dtype.str, hashlib.blake2b(a.data, digest_size=16).digest()
 
 
-def texture_means(sub: SubPolygons, sel: np.ndarray, mesh: Mesh, image):
+def texture_means(sub: SubPolygons, sel: np.ndarray, mesh: Mesh, image, extension="REPEAT"):
     """(rgb (P, 3) alpha-weighted mean colour, alpha (P,) mean or None for RGB images) of
     ``image`` (an array or its :class:`~core.texture_lookup.MipPyramid`) over the UV
-    footprints of pieces ``sel`` of ``sub`` (clipped with centroids) of ``mesh``.
+    footprints of pieces ``sel`` of ``sub`` (clipped with centroids) of ``mesh``, read
+    outside [0, 1] as ``extension`` (core.texture_lookup.EXTENSIONS).
 
     What a piece needs of its face (its UV-to-texel map and corners in voxel units) is
     computed once per face of the pieces' faces (core.texture_lookup.face_table)."""
@@ -184,7 +185,7 @@ def texture_means(sub: SubPolygons, sel: np.ndarray, mesh: Mesh, image):
     row = np.zeros(mesh.n_faces, dtype=np.intp)  # face -> its row of the table
     row[faces] = np.arange(len(faces))
     tri_vox = grid.to_voxel_units(mesh.vertices[mesh.faces[faces]])
-    table = face_table(mesh.uvs[faces], tri_vox, pyramid.size)
+    table = face_table(mesh.uvs[faces], tri_vox, pyramid.size, extension)
 
     # the blocks write into arrays allocated before them: no block leaves a result of its own
     # among the next blocks' temporaries (small long-lived chunks between freed ones kept the
@@ -194,7 +195,7 @@ def texture_means(sub: SubPolygons, sel: np.ndarray, mesh: Mesh, image):
 
     def block(a, b):
         s = sel[a:b]
-        rgb[a:b], al = piece_means(pyramid, table, row[sub.face[s]], mom[s])
+        rgb[a:b], al = piece_means(pyramid, table, row[sub.face[s]], mom[s], extension)
         if alpha is not None:
             alpha[a:b] = al
 
@@ -202,18 +203,41 @@ def texture_means(sub: SubPolygons, sel: np.ndarray, mesh: Mesh, image):
     return rgb, alpha
 
 
-def sample_image(image: np.ndarray, uv: np.ndarray) -> np.ndarray:
-    """Bilinear lookup of (H, W, C) ``image`` (top row first) at (P, 2) UVs, repeating
-    outside [0, 1] as Blender's Image Texture node does by default."""
+def sample_image(image: np.ndarray, uv: np.ndarray, extension: str = "REPEAT") -> np.ndarray:
+    """Bilinear lookup of (H, W, C) ``image`` (top row first) at (P, 2) UVs, outside [0, 1]
+    as Blender's Image Texture node reads with that ``extension``: REPEAT (its default) tiles
+    the image, EXTEND repeats the border texels, CLIP is 0 outside the image (a UV outside
+    [0, 1] reads 0, and so does a texel beyond the border), MIRROR tiles it mirrored."""
     h, w = image.shape[:2]
-    x = np.mod(uv[:, 0], 1.0) * w - 0.5
-    y = np.mod(1.0 - uv[:, 1], 1.0) * h - 0.5
+    if extension == "REPEAT":
+        x = np.mod(uv[:, 0], 1.0) * w - 0.5
+        y = np.mod(1.0 - uv[:, 1], 1.0) * h - 0.5
+    else:
+        x = uv[:, 0] * w - 0.5
+        y = (1.0 - uv[:, 1]) * h - 0.5
     x0, y0 = np.floor(x), np.floor(y)
     fx, fy = (x - x0)[:, None], (y - y0)[:, None]
-    x0 = x0.astype(np.int64) % w
-    y0 = y0.astype(np.int64) % h
-    x1, y1 = (x0 + 1) % w, (y0 + 1) % h
+    x0, y0 = x0.astype(np.int64), y0.astype(np.int64)
     img = np.asarray(image, dtype=np.float64)
-    top = img[y0, x0] * (1 - fx) + img[y0, x1] * fx
-    bottom = img[y1, x0] * (1 - fx) + img[y1, x1] * fx
-    return top * (1 - fy) + bottom * fy
+    if extension == "CLIP":  # (texels beyond the border: a zero texel past the last)
+        img = np.concatenate([img.reshape(h * w, -1), np.zeros((1, img.shape[2]))])
+
+    def texel(xi, yi):
+        if extension == "REPEAT":
+            return img[yi % h, xi % w]
+        if extension == "EXTEND":
+            return img[np.clip(yi, 0, h - 1), np.clip(xi, 0, w - 1)]
+        if extension == "MIRROR":
+            mx, my = xi % (2 * w), yi % (2 * h)
+            return img[np.where(my >= h, 2 * h - 1 - my, my), np.where(mx >= w, 2 * w - 1 - mx, mx)]
+        if extension == "CLIP":
+            inside = (xi >= 0) & (xi < w) & (yi >= 0) & (yi < h)
+            return img[np.where(inside, np.clip(yi, 0, h - 1) * w + np.clip(xi, 0, w - 1), h * w)]
+        raise ValueError(f"unknown image extension {extension!r}")
+
+    top = texel(x0, y0) * (1 - fx) + texel(x0 + 1, y0) * fx
+    bottom = texel(x0, y0 + 1) * (1 - fx) + texel(x0 + 1, y0 + 1) * fx
+    out = top * (1 - fy) + bottom * fy
+    if extension == "CLIP":
+        out[((uv < 0.0) | (uv > 1.0)).any(axis=1)] = 0.0
+    return out

@@ -4,7 +4,8 @@ Within a face the UV map is affine, so a clipped piece's UV footprint is the aff
 the piece itself: its centroid and its second moments (core.clip keeps both, without the
 outline) give the footprint's centre and covariance in texels. The mean of the image over
 the footprint is then read from a premultiplied-alpha mip pyramid (each level the box average
-of the image over cells of 2^k texels, wrapping as Blender's Image Texture node repeats):
+of the image over cells of 2^k texels; outside the image it reads as the Image Texture node's
+extension mode says, :data:`EXTENSIONS`):
 ``N`` taps along the footprint's long axis (N = its aspect, at most :data:`MAX_TAPS`), each a
 bilinear lookup at the level whose filter has the footprint's spread across (trilinear between
 two levels only where the wanted level is not near one, :data:`LEVEL_SNAP`). Premultiplied, so
@@ -48,6 +49,17 @@ MIN_SPACING = 1.5
 #: no trilinear at all: 0.0101).
 LEVEL_SNAP = 0.35
 
+#: Blender's Image Texture extension modes, as the lookup reads them outside the image:
+#: REPEAT tiles it, EXTEND repeats its border texels, CLIP is transparent black (texels
+#: outside the image are 0), MIRROR tiles it mirrored every other tile.
+EXTENSIONS = ("REPEAT", "EXTEND", "CLIP", "MIRROR")
+
+#: Footprints wider than this (texels, the trace of their covariance as a box width) read
+#: the pyramid's coarsest level at their centre: beyond it a few taps along the footprint
+#: cannot say more than the image's mean, and float32 positions, spreads and axes overflow
+#: or lose their fraction (UVs ~1e8 image widths across gave NaN).
+HUGE_FOOTPRINT = float(2 ** 20)
+
 _F = np.float32
 
 
@@ -86,7 +98,10 @@ class MipPyramid:
         # runs on contiguous arrays (gathering RGBA rows and splitting them cost 2.5x); each
         # level written into them as it is made (one level alive beside them: the build's
         # peak is the planes plus the image, not three copies of the pyramid)
-        self.planes = np.empty((4, int(n.sum())), np.float32)
+        # (one texel more, 0 in every channel: what CLIP reads outside the image)
+        self.planes = np.empty((4, int(n.sum()) + 1), np.float32)
+        self.zero = int(n.sum())
+        self.planes[:, self.zero] = 0.0
         lvl = pre
         for k, (lh, lw) in enumerate(sizes):
             cells = self.planes[:, self.base[k]:self.base[k] + n[k]].reshape(4, lh + 1, lw + 1)
@@ -117,17 +132,20 @@ class MipPyramid:
         b = int(self.base[k])
         return self.planes[:, b:b + (h + 1) * (w + 1)].T.reshape(h + 1, w + 1, 4)[:h, :w]
 
-    def footprint_mean(self, centre: np.ndarray, cov: np.ndarray, chord=None) -> np.ndarray:
+    def footprint_mean(self, centre: np.ndarray, cov: np.ndarray, chord=None,
+                       extension: str = "REPEAT") -> np.ndarray:
         """(P, 4) premultiplied RGBA mean of the image over footprints of base-texel centre
         ``centre`` (P, 2) (x right, y down) and covariance ``cov`` (P, 3) = (xx, xy, yy) in
         texels^2, the footprints taken as uniform over their area (a piece of a face).
-        ``chord``: :func:`chord_data` of the pieces, or None (taps not kept inside them)."""
+        ``chord``: :func:`chord_data` of the pieces, or None (taps not kept inside them);
+        ``extension``: how the image reads outside itself (:data:`EXTENSIONS`)."""
         c = np.asarray(centre, dtype=_F)
         v = np.asarray(cov, dtype=_F)
-        return footprint_means(self, c[:, 0], c[:, 1], v[:, 0], v[:, 1], v[:, 2], chord)
+        return footprint_means(self, c[:, 0], c[:, 1], v[:, 0], v[:, 1], v[:, 2], chord, extension)
 
 
-def footprint_means(pyr: MipPyramid, cx, cy, cxx, cxy, cyy, chord=None) -> np.ndarray:
+def footprint_means(pyr: MipPyramid, cx, cy, cxx, cxy, cyy, chord=None,
+                    extension: str = "REPEAT") -> np.ndarray:
     """:meth:`MipPyramid.footprint_mean` on float32 columns.
 
     The reference the filter width is matched to is the piece's area mean of the bilinear
@@ -139,6 +157,19 @@ def footprint_means(pyr: MipPyramid, cx, cy, cxx, cxy, cyy, chord=None) -> np.nd
     P = len(cx)
     if not P:
         return np.zeros((0, 4), np.float32)
+    if extension not in EXTENSIONS:
+        raise ValueError(f"unknown image extension {extension!r}; one of {', '.join(EXTENSIONS)}")
+    # (not <=: NaN and inf spreads are huge too)
+    huge = ~(cxx + cyy <= _F(HUGE_FOOTPRINT ** 2 / 12.0))
+    if huge.any():
+        # an isotropic footprint of HUGE_FOOTPRINT texels: the coarsest level, at the centre
+        # (wrapped into the first tile or two in float64 where it repeats)
+        var = _F(HUGE_FOOTPRINT ** 2 / 12.0)
+        cxx, cyy = np.where(huge, var, cxx), np.where(huge, var, cyy)
+        cxy = np.where(huge, _F(0.0), cxy)
+        cx, cy = _far_centres(pyr, cx, cy, huge, extension)
+        if chord is not None:  # (no chord: the whole footprint is one lookup)
+            chord = [np.where(huge, _F(0.0), c) if k < 4 else c for k, c in enumerate(chord)]
     half_tr = _F(0.5) * (cxx + cyy)
     d = cxx - cyy
     d *= _F(0.5)
@@ -230,7 +261,7 @@ def footprint_means(pyr: MipPyramid, cx, cy, cxx, cxy, cyy, chord=None) -> np.nd
     share = 1.0 / taps if share is None else share / taps
     weight = np.concatenate([(1.0 - f[r0]) * share[r0], f[r1] * share[r1]])
     ntap = taps[rec].astype(np.int8)
-    sums, order = _tap_sums(pyr, x0[rec], y0[rec], sx[rec], sy[rec], level, ntap)
+    sums, order = _tap_sums(pyr, x0[rec], y0[rec], sx[rec], sy[rec], level, ntap, extension)
     owner = (rec if line is None else line[rec])[order]
     sums *= weight[order]
     out = np.empty((P, 4), np.float32)
@@ -239,10 +270,43 @@ def footprint_means(pyr: MipPyramid, cx, cy, cxx, cxy, cyy, chord=None) -> np.nd
     return out
 
 
-def _tap_sums(pyr: MipPyramid, x0, y0, sx, sy, level, ntap) -> tuple:
+def _far_centres(pyr: MipPyramid, cx, cy, huge, extension):
+    """The centres ``cx, cy`` with those of ``huge`` footprints made finite: taken to the
+    first tile (two for MIRROR) in float64 where the image repeats, clamped to a texel past
+    the image otherwise (all the coarsest level reads of them)."""
+    h, w = pyr.size
+    out = []
+    for c, size in ((cx, w), (cy, h)):
+        c64 = np.where(np.isfinite(c), c, 0.0).astype(np.float64)
+        if extension in ("REPEAT", "MIRROR"):
+            period = size * (2 if extension == "MIRROR" else 1)
+            c64 = c64 - period * np.floor(c64 / period)
+        else:
+            c64 = np.clip(c64, -1.0, size + 1.0)
+        out.append(np.where(huge, c64.astype(_F), c))
+    return out
+
+
+def _texel_index(x, size, extension):
+    """(index, inside): level texel columns (or rows) ``x`` (float32 integers, any range)
+    read as ``extension`` on a level ``size`` texels across; ``inside`` is False where CLIP
+    reads nothing (None for the other modes)."""
+    if extension == "EXTEND":
+        return np.clip(x, 0.0, size - 1.0), None
+    if extension == "CLIP":
+        inside = (x >= 0.0) & (x < size)
+        return np.clip(x, 0.0, size - 1.0), inside
+    # MIRROR: period 2 size, the second half read backwards (clipped: float32 rounding of a
+    # far x may land on the period's end)
+    m = x - (_F(2.0) * size) * np.floor(x / (_F(2.0) * size))
+    np.clip(m, 0.0, _F(2.0) * size - 1.0, out=m)
+    return np.where(m >= size, _F(2.0) * size - 1.0 - m, m), None
+
+
+def _tap_sums(pyr: MipPyramid, x0, y0, sx, sy, level, ntap, extension="REPEAT") -> tuple:
     """(sums (4, R), order (R,)): sums over records ``order`` of their ``ntap`` bilinear taps
     at base-texel positions (x0 + j sx, y0 + j sy), j = 0 .. ntap - 1, on pyramid level
-    ``level``, repeating outside the image. Records are grouped by tap count (``order``): a
+    ``level``, read outside the image as ``extension`` (:data:`EXTENSIONS`). Records are grouped by tap count (``order``): a
     group's taps are a (taps, records) array whose per-record values broadcast along the
     taps."""
     R = len(x0)
@@ -277,17 +341,32 @@ def _tap_sums(pyr: MipPyramid, x0, y0, sx, sy, level, ntap) -> tuple:
         u -= x  # fraction
         y = np.floor(v)
         v -= y
-        # wrap (repeat) into [0, w): (x + 1/2) / w is never within rounding of an integer
-        x -= lw[g] * np.floor((x + 0.5) * ilw[g])
-        y -= lh[g] * np.floor((y + 0.5) * ilh[g])
         st = stride[g]
-        y *= st
-        y += x
-        y += base[g]
-        i00 = y.astype(np.intp)
-        i01 = i00 + 1  # (x + 1, y)
-        i10 = i00 + st.astype(np.intp)  # (x, y + 1)
-        i11 = i10 + 1
+        if extension == "REPEAT":
+            # wrap into [0, w): (x + 1/2) / w is never within rounding of an integer
+            x -= lw[g] * np.floor((x + 0.5) * ilw[g])
+            y -= lh[g] * np.floor((y + 0.5) * ilh[g])
+            y *= st
+            y += x
+            y += base[g]
+            i00 = y.astype(np.intp)
+            i01 = i00 + 1  # (x + 1, y)
+            i10 = i00 + st.astype(np.intp)  # (x, y + 1)
+            i11 = i10 + 1
+        else:
+            # each corner's column and row on its own (the wrapped padding is REPEAT's)
+            (x0_, in_x0), (x1_, in_x1) = (_texel_index(x, lw[g], extension),
+                                          _texel_index(x + 1.0, lw[g], extension))
+            (y0_, in_y0), (y1_, in_y1) = (_texel_index(y, lh[g], extension),
+                                          _texel_index(y + 1.0, lh[g], extension))
+            r0 = (y0_ * st + base[g]).astype(np.intp)
+            r1 = (y1_ * st + base[g]).astype(np.intp)
+            c0, c1 = x0_.astype(np.intp), x1_.astype(np.intp)
+            i00, i01, i10, i11 = r0 + c0, r0 + c1, r1 + c0, r1 + c1
+            if extension == "CLIP":  # texels outside the image read the zero texel
+                for idx, a, b in ((i00, in_x0, in_y0), (i01, in_x1, in_y0),
+                                  (i10, in_x0, in_y1), (i11, in_x1, in_y1)):
+                    idx[~(a & b)] = pyr.zero
         w11 = u * v
         w01 = u - w11
         w10 = v - w11
@@ -347,12 +426,13 @@ FACE_COLUMNS = ("p0x", "p0y", "j1x", "j1y", "j2x", "j2y", "i11", "i12", "i21", "
                 "c0x", "c0y", "c0z", "d1x", "d1y", "d1z", "d2x", "d2y", "d2z")
 
 
-def face_table(uvs: np.ndarray, tri_vox: np.ndarray | None, size: tuple) -> np.ndarray:
+def face_table(uvs: np.ndarray, tri_vox: np.ndarray | None, size: tuple,
+               extension: str = "REPEAT") -> np.ndarray:
     """(F, 19 or 10) float32, per face what its pieces' lookups need (:data:`FACE_COLUMNS`):
     the texel position of corner 0 and d(x, y) / d(b1, b2) (x right, y down from the top row
     of an image of ``size`` (H, W)), its inverse (0 for faces with degenerate UVs: no
     chord), and with ``tri_vox`` (F, 3, 3), the face's corners in voxel units, corner 0 and
-    the edges to corners 1 and 2."""
+    the edges to corners 1 and 2. ``extension``: the lookup's (:data:`EXTENSIONS`)."""
     h, w = size
     # computed in float64 (texel positions of large atlases), stored as float32 column by
     # column: no (F, K) float64 stack (its peak was 4x the table's)
@@ -363,10 +443,13 @@ def face_table(uvs: np.ndarray, tri_vox: np.ndarray | None, size: tuple) -> np.n
     det = j1x * j2y - j2x * j1y
     good = np.abs(det) > 1e-12 * (np.abs(j1x) + np.abs(j1y)) * (np.abs(j2x) + np.abs(j2y))
     inv = np.where(good, 1.0 / np.where(good, det, 1.0), 0.0)
-    # corner 0 taken to the first tile (the lookup repeats the image): float32 texels of UVs
-    # many tiles away would lose the fraction
-    x0 = x[0] - w * np.floor(x[0] / w)
-    y0 = y[0] - h * np.floor(y[0] / h)
+    # corner 0 taken to the first tile (two tiles for MIRROR) where the lookup repeats the
+    # image: float32 texels of UVs many tiles away would lose the fraction
+    x0, y0 = x[0], y[0]
+    if extension in ("REPEAT", "MIRROR"):
+        k = 2 if extension == "MIRROR" else 1
+        x0 = x0 - k * w * np.floor(x0 / (k * w))
+        y0 = y0 - k * h * np.floor(y0 / (k * h))
     cols = [x0, y0, j1x, j1y, j2x, j2y, j2y * inv, -j2x * inv, -j1y * inv, j1x * inv]
     for k, col in enumerate(cols):
         out[:, k] = col
@@ -378,12 +461,14 @@ def face_table(uvs: np.ndarray, tri_vox: np.ndarray | None, size: tuple) -> np.n
     return out
 
 
-def piece_means(pyramid: MipPyramid, table: np.ndarray, face: np.ndarray, moments: np.ndarray):
+def piece_means(pyramid: MipPyramid, table: np.ndarray, face: np.ndarray, moments: np.ndarray,
+                extension: str = "REPEAT"):
     """(rgb (P, 3) alpha-weighted mean colour, alpha (P,) mean or None) of pieces of faces
     ``face`` (rows of :func:`face_table` ``table``) with barycentric centroids and central
     second moments ``moments`` (P, 5) = (b1, b2, b1 b1, b1 b2, b2 b2) (core.clip), over the
-    image of ``pyramid``. With a table of the faces' corners the taps stay inside the
-    pieces' faces and voxels."""
+    image of ``pyramid``, read outside itself as ``extension`` (the table made with the
+    same). With a table of the faces' corners the taps stay inside the pieces' faces and
+    voxels."""
     # (K, P) contiguous columns: a row gather, then one transposing copy (the passes below
     # run on contiguous arrays)
     t = np.ascontiguousarray(table.take(face, axis=0).T)
@@ -409,7 +494,7 @@ def piece_means(pyramid: MipPyramid, table: np.ndarray, face: np.ndarray, moment
         frac -= np.floor(frac)
         chord = (*t[6:10], np.maximum(b0, 0.0), np.maximum(b1, 0.0), np.maximum(b2, 0.0),
                  *frac, *d1, *d2)
-    mean = footprint_means(pyramid, cx, cy, cxx, cxy, cyy, chord)
+    mean = footprint_means(pyramid, cx, cy, cxx, cxy, cyy, chord, extension)
     a = mean[:, 3]
     rgb = mean[:, :3] / np.where(a > 0, a, 1.0)[:, None]
     return rgb, (np.clip(a, 0.0, 1.0) if pyramid.has_alpha else None)

@@ -858,9 +858,9 @@ def test_uv_map_node_naming_a_missing_layer_reads_zero_with_one_note(gather):
 
 
 @pytest.mark.parametrize("mode", ["CLIP", "EXTEND", "MIRROR"])
-def test_non_repeat_extension_is_noted_only_where_uvs_leave_the_image(gather, mode):
-    """The bake repeats every texture: an Image Texture whose extension is not Repeat is the
-    same inside [0, 1] (no note) and noted once when the faces' UVs leave it."""
+def test_image_extension_is_the_materials(gather, mode):
+    """An Image Texture's extension is the gathered material's (the lookup reads the image
+    outside [0, 1] as it says): no note, inside [0, 1] or leaving it."""
     obj = _quads(1, f"ext {mode}")
     mat, nt, out = _material(f"ext {mode}")
     p = _principled(nt, (1, 1, 1))
@@ -869,12 +869,12 @@ def test_non_repeat_extension_is_noted_only_where_uvs_leave_the_image(gather, mo
     nt.links.new(node.outputs["Color"], p.inputs["Base Color"])
     nt.links.new(p.outputs["BSDF"], out.inputs["Surface"])
     obj.data.materials.append(mat)
-    assert _gather(gather, obj)[1] == []
+    mesh, warnings = _gather(gather, obj)
+    assert warnings == [] and mesh.materials[0].extension == mode
     obj.data.uv_layers[0].uv.foreach_set("vector", np.tile([0, 0, 2, 0, 2, 2, 0, 2], 1).astype(np.float32))
     bpy.data.materials[f"ext {mode}"].name = f"ext {mode} 2"  # a fresh read
-    assert _gather(gather, obj)[1] == [
-        f"material 'ext {mode} 2': Image Texture extension {mode.title()} not read "
-        f"where the UVs leave 0-1, repeated"]
+    mesh, warnings = _gather(gather, obj)
+    assert warnings == [] and mesh.materials[0].extension == mode
 
 
 @pytest.mark.parametrize("node_type", ["ShaderNodeUVMap", "ShaderNodeTexCoord"])
@@ -956,13 +956,37 @@ def test_uv_map_node_naming_another_attribute_is_noted(gather):
                         "not read, (0, 0)"], warnings
 
 
-def test_non_repeat_extension_through_a_named_uv_map_is_noted(gather):
-    """The Extension note reads the UVs the texture is looked up through: a named layer
-    leaving [0, 1] (the render map inside it) gives the note."""
+@pytest.mark.parametrize("mode", ["REPEAT", "EXTEND", "CLIP", "MIRROR"])
+def test_image_extension_bakes_as_cycles_renders_it(gather, mode):
+    """The red | green texture read at UV (1.3, 0.5), outside the image: Cycles renders red
+    (Repeat: 0.3), green (Extend: the right border; Mirror: 0.7) or black (Clip); the
+    gathered material's baked tint is the same colour."""
+    from core.clip import clip_mesh
+    from core.surfels import surfels_from
+
+    obj = _red_green_quad(f"ext cycles {mode}", "")
+    obj.data.uv_layers["UVMap"].uv.foreach_set("vector", np.tile([1.3, 0.5], 4).astype(np.float32))
+    next(n for n in obj.data.materials[0].node_tree.nodes if n.type == "TEX_IMAGE").extension = mode
+    lit = _cycles_lit_rgb(obj)
+    mesh, warnings = _gather(gather, obj)
+    assert warnings == []
+    sub = clip_mesh(mesh, Grid.from_bounds(*mesh.bounds(), 2), with_vertices=False, with_centroids=True)
+    tint = surfels_from(sub, mesh).tint.mean(axis=0)
+    if mode == "CLIP":
+        assert lit.max() < 0.02 and tint.max() < 0.02, (lit, tint)
+    else:
+        assert lit.max() > 0.05
+        want = 0 if mode == "REPEAT" else 1  # red or green
+        assert lit[want] > 10 * lit[1 - want], lit  # (Cycles' Closest texel)
+        assert tint[want] > 0.85 and tint[1 - want] < 0.15, tint  # (the bake's bilinear)
+
+
+def test_image_extension_through_a_named_uv_map_is_read(gather):
+    """The extension is read whichever UV map the texture is looked up through (a named
+    layer leaving [0, 1], the render map inside it): no note."""
     obj = _red_green_quad("ext named", "right")
     obj.data.uv_layers["right"].uv.foreach_set("vector", np.tile([1.5, 0.5], 4).astype(np.float32))
     next(n for n in obj.data.materials[0].node_tree.nodes if n.type == "TEX_IMAGE").extension = "EXTEND"
     mesh, warnings = _gather(gather, obj)
     np.testing.assert_allclose(mesh.uvs, np.broadcast_to([1.5, 0.5], mesh.uvs.shape))
-    assert warnings == ["material 'ext named material': Image Texture extension Extend not read "
-                        "where the UVs leave 0-1, repeated"], warnings
+    assert warnings == [] and mesh.materials[0].extension == "EXTEND", warnings

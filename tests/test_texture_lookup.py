@@ -34,9 +34,10 @@ def _subdiv_points(L):
     return np.column_stack([1.0 - a.sum(axis=1), a[:, 0], a[:, 1]])
 
 
-def exhaustive_means(sub, sel, uvs, image, L=16):
+def exhaustive_means(sub, sel, uvs, image, L=16, extension="REPEAT"):
     """(premultiplied RGBA mean (P, 4)) of ``image`` over pieces ``sel`` of ``sub`` (clipped
-    with vertices): L^2 bilinear samples per fan triangle of each piece."""
+    with vertices): L^2 bilinear samples per fan triangle of each piece, read outside the
+    image as ``extension``."""
     off = sub.vertex_offsets
     start, ntri = off[sel], off[sel + 1] - off[sel] - 2
     piece = np.repeat(np.arange(len(sel)), ntri)
@@ -51,7 +52,7 @@ def exhaustive_means(sub, sel, uvs, image, L=16):
     for b in range(0, len(tri_uv), 2000):
         t = slice(b, b + 2000)
         uv = np.einsum("qc,tcj->tqj", sp, tri_uv[t]).reshape(-1, 2)
-        tex = bilinear(image, uv).reshape(len(weight[t]), len(sp), -1)
+        tex = bilinear(image, uv, extension).reshape(len(weight[t]), len(sp), -1)
         a = tex[..., 3] if tex.shape[2] == 4 else np.ones(tex.shape[:2])
         pre = np.concatenate([tex[..., :3] * a[..., None], a[..., None]], axis=-1).mean(axis=1)
         for c in range(4):
@@ -59,16 +60,17 @@ def exhaustive_means(sub, sel, uvs, image, L=16):
     return acc / np.bincount(piece, weights=weight, minlength=len(sel))[:, None]
 
 
-def errors(mesh, grid, mi, limit=1500, seed=0):
+def errors(mesh, grid, mi, limit=1500, seed=0, reference=None):
     """(alpha-weighted colour MAE, alpha MAE, pieces) of material ``mi``'s pieces (a random
-    subset of ``limit``) against the exhaustive reference."""
+    subset of ``limit``) against the exhaustive reference, both read with the material's
+    extension (the reference's with ``reference`` if given)."""
     sub = clip_mesh(mesh, grid, with_vertices=True, with_centroids=True)
     sel = np.flatnonzero(mesh.material[sub.face] == mi)
     if len(sel) > limit:
         sel = np.sort(np.random.default_rng(seed).choice(sel, limit, replace=False))
-    image = mesh.materials[mi].image
-    ref = exhaustive_means(sub, sel, mesh.uvs, image)
-    rgb, alpha = texture_means(sub, sel, mesh, image)
+    image, ext = mesh.materials[mi].image, mesh.materials[mi].extension
+    ref = exhaustive_means(sub, sel, mesh.uvs, image, extension=reference or ext)
+    rgb, alpha = texture_means(sub, sel, mesh, image, ext)
     a0 = ref[:, 3]
     rgb0 = ref[:, :3] / np.where(a0 > 0, a0, 1.0)[:, None]
     e_col = float((np.abs(rgb - rgb0).mean(axis=1) * a0).sum() / max(a0.sum(), 1e-300))
@@ -150,6 +152,76 @@ def test_hard_edges_match_exhaustive_mean(period, uv_scale, res):
         assert n > 500
         assert e_col <= TEXTURE_MEAN_ABS_EDGE, (axis, e_col)
         assert e_alpha <= TEXTURE_MEAN_ABS_EDGE, (axis, e_alpha)
+
+
+def border_image(w=64, h=48):
+    """Hard-edged stripes with a colour ramp across and an alpha ramp down: what lies past
+    each border differs between the extension modes."""
+    img = stripes(w, h, period=32)
+    img[..., 1] = np.linspace(0.0, 1.0, w, dtype=np.float32)[None, :]
+    img[..., 3] = np.linspace(0.2, 1.0, h, dtype=np.float32)[:, None]
+    return img
+
+
+@pytest.mark.parametrize("mode", ["REPEAT", "EXTEND", "CLIP", "MIRROR"])
+def test_extension_modes_match_exhaustive_mean(mode):
+    """Cards whose UVs run 2.5 tiles across from random offsets in [-1, 1] (most pieces
+    outside [0, 1]), each extension mode against the exhaustive mean read the same way
+    (Blender's Image Texture extensions); and the lookup is not a Repeat one in disguise:
+    against the Repeat reference the other modes are off by several times the limit."""
+    v, f, uvs = cards(uv_scale=2.5)
+    mesh = Mesh(v, f, None, uvs, [Material("b", image=border_image(), extension=mode)])
+    grid = Grid.from_bounds(*mesh.bounds(), 20)
+    e_col, e_alpha, n = errors(mesh, grid, 0)
+    assert n > 500
+    assert e_col <= TEXTURE_MEAN_ABS_EDGE, (mode, e_col)
+    assert e_alpha <= TEXTURE_MEAN_ABS_EDGE, (mode, e_alpha)
+    if mode != "REPEAT":
+        e_col_r, e_alpha_r, _ = errors(mesh, grid, 0, reference="REPEAT")
+        assert max(e_col_r, e_alpha_r) > 3 * TEXTURE_MEAN_ABS_EDGE, (mode, e_col_r, e_alpha_r)
+
+
+@pytest.mark.parametrize("mode, want", [("REPEAT", None), ("EXTEND", (0, 0, 1)),
+                                        ("CLIP", (0, 0, 0)), ("MIRROR", None)])
+def test_bake_reads_the_material_extension(mode, want):
+    """A quad whose UVs lie in [1.25, 1.75] x [0.25, 0.75] on a red | blue image: the bake's
+    pieces (core.surfels.surfels_from) read the material's extension: Repeat and Mirror
+    the image's middle (half red, half blue), Extend the blue right border, Clip black."""
+    from core.surfels import surfels_from
+
+    img = np.zeros((8, 16, 3), np.float32)
+    img[:, :8, 0] = 1.0
+    img[:, 8:, 2] = 1.0
+    v = np.array([[0, 0, 0.5], [1, 0, 0.5], [1, 1, 0.5], [0, 1, 0.5]], float)
+    f = np.array([[0, 1, 2], [0, 2, 3]])
+    uvs = 1.25 + 0.5 * v[f][..., :2] - [0.0, 1.0]
+    mesh = Mesh(v, f, None, uvs, [Material("q", kd=(1, 1, 1), image=img, extension=mode)])
+    sub = clip_mesh(mesh, Grid((0, 0, 0), 1.0, (1, 1, 1)), with_vertices=False, with_centroids=True)
+    tint = surfels_from(sub, mesh).tint
+    mean = (tint * sub.area[:, None]).sum(0) / sub.area.sum()
+    np.testing.assert_allclose(mean, (0.5, 0, 0.5) if want is None else want, atol=0.02)
+
+
+@pytest.mark.parametrize("mode", ["REPEAT", "EXTEND", "CLIP", "MIRROR"])
+def test_huge_uv_footprints_read_the_coarsest_level(mode):
+    """UVs ~1e8 image widths across a face (a broken unwrap; 512^2 texels: the footprint's
+    float32 spread overflowed, its axis and taps were NaN): every piece reads the pyramid's
+    coarsest level (the image's mean), finite."""
+    rng = np.random.default_rng(5)
+    img = rng.uniform(0, 1, (512, 512, 4)).astype(np.float32)
+    pre = img.astype(np.float64)
+    pre[..., :3] *= pre[..., 3:]
+    mean = pre.reshape(-1, 4).mean(0)
+    v = np.array([[0.1, 0.1, 0.5], [0.9, 0.2, 0.5], [0.4, 0.9, 0.5]])
+    uvs = np.array([[[0.2, 0.3], [1e8, 0.4], [0.5, 1e8]]])
+    mesh = Mesh(v, np.array([[0, 1, 2]]), None, uvs, [Material("h", image=img, extension=mode)])
+    for grid in (Grid((0, 0, 0), 1.0, (1, 1, 1)), Grid((0, 0, 0), 0.25, (4, 4, 4))):
+        sub = clip_mesh(mesh, grid, with_vertices=False)
+        rgb, alpha = texture_means(sub, np.arange(len(sub)), mesh, img, mode)
+        assert np.isfinite(rgb).all() and np.isfinite(alpha).all()
+        if mode != "CLIP":  # (Clip: a centre outside the image reads 0)
+            np.testing.assert_allclose(alpha, mean[3], atol=1e-4)
+            np.testing.assert_allclose(rgb, np.broadcast_to(mean[:3] / mean[3], rgb.shape), atol=1e-4)
 
 
 def test_piece_on_a_colour_edge_does_not_bleed():
