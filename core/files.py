@@ -234,15 +234,18 @@ def temp_path(path, keep_suffix: bool = False):
         raise
 
 
-def commit(tmp, path) -> None:
-    """Rename a fully written, fsynced temp file over ``path``; on failure remove the temp."""
+def commit(tmp, path, sync_dir: bool = True) -> None:
+    """Rename a fully written, fsynced temp file over ``path``; on failure remove the temp.
+    Then the folder is fsynced (the rename made durable) unless ``sync_dir`` is False: a
+    writer renaming several files into one folder syncs it once, after the last."""
     try:
         os.replace(tmp, path)
     except BaseException:
         with contextlib.suppress(OSError):
             os.unlink(tmp)
         raise
-    fsync_dir(os.path.dirname(os.path.abspath(path)))
+    if sync_dir:
+        fsync_dir(os.path.dirname(os.path.abspath(path)))
 
 
 def fsync_dir(directory) -> None:

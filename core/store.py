@@ -13,7 +13,7 @@ inconsistent: written by a buggy program, or crafted). An optional ``points`` at
 
 Replacing both files or neither. ``save`` writes both files to fsynced temp files in the
 target directory first; only when both are complete does it rename them — the VDB first, the
-sidecar last. A failure before the first rename leaves the old pair untouched and no temp
+sidecar last — and fsyncs the directory once, after the second rename. A failure before the first rename leaves the old pair untouched and no temp
 files. The residual window is between the two ``os.replace`` calls (microseconds; a crash or
 power cut there, or an error in the second rename): the new VDB then sits beside the old
 sidecar. Both files carry the bake's random ``pair_id``; ``load`` compares them (and the
@@ -143,7 +143,12 @@ def _save(prefix, texture) -> dict:
         if failed is not None:
             raise failed
         sizes = {vdb_path: os.path.getsize(tmp_vdb), a3t_path: os.path.getsize(tmp_a3t)}
-        sidecar.commit(tmp_vdb, vdb_path)
+        # one fsync of the folder, after the second rename, makes both durable (same folder;
+        # a crash before it may keep either rename, a torn pair load refuses: the same
+        # window as between the renames). Each file's own fsync, before its rename, stays:
+        # without it a crash could leave a renamed file empty. (littlePlant at 50^3: a save
+        # is ~20 ms, each fsync 0.1-18 ms under load.)
+        sidecar.commit(tmp_vdb, vdb_path, sync_dir=False)
         tmp_vdb = None
         written.clear()
         sidecar.commit(tmp_a3t, a3t_path)

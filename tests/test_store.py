@@ -102,11 +102,11 @@ def test_torn_save_is_detected(fake_kind, tmp_path, monkeypatch):
     real = sidecar.commit
     calls = []
 
-    def second_fails(tmp, path):
+    def second_fails(tmp, path, **kw):
         calls.append(path)
         if len(calls) == 2:
             raise OSError("crash between renames")
-        return real(tmp, path)
+        return real(tmp, path, **kw)
 
     with monkeypatch.context() as m:
         m.setattr(sidecar, "commit", second_fails)
@@ -115,6 +115,39 @@ def test_torn_save_is_detected(fake_kind, tmp_path, monkeypatch):
     assert sorted(os.listdir(tmp_path)) == ["t.a3t", "t.vdb"]  # no temp files
     with pytest.raises(FormatError, match="do not belong together"):
         store.load(tmp_path / "t")
+
+
+def test_save_fsyncs_each_file_before_its_rename_and_the_folder_once_after(fake_kind, tmp_path,
+                                                                         monkeypatch):
+    """Durability of a save: each temp file is fsynced before it is renamed into place (a
+    crash then cannot leave an empty file under the real name), and the folder is fsynced
+    after the last rename (both renames durable when save returns) -- once: one folder sync
+    covers both renames."""
+    import stat
+
+    events = []
+    real_fsync, real_replace = os.fsync, os.replace
+
+    def fsync(fd):
+        st = os.fstat(fd)
+        events.append(("fsync dir" if stat.S_ISDIR(st.st_mode) else "fsync file", st.st_ino))
+        return real_fsync(fd)
+
+    def replace(src, dst):
+        events.append(("replace", os.stat(src).st_ino))
+        return real_replace(src, dst)
+
+    monkeypatch.setattr(os, "fsync", fsync)
+    monkeypatch.setattr(os, "replace", replace)
+    store.save(tmp_path / "d", make())
+    renames = [i for i, (what, _) in enumerate(events) if what == "replace"]
+    assert len(renames) == 2
+    for i in renames:
+        ino = events[i][1]
+        assert any(e == ("fsync file", ino) for e in events[:i]), events
+    dirs = [i for i, (what, _) in enumerate(events) if what == "fsync dir"]
+    assert dirs == [len(events) - 1] and dirs[0] > renames[-1], events
+    assert events[-1][1] == os.stat(tmp_path).st_ino
 
 
 def test_reader_racing_a_writer_reads_the_new_pair(fake_kind, tmp_path, monkeypatch):
