@@ -35,7 +35,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from .grid import Grid
-from .jobs import THREADS, Progress, map_blocks, run
+from . import jobs
+from .jobs import Progress, map_blocks, run
 from .mesh import FaceGeometry, Mesh
 from .memory import small_pages
 from .tolerances import PIECE_AREA_REL, SNAP_VOXEL
@@ -227,7 +228,7 @@ def iter_clip(mesh: Mesh, grid: Grid, with_vertices: bool = True, with_centroids
 
         # batches are independent: THREADS workers clip them (NumPy releases the GIL in its
         # loops); results are taken in batch order, so the output does not depend on THREADS
-        threads = max(1, min(THREADS, nbatch))
+        threads = max(1, min(jobs.THREADS, nbatch))  # (read now: a caller may set it)
         pool = ThreadPoolExecutor(threads) if threads > 1 else None
         try:
             pending = deque()

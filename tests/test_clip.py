@@ -21,6 +21,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+import core.jobs
 from core import clip as clip_module
 from core.clip import clip_mesh, iter_clip
 from core.errors import InputError
@@ -423,7 +424,7 @@ def test_batches_sized_for_the_threads(tree, tree_clip, monkeypatch):
     assert clip_module.batch_faces(1000) == lo
     results = []
     for threads in (1, 3):
-        monkeypatch.setattr(clip_module, "THREADS", threads)
+        monkeypatch.setattr(core.jobs, "THREADS", threads)  # (the clip reads it when it runs)
         results.append(clip_mesh(tree, tree_clip.grid, with_vertices=False))
     one, three = results
     for name in ("voxel", "face", "area", "moments_b12"):
