@@ -14,7 +14,8 @@ preview and against the polygons in Cycles, from the same camera and sun
   polygons' (the isotropic material: 1.0 against 0.13). With the scene's sun linked (the
   facets' phase function toward it, the colour of the side the eye sees), the sample tree's
   Volume looks like the default preview, what Render Preview shows: coverage and mean colour
-  within 10 % (issue 13; measured 1.4 / 9.6 % near, 4.9 / 6.4 % far). Not on the real assets
+  within 10 % (issue 13; measured 0.2 / 6.6 % near, 2.9 / 4.6 % far with the derived file's
+  reconstruction, 1.4 / 9.6 % and 4.9 / 6.4 % before). Not on the real assets
   (decorativePlant 47 %, bush 16-18 % mean colour: docs/fidelity.md).
 * Directional material against the polygons (issue 15): the bush near, coverage within 5 %,
   luminance within 10 % (measured +4.4 / +2.5 % with the derived file's reconstruction,
@@ -117,10 +118,11 @@ def test_directional_tree_looks_like_the_default_preview(tmp_path):
     vol = vc.summary(vc.render_volume(prefix, scene, spp=SPP, material="DIRECTIONAL"))
     b = vc.bias(vol, preview)
     assert abs(b["coverage_pct"]) < 10 and b["color_pct"] < 10, b
-    # the lobe alone (no sun direction) is what the sun brought it from
+    # the lobe alone (no sun direction) is what the sun brought it from: measured 18.9 %
+    # against 6.6 % with the derived file's reconstruction (core.directional_vdb)
     lobe = vc.summary(vc.render_volume(prefix, scene, spp=SPP, material="DIRECTIONAL",
                                        script_inputs={"UseLight": 0}))
-    assert vc.bias(lobe, preview)["color_pct"] > 20
+    assert vc.bias(lobe, preview)["color_pct"] > max(15, 2 * b["color_pct"])
 
 
 def test_directional_bush_looks_like_its_polygons(tmp_path):
