@@ -730,6 +730,16 @@ def _piece_moments(piece, v1, v2, out):
         out[:, 2] = piece[3] * inv - c1 * c1
         out[:, 3] = piece[4] * inv - c1 * c2
         out[:, 4] = piece[5] * inv - c2 * c2
+    # a piece's sums are differences of its polygon's sums below two planes, so a piece of
+    # ~1e-12 of its face's area carries their rounding over its own tiny area: its centroid
+    # can land outside the face (7e-5 in barycentric for a 1e-6 sliver of a unit triangle).
+    # The exact centroid of a piece of a triangle lies in it: put it back on the triangle.
+    b = out[:, :2]
+    np.clip(b, 0.0, 1.0, out=b)
+    over = b.sum(axis=1)
+    far = np.flatnonzero(over > 1.0)
+    if len(far):
+        b[far] /= over[far, None]
 
 
 

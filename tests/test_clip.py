@@ -600,6 +600,17 @@ def test_property_area_conserved_and_pieces_inside(case):
             assert np.all(PROP_GRID.unravel(sub.voxel)[:, axis] == min(v, PROP_GRID.dims[axis] - 1))
 
 
+def test_a_tiny_piece_of_a_large_face_has_its_centroid_inside_it():
+    """Found by Hypothesis: the sliver of a unit triangle 1e-6 inside the grid (5e-13 of its
+    area) had its centroid 7.4e-5 outside the face in barycentric coordinates (its sums are
+    differences of the face's sums below two planes)."""
+    tri = np.array([[0.0, 1.0, -1.0], [0.0, 0.0, 1e-6], [0.0, 0.0, -1.0]])
+    mesh = soup([tri])
+    sub = clip_mesh(mesh, PROP_GRID)
+    assert len(sub) == 1
+    assert_pieces_valid(sub, mesh)
+
+
 @settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(st.lists(triangles(), min_size=2, max_size=12), st.randoms(use_true_random=False))
 def test_property_meshes_order_independent(cases, rnd):
