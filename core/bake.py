@@ -7,6 +7,7 @@ when it exceeds the budget (default half the physical memory).
 """
 from __future__ import annotations
 
+import threading
 import time
 from dataclasses import dataclass, field
 
@@ -116,27 +117,55 @@ def iter_bake(mesh: Mesh, grid: Grid, settings: BakeSettings):
         # a core idle), collected after registration
         side_job = _SideJob(_sheet_data, mesh, geometry, pairs, settings.one_sided) \
             if settings.sheets or settings.model == "correlated" else None
+        # the thin-shell search needs the final mesh only, and the clip needs nothing of it
+        # (its weights scale the pieces' areas after the texture lookup): it runs beside the
+        # clip on one more thread (core.budget charges both at once), and a refusal of its
+        # work bound stops the clip at its next batch
+        cancel = threading.Event()
+        shell_job = _SideJob(_timed, find_shells, mesh, geometry, grid.h,
+                             two_sided & bool(settings.shells), cancel)
         try:
-            ts = time.perf_counter()
-            shells = find_shells(mesh, geometry, grid.h, two_sided & bool(settings.shells))
-            shell_seconds = time.perf_counter() - ts
-            result = yield from _clip_and_register(mesh, grid, geometry, settings, shells,
+            result = yield from _clip_and_register(mesh, grid, geometry, settings, shell_job,
                                                    face_bins, side_job)
         finally:
+            cancel.set()  # (a no-op once the search is done)
+            shell_job.close()
             if side_job is not None:
                 side_job.close()
-        tex, stats = result
-        stats["seconds"]["shells"] = shell_seconds
+        tex, stats, shells = result
         stats["seconds"]["bodies"] = bodies_seconds
-        stats["seconds"]["total"] += shell_seconds + bodies_seconds
+        stats["seconds"]["total"] += bodies_seconds
         stats.update(polygons=n_input, twin_faces=twins, closed_faces=closed_faces,
                      **shells.stats())
         return BakeResult(tex, stats)
 
 
-def _clip_and_register(mesh, grid, geometry, settings, shells, face_bins, side_job):
+def _timed(fn, *args):
+    """(fn(*args), its seconds)."""
+    t = time.perf_counter()
+    out = fn(*args)
+    return out, time.perf_counter() - t
+
+
+def _watched(job, side):
+    """The job ``job``'s progress, raising the error of ``side`` (a :class:`_SideJob`) as
+    soon as it has one; ``job``'s result."""
+    try:
+        while True:
+            try:
+                p = next(job)
+            except StopIteration as done:
+                return done.value
+            side.raise_error()
+            yield p
+    finally:
+        job.close()
+
+
+def _clip_and_register(mesh, grid, geometry, settings, shell_job, face_bins, side_job):
     """Job: the clip, the texture lookup, registration, the sheets and the correlation data
-    -> (texture, stats)."""
+    -> (texture, stats, shells); ``shell_job``: the thin-shell search beside the clip
+    (:func:`_timed` core.shells.find_shells)."""
     t0 = time.perf_counter()
     # textures are averaged over each piece's UV footprint: its centroid and second
     # moments (core.surfels); outlines are never needed
@@ -145,14 +174,16 @@ def _clip_and_register(mesh, grid, geometry, settings, shells, face_bins, side_j
     wanted = textured or mesh.colors is not None
     if textured and mesh.colors is None:  # only the textured materials' faces
         wanted = mesh.textured_materials()[mesh.material]
-    sub = yield from scaled(iter_clip(mesh, grid, with_vertices=False, with_centroids=wanted,
-                                      validate=False, geometry=geometry),
-                            0.0, 0.8)
+    sub = yield from _watched(scaled(iter_clip(mesh, grid, with_vertices=False,
+                                               with_centroids=wanted, validate=False,
+                                               geometry=geometry), 0.0, 0.8), shell_job)
     t1 = time.perf_counter()
     yield Progress(0.8, "registering micro-surfaces")
     surfels = surfels_from(sub, mesh, one_sided=settings.one_sided)
     t_texture = time.perf_counter()
     sub.moments_b12 = None  # read by surfels_from only: freed before registration's peak
+    shells, shell_seconds = shell_job.result()
+    t_waited = time.perf_counter()
     if shells.faces:
         surfels.S = surfels.S * shells.weight[surfels.face]
     if len(surfels) == 0:
@@ -183,15 +214,19 @@ def _clip_and_register(mesh, grid, geometry, settings, shells, face_bins, side_j
     t2 = time.perf_counter()
     yield Progress(1.0, "baked")
     stats = dict(sub.summary(), points=tex.n_points,
-                 seconds={"clip": t1 - t0, "register": t2 - t1, "total": t2 - t0,
+                 # "shells": the search's own seconds, beside the clip (within "total")
+                 seconds={"clip": t1 - t0, "register": t2 - t1 - (t_waited - t_texture),
+                          "total": t2 - t0, "shells": shell_seconds,
                           # register's parts: the texture lookup (surfels), registration
                           # proper, the sheets and the correlation data
                           "register_parts": {"texture": t_texture - t1,
-                                             "registration": t_registered - t_texture,
+                                             # (the search's end, when it is the later)
+                                             "shells_wait": t_waited - t_texture,
+                                             "registration": t_registered - t_waited,
                                              "sheets": t_sheets - t_registered,
                                              "correlation": t2 - t_sheets}})
     stats.update(active_voxels=tex.n_voxels)
-    return tex, stats
+    return tex, stats, shells
 
 
 def _one_sided_bodies(mesh, geometry, one_sided, pairs):
@@ -250,6 +285,12 @@ class _SideJob:
             fn, args = self._call
             return fn(*args)
         return self._future.result()
+
+    def raise_error(self):
+        """Raise the job's error if it has failed already."""
+        f = self._future
+        if f is not None and f.done() and f.exception() is not None:
+            raise f.exception()
 
     def close(self):
         if self._pool is not None:

@@ -264,7 +264,8 @@ def bake_phases(mesh, grid, settings, geometry=None, pieces=None) -> tuple:
 
     * the clip: the pieces it holds and merges (with their moments when textured or
       coloured), its batches in flight (per face, per piece of the batches,
-      :func:`_batch_pieces`, and the last axis' chunk tables);
+      :func:`_batch_pieces`, and the last axis' chunk tables), and the thin-shell search
+      beside it (core.shells.search_bytes; held into registration's texture lookup too);
     * registration: per piece, per active voxel (bounded by the pieces and by the voxels the
       faces' bounding boxes meet, :func:`_occupancy`, which overestimates them), the basic type's spheres, textured meshes' piece lookups and mip
       pyramids, per-corner colours, the sheets' edge arrays, the correlated model's
@@ -315,12 +316,15 @@ def bake_phases(mesh, grid, settings, geometry=None, pieces=None) -> tuple:
     if correlated:
         register += voxels * CORRELATION_VOXEL_BYTES
         save += voxels * CORRELATION_VOXEL_BYTES
-    phases = {"clip": clip, "register": register, "save": save}
     if getattr(settings, "shells", True):
         two = mesh.two_sided_materials(getattr(settings, "one_sided", False))
-        # the search's own bound: per face and normal-bin entry, and one block of pairs
-        # whatever their number (core.shells)
-        phases["shells"] = common + sheets + search_bytes(mesh, g, two)
+        # the search's own bound (per face and normal-bin entry, and one block of pairs
+        # whatever their number, core.shells), held beside the clip's (core.bake runs the
+        # search beside the clip) and the texture lookup after it
+        search = search_bytes(mesh, g, two)
+        clip += search
+        register += search
+    phases = {"clip": clip, "register": register, "save": save}
     return pieces, phases
 
 

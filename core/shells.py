@@ -64,11 +64,13 @@ def shell_faces(mesh, geometry, two_sided) -> np.ndarray:
     return np.flatnonzero(geometry.good & np.asarray(two_sided, bool)[mesh.material])
 
 
-def find_shells(mesh, geometry, h: float, two_sided: np.ndarray) -> Shells:
+def find_shells(mesh, geometry, h: float, two_sided: np.ndarray,
+                cancel: threading.Event | None = None) -> Shells:
     """Double layers of ``mesh`` on a grid of voxel edge ``h``.
 
     ``geometry``: ``mesh.face_geometry()``; ``two_sided``: (T,) bool per material (after the
-    bake's one-sided override)."""
+    bake's one-sided override); ``cancel``: an Event that stops the search within a block
+    (its caller discards the result: the bake runs the search beside the clip)."""
     F = mesh.n_faces
     weight = np.ones(F)
     cand = shell_faces(mesh, geometry, two_sided)
@@ -91,13 +93,15 @@ def find_shells(mesh, geometry, h: float, two_sided: np.ndarray) -> Shells:
 
     own = threading.local()  # per worker: its block's overlaps so far, by face
     stop = threading.Event()
+    cancel = threading.Event() if cancel is None else cancel
 
     def measure(block):
         if getattr(own, "acc", None) is None:
             own.acc, own.mark = np.zeros(len(cand)), np.zeros(len(cand), bool)
         acc, mark, touched = own.acc, own.mark, []
         for qs, other in _block_pairs(block):
-            if stop.is_set():  # refused or failed: the blocks in flight stop within a chunk
+            if stop.is_set() or cancel.is_set():  # refused, failed or cancelled: the blocks
+                # in flight stop within a chunk
                 return None
             qi, bj, o = _double_layers(qs, other, feat, tri, cos_tol, slack, gap, covered, acc, area)
             np.add.at(acc, qi, o)
@@ -120,8 +124,11 @@ def find_shells(mesh, geometry, h: float, two_sided: np.ndarray) -> Shells:
     # do not depend on THREADS. A worker skips pairs whose faces are both wholly covered by
     # ``covered`` as the blocks before have left it plus its own block's overlaps so far: both
     # only grow, so such a face ends covered whatever is skipped.
-    for faces, sums in _in_order(measure, _query_blocks(centre, reach, normal, slack, cos_tol, limit), stop):
+    blocks = _until(_query_blocks(centre, reach, normal, slack, cos_tol, limit), cancel)
+    for faces, sums in _in_order(measure, blocks, stop):
         covered[faces] += sums
+    if cancel.is_set():
+        return Shells(weight, 0, 0.0)
     c = np.minimum(covered / area, 1.0)
     weight[cand] = 1.0 - 0.5 * c
     return Shells(weight, int(np.count_nonzero(c > 0)), float(0.5 * (area * c).sum()))
@@ -138,6 +145,14 @@ def _centres_reaches(tri):
         d *= d
         r2.append(d[:, 0] + d[:, 1] + d[:, 2])
     return centre, np.sqrt(np.maximum(np.maximum(r2[0], r2[1]), r2[2]))
+
+
+def _until(tasks, event):
+    """``tasks`` until ``event`` is set."""
+    for t in tasks:
+        if event.is_set():
+            return
+        yield t
 
 
 def _in_order(fn, tasks, stop):
