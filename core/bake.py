@@ -189,6 +189,49 @@ def _clip_and_register(mesh, grid, geometry, settings, shell_job, face_bins, sid
     if len(surfels) == 0:
         raise InputError("nothing to bake: no face of the mesh has visible area inside the grid")
     params = dict(settings.params(), grid=grid.to_dict(), facet_size=mesh.facet_size(geometry.area))
+    corr_job = None
+    if settings.model == "correlated":
+        # the correlation data reads the pieces and the sheets only: summed beside
+        # registration (whose serial parts leave a core idle), on the voxels the pieces hold
+        v = surfels.voxel
+        n_voxels = int(np.count_nonzero(v[1:] != v[:-1])) + 1
+        weight = shells.weight if shells.faces else None
+        corr_job = _SideJob(lambda: _correlation(side_job.result(), grid, surfels, n_voxels,
+                                                 weight))
+    try:
+        tex, t_registered, sheets = yield from _register(surfels, grid, params, settings,
+                                                         face_bins, side_job)
+        t_sheets = time.perf_counter()
+        if corr_job is not None:
+            tex.correlation = corr_job.result()
+            if tex.correlation.omega.shape[0] != tex.n_voxels:
+                raise ValueError(f"correlation over {tex.correlation.omega.shape[0]} voxels, "
+                                 f"the texture has {tex.n_voxels}")
+    finally:
+        if corr_job is not None:
+            corr_job.close()
+    t2 = time.perf_counter()
+    yield Progress(1.0, "baked")
+    stats = dict(sub.summary(), points=tex.n_points,
+                 # "shells": the search's own seconds, beside the clip (within "total")
+                 seconds={"clip": t1 - t0, "register": t2 - t1 - (t_waited - t_texture),
+                          "total": t2 - t0, "shells": shell_seconds,
+                          # register's parts: the texture lookup (surfels), registration
+                          # proper, the sheets and the correlation data (beside registration:
+                          # the wait for it after)
+                          "register_parts": {"texture": t_texture - t1,
+                                             # (the search's end, when it is the later)
+                                             "shells_wait": t_waited - t_texture,
+                                             "registration": t_registered - t_waited,
+                                             "sheets": t_sheets - t_registered,
+                                             "correlation": t2 - t_sheets}})
+    stats.update(active_voxels=tex.n_voxels)
+    return tex, stats, shells
+
+
+def _register(surfels, grid, params, settings, face_bins, side_job):
+    """Job: the texture of ``surfels`` and the voxel sheets -> (texture, seconds at
+    registration's end, core.bake._Sheets or None)."""
     if settings.kind == "improved":
         # the correlated bake folds the pieces beyond K into their nearest points (their
         # orientation kept); the plain model keeps the method's isotropic remainder
@@ -207,26 +250,7 @@ def _clip_and_register(mesh, grid, geometry, settings, shell_job, face_bins, sid
     if settings.sheets:
         tex.sheets = voxel_sheets(surfels.voxel, surfels.face, surfels.S, sheets.sheet,
                                   tex.n_voxels)
-    t_sheets = time.perf_counter()
-    if settings.model == "correlated":
-        tex.correlation = _correlation(sheets, grid, surfels, tex.n_voxels,
-                                       shells.weight if shells.faces else None)
-    t2 = time.perf_counter()
-    yield Progress(1.0, "baked")
-    stats = dict(sub.summary(), points=tex.n_points,
-                 # "shells": the search's own seconds, beside the clip (within "total")
-                 seconds={"clip": t1 - t0, "register": t2 - t1 - (t_waited - t_texture),
-                          "total": t2 - t0, "shells": shell_seconds,
-                          # register's parts: the texture lookup (surfels), registration
-                          # proper, the sheets and the correlation data
-                          "register_parts": {"texture": t_texture - t1,
-                                             # (the search's end, when it is the later)
-                                             "shells_wait": t_waited - t_texture,
-                                             "registration": t_registered - t_waited,
-                                             "sheets": t_sheets - t_registered,
-                                             "correlation": t2 - t_sheets}})
-    stats.update(active_voxels=tex.n_voxels)
-    return tex, stats, shells
+    return tex, t_registered, sheets
 
 
 def _one_sided_bodies(mesh, geometry, one_sided, pairs):
@@ -281,9 +305,11 @@ class _SideJob:
             self._future = self._pool.submit(fn, *args)
 
     def result(self):
-        if self._future is None:
-            fn, args = self._call
-            return fn(*args)
+        if self._future is None:  # (one thread: run here, once)
+            if self._call is not None:
+                fn, args = self._call
+                self._value, self._call = fn(*args), None
+            return self._value
         return self._future.result()
 
     def raise_error(self):

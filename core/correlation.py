@@ -291,12 +291,21 @@ def voxel_correlation(voxel: np.ndarray, face: np.ndarray, S: np.ndarray, face_t
         # then let 1 - u through, as one surface, where two half-weight sheets let (1 - u/2)^2
         wt = None
         if face_weight is not None:
-            geo = np.bincount(gid, weights=w / face_weight[f], minlength=G)
-            if not same:
-                geo = np.bincount(hid, weights=geo, minlength=H)
-            wt = np.where(geo > 0, h_S / np.where(geo > 0, geo, 1.0), 1.0)
-            if np.all(wt == 1.0):
-                wt = None
+            # only the groups holding a layer (weight below 1) sum anything else than g_S
+            # (w / 1 is w): summed over those groups' pieces alone, in the same order
+            layer = face_weight[f] < 1.0
+            if layer.any():
+                held = np.zeros(G, bool)
+                held[gid[layer]] = True
+                pick = np.flatnonzero(held[gid])
+                geo = g_S.copy()
+                geo[held] = np.bincount(gid[pick], weights=w[pick] / face_weight[f[pick]],
+                                        minlength=G)[held]
+                if not same:
+                    geo = np.bincount(hid, weights=geo, minlength=H)
+                wt = np.where(geo > 0, h_S / np.where(geo > 0, geo, 1.0), 1.0)
+                if np.all(wt == 1.0):
+                    wt = None
         # the 7 direction pairs as rows (7, groups), summed over groups row by row, or not
         # where the groups are already the runs (a voxel of one shell, a shell of one sheet)
         flat_proj = _pair_abs(gx, gy, gz)  # |sum S N . d| per sheet
@@ -314,16 +323,23 @@ def voxel_correlation(voxel: np.ndarray, face: np.ndarray, S: np.ndarray, face_t
         u *= (0.5 / area)[:, None]
         if one:  # the one-sided sheets (closed bodies, few): their shells' front coverage
             o = np.flatnonzero(~two)
-            o_shell, o_h = np.unique(hid[o], return_inverse=True)
+            h_o = hid[o]  # (sorted: runs of one shell, as np.unique would number them)
+            o_first = np.concatenate([[True], h_o[1:] != h_o[:-1]])
+            o_shell, o_h = h_o[o_first], np.cumsum(o_first) - 1
             k = len(o_shell)
             u_one = _row_sums(o_h, proj[:, o], k)
             u_one += _pair_abs(*(np.bincount(o_h, weights=c[o], minlength=k) for c in (gx, gy, gz)))
             u_one *= (0.5 / area)[:, None]
-            nbar = np.where(two, proj, 0.0)
+            nbar = proj.copy()
+            nbar[:, o] = 0.0
             if n < G:
                 nbar = _row_sums(g_owner, nbar, n)
             nbar *= (1.0 / area)[:, None]
-            nbar += _row_sums(h_owner[o_shell], u_one, n)
+            # their voxels' sums (+0 elsewhere: the same as a sum over every voxel)
+            o_owner = h_owner[o_shell]
+            v_first = np.concatenate([[True], o_owner[1:] != o_owner[:-1]])
+            o_v = o_owner[v_first]
+            nbar[:, o_v] += _row_sums(np.cumsum(v_first) - 1, u_one, len(o_v))
         else:
             nbar = (_row_sums(g_owner, proj, n) if n < G else proj) * (1.0 / area)[:, None]
         if wt is not None:
