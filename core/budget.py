@@ -27,6 +27,7 @@ import numpy as np
 # charged at their own size, decorativePlant at 64^3 came out at 0.95x its peak)
 from .clip import BATCH_FACES as _BATCH_FACES
 from .clip import LAST_AXIS_CHUNK as _LAST_AXIS_CHUNK
+from .correlation import PIECE_BLOCK as _CORRELATION_BLOCK
 from .errors import InputError
 from .jobs import THREADS
 from .shells import search_bytes
@@ -149,6 +150,11 @@ COLOUR_PIECE_BYTES = 120.0
 #: core.correlation: per voxel its (7,) depth sums, mean depths and omega in float64 while
 #: they are concatenated, ~170 bytes (the per-piece work runs in blocks).
 CORRELATION_VOXEL_BYTES = 170.0
+#: core.correlation's per-piece work, per piece of a block in flight (core.bake sums it
+#: beside registration, so both working sets are held at once): tracemalloc peak less what
+#: it returns, one thread, the sample tree at 50^3, 430 bytes a piece of PIECE_BLOCK
+#: (its F-sized inputs included).
+CORRELATION_BLOCK_PIECE_BYTES = 500.0
 #: core.sheets: ~8 int64 arrays over the 3F face edges.
 SHEET_FACE_BYTES = 3 * 8 * 8.0
 #: The clip command's pieces: key, area, centroid and their sorted copies.
@@ -314,7 +320,8 @@ def bake_phases(mesh, grid, settings, geometry=None, pieces=None) -> tuple:
     register += sheets
     clip += sheets
     if correlated:
-        register += voxels * CORRELATION_VOXEL_BYTES
+        register += voxels * CORRELATION_VOXEL_BYTES \
+            + min(pieces, THREADS * _CORRELATION_BLOCK) * CORRELATION_BLOCK_PIECE_BYTES
         save += voxels * CORRELATION_VOXEL_BYTES
     if getattr(settings, "shells", True):
         two = mesh.two_sided_materials(getattr(settings, "one_sided", False))

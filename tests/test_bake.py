@@ -544,3 +544,89 @@ def test_the_sheets_thread_reports_its_error_and_is_joined_on_cancel(monkeypatch
     with pytest.raises(Cancelled):  # cancelled at the clip's first step
         run(B.iter_bake(mesh, grid, BakeSettings()), should_cancel=lambda: True)
     assert finished == [True] and threading.active_count() == before
+
+
+def _leaves_with_thin_shells(seed=3):
+    """A small tree whose leaves are thin shells: every face again, reversed and 0.1 mm
+    behind (the search beside the clip finds them)."""
+    tree = make_tree(seed=seed, polygons=1500)
+    v, f = tree.vertices, tree.faces
+    n = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    back = v[f[:, ::-1]] - 1e-4 * n[:, None, :]  # (F, 3, 3)
+    verts = np.concatenate([v, back.reshape(-1, 3)])
+    faces = np.concatenate([f, len(v) + np.arange(3 * len(f)).reshape(-1, 3)])
+    material = np.concatenate([tree.material, tree.material])
+    return Mesh(verts, faces, material=material, materials=tree.materials)
+
+
+def test_search_and_correlation_beside_the_clip_give_the_same_bake_as_one_thread(monkeypatch):
+    """core.bake runs the thin-shell search beside the clip and the correlation sums beside
+    registration on threads of their own; with one thread they run in turn. The texture,
+    its correlation data and the shells' statistics are the same bits either way."""
+    import core.jobs
+
+    mesh = _leaves_with_thin_shells()
+    grid = Grid.from_bounds(*mesh.bounds(), 12)
+    got = {}
+    for threads in (1, 2):
+        monkeypatch.setattr(core.jobs, "THREADS", threads)
+        got[threads] = bake(mesh, grid)
+    a, b = got[1], got[2]
+    assert a.stats["double_layer_faces"] > 0  # (the search found the shells)
+    assert a.stats["double_layer_faces"] == b.stats["double_layer_faces"]
+    assert a.stats["double_layer_area"] == b.stats["double_layer_area"]
+    for name in ("voxels", "offsets", "normal", "S", "rS"):
+        np.testing.assert_array_equal(getattr(a.texture, name), getattr(b.texture, name), err_msg=name)
+    for name in ("omega", "phi", "size", "main", "share", "side"):
+        np.testing.assert_array_equal(getattr(a.texture.correlation, name),
+                                      getattr(b.texture.correlation, name), err_msg=name)
+
+
+def test_the_search_thread_stops_the_clip_on_error_and_is_cancelled_with_the_bake(monkeypatch):
+    """The thin-shell search's error (its work bound's refusal) stops the bake at the clip's
+    next batch, before registration; a bake cancelled during the clip sets the search's
+    cancel event and waits for its thread."""
+    import threading
+    import time
+
+    import core.bake as B
+    import core.jobs
+    from core.errors import Cancelled
+    from core.jobs import run
+
+    monkeypatch.setattr(core.jobs, "THREADS", 2)
+    mesh = make_flakes(3000, orientation="random", seed=2)
+    grid = Grid.from_bounds(*mesh.bounds(), 8)
+    registered = []
+    real_register = ImprovedTexture.register.__func__
+
+    def register(cls, *args, **kw):
+        registered.append(True)
+        return real_register(cls, *args, **kw)
+
+    monkeypatch.setattr(ImprovedTexture, "register", classmethod(register))
+
+    def refusing(*args):
+        raise InputError("the thin-shell search would compare too many face pairs")
+
+    monkeypatch.setattr(B, "find_shells", refusing)
+    with pytest.raises(InputError, match="thin-shell"):
+        bake(mesh, grid)
+    assert registered == []
+
+    seen = []
+
+    def waiting(mesh, geometry, h, two_sided, cancel):
+        seen.append(cancel.wait(10.0))  # set by the cancelled bake, not by the timeout
+        return B.find_shells.__wrapped__(mesh, geometry, h, two_sided, cancel)
+
+    from core.shells import find_shells
+    waiting.__wrapped__ = find_shells
+    monkeypatch.setattr(B, "find_shells", waiting)
+    before = threading.active_count()
+    t0 = time.perf_counter()
+    with pytest.raises(Cancelled):
+        run(B.iter_bake(mesh, grid, BakeSettings()), should_cancel=lambda: True)
+    assert seen == [True] and time.perf_counter() - t0 < 8.0
+    assert threading.active_count() == before and registered == []
