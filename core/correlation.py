@@ -260,7 +260,9 @@ def voxel_correlation(voxel: np.ndarray, face: np.ndarray, S: np.ndarray, face_t
         new = np.concatenate([[True], key[1:] != key[:-1]])
         gid = np.cumsum(new) - 1
         G = int(gid[-1]) + 1
-        g_owner, g_rank = np.divmod(key[new], n_ids)
+        # (the sort by key keeps the voxels' order: owner is the sorted keys' voxel already)
+        g_owner = owner[new]
+        g_rank = key[new] - g_owner * n_ids
         g_sheet = sheet_of_rank[g_rank]
         # the shells: runs of sheet groups of one voxel and one shell
         g_shell = shell_of_rank[g_rank]
@@ -368,7 +370,8 @@ def voxel_correlation(voxel: np.ndarray, face: np.ndarray, S: np.ndarray, face_t
         first = first[np.concatenate([[True], h_owner[first][1:] != h_owner[first][:-1]])]
         main = main_code(g_shell[h_new][first])
         vec = np.stack([hx[first], hy[first], hz[first]], 1)
-        norm = np.linalg.norm(vec, axis=1, keepdims=True)
+        norm = np.sqrt(vec[:, 0] * vec[:, 0] + vec[:, 1] * vec[:, 1]
+                       + vec[:, 2] * vec[:, 2])[:, None]  # (np.linalg.norm's sum, in order)
         # a shell that closes on itself within the voxel (|sum S N| small) faces no side
         side = np.where(norm > 0.5 * h_S[first, None], vec / np.where(norm > 0, norm, 1.0), 0.0)
         # (a shell's layer: the share of its surface, both layers)
