@@ -5,7 +5,8 @@ at 50^3 and 128^3, improved:24 is baked with ``model="correlated"`` (the default
 ``model="plain"`` (the method's model: no correlation data), alternately in this process
 (medians of ``runs`` each), and both are saved: the ratios correlated / plain of bake seconds
 and of the stored pair's bytes (.vdb + .a3t) (budget: both <= 1.25), and of the render
-time (256^2, bench/compare.py's default framing, one sun; not budgeted).
+time (256^2, bench/compare.py's default framing, one sun; not budgeted); ``cpu_ratio``: the
+same of the process's CPU seconds (both threads; under load less moved than the wall time).
 
     .venv/bin/python bench/correlation.py [--quick] [--runs N]
     .venv/bin/python bench/correlation.py --terms [--spp 32] [--assets tree bush ...]
@@ -64,12 +65,14 @@ def meshes(quick):
 def measure(mesh, res, runs):
     grid = Grid.from_bounds(*mesh.bounds(), res)
     times = {"plain": [], "correlated": []}
+    cpu = {"plain": [], "correlated": []}  # (CPU seconds of this process: less moved by load)
     results = {}
     for _ in range(runs):  # alternate, so load changes hit both alike
         for model in times:
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             results[model] = bake(mesh, grid, kind="improved", points=24, model=model)
             times[model].append(time.perf_counter() - t0)
+            cpu[model].append(time.process_time() - c0)
     out = {"active_voxels": results["plain"].texture.n_voxels}
     with tempfile.TemporaryDirectory() as d:
         for model, r in results.items():
@@ -88,6 +91,7 @@ def measure(mesh, res, runs):
             rt[model].append(time.perf_counter() - t0)
     out["render_ratio"] = round(statistics.median(rt["correlated"]) / statistics.median(rt["plain"]), 3)
     out["time_ratio"] = round(out["correlated_seconds"] / out["plain_seconds"], 3)
+    out["cpu_ratio"] = round(statistics.median(cpu["correlated"]) / statistics.median(cpu["plain"]), 3)
     out["bytes_ratio"] = round(out["correlated_bytes"] / out["plain_bytes"], 3)
     out["within_budget"] = out["time_ratio"] <= BUDGET and out["bytes_ratio"] <= BUDGET
     return out
