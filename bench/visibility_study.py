@@ -260,8 +260,72 @@ def _shadow_factors(part, scene_d, scene, tex, light, hit_points, g, texel, samp
     return out
 
 
+def _sharing(part, scene, tex, light, hits, texel):
+    """The seen facets' gain in light over their voxel's facets, true and the model's, split
+    into where they sit (the position term) and what their eye and light paths share (the
+    hot-spot term's H), seen-weighted over the voxels (g of the first hits)."""
+    import core.render as R
+
+    ray, vox, g, s, p, first, front = hits
+    lit = (_shadow_map(part.vertices[part.faces], light, texel)(p) <= p @ light + 0.01)
+    pos = np.searchsorted(tex.voxels, vox)
+    n = tex.n_voxels
+    q = (p - tex.grid.centers(tex.voxels)[pos]) / tex.grid.h  # from the centre, voxel units
+    X = np.concatenate([np.ones((len(q), 1)), q], axis=1)
+    # the true light across each voxel: g-weighted least squares lit ~ a + b . q, all facets
+    M = np.zeros((n, 4, 4))
+    r = np.zeros((n, 4))
+    for i in range(4):
+        r[:, i] = np.bincount(pos, weights=g * lit * X[:, i], minlength=n)
+        for j in range(4):
+            M[:, i, j] = np.bincount(pos, weights=g * X[:, i] * X[:, j], minlength=n)
+    W = M[:, 0, 0]
+    ok = W > 0
+    lit_all = np.where(ok, r[:, 0] / np.where(ok, W, 1.0), 0.0)
+    ridge = 1e-3 * np.maximum(W, 1e-12)[:, None, None] * np.diag([0.0, 1.0, 1.0, 1.0])
+    coef = np.linalg.solve(M + ridge + np.eye(4)[None] * 1e-300 * (~ok)[:, None, None],
+                           r[:, :, None])[:, :, 0]
+    seen_w = np.bincount(pos[first], weights=g[first], minlength=n)
+    sw = np.where(seen_w > 0, seen_w, 1.0)
+    lit_seen = np.bincount(pos[first], weights=g[first] * lit[first], minlength=n) / sw
+    q_seen = np.stack([np.bincount(pos[first], weights=g[first] * q[first, i], minlength=n)
+                       for i in range(3)], 1) / sw[:, None]
+    t_pos = np.clip(coef[:, 0] + np.einsum("vk,vk->v", coef[:, 1:], q_seen), 0.0, 1.0)
+    frame = R._Frame(tex)
+    view = scene.camera.view_dirs(frame.centres)
+    sigma = tex.density_at(view) * tex.correlation.interpolate(view)
+    lobj = scene.lights[0]
+    T, H = R.shared_light_depth(tex, lobj, view, sigma, 1.0, frame)
+    L, _ = lobj.toward(frame.centres)
+    tau = -np.log(np.maximum(T, 1e-12))
+    grad = R.light_depth_gradient(frame, tau) * (
+        1.0 - R.own_shared_share(tex, L, view, sigma))[:, None]
+    pos_m = np.maximum(1.0 - np.einsum("vk,vk->v", grad, q_seen), 0.0)
+    w = seen_w
+
+    def tot(x, m=slice(None)):
+        return float((w * x)[m].sum())
+    one = np.ones(n)
+    t_centre = np.clip(coef[:, 0], 0.0, 1.0)  # the fit at the voxel's centre (the model's T)
+    out = {}
+    thirds = np.digitize(H, np.quantile(H[w > 0], [1 / 3, 2 / 3]))
+    for k, name in enumerate(("lowest H third", "middle H third", "highest H third", "all")):
+        m = thirds == k if k < 3 else np.ones(n, bool)
+        out[name] = {
+            "light_all_facets": {"true": round(tot(lit_all, m) / tot(one, m), 4)},
+            "light_at_centre": {"true": round(tot(t_centre, m) / tot(one, m), 4),
+                                "model": round(tot(T, m) / tot(one, m), 4)},
+            "position_gain": {"true": round(tot(t_pos, m) / tot(t_centre, m), 4),
+                              "model": round(tot(T * pos_m, m) / tot(T, m), 4)},
+            "shared_gain": {"true": round(tot(lit_seen, m) / tot(t_pos, m), 4),
+                            "model": round(tot(T * pos_m * np.exp(H), m) / tot(T * pos_m, m), 4)},
+            "seen_light": {"true": round(tot(lit_seen, m) / tot(one, m), 4),
+                           "model": round(tot(T * pos_m * np.exp(H), m) / tot(one, m), 4)}}
+    return out
+
+
 def study(asset="palm", materials=("Leaves", "OldLeaves"), view="far", resolution=None,
-          supersample=16, shadows=False, texel=0.003):
+          supersample=16, shadows=False, texel=0.003, sharing=False):
     from core.bake import bake
 
     part, scene_d, grid, v = _fronds(asset, materials, view, resolution)
@@ -325,6 +389,9 @@ def study(asset="palm", materials=("Leaves", "OldLeaves"), view="far", resolutio
                           "footprint_vs_true_pct": round(float(100 * (foot_cov[m].sum() / true[m].sum() - 1)), 1),
                           "mean_footprint": round(float((f * true)[m].sum() / true[m].sum()), 2)}
         out["coverage"] = rows
+        if sharing:
+            out["sharing"] = _sharing(part, scene, tex, light, (ray, vox, g, s, p, first, front),
+                                      texel)
         if shadows:
             out["shadows"] = _shadow_factors(part, scene_d, scene, tex, light, p[first],
                                              g[first], texel, v["samples"])
@@ -339,10 +406,12 @@ def main(argv=None) -> int:
     ap.add_argument("--resolution", type=int, default=None)
     ap.add_argument("--supersample", type=int, default=16)
     ap.add_argument("--shadows", action="store_true", help="also the seen facets' shadows")
+    ap.add_argument("--sharing", action="store_true",
+                    help="also the seen facets' gain over their voxel's, true and the model's")
     ap.add_argument("--texel", type=float, default=0.003, help="shadow map texel, metres")
     a = ap.parse_args(argv)
     print(json.dumps(study(a.asset, a.materials, a.view, a.resolution, a.supersample,
-                           a.shadows, a.texel), indent=1))
+                           a.shadows, a.texel, a.sharing), indent=1))
     return 0
 
 
