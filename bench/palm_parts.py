@@ -11,7 +11,9 @@ core.render.shared_light_depth sums the crossed voxels' light depth times the sh
 their obstacles that blocks the eye path too, which depends on each obstacle voxel's sheet
 size (core.correlation ``size``); setting that size to ~0 in the voxels holding trunk (or in
 the others) removes their contribution. ``--fronds`` also compares the fronds alone
-(Leaves, OldLeaves) with a Cycles render of the fronds alone (cached like the bench's).
+(Leaves, OldLeaves) with a Cycles render of the fronds alone (cached like the bench's), the
+correlated model's terms added one at a time (core.render.CORRELATION_TERMS): luminance,
+coverage and luminance per unit coverage biases in %.
 
     .venv/bin/python bench/palm_parts.py --cache out/fr_cycles_s5 [--views near far]
         [--supersample 4] [--fronds]
@@ -64,6 +66,7 @@ def _part_weights(mesh, scene, part_faces, supersample):
 
 def study(views=("near", "far"), supersample=4, cache_dir=None, fronds=False, spp=64):
     from bench.cycles_reference import diffuse_only
+    import core.render as R
     from core.bake import bake
     from core.grid import Grid
     from core.render import render
@@ -111,10 +114,19 @@ def study(views=("near", "far"), supersample=4, cache_dir=None, fronds=False, sp
             part = mesh.take_faces(np.flatnonzero(~is_trunk))
             ref_f = cycles_image("palm-fronds", view, part, scene_d, spp, cache_dir, _log)[0]
             tex_f = bake(part, grid, kind="improved", points=24).texture
-            img = np.asarray(render(tex_f, scene, samples=v["samples"]))
-            m = row_metrics(ref_f, img)
-            row["fronds alone"] = {"luminance_bias_pct": round(m["luminance_bias_pct"], 2),
-                                   "coverage_bias_pct": round(m["coverage_bias_pct"], 2)}
+            row["fronds alone"] = {}
+            every = R.CORRELATION_TERMS
+            for terms in ((), ("eye",), ("eye", "light"), ("eye", "light", "hotspot"), every):
+                R.CORRELATION_TERMS = terms
+                try:
+                    img = np.asarray(render(tex_f, scene, samples=v["samples"]))
+                finally:
+                    R.CORRELATION_TERMS = every
+                m = row_metrics(ref_f, img)
+                lum, cov = m["luminance_bias_pct"], m["coverage_bias_pct"]
+                name = "default" if terms == every else "+".join(terms) or "no term"
+                row["fronds alone"][name] = [round(lum, 2), round(cov, 2), round(
+                    100.0 * ((1.0 + lum / 100.0) / (1.0 + cov / 100.0) - 1.0), 2)]
         out["views"][f"{view} {v['resolution']}^3"] = row
     return out
 

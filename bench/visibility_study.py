@@ -30,8 +30,19 @@ sees of it (the rays whose first hit lies in it).
    with shadows over the same without (the light transmittance 1, no light or hot-spot
    term), for the terms added one at a time.
 
+5. ``sharing`` (with ``--sharing``): per voxel, the light reaching the seen facets (first
+   hits) against the voxel's, true from the same shadow map -- at the voxel's centre (a
+   g-weighted least-squares fit of lit ~ a + b . q over every facet the rays cross, q from
+   the centre), at the seen facets' mean position (the position term), and the seen facets'
+   own over that (what their eye and light paths share: the hot-spot term) -- against the
+   correlated model's T, 1 - g . q at the same true position (core.render's gradient) and
+   exp(H) (core.render.shared_light_depth, without the eye path's cap), seen-weighted over
+   the voxels by thirds of the model's H; and the image with every light transmittance 1
+   (eye side and shading only) against the facets' unshadowed g.
+
     .venv/bin/python bench/visibility_study.py [--asset palm] [--materials Leaves OldLeaves]
-        [--view far] [--resolution 50] [--supersample 16] [--shadows [--texel 0.003]]
+        [--view far] [--resolution 50] [--supersample 16] [--shadows] [--sharing]
+        [--texel 0.003]
 
 The materials are flat grey 0.5 (the texture is not what is measured). Prints JSON. A study,
 no timings: it checks a reading before a model is built on it.
@@ -260,7 +271,7 @@ def _shadow_factors(part, scene_d, scene, tex, light, hit_points, g, texel, samp
     return out
 
 
-def _sharing(part, scene, tex, light, hits, texel):
+def _sharing(part, scene, tex, light, hits, texel, supersample, samples):
     """The seen facets' gain in light over their voxel's facets, true and the model's, split
     into where they sit (the position term) and what their eye and light paths share (the
     hot-spot term's H), seen-weighted over the voxels (g of the first hits)."""
@@ -305,6 +316,26 @@ def _sharing(part, scene, tex, light, hits, texel):
 
     def tot(x, m=slice(None)):
         return float((w * x)[m].sum())
+    light_obj = scene.lights[0]
+    # the eye side alone: every light transmittance 1, against the facets' unshadowed g
+    from bench.compare import LUMA
+
+    saved, saved_t = R.CORRELATION_TERMS, R.cached_transmittance
+    R.CORRELATION_TERMS = ("eye",)
+    R.cached_transmittance = lambda texture, *a, **k: np.ones(texture.n_voxels)
+    try:
+        img = np.asarray(R.render(tex, scene, samples=samples))
+    finally:
+        R.CORRELATION_TERMS, R.cached_transmittance = saved, saved_t
+    cam = scene.camera
+    rays = float(cam.width * cam.height * supersample ** 2)
+    true_cov = first.sum() / rays
+    E = float(np.asarray(light_obj.irradiance(None)) @ LUMA)  # a sun
+    true_lum = 0.5 / np.pi * E * g[first].sum() / rays  # the fronds are grey 0.5
+    lum, cov = float((img[..., :3] @ LUMA).mean()), float(img[..., 3].mean())
+    unshadowed = {"luminance_pct": round(100 * (lum / true_lum - 1), 1),
+                  "coverage_pct": round(100 * (cov / true_cov - 1), 1),
+                  "per_coverage_pct": round(100 * (lum / cov / (true_lum / true_cov) - 1), 1)}
     one = np.ones(n)
     t_centre = np.clip(coef[:, 0], 0.0, 1.0)  # the fit at the voxel's centre (the model's T)
     out = {}
@@ -321,6 +352,7 @@ def _sharing(part, scene, tex, light, hits, texel):
                             "model": round(tot(T * pos_m * np.exp(H), m) / tot(T * pos_m, m), 4)},
             "seen_light": {"true": round(tot(lit_seen, m) / tot(one, m), 4),
                            "model": round(tot(T * pos_m * np.exp(H), m) / tot(one, m), 4)}}
+    out["unshadowed (eye side and shading)"] = unshadowed
     return out
 
 
@@ -391,7 +423,7 @@ def study(asset="palm", materials=("Leaves", "OldLeaves"), view="far", resolutio
         out["coverage"] = rows
         if sharing:
             out["sharing"] = _sharing(part, scene, tex, light, (ray, vox, g, s, p, first, front),
-                                      texel)
+                                      texel, supersample, v["samples"])
         if shadows:
             out["shadows"] = _shadow_factors(part, scene_d, scene, tex, light, p[first],
                                              g[first], texel, v["samples"])
