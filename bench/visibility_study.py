@@ -21,7 +21,10 @@ sees of it (the rays whose first hit lies in it).
    the model's 1 - exp(-omega rho / A), by thirds of the voxels' brightness; and against
    the same with the voxel's pieces placed within their footprint f (the share of the
    cross-section their projected spread covers, sqrt(det) of their projected second
-   moments over a uniformly filled voxel's): 1 - f + f exp(-omega rho / (A f)).
+   moments over a uniformly filled voxel's): 1 - f + f exp(-omega rho / (A f)); and the
+   model's depth omega rho / A against the exact one (the hits of each voxel, each by its
+   face's core.shells weight, over the rays crossing it), and the model's coverage with that
+   exact depth put in (what is left is how the pieces overlap).
 
 4. ``shadows`` (with ``--shadows``): the share of the seen facets' unshadowed light that
    reaches them, g-weighted -- the true one from a shadow map of the same triangles toward
@@ -143,9 +146,9 @@ def _fronds(asset, materials, view, resolution):
     return part, scene_d, grid, v
 
 
-def _hits(part, scene, grid, supersample):
+def _hits(part, scene, grid, supersample, with_faces=False):
     """Per hit, sorted by (ray, depth): ray, voxel, g, depth, point; ``first`` (of its ray) and
-    ``front`` (first of its ray inside its voxel)."""
+    ``front`` (first of its ray inside its voxel); ``with_faces``: also the face hit."""
     tris = part.vertices[part.faces]
     light = np.asarray(scene.lights[0].direction, float)
     ray, tri, p, d, s, normal = ray_hits(tris, scene.camera, scene.camera.width,
@@ -156,12 +159,12 @@ def _hits(part, scene, grid, supersample):
     cell = np.clip(cell, 0, np.asarray(grid.dims) - 1)
     vox = (cell[:, 0] * grid.dims[1] + cell[:, 1]) * grid.dims[2] + cell[:, 2]
     order = np.lexsort((s, ray))
-    ray, vox, g, s, p = ray[order], vox[order], g[order], s[order], p[order]
+    ray, vox, g, s, p, tri = ray[order], vox[order], g[order], s[order], p[order], tri[order]
     first = np.r_[True, ray[1:] != ray[:-1]]
     o2 = np.lexsort((s, vox, ray))
     front = np.zeros(len(ray), bool)
     front[o2] = np.r_[True, (ray[o2][1:] != ray[o2][:-1]) | (vox[o2][1:] != vox[o2][:-1])]
-    return ray, vox, g, s, p, first, front
+    return (ray, vox, g, s, p, first, front) + ((tri,) if with_faces else ())
 
 
 def _footprint(part, grid, tex, view):
@@ -359,12 +362,13 @@ def _sharing(part, scene, tex, light, hits, texel, supersample, samples):
 def study(asset="palm", materials=("Leaves", "OldLeaves"), view="far", resolution=None,
           supersample=16, shadows=False, texel=0.003, sharing=False):
     from core.bake import bake
+    from core.shells import find_shells
 
     part, scene_d, grid, v = _fronds(asset, materials, view, resolution)
     scene = load_scene(scene_d)
     cam = scene.camera
     light = np.asarray(scene.lights[0].direction, float)
-    ray, vox, g, s, p, first, front = _hits(part, scene, grid, supersample)
+    ray, vox, g, s, p, first, front, tri = _hits(part, scene, grid, supersample, with_faces=True)
     out = {"asset": asset, "materials": list(materials), "view": view,
            "resolution": int(max(grid.dims)), "supersample": supersample,
            "covered_rays": int(first.sum()), "hits": int(len(g)),
@@ -410,6 +414,12 @@ def study(asset="palm", materials=("Leaves", "OldLeaves"), view="far", resolutio
         true = np.bincount(pos[front], minlength=tex.n_voxels).astype(float)
         depth = tex.correlation.interpolate(V) * rho / A
         model_cov = (1 - np.exp(-depth)) * crossing
+        # the exact depth the model's density stands for: each hit by its face's thin-shell
+        # weight (core.shells: a double layer's two layers count once together)
+        weight = find_shells(part, part.face_geometry(), grid.h,
+                             part.two_sided_materials(False)).weight
+        true_depth = np.bincount(pos, weights=weight[tri], minlength=tex.n_voxels)
+        exact_cov = (1 - np.exp(-tex.correlation.interpolate(V) * true_depth / crossing)) * crossing
         f = _footprint(part, grid, tex, V)
         foot_cov = f * (1 - np.exp(-depth / f)) * crossing
         cls = np.digitize(exact, np.quantile(exact[w > 0], [1 / 3, 2 / 3]))
@@ -419,7 +429,14 @@ def study(asset="palm", materials=("Leaves", "OldLeaves"), view="far", resolutio
             rows[name] = {"mean_g": round(float((exact * w)[m].sum() / w[m].sum()), 3),
                           "model_vs_true_pct": round(float(100 * (model_cov[m].sum() / true[m].sum() - 1)), 1),
                           "footprint_vs_true_pct": round(float(100 * (foot_cov[m].sum() / true[m].sum() - 1)), 1),
-                          "mean_footprint": round(float((f * true)[m].sum() / true[m].sum()), 2)}
+                          "mean_footprint": round(float((f * true)[m].sum() / true[m].sum()), 2),
+                          # the model's depth against the exact one (each hit by its face's
+                          # thin-shell weight), and its coverage with that exact depth put in:
+                          # what is left is how the pieces overlap
+                          "model_depth_vs_true_pct": round(float(100 * ((depth * crossing)[m].sum()
+                                                                        / true_depth[m].sum() - 1)), 1),
+                          "model_at_true_depth_vs_true_pct": round(float(100 * (exact_cov[m].sum()
+                                                                                / true[m].sum() - 1)), 1)}
         out["coverage"] = rows
         if sharing:
             out["sharing"] = _sharing(part, scene, tex, light, (ray, vox, g, s, p, first, front),
