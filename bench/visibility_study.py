@@ -465,4 +465,5 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    # blender --background --python bench/visibility_study.py -- ...: the arguments after "--"
+    raise SystemExit(main(sys.argv[sys.argv.index("--") + 1:] if "--" in sys.argv else None))
