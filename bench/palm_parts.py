@@ -16,7 +16,10 @@ correlated model's terms added one at a time (core.render.CORRELATION_TERMS): lu
 coverage and luminance per unit coverage biases in %.
 
     .venv/bin/python bench/palm_parts.py --cache out/fr_cycles_s5 [--views near far]
-        [--supersample 4] [--fronds]
+        [--supersample 4] [--fronds] [--oracle 16]
+
+``--oracle N`` adds the render with each voxel's optical depth toward the eye set to what
+N x N rays a pixel measure of its pieces (:func:`_oracle`): the eye side exact per voxel.
 
 Prints JSON. A study, no timings.
 """
@@ -64,7 +67,8 @@ def _part_weights(mesh, scene, part_faces, supersample):
     return down(part), down(hit)
 
 
-def study(views=("near", "far"), supersample=4, cache_dir=None, fronds=False, spp=64):
+def study(views=("near", "far"), supersample=4, cache_dir=None, fronds=False, spp=64,
+          oracle=0):
     from bench.cycles_reference import diffuse_only
     import core.render as R
     from core.bake import bake
@@ -110,8 +114,8 @@ def study(views=("near", "far"), supersample=4, cache_dir=None, fronds=False, sp
                          **{k: round(float((li * w).sum() / lr.sum()), 3)
                             for k, w in weights.items()}}
         tex.correlation.size = size
+        part = mesh.take_faces(np.flatnonzero(~is_trunk))
         if fronds:
-            part = mesh.take_faces(np.flatnonzero(~is_trunk))
             ref_f = cycles_image("palm-fronds", view, part, scene_d, spp, cache_dir, _log)[0]
             tex_f = bake(part, grid, kind="improved", points=24).texture
             row["fronds alone"] = {}
@@ -127,8 +131,64 @@ def study(views=("near", "far"), supersample=4, cache_dir=None, fronds=False, sp
                 name = "default" if terms == every else "+".join(terms) or "no term"
                 row["fronds alone"][name] = [round(lum, 2), round(cov, 2), round(
                     100.0 * ((1.0 + lum / 100.0) / (1.0 + cov / 100.0) - 1.0), 2)]
+        if oracle:
+            row["eye depth from the rays"] = {
+                "whole palm": _oracle(mesh, scene, grid, ref, v["samples"], oracle),
+                "fronds alone": _oracle(part, scene, grid, ref_f, v["samples"], oracle)
+                if fronds else None}
         out["views"][f"{view} {v['resolution']}^3"] = row
     return out
+
+
+#: voxels crossed by fewer rays than this keep the model's eye depth in :func:`_oracle`
+ORACLE_MIN_RAYS = 30
+#: voxels whose rays are covered beyond this keep it too (-ln(1 - c) is unbounded at 1)
+ORACLE_MAX_COVERAGE = 0.98
+
+
+def _oracle(mesh, scene, grid, ref, samples, supersample):
+    """The eye side exact per voxel: the default bake rendered with each voxel's
+    optical depth toward the eye set to the one its pieces give the rays crossing it,
+    -ln(1 - the share of them that hit its pieces) (bench/visibility_study.py's rays; voxels
+    crossed by ORACLE_MIN_RAYS rays or more and not saturated; the others keep the model's).
+    The emission scales with it as with omega, so the shading per unit coverage is the
+    model's. Exact per voxel, not across voxels: a sheet spanning several voxels along a ray
+    is counted in each (what the continuity term is for), so near, where the fronds' leaflets
+    span voxels, it over-covers."""
+    from bench.visibility_study import _hits
+    from core.bake import bake
+    from core.render import render
+
+    cam = scene.camera
+    ray, vox, g, s, p, first, front = _hits(mesh, scene, grid, supersample)
+    tex = bake(mesh, grid, kind="improved", points=24).texture
+    n = tex.n_voxels
+    pos = np.minimum(np.searchsorted(tex.voxels, vox), n - 1)
+    mine = tex.voxels[pos] == vox
+    centres = tex.grid.centers(tex.voxels)
+    V = cam.view_dirs(centres)
+    dist = np.linalg.norm(centres - np.asarray(cam.location), axis=1)
+    ray_side = 2.0 * np.tan(np.radians(cam.fov_y_deg) / 2.0) / (cam.height * supersample) * dist
+    crossing = grid.h ** 2 * np.abs(V).sum(axis=1) / ray_side ** 2
+    cov = np.bincount(pos[front & mine], minlength=n) / crossing
+    model = tex.density_at(V) * tex.correlation.interpolate(V) / np.abs(V).sum(axis=1)
+    good = (crossing >= ORACLE_MIN_RAYS) & (cov > 0) & (cov < ORACLE_MAX_COVERAGE) & (model > 0)
+    scale = np.ones(n)
+    scale[good] = -np.log1p(-cov[good]) / model[good]
+    corr = tex.correlation
+    plain = corr.interpolate
+
+    def eye_scaled(dirs):  # the eye side's call (the view directions) only
+        out = plain(dirs)
+        return out * scale if dirs.shape == V.shape and np.array_equal(dirs, V) else out
+    corr.interpolate = eye_scaled
+    try:
+        m = row_metrics(ref, np.asarray(render(tex, scene, samples=samples)))
+    finally:
+        corr.interpolate = plain
+    return {"voxels_set": int(good.sum()), "voxels": int(n),
+            "luminance_bias_pct": round(m["luminance_bias_pct"], 2),
+            "coverage_bias_pct": round(m["coverage_bias_pct"], 2)}
 
 
 def main(argv=None) -> int:
@@ -138,8 +198,12 @@ def main(argv=None) -> int:
     ap.add_argument("--cache", default=None, help="folder of the cached Cycles references")
     ap.add_argument("--fronds", action="store_true", help="also the fronds alone against Cycles")
     ap.add_argument("--spp", type=int, default=64)
+    ap.add_argument("--oracle", type=int, default=0, metavar="SUPERSAMPLE",
+                    help="also the render with each voxel's eye depth from that many rays a "
+                         "pixel side (0: not)")
     a = ap.parse_args(argv)
-    print(json.dumps(study(tuple(a.views), a.supersample, a.cache, a.fronds, a.spp), indent=1))
+    print(json.dumps(study(tuple(a.views), a.supersample, a.cache, a.fronds, a.spp,
+                                 a.oracle), indent=1))
     return 0
 
 
