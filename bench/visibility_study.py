@@ -21,7 +21,10 @@ sees of it (the rays whose first hit lies in it).
    the model's 1 - exp(-omega rho / A), by thirds of the voxels' brightness; and against
    the same with the voxel's pieces placed within their footprint f (the share of the
    cross-section their projected spread covers, sqrt(det) of their projected second
-   moments over a uniformly filled voxel's): 1 - f + f exp(-omega rho / (A f)).
+   moments over a uniformly filled voxel's): 1 - f + f exp(-omega rho / (A f)); and the
+   model's depth omega rho / A against the exact one (the hits of each voxel, each by its
+   face's core.shells weight, over the rays crossing it), and the model's coverage with that
+   exact depth put in (what is left is how the pieces overlap).
 
 4. ``shadows`` (with ``--shadows``): the share of the seen facets' unshadowed light that
    reaches them, g-weighted -- the true one from a shadow map of the same triangles toward
@@ -30,8 +33,19 @@ sees of it (the rays whose first hit lies in it).
    with shadows over the same without (the light transmittance 1, no light or hot-spot
    term), for the terms added one at a time.
 
+5. ``sharing`` (with ``--sharing``): per voxel, the light reaching the seen facets (first
+   hits) against the voxel's, true from the same shadow map -- at the voxel's centre (a
+   g-weighted least-squares fit of lit ~ a + b . q over every facet the rays cross, q from
+   the centre), at the seen facets' mean position (the position term), and the seen facets'
+   own over that (what their eye and light paths share: the hot-spot term) -- against the
+   correlated model's T, 1 - g . q at the same true position (core.render's gradient) and
+   exp(H) (core.render.shared_light_depth, without the eye path's cap), seen-weighted over
+   the voxels by thirds of the model's H; and the image with every light transmittance 1
+   (eye side and shading only) against the facets' unshadowed g.
+
     .venv/bin/python bench/visibility_study.py [--asset palm] [--materials Leaves OldLeaves]
-        [--view far] [--resolution 50] [--supersample 16] [--shadows [--texel 0.003]]
+        [--view far] [--resolution 50] [--supersample 16] [--shadows] [--sharing]
+        [--texel 0.003]
 
 The materials are flat grey 0.5 (the texture is not what is measured). Prints JSON. A study,
 no timings: it checks a reading before a model is built on it.
@@ -132,9 +146,9 @@ def _fronds(asset, materials, view, resolution):
     return part, scene_d, grid, v
 
 
-def _hits(part, scene, grid, supersample):
+def _hits(part, scene, grid, supersample, with_faces=False):
     """Per hit, sorted by (ray, depth): ray, voxel, g, depth, point; ``first`` (of its ray) and
-    ``front`` (first of its ray inside its voxel)."""
+    ``front`` (first of its ray inside its voxel); ``with_faces``: also the face hit."""
     tris = part.vertices[part.faces]
     light = np.asarray(scene.lights[0].direction, float)
     ray, tri, p, d, s, normal = ray_hits(tris, scene.camera, scene.camera.width,
@@ -145,12 +159,12 @@ def _hits(part, scene, grid, supersample):
     cell = np.clip(cell, 0, np.asarray(grid.dims) - 1)
     vox = (cell[:, 0] * grid.dims[1] + cell[:, 1]) * grid.dims[2] + cell[:, 2]
     order = np.lexsort((s, ray))
-    ray, vox, g, s, p = ray[order], vox[order], g[order], s[order], p[order]
+    ray, vox, g, s, p, tri = ray[order], vox[order], g[order], s[order], p[order], tri[order]
     first = np.r_[True, ray[1:] != ray[:-1]]
     o2 = np.lexsort((s, vox, ray))
     front = np.zeros(len(ray), bool)
     front[o2] = np.r_[True, (ray[o2][1:] != ray[o2][:-1]) | (vox[o2][1:] != vox[o2][:-1])]
-    return ray, vox, g, s, p, first, front
+    return (ray, vox, g, s, p, first, front) + ((tri,) if with_faces else ())
 
 
 def _footprint(part, grid, tex, view):
@@ -260,15 +274,101 @@ def _shadow_factors(part, scene_d, scene, tex, light, hit_points, g, texel, samp
     return out
 
 
+def _sharing(part, scene, tex, light, hits, texel, supersample, samples):
+    """The seen facets' gain in light over their voxel's facets, true and the model's, split
+    into where they sit (the position term) and what their eye and light paths share (the
+    hot-spot term's H), seen-weighted over the voxels (g of the first hits)."""
+    import core.render as R
+
+    ray, vox, g, s, p, first, front = hits
+    lit = (_shadow_map(part.vertices[part.faces], light, texel)(p) <= p @ light + 0.01)
+    pos = np.searchsorted(tex.voxels, vox)
+    n = tex.n_voxels
+    q = (p - tex.grid.centers(tex.voxels)[pos]) / tex.grid.h  # from the centre, voxel units
+    X = np.concatenate([np.ones((len(q), 1)), q], axis=1)
+    # the true light across each voxel: g-weighted least squares lit ~ a + b . q, all facets
+    M = np.zeros((n, 4, 4))
+    r = np.zeros((n, 4))
+    for i in range(4):
+        r[:, i] = np.bincount(pos, weights=g * lit * X[:, i], minlength=n)
+        for j in range(4):
+            M[:, i, j] = np.bincount(pos, weights=g * X[:, i] * X[:, j], minlength=n)
+    W = M[:, 0, 0]
+    ok = W > 0
+    lit_all = np.where(ok, r[:, 0] / np.where(ok, W, 1.0), 0.0)
+    ridge = 1e-3 * np.maximum(W, 1e-12)[:, None, None] * np.diag([0.0, 1.0, 1.0, 1.0])
+    coef = np.linalg.solve(M + ridge + np.eye(4)[None] * 1e-300 * (~ok)[:, None, None],
+                           r[:, :, None])[:, :, 0]
+    seen_w = np.bincount(pos[first], weights=g[first], minlength=n)
+    sw = np.where(seen_w > 0, seen_w, 1.0)
+    lit_seen = np.bincount(pos[first], weights=g[first] * lit[first], minlength=n) / sw
+    q_seen = np.stack([np.bincount(pos[first], weights=g[first] * q[first, i], minlength=n)
+                       for i in range(3)], 1) / sw[:, None]
+    t_pos = np.clip(coef[:, 0] + np.einsum("vk,vk->v", coef[:, 1:], q_seen), 0.0, 1.0)
+    frame = R._Frame(tex)
+    view = scene.camera.view_dirs(frame.centres)
+    sigma = tex.density_at(view) * tex.correlation.interpolate(view)
+    lobj = scene.lights[0]
+    T, H = R.shared_light_depth(tex, lobj, view, sigma, 1.0, frame)
+    L, _ = lobj.toward(frame.centres)
+    tau = -np.log(np.maximum(T, 1e-12))
+    grad = R.light_depth_gradient(frame, tau) * (
+        1.0 - R.own_shared_share(tex, L, view, sigma))[:, None]
+    pos_m = np.maximum(1.0 - np.einsum("vk,vk->v", grad, q_seen), 0.0)
+    w = seen_w
+
+    def tot(x, m=slice(None)):
+        return float((w * x)[m].sum())
+    light_obj = scene.lights[0]
+    # the eye side alone: every light transmittance 1, against the facets' unshadowed g
+    from bench.compare import LUMA
+
+    saved, saved_t = R.CORRELATION_TERMS, R.cached_transmittance
+    R.CORRELATION_TERMS = ("eye",)
+    R.cached_transmittance = lambda texture, *a, **k: np.ones(texture.n_voxels)
+    try:
+        img = np.asarray(R.render(tex, scene, samples=samples))
+    finally:
+        R.CORRELATION_TERMS, R.cached_transmittance = saved, saved_t
+    cam = scene.camera
+    rays = float(cam.width * cam.height * supersample ** 2)
+    true_cov = first.sum() / rays
+    E = float(np.asarray(light_obj.irradiance(None)) @ LUMA)  # a sun
+    true_lum = 0.5 / np.pi * E * g[first].sum() / rays  # the fronds are grey 0.5
+    lum, cov = float((img[..., :3] @ LUMA).mean()), float(img[..., 3].mean())
+    unshadowed = {"luminance_pct": round(100 * (lum / true_lum - 1), 1),
+                  "coverage_pct": round(100 * (cov / true_cov - 1), 1),
+                  "per_coverage_pct": round(100 * (lum / cov / (true_lum / true_cov) - 1), 1)}
+    one = np.ones(n)
+    t_centre = np.clip(coef[:, 0], 0.0, 1.0)  # the fit at the voxel's centre (the model's T)
+    out = {}
+    thirds = np.digitize(H, np.quantile(H[w > 0], [1 / 3, 2 / 3]))
+    for k, name in enumerate(("lowest H third", "middle H third", "highest H third", "all")):
+        m = thirds == k if k < 3 else np.ones(n, bool)
+        out[name] = {
+            "light_all_facets": {"true": round(tot(lit_all, m) / tot(one, m), 4)},
+            "light_at_centre": {"true": round(tot(t_centre, m) / tot(one, m), 4),
+                                "model": round(tot(T, m) / tot(one, m), 4)},
+            "position_gain": {"true": round(tot(t_pos, m) / tot(t_centre, m), 4),
+                              "model": round(tot(T * pos_m, m) / tot(T, m), 4)},
+            "shared_gain": {"true": round(tot(lit_seen, m) / tot(t_pos, m), 4),
+                            "model": round(tot(T * pos_m * np.exp(H), m) / tot(T * pos_m, m), 4)},
+            "seen_light": {"true": round(tot(lit_seen, m) / tot(one, m), 4),
+                           "model": round(tot(T * pos_m * np.exp(H), m) / tot(one, m), 4)}}
+    out["unshadowed (eye side and shading)"] = unshadowed
+    return out
+
+
 def study(asset="palm", materials=("Leaves", "OldLeaves"), view="far", resolution=None,
-          supersample=16, shadows=False, texel=0.003):
+          supersample=16, shadows=False, texel=0.003, sharing=False):
     from core.bake import bake
+    from core.shells import find_shells
 
     part, scene_d, grid, v = _fronds(asset, materials, view, resolution)
     scene = load_scene(scene_d)
     cam = scene.camera
     light = np.asarray(scene.lights[0].direction, float)
-    ray, vox, g, s, p, first, front = _hits(part, scene, grid, supersample)
+    ray, vox, g, s, p, first, front, tri = _hits(part, scene, grid, supersample, with_faces=True)
     out = {"asset": asset, "materials": list(materials), "view": view,
            "resolution": int(max(grid.dims)), "supersample": supersample,
            "covered_rays": int(first.sum()), "hits": int(len(g)),
@@ -314,6 +414,12 @@ def study(asset="palm", materials=("Leaves", "OldLeaves"), view="far", resolutio
         true = np.bincount(pos[front], minlength=tex.n_voxels).astype(float)
         depth = tex.correlation.interpolate(V) * rho / A
         model_cov = (1 - np.exp(-depth)) * crossing
+        # the exact depth the model's density stands for: each hit by its face's thin-shell
+        # weight (core.shells: a double layer's two layers count once together)
+        weight = find_shells(part, part.face_geometry(), grid.h,
+                             part.two_sided_materials(False)).weight
+        true_depth = np.bincount(pos, weights=weight[tri], minlength=tex.n_voxels)
+        exact_cov = (1 - np.exp(-tex.correlation.interpolate(V) * true_depth / crossing)) * crossing
         f = _footprint(part, grid, tex, V)
         foot_cov = f * (1 - np.exp(-depth / f)) * crossing
         cls = np.digitize(exact, np.quantile(exact[w > 0], [1 / 3, 2 / 3]))
@@ -323,8 +429,18 @@ def study(asset="palm", materials=("Leaves", "OldLeaves"), view="far", resolutio
             rows[name] = {"mean_g": round(float((exact * w)[m].sum() / w[m].sum()), 3),
                           "model_vs_true_pct": round(float(100 * (model_cov[m].sum() / true[m].sum() - 1)), 1),
                           "footprint_vs_true_pct": round(float(100 * (foot_cov[m].sum() / true[m].sum() - 1)), 1),
-                          "mean_footprint": round(float((f * true)[m].sum() / true[m].sum()), 2)}
+                          "mean_footprint": round(float((f * true)[m].sum() / true[m].sum()), 2),
+                          # the model's depth against the exact one (each hit by its face's
+                          # thin-shell weight), and its coverage with that exact depth put in:
+                          # what is left is how the pieces overlap
+                          "model_depth_vs_true_pct": round(float(100 * ((depth * crossing)[m].sum()
+                                                                        / true_depth[m].sum() - 1)), 1),
+                          "model_at_true_depth_vs_true_pct": round(float(100 * (exact_cov[m].sum()
+                                                                                / true[m].sum() - 1)), 1)}
         out["coverage"] = rows
+        if sharing:
+            out["sharing"] = _sharing(part, scene, tex, light, (ray, vox, g, s, p, first, front),
+                                      texel, supersample, v["samples"])
         if shadows:
             out["shadows"] = _shadow_factors(part, scene_d, scene, tex, light, p[first],
                                              g[first], texel, v["samples"])
@@ -339,12 +455,15 @@ def main(argv=None) -> int:
     ap.add_argument("--resolution", type=int, default=None)
     ap.add_argument("--supersample", type=int, default=16)
     ap.add_argument("--shadows", action="store_true", help="also the seen facets' shadows")
+    ap.add_argument("--sharing", action="store_true",
+                    help="also the seen facets' gain over their voxel's, true and the model's")
     ap.add_argument("--texel", type=float, default=0.003, help="shadow map texel, metres")
     a = ap.parse_args(argv)
     print(json.dumps(study(a.asset, a.materials, a.view, a.resolution, a.supersample,
-                           a.shadows, a.texel), indent=1))
+                           a.shadows, a.texel, a.sharing), indent=1))
     return 0
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    # blender --background --python bench/visibility_study.py -- ...: the arguments after "--"
+    raise SystemExit(main(sys.argv[sys.argv.index("--") + 1:] if "--" in sys.argv else None))
