@@ -7,6 +7,7 @@ when it exceeds the budget (default half the physical memory).
 """
 from __future__ import annotations
 
+import threading
 import time
 from dataclasses import dataclass, field
 
@@ -116,27 +117,55 @@ def iter_bake(mesh: Mesh, grid: Grid, settings: BakeSettings):
         # a core idle), collected after registration
         side_job = _SideJob(_sheet_data, mesh, geometry, pairs, settings.one_sided) \
             if settings.sheets or settings.model == "correlated" else None
+        # the thin-shell search needs the final mesh only, and the clip needs nothing of it
+        # (its weights scale the pieces' areas after the texture lookup): it runs beside the
+        # clip on one more thread (core.budget charges both at once), and a refusal of its
+        # work bound stops the clip at its next batch
+        cancel = threading.Event()
+        shell_job = _SideJob(_timed, find_shells, mesh, geometry, grid.h,
+                             two_sided & bool(settings.shells), cancel)
         try:
-            ts = time.perf_counter()
-            shells = find_shells(mesh, geometry, grid.h, two_sided & bool(settings.shells))
-            shell_seconds = time.perf_counter() - ts
-            result = yield from _clip_and_register(mesh, grid, geometry, settings, shells,
+            result = yield from _clip_and_register(mesh, grid, geometry, settings, shell_job,
                                                    face_bins, side_job)
         finally:
+            cancel.set()  # (a no-op once the search is done)
+            shell_job.close()
             if side_job is not None:
                 side_job.close()
-        tex, stats = result
-        stats["seconds"]["shells"] = shell_seconds
+        tex, stats, shells = result
         stats["seconds"]["bodies"] = bodies_seconds
-        stats["seconds"]["total"] += shell_seconds + bodies_seconds
+        stats["seconds"]["total"] += bodies_seconds
         stats.update(polygons=n_input, twin_faces=twins, closed_faces=closed_faces,
                      **shells.stats())
         return BakeResult(tex, stats)
 
 
-def _clip_and_register(mesh, grid, geometry, settings, shells, face_bins, side_job):
+def _timed(fn, *args):
+    """(fn(*args), its seconds)."""
+    t = time.perf_counter()
+    out = fn(*args)
+    return out, time.perf_counter() - t
+
+
+def _watched(job, side):
+    """The job ``job``'s progress, raising the error of ``side`` (a :class:`_SideJob`) as
+    soon as it has one; ``job``'s result."""
+    try:
+        while True:
+            try:
+                p = next(job)
+            except StopIteration as done:
+                return done.value
+            side.raise_error()
+            yield p
+    finally:
+        job.close()
+
+
+def _clip_and_register(mesh, grid, geometry, settings, shell_job, face_bins, side_job):
     """Job: the clip, the texture lookup, registration, the sheets and the correlation data
-    -> (texture, stats)."""
+    -> (texture, stats, shells); ``shell_job``: the thin-shell search beside the clip
+    (:func:`_timed` core.shells.find_shells)."""
     t0 = time.perf_counter()
     # textures are averaged over each piece's UV footprint: its centroid and second
     # moments (core.surfels); outlines are never needed
@@ -145,19 +174,64 @@ def _clip_and_register(mesh, grid, geometry, settings, shells, face_bins, side_j
     wanted = textured or mesh.colors is not None
     if textured and mesh.colors is None:  # only the textured materials' faces
         wanted = mesh.textured_materials()[mesh.material]
-    sub = yield from scaled(iter_clip(mesh, grid, with_vertices=False, with_centroids=wanted,
-                                      validate=False, geometry=geometry),
-                            0.0, 0.8)
+    sub = yield from _watched(scaled(iter_clip(mesh, grid, with_vertices=False,
+                                               with_centroids=wanted, validate=False,
+                                               geometry=geometry), 0.0, 0.8), shell_job)
     t1 = time.perf_counter()
     yield Progress(0.8, "registering micro-surfaces")
     surfels = surfels_from(sub, mesh, one_sided=settings.one_sided)
     t_texture = time.perf_counter()
     sub.moments_b12 = None  # read by surfels_from only: freed before registration's peak
+    shells, shell_seconds = shell_job.result()
+    t_waited = time.perf_counter()
     if shells.faces:
         surfels.S = surfels.S * shells.weight[surfels.face]
     if len(surfels) == 0:
         raise InputError("nothing to bake: no face of the mesh has visible area inside the grid")
     params = dict(settings.params(), grid=grid.to_dict(), facet_size=mesh.facet_size(geometry.area))
+    corr_job = None
+    if settings.model == "correlated":
+        # the correlation data reads the pieces and the sheets only: summed beside
+        # registration (whose serial parts leave a core idle), on the voxels the pieces hold
+        v = surfels.voxel
+        n_voxels = int(np.count_nonzero(v[1:] != v[:-1])) + 1
+        weight = shells.weight if shells.faces else None
+        corr_job = _SideJob(lambda: _correlation(side_job.result(), grid, surfels, n_voxels,
+                                                 weight))
+    try:
+        tex, t_registered, sheets = yield from _register(surfels, grid, params, settings,
+                                                         face_bins, side_job)
+        t_sheets = time.perf_counter()
+        if corr_job is not None:
+            tex.correlation = corr_job.result()
+            if tex.correlation.omega.shape[0] != tex.n_voxels:
+                raise ValueError(f"correlation over {tex.correlation.omega.shape[0]} voxels, "
+                                 f"the texture has {tex.n_voxels}")
+    finally:
+        if corr_job is not None:
+            corr_job.close()
+    t2 = time.perf_counter()
+    yield Progress(1.0, "baked")
+    stats = dict(sub.summary(), points=tex.n_points,
+                 # "shells": the search's own seconds, beside the clip (within "total")
+                 seconds={"clip": t1 - t0, "register": t2 - t1 - (t_waited - t_texture),
+                          "total": t2 - t0, "shells": shell_seconds,
+                          # register's parts: the texture lookup (surfels), registration
+                          # proper, the sheets and the correlation data (beside registration:
+                          # the wait for it after)
+                          "register_parts": {"texture": t_texture - t1,
+                                             # (the search's end, when it is the later)
+                                             "shells_wait": t_waited - t_texture,
+                                             "registration": t_registered - t_waited,
+                                             "sheets": t_sheets - t_registered,
+                                             "correlation": t2 - t_sheets}})
+    stats.update(active_voxels=tex.n_voxels)
+    return tex, stats, shells
+
+
+def _register(surfels, grid, params, settings, face_bins, side_job):
+    """Job: the texture of ``surfels`` and the voxel sheets -> (texture, seconds at
+    registration's end, core.bake._Sheets or None)."""
     if settings.kind == "improved":
         # the correlated bake folds the pieces beyond K into their nearest points (their
         # orientation kept); the plain model keeps the method's isotropic remainder
@@ -176,22 +250,7 @@ def _clip_and_register(mesh, grid, geometry, settings, shells, face_bins, side_j
     if settings.sheets:
         tex.sheets = voxel_sheets(surfels.voxel, surfels.face, surfels.S, sheets.sheet,
                                   tex.n_voxels)
-    t_sheets = time.perf_counter()
-    if settings.model == "correlated":
-        tex.correlation = _correlation(sheets, grid, surfels, tex.n_voxels,
-                                       shells.weight if shells.faces else None)
-    t2 = time.perf_counter()
-    yield Progress(1.0, "baked")
-    stats = dict(sub.summary(), points=tex.n_points,
-                 seconds={"clip": t1 - t0, "register": t2 - t1, "total": t2 - t0,
-                          # register's parts: the texture lookup (surfels), registration
-                          # proper, the sheets and the correlation data
-                          "register_parts": {"texture": t_texture - t1,
-                                             "registration": t_registered - t_texture,
-                                             "sheets": t_sheets - t_registered,
-                                             "correlation": t2 - t_sheets}})
-    stats.update(active_voxels=tex.n_voxels)
-    return tex, stats
+    return tex, t_registered, sheets
 
 
 def _one_sided_bodies(mesh, geometry, one_sided, pairs):
@@ -246,10 +305,18 @@ class _SideJob:
             self._future = self._pool.submit(fn, *args)
 
     def result(self):
-        if self._future is None:
-            fn, args = self._call
-            return fn(*args)
+        if self._future is None:  # (one thread: run here, once)
+            if self._call is not None:
+                fn, args = self._call
+                self._value, self._call = fn(*args), None
+            return self._value
         return self._future.result()
+
+    def raise_error(self):
+        """Raise the job's error if it has failed already."""
+        f = self._future
+        if f is not None and f.done() and f.exception() is not None:
+            raise f.exception()
 
     def close(self):
         if self._pool is not None:
