@@ -60,6 +60,13 @@ EXTENSIONS = ("REPEAT", "EXTEND", "CLIP", "MIRROR")
 #: or lose their fraction (UVs ~1e8 image widths across gave NaN).
 HUGE_FOOTPRINT = float(2 ** 20)
 
+#: Footprint centres farther than this from the image's corner (texels), or not finite, are
+#: taken near it in float64 first (:func:`_far_centres`): with the taps' reach (half of
+#: HUGE_FOOTPRINT) a level column stays under 2^22, where Repeat's float32 wrap is exact;
+#: beyond it the wrap missed by up to the column's spacing (a texel index far outside the
+#: pyramid, wrapped by take for as long as it is far), and a NaN centre never ended.
+FAR_CENTRE = float(2 ** 21)
+
 _F = np.float32
 
 
@@ -170,6 +177,10 @@ def footprint_means(pyr: MipPyramid, cx, cy, cxx, cxy, cyy, chord=None,
         cx, cy = _far_centres(pyr, cx, cy, huge, extension)
         if chord is not None:  # (no chord: the whole footprint is one lookup)
             chord = [np.where(huge, _F(0.0), c) if k < 4 else c for k, c in enumerate(chord)]
+    # (not <=: NaN centres are far too)
+    far = ~((np.abs(cx) <= _F(FAR_CENTRE)) & (np.abs(cy) <= _F(FAR_CENTRE)))
+    if far.any():  # (the taps' offsets from the centre do not change: nor do the chords)
+        cx, cy = _far_centres(pyr, cx, cy, far, extension, reach=FAR_CENTRE)
     half_tr = _F(0.5) * (cxx + cyy)
     d = cxx - cyy
     d *= _F(0.5)
@@ -270,19 +281,21 @@ def footprint_means(pyr: MipPyramid, cx, cy, cxx, cxy, cyy, chord=None,
     return out
 
 
-def _far_centres(pyr: MipPyramid, cx, cy, huge, extension):
+def _far_centres(pyr: MipPyramid, cx, cy, huge, extension, reach=1.0):
     """The centres ``cx, cy`` with those of ``huge`` footprints made finite: taken to the
-    first tile (two for MIRROR) in float64 where the image repeats, clamped to a texel past
-    the image otherwise (all the coarsest level reads of them)."""
+    first tile (two for MIRROR) in float64 where the image repeats, clamped to ``reach``
+    texels past the image otherwise (a texel: all the coarsest level reads of a huge
+    footprint; FAR_CENTRE: taps of a smaller one then stay as far outside as they were)."""
     h, w = pyr.size
     out = []
     for c, size in ((cx, w), (cy, h)):
         c64 = np.where(np.isfinite(c), c, 0.0).astype(np.float64)
         if extension in ("REPEAT", "MIRROR"):
             period = size * (2 if extension == "MIRROR" else 1)
-            c64 = c64 - period * np.floor(c64 / period)
+            c64 = np.fmod(c64, period)  # (exact: c - period * floor(c / period) is not
+            c64 += np.where(c64 < 0.0, period, 0.0)  # beyond 2^53 / period)
         else:
-            c64 = np.clip(c64, -1.0, size + 1.0)
+            c64 = np.clip(c64, -reach, size + reach)
         out.append(np.where(huge, c64.astype(_F), c))
     return out
 

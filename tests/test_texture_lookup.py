@@ -371,3 +371,52 @@ def test_uvs_whole_tiles_away_read_as_inside(shape):
         got = piece_means(pyr, face_table(uvs + np.array(tiles), None, pyr.size), face, mom)
         np.testing.assert_allclose(got[0], want[0], atol=1e-4)
         np.testing.assert_allclose(got[1], want[1], atol=1e-4)
+
+
+_FAR_CENTRES = r"""
+import sys
+import numpy as np
+sys.path.insert(0, sys.argv[1])
+from core.texture_lookup import MipPyramid
+img = np.random.default_rng(3).uniform(0, 1, (5, 3, 4)).astype(np.float32)
+pyr = MipPyramid(img)
+for mode in ("REPEAT", "EXTEND", "CLIP", "MIRROR"):
+    for c in (np.nan, np.inf, -np.inf):
+        out = pyr.footprint_mean(np.array([[c, 1.0], [1.0, c]]), np.full((2, 3), 0.1) * [1, 0, 1],
+                                 extension=mode)
+        assert out.shape == (2, 4), (mode, c)
+print("ok")
+"""
+
+
+def test_non_finite_centres_end():
+    """A footprint centre NaN or infinite with a small finite spread (the public
+    footprint_mean; the bake's pieces get a huge spread with it): the lookup ends (a NaN
+    texel index read through take(mode="wrap") looped for ever). In a child process with a
+    time limit, so that a regression fails instead of hanging the suite."""
+    import subprocess
+    import sys
+
+    root = str(Path(__file__).resolve().parents[1])
+    done = subprocess.run([sys.executable, "-c", _FAR_CENTRES, root], capture_output=True,
+                          text=True, timeout=120)
+    assert done.returncode == 0 and done.stdout.strip() == "ok", done.stderr[-2000:]
+
+
+@pytest.mark.parametrize("mode", ["REPEAT", "MIRROR"])
+def test_far_centres_read_their_tile(mode):
+    """A small footprint whose centre lies ~1e20 texels away (finite, float32) reads the
+    texel its position is in, as the same position taken to the first tile does (the float32
+    wrap of a far column missed by up to its spacing, 2^43 texels: an index far outside the
+    pyramid, wrapped by take -- a wrong texel, or nearly endless wrapping)."""
+    img = np.random.default_rng(4).uniform(0, 1, (5, 3, 4)).astype(np.float32)
+    pyr = MipPyramid(img)
+    period = 3 * (2 if mode == "MIRROR" else 1)
+    far = [float(np.float32(c)) for c in (1e20, -7.3e19, 3.1e9)]
+    near = [float(int(c) % period) + 0.5 for c in far]  # (float32 values are integers there)
+    far = [c + 0.5 for c in far]  # (+0.5 lost in float32, as on the far side)
+    cov = np.array([[0.05, 0.0, 0.05]] * len(far))
+    y = np.full(len(far), 2.5)
+    got = pyr.footprint_mean(np.column_stack([np.float32(far), y]), cov, extension=mode)
+    want = pyr.footprint_mean(np.column_stack([np.floor(near), y]), cov, extension=mode)
+    np.testing.assert_allclose(got, want, atol=1e-5)
