@@ -960,3 +960,30 @@ def test_image_extension_through_a_named_uv_map_is_read(gather):
     mesh, warnings = _gather(gather, obj)
     np.testing.assert_allclose(mesh.uvs, np.broadcast_to([1.5, 0.5], mesh.uvs.shape))
     assert warnings == [] and mesh.materials[0].extension == "EXTEND", warnings
+
+
+def test_opacity_map_extension(gather):
+    """The material's one image reads as its colour texture's extension: an opacity map
+    with another extension gets one note naming the one used; a plain colour with an
+    opacity map reads as the map's extension (no note)."""
+    def card(name, colour_ext, opacity_ext):
+        obj = _quads(1, name)
+        mat, nt, out = _material(name)
+        p = _principled(nt, (1, 1, 1))
+        omap = _tex(nt, _image(f"{name} opacity", np.ones((4, 4, 4), np.float32), non_color=True))
+        omap.extension = opacity_ext
+        nt.links.new(omap.outputs["Color"], p.inputs["Alpha"])
+        if colour_ext is not None:
+            colour = _tex(nt, _image(f"{name} colour", np.full((8, 8, 4), [0.2, 0.6, 0.1, 1.0])))
+            colour.extension = colour_ext
+            nt.links.new(colour.outputs["Color"], p.inputs["Base Color"])
+        nt.links.new(p.outputs["BSDF"], out.inputs["Surface"])
+        obj.data.materials.append(mat)
+        return _gather(gather, obj)
+
+    mesh, warnings = card("ext clip over repeat", "CLIP", "REPEAT")
+    assert mesh.materials[0].extension == "CLIP"
+    assert warnings == ["material 'ext clip over repeat': colour and opacity textures with "
+                        "different extensions, using the colour's (Clip)"], warnings
+    mesh, warnings = card("ext opacity only", None, "EXTEND")
+    assert warnings == [] and mesh.materials[0].extension == "EXTEND", warnings
