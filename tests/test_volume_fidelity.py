@@ -125,15 +125,20 @@ def test_directional_tree_looks_like_the_default_preview(tmp_path):
     assert vc.bias(lobe, preview)["color_pct"] > max(15, 2 * b["color_pct"])
 
 
-def test_directional_bush_looks_like_its_polygons(tmp_path):
+def test_directional_bush_looks_like_its_polygons_and_its_preview(tmp_path):
+    """Issue 15 against the polygons in Cycles; issue 13 against the default preview (what
+    Render Preview shows), on a shared real asset."""
     mesh = diffuse_only(_real("bush"))
     prefix = str(tmp_path / "b")
-    vc.bake_to(mesh, prefix, 50)
+    tex, _ = vc.bake_to(mesh, prefix, 50)
     scene = vc.near_far(mesh, SIZE)["near"]
     poly = vc.summary(render_polygons(mesh, scene, spp=SPP))
     vol = vc.summary(vc.render_volume(prefix, scene, spp=SPP, material="DIRECTIONAL"))
     b = vc.bias(vol, poly)
     assert abs(b["coverage_pct"]) < 5 and abs(b["luminance_pct"]) < 10, b
+    preview = vc.summary(render_texture(tex, scene))
+    b = vc.bias(vol, preview)
+    assert abs(b["coverage_pct"]) < 10 and b["color_pct"] < 10, b
 
 
 def test_views_that_match_none_of_a_cases_views_are_refused(capsys):
