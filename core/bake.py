@@ -15,6 +15,7 @@ import numpy as np
 from .budget import check_coordinates, estimate_memory, refuse_over, resolve_budget
 from .clip import iter_clip
 from .correlation import voxel_correlation
+from .subvoxel import bounded_faces, voxel_extent
 from .errors import InputError
 from .grid import Grid
 from .jobs import Progress, run, scaled
@@ -145,6 +146,8 @@ def _clip_and_register(mesh, grid, geometry, settings, shells, face_bins, side_j
     wanted = textured or mesh.colors is not None
     if textured and mesh.colors is None:  # only the textured materials' faces
         wanted = mesh.textured_materials()[mesh.material]
+    if settings.model == "correlated":  # and every piece's, for core.subvoxel's boxes
+        wanted = True
     sub = yield from scaled(iter_clip(mesh, grid, with_vertices=False, with_centroids=wanted,
                                       validate=False, geometry=geometry),
                             0.0, 0.8)
@@ -152,7 +155,16 @@ def _clip_and_register(mesh, grid, geometry, settings, shells, face_bins, side_j
     yield Progress(0.8, "registering micro-surfaces")
     surfels = surfels_from(sub, mesh, one_sided=settings.one_sided)
     t_texture = time.perf_counter()
-    sub.moments_b12 = None  # read by surfels_from only: freed before registration's peak
+    extent = sheets = None
+    t_extent = 0.0
+    if settings.model == "correlated" and len(surfels) and side_job is not None:
+        # (the sheets' job runs beside the clip: done by now, mostly)
+        sheets = side_job.result()
+        t_extent = time.perf_counter()
+        extent = _extent(surfels, mesh, grid, sheets.sheet)
+        t_extent = time.perf_counter() - t_extent
+    surfels.moments = sub.moments_b12 = None  # freed before registration's peak
+    t_reg = time.perf_counter()
     if shells.faces:
         surfels.S = surfels.S * shells.weight[surfels.face]
     if len(surfels) == 0:
@@ -169,8 +181,7 @@ def _clip_and_register(mesh, grid, geometry, settings, shells, face_bins, side_j
     else:
         tex = IsotropicTexture.register(surfels, grid, params)
     t_registered = time.perf_counter()
-    sheets = None
-    if side_job is not None:
+    if side_job is not None and sheets is None:
         yield Progress(0.95, "finding sheets")
         sheets = side_job.result()
     if settings.sheets:
@@ -180,6 +191,7 @@ def _clip_and_register(mesh, grid, geometry, settings, shells, face_bins, side_j
     if settings.model == "correlated":
         tex.correlation = _correlation(sheets, grid, surfels, tex.n_voxels,
                                        shells.weight if shells.faces else None)
+        tex.correlation.extent = extent
     t2 = time.perf_counter()
     yield Progress(1.0, "baked")
     stats = dict(sub.summary(), points=tex.n_points,
@@ -187,9 +199,10 @@ def _clip_and_register(mesh, grid, geometry, settings, shells, face_bins, side_j
                           # register's parts: the texture lookup (surfels), registration
                           # proper, the sheets and the correlation data
                           "register_parts": {"texture": t_texture - t1,
-                                             "registration": t_registered - t_texture,
+                                             "registration": t_registered - t_reg,
                                              "sheets": t_sheets - t_registered,
-                                             "correlation": t2 - t_sheets}})
+                                             # (with core.subvoxel's boxes)
+                                             "correlation": t2 - t_sheets + t_extent}})
     stats.update(active_voxels=tex.n_voxels)
     return tex, stats
 
@@ -309,6 +322,16 @@ def _correlation(sheets, grid, surfels, n_voxels, face_weight=None):
     normals = np.where(sheets.flip[:, None], -surfels.face_normals, surfels.face_normals)
     return voxel_correlation(surfels.voxel, surfels.face, surfels.S, sheets.two, normals,
                              sheet, size, n_voxels, sheets.flat, face_weight, sheets.shell)
+
+
+def _extent(surfels, mesh, grid, sheet):
+    """core.subvoxel's occupied box of every active voxel, from the pieces' moments."""
+    box = voxel_extent(surfels.voxel, surfels.face, surfels.S, surfels.moments,
+                       grid.to_voxel_units(mesh.vertices), mesh.faces, sheet, grid.unravel,
+                       int(np.count_nonzero(np.diff(surfels.voxel)) + 1))
+    voxels = surfels.voxel[np.concatenate([[True], surfels.voxel[1:] != surfels.voxel[:-1]])]
+    # the box's bounds where the pieces end (an empty neighbour), the voxel's face elsewhere
+    return np.where(bounded_faces(voxels, grid.dims), box, np.array([0.0, 1.0]))
 
 
 def bake(mesh: Mesh, grid: Grid, settings: BakeSettings | None = None, **kw) -> BakeResult:

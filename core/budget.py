@@ -366,6 +366,12 @@ SHARED_CELL_BYTES = 28.0
 #: ray in flight its run state (int32 + 2 float32) and _sheet_run's float32 temporaries.
 CONTINUITY_CELL_BYTES = 9.0
 CONTINUITY_RAY_BYTES = 48.0
+#: The correlated model's occupied boxes (core.render._boxes, core.subvoxel): per box cell
+#: the dense voxel row (int32); per active voxel its box and extinction (7 float32) and
+#: view_boxes' float64 temporaries; per ray in flight _box_depth's chord temporaries.
+EXTENT_CELL_BYTES = 4.0
+EXTENT_VOXEL_BYTES = 200.0
+EXTENT_RAY_BYTES = 160.0
 #: Per active voxel: positions, directions, densities, emission, per light a few (V, 3).
 RENDER_VOXEL_BYTES = 400.0
 RENDER_VOXEL_BYTES_PER_LIGHT = 200.0
@@ -394,17 +400,21 @@ def estimate_render(texture, scene, samples: int = 1, chunk: int = 1 << 17,
     shared = bool(corr is not None and "hotspot" in _render.CORRELATION_TERMS)
     runs = bool(V and corr is not None and getattr(corr, "main", None) is not None
                 and "continuity" in _render.CORRELATION_TERMS)
+    extent = bool(V and corr is not None and getattr(corr, "extent", None) is not None
+                  and "extent" in _render.CORRELATION_TERMS)
     points = getattr(texture, "n_points", 0) or 0
     try:
         points = float(points)
     except (TypeError, ValueError):
         points = 0.0
     return (FIXED_BYTES + rays * RAY_BYTES
-            + min(rays, float(chunk)) * (CHUNK_RAY_BYTES + CONTINUITY_RAY_BYTES * runs)
+            + min(rays, float(chunk)) * (CHUNK_RAY_BYTES + CONTINUITY_RAY_BYTES * runs
+                                         + EXTENT_RAY_BYTES * extent)
             + box * (BOX_CELL_BYTES + BOX_CELL_BYTES_PER_BOOSTED * boosted
                      + BOX_CELL_BYTES_PER_LIGHT + SHARED_CELL_BYTES * shared
-                     + CONTINUITY_CELL_BYTES * runs)
-            + V * (RENDER_VOXEL_BYTES + RENDER_VOXEL_BYTES_PER_LIGHT * lights)
+                     + CONTINUITY_CELL_BYTES * runs + EXTENT_CELL_BYTES * extent)
+            + V * (RENDER_VOXEL_BYTES + RENDER_VOXEL_BYTES_PER_LIGHT * lights
+                   + EXTENT_VOXEL_BYTES * extent)
             + points * RENDER_POINT_BYTES)
 
 

@@ -91,6 +91,9 @@ class VoxelCorrelation:
     #: (V, 3) the main sheet's area vector sum S N in the voxel, normalised (0: it closes
     #: on itself there): which way the surface faces, for its side along a ray
     side: np.ndarray | None = None
+    #: (V, 3, 2) [lo, hi] per axis of the box the voxel's pieces occupy (core.subvoxel), in
+    #: the voxel's own coordinates; None: the whole voxel
+    extent: np.ndarray | None = None
 
     def interpolate(self, dirs: np.ndarray) -> np.ndarray:
         """(V,) omega toward one direction per voxel (V, 3): weights |d.d_k|^INTERP_M over the
@@ -129,6 +132,12 @@ class VoxelCorrelation:
                        corr_side=quantize.snap_codes(np.clip(self.side, -1.0, 1.0) * 127.0
                                                      + 128.0, steps["side"], 128, 255)
                        .astype(np.uint8))
+        if self.extent is not None:  # the "extent" group (3 bytes a voxel)
+            from . import subvoxel
+
+            if self.extent.shape != (n_voxels, 3, 2):
+                raise ValueError(f"the occupied boxes do not match {n_voxels} voxels")
+            out["corr_extent"] = subvoxel.encode(self.extent)
         return out
 
     @classmethod
@@ -143,8 +152,9 @@ class VoxelCorrelation:
         runs = {"corr_main": ((n_voxels,), np.uint16), "corr_share": ((n_voxels,), np.uint8),
                 "corr_side": ((n_voxels, 3), np.uint8)}
         have = {k: arrays.pop(k) for k in list(runs) if k in arrays}
+        ext = arrays.pop("corr_extent", None)
         if not got:
-            if have:
+            if have or ext is not None:
                 raise ValueError("the main sheet arrays (corr_main, corr_share, corr_side) "
                                  "need the correlation arrays beside them")
             return None
@@ -166,8 +176,15 @@ class VoxelCorrelation:
             main = have["corr_main"].astype(np.int64)
             share = quantize.unorm_decode(have["corr_share"], 8, np.float64)
             side = (have["corr_side"].astype(np.float64) - 128.0) / 127.0
+        extent = None
+        if ext is not None:
+            from . import subvoxel
+
+            if ext.shape != (n_voxels, 3) or ext.dtype != np.uint8:
+                raise ValueError(f"array 'corr_extent' must be {(n_voxels, 3)} uint8")
+            extent = subvoxel.decode(ext)
         return cls(omega, quantize.unorm_decode(got["corr_phi"], 8, np.float64), size,
-                   main, share, side)
+                   main, share, side, extent)
 
 
 def _pair_abs(x, y, z):

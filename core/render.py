@@ -81,9 +81,10 @@ SHEET_REACH = 2.0
 #: shared eye/light depth of finite sheets), "continuity" (a main sheet spanning voxels: one
 #: crossing along eye rays, its own surface dropped near light paths), "position" (a voxel's
 #: light varies across it: the facets an eye ray reaches first are lit as where they lie,
-#: :func:`light_depth_gradient`). All by default; bench/correlation.py drops some to
-#: attribute the bias term by term.
-CORRELATION_TERMS = ("eye", "light", "hotspot", "continuity", "position")
+#: :func:`light_depth_gradient`), "extent" (a voxel's coverage toward the eye where its pieces
+#: lie, core.subvoxel). All by default; bench/correlation.py drops some to attribute the bias
+#: term by term.
+CORRELATION_TERMS = ("eye", "light", "hotspot", "continuity", "position", "extent")
 #: The march table's columns per boosted light: its emission (3), shared depth H and light
 #: depth gradient g (3).
 BOOSTED_COLUMNS = 7
@@ -627,14 +628,16 @@ def pixel_positions(width, height, samples, seed=JITTER_SEED):
     return (cols[:, None] + sx).ravel(), (rows[:, None] + sy).ravel()
 
 
-def _march(table, p, d, t_end, dims, runs=None):
+def _march(table, p, d, t_end, dims, runs=None, boxes=None):
     """Integrate rays through the (N, 4 + 7k) table [sigma, j, (j_i, H_i, g_i) x k]:
     (radiance (R, 3), transmittance (R,)). The k hot-spot-corrected lights' emission j_i is
     scaled by exp(min(H_i, tau)) with tau the ray's optical depth at the segment's middle, and
     by where along the segment its facets are lit (g_i, :func:`_position_factor`).
     ``runs``: (main sheet id (N,) int, its share (N,) float32, its side (N,) int8) per dense
     voxel, or None: a ray's consecutive voxels of one main sheet cover it as one surface
-    (:func:`_sheet_run`)."""
+    (:func:`_sheet_run`). ``boxes``: (voxel row (N,) int32, -1 for none; lo (V, 3), hi (V, 3),
+    extinction (V,) float32) or None: a segment's depth is its chord through its voxel's
+    occupied box (core.subvoxel)."""
     R = len(p)
     Lout = np.zeros((R, 3), dtype=np.float32)
     Tout = np.ones(R, dtype=np.float32)
@@ -658,14 +661,21 @@ def _march(table, p, d, t_end, dims, runs=None):
         v = table[lin]
         s = v[:, 0]
         x = s * seg
+        t1 = np.minimum(walk.t, walk.t_end)
+        rest = None
+        if boxes is not None:
+            if runs is None:  # the whole voxel's depth where its box is
+                x, t1, seg = _box_depth(boxes, lin, p, d, walk.ids, t1, seg, x)
+            else:  # its pieces beside its main sheet (the run's), where their box is
+                rest = _box_depth(boxes, lin, p, d, walk.ids, t1, seg, x, rest=True)
         if runs is not None:
             x, cur, cpos, cneg = _sheet_run(x, runs[0][lin], runs[1][lin], runs[2][lin], cur,
-                                            cpos, cneg)
+                                            cpos, cneg, rest)
         om = -np.expm1(-x)
         small = x < SMALL_X
         # the series of om / s: seg while x is s * seg; a sheet run changes x (to 0 where the
         # voxel adds no coverage), so there it is x / s
-        if runs is None:
+        if runs is None and boxes is None:
             lead = seg
         else:
             lead = np.where(s > 0, x / np.where(s > 0, s, 1.0), seg)
@@ -677,8 +687,7 @@ def _march(table, p, d, t_end, dims, runs=None):
             if graded:  # (only where the step crossed pieces: most cells are empty)
                 hit = np.flatnonzero(x > 0)
                 ids = walk.ids[hit]
-                q = _seen_offset(p[ids], d[ids], np.minimum(walk.t[hit], walk.t_end[hit]),
-                                 seg[hit], x[hit])
+                q = _seen_offset(p[ids], d[ids], t1[hit], seg[hit], x[hit])
             for c in range(4, 4 + BOOSTED_COLUMNS * boosted, BOOSTED_COLUMNS):
                 wc = w * np.exp(np.minimum(v[:, c + 3], mid))
                 if c in graded:
@@ -699,6 +708,38 @@ def _march(table, p, d, t_end, dims, runs=None):
             if runs is not None:
                 cur, cpos, cneg = cur[keep], cpos[keep], cneg[keep]
     return Lout, Tout
+
+
+def _box_depth(boxes, lin, p, d, ids, t1, seg, x, rest=False):
+    """A step's optical depth ``x`` (R,) where its voxel has an occupied box (``boxes``,
+    :func:`_march`; rays ``p + t d`` (box coordinates) of ids ``ids``): the box's extinction
+    times the segment's chord through it
+    (core.subvoxel.box_chord), with the segment's end ``t1`` and length ``seg`` (R,) those
+    of the chord (where along it its facets lie, :func:`_seen_offset`). ``rest``: only the
+    depth (R,) of the voxel's pieces beside its main sheet (:func:`_sheet_run`'s ``rest``:
+    (1 - share) x where the voxel has no box)."""
+    from .subvoxel import box_chord
+
+    row = boxes[0][lin]
+    on = np.flatnonzero((row >= 0) & (x > 0))
+    if rest:
+        out = None if not len(on) else (1.0 - boxes[4][lin]) * x
+    if not len(on):
+        return None if rest else (x, t1, seg)
+    r = row[on]
+    t0 = (t1[on] - seg[on]).astype(np.float64)
+    pd, dd = p[ids[on]], d[ids[on]]
+    corner = np.floor(pd + dd * (t0 + 0.5 * seg[on])[:, None])  # (the middle is inside)
+    a, length = box_chord(pd + dd * t0[:, None] - corner, dd, seg[on].astype(np.float64),
+                          boxes[1][r], boxes[2][r])
+    x, t1, seg = x.copy(), t1.copy(), seg.copy()
+    if rest:
+        out[on] = boxes[3][r] * length
+        return out
+    x[on] = boxes[3][r] * length
+    t1[on] = t0 + a + length
+    seg[on] = length
+    return x, t1, seg
 
 
 def _seen_offset(p, d, t1, seg, x):
@@ -766,7 +807,7 @@ def light_depth_gradient(frame, tau):
     return g
 
 
-def _sheet_run(x, main, share, side, cur, cpos, cneg):
+def _sheet_run(x, main, share, side, cur, cpos, cneg, rest=None):
     """The eye side of sheet continuity: (optical depth (R,), run sheet, run coverages).
 
     A voxel's pieces of its main sheet cover ``u = 1 - exp(-share x)`` of the rays crossing
@@ -778,7 +819,8 @@ def _sheet_run(x, main, share, side, cur, cpos, cneg):
     voxel adds (C' - C) / (1 - C) given that the ray missed the sheet so far. An empty
     voxel (main -1) keeps the run (a sheet touching the ray's voxels by a corner); a voxel of
     another main sheet starts a new one. The rest of the voxel, 1 - share, stays
-    independent."""
+    independent: depth (1 - share) x, or ``rest`` (R,) when given (the occupied box's,
+    :func:`_box_depth`)."""
     here = main >= 0
     same = here & (main == cur)
     u = -np.expm1(-share * x)
@@ -787,7 +829,7 @@ def _sheet_run(x, main, share, side, cur, cpos, cneg):
     neg = np.where(same, cneg, 0.0) + np.where(side <= 0, u, 0.0)
     after = np.minimum(np.maximum(pos, neg), 1.0)
     u_eff = np.clip((after - before) / np.maximum(1.0 - before, 1e-6), 0.0, 1.0 - 1e-6)
-    x_new = (1.0 - share) * x - np.log1p(-u_eff)
+    x_new = ((1.0 - share) * x if rest is None else rest) - np.log1p(-u_eff)
     # an empty voxel (x = 0) keeps the run as it was
     return (np.where(here, x_new, x).astype(np.float32), np.where(here, main, cur),
             np.where(here, np.minimum(pos, 1.0), cpos).astype(np.float32),
@@ -831,7 +873,12 @@ def iter_render(texture, scene, samples=1, gamma=1.0, chunk=DEFAULT_CHUNK, hotsp
         table[frame.lin, c:c + 3] = j
         table[frame.lin, c + 3] = shared
         table[frame.lin, c + 4:c + 7] = grad
-    runs = _runs(texture, frame, cam.view_dirs(frame.centres))
+    view = cam.view_dirs(frame.centres)
+    runs = _runs(texture, frame, view)
+    boxes = _boxes(texture, frame, view, sigma)
+    if boxes is not None and runs is not None:
+        # a main sheet that ends in its voxel is no run's: its box holds it
+        runs = (runs[0], boxes[4], runs[2])
     xs, ys = pixel_positions(W, H, samples)
     n = len(xs)
     rgb = np.zeros((n, 3), dtype=np.float32)
@@ -845,7 +892,8 @@ def iter_render(texture, scene, samples=1, gamma=1.0, chunk=DEFAULT_CHUNK, hotsp
             t_in, t_out = _box_entry(p, d, frame.dims)
             hit = np.flatnonzero(t_out > t_in)
             entry = p[hit] + d[hit] * t_in[hit, None]
-            Lh, Th = _march(table, entry, d[hit], (t_out - t_in)[hit], frame.dims, runs)
+            Lh, Th = _march(table, entry, d[hit], (t_out - t_in)[hit], frame.dims, runs,
+                            boxes)
             rgb[start + hit] = Lh
             trans[start + hit] = Th
         yield Progress(0.3 + 0.7 * sl.stop / n, f"rays {sl.stop} of {n}")
@@ -867,6 +915,43 @@ def _runs(texture, frame, view):
     side = np.zeros(len(main), dtype=np.int8)
     side[frame.lin] = np.sign(np.einsum("vk,vk->v", corr.side, view)).astype(np.int8)
     return main, frame.dense(corr.share), side
+
+
+def _boxes(texture, frame, view, sigma):
+    """:func:`_march`'s ``boxes`` (core.subvoxel.view_boxes toward ``view`` (V, 3) of the
+    eye-side extinction ``sigma`` (V,)), only the voxels whose box is not the whole voxel; or
+    None: no box, or "extent" not in CORRELATION_TERMS."""
+    from .subvoxel import view_boxes
+
+    corr = getattr(texture, "correlation", None)
+    extent = None if corr is None else getattr(corr, "extent", None)
+    if extent is None or "extent" not in CORRELATION_TERMS or texture.n_voxels == 0:
+        return None
+    part = np.flatnonzero(np.any(extent[..., 0] > 0, axis=1) | np.any(extent[..., 1] < 1, axis=1))
+    if not len(part):
+        return None
+    share = np.zeros(texture.n_voxels)
+    if corr.main is not None and "continuity" in CORRELATION_TERMS:
+        # a main sheet that goes on into a face neighbour is the run's (_sheet_run): the box
+        # holds the voxel's other pieces; one that ends in the voxel is in the box too
+        share = np.where(_continues(frame, corr.main), np.clip(corr.share, 0.0, 1.0), 0.0)
+    lo, hi, c = view_boxes(extent[part], view[part], sigma[part] * (1.0 - share[part]))
+    row = np.full(int(np.prod(frame.pad)), -1, dtype=np.int32)
+    row[frame.lin[part]] = np.arange(len(part), dtype=np.int32)
+    return (row, lo.astype(np.float32), hi.astype(np.float32), c.astype(np.float32),
+            frame.dense(share.astype(np.float32)))
+
+
+def _continues(frame, main):
+    """(V,) bool: whether a face neighbour's main sheet is the voxel's (core.correlation's
+    main codes)."""
+    dense = np.full(int(np.prod(frame.pad)), -1, dtype=np.int64)
+    dense[frame.lin] = main
+    pad = frame.pad
+    out = np.zeros(len(main), dtype=bool)
+    for stride in (pad[1] * pad[2], pad[2], 1):
+        out |= (dense[frame.lin + stride] == main) | (dense[frame.lin - stride] == main)
+    return out
 
 
 def _is_int(value) -> bool:

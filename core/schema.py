@@ -103,10 +103,13 @@ OPTIONAL = {
         "corr_share": _a(U1, "V"),  # unorm8
         "corr_side": _a(U1, "V", 3),  # its unit area vector, x * 127 + 128 (all 128: none)
     },
+    "extent": {  # core.subvoxel: the box the voxel's pieces occupy (with "correlation")
+        "corr_extent": _a(U1, "V", 3),  # per axis lo | hi << 4, in 15ths of the voxel
+    },
 }
 
 #: Optional groups that only mean something beside another one (group -> the group it needs).
-NEEDS = {"continuity": "correlation"}
+NEEDS = {"continuity": "correlation", "extent": "correlation"}
 
 
 def _fail(message):

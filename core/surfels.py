@@ -39,6 +39,8 @@ class Surfels:
     def __init__(self, voxel, S, face, face_normals, material, tint, table):
         self.voxel, self.S, self.face, self.face_normals = voxel, S, face, face_normals
         self.material, self._tint, self.table = material, tint, table
+        #: (M, 5) the pieces' moments (core.clip.SubPolygons.moments_b12) or None
+        self.moments = None
 
     def __len__(self):
         return int(len(self.voxel))
@@ -153,9 +155,14 @@ def surfels_from(sub: SubPolygons, mesh: Mesh, one_sided: bool = False) -> Surfe
         tint = rgb if tint is None else tint * rgb
     keep = S > 0  # fully transparent pieces hold nothing
     if keep.all():  # the usual case: no copies
-        return Surfels(sub.voxel, S, sub.face, sub.face_normals, face_mat, tint, table)
-    return Surfels(sub.voxel[keep], S[keep], sub.face[keep], sub.face_normals, face_mat[keep],
-                   None if tint is None else tint[keep], table)
+        out = Surfels(sub.voxel, S, sub.face, sub.face_normals, face_mat, tint, table)
+        out.moments = sub.moments_b12
+        return out
+    out = Surfels(sub.voxel[keep], S[keep], sub.face[keep], sub.face_normals, face_mat[keep],
+                  None if tint is None else tint[keep], table)
+    # (the pieces' centroids and second moments, for core.subvoxel's boxes)
+    out.moments = None if sub.moments_b12 is None else sub.moments_b12[keep]
+    return out
 
 
 #: Pieces looked up per block (bounds the footprints' and taps' temporaries; blocks run in

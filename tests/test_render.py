@@ -528,7 +528,9 @@ def test_own_light_depth_is_the_poisson_mean_and_zero_for_one_sheet():
 def test_poisson_flakes_keep_the_exp_model():
     """Tiny random flakes are the exp model's independent scatterers: omega ~ 1 in every
     direction (the Boolean product of many small coverages is exp(-sum)), and the default
-    render differs from the plain one by under 1 %."""
+    render differs from the plain one by under 1 % (16 jittered samples a pixel: the grid's
+    outer voxels' occupied boxes (core.subvoxel) end sharply, which pixel centres alias by
+    2 %)."""
     mesh = make_flakes(20000, "random", seed=4, edge=0.004)
     grid = Grid.from_bounds(*mesh.bounds(), 12)
     corr = bake(mesh, grid).texture
@@ -537,7 +539,8 @@ def test_poisson_flakes_keep_the_exp_model():
                         "up": [0, 1, 0], "ortho_scale": 1.2, "resolution": [32, 32]},
              "lights": [{"type": "sun", "direction": [0.3, -0.5, 0.8], "strength": 3.0}],
              "world": [0, 0, 0]}
-    a, b = render(corr, scene), render(bake(mesh, grid, model="plain").texture, scene)
+    a = render(corr, scene, samples=16)
+    b = render(bake(mesh, grid, model="plain").texture, scene, samples=16)
     assert a[..., :3].mean() == pytest.approx(b[..., :3].mean(), rel=0.01)
     assert a[..., 3].mean() == pytest.approx(b[..., 3].mean(), rel=0.01)
 
@@ -608,11 +611,11 @@ def _ortho(location, up, res=64):
             "world": [0, 0, 0]}
 
 
-def _without_continuity(fn):
+def _without_continuity(fn, drop=("continuity",)):
     import core.render as R
 
     saved = R.CORRELATION_TERMS
-    R.CORRELATION_TERMS = tuple(t for t in saved if t != "continuity")
+    R.CORRELATION_TERMS = tuple(t for t in saved if t not in drop)
     try:
         return fn()
     finally:
@@ -623,16 +626,24 @@ def test_a_wall_across_voxels_covers_each_ray_once():
     """An opaque wall tilted 35 deg spans about two voxels along each eye ray (12^3): voxel by
     voxel its pieces cover disjoint parts of the rays, so the chances add along the run of one
     main sheet (measured alpha 0.97 inside its outline); independent voxels multiply their
-    transmittances (0.86), the plain model 1 - e^-1 per crossing (0.63)."""
+    transmittances (0.86), the plain model 1 - e^-1 per crossing (0.63). Without the run, each
+    voxel's occupied box (core.subvoxel: the wall's band, its neighbours above and below
+    empty) puts each voxel's share where the wall crosses it, which covers the rays once as
+    well (0.98); with the run (the wall goes on into the neighbours: the run's) the boxes hold
+    nothing more.
+    """
     grid = Grid((0, 0, 0), 1 / 12, (12, 12, 12))
     scene = _ortho([0.5, 0.5, 5.0], [0, 1, 0])
     tex = bake(_tilted_wall(), grid).texture
     px = (np.arange(64) + 0.5) / 64
     inside = (np.abs(px[None, :] - 0.5) < 0.35) & (np.abs(px[:, None] - 0.5) < 0.4 * np.cos(np.radians(35)) - 0.05)
     run = float(render(tex, scene, samples=4)[..., 3][inside].mean())
-    independent = float(_without_continuity(lambda: render(tex, scene, samples=4))[..., 3][inside].mean())
+    alone = {drop: float(_without_continuity(lambda: render(tex, scene, samples=4), drop)
+                         [..., 3][inside].mean())
+             for drop in (("extent",), ("continuity",), ("continuity", "extent"))}
+    independent = alone["continuity", "extent"]
     plain = float(render(bake(_tilted_wall(), grid, model="plain").texture, scene, samples=4)[..., 3][inside].mean())
-    assert run > 0.95
+    assert run > 0.95 and alone["extent",] > 0.95 and alone["continuity",] > 0.95
     assert independent < run - 0.05 and plain < independent
 
 
@@ -661,17 +672,25 @@ def test_a_wall_wound_both_ways_renders_as_the_wall_wound_one_way():
 def test_a_closed_body_across_voxels_covers_its_silhouette_once():
     """A two-sided tube seen from the side: its near and far walls lie in different voxels of
     one main sheet facing opposite ways along the ray, so the run covers max(C+, C-), not their
-    sum. Mean alpha over the tube's silhouette (2 r x h): measured 0.99; with the sides dropped
-    (every voxel's side 0: the chances of both walls add) 1.16; without the run 1.08."""
+    sum. Mean alpha over the tube's silhouette (2 r x h), without the occupied boxes
+    (core.subvoxel; they hold only what ends in a voxel: the same 0.99 with them; without the
+    run they localise each wall in its voxels and cover it once too, 1.00): measured 0.99;
+    with the sides dropped (every voxel's side 0: the chances of both walls add) 1.16;
+    without the run 1.08."""
     grid = Grid((0, 0, 0), 1 / 12, (12, 12, 12))
     scene = _ortho([0.5, -5.0, 0.5], [0, 0, 1])
     tex = bake(_tube2(), grid).texture
     silhouette = 0.6 * 0.8
-    signed = float(render(tex, scene, samples=4)[..., 3].mean()) / silhouette
-    independent = float(_without_continuity(lambda: render(tex, scene, samples=4))[..., 3].mean()) / silhouette
+
+    def alpha(drop=("extent",)):
+        return float(_without_continuity(lambda: render(tex, scene, samples=4), drop)
+                     [..., 3].mean()) / silhouette
+
+    default, signed = alpha(()), alpha()
+    independent = alpha(("extent", "continuity"))
     tex.correlation.side = np.zeros_like(tex.correlation.side)
-    summed = float(render(tex, scene, samples=4)[..., 3].mean()) / silhouette
-    assert signed == pytest.approx(1.0, abs=0.03)
+    summed = alpha()
+    assert signed == pytest.approx(1.0, abs=0.03) and default == pytest.approx(1.0, abs=0.03)
     assert summed > signed + 0.1 and independent > signed + 0.05
 
 
@@ -812,6 +831,9 @@ def test_render_estimate_counts_the_default_models_box_columns():
     from core.render import BOOSTED_COLUMNS
 
     assert estimate(8) - estimate(1) >= 7 * 4 * BOOSTED_COLUMNS * box
+    with_boxes = estimate(1)
+    tex.correlation.extent = None  # a file without the occupied boxes (core.subvoxel)
+    assert with_boxes - estimate(1) >= 4 * box
     with_runs = estimate(1)
     tex.correlation.main = tex.correlation.share = tex.correlation.side = None  # an older file
     assert with_runs - estimate(1) >= 9 * box
