@@ -15,7 +15,7 @@ import numpy as np
 from .budget import check_coordinates, estimate_memory, refuse_over, resolve_budget
 from .clip import iter_clip
 from .correlation import voxel_correlation
-from .subvoxel import bounded_faces, voxel_extent
+from .subvoxel import main_continues, occupied_boxes
 from .errors import InputError
 from .grid import Grid
 from .jobs import Progress, run, scaled
@@ -191,6 +191,10 @@ def _clip_and_register(mesh, grid, geometry, settings, shells, face_bins, side_j
     if settings.model == "correlated":
         tex.correlation = _correlation(sheets, grid, surfels, tex.n_voxels,
                                        shells.weight if shells.faces else None)
+        if extent is not None and tex.correlation.main is not None:
+            # a main sheet going on into a neighbour is placed along rays by its run (the
+            # renderer's continuity): that voxel's box is the whole voxel
+            extent[main_continues(tex.voxels, grid.dims, tex.correlation.main)] = (0.0, 1.0)
         tex.correlation.extent = extent
     t2 = time.perf_counter()
     yield Progress(1.0, "baked")
@@ -326,12 +330,8 @@ def _correlation(sheets, grid, surfels, n_voxels, face_weight=None):
 
 def _extent(surfels, mesh, grid, sheet):
     """core.subvoxel's occupied box of every active voxel, from the pieces' moments."""
-    box = voxel_extent(surfels.voxel, surfels.face, surfels.S, surfels.moments,
-                       grid.to_voxel_units(mesh.vertices), mesh.faces, sheet, grid.unravel,
-                       int(np.count_nonzero(np.diff(surfels.voxel)) + 1))
-    voxels = surfels.voxel[np.concatenate([[True], surfels.voxel[1:] != surfels.voxel[:-1]])]
-    # the box's bounds where the pieces end (an empty neighbour), the voxel's face elsewhere
-    return np.where(bounded_faces(voxels, grid.dims), box, np.array([0.0, 1.0]))
+    return occupied_boxes(surfels.voxel, surfels.face, surfels.S, surfels.moments,
+                          grid.to_voxel_units(mesh.vertices), mesh.faces, sheet, grid.dims)
 
 
 def bake(mesh: Mesh, grid: Grid, settings: BakeSettings | None = None, **kw) -> BakeResult:

@@ -662,15 +662,11 @@ def _march(table, p, d, t_end, dims, runs=None, boxes=None):
         s = v[:, 0]
         x = s * seg
         t1 = np.minimum(walk.t, walk.t_end)
-        rest = None
         if boxes is not None:
-            if runs is None:  # the whole voxel's depth where its box is
-                x, t1, seg = _box_depth(boxes, lin, p, d, walk.ids, t1, seg, x)
-            else:  # its pieces beside its main sheet (the run's), where their box is
-                rest = _box_depth(boxes, lin, p, d, walk.ids, t1, seg, x, rest=True)
+            x, t1, seg = _box_depth(boxes, lin, p, d, walk.ids, t1, seg, x)
         if runs is not None:
             x, cur, cpos, cneg = _sheet_run(x, runs[0][lin], runs[1][lin], runs[2][lin], cur,
-                                            cpos, cneg, rest)
+                                            cpos, cneg)
         om = -np.expm1(-x)
         small = x < SMALL_X
         # the series of om / s: seg while x is s * seg; a sheet run changes x (to 0 where the
@@ -710,22 +706,18 @@ def _march(table, p, d, t_end, dims, runs=None, boxes=None):
     return Lout, Tout
 
 
-def _box_depth(boxes, lin, p, d, ids, t1, seg, x, rest=False):
+def _box_depth(boxes, lin, p, d, ids, t1, seg, x):
     """A step's optical depth ``x`` (R,) where its voxel has an occupied box (``boxes``,
     :func:`_march`; rays ``p + t d`` (box coordinates) of ids ``ids``): the box's extinction
     times the segment's chord through it
     (core.subvoxel.box_chord), with the segment's end ``t1`` and length ``seg`` (R,) those
-    of the chord (where along it its facets lie, :func:`_seen_offset`). ``rest``: only the
-    depth (R,) of the voxel's pieces beside its main sheet (:func:`_sheet_run`'s ``rest``:
-    (1 - share) x where the voxel has no box)."""
+    of the chord (where along it its facets lie, :func:`_seen_offset`)."""
     from .subvoxel import box_chord
 
     row = boxes[0][lin]
     on = np.flatnonzero((row >= 0) & (x > 0))
-    if rest:
-        out = None if not len(on) else (1.0 - boxes[4][lin]) * x
     if not len(on):
-        return None if rest else (x, t1, seg)
+        return x, t1, seg
     r = row[on]
     t0 = (t1[on] - seg[on]).astype(np.float64)
     pd, dd = p[ids[on]], d[ids[on]]
@@ -733,9 +725,6 @@ def _box_depth(boxes, lin, p, d, ids, t1, seg, x, rest=False):
     a, length = box_chord(pd + dd * t0[:, None] - corner, dd, seg[on].astype(np.float64),
                           boxes[1][r], boxes[2][r])
     x, t1, seg = x.copy(), t1.copy(), seg.copy()
-    if rest:
-        out[on] = boxes[3][r] * length
-        return out
     x[on] = boxes[3][r] * length
     t1[on] = t0 + a + length
     seg[on] = length
@@ -807,7 +796,7 @@ def light_depth_gradient(frame, tau):
     return g
 
 
-def _sheet_run(x, main, share, side, cur, cpos, cneg, rest=None):
+def _sheet_run(x, main, share, side, cur, cpos, cneg):
     """The eye side of sheet continuity: (optical depth (R,), run sheet, run coverages).
 
     A voxel's pieces of its main sheet cover ``u = 1 - exp(-share x)`` of the rays crossing
@@ -819,8 +808,7 @@ def _sheet_run(x, main, share, side, cur, cpos, cneg, rest=None):
     voxel adds (C' - C) / (1 - C) given that the ray missed the sheet so far. An empty
     voxel (main -1) keeps the run (a sheet touching the ray's voxels by a corner); a voxel of
     another main sheet starts a new one. The rest of the voxel, 1 - share, stays
-    independent: depth (1 - share) x, or ``rest`` (R,) when given (the occupied box's,
-    :func:`_box_depth`)."""
+    independent."""
     here = main >= 0
     same = here & (main == cur)
     u = -np.expm1(-share * x)
@@ -829,7 +817,7 @@ def _sheet_run(x, main, share, side, cur, cpos, cneg, rest=None):
     neg = np.where(same, cneg, 0.0) + np.where(side <= 0, u, 0.0)
     after = np.minimum(np.maximum(pos, neg), 1.0)
     u_eff = np.clip((after - before) / np.maximum(1.0 - before, 1e-6), 0.0, 1.0 - 1e-6)
-    x_new = ((1.0 - share) * x if rest is None else rest) - np.log1p(-u_eff)
+    x_new = (1.0 - share) * x - np.log1p(-u_eff)
     # an empty voxel (x = 0) keeps the run as it was
     return (np.where(here, x_new, x).astype(np.float32), np.where(here, main, cur),
             np.where(here, np.minimum(pos, 1.0), cpos).astype(np.float32),
@@ -876,9 +864,6 @@ def iter_render(texture, scene, samples=1, gamma=1.0, chunk=DEFAULT_CHUNK, hotsp
     view = cam.view_dirs(frame.centres)
     runs = _runs(texture, frame, view)
     boxes = _boxes(texture, frame, view, sigma)
-    if boxes is not None and runs is not None:
-        # a main sheet that ends in its voxel is no run's: its box holds it
-        runs = (runs[0], boxes[4], runs[2])
     xs, ys = pixel_positions(W, H, samples)
     n = len(xs)
     rgb = np.zeros((n, 3), dtype=np.float32)
@@ -930,28 +915,10 @@ def _boxes(texture, frame, view, sigma):
     part = np.flatnonzero(np.any(extent[..., 0] > 0, axis=1) | np.any(extent[..., 1] < 1, axis=1))
     if not len(part):
         return None
-    share = np.zeros(texture.n_voxels)
-    if corr.main is not None and "continuity" in CORRELATION_TERMS:
-        # a main sheet that goes on into a face neighbour is the run's (_sheet_run): the box
-        # holds the voxel's other pieces; one that ends in the voxel is in the box too
-        share = np.where(_continues(frame, corr.main), np.clip(corr.share, 0.0, 1.0), 0.0)
-    lo, hi, c = view_boxes(extent[part], view[part], sigma[part] * (1.0 - share[part]))
+    lo, hi, c = view_boxes(extent[part], view[part], sigma[part])
     row = np.full(int(np.prod(frame.pad)), -1, dtype=np.int32)
     row[frame.lin[part]] = np.arange(len(part), dtype=np.int32)
-    return (row, lo.astype(np.float32), hi.astype(np.float32), c.astype(np.float32),
-            frame.dense(share.astype(np.float32)))
-
-
-def _continues(frame, main):
-    """(V,) bool: whether a face neighbour's main sheet is the voxel's (core.correlation's
-    main codes)."""
-    dense = np.full(int(np.prod(frame.pad)), -1, dtype=np.int64)
-    dense[frame.lin] = main
-    pad = frame.pad
-    out = np.zeros(len(main), dtype=bool)
-    for stride in (pad[1] * pad[2], pad[2], 1):
-        out |= (dense[frame.lin + stride] == main) | (dense[frame.lin - stride] == main)
-    return out
+    return row, lo.astype(np.float32), hi.astype(np.float32), c.astype(np.float32)
 
 
 def _is_int(value) -> bool:

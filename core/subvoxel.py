@@ -37,28 +37,51 @@ PIECE_BLOCK = 1 << 17
 GROW_STEPS = 16
 
 
-def voxel_extent(voxel, face, S, moments, vertices, faces, sheet, ijk_of,
+def occupied_boxes(voxel, face, S, moments, vertices, faces, sheet, dims) -> np.ndarray:
+    """(V, 3, 2) float64: every active voxel's occupied box (:func:`voxel_extent` of the
+    voxel-sorted pieces; the arguments as there, ``dims`` the grid's), its bounds where the
+    pieces end (:func:`bounded_faces`) and the voxel's faces elsewhere; a voxel whose six
+    neighbours are all active is the whole voxel, and its pieces are not read."""
+    new = np.concatenate([[True], voxel[1:] != voxel[:-1]])
+    bounded = bounded_faces(voxel[new], dims)
+    need = bounded.reshape(len(bounded), 6).any(axis=1)
+    out = np.tile(np.array([0.0, 1.0]), (len(bounded), 3, 1))
+    sel = np.flatnonzero(need[np.cumsum(new) - 1])
+    if len(sel):
+        box = voxel_extent(voxel[sel], face[sel], S[sel], moments[sel], vertices, faces, sheet,
+                           dims, int(np.count_nonzero(need)))
+        out[need] = np.where(bounded[need], box, out[need])
+    return out
+
+
+def voxel_extent(voxel, face, S, moments, vertices, faces, sheet, dims,
                  n_voxels) -> np.ndarray:
     """(V, 3, 2) float64 [lo, hi] per axis of each voxel's occupied box, in [0, 1] (the voxel's
     own coordinates), from voxel-sorted pieces: ``voxel`` (M,) linear index, ``face`` (M,),
     ``S`` (M,) weights (relative area, alpha included), ``moments`` (M, 5) the clip's centroid
     (b1, b2) and central second moments per unit area (b1 b1, b1 b2, b2 b2) in the face's
     barycentric coordinates (core.clip.SubPolygons.moments_b12), ``vertices`` (N, 3) in voxel
-    units and ``faces`` (F, 3) the mesh's, ``sheet`` (F,) each face's sheet (core.sheets), ``ijk_of`` (M,) -> (M, 3) the voxels' integer coordinates."""
+    units and ``faces`` (F, 3) the mesh's, ``sheet`` (F,) each face's sheet (core.sheets),
+    ``dims`` the grid's."""
     if len(voxel) == 0:
         return np.tile(np.array([0.0, 1.0]), (0, 3, 1))
     n_sheets = int(sheet.max()) + 1
+    used = np.unique(face)  # the pieces' faces: corner, edges (voxel units), one row each
+    tri = vertices[faces[used]]
+    table = np.zeros((int(used[-1]) + 1, 9))
+    table[used] = np.concatenate([tri[:, 0], tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]], 1)
+    del tri
 
     def block(a, b):
         v = voxel[a:b]
         starts = np.flatnonzero(np.concatenate([[True], v[1:] != v[:-1]]))
         n = len(starts)
         owner = np.repeat(np.arange(n), np.diff(np.append(starts, len(v))))
-        tri = vertices[faces[face[a:b]]]
-        e1, e2 = tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]
+        t = table[face[a:b]]
+        v0, e1, e2 = t[:, 0:3], t[:, 3:6], t[:, 6:9]
         m = moments[a:b]
         # the piece's centroid and its own variance per axis (x linear in b1, b2)
-        c = tri[:, 0] + e1 * m[:, :1] + e2 * m[:, 1:2] - ijk_of(v)
+        c = v0 + e1 * m[:, :1] + e2 * m[:, 1:2] - np.stack(np.unravel_index(v, tuple(dims)), 1)
         var = e1 * e1 * m[:, 2:3] + 2.0 * e1 * e2 * m[:, 3:4] + e2 * e2 * m[:, 4:5]
         w = S[a:b]
         # the voxel's sheets (groups): their areas, centroids and own variances
@@ -96,24 +119,39 @@ def voxel_extent(voxel, face, S, moments, vertices, faces, sheet, ijk_of,
     return out
 
 
-def bounded_faces(voxels, dims) -> np.ndarray:
-    """(V, 3, 2) bool: whether the neighbour across each face [-axis, +axis] of the active
-    voxels ``voxels`` (sorted linear indices, C order of ``dims``) is empty or beyond the grid:
-    where the pieces end inside the voxel. Across a face to an active neighbour the occupied
-    region goes on, and a few pieces' moments there measure their scatter, not an edge."""
+def face_neighbours(voxels, dims) -> np.ndarray:
+    """(V, 3, 2) int64: the row in ``voxels`` (sorted linear indices, C order of ``dims``) of
+    each voxel's neighbour across its faces [-axis, +axis], -1 where it is empty or beyond
+    the grid."""
     voxels = np.asarray(voxels, dtype=np.int64)
     dims = np.asarray(dims, dtype=np.int64)
     ijk = np.stack(np.unravel_index(voxels, tuple(dims)), 1)
     strides = np.array([dims[1] * dims[2], dims[2], 1], dtype=np.int64)
-    out = np.ones((len(voxels), 3, 2), dtype=bool)
+    out = np.full((len(voxels), 3, 2), -1, dtype=np.int64)
     for k in range(3):
         for side, step in ((0, -1), (1, 1)):
             nb = ijk[:, k] + step
-            inside = (nb >= 0) & (nb < dims[k])
             lin = voxels + step * strides[k]
             pos = np.clip(np.searchsorted(voxels, lin), 0, max(len(voxels) - 1, 0))
-            out[:, k, side] = ~(inside & (voxels[pos] == lin))
+            found = (nb >= 0) & (nb < dims[k]) & (voxels[pos] == lin)
+            out[:, k, side] = np.where(found, pos, -1)
     return out
+
+
+def bounded_faces(voxels, dims) -> np.ndarray:
+    """(V, 3, 2) bool: whether the neighbour across each face [-axis, +axis] of the active
+    voxels ``voxels`` is empty or beyond the grid: where the pieces end inside the voxel.
+    Across a face to an active neighbour the occupied region goes on, and a few pieces'
+    moments there measure their scatter, not an edge."""
+    return face_neighbours(voxels, dims) < 0
+
+
+def main_continues(voxels, dims, main) -> np.ndarray:
+    """(V,) bool: whether a face neighbour's main sheet code (core.correlation) is the
+    voxel's own: its main sheet goes on across the face."""
+    nb = face_neighbours(voxels, dims).reshape(len(voxels), 6)
+    main = np.asarray(main)
+    return np.any((nb >= 0) & (main[np.maximum(nb, 0)] == main[:, None]), axis=1)
 
 
 def encode(extent: np.ndarray) -> np.ndarray:

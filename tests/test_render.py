@@ -611,11 +611,11 @@ def _ortho(location, up, res=64):
             "world": [0, 0, 0]}
 
 
-def _without_continuity(fn, drop=("continuity",)):
+def _without_continuity(fn):
     import core.render as R
 
     saved = R.CORRELATION_TERMS
-    R.CORRELATION_TERMS = tuple(t for t in saved if t not in drop)
+    R.CORRELATION_TERMS = tuple(t for t in saved if t != "continuity")
     try:
         return fn()
     finally:
@@ -626,11 +626,8 @@ def test_a_wall_across_voxels_covers_each_ray_once():
     """An opaque wall tilted 35 deg spans about two voxels along each eye ray (12^3): voxel by
     voxel its pieces cover disjoint parts of the rays, so the chances add along the run of one
     main sheet (measured alpha 0.97 inside its outline); independent voxels multiply their
-    transmittances (0.86), the plain model 1 - e^-1 per crossing (0.63). Without the run, each
-    voxel's occupied box (core.subvoxel: the wall's band, its neighbours above and below
-    empty) puts each voxel's share where the wall crosses it, which covers the rays once as
-    well (0.98); with the run (the wall goes on into the neighbours: the run's) the boxes hold
-    nothing more.
+    transmittances (0.86), the plain model 1 - e^-1 per crossing (0.63). (The wall goes on
+    into its voxels' neighbours: their occupied boxes, core.subvoxel, are the whole voxels.)
     """
     grid = Grid((0, 0, 0), 1 / 12, (12, 12, 12))
     scene = _ortho([0.5, 0.5, 5.0], [0, 1, 0])
@@ -638,12 +635,10 @@ def test_a_wall_across_voxels_covers_each_ray_once():
     px = (np.arange(64) + 0.5) / 64
     inside = (np.abs(px[None, :] - 0.5) < 0.35) & (np.abs(px[:, None] - 0.5) < 0.4 * np.cos(np.radians(35)) - 0.05)
     run = float(render(tex, scene, samples=4)[..., 3][inside].mean())
-    alone = {drop: float(_without_continuity(lambda: render(tex, scene, samples=4), drop)
-                         [..., 3][inside].mean())
-             for drop in (("extent",), ("continuity",), ("continuity", "extent"))}
-    independent = alone["continuity", "extent"]
+    independent = float(_without_continuity(lambda: render(tex, scene, samples=4))[..., 3][inside].mean())
     plain = float(render(bake(_tilted_wall(), grid, model="plain").texture, scene, samples=4)[..., 3][inside].mean())
-    assert run > 0.95 and alone["extent",] > 0.95 and alone["continuity",] > 0.95
+    assert np.all(tex.correlation.extent == (0.0, 1.0))
+    assert run > 0.95
     assert independent < run - 0.05 and plain < independent
 
 
@@ -672,25 +667,17 @@ def test_a_wall_wound_both_ways_renders_as_the_wall_wound_one_way():
 def test_a_closed_body_across_voxels_covers_its_silhouette_once():
     """A two-sided tube seen from the side: its near and far walls lie in different voxels of
     one main sheet facing opposite ways along the ray, so the run covers max(C+, C-), not their
-    sum. Mean alpha over the tube's silhouette (2 r x h), without the occupied boxes
-    (core.subvoxel; they hold only what ends in a voxel: the same 0.99 with them; without the
-    run they localise each wall in its voxels and cover it once too, 1.00): measured 0.99;
-    with the sides dropped (every voxel's side 0: the chances of both walls add) 1.16;
-    without the run 1.08."""
+    sum. Mean alpha over the tube's silhouette (2 r x h): measured 0.99; with the sides dropped
+    (every voxel's side 0: the chances of both walls add) 1.16; without the run 1.08."""
     grid = Grid((0, 0, 0), 1 / 12, (12, 12, 12))
     scene = _ortho([0.5, -5.0, 0.5], [0, 0, 1])
     tex = bake(_tube2(), grid).texture
     silhouette = 0.6 * 0.8
-
-    def alpha(drop=("extent",)):
-        return float(_without_continuity(lambda: render(tex, scene, samples=4), drop)
-                     [..., 3].mean()) / silhouette
-
-    default, signed = alpha(()), alpha()
-    independent = alpha(("extent", "continuity"))
+    signed = float(render(tex, scene, samples=4)[..., 3].mean()) / silhouette
+    independent = float(_without_continuity(lambda: render(tex, scene, samples=4))[..., 3].mean()) / silhouette
     tex.correlation.side = np.zeros_like(tex.correlation.side)
-    summed = alpha()
-    assert signed == pytest.approx(1.0, abs=0.03) and default == pytest.approx(1.0, abs=0.03)
+    summed = float(render(tex, scene, samples=4)[..., 3].mean()) / silhouette
+    assert signed == pytest.approx(1.0, abs=0.03)
     assert summed > signed + 0.1 and independent > signed + 0.05
 
 

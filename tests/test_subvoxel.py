@@ -46,29 +46,41 @@ def test_two_sheets_scatter_is_bessel_corrected():
 
 
 def test_the_box_reaches_a_face_whose_neighbour_is_active():
-    """A rectangle x in [0.2, 1.5] across two voxels: where it ends (an empty neighbour or the
-    grid's edge) the box ends with it, across the shared face it reaches the face."""
-    tex = bake(_rects([(0.2, 1.5, 0.1, 0.9)], 0.3), Grid((0, 0, 0), 1.0, (2, 1, 1))).texture
-    ext = tex.correlation.extent
-    np.testing.assert_allclose(ext[:, 0], [[0.2, 1.0], [0.0, 0.5]], atol=1e-9)
+    """Two rectangles (two sheets) in two voxels side by side, x in [0.2, 0.9] and [1.3, 1.8]:
+    where the pieces end at an empty neighbour or the grid's edge the box ends with them,
+    across the shared face (an active neighbour) it reaches the face. One rectangle across
+    both voxels is one main sheet going on into the neighbour: its run places it (the
+    renderer's continuity), and its voxels' boxes are the whole voxels."""
+    grid = Grid((0, 0, 0), 1.0, (2, 1, 1))
+    ext = bake(_rects([(0.2, 0.9, 0.1, 0.9), (1.3, 1.8, 0.1, 0.9)], 0.3), grid).texture \
+        .correlation.extent
+    np.testing.assert_allclose(ext[:, 0], [[0.2, 1.0], [0.0, 0.8]], atol=1e-9)
     np.testing.assert_allclose(ext[:, 1], [[0.1, 0.9]] * 2, atol=1e-9)
+    ext = bake(_rects([(0.2, 1.5, 0.1, 0.9)], 0.3), grid).texture.correlation.extent
+    np.testing.assert_array_equal(ext, [[[0.0, 1.0]] * 3] * 2)
 
 
-def test_bounded_faces_equal_a_loop_over_the_neighbours():
+def test_face_neighbours_equal_a_loop_over_the_neighbours():
     rng = np.random.default_rng(2)
     dims = (4, 5, 3)
     voxels = np.flatnonzero(rng.random(int(np.prod(dims))) < 0.4)
-    got = subvoxel.bounded_faces(voxels, dims)
-    active = set(voxels.tolist())
+    got = subvoxel.face_neighbours(voxels, dims)
+    main = rng.integers(0, 3, len(voxels))
+    cont = subvoxel.main_continues(voxels, dims, main)
+    row_of = {int(v): i for i, v in enumerate(voxels)}
     for row, lin in enumerate(voxels):
         ijk = np.unravel_index(lin, dims)
+        same = False
         for k in range(3):
             for side, step in ((0, -1), (1, 1)):
                 nb = list(ijk)
                 nb[k] += step
                 inside = 0 <= nb[k] < dims[k]
-                want = not (inside and int(np.ravel_multi_index(nb, dims)) in active)
+                want = row_of.get(int(np.ravel_multi_index(nb, dims)), -1) if inside else -1
                 assert got[row, k, side] == want, (lin, k, side)
+                same |= want >= 0 and main[want] == main[row]
+        assert cont[row] == same
+    np.testing.assert_array_equal(subvoxel.bounded_faces(voxels, dims), got < 0)
 
 
 def test_extent_codes_round_to_nearest_and_are_checked():
@@ -151,7 +163,8 @@ def test_a_sheet_over_half_a_voxel_covers_that_half():
 def test_extent_survives_save_and_load(tmp_path):
     from core import store
 
-    tex = bake(_rects([(0.2, 1.5, 0.1, 0.9)], 0.3), Grid((0, 0, 0), 1.0, (2, 1, 1))).texture
+    tex = bake(_rects([(0.2, 0.9, 0.1, 0.9), (1.3, 1.8, 0.1, 0.9)], 0.3),
+               Grid((0, 0, 0), 1.0, (2, 1, 1))).texture
     store.save(str(tmp_path / "t"), tex)
     back = store.load(str(tmp_path / "t"))
     np.testing.assert_allclose(back.correlation.extent, tex.correlation.extent,
