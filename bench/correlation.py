@@ -19,7 +19,8 @@ terms added one at a time (core.render.CORRELATION_TERMS): none (= the plain mod
 + "hotspot" (the shared eye/light depth of finite sheets), + "continuity" (a main sheet
 continuing across voxels: its chances add along an eye ray, and light paths drop it near
 the voxel, core.render._sheet_run), + "position" (a voxel's seen facets lit where they lie
-across it, core.render.light_depth_gradient) -- on the flake clouds (random and
+across it, core.render.light_depth_gradient), + "extent" (a voxel's coverage where its
+pieces lie, core.subvoxel) -- on the flake clouds (random and
 horizontal, flake/voxel 0.1 and 0.33, top and side; horizontal "side" is 30 deg above the
 horizon, edge-on flakes being invisible) and on bench/fidelity_real.py's near and far views
 (its cached Cycles references; ``--cache`` points at a folder of them, as
@@ -107,7 +108,10 @@ TERM_SETS = {"plain": (), "eye": ("eye",), "eye+light": ("eye", "light"),
              "eye+light+hotspot": ("eye", "light", "hotspot"),
              "eye+light+hotspot+continuity": ("eye", "light", "hotspot", "continuity"),
              "eye+light+hotspot+continuity+position": ("eye", "light", "hotspot", "continuity",
-                                                       "position")}
+                                                       "position"),
+             "eye+light+hotspot+continuity+position+extent": ("eye", "light", "hotspot",
+                                                              "continuity", "position",
+                                                              "extent")}
 SUN = {"type": "sun", "direction": [0.3, -0.5, 0.8], "strength": 3.0, "color": [1, 1, 1]}
 #: cloud -> (flakes, edge m, voxels along the 1 m box): flake/voxel 0.1 and 0.33
 CLOUDS = {"random 0.1": (40000, 0.005, 20), "random 0.33": (32000, 0.01, 32),

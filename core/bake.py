@@ -45,6 +45,10 @@ class BakeSettings:
     #: "plain": the method's independent exp(-rho) attenuations, nothing more
     model: str = "correlated"
     shells: bool = True  # thin two-layer shells count once (core.shells)
+    #: with "correlated": also store each voxel's occupied box (core.subvoxel; the renderer's
+    #: "extent" term). Off by default: measured, it moves the sample tree's far view from
+    #: -4.1 to -9.1 % luminance (docs/fidelity.md, density inside a voxel)
+    extent: bool = False
     memory_budget: int | None = None  # bytes (> 0); None = half the physical memory
 
     def check(self) -> "BakeSettings":
@@ -66,7 +70,8 @@ class BakeSettings:
     def params(self) -> dict:
         return {"kind": self.kind, "points": self.points, "m": self.m,
                 "one_sided": self.one_sided, "merge_deg": self.merge_deg, "sheets": self.sheets,
-                "model": self.model, "shells": self.shells}
+                "model": self.model, "shells": self.shells,
+                **({"extent": True} if self.extent else {})}
 
 
 @dataclass
@@ -146,7 +151,8 @@ def _clip_and_register(mesh, grid, geometry, settings, shells, face_bins, side_j
     wanted = textured or mesh.colors is not None
     if textured and mesh.colors is None:  # only the textured materials' faces
         wanted = mesh.textured_materials()[mesh.material]
-    if settings.model == "correlated":  # and every piece's, for core.subvoxel's boxes
+    boxes = settings.model == "correlated" and settings.extent
+    if boxes:  # and every piece's, for core.subvoxel's boxes
         wanted = True
     sub = yield from scaled(iter_clip(mesh, grid, with_vertices=False, with_centroids=wanted,
                                       validate=False, geometry=geometry),
@@ -157,7 +163,7 @@ def _clip_and_register(mesh, grid, geometry, settings, shells, face_bins, side_j
     t_texture = time.perf_counter()
     extent = sheets = None
     t_extent = 0.0
-    if settings.model == "correlated" and len(surfels) and side_job is not None:
+    if boxes and len(surfels) and side_job is not None:
         # (the sheets' job runs beside the clip: done by now, mostly)
         sheets = side_job.result()
         t_extent = time.perf_counter()

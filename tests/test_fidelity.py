@@ -502,6 +502,10 @@ def ratio_cloud_runs():
                 c = np.flatnonzero(np.abs(x) < inner)
                 box = np.ix_(c, c)
                 runs[cloud, "top inside"] = metrics(ref[box], img[box])["full"]
+                if cloud == "horizontal 0.33":  # with each voxel's occupied box
+                    boxed = bake_type(mesh, "improved", 24, res, extent=True).texture
+                    runs[cloud, "top extent"] = metrics(
+                        ref, render_texture(boxed, scene, samples=4))["full"]
     return runs
 
 
@@ -513,9 +517,18 @@ def ratio_cloud_runs():
         "coverage excess in the grid's outermost voxel columns: the flakes poke 1.4 cm (0.22 "
         "voxel) beyond their centres' box, and a saturated column (16 flakes deep) smeared "
         "over its boundary voxel covers more than its sparse fringe; inside, -0.0 % coverage "
-        "(the next test); docs/fidelity.md")))])
+        "(the next test); each voxel's occupied box (extent=True) brings it within, the test "
+        "after; docs/fidelity.md")))])
 def test_default_model_on_flake_clouds_within_2pct(ratio_cloud_runs, cloud, view):
     m = ratio_cloud_runs[cloud, view]
+    assert abs(m["luminance_bias_pct"]) <= 2.0 and abs(m["alpha_bias_pct"]) <= 2.0, m
+
+
+def test_occupied_boxes_bring_the_fringe_within_2pct(ratio_cloud_runs):
+    """The horizontal 0.33 cloud from the top baked with each voxel's occupied box
+    (core.subvoxel, ``extent=True``): its outer voxels' coverage lies where their pieces are,
+    not over the fringe. Measured +1.4 % / +0.8 % (without: +3.8 / +2.7)."""
+    m = ratio_cloud_runs["horizontal 0.33", "top extent"]
     assert abs(m["luminance_bias_pct"]) <= 2.0 and abs(m["alpha_bias_pct"]) <= 2.0, m
 
 

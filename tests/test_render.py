@@ -528,12 +528,12 @@ def test_own_light_depth_is_the_poisson_mean_and_zero_for_one_sheet():
 def test_poisson_flakes_keep_the_exp_model():
     """Tiny random flakes are the exp model's independent scatterers: omega ~ 1 in every
     direction (the Boolean product of many small coverages is exp(-sum)), and the default
-    render differs from the plain one by under 1 % (16 jittered samples a pixel: the grid's
-    outer voxels' occupied boxes (core.subvoxel) end sharply, which pixel centres alias by
-    2 %)."""
+    render differs from the plain one by under 1 % (16 jittered samples a pixel: with the
+    occupied boxes, core.subvoxel, the grid's outer voxels end sharply, which pixel centres
+    alias by 2 %)."""
     mesh = make_flakes(20000, "random", seed=4, edge=0.004)
     grid = Grid.from_bounds(*mesh.bounds(), 12)
-    corr = bake(mesh, grid).texture
+    corr = bake(mesh, grid, extent=True).texture
     assert np.median(corr.correlation.omega) == pytest.approx(1.0, abs=0.01)
     scene = {"camera": {"type": "orthographic", "location": [0, 0, 3], "look_at": [0, 0, 0],
                         "up": [0, 1, 0], "ortho_scale": 1.2, "resolution": [32, 32]},
@@ -637,7 +637,7 @@ def test_a_wall_across_voxels_covers_each_ray_once():
     run = float(render(tex, scene, samples=4)[..., 3][inside].mean())
     independent = float(_without_continuity(lambda: render(tex, scene, samples=4))[..., 3][inside].mean())
     plain = float(render(bake(_tilted_wall(), grid, model="plain").texture, scene, samples=4)[..., 3][inside].mean())
-    assert np.all(tex.correlation.extent == (0.0, 1.0))
+    assert np.all(bake(_tilted_wall(), grid, extent=True).texture.correlation.extent == (0.0, 1.0))
     assert run > 0.95
     assert independent < run - 0.05 and plain < independent
 
@@ -803,7 +803,7 @@ def test_render_estimate_counts_the_default_models_box_columns():
     v = np.array([[0, 0, 0], [.01, 0, 0], [0, .01, 0], [1, 1, 1], [.99, 1, 1], [1, .99, 1]], float)
     mesh = Mesh(v, np.array([[0, 1, 2], [3, 4, 5]]), None, None,
                 [Material("w", kd=(0.8,) * 3, two_sided=True)])
-    tex = bake(mesh, Grid.from_bounds(v.min(0), v.max(0), 48)).texture
+    tex = bake(mesh, Grid.from_bounds(v.min(0), v.max(0), 48), extent=True).texture
     assert tex.correlation is not None and tex.correlation.main is not None
     ijk = tex.grid.unravel(tex.voxels)
     box = float(np.prod(ijk.max(axis=0) - ijk.min(axis=0) + 3))

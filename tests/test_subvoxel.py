@@ -1,17 +1,28 @@
 """The correlated model's occupied box per voxel (core.subvoxel; docs/method.md section 6.0,
-item 6): exact synthetic cases of the bake's box, its storage, the renderer's box and chord."""
+item 6; baked with ``extent=True``): exact synthetic cases of the bake's box, its storage, the
+renderer's box and chord."""
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
 from core import subvoxel
-from core.bake import bake
+from core.bake import bake as _bake
 from core.grid import Grid
 from core.mesh import Material, Mesh
 from core.render import render
 
 WHITE = [Material("white", kd=(0.8,) * 3, two_sided=True)]
+
+
+def bake(mesh, grid):
+    return _bake(mesh, grid, extent=True)
+
+
+def test_the_default_bake_stores_no_boxes():
+    """Off by default (docs/fidelity.md: the sample tree's far view): no box, no moments."""
+    tex = _bake(_rects([(0.2, 0.6, 0.1, 0.9)], 0.3), Grid((0, 0, 0), 1.0, (1, 1, 1))).texture
+    assert tex.correlation is not None and tex.correlation.extent is None
 
 
 def _rects(rects, z):
