@@ -155,8 +155,8 @@ class VoxelCorrelation:
         ext = arrays.pop("corr_extent", None)
         if not got:
             if have or ext is not None:
-                raise ValueError("the main sheet arrays (corr_main, corr_share, corr_side) "
-                                 "need the correlation arrays beside them")
+                raise ValueError("the main sheet arrays (corr_main, corr_share, corr_side) and "
+                                 "corr_extent need the correlation arrays beside them")
             return None
         for name, (shape, dtype) in want.items():
             a = got.get(name)

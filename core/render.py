@@ -709,9 +709,9 @@ def _march(table, p, d, t_end, dims, runs=None, boxes=None):
 def _box_depth(boxes, lin, p, d, ids, t1, seg, x):
     """A step's optical depth ``x`` (R,) where its voxel has an occupied box (``boxes``,
     :func:`_march`; rays ``p + t d`` (box coordinates) of ids ``ids``): the box's extinction
-    times the segment's chord through it
-    (core.subvoxel.box_chord), with the segment's end ``t1`` and length ``seg`` (R,) those
-    of the chord (where along it its facets lie, :func:`_seen_offset`)."""
+    times the segment's chord through it (core.subvoxel.box_chord), with the segment's end
+    ``t1`` and length ``seg`` (R,) those of the chord (where along it its facets lie,
+    :func:`_seen_offset`)."""
     from .subvoxel import box_chord
 
     row = boxes[0][lin]
