@@ -159,7 +159,7 @@ def _clip_and_register(mesh, grid, geometry, settings, shells, face_bins, side_j
                             0.0, 0.8)
     t1 = time.perf_counter()
     yield Progress(0.8, "registering micro-surfaces")
-    surfels = surfels_from(sub, mesh, one_sided=settings.one_sided)
+    surfels = surfels_from(sub, mesh, one_sided=settings.one_sided, moments=boxes)
     t_texture = time.perf_counter()
     extent = sheets = None
     t_extent = 0.0

@@ -123,10 +123,12 @@ class MaterialTable:
                    np.array([bool(m.two_sided) and not one_sided for m in materials]))
 
 
-def surfels_from(sub: SubPolygons, mesh: Mesh, one_sided: bool = False) -> Surfels:
+def surfels_from(sub: SubPolygons, mesh: Mesh, one_sided: bool = False,
+                 moments: bool = False) -> Surfels:
     """Surfels of the clipped pieces ``sub`` of ``mesh``. Textured meshes need the pieces'
     centroids and second moments (clipped ``with_centroids``): each piece's texture factor is
-    the image's mean over its UV footprint (core.texture_lookup)."""
+    the image's mean over its UV footprint (core.texture_lookup). ``moments``: keep the kept
+    pieces' moments as the surfels' ``moments`` (core.subvoxel's boxes)."""
     mats = mesh.materials
     table = MaterialTable.of(mats, one_sided)
     face_mat = mesh.material[sub.face]
@@ -156,12 +158,13 @@ def surfels_from(sub: SubPolygons, mesh: Mesh, one_sided: bool = False) -> Surfe
     keep = S > 0  # fully transparent pieces hold nothing
     if keep.all():  # the usual case: no copies
         out = Surfels(sub.voxel, S, sub.face, sub.face_normals, face_mat, tint, table)
-        out.moments = sub.moments_b12
+        out.moments = sub.moments_b12 if moments else None
         return out
     out = Surfels(sub.voxel[keep], S[keep], sub.face[keep], sub.face_normals, face_mat[keep],
                   None if tint is None else tint[keep], table)
     # (the pieces' centroids and second moments, for core.subvoxel's boxes)
-    out.moments = None if sub.moments_b12 is None else sub.moments_b12[keep]
+    if moments and sub.moments_b12 is not None:
+        out.moments = sub.moments_b12[keep]
     return out
 
 
