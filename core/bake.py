@@ -16,6 +16,7 @@ import numpy as np
 from .budget import check_coordinates, estimate_memory, refuse_over, resolve_budget
 from .clip import iter_clip
 from .correlation import voxel_correlation
+from .subvoxel import main_continues, occupied_boxes
 from .errors import InputError
 from .grid import Grid
 from .jobs import Progress, run, scaled
@@ -45,6 +46,10 @@ class BakeSettings:
     #: "plain": the method's independent exp(-rho) attenuations, nothing more
     model: str = "correlated"
     shells: bool = True  # thin two-layer shells count once (core.shells)
+    #: with "correlated": also store each voxel's occupied box (core.subvoxel; the renderer's
+    #: "extent" term). Off by default: measured, it moves the sample tree's far view from
+    #: -4.1 to -9.1 % luminance (docs/fidelity.md, density inside a voxel)
+    extent: bool = False
     memory_budget: int | None = None  # bytes (> 0); None = half the physical memory
 
     def check(self) -> "BakeSettings":
@@ -66,7 +71,8 @@ class BakeSettings:
     def params(self) -> dict:
         return {"kind": self.kind, "points": self.points, "m": self.m,
                 "one_sided": self.one_sided, "merge_deg": self.merge_deg, "sheets": self.sheets,
-                "model": self.model, "shells": self.shells}
+                "model": self.model, "shells": self.shells,
+                **({"extent": True} if self.extent else {})}
 
 
 @dataclass
@@ -174,14 +180,24 @@ def _clip_and_register(mesh, grid, geometry, settings, shell_job, face_bins, sid
     wanted = textured or mesh.colors is not None
     if textured and mesh.colors is None:  # only the textured materials' faces
         wanted = mesh.textured_materials()[mesh.material]
+    boxes = settings.model == "correlated" and settings.extent
+    if boxes:  # and every piece's, for core.subvoxel's boxes
+        wanted = True
     sub = yield from _watched(scaled(iter_clip(mesh, grid, with_vertices=False,
                                                with_centroids=wanted, validate=False,
                                                geometry=geometry), 0.0, 0.8), shell_job)
     t1 = time.perf_counter()
     yield Progress(0.8, "registering micro-surfaces")
-    surfels = surfels_from(sub, mesh, one_sided=settings.one_sided)
+    surfels = surfels_from(sub, mesh, one_sided=settings.one_sided, moments=boxes)
     t_texture = time.perf_counter()
-    sub.moments_b12 = None  # read by surfels_from only: freed before registration's peak
+    extent, t_extent = None, 0.0
+    if boxes and len(surfels) and side_job is not None:
+        # (the sheets' job runs beside the clip: done by now, mostly)
+        sheet = side_job.result().sheet
+        t_extent = time.perf_counter()
+        extent = _extent(surfels, mesh, grid, sheet)
+        t_extent = time.perf_counter() - t_extent
+    surfels.moments = sub.moments_b12 = None  # freed before registration's peak
     shells, shell_seconds = shell_job.result()
     t_waited = time.perf_counter()
     if shells.faces:
@@ -207,6 +223,11 @@ def _clip_and_register(mesh, grid, geometry, settings, shell_job, face_bins, sid
             if tex.correlation.omega.shape[0] != tex.n_voxels:
                 raise ValueError(f"correlation over {tex.correlation.omega.shape[0]} voxels, "
                                  f"the texture has {tex.n_voxels}")
+            if extent is not None and tex.correlation.main is not None:
+                # a main sheet going on into a neighbour is placed along rays by its run
+                # (the renderer's continuity): that voxel's box is the whole voxel
+                extent[main_continues(tex.voxels, grid.dims, tex.correlation.main)] = (0.0, 1.0)
+            tex.correlation.extent = extent
     finally:
         if corr_job is not None:
             corr_job.close()
@@ -224,7 +245,8 @@ def _clip_and_register(mesh, grid, geometry, settings, shell_job, face_bins, sid
                                              "shells_wait": t_waited - t_texture,
                                              "registration": t_registered - t_waited,
                                              "sheets": t_sheets - t_registered,
-                                             "correlation": t2 - t_sheets}})
+                                             # (with core.subvoxel's boxes)
+                                             "correlation": t2 - t_sheets + t_extent}})
     stats.update(active_voxels=tex.n_voxels)
     return tex, stats, shells
 
@@ -376,6 +398,12 @@ def _correlation(sheets, grid, surfels, n_voxels, face_weight=None):
     normals = np.where(sheets.flip[:, None], -surfels.face_normals, surfels.face_normals)
     return voxel_correlation(surfels.voxel, surfels.face, surfels.S, sheets.two, normals,
                              sheet, size, n_voxels, sheets.flat, face_weight, sheets.shell)
+
+
+def _extent(surfels, mesh, grid, sheet):
+    """core.subvoxel's occupied box of every active voxel, from the pieces' moments."""
+    return occupied_boxes(surfels.voxel, surfels.face, surfels.S, surfels.moments,
+                          grid.to_voxel_units(mesh.vertices), mesh.faces, sheet, grid.dims)
 
 
 def bake(mesh: Mesh, grid: Grid, settings: BakeSettings | None = None, **kw) -> BakeResult:
