@@ -38,7 +38,7 @@ import numpy as np
 
 from . import files, sggx, sidecar, store, vdb
 from .errors import FormatError, InputError
-from .grid import Grid
+from .grid import MAX_VOXELS, Grid
 
 DIRECTIONAL_SUFFIX = store.DIRECTIONAL_SUFFIX
 #: Each voxel of the derived file becomes k^3 voxels of edge h / k (``reconstruct``); 3 brings
@@ -121,7 +121,7 @@ def write(prefix, texture, pair_id: str | None = None) -> str:
     target = path_for(prefix)
     if pair_id is None:
         pair_id = sidecar.read_declared(store.paths(prefix)[1])[0]["pair_id"]
-    k = supersample_for(len(texture.voxels))
+    k = supersample_for(len(texture.voxels), texture.grid.dims)
     grid, voxels, density, color, index, extra = reconstruct(
         texture.grid, texture.voxels, texture.isotropic_density(), texture.mean_color(),
         sggx.volume_grids(texture), k)
@@ -133,11 +133,19 @@ def write(prefix, texture, pair_id: str | None = None) -> str:
     return target
 
 
-def supersample_for(n_voxels: int) -> int:
+def supersample_for(n_voxels: int, dims=None) -> int:
     """The supersampling of a derived file of ``n_voxels`` voxels: ``SUPERSAMPLE``, lowered
-    while k^3 n passes ``MAX_RECONSTRUCTED_VOXELS``."""
+    while k^3 n passes ``MAX_RECONSTRUCTED_VOXELS`` or (given the bake's ``dims``) while the
+    padded fine grid, k dims + 2, passes ``core.grid.MAX_VOXELS`` (a sparse bake of a large
+    grid: Grid refuses the fine grid otherwise)."""
     k = max(int(SUPERSAMPLE), 1)
-    while k > 1 and k ** 3 * int(n_voxels) > MAX_RECONSTRUCTED_VOXELS:
+
+    def too_big(k):
+        if k ** 3 * int(n_voxels) > MAX_RECONSTRUCTED_VOXELS:
+            return True
+        return dims is not None and float(np.prod([int(d) * k + 2.0 for d in dims])) > MAX_VOXELS
+
+    while k > 1 and too_big(k):
         k -= 1
     return k
 

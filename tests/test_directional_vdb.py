@@ -43,7 +43,7 @@ def test_save_writes_no_directional_grids_and_ensure_derives_them(tmp_path):
     # edge h / k (S / k^2, density / k) and a ring of empty voxels around them
     loaded = store.load(prefix)
     want = sggx.volume_grids(loaded)
-    k = D.supersample_for(len(loaded.voxels))
+    k = D.supersample_for(len(loaded.voxels), loaded.grid.dims)
     assert k == D.SUPERSAMPLE > 1
     assert meta["metadata"][D.RECONSTRUCTION_KEY] == {"version": D.RECONSTRUCTION_VERSION,
                                                       "supersample": k, "dilation": 1}
@@ -240,3 +240,16 @@ def test_the_supersampling_is_lowered_for_large_files(monkeypatch):
     assert D.supersample_for(37) == 3  # 27 x 37 <= 1000
     assert D.supersample_for(38) == 2  # 27 x 38 > 1000 >= 8 x 38
     assert D.supersample_for(126) == 1
+
+
+def test_the_supersampling_keeps_the_padded_grid_within_the_voxel_limit():
+    # a sparse bake of a large grid: 600^3 voxels is a valid Grid, (3 x 600 + 2)^3 is not
+    from core.grid import MAX_VOXELS
+
+    g = Grid((0.0, 0.0, 0.0), 0.01, (600, 600, 600))
+    vox = np.sort(g.ravel(np.array([[0, 0, 0], [599, 599, 599]])))
+    extra = {n: np.array([1.0, 1.0]) for n in sggx.GRIDS}
+    k = D.supersample_for(len(vox), g.dims)
+    assert k == 2  # (2 x 600 + 2)^3 fits, (3 x 600 + 2)^3 does not
+    fine = D.reconstruct(g, vox, np.ones(2), np.ones((2, 3)), extra, k)[0]
+    assert int(np.prod(fine.dims)) <= MAX_VOXELS
