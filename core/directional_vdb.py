@@ -45,9 +45,11 @@ DIRECTIONAL_SUFFIX = store.DIRECTIONAL_SUFFIX
 #: the bush's Directional Volume within 5 % of the polygons' coverage (2: +5.7 %, 1: +11.6 %;
 #: docs/fidelity.md).
 SUPERSAMPLE = 3
-#: Supersampling is lowered (down to 1) while k^3 times the bake's voxels pass this: the file
-#: takes ~73 bytes a voxel (16 float grids), so ~150 MB here, plus the ring (8 % on the sample
-#: tree at k = 3, 60 % on the bush).
+#: Supersampling is lowered (down to 1) while the derived file's voxels (the k^3 children and a
+#: bound on the ring, ``supersample_for``) pass this: the file takes ~73 bytes a voxel (16 float
+#: grids), so ~150 MB here (the ring: 8 % of the children on the sample tree at k = 3, 60 % on
+#: the bush, 3.6x for isolated voxels). At k = 1 (bakes of more than 2^18 voxels) nothing is
+#: lowered further: the file is the bake's voxels and their ring.
 MAX_RECONSTRUCTED_VOXELS = 1 << 21
 #: Version of the reconstruction policy, stored in the derived file's parameters: a file of
 #: another version (or none) is derived again.
@@ -121,7 +123,7 @@ def write(prefix, texture, pair_id: str | None = None) -> str:
     target = path_for(prefix)
     if pair_id is None:
         pair_id = sidecar.read_declared(store.paths(prefix)[1])[0]["pair_id"]
-    k = supersample_for(len(texture.voxels), texture.grid.dims)
+    k = supersample_of(texture.grid, texture.voxels)
     grid, voxels, density, color, index, extra = reconstruct(
         texture.grid, texture.voxels, texture.isotropic_density(), texture.mean_color(),
         sggx.volume_grids(texture), k)
@@ -133,21 +135,47 @@ def write(prefix, texture, pair_id: str | None = None) -> str:
     return target
 
 
-def supersample_for(n_voxels: int, dims=None) -> int:
+def supersample_for(n_voxels: int, dims=None, exposed=(0, 0, 0)) -> int:
     """The supersampling of a derived file of ``n_voxels`` voxels: ``SUPERSAMPLE``, lowered
-    while k^3 n passes ``MAX_RECONSTRUCTED_VOXELS`` or (given the bake's ``dims``) while the
+    while the file's voxels pass ``MAX_RECONSTRUCTED_VOXELS`` -- the k^3 n children plus at
+    most F k^2 + E k + C ring voxels, ``exposed`` = (F, E, C) the pairs (voxel, empty face /
+    edge / corner neighbour; :func:`_exposed`) -- or (given the bake's ``dims``) while the
     padded fine grid, k dims + 2, passes ``core.grid.MAX_VOXELS`` (a sparse bake of a large
     grid: Grid refuses the fine grid otherwise)."""
     k = max(int(SUPERSAMPLE), 1)
+    faces, edges, corners = (int(e) for e in exposed)
 
     def too_big(k):
-        if k ** 3 * int(n_voxels) > MAX_RECONSTRUCTED_VOXELS:
+        if k ** 3 * int(n_voxels) + faces * k * k + edges * k + corners > MAX_RECONSTRUCTED_VOXELS:
             return True
         return dims is not None and float(np.prod([int(d) * k + 2.0 for d in dims])) > MAX_VOXELS
 
     while k > 1 and too_big(k):
         k -= 1
     return k
+
+
+def supersample_of(grid: Grid, voxels) -> int:
+    """:func:`supersample_for` the bake's ``grid`` and active ``voxels`` (the ring bound is
+    counted only when k = 2 could pass the children's test)."""
+    n = len(voxels)
+    if SUPERSAMPLE < 2 or 8 * n > MAX_RECONSTRUCTED_VOXELS:
+        return supersample_for(n, grid.dims)
+    return supersample_for(n, grid.dims, _exposed(grid, voxels))
+
+
+def _exposed(grid: Grid, voxels) -> tuple:
+    """(F, E, C): the pairs (active voxel, empty face / edge / corner neighbour), cells
+    outside the grid counted empty. A fine ring voxel lies in an empty cell beside an active
+    one, within its k^2 face layer, k edge line or corner voxel: so F k^2 + E k + C bounds
+    the ring."""
+    pad = Grid(grid.origin, grid.h, tuple(int(d) + 2 for d in grid.dims))
+    lin = np.sort(pad.ravel(grid.unravel(np.asarray(voxels, dtype=np.int64)) + 1))
+    ijk = pad.unravel(lin)
+    out = [0, 0, 0]
+    for d in _NEIGHBOURS:
+        out[int(np.abs(d).sum()) - 1] += int((~_member(pad.ravel(ijk + d), lin)).sum())
+    return tuple(out)
 
 
 #: The 26 neighbours of a voxel (trilinear lookups pick among a cell's eight corners).

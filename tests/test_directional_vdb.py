@@ -253,3 +253,20 @@ def test_the_supersampling_keeps_the_padded_grid_within_the_voxel_limit():
     assert k == 2  # (2 x 600 + 2)^3 fits, (3 x 600 + 2)^3 does not
     fine = D.reconstruct(g, vox, np.ones(2), np.ones((2, 3)), extra, k)[0]
     assert int(np.prod(fine.dims)) <= MAX_VOXELS
+
+
+def test_the_supersampling_bound_counts_the_ring(monkeypatch):
+    # isolated voxels: each becomes k^3 children and a ring of (k + 2)^3 - k^3 (3.6x at k = 3),
+    # so the cap on the file's voxels must count the ring as well as the children
+    g = Grid((0.0, 0.0, 0.0), 0.1, (40, 40, 40))
+    lat = np.stack(np.meshgrid(*(np.arange(1, 40, 3),) * 3, indexing="ij"), -1).reshape(-1, 3)[:100]
+    vox = np.sort(g.ravel(lat))
+    extra = {n: np.ones(len(vox)) for n in sggx.GRIDS}
+    monkeypatch.setattr(D, "SUPERSAMPLE", 3)
+    monkeypatch.setattr(D, "MAX_RECONSTRUCTED_VOXELS", 27 * len(vox) + 100)  # the children fit
+    for cap in (27 * len(vox) + 100, 125 * len(vox), 64 * len(vox)):
+        monkeypatch.setattr(D, "MAX_RECONSTRUCTED_VOXELS", cap)
+        k = D.supersample_of(g, vox)
+        out = D.reconstruct(g, vox, np.ones(len(vox)), np.ones((len(vox), 3)), extra, k)[1]
+        assert k == 1 or len(out) <= cap, (cap, k, len(out))
+        assert k == {27 * len(vox) + 100: 1, 125 * len(vox): 3, 64 * len(vox): 2}[cap]
