@@ -120,7 +120,7 @@ def iter_bake(mesh: Mesh, grid: Grid, settings: BakeSettings):
         # the thin-shell search needs the final mesh only, and the clip needs nothing of it
         # (its weights scale the pieces' areas after the texture lookup): it runs beside the
         # clip on one more thread (core.budget charges both at once), and a refusal of its
-        # work bound stops the clip at its next batch
+        # work bound stops the clip at its next batch (one thread: it runs before the clip)
         cancel = threading.Event()
         shell_job = _SideJob(_timed, find_shells, mesh, geometry, grid.h,
                              two_sided & bool(settings.shells), cancel)
@@ -166,6 +166,11 @@ def _clip_and_register(mesh, grid, geometry, settings, shell_job, face_bins, sid
     """Job: the clip, the texture lookup, registration, the sheets and the correlation data
     -> (texture, stats, shells); ``shell_job``: the thin-shell search beside the clip
     (:func:`_timed` core.shells.find_shells)."""
+    t_start = time.perf_counter()
+    if not shell_job.threaded:
+        # one thread, nothing beside the clip: the search first, so that its refusal still
+        # comes before the clip's work (not after the whole clip and texture lookup)
+        shell_job.result()
     t0 = time.perf_counter()
     # textures are averaged over each piece's UV footprint: its centroid and second
     # moments (core.surfels); outlines are never needed
@@ -215,7 +220,7 @@ def _clip_and_register(mesh, grid, geometry, settings, shell_job, face_bins, sid
     stats = dict(sub.summary(), points=tex.n_points,
                  # "shells": the search's own seconds, beside the clip (within "total")
                  seconds={"clip": t1 - t0, "register": t2 - t1 - (t_waited - t_texture),
-                          "total": t2 - t0, "shells": shell_seconds,
+                          "total": t2 - t_start, "shells": shell_seconds,
                           # register's parts: the texture lookup (surfels), registration
                           # proper, the sheets and the correlation data (beside registration:
                           # the wait for it after)
@@ -311,6 +316,11 @@ class _SideJob:
                 self._value, self._call = fn(*args), None
             return self._value
         return self._future.result()
+
+    @property
+    def threaded(self) -> bool:
+        """Whether the job runs on a thread of its own (else at :meth:`result`)."""
+        return self._future is not None
 
     def raise_error(self):
         """Raise the job's error if it has failed already."""

@@ -630,3 +630,37 @@ def test_the_search_thread_stops_the_clip_on_error_and_is_cancelled_with_the_bak
         run(B.iter_bake(mesh, grid, BakeSettings()), should_cancel=lambda: True)
     assert seen == [True] and time.perf_counter() - t0 < 8.0
     assert threading.active_count() == before and registered == []
+
+
+def test_with_one_thread_the_search_refuses_before_the_clip(monkeypatch):
+    """With one thread nothing runs beside the clip: the thin-shell search then runs before
+    it (as before it ran beside), so that its refusal still comes before the clip's work, not
+    after the whole clip and texture lookup; its seconds stay within ``total``."""
+    import core.bake as B
+    import core.jobs
+
+    monkeypatch.setattr(core.jobs, "THREADS", 1)
+    mesh = make_flakes(3000, orientation="random", seed=2)
+    grid = Grid.from_bounds(*mesh.bounds(), 8)
+    clipped = []
+    real_clip = B.iter_clip
+
+    def clip(*args, **kw):
+        clipped.append(True)
+        return (yield from real_clip(*args, **kw))
+
+    monkeypatch.setattr(B, "iter_clip", clip)
+
+    def refusing(*args):
+        raise InputError("the thin-shell search would compare too many face pairs")
+
+    real_search = B.find_shells
+    monkeypatch.setattr(B, "find_shells", refusing)
+    with pytest.raises(InputError, match="thin-shell"):
+        bake(mesh, grid)
+    assert clipped == []
+
+    monkeypatch.setattr(B, "find_shells", real_search)
+    s = bake(mesh, grid).stats["seconds"]
+    assert clipped == [True]
+    assert s["total"] >= s["shells"] + s["clip"] + s["register"] - 1e-9
