@@ -29,7 +29,7 @@ UINT = (U1, U2, U4)
 
 #: Value rules: None (any value of the dtype), "nonneg" (finite, >= 0), "unit" (finite unit
 #: vectors along the last axis), "bool" (0 or 1).
-RULES = (None, "nonneg", "unit", "bool")
+RULES = (None, "nonneg", "unit", "bool", "box")  # "box": 4-bit codes lo | hi << 4, hi >= lo
 #: |length - 1| allowed for a stored unit vector (float64 directions of the basic type).
 UNIT_TOLERANCE = 1e-6
 
@@ -104,7 +104,7 @@ OPTIONAL = {
         "corr_side": _a(U1, "V", 3),  # its unit area vector, x * 127 + 128 (all 128: none)
     },
     "extent": {  # core.subvoxel: the box the voxel's pieces occupy (with "correlation")
-        "corr_extent": _a(U1, "V", 3),  # per axis lo | hi << 4, in 15ths of the voxel
+        "corr_extent": _a(U1, "V", 3, values="box"),  # per axis lo | hi << 4, 15ths of the voxel
     },
 }
 
@@ -202,6 +202,8 @@ def check_values(kind: str, arrays: dict, dims: dict, params: dict, where: str =
             err = np.abs(np.linalg.norm(a.astype(np.float64), axis=-1) - 1.0).max()
             if not err <= UNIT_TOLERANCE:
                 raise _fail(f"{where}array {name!r} must hold unit vectors (length off by {err:.3g})")
+        elif rule == "box" and not ((a >> 4) >= (a & 0x0F)).all():
+            raise _fail(f"{where}array {name!r} holds a box whose upper bound is below its lower")
     if kind == "improved":
         total = int(arrays["count"].astype(np.int64).sum())
         if total != dims["P"]:

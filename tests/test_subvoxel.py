@@ -180,3 +180,19 @@ def test_extent_survives_save_and_load(tmp_path):
     back = store.load(str(tmp_path / "t"))
     np.testing.assert_allclose(back.correlation.extent, tex.correlation.extent,
                                atol=0.5 / subvoxel.EXTENT_CODES)
+
+
+def test_a_file_with_a_bad_box_code_is_refused_as_a_format_error(tmp_path, monkeypatch):
+    """A corr_extent code whose upper bound is below its lower: the file's one-line
+    FormatError (what the CLI and the add-on print), from load and from info alike."""
+    from core import store
+    from core.errors import FormatError
+
+    tex = bake(_rects([(0.2, 0.9, 0.1, 0.9), (1.3, 1.8, 0.1, 0.9)], 0.3),
+               Grid((0, 0, 0), 1.0, (2, 1, 1))).texture
+    monkeypatch.setattr(subvoxel, "encode", lambda e: np.full((len(e), 3), 0x0F, np.uint8))
+    store.save(str(tmp_path / "t"), tex)
+    monkeypatch.undo()
+    for read in (store.load, store.info):
+        with pytest.raises(FormatError, match="corr_extent"):
+            read(str(tmp_path / "t"))
