@@ -533,16 +533,17 @@ def test_poisson_flakes_keep_the_exp_model():
     alias by 2 %)."""
     mesh = make_flakes(20000, "random", seed=4, edge=0.004)
     grid = Grid.from_bounds(*mesh.bounds(), 12)
-    corr = bake(mesh, grid, extent=True).texture
-    assert np.median(corr.correlation.omega) == pytest.approx(1.0, abs=0.01)
     scene = {"camera": {"type": "orthographic", "location": [0, 0, 3], "look_at": [0, 0, 0],
                         "up": [0, 1, 0], "ortho_scale": 1.2, "resolution": [32, 32]},
              "lights": [{"type": "sun", "direction": [0.3, -0.5, 0.8], "strength": 3.0}],
              "world": [0, 0, 0]}
-    a = render(corr, scene, samples=16)
     b = render(bake(mesh, grid, model="plain").texture, scene, samples=16)
-    assert a[..., :3].mean() == pytest.approx(b[..., :3].mean(), rel=0.01)
-    assert a[..., 3].mean() == pytest.approx(b[..., 3].mean(), rel=0.01)
+    for extent in (False, True):  # the default bake, and with the boxes
+        corr = bake(mesh, grid, extent=extent).texture
+        assert np.median(corr.correlation.omega) == pytest.approx(1.0, abs=0.01)
+        a = render(corr, scene, samples=16)
+        assert a[..., :3].mean() == pytest.approx(b[..., :3].mean(), rel=0.01), extent
+        assert a[..., 3].mean() == pytest.approx(b[..., 3].mean(), rel=0.01), extent
 
 
 def test_correlation_arrays_round_trip_and_are_checked(tmp_path):
