@@ -268,7 +268,7 @@ def bake_phases(mesh, grid, settings, geometry=None, pieces=None) -> tuple:
     working sets are freed before registration, the pieces before the pair is written); each
     has a fixed part (libraries a first bake loads) and per face (geometry, mesh copies):
 
-    * the clip: the pieces it holds and merges (with their moments when textured or
+    * the clip: the pieces it holds and merges (with their moments when textured, extent or
       coloured), its batches in flight (per face, per piece of the batches,
       :func:`_batch_pieces`, and the last axis' chunk tables), and the thin-shell search
       beside it (core.shells.search_bytes; held into registration's texture lookup too);
@@ -297,8 +297,12 @@ def bake_phases(mesh, grid, settings, geometry=None, pieces=None) -> tuple:
     chunk = min(batch, _LAST_AXIS_CHUNK)
     textured = mesh.textured
     colours = getattr(mesh, "colors", None) is not None
+    # core.subvoxel's boxes read every piece's moments: the clip keeps them (core.bake)
+    boxes = getattr(settings, "model", "plain") == "correlated" and getattr(settings, "extent",
+                                                                             False)
     common = FIXED_BYTES + F * FACE_BYTES
-    clip = (common + pieces * (CLIP_HELD_BYTES + (CLIP_MOMENT_BYTES if textured or colours else 0))
+    clip = (common + pieces * (CLIP_HELD_BYTES
+                               + (CLIP_MOMENT_BYTES if textured or colours or boxes else 0))
             + batch * BATCH_FACE_BYTES * 2 + _batch_pieces(g, grid.h) * BATCH_PIECE_BYTES
             + THREADS * chunk * LAST_AXIS_POLYGON_BYTES)
     register = common + pieces * PIECE_BYTES + voxels * VOXEL_BYTES

@@ -196,3 +196,19 @@ def test_a_file_with_a_bad_box_code_is_refused_as_a_format_error(tmp_path, monke
     for read in (store.load, store.info):
         with pytest.raises(FormatError, match="corr_extent"):
             read(str(tmp_path / "t"))
+
+
+def test_the_bake_estimate_counts_the_pieces_moments_the_boxes_keep():
+    """With extent=True the clip keeps every piece's centroid and second moments (core.bake:
+    the boxes read them), untextured meshes too: core.budget charges them as it does for a
+    textured mesh's lookup."""
+    from core import budget
+    from core.bake import BakeSettings
+    from core.samples import make_tree
+
+    mesh = make_tree(seed=0, polygons=2000)
+    grid = Grid.from_bounds(*mesh.bounds(), 16)
+    assert not mesh.textured and mesh.colors is None
+    pieces, plain = budget.bake_phases(mesh, grid, BakeSettings())
+    _, boxed = budget.bake_phases(mesh, grid, BakeSettings(extent=True))
+    assert boxed["clip"] - plain["clip"] >= pieces * budget.CLIP_MOMENT_BYTES * 0.999
