@@ -281,6 +281,12 @@ def footprint_means(pyr: MipPyramid, cx, cy, cxx, cxy, cyy, chord=None,
     return out
 
 
+def _period(size, extension):
+    """Texels after which the image reads the same again along an axis of ``size`` texels:
+    one tile for REPEAT, two for MIRROR; 0 where it does not repeat (EXTEND, CLIP)."""
+    return {"REPEAT": size, "MIRROR": 2 * size}.get(extension, 0)
+
+
 def _far_centres(pyr: MipPyramid, cx, cy, huge, extension, reach=1.0):
     """The centres ``cx, cy`` with those of ``huge`` footprints made finite: taken to the
     first tile (two for MIRROR) in float64 where the image repeats, clamped to ``reach``
@@ -290,8 +296,8 @@ def _far_centres(pyr: MipPyramid, cx, cy, huge, extension, reach=1.0):
     out = []
     for c, size in ((cx, w), (cy, h)):
         c64 = np.where(np.isfinite(c), c, 0.0).astype(np.float64)
-        if extension in ("REPEAT", "MIRROR"):
-            period = size * (2 if extension == "MIRROR" else 1)
+        period = _period(size, extension)
+        if period:
             c64 = np.fmod(c64, period)  # (exact: c - period * floor(c / period) is not
             c64 += np.where(c64 < 0.0, period, 0.0)  # beyond 2^53 / period)
         else:
@@ -459,10 +465,10 @@ def face_table(uvs: np.ndarray, tri_vox: np.ndarray | None, size: tuple,
     # corner 0 taken to the first tile (two tiles for MIRROR) where the lookup repeats the
     # image: float32 texels of UVs many tiles away would lose the fraction
     x0, y0 = x[0], y[0]
-    if extension in ("REPEAT", "MIRROR"):
-        k = 2 if extension == "MIRROR" else 1
-        x0 = x0 - k * w * np.floor(x0 / (k * w))
-        y0 = y0 - k * h * np.floor(y0 / (k * h))
+    if _period(w, extension):
+        pw, ph = _period(w, extension), _period(h, extension)
+        x0 = x0 - pw * np.floor(x0 / pw)
+        y0 = y0 - ph * np.floor(y0 / ph)
     cols = [x0, y0, j1x, j1y, j2x, j2y, j2y * inv, -j2x * inv, -j1y * inv, j1x * inv]
     for k, col in enumerate(cols):
         out[:, k] = col
